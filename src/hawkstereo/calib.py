@@ -1,0 +1,274 @@
+"""Rectified stereo calibration: the numbers that turn disparity into metres.
+
+Convention (Middlebury): left camera intrinsics fx, fy, cx, cy in pixels; ``doffs`` is the
+x-difference of the principal points (cx_right - cx_left) in pixels; depth
+``Z = fx * baseline_m / (d + doffs)``. Every loader returns the same type.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+
+@dataclass(frozen=True)
+class StereoCalibration:
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline_m: float
+    doffs: float = 0.0
+    width: int | None = None
+    height: int | None = None
+    # Disparity range hint on this grid (Middlebury ndisp / vmin / vmax), when known.
+    max_disparity: float | None = None
+    min_disparity: float | None = None
+
+    def __post_init__(self):
+        for name in ("fx", "fy", "baseline_m"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise HawkStereoError(f"calibration field '{name}' must be a positive number, got {value!r}")
+        for name in ("cx", "cy", "doffs"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise HawkStereoError(f"calibration field '{name}' must be a finite number, got {value!r}")
+
+    @property
+    def size(self) -> tuple[int, int] | None:
+        """(width, height) in pixels, if known."""
+        if self.width is None or self.height is None:
+            return None
+        return (self.width, self.height)
+
+    def with_image_size(self, width: int, height: int) -> "StereoCalibration":
+        return replace(self, width=int(width), height=int(height))
+
+    def scaled(self, eta: float) -> "StereoCalibration":
+        """Calibration of the same rig after resampling both views by ``eta``.
+
+        Pixel-centre convention: a pixel centre x maps to eta * (x + 0.5) - 0.5. The baseline
+        is unchanged; focal lengths, doffs and disparities scale by eta.
+        """
+        if eta <= 0:
+            raise HawkStereoError(f"scale factor eta must be positive, got {eta}")
+        return StereoCalibration(
+            fx=self.fx * eta,
+            fy=self.fy * eta,
+            cx=eta * (self.cx + 0.5) - 0.5,
+            cy=eta * (self.cy + 0.5) - 0.5,
+            baseline_m=self.baseline_m,
+            doffs=self.doffs * eta,
+            width=None if self.width is None else int(round(self.width * eta)),
+            height=None if self.height is None else int(round(self.height * eta)),
+            max_disparity=None if self.max_disparity is None else self.max_disparity * eta,
+            min_disparity=None if self.min_disparity is None else self.min_disparity * eta,
+        )
+
+    @property
+    def Q(self) -> np.ndarray:
+        """OpenCV reprojection matrix for float disparities in pixels (not x16), metres out.
+
+        ``cv2.reprojectImageTo3D(disp, Q)`` then gives Z = fx B / (d + doffs). It assumes
+        fx == fy; `geometry.points_from_disparity` handles fx != fy exactly.
+        """
+        b = self.baseline_m
+        return np.array(
+            [
+                [1.0, 0.0, 0.0, -self.cx],
+                [0.0, 1.0, 0.0, -self.cy],
+                [0.0, 0.0, 0.0, self.fx],
+                [0.0, 0.0, 1.0 / b, self.doffs / b],
+            ]
+        )
+
+    def depth_from_disparity(self, disparity: np.ndarray) -> np.ndarray:
+        """Depth in metres; NaN where the disparity is NaN or gives no positive depth."""
+        d = np.asarray(disparity, dtype=np.float64) + self.doffs
+        with np.errstate(divide="ignore", invalid="ignore"):
+            z = self.fx * self.baseline_m / d
+        z[~(d > 0)] = np.nan
+        return z.astype(np.float32)
+
+    def disparity_from_depth(self, depth_m: np.ndarray) -> np.ndarray:
+        z = np.asarray(depth_m, dtype=np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = self.fx * self.baseline_m / z - self.doffs
+        d[~(z > 0)] = np.nan
+        return d.astype(np.float32)
+
+    def project(self, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Project Nx3 camera-frame points into (left, right) pixel coordinates, each Nx2."""
+        p = np.asarray(points_m, dtype=np.float64)
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        u_left = self.fx * x / z + self.cx
+        v = self.fy * y / z + self.cy
+        # The right camera sits baseline_m to the right (+x) with principal point cx + doffs.
+        u_right = self.fx * (x - self.baseline_m) / z + self.cx + self.doffs
+        return np.stack([u_left, v], axis=1), np.stack([u_right, v], axis=1)
+
+    def triangulate(self, left_px: np.ndarray, right_px: np.ndarray) -> np.ndarray:
+        """Nx3 points in metres from matched (u, v) pixel coordinates in the two views."""
+        left = np.asarray(left_px, dtype=np.float64)
+        right = np.asarray(right_px, dtype=np.float64)
+        disparity = left[:, 0] - right[:, 0]
+        z = self.fx * self.baseline_m / (disparity + self.doffs)
+        x = (left[:, 0] - self.cx) * z / self.fx
+        y = (left[:, 1] - self.cy) * z / self.fy
+        return np.stack([x, y, z], axis=1)
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+# ---------------------------------------------------------------- loaders
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return Path(path).read_text()
+    except FileNotFoundError:
+        raise HawkStereoError(f"calibration file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HawkStereoError(f"cannot read calibration file {path}: {exc}") from None
+
+
+def _numbers(text: str) -> list[float]:
+    return [float(t) for t in re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", text)]
+
+
+def _key_values(text: str, sep: str) -> dict[str, str]:
+    values = {}
+    for line in text.splitlines():
+        if sep in line:
+            key, _, value = line.partition(sep)
+            values[key.strip()] = value.strip()
+    return values
+
+
+def _require(values: dict, key: str, path: Path, hint: str):
+    if key not in values:
+        raise HawkStereoError(f"calibration {path} lacks field '{key}' ({hint}); add it or pick the right loader")
+    return values[key]
+
+
+def load_middlebury_calib(path: str | Path) -> StereoCalibration:
+    """Middlebury 2014 / ETH3D ``calib.txt`` (cam0, cam1, doffs, baseline in mm, width, height...)."""
+    path = Path(path)
+    values = _key_values(_read_text(path), "=")
+    cam0 = _numbers(_require(values, "cam0", path, "left intrinsics [f 0 cx; 0 f cy; 0 0 1]"))
+    baseline = _numbers(_require(values, "baseline", path, "baseline in mm"))
+    if len(cam0) != 9 or not baseline:
+        raise HawkStereoError(f"calibration {path}: 'cam0' must hold 9 numbers and 'baseline' one")
+    doffs = _numbers(values["doffs"])[0] if "doffs" in values else 0.0
+    if "doffs" not in values and "cam1" in values:
+        doffs = _numbers(values["cam1"])[2] - cam0[2]
+
+    def opt(key, cast):
+        return cast(_numbers(values[key])[0]) if key in values and _numbers(values[key]) else None
+
+    ndisp, width = opt("ndisp", int), opt("width", int)
+    vmax = opt("vmax", float)
+    # ETH3D writes ndisp = image width, which is no useful range; Middlebury's vmax is tighter.
+    max_disp = vmax if vmax is not None else (ndisp if ndisp and width and ndisp < width / 2 else None)
+    return StereoCalibration(
+        fx=cam0[0], fy=cam0[4], cx=cam0[2], cy=cam0[5],
+        baseline_m=baseline[0] / 1000.0, doffs=doffs,
+        width=width, height=opt("height", int),
+        max_disparity=max_disp, min_disparity=opt("vmin", float),
+    )
+
+
+def _projection(values: dict, key: str, path: Path) -> np.ndarray:
+    numbers = _numbers(_require(values, key, path, "3x4 projection matrix"))
+    if len(numbers) != 12:
+        raise HawkStereoError(f"calibration {path}: '{key}' must hold 12 numbers, found {len(numbers)}")
+    return np.array(numbers).reshape(3, 4)
+
+
+def calibration_from_projections(p_left: np.ndarray, p_right: np.ndarray, size=None) -> StereoCalibration:
+    fx = float(p_left[0, 0])
+    baseline = -float(p_right[0, 3]) / float(p_right[0, 0]) + float(p_left[0, 3]) / fx
+    width, height = size if size else (None, None)
+    return StereoCalibration(
+        fx=fx, fy=float(p_left[1, 1]), cx=float(p_left[0, 2]), cy=float(p_left[1, 2]),
+        baseline_m=baseline, doffs=float(p_right[0, 2] - p_left[0, 2]), width=width, height=height,
+    )
+
+
+def load_kitti_calib(path: str | Path, left: str = "P0", right: str = "P1") -> StereoCalibration:
+    """KITTI ``calib.txt`` / ``calib_cam_to_cam`` style: rows ``P0: 12 numbers``."""
+    path = Path(path)
+    values = _key_values(_read_text(path), ":")
+    return calibration_from_projections(_projection(values, left, path), _projection(values, right, path))
+
+
+def load_karlsruhe_calib(path: str | Path) -> StereoCalibration:
+    """Karlsruhe sequences: the rectified (cropped) images use ``P1_roi`` / ``P2_roi``."""
+    return load_kitti_calib(path, "P1_roi", "P2_roi")
+
+
+def load_depthai_json(path: str | Path) -> StereoCalibration:
+    """DepthAI / stereodemo JSON: fx, fy, cx0, cx1, cy, baseline_meters, width, height."""
+    path = Path(path)
+    try:
+        values = json.loads(_read_text(path))
+    except json.JSONDecodeError as exc:
+        raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
+    for key in ("fx", "cx0", "cy", "baseline_meters"):
+        _require(values, key, path, "DepthAI stereo calibration")
+    return StereoCalibration(
+        fx=float(values["fx"]), fy=float(values.get("fy", values["fx"])),
+        cx=float(values["cx0"]), cy=float(values["cy"]),
+        baseline_m=float(values["baseline_meters"]),
+        doffs=float(values.get("cx1", values["cx0"])) - float(values["cx0"]),
+        width=values.get("width"), height=values.get("height"),
+    )
+
+
+def write_middlebury_calib(calib: StereoCalibration, path: str | Path) -> None:
+    """Write ``calib.txt`` in the Middlebury 2014 layout (baseline in mm)."""
+    cx1 = calib.cx + calib.doffs
+    lines = [
+        f"cam0=[{calib.fx:.6f} 0 {calib.cx:.6f}; 0 {calib.fy:.6f} {calib.cy:.6f}; 0 0 1]",
+        f"cam1=[{calib.fx:.6f} 0 {cx1:.6f}; 0 {calib.fy:.6f} {calib.cy:.6f}; 0 0 1]",
+        f"doffs={calib.doffs:.6f}",
+        f"baseline={calib.baseline_m * 1000.0:.6f}",
+    ]
+    if calib.size:
+        lines += [f"width={calib.width}", f"height={calib.height}"]
+    if calib.max_disparity is not None:
+        lines += [f"ndisp={int(math.ceil(calib.max_disparity))}", f"vmax={calib.max_disparity:.3f}"]
+    if calib.min_disparity is not None:
+        lines.append(f"vmin={calib.min_disparity:.3f}")
+    from hawkstereo.imageio import atomic_write_text
+
+    atomic_write_text(Path(path), "\n".join(lines) + "\n")
+
+
+def load_calibration(path: str | Path) -> StereoCalibration:
+    """Pick the loader from the file's content: JSON, Middlebury (cam0=), Karlsruhe (P1_roi), KITTI (P0)."""
+    path = Path(path)
+    text = _read_text(path)
+    if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):
+        return load_depthai_json(path)
+    if re.search(r"^\s*cam0\s*=", text, re.M):
+        return load_middlebury_calib(path)
+    if re.search(r"^\s*P1_roi\s*:", text, re.M):
+        return load_karlsruhe_calib(path)
+    if re.search(r"^\s*P0\s*:", text, re.M):
+        return load_kitti_calib(path)
+    if re.search(r"^\s*P2\s*:", text, re.M):
+        return load_kitti_calib(path, "P2", "P3")
+    raise HawkStereoError(
+        f"calibration {path}: format not recognised; expected Middlebury/ETH3D calib.txt (cam0=...), "
+        "KITTI (P0:/P1:), Karlsruhe (P1_roi:/P2_roi:) or DepthAI JSON"
+    )

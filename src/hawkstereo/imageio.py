@@ -1,0 +1,187 @@
+"""Reading images and ground truth, writing outputs atomically.
+
+Images come back as uint8 (grey: 2-D, colour: HxWx3 RGB). Disparity ground truth comes back
+as float32 pixels with NaN for unknown, whatever the file's encoding.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+
+# ---------------------------------------------------------------- atomic writes
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temporary file beside ``path`` and rename it, so readers never see half a file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def write_image(path: Path, image: np.ndarray) -> None:
+    """PNG (or any OpenCV format by suffix); RGB colour is converted to OpenCV's BGR."""
+    path = Path(path)
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, buffer = cv2.imencode(path.suffix or ".png", image)
+    if not ok:
+        raise HawkStereoError(f"cannot encode image for {path}")
+    atomic_write_bytes(path, buffer.tobytes())
+
+
+def write_npy(path: Path, array: np.ndarray) -> None:
+    import io
+
+    buffer = io.BytesIO()
+    np.save(buffer, array)
+    atomic_write_bytes(Path(path), buffer.getvalue())
+
+
+# ---------------------------------------------------------------- images
+
+
+def _imread(path: Path, flags: int) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise HawkStereoError(f"image not found: {path}")
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise HawkStereoError(f"cannot read image {path}: not an image file OpenCV can decode")
+    return image
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    if image.dtype == np.uint8:
+        return image
+    if image.dtype == np.uint16:
+        return (image.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
+    if np.issubdtype(image.dtype, np.floating):
+        return np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    raise HawkStereoError(f"unsupported image dtype {image.dtype}")
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """RGB (or RGBA) to grey with ITU-R 601 weights, like OpenCV; grey passes through."""
+    if image.ndim == 2:
+        return image
+    if image.shape[2] == 4:
+        image = image[:, :, :3]
+    return cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+
+
+def read_grey(path: str | Path) -> np.ndarray:
+    """Grey uint8 2-D image (colour files are converted, 16-bit scaled to 8-bit)."""
+    image = _imread(Path(path), cv2.IMREAD_UNCHANGED)
+    if image.ndim == 3:
+        code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+        image = cv2.cvtColor(image, code)
+    return to_uint8(image)
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    image = _imread(Path(path), cv2.IMREAD_COLOR)
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+# ---------------------------------------------------------------- PFM
+
+
+def read_pfm(path: str | Path) -> np.ndarray:
+    """PFM as float32, top row first (PFM stores bottom-up)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as handle:
+            header = handle.readline().decode("ascii").strip()
+            if header not in ("Pf", "PF"):
+                raise HawkStereoError(f"{path} is not a PFM file (header {header!r})")
+            dims = handle.readline().decode("ascii")
+            while dims.startswith("#"):
+                dims = handle.readline().decode("ascii")
+            width, height = (int(v) for v in dims.split())
+            scale = float(handle.readline().decode("ascii").strip())
+            data = np.frombuffer(handle.read(), dtype="<f4" if scale < 0 else ">f4")
+    except FileNotFoundError:
+        raise HawkStereoError(f"PFM file not found: {path}") from None
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise HawkStereoError(f"cannot parse PFM file {path}: {exc}") from None
+    channels = 3 if header == "PF" else 1
+    expected = width * height * channels
+    if data.size != expected:
+        raise HawkStereoError(f"PFM file {path} is truncated ({data.size} of {expected} values)")
+    shape = (height, width, 3) if channels == 3 else (height, width)
+    return np.flipud(data.reshape(shape)).astype(np.float32)
+
+
+def write_pfm(path: str | Path, array: np.ndarray) -> None:
+    array = np.asarray(array, dtype="<f4")
+    if array.ndim != 2:
+        raise HawkStereoError("write_pfm expects a 2-D array")
+    height, width = array.shape
+    header = f"Pf\n{width} {height}\n-1\n".encode("ascii")
+    atomic_write_bytes(Path(path), header + np.flipud(array).tobytes())
+
+
+# ---------------------------------------------------------------- ground-truth disparity
+
+
+def read_disparity(path: str | Path, png_scale: float | None = None) -> np.ndarray:
+    """Ground-truth disparity in pixels, float32, NaN = unknown.
+
+    Encodings: PFM (inf = unknown); NPZ/NPY float (NaN/inf = unknown); PNG uint16 = value/256
+    (KITTI, 0 = unknown); PNG uint8 = value / ``png_scale`` (1 for Middlebury 2014 quarter GT,
+    4 for Middlebury 2003), 0 = unknown. ``png_scale`` must be given for uint8 PNGs because
+    the file itself does not say which.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".pfm":
+        disp = read_pfm(path)
+    elif suffix in (".npz", ".npy"):
+        if not path.is_file():
+            raise HawkStereoError(f"disparity file not found: {path}")
+        loaded = np.load(path)
+        disp = loaded[loaded.files[0]] if suffix == ".npz" else loaded
+        disp = np.asarray(disp, dtype=np.float32)
+    else:
+        raw = _imread(path, cv2.IMREAD_UNCHANGED)
+        if raw.ndim == 3:
+            raw = raw[:, :, 0]
+        if raw.dtype == np.uint16:
+            disp = raw.astype(np.float32) / 256.0
+        elif raw.dtype == np.uint8:
+            if png_scale is None:
+                raise HawkStereoError(
+                    f"{path}: 8-bit disparity PNG needs its scale (1 for Middlebury 2014, 4 for 2003)"
+                )
+            disp = raw.astype(np.float32) / float(png_scale)
+        else:
+            raise HawkStereoError(f"{path}: unsupported disparity PNG dtype {raw.dtype}")
+        disp[raw == 0] = np.nan
+    disp = disp.astype(np.float32, copy=True)
+    disp[~np.isfinite(disp)] = np.nan
+    return disp
+
+
+def natural_key(text: str):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text)]
