@@ -1,0 +1,1 @@
+"""Benchmarks: one module per table, each writing JSON, markdown and a PNG."""

@@ -1,0 +1,86 @@
+"""Score pipeline configurations on ground-truth pairs (the `hawkstereo eval` command)."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.datasets import GTPair
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import write_image
+from hawkstereo.metrics import disparity_metrics, far_field_depth_error
+from hawkstereo.outputs import colourise, error_map
+from hawkstereo.pipeline import run_pipeline
+from hawkstereo.report import markdown_table
+
+TABLE_COLUMNS = ["pair", "enhance", "upscale", "matcher", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
+                 "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median", "far_coverage", "match_s"]
+
+
+def configs(enhance: list[str], upscale: list[str], matcher: list[str]) -> list[dict]:
+    return [{"enhance": e, "upscale": u, "matcher": m} for e, u, m in itertools.product(enhance, upscale, matcher)]
+
+
+def _calib_for(pair: GTPair) -> tuple[StereoCalibration, bool]:
+    """The pair's calibration, or a stand-in (disparity metrics need none) sized to its GT range.
+
+    Where the calibration gives no disparity range (ETH3D), the range is taken from the GT, as
+    Middlebury's ``ndisp`` is: otherwise the width/8 default leaves a wide invalid left band.
+    """
+    max_gt = _gt_max(pair.gt)
+    if pair.calib is not None:
+        if pair.calib.max_disparity is None:
+            return replace(pair.calib, max_disparity=1.1 * max_gt), True
+        return pair.calib, True
+    h, w = pair.left.shape
+    stand_in = StereoCalibration(fx=1.0, fy=1.0, cx=w / 2, cy=h / 2, baseline_m=1.0, width=w, height=h,
+                                 max_disparity=1.1 * max_gt)
+    return stand_in, False
+
+
+def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
+                  image_dir: Path | None = None) -> dict:
+    calib, real_calib = _calib_for(pair)
+    result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
+    disp = result.disparity.values
+    row = {"pair": pair.name, **config, **disparity_metrics(disp, pair.gt)}
+    if pair.mask is not None:
+        row["bad3_nonocc"] = disparity_metrics(disp, pair.gt, pair.mask)["bad3"]
+    if real_calib:
+        row.update(far_field_depth_error(disp, pair.gt, calib, far_threshold_px))
+    row["match_s"] = result.timings_s.get("match", float("nan"))
+    row["timings_s"] = result.timings_s
+    if image_dir is not None:
+        stem = f"{pair.name}_{config['enhance']}_{config['upscale']}_{config['matcher']}".replace(":", "-").replace("/", "-")
+        write_image(image_dir / f"{stem}_disparity.png", colourise(disp, vmax=_gt_max(pair.gt)))
+        write_image(image_dir / f"{stem}_error.png", error_map(disp, pair.gt))
+    return row
+
+
+def _gt_max(gt: np.ndarray) -> float:
+    return float(np.nanmax(gt)) if np.isfinite(gt).any() else 1.0
+
+
+def evaluate(pairs, config_list, far_threshold_px=10.0, matcher_params=None, image_dir=None, progress=None,
+             on_error=None) -> list[dict]:
+    """Every pair x config; a failing pair is reported through ``on_error`` and skipped."""
+    rows = []
+    for pair in pairs:
+        for config in config_list:
+            try:
+                rows.append(evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir))
+            except HawkStereoError as exc:
+                if on_error is None:
+                    raise
+                on_error(f"{pair.name} {config}: {exc}")
+            if progress is not None:
+                progress()
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    return markdown_table(rows, TABLE_COLUMNS)

@@ -1,0 +1,77 @@
+"""Disparity -> depth -> point cloud, and writing clouds through Open3D."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.types import Disparity
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    xyz: np.ndarray  # Nx3 float32, metres, camera frame (x right, y down, z forward)
+    colors: np.ndarray  # Nx3 float32 in [0, 1] (grey repeated when the image is mono)
+    pixels: np.ndarray  # Nx2 int32 (row, col) of each point on the native grid
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def depth_map(disparity: Disparity, calib: StereoCalibration) -> np.ndarray:
+    """Depth in metres on the disparity's own grid; `calib` is the native calibration."""
+    return calib.scaled(disparity.eta).depth_from_disparity(disparity.values) if disparity.eta != 1.0 \
+        else calib.depth_from_disparity(disparity.values)
+
+
+def point_cloud(
+    disparity: Disparity,
+    calib: StereoCalibration,
+    image: np.ndarray | None = None,
+    max_depth_m: float | None = None,
+) -> PointCloud:
+    """Back-project every valid pixel: X = (u - cx) Z / fx, Y = (v - cy) Z / fy."""
+    grid_calib = calib.scaled(disparity.eta) if disparity.eta != 1.0 else calib
+    z = grid_calib.depth_from_disparity(disparity.values)
+    valid = np.isfinite(z)
+    if max_depth_m is not None:
+        valid &= z <= max_depth_m
+    rows, cols = np.nonzero(valid)
+    zs = z[rows, cols].astype(np.float64)
+    xs = (cols - grid_calib.cx) * zs / grid_calib.fx
+    ys = (rows - grid_calib.cy) * zs / grid_calib.fy
+    xyz = np.stack([xs, ys, zs], axis=1).astype(np.float32)
+    if image is None:
+        colors = np.full((len(xyz), 3), 0.5, np.float32)
+    else:
+        if image.shape[:2] != disparity.shape:
+            raise HawkStereoError(f"colour image {image.shape[:2]} does not match disparity grid {disparity.shape}")
+        values = image[rows, cols].astype(np.float32) / 255.0
+        colors = np.repeat(values[:, None], 3, axis=1) if values.ndim == 1 else values[:, :3]
+    return PointCloud(xyz, colors.astype(np.float32), np.stack([rows, cols], axis=1).astype(np.int32))
+
+
+def to_open3d(cloud: PointCloud):
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud()
+    pcd.points = o3d.utility.Vector3dVector(cloud.xyz.astype(np.float64))
+    pcd.colors = o3d.utility.Vector3dVector(np.clip(cloud.colors, 0, 1).astype(np.float64))
+    return pcd
+
+
+def write_ply(path: str | Path, cloud: PointCloud) -> None:
+    """Binary PLY through Open3D, written to a temporary name and renamed (atomic)."""
+    import open3d as o3d
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    if not o3d.io.write_point_cloud(str(tmp), to_open3d(cloud), write_ascii=False):
+        raise HawkStereoError(f"Open3D could not write point cloud {path}")
+    os.replace(tmp, path)

@@ -1,0 +1,111 @@
+"""Composition of the stages by name: enhance -> upscale -> match -> native grid -> depth."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.enhance import ENHANCERS
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import to_grey, to_uint8
+from hawkstereo.stereo import MATCHERS
+from hawkstereo.types import Disparity
+from hawkstereo.upscale import UPSCALERS
+
+
+@dataclass
+class PipelineResult:
+    disparity: Disparity  # native grid
+    disparity_fine: Disparity  # the grid matching ran on
+    depth_m: np.ndarray  # native grid, float32 metres, NaN invalid
+    calib: StereoCalibration  # native
+    timings_s: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+
+
+def prepare_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration | None = None):
+    """Grey uint8 views of one size, matching the calibration's image size when it has one."""
+    left, right = to_uint8(to_grey(np.asarray(left))), to_uint8(to_grey(np.asarray(right)))
+    if left.shape != right.shape:
+        raise HawkStereoError(
+            f"left and right views differ in size ({left.shape[1]}x{left.shape[0]} vs "
+            f"{right.shape[1]}x{right.shape[0]}); pass a rectified pair of one size"
+        )
+    if calib is not None and calib.size and calib.size != (left.shape[1], left.shape[0]):
+        raise HawkStereoError(
+            f"calibration is for {calib.width}x{calib.height} images but the pair is "
+            f"{left.shape[1]}x{left.shape[0]}; use the calibration of these images"
+        )
+    return left, right
+
+
+def vertical_offset_px(left: np.ndarray, right: np.ndarray, max_features: int = 1500) -> tuple[float, int]:
+    """Median |dy| of cross-checked ORB matches between the views, and the number of matches.
+
+    A rectified pair has corresponding points on the same row, so the median is ~0 px.
+    """
+    orb = cv2.ORB_create(nfeatures=max_features)
+    # Equalise first so an exposure difference between the views does not starve the matcher.
+    kp1, des1 = orb.detectAndCompute(cv2.equalizeHist(left), None)
+    kp2, des2 = orb.detectAndCompute(cv2.equalizeHist(right), None)
+    if des1 is None or des2 is None:
+        return 0.0, 0
+    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(des1, des2)
+    matches = [m for m in matches if m.distance < 40]
+    if len(matches) < 12:
+        return 0.0, len(matches)
+    dy = np.array([kp1[m.queryIdx].pt[1] - kp2[m.trainIdx].pt[1] for m in matches])
+    return float(np.median(np.abs(dy))), len(matches)
+
+
+def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | None = None) -> None:
+    tolerance = tolerance_px if tolerance_px is not None else max(2.0, 0.005 * left.shape[0])
+    offset, n = vertical_offset_px(left, right)
+    if n >= 12 and offset > tolerance:
+        raise HawkStereoError(
+            f"the pair does not look rectified: matched features are {offset:.1f} px apart vertically "
+            f"(median of {n}, tolerance {tolerance:.1f} px); rectify it first (cv2.stereoRectify)"
+        )
+
+
+def run_pipeline(
+    left: np.ndarray,
+    right: np.ndarray,
+    calib: StereoCalibration,
+    *,
+    enhance: str = "none",
+    upscale: str = "none",
+    matcher: str = "sgbm",
+    matcher_params: dict | None = None,
+    enhance_params: dict | None = None,
+    check_rectification: bool = False,
+) -> PipelineResult:
+    """Run one rectified pair through the named stages; every stage is timed."""
+    left, right = prepare_pair(left, right, calib)
+    if calib.size is None:
+        calib = calib.with_image_size(left.shape[1], left.shape[0])
+    timings = {}
+
+    def timed(stage, fn, *args, **kwargs):
+        start = time.perf_counter()
+        result = fn(*args, **kwargs)
+        timings[stage] = time.perf_counter() - start
+        return result
+
+    if check_rectification:
+        timed("check", check_rectified, left, right)
+    enhance_fn, upscale_fn, match_fn = ENHANCERS.get(enhance), UPSCALERS.get(upscale), MATCHERS.get(matcher)
+    e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
+    u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
+    fine_calib = calib.scaled(eta) if eta != 1.0 else calib
+    values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
+    fine = Disparity(np.asarray(values, dtype=np.float32), eta)
+    native = fine.to_native(left.shape)
+    depth = calib.depth_from_disparity(native.values)
+    timings["total"] = sum(timings.values())
+    config = {"enhance": enhance, "upscale": upscale, "matcher": matcher, "matcher_params": matcher_params or {}}
+    return PipelineResult(native, fine, depth, calib, timings, config)

@@ -1,0 +1,156 @@
+"""OpenCV block matching (BM) and semi-global matching (SGBM, four modes).
+
+Parameters are data (`ParamSpec`): the CLI's ``--param`` help, ``hawkstereo params`` and
+docs/matchers.md are generated from the tables below. Values are given for the native grid;
+`resolve_params` scales each by how it is measured (pixels: eta; areas: eta squared), so a
+matcher can never be left at its native disparity range after upsampling.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.errors import HawkStereoError
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float | None  # None: derived from the calibration / image size
+    low: float
+    high: float
+    unit: str  # "px" scales with eta, "px2" with eta squared, "" does not scale
+    help: str
+
+
+COMMON = [
+    ParamSpec("num_disparities", None, 16, 1024, "px",
+              "disparity search range; default: the calibration's max disparity, else width/8; rounded up to 16"),
+    ParamSpec("min_disparity", 0, -512, 512, "px", "smallest disparity searched"),
+    ParamSpec("speckle_window", 100, 0, 10000, "px2", "largest blob (pixels) removed as speckle; 0 disables"),
+    ParamSpec("speckle_range", 2, 0, 64, "px", "disparity variation allowed inside one blob"),
+    ParamSpec("disp12_max_diff", 1, -1, 64, "px", "left-right consistency tolerance; -1 disables"),
+    ParamSpec("uniqueness_ratio", 10, 0, 100, "", "percent margin the best cost must win by"),
+]
+BM_PARAMS = COMMON + [
+    ParamSpec("block_size", 15, 5, 255, "px", "matching window side (odd)"),
+    ParamSpec("texture_threshold", 10, 0, 10000, "", "minimum window texture to accept a match"),
+    ParamSpec("pre_filter_cap", 31, 1, 63, "", "clip of the prefiltered image"),
+]
+SGBM_PARAMS = COMMON + [
+    ParamSpec("block_size", 5, 1, 255, "px", "matching window side (odd)"),
+    ParamSpec("p1_per_area", 8, 0, 1000, "", "P1 = p1_per_area * block_size^2 (small disparity change penalty)"),
+    ParamSpec("p2_per_area", 32, 0, 4000, "", "P2 = p2_per_area * block_size^2 (large disparity change penalty)"),
+    ParamSpec("pre_filter_cap", 63, 1, 63, "", "clip of the x-derivative prefilter"),
+]
+PARAM_TABLES = {"bm": BM_PARAMS, "sgbm": SGBM_PARAMS}
+
+
+def _odd(value: float) -> int:
+    n = max(1, int(round(value)))
+    return n if n % 2 else n + 1
+
+
+def resolve_params(specs, params: dict | None, calib: StereoCalibration, eta: float, width: int) -> dict:
+    """Native-grid parameters (defaults + user values) -> values for a grid scaled by eta."""
+    params = dict(params or {})
+    known = {s.name: s for s in specs}
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise HawkStereoError(f"unknown matcher parameter(s) {unknown}; known: {sorted(known)}")
+    out = {}
+    for spec in specs:
+        value = params.get(spec.name, spec.default)
+        if value is None and spec.name == "num_disparities":
+            native_max = calib.max_disparity / eta if calib.max_disparity else width / eta / 8.0
+            value = native_max - float(params.get("min_disparity", 0))
+        value = float(value)
+        if not (spec.low <= value <= spec.high):
+            raise HawkStereoError(
+                f"matcher parameter {spec.name}={value:g} is outside [{spec.low:g}, {spec.high:g}]"
+            )
+        out[spec.name] = value * (eta if spec.unit == "px" else eta**2 if spec.unit == "px2" else 1.0)
+    out["num_disparities"] = int(16 * math.ceil(out["num_disparities"] / 16.0))
+    out["min_disparity"] = int(math.floor(out["min_disparity"]))
+    out["block_size"] = _odd(out["block_size"])
+    return out
+
+
+def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
+    if left.shape != right.shape or left.ndim != 2 or left.dtype != np.uint8 or right.dtype != np.uint8:
+        raise HawkStereoError(f"matcher needs two uint8 grey images of one size, got {left.shape} and {right.shape}")
+
+
+def _to_float(raw: np.ndarray, min_disparity: int) -> np.ndarray:
+    """OpenCV's fixed-point (x16) disparity -> float pixels, invalid -> NaN."""
+    disp = raw.astype(np.float32) / 16.0
+    disp[raw < min_disparity * 16] = np.nan
+    return disp
+
+
+def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):
+    _check_pair(left, right)
+    p = resolve_params(BM_PARAMS, params, calib, eta, left.shape[1])
+    bm = cv2.StereoBM_create(numDisparities=p["num_disparities"], blockSize=max(5, p["block_size"]))
+    bm.setMinDisparity(p["min_disparity"])
+    bm.setSpeckleWindowSize(int(p["speckle_window"]))
+    bm.setSpeckleRange(int(math.ceil(p["speckle_range"])))
+    bm.setDisp12MaxDiff(int(math.ceil(p["disp12_max_diff"])))
+    bm.setUniquenessRatio(int(p["uniqueness_ratio"]))
+    bm.setTextureThreshold(int(p["texture_threshold"]))
+    bm.setPreFilterCap(int(p["pre_filter_cap"]))
+    return _to_float(bm.compute(left, right), p["min_disparity"])
+
+
+def _sgbm(left, right, calib, eta, params, mode):
+    _check_pair(left, right)
+    p = resolve_params(SGBM_PARAMS, params, calib, eta, left.shape[1])
+    area = p["block_size"] ** 2
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=p["min_disparity"],
+        numDisparities=p["num_disparities"],
+        blockSize=p["block_size"],
+        P1=int(p["p1_per_area"] * area),
+        P2=int(p["p2_per_area"] * area),
+        disp12MaxDiff=int(math.ceil(p["disp12_max_diff"])),
+        preFilterCap=int(p["pre_filter_cap"]),
+        uniquenessRatio=int(p["uniqueness_ratio"]),
+        speckleWindowSize=int(p["speckle_window"]),
+        speckleRange=int(math.ceil(p["speckle_range"])),
+        mode=mode,
+    )
+    return _to_float(sgbm.compute(left, right), p["min_disparity"])
+
+
+def match_sgbm(left, right, *, calib, eta=1.0, params=None):
+    return _sgbm(left, right, calib, eta, params, cv2.StereoSGBM_MODE_SGBM)
+
+
+def match_sgbm_3way(left, right, *, calib, eta=1.0, params=None):
+    return _sgbm(left, right, calib, eta, params, cv2.StereoSGBM_MODE_SGBM_3WAY)
+
+
+def match_sgbm_hh(left, right, *, calib, eta=1.0, params=None):
+    return _sgbm(left, right, calib, eta, params, cv2.StereoSGBM_MODE_HH)
+
+
+def match_sgbm_hh4(left, right, *, calib, eta=1.0, params=None):
+    return _sgbm(left, right, calib, eta, params, cv2.StereoSGBM_MODE_HH4)
+
+
+def params_markdown() -> str:
+    """The parameter tables as markdown (docs/matchers.md and ``hawkstereo params``)."""
+    lines = []
+    for family, specs in PARAM_TABLES.items():
+        lines += [f"### {family}", "", "| name | default | range | scales with | help |", "|---|---|---|---|---|"]
+        for s in specs:
+            scale = {"px": "eta", "px2": "eta^2", "": "-"}[s.unit]
+            default = "auto" if s.default is None else f"{s.default:g}"
+            lines.append(f"| `{s.name}` | {default} | {s.low:g} .. {s.high:g} | {scale} | {s.help} |")
+        lines.append("")
+    return "\n".join(lines)
