@@ -142,3 +142,12 @@ def test_eval_on_shared_data(tmp_path, capsys):
     assert {"Motorcycle-skimage", "Adirondack", "AdirondackE", "Teddy-2003", "ETH3D-playground"} <= set(rows)
     # the exposure change in AdirondackE really costs raw SGBM accuracy
     assert rows["AdirondackE"]["bad3"] > rows["Adirondack"]["bad3"] + 5
+
+
+def test_matcher_docs_are_generated_from_the_parameter_tables():
+    from pathlib import Path
+
+    from hawkstereo.stereo.classic import params_markdown
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "matchers.md").read_text()
+    assert params_markdown() in doc, "docs/matchers.md is stale: regenerate it with `hawkstereo params`"

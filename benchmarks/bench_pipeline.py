@@ -1,0 +1,58 @@
+"""Per-stage time of the classical pipeline on a 640x400 pair (the OAK-D 400P grid).
+
+Medians over repeats, and ratios to native SGBM measured in the same process (the machine is
+shared and noisy: absolute numbers drift, ratios much less). Writes JSON + markdown.
+
+    python benchmarks/bench_pipeline.py [--repeats 7] [--out out/bench_pipeline]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+from pathlib import Path
+
+import cv2
+
+from hawkstereo.datasets import motorcycle_skimage
+from hawkstereo.pipeline import run_pipeline
+from hawkstereo.report import markdown_table, write_results
+
+CONFIGS = [(m, u) for u in ("none", "bicubic", "lanczos") for m in ("bm", "sgbm", "sgbm-3way", "sgbm-hh4")]
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--out", type=Path, default=Path("out/bench_pipeline"))
+    args = parser.parse_args(argv)
+
+    pair = motorcycle_skimage()
+    # Resample the bundled pair to 640x400 and its calibration with it (sx != sy is fine: fx, fy apart).
+    left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
+    sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
+    c = pair.calib
+    from hawkstereo.calib import StereoCalibration
+
+    calib = StereoCalibration(fx=c.fx * sx, fy=c.fy * sy, cx=sx * (c.cx + 0.5) - 0.5, cy=sy * (c.cy + 0.5) - 0.5,
+                              baseline_m=c.baseline_m, doffs=c.doffs * sx, width=640, height=400,
+                              max_disparity=c.max_disparity * sx)
+    rows = []
+    for matcher, upscale in CONFIGS:
+        runs = [run_pipeline(left, right, calib, matcher=matcher, upscale=upscale).timings_s
+                for _ in range(args.repeats)]
+        row = {"matcher": matcher, "upscale": upscale}
+        for stage in ("upscale", "match", "total"):
+            row[f"{stage}_ms"] = 1000 * statistics.median(r[stage] for r in runs)
+        rows.append(row)
+    base = next(r["total_ms"] for r in rows if r["matcher"] == "sgbm" and r["upscale"] == "none")
+    for row in rows:
+        row["ratio_to_sgbm"] = row["total_ms"] / base
+    md = ("Median of %d runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n" % args.repeats
+          + markdown_table(rows, ["matcher", "upscale", "upscale_ms", "match_ms", "total_ms", "ratio_to_sgbm"]))
+    write_results(args.out, "bench_pipeline", {"repeats": args.repeats, "rows": rows}, md)
+    print(md)
+
+
+if __name__ == "__main__":
+    main()
