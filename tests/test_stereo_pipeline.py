@@ -91,3 +91,23 @@ def test_vertical_offset_check_refuses_unrectified_pair(motorcycle):
     shifted = np.roll(motorcycle.right, 9, axis=0)
     with pytest.raises(HawkStereoError, match="not look rectified"):
         check_rectified(motorcycle.left, shifted)
+
+
+def test_deep_fovea_keeps_near_field_and_gains_far_field(motorcycle):
+    from hawkstereo.metrics import far_field_depth_error
+
+    calib = motorcycle.calib
+
+    def score(**kwargs):
+        r = run_pipeline(motorcycle.left, motorcycle.right, calib, matcher="sgbm", **kwargs)
+        return (disparity_metrics(r.disparity.values, motorcycle.gt)["bad3"],
+                far_field_depth_error(r.disparity.values, motorcycle.gt, calib, 10)["far_rel_err_median"], r)
+
+    native_bad3, native_far, native = score()
+    fovea_bad3, fovea_far, fovea = score(upscale="bicubic", fovea_px=10.0)
+    # Measured: bad-3 20.17 -> 20.17, far-field median depth error 0.73 % -> 0.48 %.
+    assert abs(fovea_bad3 - native_bad3) < 0.3
+    assert fovea_far < native_far - 0.15
+    near = native.disparity.values > 12
+    np.testing.assert_array_equal(fovea.disparity.values[near], native.disparity.values[near])
+    assert fovea.disparity_fine.eta == 2.0 and fovea.config["fovea_px"] == 10.0

@@ -73,6 +73,8 @@ STAGE_OPTIONS = [
                  help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | onnx:PATH"),
     click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
                  help="matcher parameter in native-grid pixels (see `hawkstereo params`); repeatable"),
+    click.option("--fovea", "fovea_px", type=float, default=None, metavar="PX",
+                 help="with --upscale: match the fine grid only where native disparity <= PX (far field)"),
 ]
 
 
@@ -92,7 +94,7 @@ def stage_options(fn):
 @click.option("--max-depth", type=float, default=None, help="drop points farther than this (metres)")
 @click.option("--check-rectified/--no-check-rectified", default=True, show_default=True,
               help="refuse pairs whose features are vertically offset")
-def depth(left, right, calib_path, out_dir, enhance, upscale, matcher, params, max_depth, check_rectified):
+def depth(left, right, calib_path, out_dir, enhance, upscale, matcher, params, fovea_px, max_depth, check_rectified):
     """Disparity, depth and a point cloud for one rectified pair."""
     from hawkstereo.calib import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
@@ -102,7 +104,8 @@ def depth(left, right, calib_path, out_dir, enhance, upscale, matcher, params, m
     calib = load_calibration(calib_path)
     left_img, right_img = read_grey(left), read_grey(right)
     result = run_pipeline(left_img, right_img, calib, enhance=enhance, upscale=upscale, matcher=matcher,
-                          matcher_params=_parse_params(params), check_rectification=check_rectified)
+                          matcher_params=_parse_params(params), check_rectification=check_rectified,
+                          fovea_px=fovea_px)
     summary = write_depth_outputs(out_dir, result, left_img, max_depth)
     summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
                    median_depth_m=float(_nanmedian(result.depth_m)))
@@ -165,16 +168,18 @@ def run_evaluation(pairs, config_list, out_dir: Path, far_threshold: float, para
 @click.option("--upscale", multiple=True, default=["none"], show_default=True, help="comma list or repeated")
 @click.option("--matcher", multiple=True, default=["sgbm"], show_default=True, help="comma list or repeated")
 @click.option("--param", "params", multiple=True, metavar="NAME=VALUE", help="matcher parameter (native px)")
+@click.option("--fovea", multiple=True, default=["none"], show_default=True,
+              help="deep-fovea thresholds in native px (comma list; 'none' = full-frame), used with --upscale")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("out/eval"), show_default=True)
 @click.option("--far-threshold", type=float, default=10.0, show_default=True,
               help="far field = pixels whose GT disparity is at most this (native px)")
 @click.option("--images/--no-images", default=True, show_default=True, help="write disparity and error PNGs")
-def eval_command(dataset, enhance, upscale, matcher, params, out_dir, far_threshold, images):
+def eval_command(dataset, enhance, upscale, matcher, params, fovea, out_dir, far_threshold, images):
     """bad-N / EPE / density table for a dataset folder, a folder of them, or the shared data root."""
     from hawkstereo.evaluation import configs
 
     pairs, errors = _load_pairs(dataset)
-    config_list = configs(_split(enhance), _split(upscale), _split(matcher))
+    config_list = configs(_split(enhance), _split(upscale), _split(matcher), _split(fovea))
     rows, md = run_evaluation(pairs, config_list, out_dir, far_threshold, _parse_params(params), images,
                               errors=errors)
     click.echo(md)
@@ -196,7 +201,7 @@ def demo(out_dir):
     result = run_pipeline(pair.left, pair.right, pair.calib, matcher="sgbm")
     summary = write_depth_outputs(out_dir / "sgbm", result, pair.left_rgb)
     click.echo(f"{out_dir / 'sgbm'}: {summary['points']} points, density {100 * summary['density']:.1f} %")
-    config_list = configs(["none", "he"], ["none"], ["sgbm"]) + configs(["none"], ["bicubic"], ["sgbm"])
+    config_list = configs(["none", "he"], ["none"], ["sgbm"]) + configs(["none"], ["bicubic"], ["sgbm"], ["none", "10"])
     config_list += [c for c in configs(["hehdr"], ["none"], ["sgbm"]) + configs(["none"], ["hesr"], ["sgbm"])
                     if _available(c)]
     rows, md = run_evaluation([pair], config_list, out_dir, 10.0, {}, True, stem="demo")

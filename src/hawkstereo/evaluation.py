@@ -17,12 +17,29 @@ from hawkstereo.outputs import colourise, error_map
 from hawkstereo.pipeline import run_pipeline
 from hawkstereo.report import markdown_table
 
-TABLE_COLUMNS = ["pair", "enhance", "upscale", "matcher", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
+TABLE_COLUMNS = ["pair", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
                  "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median", "far_coverage", "match_s"]
 
 
-def configs(enhance: list[str], upscale: list[str], matcher: list[str]) -> list[dict]:
-    return [{"enhance": e, "upscale": u, "matcher": m} for e, u, m in itertools.product(enhance, upscale, matcher)]
+def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",)) -> list[dict]:
+    """The cross product of stage names; a deep fovea only makes sense with an upscaler."""
+    out = []
+    for e, u, m, f in itertools.product(enhance, upscale, matcher, fovea):
+        fovea_px = None if f in ("none", None) else _positive(f)
+        if fovea_px is not None and u == "none":
+            continue
+        out.append({"enhance": e, "upscale": u, "matcher": m, "fovea_px": fovea_px})
+    return out
+
+
+def _positive(text) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if value <= 0:
+        raise HawkStereoError(f"fovea threshold must be a positive number of pixels or 'none', got '{text}'")
+    return value
 
 
 def _calib_for(pair: GTPair) -> tuple[StereoCalibration, bool]:
@@ -55,7 +72,9 @@ def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, ma
     row["match_s"] = result.timings_s.get("match", float("nan"))
     row["timings_s"] = result.timings_s
     if image_dir is not None:
-        stem = f"{pair.name}_{config['enhance']}_{config['upscale']}_{config['matcher']}".replace(":", "-").replace("/", "-")
+        fovea = "" if config.get("fovea_px") is None else f"_fovea{config['fovea_px']:g}"
+        stem = f"{pair.name}_{config['enhance']}_{config['upscale']}_{config['matcher']}{fovea}"
+        stem = stem.replace(":", "-").replace("/", "-")
         write_image(image_dir / f"{stem}_disparity.png", colourise(disp, vmax=_gt_max(pair.gt)))
         write_image(image_dir / f"{stem}_error.png", error_map(disp, pair.gt))
     return row

@@ -83,8 +83,14 @@ def run_pipeline(
     matcher_params: dict | None = None,
     enhance_params: dict | None = None,
     check_rectification: bool = False,
+    fovea_px: float | None = None,
 ) -> PipelineResult:
-    """Run one rectified pair through the named stages; every stage is timed."""
+    """Run one rectified pair through the named stages; every stage is timed.
+
+    ``fovea_px``: with an upscaler, match at the fine grid only where the native match finds
+    disparities at most this large (the far field, where resolution pays) and keep the native
+    match elsewhere; see `_foveated_match`.
+    """
     left, right = prepare_pair(left, right, calib)
     if calib.size is None:
         calib = calib.with_image_size(left.shape[1], left.shape[0])
@@ -102,10 +108,34 @@ def run_pipeline(
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
     u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
     fine_calib = calib.scaled(eta) if eta != 1.0 else calib
-    values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
-    fine = Disparity(np.asarray(values, dtype=np.float32), eta)
-    native = fine.to_native(left.shape)
+    if fovea_px is not None and eta != 1.0:
+        fine, native = timed("match", _foveated_match, match_fn, (e_left, e_right), (u_left, u_right), calib,
+                             fine_calib, eta, matcher_params, fovea_px)
+    else:
+        values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
+        fine = Disparity(np.asarray(values, dtype=np.float32), eta)
+        native = fine.to_native(left.shape)
     depth = calib.depth_from_disparity(native.values)
     timings["total"] = sum(timings.values())
-    config = {"enhance": enhance, "upscale": upscale, "matcher": matcher, "matcher_params": matcher_params or {}}
+    config = {"enhance": enhance, "upscale": upscale, "matcher": matcher, "matcher_params": matcher_params or {},
+              "fovea_px": fovea_px}
     return PipelineResult(native, fine, depth, calib, timings, config)
+
+
+def _foveated_match(match_fn, native_pair, fine_pair, calib, fine_calib, eta, params, fovea_px):
+    """The hawk's two foveae: a shallow one at native resolution over the whole range, a deep one
+    at the fine grid searched only over the far field's small disparities.
+
+    Upscaling costs eta^2 more pixels and eta more disparities everywhere, but buys precision
+    only where disparities are small (method.md section 5). Here the fine grid searches
+    ``[0, eta * (fovea_px + 4)]`` only, and its result replaces the native one on pixels the
+    native match put in the far field (disparity <= fovea_px).
+    """
+    coarse = np.asarray(match_fn(*native_pair, calib=calib, eta=1.0, params=params), np.float32)
+    deep_params = {k: v for k, v in (params or {}).items() if k not in ("num_disparities", "min_disparity")}
+    deep_params["num_disparities"] = fovea_px + 4.0
+    deep = np.asarray(match_fn(*fine_pair, calib=fine_calib, eta=eta, params=deep_params), np.float32)
+    fine = Disparity(deep, eta)
+    deep_native = fine.to_native(coarse.shape).values
+    far = np.isfinite(coarse) & (coarse <= fovea_px) & np.isfinite(deep_native) & (deep_native <= fovea_px + 2)
+    return fine, Disparity(np.where(far, deep_native, coarse).astype(np.float32), 1.0)

@@ -29,7 +29,7 @@ class ParamSpec:
 
 
 COMMON = [
-    ParamSpec("num_disparities", None, 16, 1024, "px",
+    ParamSpec("num_disparities", None, 1, 1024, "px",
               "disparity search range; default: the calibration's max disparity, else width/8; rounded up to 16"),
     ParamSpec("min_disparity", 0, -512, 512, "px", "smallest disparity searched"),
     ParamSpec("speckle_window", 100, 0, 10000, "px2", "largest blob (pixels) removed as speckle; 0 disables"),
