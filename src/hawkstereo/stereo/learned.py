@@ -1,0 +1,167 @@
+"""Learned stereo matchers run with onnxruntime (the paper's PSMNet row, with HITNet here).
+
+``onnx:PATH`` (registry ``MATCHERS``) loads any stereo network exported to ONNX whose inputs are
+one of two layouts, told apart from the model's own input signature:
+
+- **stacked grey** (HITNet's export): one input ``[1, 2, H, W]`` float, channel 0 the left view
+  and channel 1 the right view, grey in [0, 1];
+- **two inputs**: two inputs ``[1, C, H, W]`` (C = 1 grey or 3 RGB, grey replicated), left first,
+  values in [0, 1].
+
+The pair is resized to the network's input size (when the model fixes it; otherwise padded up to a
+multiple of 32), the disparity output (any of ``[1, H, W]``, ``[1, 1, H, W]``, ``[1, H, W, 1]``) is
+resized back to the input grid and **multiplied by ``width_in / width_model``**, because a
+disparity is a horizontal distance in pixels of the grid it was computed on. Non-finite or
+negative outputs become NaN (invalid).
+
+``hitnet`` (registry name) is the HITNet model in ``../shared/data/stereo_models`` or where the
+environment variable ``HAWKSTEREO_HITNET`` points.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+HITNET_FILE = "hitnet_1x240x320_model_float32.onnx"
+ENV_HITNET = "HAWKSTEREO_HITNET"
+_LOCK = threading.Lock()
+
+
+def _threads() -> int:
+    return max(1, min(os.cpu_count() or 1, 4))
+
+
+@lru_cache(maxsize=4)
+def _session(path: str):
+    try:
+        import onnxruntime as ort
+    except ImportError as exc:  # pragma: no cover - a core dependency
+        raise HawkStereoError("learned matchers need onnxruntime: pip install onnxruntime") from exc
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = _threads()
+    options.inter_op_num_threads = 1
+    options.log_severity_level = 3
+    try:
+        return ort.InferenceSession(path, sess_options=options, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise HawkStereoError(f"cannot load ONNX stereo model {path}: {first}") from None
+
+
+def _static(dim) -> int | None:
+    return dim if isinstance(dim, int) and dim > 0 else None
+
+
+class OnnxStereoMatcher:
+    """A matcher (contract of ``hawkstereo.stereo``) around one ONNX stereo network."""
+
+    def __init__(self, path: str | Path):
+        path = Path(path).expanduser()
+        if not path.is_file():
+            raise HawkStereoError(f"ONNX stereo model not found: {path}")
+        self.path = str(path)
+        self.session = _session(self.path)
+        inputs = self.session.get_inputs()
+        if len(inputs) == 1 and len(inputs[0].shape) == 4 and inputs[0].shape[1] == 2:
+            self.layout = "stacked-grey"
+            self.channels = 1
+        elif len(inputs) == 2 and all(len(i.shape) == 4 for i in inputs):
+            self.layout = "two-inputs"
+            self.channels = _static(inputs[0].shape[1]) or 3
+        else:
+            shapes = ", ".join(f"{i.name}{list(i.shape)}" for i in inputs)
+            raise HawkStereoError(
+                f"ONNX stereo model {self.path} has inputs {shapes}; supported layouts: one input "
+                "[1,2,H,W] (stacked grey, HITNet) or two inputs [1,C,H,W] (left, right)"
+            )
+        self.input_names = [i.name for i in inputs]
+        self.height = _static(inputs[0].shape[2])
+        self.width = _static(inputs[0].shape[3])
+
+    def model_size(self, height: int, width: int) -> tuple[int, int]:
+        """(height, width) the network runs at for an input of this size."""
+        h = self.height or int(np.ceil(height / 32.0) * 32)
+        w = self.width or int(np.ceil(width / 32.0) * 32)
+        return h, w
+
+    def __call__(self, left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
+        if params:
+            raise HawkStereoError(
+                f"the ONNX matcher takes no parameters, got {sorted(params)}; its range is fixed by the network"
+            )
+        for name, view in (("left", left), ("right", right)):
+            if not isinstance(view, np.ndarray) or view.ndim != 2 or view.dtype != np.uint8:
+                raise HawkStereoError(f"ONNX matcher needs grey uint8 HxW views; {name} is {getattr(view, 'shape', view)}")
+        if left.shape != right.shape:
+            raise HawkStereoError(f"ONNX matcher: views differ in size {left.shape} vs {right.shape}")
+        h_in, w_in = left.shape
+        h_m, w_m = self.model_size(h_in, w_in)
+        fixed = self.height is not None and self.width is not None
+
+        def prep(view):
+            v = view.astype(np.float32) / 255.0
+            if fixed:
+                interp = cv2.INTER_AREA if (w_m < w_in and h_m < h_in) else cv2.INTER_LINEAR
+                return cv2.resize(v, (w_m, h_m), interpolation=interp)
+            return cv2.copyMakeBorder(v, 0, h_m - h_in, 0, w_m - w_in, cv2.BORDER_REPLICATE)
+
+        a, b = prep(left), prep(right)
+        if self.layout == "stacked-grey":
+            feeds = {self.input_names[0]: np.stack([a, b])[None].astype(np.float32)}
+        else:
+            def tensor(v):
+                t = np.repeat(v[None], self.channels, axis=0) if self.channels > 1 else v[None]
+                return t[None].astype(np.float32)
+
+            feeds = {self.input_names[0]: tensor(a), self.input_names[1]: tensor(b)}
+        with _LOCK:
+            out = self.session.run(None, feeds)[0]
+        disp = np.asarray(out, dtype=np.float32).squeeze()
+        if disp.ndim != 2:
+            raise HawkStereoError(f"ONNX stereo model {self.path} returned shape {np.shape(out)}, not one disparity map")
+        if fixed:
+            disp = cv2.resize(disp, (w_in, h_in), interpolation=cv2.INTER_LINEAR) * (w_in / float(disp.shape[1]))
+        else:
+            disp = disp[:h_in, :w_in].copy()
+        disp = disp.astype(np.float32)
+        disp[~np.isfinite(disp) | (disp < 0)] = np.nan
+        return disp
+
+
+def make_onnx_matcher(path: str) -> OnnxStereoMatcher:
+    """Factory for the registry name ``onnx:PATH``."""
+    if not path:
+        raise HawkStereoError("matcher 'onnx' needs a model path: onnx:/path/to/model.onnx")
+    return OnnxStereoMatcher(path)
+
+
+def default_hitnet_path() -> Path:
+    """``$HAWKSTEREO_HITNET``, else ``../shared/data/stereo_models/`` of the project root or of the cwd."""
+    env = os.environ.get(ENV_HITNET)
+    if env:
+        return Path(env).expanduser()
+    project_root = Path(__file__).resolve().parents[3]
+    for base in (project_root.parent / "shared" / "data", Path.cwd().parent / "shared" / "data",
+                 Path.cwd() / "shared" / "data"):
+        candidate = base / "stereo_models" / HITNET_FILE
+        if candidate.is_file():
+            return candidate
+    return project_root.parent / "shared" / "data" / "stereo_models" / HITNET_FILE
+
+
+def hitnet_default(left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
+    """Registry ``hitnet``: the HITNet 240x320 model at its default place (see `default_hitnet_path`)."""
+    path = default_hitnet_path()
+    if not path.is_file():
+        raise HawkStereoError(
+            f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} or use onnx:PATH"
+        )
+    return OnnxStereoMatcher(path)(left, right, calib=calib, eta=eta, params=params)

@@ -1,0 +1,113 @@
+"""Learned matcher plug-in: ``onnx:PATH`` and the HITNet adapter."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.stereo.learned import (HITNET_FILE, OnnxStereoMatcher, hitnet_default,
+                                       make_onnx_matcher)
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+HITNET = DATA / "stereo_models" / HITNET_FILE
+
+
+def test_missing_model_is_one_clear_error(tmp_path):
+    missing = tmp_path / "nope.onnx"
+    with pytest.raises(HawkStereoError, match="nope.onnx"):
+        make_onnx_matcher(str(missing))
+    with pytest.raises(HawkStereoError):
+        make_onnx_matcher("")
+
+
+def test_unloadable_model_names_the_path(tmp_path):
+    bad = tmp_path / "garbage.onnx"
+    bad.write_bytes(b"this is not an onnx model")
+    with pytest.raises(HawkStereoError, match="garbage.onnx") as info:
+        make_onnx_matcher(str(bad))
+    assert "\n" not in str(info.value)
+
+
+def test_registry_names(tmp_path, monkeypatch):
+    from hawkstereo.stereo import MATCHERS
+
+    with pytest.raises(HawkStereoError, match="missing.onnx"):
+        MATCHERS.get(f"onnx:{tmp_path / 'missing.onnx'}")
+    monkeypatch.setenv("HAWKSTEREO_HITNET", str(tmp_path / "absent.onnx"))
+    grey = np.zeros((24, 32), np.uint8)
+    with pytest.raises(HawkStereoError, match="HAWKSTEREO_HITNET"):
+        hitnet_default(grey, grey)
+
+
+def _tiny_model(path: Path, layout: str, h: int = 24, w: int = 32, value: float = 2.0) -> None:
+    """A constant-disparity ONNX 'network' to test the adapter without any real model."""
+    onnx = pytest.importorskip("onnx")
+    from onnx import TensorProto, helper
+
+    const = helper.make_tensor("c", TensorProto.FLOAT, [1], [value])
+    zero = helper.make_tensor("z", TensorProto.FLOAT, [1], [0.0])
+    if layout == "stacked":
+        inputs = [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 2, h, w])]
+        nodes = [helper.make_node("ReduceMean", ["input"], ["m"], axes=[1], keepdims=1),
+                 helper.make_node("Mul", ["m", "z"], ["m0"]),
+                 helper.make_node("Add", ["m0", "c"], ["d"]),
+                 helper.make_node("Transpose", ["d"], ["out"], perm=[0, 2, 3, 1])]
+        outputs = [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, h, w, 1])]
+    else:
+        inputs = [helper.make_tensor_value_info("left", TensorProto.FLOAT, [1, 3, h, w]),
+                  helper.make_tensor_value_info("right", TensorProto.FLOAT, [1, 3, h, w])]
+        nodes = [helper.make_node("Sub", ["left", "right"], ["s"]),
+                 helper.make_node("ReduceMean", ["s"], ["m"], axes=[1], keepdims=0),
+                 helper.make_node("Mul", ["m", "z"], ["m0"]),
+                 helper.make_node("Add", ["m0", "c"], ["out"])]
+        outputs = [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, h, w])]
+    graph = helper.make_graph(nodes, "tiny", inputs, outputs, initializer=[const, zero])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    onnx.save(model, str(path))
+
+
+@pytest.mark.parametrize("layout", ["stacked", "two"])
+def test_adapter_resizes_and_scales_disparity(tmp_path, layout):
+    path = tmp_path / f"tiny_{layout}.onnx"
+    _tiny_model(path, layout)
+    matcher = make_onnx_matcher(str(path))
+    assert isinstance(matcher, OnnxStereoMatcher)
+    left = np.random.default_rng(0).integers(0, 255, (48, 96), dtype=np.uint8)
+    right = left.copy()
+    left0 = left.copy()
+    disp = matcher(left, right, calib=None, eta=1.0, params={})
+    assert disp.shape == left.shape and disp.dtype == np.float32
+    # 2 px at the model's 32 px width is 2 * 96 / 32 = 6 px at the input's width
+    assert np.allclose(disp, 6.0, atol=1e-4)
+    assert np.array_equal(left, left0)
+    with pytest.raises(HawkStereoError):
+        matcher(left, right, calib=None, eta=1.0, params={"num_disparities": 64})
+    with pytest.raises(HawkStereoError):
+        matcher(left, right[:, :50])
+
+
+@pytest.mark.skipif(not HITNET.is_file(), reason=f"HITNet model not found at {HITNET}")
+def test_hitnet_on_motorcycle_scales_disparities():
+    skdata = pytest.importorskip("skimage.data")
+    import cv2
+
+    from hawkstereo.imageio import to_grey
+    from hawkstereo.metrics import disparity_metrics
+
+    l, r, disp = skdata.stereo_motorcycle()
+    left, right = to_grey(l), to_grey(r)
+    gt = np.asarray(disp, np.float32).copy()
+    gt[~np.isfinite(gt)] = np.nan
+    matcher = make_onnx_matcher(str(HITNET))
+    full = matcher(left, right, calib=None, eta=1.0, params={})
+    assert full.shape == left.shape and full.dtype == np.float32
+    bad3 = disparity_metrics(full, gt)["bad3"]
+    assert bad3 < 25.0, bad3  # measured 11.3
+    # the same scene at half size: disparities halve
+    half = (left.shape[1] // 2, left.shape[0] // 2)
+    small = matcher(cv2.resize(left, half, interpolation=cv2.INTER_AREA),
+                    cv2.resize(right, half, interpolation=cv2.INTER_AREA))
+    ratio = np.nanmedian(small) / np.nanmedian(full)
+    assert 0.4 < ratio < 0.6, ratio
