@@ -1,0 +1,297 @@
+"""Stereo sequences of a hovering UAV yawing through a full turn over the orchard.
+
+Sequence format (one folder)::
+
+    left/NNNNNN.png, right/NNNNNN.png   8-bit mono frames (OAK-D sensor model)
+    depth/NNNNNN.npy                    left z-depth, float32 metres, +inf = sky (unless --no-depth)
+    calib.txt                           Middlebury layout (write_middlebury_calib), of these frames
+    poses.csv                           t_ns, px, py, pz, qw, qx, qy, qz: world-from-camera (left
+                                        camera, OpenCV axes x right, y down, z forward), world z up
+    imu.csv                             t_ns, gx, gy, gz (rad/s), ax, ay, az (m/s^2), body frame,
+                                        200 Hz, with noise and bias (accelerometer: specific force,
+                                        reads +9.81 on z when hovering level)
+    imu_truth.csv                       the same without noise and bias
+    trunks.csv                          id, x, y, z_base, radius, height (world, metres)
+    sequence.json                       body-from-camera transform, IMU noise and bias, frame times,
+                                        lighting, seed, resolution, the format description
+
+Body frame: x forward, y left, z up (FLU); world-from-body rotation is yaw about z with a
+small hover wobble in roll and pitch. The stereo head looks forward, pitched down by
+``camera_pitch_deg``, 10 cm ahead of the body origin.
+
+The trajectory is analytic: yaw(t) = yaw0 + 2 pi s(t), s(t) = t/T - sin(2 pi t/T) / (2 pi)
+(rate zero at both ends), an optional move of ``move_m`` along the row (+y) with the same
+s(t), and a few-centimetre hover wobble. Gyro and accelerometer truth come from the analytic
+motion (angular velocity from the rotation's derivative, acceleration from the position's).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+GRAVITY = 9.81
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    duration_s: float = 12.0
+    start: tuple = (0.0, 0.0, 3.0)
+    yaw0_deg: float = 90.0
+    move_m: float = 0.0
+    wobble_m: float = 0.02
+    wobble_deg: float = 0.5
+
+    def s(self, t):
+        T = self.duration_s
+        return t / T - np.sin(2 * np.pi * t / T) / (2 * np.pi)
+
+    def position(self, t) -> np.ndarray:
+        t = np.asarray(t, float)
+        w = self.wobble_m
+        p = np.stack([self.start[0] + w * np.sin(1.3 * t),
+                      self.start[1] + self.move_m * self.s(t) + w * np.sin(0.9 * t + 1.0),
+                      self.start[2] + w * np.sin(1.7 * t + 2.0)], axis=-1)
+        return p
+
+    def acceleration(self, t) -> np.ndarray:
+        t = np.asarray(t, float)
+        T, w = self.duration_s, self.wobble_m
+        s_dd = (2 * np.pi / T) * np.sin(2 * np.pi * t / T) / T  # d2/dt2 of s(t)
+        return np.stack([-w * 1.3**2 * np.sin(1.3 * t),
+                         self.move_m * s_dd - w * 0.9**2 * np.sin(0.9 * t + 1.0),
+                         -w * 1.7**2 * np.sin(1.7 * t + 2.0)], axis=-1)
+
+    def angles(self, t):
+        t = np.asarray(t, float)
+        yaw = math.radians(self.yaw0_deg) + 2 * np.pi * self.s(t)
+        a = math.radians(self.wobble_deg)
+        return yaw, a * np.sin(1.1 * t + 0.3), a * np.sin(0.8 * t + 1.7)  # yaw, pitch, roll
+
+    def rotation(self, t) -> np.ndarray:
+        """World-from-body rotation(s), R = Rz(yaw) Ry(pitch) Rx(roll)."""
+        yaw, pitch, roll = self.angles(t)
+        return _rz(yaw) @ _ry(pitch) @ _rx(roll)
+
+    def angular_velocity_body(self, t, h: float = 1e-5) -> np.ndarray:
+        """omega in the body frame: vee(R^T dR/dt), by a central difference of the analytic R."""
+        t = np.asarray(t, float)
+        R = self.rotation(t)
+        dR = (self.rotation(t + h) - self.rotation(t - h)) / (2 * h)
+        W = np.swapaxes(R, -1, -2) @ dR
+        return np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
+                        axis=-1) / 2.0
+
+
+def _rz(a):
+    a = np.asarray(a, float)
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _ry(a):
+    a = np.asarray(a, float)
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _rx(a):
+    a = np.asarray(a, float)
+    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def body_from_camera(pitch_down_deg: float = 10.0, offset=(0.10, 0.0, 0.0)) -> np.ndarray:
+    """4x4 body(FLU)-from-camera(OpenCV) transform of a forward-looking, down-pitched camera."""
+    th = math.radians(pitch_down_deg)
+    z_c = np.array([math.cos(th), 0.0, -math.sin(th)])
+    x_c = np.array([0.0, -1.0, 0.0])
+    y_c = np.cross(z_c, x_c)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x_c, y_c, z_c, offset
+    return T
+
+
+@dataclass(frozen=True)
+class ImuNoise:
+    gyro_noise: float = 0.004  # rad/s, std per 200 Hz sample
+    gyro_bias_std: float = 0.003  # rad/s, std of the constant bias drawn per sequence
+    gyro_walk: float = 2e-5  # rad/s per sqrt(sample), bias random walk
+    accel_noise: float = 0.04  # m/s^2 per sample
+    accel_bias_std: float = 0.05
+    accel_walk: float = 2e-4
+
+
+def imu_samples(traj: Trajectory, rate_hz: float = 200.0, noise: ImuNoise | None = ImuNoise(),
+                rng: np.random.Generator | None = None) -> dict:
+    """Gyro (rad/s) and accelerometer (specific force, m/s^2) in the body frame, true and measured."""
+    n = int(round(traj.duration_s * rate_hz)) + 1
+    t = np.arange(n) / rate_hz
+    R = traj.rotation(t)
+    gyro = traj.angular_velocity_body(t)
+    f_world = traj.acceleration(t) - np.array([0.0, 0.0, -GRAVITY])
+    accel = np.einsum("nji,nj->ni", R, f_world)  # R^T f
+    out = {"t": t, "gyro_true": gyro, "accel_true": accel}
+    if noise is not None:
+        rng = rng or np.random.default_rng(0)
+        bg = rng.normal(0, noise.gyro_bias_std, 3) + np.cumsum(rng.normal(0, noise.gyro_walk, (n, 3)), axis=0)
+        ba = rng.normal(0, noise.accel_bias_std, 3) + np.cumsum(rng.normal(0, noise.accel_walk, (n, 3)), axis=0)
+        out["gyro"] = gyro + bg + rng.normal(0, noise.gyro_noise, (n, 3))
+        out["accel"] = accel + ba + rng.normal(0, noise.accel_noise, (n, 3))
+        out["gyro_bias"], out["accel_bias"] = bg, ba
+    else:
+        out["gyro"], out["accel"] = gyro, accel
+    return out
+
+
+def quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
+    m = np.asarray(R, float)
+    tr = np.trace(m)
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    q /= np.linalg.norm(q)
+    return q if q[0] >= 0 else -q
+
+
+def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) -> np.ndarray:
+    """World-from-camera 4x4 for each time."""
+    out = np.zeros((len(times), 4, 4))
+    for i, t in enumerate(times):
+        T_wb = np.eye(4)
+        T_wb[:3, :3] = traj.rotation(t)
+        T_wb[:3, 3] = traj.position(t)
+        out[i] = T_wb @ T_body_cam
+    return out
+
+
+def integrate_gyro(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> np.ndarray:
+    """Dead-reckon the attitude from body-frame rates alone: R_{k+1} = R_k exp([w dt]x) (midpoint)."""
+    R = np.eye(3) if R0 is None else np.array(R0, float)
+    out = [R]
+    for k in range(len(t) - 1):
+        w = 0.5 * (gyro[k] + gyro[k + 1]) * (t[k + 1] - t[k])
+        angle = float(np.linalg.norm(w))
+        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        if angle > 1e-12:
+            K /= angle
+            dR = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+        else:
+            dR = np.eye(3) + K
+        R = R @ dR
+        out.append(R)
+    return np.array(out)
+
+
+def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> float:
+    """Total (unwrapped) heading change from the gyro alone, radians."""
+    R = integrate_gyro(t, gyro, R0)
+    heading = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    return float(heading[-1] - heading[0])
+
+
+def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12.0, lighting: str = "noon",
+                      planting: str = "orderly", seed: int = 0, height_m: float = 3.0, move_m: float = 0.0,
+                      resolution: str = "400p", spp: int = 4, max_depth: int = 2, camera_pitch_deg: float = 10.0,
+                      imu_rate_hz: float = 200.0, write_depth: bool = True, size_scale: float = 1.0,
+                      cache_dir: Path = Path(".hawkstereo_cache"), progress: bool = True) -> dict:
+    """Render the sequence and write it in the format above; returns its sequence.json content.
+
+    Frames are rendered directly on the output grid with a box pixel filter (for 400p: exactly
+    the 2x2 mean of a 1280x800 render, up to Monte Carlo noise); sensor noise is that of the
+    binned read-out. ``size_scale`` < 1 shrinks the images (tests).
+    """
+    from rich.progress import Progress
+
+    from hawkstereo.calib import write_middlebury_calib
+    from hawkstereo.imageio import atomic_write_text, write_image, write_npy
+    from hawkstereo.synth.camera import SensorModel, oakd_calibration
+    from hawkstereo.synth.render import render_depth, render_radiance, right_pose
+    from hawkstereo.synth.scene import get_lighting, load_scene, make_layout
+
+    if frames < 2:
+        raise HawkStereoError("--frames must be at least 2")
+    out_dir = Path(out_dir)
+    calib = oakd_calibration(resolution)
+    if size_scale != 1.0:
+        calib = calib.scaled(size_scale)
+    binned = resolution == "400p"
+    traj = Trajectory(duration_s=duration_s, start=(0.0, 0.0, height_m), move_m=move_m)
+    T_bc = body_from_camera(camera_pitch_deg)
+    times = np.arange(frames) * duration_s / frames  # a full turn: the last frame is one step short of 360 deg
+    poses = camera_poses(traj, times, T_bc)
+    layout = make_layout(seed, planting)
+    scene = load_scene(layout, get_lighting(lighting), cache_dir, max_depth=max_depth)
+    sensor = SensorModel()
+    rng = np.random.default_rng([seed, 5])
+    with Progress(disable=not progress) as bar:
+        task = bar.add_task("rendering sequence", total=frames)
+        for i, T in enumerate(poses):
+            left = render_radiance(scene, T, calib, spp=spp, seed=2 * i)
+            right = render_radiance(scene, right_pose(T, calib.baseline_m), calib, spp=spp, seed=2 * i + 1)
+            exposure = sensor.auto_exposure(left)
+            if binned:  # the binned read-out: 4 native pixels' charge averaged
+                up = lambda r: np.repeat(np.repeat(r, 2, axis=0), 2, axis=1)  # noqa: E731
+                img_l = sensor.capture(up(left), exposure, rng, binning=True)
+                img_r = sensor.capture(up(right), exposure, rng, binning=True)
+            else:
+                img_l = sensor.capture(left, exposure, rng)
+                img_r = sensor.capture(right, exposure, rng)
+            write_image(out_dir / "left" / f"{i:06d}.png", img_l)
+            write_image(out_dir / "right" / f"{i:06d}.png", img_r)
+            if write_depth:
+                write_npy(out_dir / "depth" / f"{i:06d}.npy", render_depth(scene, T, calib))
+            bar.advance(task)
+    write_middlebury_calib(calib, out_dir / "calib.txt")
+    t_ns = lambda t: int(round(t * 1e9))  # noqa: E731
+    lines = ["t_ns,px,py,pz,qw,qx,qy,qz"]
+    for t, T in zip(times, poses):
+        q = quaternion_wxyz(T[:3, :3])
+        lines.append(f"{t_ns(t)},{T[0, 3]:.6f},{T[1, 3]:.6f},{T[2, 3]:.6f},{q[0]:.8f},{q[1]:.8f},{q[2]:.8f},{q[3]:.8f}")
+    atomic_write_text(out_dir / "poses.csv", "\n".join(lines) + "\n")
+    noise = ImuNoise()
+    imu = imu_samples(traj, imu_rate_hz, noise, np.random.default_rng([seed, 6]))
+    for name, g, a in (("imu.csv", imu["gyro"], imu["accel"]), ("imu_truth.csv", imu["gyro_true"], imu["accel_true"])):
+        rows = ["t_ns,gx,gy,gz,ax,ay,az"] + [
+            f"{t_ns(t)},{gi[0]:.7f},{gi[1]:.7f},{gi[2]:.7f},{ai[0]:.6f},{ai[1]:.6f},{ai[2]:.6f}"
+            for t, gi, ai in zip(imu["t"], g, a)]
+        atomic_write_text(out_dir / name, "\n".join(rows) + "\n")
+    trunk_rows = ["id,x,y,z_base,radius,height"] + [
+        f"{k},{tr.x:.4f},{tr.y:.4f},0.0,{tr.trunk_radius:.4f},{tr.trunk_height:.4f}" for k, tr in enumerate(layout.trees)]
+    atomic_write_text(out_dir / "trunks.csv", "\n".join(trunk_rows) + "\n")
+    info = {
+        "format": "hawkstereo synthetic UAV sequence v1 (see hawkstereo.synth.sequence docstring / docs/synth.md)",
+        "frames": frames, "duration_s": duration_s, "frame_times_s": times.tolist(),
+        "resolution": resolution, "size": [calib.width, calib.height], "spp": spp, "max_depth": max_depth,
+        "lighting": lighting, "planting": planting, "seed": seed,
+        "trajectory": asdict(traj), "T_body_camera": T_bc.tolist(),
+        "camera_frame": "OpenCV (x right, y down, z forward); poses.csv = world-from-left-camera",
+        "body_frame": "x forward, y left, z up; imu.csv in this frame",
+        "world_frame": "z up, rows along +y, metres",
+        "imu_rate_hz": imu_rate_hz, "imu_noise": asdict(noise),
+        "gyro_bias_initial": imu["gyro_bias"][0].tolist(), "accel_bias_initial": imu["accel_bias"][0].tolist(),
+        "calib": calib.to_dict(),
+    }
+    atomic_write_text(out_dir / "sequence.json", json.dumps(info, indent=1))
+    return info
+
+
+__all__ = ["Trajectory", "ImuNoise", "imu_samples", "body_from_camera", "camera_poses", "generate_sequence",
+           "integrate_yaw", "quaternion_wxyz"]
