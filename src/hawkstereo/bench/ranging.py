@@ -27,13 +27,15 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 
-METHODS = [  # (name, enhance, upscale)
-    ("Raw", "none", "none"),
-    ("HEHDR", "hehdr", "none"),
-    ("HESR", "none", "hesr"),
-    ("HEHDR+HESR", "hehdr", "hesr"),
-    ("SR+HE", "he", "srresnet"),
-    ("Bicubic x2", "none", "bicubic"),
+FOVEA_PX = 8.0  # deep fovea: x2 matching only where the native disparity is <= 8 px (beyond ~4 m on an OAK-D)
+METHODS = [  # (name, enhance, upscale, fovea_px)
+    ("Raw", "none", "none", None),
+    ("HEHDR", "hehdr", "none", None),
+    ("HESR", "none", "hesr", None),
+    ("HEHDR+HESR", "hehdr", "hesr", None),
+    ("HEHDR+HESR fovea", "hehdr", "hesr", FOVEA_PX),
+    ("SR+HE", "he", "srresnet", None),
+    ("Bicubic x2", "none", "bicubic", None),
 ]
 NATIVE_800P = "800P native"  # reference: the sensor's full-resolution mode, no SR
 CACHE_VERSION = "r2"  # bump when scene, texture or render code changes
@@ -154,10 +156,11 @@ def available_methods(cfg: RangingConfig) -> tuple[list, dict]:
     left = rng.integers(0, 255, (lr_crop.height, lr_crop.width), dtype=np.uint8)
     right = np.roll(left, -3, axis=1)
     ok, skipped = [], {}
-    for name, enhance, upscale in METHODS:
+    for name, enhance, upscale, fovea_px in METHODS:
         try:
-            run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale, matcher=cfg.matcher)
-            ok.append((name, enhance, upscale))
+            run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale, matcher=cfg.matcher,
+                         fovea_px=fovea_px)
+            ok.append((name, enhance, upscale, fovea_px))
         except (HawkStereoError, ImportError, FileNotFoundError, RuntimeError) as exc:
             skipped[name] = f"{type(exc).__name__}: {exc}"
     return ok, skipped
@@ -216,8 +219,9 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
                     left = sensor.capture(view.radiance_left, exposure, rng, binning=True)
                     right = sensor.capture(view.radiance_right, exposure, rng, binning=True)
                     t0 = time.perf_counter()
-                    for name, enhance, upscale in methods:
-                        res = run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale, matcher=cfg.matcher)
+                    for name, enhance, upscale, fovea_px in methods:
+                        res = run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale,
+                                           matcher=cfg.matcher, fovea_px=fovea_px)
                         perceived[name].append(float(np.nanmean(res.depth_m[rows, cols]))
                                                if np.isfinite(res.depth_m[rows, cols]).any() else float("nan"))
                     if cfg.native_800p:
