@@ -8,7 +8,7 @@ import pytest
 from conftest import shared
 from hawkstereo.calib import write_middlebury_calib
 from hawkstereo.cli import main
-from hawkstereo.imageio import read_disparity, read_pfm, write_image, write_pfm
+from hawkstereo.imageio import read_disparity, write_image, write_pfm
 
 
 def run(args, capsys):

@@ -58,3 +58,17 @@ def write_results(out_dir: str | Path, stem: str, payload: dict, markdown: str) 
     atomic_write_text(json_path, json.dumps(payload, indent=2, default=float) + "\n")
     atomic_write_text(md_path, markdown)
     return json_path, md_path
+
+
+def save_figure(fig, path: str | Path, dpi: int = 110) -> None:
+    """A matplotlib figure as PNG, written atomically, then closed."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    from hawkstereo.imageio import atomic_write_bytes
+
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=dpi)
+    plt.close(fig)
+    atomic_write_bytes(Path(path), buffer.getvalue())

@@ -447,14 +447,12 @@ def markdown(payload: dict) -> str:
 
 
 def plot(payload: dict, path: Path) -> None:
-    import io
-
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from hawkstereo.imageio import atomic_write_bytes
+    from hawkstereo.report import save_figure
 
     summary, enh = payload["summary"], payload["enhancers"]
     conds = [c for c in payload["conditions"]]
@@ -479,10 +477,7 @@ def plot(payload: dict, path: Path) -> None:
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, ncol=len(enh), fontsize=8, loc="upper center")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
+    save_figure(fig, path)
 
 
 @click.command("lighting")

@@ -342,6 +342,8 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from hawkstereo.report import save_figure
+
     paths = []
     for lighting, scene in results["scenes"].items():
         Ls = [float(L) for L in scene]
@@ -360,8 +362,7 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
             ax.grid(alpha=0.3)
         fig.tight_layout()
         path = Path(out_dir) / f"ranging_{lighting}.png"
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
+        save_figure(fig, path)
         paths.append(path)
     return paths
 

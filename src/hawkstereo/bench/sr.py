@@ -16,7 +16,6 @@ Writes ``sr_bench.json``, ``sr_bench.md`` and ``sr_crops.png`` in ``--out``.
 
 from __future__ import annotations
 
-import io
 import json
 import platform
 import time
@@ -27,7 +26,8 @@ import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.imageio import atomic_write_bytes, atomic_write_text
+from hawkstereo.imageio import atomic_write_text
+from hawkstereo.report import save_figure
 
 SET5 = ("baby", "bird", "butterfly", "head", "woman")
 BORDER = 2
@@ -260,10 +260,7 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
             if j == 0:
                 ax.set_ylabel(r, fontsize=9)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    save_figure(fig, path)
 
 
 @click.command("sr")

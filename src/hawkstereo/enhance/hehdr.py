@@ -309,27 +309,7 @@ def hehdr_view(
     return _tone_map(s, tone, int(knots), float(sd), float(tail), int(sample_step))
 
 
-def hehdr(
-    left: np.ndarray,
-    right: np.ndarray,
-    *,
-    clip_match: bool = True,
-    alpha: float = 0.5,
-    illum: str = "guided",
-    radius: float | None = None,
-    radius_frac: float = 1.0 / 12.0,
-    eps: float = 0.01,
-    sigma: float | None = None,
-    domain: str = "log",
-    log_offset: float = 4.0,
-    tone: str = "gauss",
-    sd: float = 60.0,
-    knots: int = 17,
-    tail: float = 0.5,
-    sample_step: int = 2,
-    keep_clipped: bool = True,
-    clip_frac: float = 0.005,
-) -> tuple[np.ndarray, np.ndarray]:
+def hehdr(left: np.ndarray, right: np.ndarray, *, clip_match: bool = True, **view_params) -> tuple[np.ndarray, np.ndarray]:
     """HEHDR, improved: each view adapts to its own illumination (design and numbers: docs/hehdr.md).
 
     1. ``clip_match``: both views clip the same fraction of pixels (`match_clipping`).
@@ -346,13 +326,11 @@ def hehdr(
        ``100 - tail`` %; ``"uniform"``; ``"linear"``), which matches the two views' statistics
        without either seeing the other.
 
+    ``view_params`` are the keyword parameters of `hehdr_view` (defaults there), applied to each view.
     Inputs are never modified; returns two new uint8 arrays of the input shape.
     """
     _check_pair(left, right)
     if left.shape != right.shape:
         raise HawkStereoError(f"hehdr: views differ in size {left.shape} vs {right.shape}")
     a, b = match_clipping(left, right) if clip_match else (left, right)
-    kw = dict(alpha=alpha, illum=illum, radius=radius, radius_frac=radius_frac, eps=eps, sigma=sigma,
-              domain=domain, log_offset=log_offset, tone=tone, sd=sd, knots=knots, tail=tail,
-              sample_step=sample_step, keep_clipped=keep_clipped, clip_frac=clip_frac)
-    return hehdr_view(a, **kw), hehdr_view(b, **kw)
+    return hehdr_view(a, **view_params), hehdr_view(b, **view_params)

@@ -118,7 +118,7 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
                           pairs=pairs, pair_fraction=cfg.pair_fraction)
     val_lr, val_hr = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade,
                                  seed=cfg.seed + 1_000_003).batch(0, cfg.val_crops)
-    val_lr_t, val_hr_t = torch.from_numpy(val_lr), torch.from_numpy(val_hr)
+    val_lr_t = torch.from_numpy(val_lr)
     val_bicubic = _psnr(F.interpolate(val_lr_t, scale_factor=2, mode="bicubic",
                                       align_corners=False).clamp(0, 1).numpy(), val_hr)
 
