@@ -111,3 +111,15 @@ def test_deep_fovea_keeps_near_field_and_gains_far_field(motorcycle):
     near = native.disparity.values > 12
     np.testing.assert_array_equal(fovea.disparity.values[near], native.disparity.values[near])
     assert fovea.disparity_fine.eta == 2.0 and fovea.config["fovea_px"] == 10.0
+
+
+def test_depth_is_the_same_from_either_grid():
+    from hawkstereo.geometry import depth_map, point_cloud
+
+    left, right = shifted_pair(12)
+    result = run_pipeline(left, right, CALIB, matcher="sgbm", upscale="bicubic")
+    fine_depth = depth_map(result.disparity_fine, CALIB)  # x2 grid, scaled calibration inside
+    assert fine_depth.shape == (240, 480)
+    assert np.nanmedian(fine_depth[20:-20, 100:-20]) == pytest.approx(np.nanmedian(result.depth_m[10:-10, 50:-10]), rel=0.01)
+    cloud = point_cloud(result.disparity, CALIB, left)
+    assert np.allclose(np.median(cloud.xyz[:, 2]), 400 * 0.1 / 12, rtol=0.02)

@@ -108,18 +108,18 @@ def depth(left, right, calib_path, out_dir, enhance, upscale, matcher, params, f
                           fovea_px=fovea_px)
     summary = write_depth_outputs(out_dir, result, left_img, max_depth)
     summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
-                   median_depth_m=float(_nanmedian(result.depth_m)))
+                   median_depth_m=_nanmedian(result.depth_m))
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
     click.echo(f"{out_dir}: {summary['points']} points, density {100 * summary['density']:.1f} %, "
                f"median depth {summary['median_depth_m']:.2f} m ({timing})")
 
 
-def _nanmedian(values):
+def _nanmedian(values) -> float:
     import numpy as np
 
     finite = values[np.isfinite(values)]
-    return np.median(finite) if finite.size else float("nan")
+    return float(np.median(finite)) if finite.size else float("nan")
 
 
 def _load_pairs(dataset: Path):

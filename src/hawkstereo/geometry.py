@@ -25,8 +25,7 @@ class PointCloud:
 
 def depth_map(disparity: Disparity, calib: StereoCalibration) -> np.ndarray:
     """Depth in metres on the disparity's own grid; `calib` is the native calibration."""
-    return calib.scaled(disparity.eta).depth_from_disparity(disparity.values) if disparity.eta != 1.0 \
-        else calib.depth_from_disparity(disparity.values)
+    return calib.scaled(disparity.eta).depth_from_disparity(disparity.values)
 
 
 def point_cloud(
@@ -36,7 +35,7 @@ def point_cloud(
     max_depth_m: float | None = None,
 ) -> PointCloud:
     """Back-project every valid pixel: X = (u - cx) Z / fx, Y = (v - cy) Z / fy."""
-    grid_calib = calib.scaled(disparity.eta) if disparity.eta != 1.0 else calib
+    grid_calib = calib.scaled(disparity.eta)
     z = grid_calib.depth_from_disparity(disparity.values)
     valid = np.isfinite(z)
     if max_depth_m is not None:

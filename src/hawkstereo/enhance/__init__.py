@@ -35,6 +35,3 @@ def per_view(fn: Callable[[np.ndarray], np.ndarray]):
     pair_fn.__doc__ = fn.__doc__
     return pair_fn
 
-
-def enhance_pair(name: str, left: np.ndarray, right: np.ndarray, **params):
-    return ENHANCERS.get(name)(left, right, **params)
