@@ -165,15 +165,9 @@ def _sgbm_bad3(left, right, gt, max_disp):
     return disparity_metrics(match_sgbm(left, right, calib=calib, eta=1.0, params={}), gt)["bad3"]
 
 
-def test_hehdr_does_not_hurt_a_well_lit_pair():
+def test_hehdr_does_not_hurt_a_well_lit_pair(motorcycle):
     """skimage's Motorcycle (no shared data needed): hehdr within 1 bad-3 point of raw."""
-    skdata = pytest.importorskip("skimage.data")
-    from hawkstereo.imageio import to_grey
-
-    l, r, disp = skdata.stereo_motorcycle()
-    left, right = to_grey(l), to_grey(r)
-    gt = np.asarray(disp, np.float32).copy()
-    gt[~np.isfinite(gt)] = np.nan
+    left, right, gt = motorcycle.left, motorcycle.right, motorcycle.gt
     raw = _sgbm_bad3(left, right, gt, 70.0)
     enh = _sgbm_bad3(*hehdr(left, right), gt, 70.0)
     assert enh <= raw + 1.0, (raw, enh)

@@ -89,17 +89,12 @@ def test_adapter_resizes_and_scales_disparity(tmp_path, layout):
 
 
 @pytest.mark.skipif(not HITNET.is_file(), reason=f"HITNet model not found at {HITNET}")
-def test_hitnet_on_motorcycle_scales_disparities():
-    skdata = pytest.importorskip("skimage.data")
+def test_hitnet_on_motorcycle_scales_disparities(motorcycle):
     import cv2
 
-    from hawkstereo.imageio import to_grey
     from hawkstereo.metrics import disparity_metrics
 
-    l, r, disp = skdata.stereo_motorcycle()
-    left, right = to_grey(l), to_grey(r)
-    gt = np.asarray(disp, np.float32).copy()
-    gt[~np.isfinite(gt)] = np.nan
+    left, right, gt = motorcycle.left, motorcycle.right, motorcycle.gt
     matcher = make_onnx_matcher(str(HITNET))
     full = matcher(left, right, calib=None, eta=1.0, params={})
     assert full.shape == left.shape and full.dtype == np.float32

@@ -42,7 +42,7 @@ def _positive(text) -> float:
     return value
 
 
-def _calib_for(pair: GTPair) -> tuple[StereoCalibration, bool]:
+def matching_calibration(pair: GTPair) -> tuple[StereoCalibration, bool]:
     """The pair's calibration, or a stand-in (disparity metrics need none) sized to its GT range.
 
     Where the calibration gives no disparity range (ETH3D), the range is taken from the GT, as
@@ -61,7 +61,7 @@ def _calib_for(pair: GTPair) -> tuple[StereoCalibration, bool]:
 
 def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
                   image_dir: Path | None = None) -> dict:
-    calib, real_calib = _calib_for(pair)
+    calib, real_calib = matching_calibration(pair)
     result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
     disp = result.disparity.values
     row = {"pair": pair.name, **config, **disparity_metrics(disp, pair.gt)}

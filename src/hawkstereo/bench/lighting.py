@@ -76,23 +76,13 @@ class Case:
     ref_right: np.ndarray | None = None
 
 
-def _search_calib(pair) -> StereoCalibration:
-    if pair.calib is not None and pair.calib.max_disparity:
-        return pair.calib
-    max_gt = float(np.nanmax(pair.gt))
-    h, w = pair.left.shape
-    base = pair.calib or StereoCalibration(fx=1000.0, fy=1000.0, cx=w / 2.0, cy=h / 2.0, baseline_m=0.1)
-    return StereoCalibration(fx=base.fx, fy=base.fy, cx=base.cx, cy=base.cy, baseline_m=base.baseline_m,
-                             doffs=base.doffs, width=w, height=h, max_disparity=1.1 * max_gt + 1.0,
-                             min_disparity=None)
-
-
 def build_cases(data: Path, conditions: list[str], seed: int = DEFAULT_SEED) -> list[Case]:
     from hawkstereo.datasets import gt_pairs
+    from hawkstereo.evaluation import matching_calibration
 
     cases = []
     for pair in gt_pairs(data):
-        calib = _search_calib(pair)
+        calib, _ = matching_calibration(pair)  # the disparity range the foundation's eval uses
         if pair.name in REAL_CHANGED_GT:
             # a real exposure change of a base pair: scored as is, no synthetic change on top
             cases.append(Case(pair.name, REAL_CHANGE, "gt", pair.left, pair.right, calib, pair.gt))

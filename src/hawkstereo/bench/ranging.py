@@ -259,14 +259,9 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
 
 def _weights_provenance() -> dict:
     """md5 of the shipped SR weights, so a table says which HESR / SRResNet it measured."""
-    import importlib.util
+    from hawkstereo.sr.infer import WEIGHTS_DIR
 
-    spec = importlib.util.find_spec("hawkstereo.sr")
-    out = {}
-    if spec and spec.submodule_search_locations:
-        for path in sorted(Path(list(spec.submodule_search_locations)[0], "weights").glob("*.onnx")):
-            out[path.name] = hashlib.md5(path.read_bytes()).hexdigest()
-    return out
+    return {path.name: hashlib.md5(path.read_bytes()).hexdigest() for path in sorted(WEIGHTS_DIR.glob("*.onnx"))}
 
 
 def goal_check(results: dict, L_far: float) -> dict:
@@ -368,11 +363,9 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
 
 
 def write_outputs(results: dict, out_dir: Path) -> None:
-    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.report import write_results
 
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "ranging.json", json.dumps(results, indent=1, default=float))
-    atomic_write_text(out_dir / "ranging.md", "# Ranging on synthetic orchards\n\n" + markdown_tables(results))
+    write_results(out_dir, "ranging", results, "# Ranging on synthetic orchards\n\n" + markdown_tables(results))
     plot(results, out_dir)
 
 

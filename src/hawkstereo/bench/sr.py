@@ -17,7 +17,7 @@ Writes ``sr_bench.json``, ``sr_bench.md`` and ``sr_crops.png`` in ``--out``.
 from __future__ import annotations
 
 import json
-import platform
+import os
 import time
 from pathlib import Path
 
@@ -27,7 +27,7 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import atomic_write_text
-from hawkstereo.report import save_figure
+from hawkstereo.report import environment, save_figure
 
 SET5 = ("baby", "bird", "butterfly", "head", "woman")
 BORDER = 2
@@ -139,9 +139,9 @@ def load_sets(data: Path) -> dict[str, list[tuple[str, np.ndarray, np.ndarray]]]
     return sets
 
 
-def _timing_image(data: Path) -> np.ndarray:
-    q = y_channel(_read_bgr(data / "middeval3_trainingQ" / "Motorcycle" / "im0.png"))
-    return np.ascontiguousarray(q[:400, :640])
+def _timing_image(sets: dict) -> np.ndarray:
+    """A 640x400 crop of the Motorcycle LR view (already loaded with the sets)."""
+    return np.ascontiguousarray(sets["Motorcycle Q->H"][0][1][:400, :640])
 
 
 def time_methods(methods: dict, image: np.ndarray, reps: int) -> dict[str, float]:
@@ -163,7 +163,7 @@ def run_benchmark(data: Path, out: Path, reps: int = 7, hesr: Path | None = None
     data, out = Path(data), Path(out)
     sets = load_sets(data)
     methods = build_methods(data, hesr, srresnet, extra)
-    timing_img = _timing_image(data)
+    timing_img = _timing_image(sets)
     results: dict = {"methods": {}, "notes": {}}
     outputs: dict[str, dict[str, np.ndarray]] = {}
     for mname, fn in methods.items():
@@ -192,19 +192,14 @@ def run_benchmark(data: Path, out: Path, reps: int = 7, hesr: Path | None = None
     results["notes"]["protocol"] = ("PSNR/SSIM on OpenCV YCrCb Y (ITU-R 601), 2-px border cropped; "
                                     "SSIM Gaussian 11x11 sigma 1.5; time = median of "
                                     f"{reps} round-robin runs on one 640x400 grey image (after one warm-up)")
-    results["environment"] = {"cpu_count": __import__("os").cpu_count(),
-                              "platform": platform.platform(), "opencv": cv2.__version__,
-                              "opencv_threads": cv2.getNumThreads(),
+    import onnxruntime
+
+    results["environment"] = {**environment(), "opencv_threads": cv2.getNumThreads(),
+                              "onnxruntime": onnxruntime.__version__,
                               "onnxruntime_threads": "default (one per physical core)",
-                              "OMP_NUM_THREADS": __import__("os").environ.get("OMP_NUM_THREADS"),
+                              "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
                               "hesr_model": str(hesr) if hesr else "shipped",
                               "srresnet_model": str(srresnet) if srresnet else "shipped"}
-    try:
-        import onnxruntime
-
-        results["environment"]["onnxruntime"] = onnxruntime.__version__
-    except ImportError:  # pragma: no cover
-        pass
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sr_bench.json", json.dumps(results, indent=2))
     atomic_write_text(out / "sr_bench.md", markdown_table(results))

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.onnxrt import onnx_session
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 HESR_ONNX = WEIGHTS_DIR / "hesr_x2_grey.onnx"
@@ -30,20 +31,9 @@ SCALE = 2
 
 @functools.lru_cache(maxsize=8)
 def _session(path: str):
-    try:
-        import onnxruntime as ort
-    except ImportError:
-        raise HawkStereoError("learned SR needs onnxruntime: pip install onnxruntime") from None
+    """The model's cached session, checked once to be a x2 grey model on dynamic sizes."""
     p = Path(path)
-    if not p.is_file():
-        raise HawkStereoError(f"SR model not found: {p}")
-    try:
-        opts = ort.SessionOptions()
-        opts.log_severity_level = 3
-        sess = ort.InferenceSession(str(p), sess_options=opts, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # noqa: BLE001
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise HawkStereoError(f"cannot load SR model {p}: {first}") from None
+    sess = onnx_session(path, "SR model")
     inputs = sess.get_inputs()
     if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] not in (1, "1"):
         raise HawkStereoError(f"SR model {p} must take one (N, 1, H, W) grey input, has "

@@ -36,15 +36,9 @@ def vgg19_features(upto: int = 36) -> nn.Sequential:
 class VGGContent(nn.Module):
     def __init__(self, path: str | Path, upto: int = 36):
         super().__init__()
-        path = Path(path)
-        if not path.is_file():
-            raise HawkStereoError(f"VGG19 weights file not found: {path}")
-        try:
-            state = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # noqa: BLE001
-            raise HawkStereoError(f"cannot load VGG19 state_dict {path}: {exc}") from None
-        if isinstance(state, nn.Module):
-            state = state.state_dict()
+        from hawkstereo.sr.model import load_state_file
+
+        state = load_state_file(path, "VGG19 weights file")
         feats = {k[len("features."):]: v for k, v in state.items() if k.startswith("features.")}
         if not feats:
             feats = dict(state)

@@ -21,11 +21,14 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from pathlib import Path
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 from torch.nn.utils.parametrizations import spectral_norm
+
+from hawkstereo.errors import HawkStereoError
 
 
 @dataclass
@@ -210,3 +213,15 @@ def effective_weights(module: nn.Module) -> list[tuple[str, torch.Tensor]]:
         if hasattr(m, "parametrizations") and "weight" in m.parametrizations:
             out.append((name, m.weight))
     return out
+
+
+def load_state_file(path: str | Path, what: str, weights_only: bool = True) -> dict:
+    """A torch state_dict (or a pickled module's) from a local file, with a one-line error naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise HawkStereoError(f"{what} not found: {path}")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=weights_only)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
+        raise HawkStereoError(f"cannot load {what} {path}: {exc}") from None
+    return state.state_dict() if isinstance(state, nn.Module) else state

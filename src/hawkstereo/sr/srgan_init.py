@@ -46,17 +46,10 @@ def _set(conv, w: torch.Tensor, b: torch.Tensor) -> None:
 
 
 def generator_from_srgan(path: str | Path, sn: bool = True):
-    from hawkstereo.sr.model import Generator, GeneratorConfig
+    from hawkstereo.sr.model import Generator, GeneratorConfig, load_state_file
 
-    path = Path(path)
-    if not path.is_file():
-        raise HawkStereoError(f"pretrained SRGAN generator not found: {path}")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # noqa: BLE001
-        raise HawkStereoError(f"cannot load SRGAN state_dict {path}: {exc}") from None
-    if isinstance(state, torch.nn.Module):
-        state = state.state_dict()
+    # a legacy pickled state_dict: weights_only=False (the file is the user's own, local)
+    state = load_state_file(path, "pretrained SRGAN generator", weights_only=False)
     blocks = sorted({int(k.split(".")[0][5:]) for k in state if k.startswith("block") and ".conv1." in k})
     if "block1.0.weight" not in state or not blocks:
         raise HawkStereoError(f"{path} is not a leftthomas SRGAN generator state_dict")

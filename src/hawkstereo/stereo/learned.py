@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.onnxrt import onnx_session
 
 HITNET_FILE = "hitnet_1x240x320_model_float32.onnx"
 ENV_HITNET = "HAWKSTEREO_HITNET"
@@ -37,23 +38,6 @@ _LOCK = threading.Lock()
 
 def _threads() -> int:
     return max(1, min(os.cpu_count() or 1, 4))
-
-
-@lru_cache(maxsize=4)
-def _session(path: str):
-    try:
-        import onnxruntime as ort
-    except ImportError as exc:  # pragma: no cover - a core dependency
-        raise HawkStereoError("learned matchers need onnxruntime: pip install onnxruntime") from exc
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = _threads()
-    options.inter_op_num_threads = 1
-    options.log_severity_level = 3
-    try:
-        return ort.InferenceSession(path, sess_options=options, providers=["CPUExecutionProvider"])
-    except Exception as exc:  # onnxruntime raises its own exception types
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise HawkStereoError(f"cannot load ONNX stereo model {path}: {first}") from None
 
 
 def _static(dim) -> int | None:
@@ -68,7 +52,7 @@ class OnnxStereoMatcher:
         if not path.is_file():
             raise HawkStereoError(f"ONNX stereo model not found: {path}")
         self.path = str(path)
-        self.session = _session(self.path)
+        self.session = onnx_session(self.path, "ONNX stereo model", _threads())
         inputs = self.session.get_inputs()
         if len(inputs) == 1 and len(inputs[0].shape) == 4 and inputs[0].shape[1] == 2:
             self.layout = "stacked-grey"
@@ -164,4 +148,9 @@ def hitnet_default(left, right, *, calib=None, eta: float = 1.0, params: dict | 
         raise HawkStereoError(
             f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} or use onnx:PATH"
         )
-    return OnnxStereoMatcher(path)(left, right, calib=calib, eta=eta, params=params)
+    return _matcher(str(path))(left, right, calib=calib, eta=eta, params=params)
+
+
+@lru_cache(maxsize=4)
+def _matcher(path: str) -> OnnxStereoMatcher:
+    return OnnxStereoMatcher(path)

@@ -119,7 +119,6 @@ def z_from_ray_depth(t: np.ndarray, calib: StereoCalibration, offset: tuple = (0
 def gt_disparity(depth_m: np.ndarray, calib: StereoCalibration) -> np.ndarray:
     """f B / Z (doffs = 0 on this rig); +inf where the depth is unknown/infinite (Middlebury)."""
     z = np.asarray(depth_m, np.float64)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = calib.fx * calib.baseline_m / z - calib.doffs
+    d = calib.disparity_from_depth(z)
     d[~np.isfinite(z) | ~(z > 0)] = np.inf
-    return d.astype(np.float32)
+    return d
