@@ -33,6 +33,7 @@ import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import to_uint8
 
 DEFAULT_SEED = 2023
 
@@ -47,17 +48,14 @@ def _to_float(view: np.ndarray) -> np.ndarray:
     return view.astype(np.float32) / 255.0
 
 
-def _to_uint8(v: np.ndarray) -> np.ndarray:
-    return np.clip(v * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
 
 def exposure(view: np.ndarray, k: float, rng=None) -> np.ndarray:
     """Global exposure times ``k`` with clipping at white."""
-    return _to_uint8(_to_float(view) * float(k))
+    return to_uint8(_to_float(view) * float(k))
 
 
 def gamma(view: np.ndarray, g: float, rng=None) -> np.ndarray:
-    return _to_uint8(_to_float(view) ** float(g))
+    return to_uint8(_to_float(view) ** float(g))
 
 
 def vignette(view: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -70,7 +68,7 @@ def vignette(view: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     rho2 = (xx - cx) ** 2 + (yy - cy) ** 2
     corners = [(0, 0), (w - 1, 0), (0, h - 1), (w - 1, h - 1)]
     rmax2 = max((x - cx) ** 2 + (y - cy) ** 2 for x, y in corners)
-    return _to_uint8(v * (1.0 - a * rho2 / rmax2))
+    return to_uint8(v * (1.0 - a * rho2 / rmax2))
 
 
 def gradient(view: np.ndarray, rng: np.random.Generator, low: float = 0.35, high: float = 1.25) -> np.ndarray:
@@ -80,7 +78,7 @@ def gradient(view: np.ndarray, rng: np.random.Generator, low: float = 0.35, high
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     t = (xx - w / 2) * np.cos(angle) + (yy - h / 2) * np.sin(angle)
     t = (t - t.min()) / max(float(t.max() - t.min()), 1e-6)
-    return _to_uint8(v * (low + (high - low) * t))
+    return to_uint8(v * (low + (high - low) * t))
 
 
 def shadows(view: np.ndarray, rng: np.random.Generator, count: int = 3) -> np.ndarray:
@@ -101,7 +99,7 @@ def shadows(view: np.ndarray, rng: np.random.Generator, count: int = 3) -> np.nd
         factor = rng.uniform(0.3, 0.5)
         field[mask > 0] = np.minimum(field[mask > 0], factor)
     field = cv2.GaussianBlur(field, (0, 0), 2.0)
-    return _to_uint8(v * field)
+    return to_uint8(v * field)
 
 
 CHANGES: dict[str, Callable[[np.ndarray, np.random.Generator], np.ndarray]] = {

@@ -10,10 +10,13 @@ Two enhancers, both ``fn(left uint8 HxW, right uint8 HxW, **params) -> (left, ri
 
 from __future__ import annotations
 
+import functools
+
 import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import to_uint8
 
 
 def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
@@ -33,9 +36,6 @@ def _nor(x: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.
         return np.zeros_like(x)
     return np.clip((x - lo) / (hi - lo), 0.0, 1.0)
 
-
-def _to_uint8(x01: np.ndarray) -> np.ndarray:
-    return np.clip(x01 * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
 # ----------------------------------------------------------------------------- the paper's form
@@ -131,22 +131,16 @@ def hehdr_paper(
         products = [(_nor(i, i_lo, i_hi), r) for i, r in products]
         outs = [i * r for i, r in products]
         o_lo, o_hi = bounds(outs)
-        return tuple(_to_uint8(_nor(o, o_lo, o_hi)) for o in outs)  # type: ignore[return-value]
+        return tuple(to_uint8(_nor(o, o_lo, o_hi)) for o in outs)  # type: ignore[return-value]
     outs = [_nor(_nor(i) * r) for i, r in products]
-    return _to_uint8(outs[0]), _to_uint8(outs[1])
+    return to_uint8(outs[0]), to_uint8(outs[1])
 
 
 # ----------------------------------------------------------------------------- the improved form
 
-_LOG_LUTS: dict[float, np.ndarray] = {}
-
-
+@functools.lru_cache(maxsize=8)
 def _log_lut(offset: float) -> np.ndarray:
-    lut = _LOG_LUTS.get(offset)
-    if lut is None:
-        lut = np.log(np.arange(256, dtype=np.float64) + offset).astype(np.float32)
-        _LOG_LUTS[offset] = lut
-    return lut
+    return np.log(np.arange(256, dtype=np.float64) + offset).astype(np.float32)
 
 
 def fast_guided_filter(image: np.ndarray, radius: int, eps: float, subsample: int = 4) -> np.ndarray:

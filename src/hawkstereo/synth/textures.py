@@ -17,7 +17,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hawkstereo.imageio import write_image
+from hawkstereo.imageio import to_uint8, write_image
 
 
 def fractal_noise(rng: np.random.Generator, shape: tuple[int, int], beta: float = 2.0,
@@ -39,9 +39,6 @@ def fractal_noise(rng: np.random.Generator, shape: tuple[int, int], beta: float 
     return (noise / std if std > 0 else noise).astype(np.float32)
 
 
-def _to_srgb(rgb_linear01: np.ndarray) -> np.ndarray:
-    return np.clip(rgb_linear01 * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
 
 def _colourise(value: np.ndarray, dark: tuple, light: tuple) -> np.ndarray:
     v = np.clip(value, 0.0, 1.0)[..., None]
@@ -62,7 +59,7 @@ def bark(rng: np.random.Generator, size: tuple[int, int] = (512, 256)) -> np.nda
     rgb = _colourise(value, (0.14, 0.11, 0.08), (0.62, 0.54, 0.44))
     lichen = fractal_noise(rng, (h, w), beta=3.0) > 1.3
     rgb[lichen] = rgb[lichen] * 0.5 + np.array([0.35, 0.38, 0.28], np.float32) * 0.5
-    return _to_srgb(rgb)
+    return to_uint8(rgb)
 
 
 def leaves(rng: np.random.Generator, size: int = 512, n_leaves: int = 2600) -> np.ndarray:
@@ -88,7 +85,7 @@ def leaves(rng: np.random.Generator, size: int = 512, n_leaves: int = 2600) -> n
     rgb = canvas[..., ::-1].astype(np.float32) / 255.0
     speckle = fractal_noise(rng, (size, size), beta=0.8)
     rgb *= np.clip(1.0 + 0.12 * speckle, 0.5, 1.5)[..., None]
-    return _to_srgb(rgb)
+    return to_uint8(rgb)
 
 
 def ground(rng: np.random.Generator, size: int = 1024) -> np.ndarray:
@@ -113,7 +110,7 @@ def ground(rng: np.random.Generator, size: int = 1024) -> np.ndarray:
     mask = fractal_noise(rng, (size, size), beta=3.0, low_cut=2.0)
     cover = np.clip((mask + 0.3) * 1.5, 0.0, 1.0) * np.clip(grass * 2.0 + 0.3, 0.0, 1.0)
     rgb = soil_rgb * (1 - cover[..., None]) + grass_rgb * cover[..., None]
-    return _to_srgb(rgb)
+    return to_uint8(rgb)
 
 
 def board(rng: np.random.Generator, size: int = 512) -> np.ndarray:
@@ -135,7 +132,7 @@ def board(rng: np.random.Generator, size: int = 512) -> np.ndarray:
     pad = int(4 * sigma) + 1  # wrap-pad so the tile stays seamless
     padded = np.pad(rgb, ((pad, pad), (pad, pad), (0, 0)), mode="wrap")
     rgb = cv2.GaussianBlur(padded, (0, 0), sigmaX=sigma)[pad:-pad, pad:-pad]
-    return _to_srgb(rgb)
+    return to_uint8(rgb)
 
 
 def sky(elevation_profile: tuple, size: tuple[int, int] = (64, 128)) -> np.ndarray:
