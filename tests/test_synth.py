@@ -161,9 +161,9 @@ def test_gyro_integration_reproduces_the_yaw_turn():
 
 
 def test_quaternion_roundtrip():
-    from hawkstereo.synth.sequence import _rz
+    from scipy.spatial.transform import Rotation
 
-    q = quaternion_wxyz(_rz(np.radians(90.0)))
+    q = quaternion_wxyz(Rotation.from_euler("z", 90.0, degrees=True).as_matrix())
     np.testing.assert_allclose(q, [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)], atol=1e-9)
 
 

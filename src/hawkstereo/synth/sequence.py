@@ -33,6 +33,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
 
@@ -76,8 +77,9 @@ class Trajectory:
 
     def rotation(self, t) -> np.ndarray:
         """World-from-body rotation(s), R = Rz(yaw) Ry(pitch) Rx(roll)."""
-        yaw, pitch, roll = self.angles(t)
-        return _rz(yaw) @ _ry(pitch) @ _rx(roll)
+        yaw, pitch, roll = np.broadcast_arrays(*self.angles(t))
+        # intrinsic Z-Y-X: R = Rz(yaw) Ry(pitch) Rx(roll)
+        return Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], axis=-1)).as_matrix()
 
     def angular_velocity_body(self, t, h: float = 1e-5) -> np.ndarray:
         """omega in the body frame: vee(R^T dR/dt), by a central difference of the analytic R."""
@@ -87,24 +89,6 @@ class Trajectory:
         W = np.swapaxes(R, -1, -2) @ dR
         return np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
                         axis=-1) / 2.0
-
-
-def _rz(a):
-    a = np.asarray(a, float)
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-
-
-def _ry(a):
-    a = np.asarray(a, float)
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
-
-
-def _rx(a):
-    a = np.asarray(a, float)
-    c, s, z, o = np.cos(a), np.sin(a), np.zeros_like(a), np.ones_like(a)
-    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
 
 
 def body_from_camera(pitch_down_deg: float = 10.0, offset=(0.10, 0.0, 0.0)) -> np.ndarray:
@@ -152,22 +136,7 @@ def imu_samples(traj: Trajectory, rate_hz: float = 200.0, noise: ImuNoise | None
 
 def quaternion_wxyz(R: np.ndarray) -> np.ndarray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    m = np.asarray(R, float)
-    tr = np.trace(m)
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
+    q = Rotation.from_matrix(np.asarray(R, float)).as_quat(scalar_first=True)
     return q if q[0] >= 0 else -q
 
 
@@ -188,14 +157,7 @@ def integrate_gyro(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None
     out = [R]
     for k in range(len(t) - 1):
         w = 0.5 * (gyro[k] + gyro[k + 1]) * (t[k + 1] - t[k])
-        angle = float(np.linalg.norm(w))
-        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
-        if angle > 1e-12:
-            K /= angle
-            dR = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-        else:
-            dR = np.eye(3) + K
-        R = R @ dR
+        R = R @ Rotation.from_rotvec(w).as_matrix()
         out.append(R)
     return np.array(out)
 
