@@ -41,7 +41,8 @@ class LazyGroup(click.Group):
         return super().get_command(ctx, name)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]},
+             lazy={"map": "hawkstereo.mapping.cli:map_command"})
 @click.version_option(package_name="hawkstereo")
 def cli():
     """Longer-range, lighting-robust stereo depth and point clouds (the hawk-eye method)."""
@@ -87,22 +88,38 @@ def stage_options(fn):
 @cli.command()
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path))
-@click.option("--calib", "calib_path", required=True, type=click.Path(path_type=Path),
+@click.option("--calib", "calib_path", type=click.Path(path_type=Path),
               help="calib.txt (Middlebury/ETH3D, KITTI, Karlsruhe) or DepthAI JSON")
+@click.option("--rectify", "rectify_spec", metavar="CALIB", default=None,
+              help="unrectified pair: rectify first with this calibration (OpenCV stereo YAML/XML, a EuRoC mav0 "
+                   "folder, or LEFT.yaml,RIGHT.yaml Kalibr files); --calib is then optional")
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
 @stage_options
 @click.option("--max-depth", type=float, default=None, help="drop points farther than this (metres)")
 @click.option("--check-rectified/--no-check-rectified", default=True, show_default=True,
               help="refuse pairs whose features are vertically offset")
-def depth(left, right, calib_path, out_dir, enhance, upscale, matcher, params, fovea_px, max_depth, check_rectified):
-    """Disparity, depth and a point cloud for one rectified pair."""
+def depth(left, right, calib_path, rectify_spec, out_dir, enhance, upscale, matcher, params, fovea_px, max_depth,
+          check_rectified):
+    """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
     from hawkstereo.outputs import write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
-    calib = load_calibration(calib_path)
+    if calib_path is not None and rectify_spec is not None:
+        raise HawkStereoError("give one of --calib (rectified pair) or --rectify (unrectified pair), not both")
+    if calib_path is None and rectify_spec is None:
+        raise HawkStereoError("no calibration: give --calib for a rectified pair or --rectify for a raw one")
     left_img, right_img = read_grey(left), read_grey(right)
+    if rectify_spec is not None:
+        from hawkstereo.rectify import load_raw_calibration, make_rectifier, rectify_pair
+
+        # Everything downstream (matching, depth, the cloud's colours) works on the rectified grid.
+        rectifier = make_rectifier(load_raw_calibration(rectify_spec))
+        left_img, right_img = rectify_pair(rectifier, left_img, right_img)
+        calib = rectifier.calib
+    else:
+        calib = load_calibration(calib_path)
     result = run_pipeline(left_img, right_img, calib, enhance=enhance, upscale=upscale, matcher=matcher,
                           matcher_params=_parse_params(params), check_rectification=check_rectified,
                           fovea_px=fovea_px)
