@@ -1,0 +1,67 @@
+"""One frame's cloud for the map: the pipeline's depth, gated by precision and texture, in metres.
+
+Depth precision falls with the square of range (method.md section 2): a disparity error sigma_d
+gives ``sigma_Z = Z^2 sigma_d / (f B)``. Fusing points whose depth is known only to tens of
+percent smears the map, so each frame keeps points whose relative precision
+``sigma_Z / Z = Z sigma_d / (f B)`` is at most ``max_relative_sigma``: a maximum range of
+``max_relative_sigma * f B / sigma_d``. ``sigma_d_px`` = 0.25 px at the native grid is
+conservative for SGBM: the ranging benchmark's repeat STD at 21 m corresponds to 0.13 px
+(noon) to 0.30 px (dusk). Matching on the x2 grid (`--upscale`, the deep fovea) halves it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+
+
+@dataclass(frozen=True)
+class CloudGate:
+    sigma_d_px: float = 0.25  # disparity precision at the native grid
+    max_relative_sigma: float = 0.05  # keep points whose depth is known to this fraction
+    min_depth_m: float = 0.2
+    max_depth_m: float | None = None  # a user's cap on top of the precision limit
+    min_texture: float = 2.0  # grey-level std over 7x7: below it a match is a guess (sky, glare, black)
+
+
+@dataclass(frozen=True)
+class FrameCloud:
+    xyz: np.ndarray  # Nx3 float32, camera frame (x right, y down, z forward), metres
+    intensity: np.ndarray  # N uint8, the left view's grey value
+    sigma_m: np.ndarray  # N float32, depth standard deviation
+    max_range_m: float
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+
+def max_range_m(calib: StereoCalibration, gate: CloudGate, eta: float = 1.0) -> float:
+    limit = gate.max_relative_sigma * calib.fx * calib.baseline_m / (gate.sigma_d_px / eta)
+    return min(limit, gate.max_depth_m) if gate.max_depth_m else limit
+
+
+def local_texture(image: np.ndarray, size: int = 7) -> np.ndarray:
+    """Standard deviation of the grey level over a size x size window."""
+    img = image.astype(np.float32)
+    mean = cv2.boxFilter(img, -1, (size, size))
+    mean_sq = cv2.boxFilter(img * img, -1, (size, size))
+    return np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
+
+
+def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray, gate: CloudGate = CloudGate(),
+                eta: float = 1.0) -> FrameCloud:
+    """Back-project the gated pixels of a native-grid depth map; ``eta`` = the matching grid's scale."""
+    limit = max_range_m(calib, gate, eta)
+    z = depth_m
+    keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= limit)
+    if gate.min_texture > 0:
+        keep &= local_texture(left) >= gate.min_texture
+    rows, cols = np.nonzero(keep)
+    zs = z[rows, cols].astype(np.float64)
+    xyz = np.stack([(cols - calib.cx) * zs / calib.fx, (rows - calib.cy) * zs / calib.fy, zs], axis=1)
+    sigma = zs * zs * (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)
+    return FrameCloud(xyz.astype(np.float32), left[rows, cols].astype(np.uint8), sigma.astype(np.float32), limit)

@@ -1,0 +1,87 @@
+"""How good a map is, where there is truth: pose error (evo), distance to the true surface, field of view."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hawkstereo.sequences.base import StereoSequence
+
+
+def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray) -> dict:
+    """ATE (translation m, rotation deg) and frame-to-frame RPE of world-from-camera poses, with evo.
+
+    No alignment: every pose source starts in the truth's frame (the IMU anchored at the first
+    true pose), so the error is what the map inherits."""
+    from evo import main_ape, main_rpe
+    from evo.core.metrics import PoseRelation, Unit
+    from evo.core.trajectory import PoseTrajectory3D
+
+    ok = np.isfinite(truth).all(axis=(1, 2)) & np.isfinite(estimate).all(axis=(1, 2))
+    if ok.sum() < 2:
+        return {}
+    t = times_ns[ok].astype(np.float64) * 1e-9
+    ref = PoseTrajectory3D(poses_se3=list(truth[ok]), timestamps=t)
+    est = PoseTrajectory3D(poses_se3=list(estimate[ok]), timestamps=t)
+    out = {"frames": int(ok.sum())}
+    for name, relation in (("translation_m", PoseRelation.translation_part), ("rotation_deg", PoseRelation.rotation_angle_deg)):
+        ape = main_ape.ape(ref, est, relation).stats
+        rpe = main_rpe.rpe(ref, est, relation, delta=1, delta_unit=Unit.frames).stats
+        out[f"ate_{name}"] = {"rmse": float(ape["rmse"]), "max": float(ape["max"])}
+        out[f"rpe_{name}"] = {"rmse": float(rpe["rmse"]), "max": float(rpe["max"])}
+    return out
+
+
+def truth_cloud(seq: StereoSequence, max_depth_m: float, step: int = 2, voxel_m: float = 0.02) -> np.ndarray | None:
+    """The true surface seen by the frames: every true depth map, back-projected with the true poses."""
+    import open3d as o3d
+
+    from hawkstereo.mapping.transforms import transform_points
+
+    if not seq.depth_paths or seq.truth_poses is None:
+        return None
+    c = seq.calib
+    acc = o3d.geometry.PointCloud()
+    for k in range(len(seq)):
+        z = seq.true_depth(k)
+        if z is None or not np.isfinite(seq.truth_poses[k]).all():
+            continue
+        z = z[::step, ::step]
+        rows, cols = np.nonzero(np.isfinite(z) & (z <= max_depth_m))
+        zs = z[rows, cols].astype(np.float64)
+        u, v = cols * step, rows * step
+        cam = np.stack([(u - c.cx) * zs / c.fx, (v - c.cy) * zs / c.fy, zs], axis=1)
+        acc += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(seq.truth_poses[k], cam)))
+        acc = acc.voxel_down_sample(voxel_m)
+    return np.asarray(acc.points) if len(acc.points) else None
+
+
+def surface_distance(map_xyz: np.ndarray, truth_xyz: np.ndarray) -> dict:
+    """Distance of each map point to the nearest true-surface point (median, 90th percentile, share within 10 cm)."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(truth_xyz).query(map_xyz)
+    return {"median_m": float(np.median(d)), "p90_m": float(np.percentile(d, 90)),
+            "within_0.1m": float(np.mean(d <= 0.1)), "points": int(len(d))}
+
+
+def horizontal_fov_deg(points_world: np.ndarray, centre_xy, bin_deg: float = 1.0, min_points: int = 5) -> float:
+    """Degrees of azimuth around ``centre_xy`` that hold at least ``min_points`` points (1-degree bins)."""
+    if points_world is None or len(points_world) == 0:
+        return 0.0
+    d = np.asarray(points_world)[:, :2] - np.asarray(centre_xy)[:2]
+    az = np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 360.0
+    counts = np.bincount((az / bin_deg).astype(int), minlength=int(360 / bin_deg))
+    return float((counts >= min_points).sum() * bin_deg)
+
+
+def trunks_seen(truth_trunks, truth_xyz: np.ndarray, band_m=(0.25, 0.85), min_points: int = 20) -> np.ndarray:
+    """Which true trunks the camera saw within range: true-surface points on the trunk in the height band."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(truth_xyz[:, :2])
+    seen = []
+    for x, y, z_base, radius in truth_trunks:
+        idx = tree.query_ball_point([x, y], radius + 0.03)
+        z = truth_xyz[idx, 2] - z_base if idx else np.zeros(0)
+        seen.append(int(((z >= band_m[0]) & (z <= band_m[1])).sum()) >= min_points)
+    return np.array(seen, bool)

@@ -1,0 +1,140 @@
+"""Where each frame was: poses from the truth/INS, from the IMU, and ICP refinement against the map.
+
+Every source returns world-from-camera 4x4 poses, one per frame, NaN where it has none.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.mapping.transforms import invert, make_pose
+from hawkstereo.sequences.base import ImuSamples, StereoSequence
+
+GRAVITY = 9.81
+POSE_SOURCES = ("auto", "gt", "imu", "icp", "imu+icp")
+
+
+@dataclass(frozen=True)
+class ImuAttitude:
+    """Body attitude from gyroscope integration (the paper's hovering, yawing UAV)."""
+
+    poses: np.ndarray  # Nx4x4 world-from-camera
+    gyro_bias: np.ndarray  # rad/s, estimated from the still start (zeros if it was not still)
+    still: bool
+    note: str
+
+
+def still_window(imu: ImuSamples, start_ns: int, window_s: float) -> np.ndarray:
+    """Samples of the interval before the first frame, or of the first ``window_s`` seconds."""
+    before = imu.t_ns < start_ns
+    if before.sum() >= 20:
+        return before
+    return imu.t_ns <= imu.t_ns[0] + window_s * 1e9
+
+
+def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
+    """R_k = R_{k-1} exp([w dt]x), midpoint rates; R_0 = identity."""
+    dt = np.diff(t_ns.astype(np.float64)) * 1e-9
+    steps = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * dt[:, None])
+    out = [Rotation.identity()]
+    for step in steps:
+        out.append(out[-1] * step)
+    return Rotation.concatenate(out)
+
+
+def imu_attitude(seq: StereoSequence, still_s: float = 0.25, anchor: tuple[int, np.ndarray] | None = None) -> ImuAttitude:
+    """Attitude of every frame from the gyroscope, position held (a hovering UAV).
+
+    Bias: the mean rate over the still start (the interval before the first frame when the IMU
+    log starts earlier, else the first ``still_s`` seconds), used only when those samples look
+    still (mean specific force within 3 % of g, rates shaking by noise or vibration only). ``anchor`` = (frame, pose):
+    that frame takes that pose (the first true pose, when there is one, so maps can be scored in
+    the truth's frame); without one the first frame is level by the accelerometer's gravity,
+    with yaw 0, at the origin.
+    Position from double-integrating the accelerometer is not sane over seconds (a 0.05 m/s^2
+    bias is 3.6 m after 12 s), so it is held.
+    """
+    imu = seq.imu
+    if imu is None or len(imu) < 2:
+        raise HawkStereoError(f"{seq.root}: --poses imu needs IMU samples (imu.csv / imu0/data.csv)")
+    times = seq.times_ns
+    if times[0] < imu.t_ns[0] or times[-1] > imu.t_ns[-1]:
+        raise HawkStereoError(f"{seq.root}: the IMU samples ({imu.t_ns[0]}..{imu.t_ns[-1]} ns) do not cover the "
+                              f"frames ({times[0]}..{times[-1]} ns)")
+    window = still_window(imu, int(times[0]), still_s)
+    rates, forces = imu.gyro[window], imu.accel[window]
+    # still = the mean specific force is g and the rates only shake: sensor noise, or the rotors'
+    # vibration of a vehicle standing or hovering (EuRoC's MAV: 0.08 rad/s std). The mean rate is then
+    # the bias, which is large on some IMUs (EuRoC's reads 0.08 rad/s about z at rest).
+    still = bool(len(rates) >= 10 and np.all(rates.std(0) < 0.1) and np.all(forces.std(0) < 1.5)
+                 and abs(np.linalg.norm(forces.mean(0)) / GRAVITY - 1) < 0.03)
+    bias = rates.mean(0) if still else np.zeros(3)
+    note = (f"gyro bias {np.round(bias, 5).tolist()} rad/s from {int(window.sum())} still samples" if still
+            else "no still start found: gyro bias not removed")
+    R_imu = integrate_gyro(imu.t_ns, imu.gyro - bias)
+    # attitude at the frame times: slerp between IMU samples
+    from scipy.spatial.transform import Slerp
+
+    R_frames = Slerp(imu.t_ns.astype(np.float64), R_imu)(times.astype(np.float64))
+    T_bc = seq.T_body_camera
+    if anchor is not None:
+        R_first = R_frames[anchor[0]]
+        T_wb0 = anchor[1] @ invert(T_bc)
+    else:
+        R_first = R_frames[0]
+        g_body = forces.mean(0)  # the accelerometer reads +g along body up when still
+        R_level, _ = Rotation.align_vectors([[0, 0, 1]], [g_body / np.linalg.norm(g_body)])
+        T_wb0 = make_pose(R_level.as_matrix(), np.zeros(3))
+    poses = np.array([make_pose(T_wb0[:3, :3] @ (R_first.inv() * R).as_matrix(), T_wb0[:3, 3]) @ T_bc
+                      for R in R_frames])
+    return ImuAttitude(poses, bias, still, note)
+
+
+@dataclass(frozen=True)
+class IcpResult:
+    pose: np.ndarray  # world-from-camera after refinement (the prior when rejected)
+    accepted: bool
+    fitness: float
+    inlier_rmse_m: float
+    reason: str
+
+
+def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max_correction_m: float = 1.0,
+               max_correction_deg: float = 10.0, min_fitness: float = 0.3) -> IcpResult:
+    """Point-to-plane ICP (Open3D) of one frame's camera-frame points onto the map, coarse to fine.
+
+    Gate: the fine stage's fitness (share of frame points with a map point within the
+    correspondence distance) at least ``min_fitness``, its inlier RMSE under half that distance,
+    and a correction no larger than the prior can be wrong by; otherwise the prior is kept and
+    the reason reported.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    src = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(source_cam, np.float64)))
+    src = src.voxel_down_sample(2 * voxel_m)
+    if len(src.points) < 50 or len(target_pcd.points) < 50:
+        return IcpResult(prior, False, 0.0, float("nan"), "too few points to align")
+    src.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=6 * voxel_m, max_nn=30))
+    pose = prior
+    for distance in (12 * voxel_m, 4 * voxel_m):
+        result = reg.registration_icp(src, target_pcd, distance, pose, reg.TransformationEstimationPointToPlane(),
+                                      reg.ICPConvergenceCriteria(max_iteration=30))
+        pose = result.transformation
+    delta = invert(prior) @ pose
+    moved_m = float(np.linalg.norm(delta[:3, 3]))
+    turned_deg = float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude()))
+    fitness, rmse = float(result.fitness), float(result.inlier_rmse)
+    if fitness < min_fitness:
+        reason = f"fitness {fitness:.2f} < {min_fitness}"
+    elif rmse > 2 * voxel_m:
+        reason = f"inlier RMSE {rmse:.3f} m > {2 * voxel_m:.3f} m"
+    elif moved_m > max_correction_m or turned_deg > max_correction_deg:
+        reason = f"correction {moved_m:.2f} m / {turned_deg:.1f} deg too large"
+    else:
+        return IcpResult(np.asarray(pose), True, fitness, rmse, "")
+    return IcpResult(prior, False, fitness, rmse, reason)

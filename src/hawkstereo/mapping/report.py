@@ -1,0 +1,109 @@
+"""Everything `hawkstereo map` writes for one map, and the numbers in map.json."""
+
+from __future__ import annotations
+
+import json
+import math
+import resource
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.mapping import evaluate
+from hawkstereo.mapping.build import MapResult
+from hawkstereo.mapping.export import render_views, write_las, write_open3d_cloud, write_rerun, write_trajectory
+from hawkstereo.sequences.base import StereoSequence
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process so far (Linux reports kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None) -> tuple[dict, list]:
+    """map.json's content; also the trunks found (when asked)."""
+    used = [f["frame"] for f in result.frames]
+    poses = result.poses[used]
+    c = seq.calib
+    width = c.width or 0
+    nominal = math.degrees(2 * math.atan((width / 2) / c.fx)) if width else float("nan")
+    centre = poses[0, :3, 3]
+    summary = {
+        "sequence": seq.describe(),
+        "pose_source": result.pose_source,
+        "frames_used": len(used), "frames_skipped": result.skipped,
+        "points_in_map": int(len(result.xyz)),
+        "points_per_frame": {"median": float(np.median([f["points"] for f in result.frames])),
+                             "per_frame": [f["points"] for f in result.frames]},
+        "hfov_deg": {"frame_nominal": nominal,
+                     "frame_measured": evaluate.horizontal_fov_deg(result.first_cloud_world, centre),
+                     "map_measured": evaluate.horizontal_fov_deg(result.xyz, centre)},
+        "timings_s": {"total": result.stats["time_s"],
+                      "pipeline_per_frame_median": float(np.median([f["pipeline_s"] for f in result.frames])),
+                      "fuse_per_frame_median": float(np.median([f["fuse_s"] for f in result.frames]))},
+        "peak_memory_mb": peak_memory_mb(),
+        **{k: v for k, v in result.stats.items() if k != "time_s"},
+        "frames": result.frames,
+    }
+    summary["hfov_deg"]["gain"] = summary["hfov_deg"]["map_measured"] - summary["hfov_deg"]["frame_measured"]
+    if seq.truth_poses is not None and not result.pose_source == "gt":
+        summary["pose_error"] = evaluate.pose_errors(seq.times_ns[used], seq.truth_poses[used], poses)
+    if truth_xyz is not None and len(result.xyz):
+        summary["surface_distance"] = evaluate.surface_distance(result.xyz, truth_xyz)
+    found = []
+    if trunks:
+        found, summary["trunks"] = find_and_score_trunks(seq, result, centre, truth_xyz)
+    return summary, found
+
+
+def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
+    from hawkstereo.mapping.trunks import detect_trunks, fit_ground_plane, read_trunks_csv, score_trunks
+
+    ground = fit_ground_plane(result.xyz)
+    found = detect_trunks(result.xyz, ground=ground)
+    info = {"found": len(found), "ground_plane": [float(v) for v in ground]}
+    if seq.trunks_path is not None:
+        truth = read_trunks_csv(seq.trunks_path)
+        table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius]) if hasattr(truth, "x") else truth
+        visible = evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
+        info["score"] = score_trunks(found, truth, origin_xy=(float(centre[0]), float(centre[1])), visible=visible)
+    return found, info
+
+
+def write_map_outputs(out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *,
+                      rerun_path: Path | None = None) -> list[str]:
+    """map.ply, map.pcd, map.las, trajectory.csv, trunks.csv, PNG views (and .rrd) into ``out``."""
+    from hawkstereo.imageio import atomic_write_text
+
+    files = []
+    if len(result.xyz):
+        write_open3d_cloud(out / "map.ply", result.xyz, result.intensity)
+        write_open3d_cloud(out / "map.pcd", result.xyz, result.intensity)
+        write_las(out / "map.las", result.xyz, result.intensity, result.n_frames)
+        files += ["map.ply", "map.pcd", "map.las"]
+    used = [f["frame"] for f in result.frames]
+    icp = {}
+    if any("icp" in f for f in result.frames):
+        icp = {"icp_accepted": [int(f.get("icp", {}).get("accepted", False)) for f in result.frames],
+               "icp_fitness": [f"{f.get('icp', {}).get('fitness', float('nan')):.3f}" for f in result.frames]}
+    write_trajectory(out / "trajectory.csv", seq.times_ns[used], result.poses[used], {"frame": used, **icp})
+    files.append("trajectory.csv")
+    if found:
+        from hawkstereo.mapping.trunks import write_trunks_csv
+
+        write_trunks_csv(out / "trunks.csv", found)
+        files.append("trunks.csv")
+    files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
+    if rerun_path is not None:
+        write_rerun(rerun_path, result.xyz, result.intensity, result.poses[used, :3, 3], result.frames)
+    summary["files"] = files + ["map.json"]
+    atomic_write_text(out / "map.json", json.dumps(summary, indent=1, default=_json_default) + "\n")
+    return summary["files"]
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)

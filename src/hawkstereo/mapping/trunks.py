@@ -1,0 +1,224 @@
+"""Tree trunks in a fused orchard map, and their score against truth (method.md section 7).
+
+A trunk is found as the points in a height band above the ground plane (below the crown,
+above the grass), clustered in x-y, with a robust circle fit in x-y (world frame,
+metres, z up; trunks are taken as vertical). Stereo maps see one side of a trunk (an arc of
+60-120 deg) with depth noise along the viewing ray, so the circle fit falls back to the
+cluster's centroid when the arc cannot carry a circle.
+
+Truth tables (``read_trunks_csv``) are numpy record arrays with fields ``x, y, z_base, radius``
+(``t.x`` or ``t["x"]``); ``score_trunks`` also takes a plain float array with those 4 columns.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import atomic_write_text
+
+FIELDS = ("x", "y", "z_base", "radius")
+
+
+@dataclass(frozen=True)
+class Trunk:
+    x: float
+    y: float
+    z_base: float
+    radius: float
+    n_points: int
+
+
+def _points(points) -> np.ndarray:
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise HawkStereoError(f"points must be an Nx3 array (world frame, metres), got shape {p.shape}")
+    return p[np.isfinite(p).all(axis=1)]
+
+
+def _lstsq_plane(p: np.ndarray) -> np.ndarray:
+    centre = p.mean(axis=0)
+    normal = np.linalg.svd(p - centre, full_matrices=False)[2][-1]
+    normal = normal if normal[2] > 0 else -normal
+    return np.append(normal, -normal @ centre)
+
+
+def fit_ground_plane(points: np.ndarray, distance_m: float = 0.1, low_percentile: float = 30.0) -> np.ndarray:
+    """Plane (a, b, c, d), unit normal up (c > 0): RANSAC on the lowest points, then least squares."""
+    import open3d as o3d
+
+    p = _points(points)
+    if len(p) < 50:
+        raise HawkStereoError(f"ground plane needs at least 50 finite points, got {len(p)}")
+    # The ground is the lowest surface; the crown and trunks would pull RANSAC off it.
+    low = p[p[:, 2] <= np.percentile(p[:, 2], low_percentile)]
+    o3d.utility.random.seed(0)  # same map, same plane
+    model, inliers = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(low)).segment_plane(distance_m, 3, 1000)
+    if len(inliers) < 10:
+        raise HawkStereoError(f"no ground plane among the lowest {len(low)} points (distance_m={distance_m})")
+    plane = np.asarray(model, dtype=np.float64) / np.linalg.norm(model[:3])
+    # Refine on every point near the plane (the percentile cut is uneven on a tilted field).
+    for _ in range(2):
+        near = p[np.abs(p @ plane[:3] + plane[3]) <= distance_m]
+        plane = _lstsq_plane(near)
+    if plane[2] < 0.7:
+        raise HawkStereoError(f"ground plane normal {plane[:3].round(3)} is more than 45 deg from vertical")
+    return plane
+
+
+def _circle(xy: np.ndarray, max_radius: float) -> tuple[float, float, float]:
+    """Centre and radius: RANSAC circle when the arc supports it, else centroid + spread."""
+    from scipy.optimize import least_squares
+    from skimage.measure import CircleModel, ransac
+
+    centroid = xy.mean(axis=0)
+    if len(xy) > 2000:  # RANSAC scores every point per trial; 2000 are plenty
+        xy = xy[np.random.default_rng(0).choice(len(xy), 2000, replace=False)]
+    model, inliers = ransac(xy, CircleModel, min_samples=3, residual_threshold=0.03, max_trials=200, rng=0)
+    if model is not None and inliers.mean() > 0.5:
+        # CircleModel is an algebraic fit, biased small on short noisy arcs; refine geometrically
+        # (robust loss: leftover crown or grass points in the cluster).
+        fun = lambda q: np.hypot(xy[:, 0] - q[0], xy[:, 1] - q[1]) - q[2]  # noqa: E731
+        cx, cy, r = least_squares(fun, [*model.center, model.radius], loss="soft_l1", f_scale=0.03).x
+        u = xy - (cx, cy)
+        # mean resultant length of the directions: 1 = a point, 0 = the full circle
+        arc = np.linalg.norm((u / np.linalg.norm(u, axis=1, keepdims=True)).mean(axis=0))
+        # An arc's centroid lies inside its circle; a short arc (< ~50 deg) or a huge circle is noise.
+        if 0.02 <= r <= max_radius and arc < 0.97 and np.hypot(cx - centroid[0], cy - centroid[1]) <= r:
+            return float(cx), float(cy), float(r)
+    # Fallback: centroid (biased ~0.8 r toward the viewer for a 120 deg arc); a visible arc of
+    # 120-180 deg has sqrt(trace(cov)) ~ 0.56-0.7 r, so r ~ 1.5 of it (noise inflates it).
+    r = 1.5 * float(np.sqrt(np.trace(np.cov(xy.T))))
+    return float(centroid[0]), float(centroid[1]), float(np.clip(r, 0.03, max_radius))
+
+
+def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.85), cluster_eps_m: float = 0.25,
+                  min_points: int = 30, max_radius_m: float = 0.35, ground: np.ndarray | None = None) -> list[Trunk]:
+    """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y)."""
+    import open3d as o3d
+
+    p = _points(points)
+    plane = fit_ground_plane(p) if ground is None else np.asarray(ground, dtype=np.float64)
+    if plane.shape != (4,) or not plane[2] > 0:
+        raise HawkStereoError(f"ground must be a plane (a, b, c, d) with c > 0 (fit_ground_plane), got {plane}")
+    h = p @ plane[:3] + plane[3]
+    keep = (h >= band_m[0]) & (h <= band_m[1])
+    p, h = p[keep], h[keep]
+    if len(p) < min_points:
+        return []
+    # DBSCAN on raw map points is quadratic in their density (minutes for 1e5 band points), so
+    # it links occupied x-y cells (eps/5 wide, z = 0: heights ignored); size is counted in points.
+    cell = cluster_eps_m / 5
+    occupied, inverse = np.unique(np.floor(p[:, :2] / cell), axis=0, return_inverse=True)
+    centres = np.c_[(occupied + 0.5) * cell, np.zeros(len(occupied))]
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres)).cluster_dbscan(
+        cluster_eps_m, 3))[inverse.ravel()]
+    trunks = []
+    for label in range(labels.max() + 1):
+        idx = labels == label
+        if idx.sum() < min_points:
+            continue
+        xy, hk = p[idx, :2], h[idx]
+        # Trunk-like: spans most of the band (a crown's lower edge or a clutter blob does not),
+        # and narrow across; along the major axis allow for depth smear along the viewing ray.
+        lo, hi = np.percentile(hk, [5, 95])
+        if hi - lo < 0.5 * (band_m[1] - band_m[0]):
+            continue
+        axes = np.linalg.eigh(np.cov(xy.T))[1]
+        ext = np.ptp(np.percentile((xy - xy.mean(axis=0)) @ axes, [5, 95], axis=0), axis=0)  # minor, major
+        if ext[0] > 2 * max_radius_m or ext[1] > 4 * max_radius_m:
+            continue
+        x, y, r = _circle(xy, max_radius_m)
+        z_base = -(plane[0] * x + plane[1] * y + plane[3]) / plane[2]
+        trunks.append(Trunk(x, y, float(z_base), r, int(idx.sum())))
+    return sorted(trunks, key=lambda t: (t.x, t.y))
+
+
+def write_trunks_csv(path, trunks: list[Trunk]) -> None:
+    rows = ["x,y,z_base,radius,n_points"] + [
+        f"{t.x:.4f},{t.y:.4f},{t.z_base:.4f},{t.radius:.4f},{t.n_points}" for t in trunks]
+    atomic_write_text(Path(path), "\n".join(rows) + "\n")
+
+
+def read_trunks_csv(path) -> np.recarray:
+    """Detections (x,y,z_base,radius,n_points) or synthetic truth (id,x,y,z_base,radius,height)."""
+    path = Path(path)
+    try:
+        with path.open(newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        values = [[float(row[f]) for f in FIELDS] for row in rows]
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        raise HawkStereoError(f"cannot read trunks from {path} (needs columns {','.join(FIELDS)}): {exc}") from None
+    return np.rec.fromarrays(np.array(values, dtype=np.float64).reshape(-1, 4).T, names=list(FIELDS))
+
+
+def _truth_table(truth) -> np.ndarray:
+    t = np.asarray(truth)
+    if t.dtype.names:
+        return np.column_stack([t[f] for f in FIELDS]).astype(np.float64).reshape(-1, 4)
+    if t.ndim != 2 or t.shape[1] < 4:
+        raise HawkStereoError(f"truth must have columns x, y, z_base, radius, got shape {t.shape}")
+    return t[:, :4].astype(np.float64)
+
+
+def _stat(values, q: float):
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+def score_trunks(detected: list[Trunk], truth: np.ndarray, *, origin_xy: tuple[float, float],
+                 visible: np.ndarray | None = None, match_radius_m: float = 0.5) -> dict:
+    """One-to-one matching (Hungarian on x-y distance) and the distance-from-origin table.
+
+    Detections are matched against all truth trunks; those matched to a trunk outside
+    ``visible`` count neither as matched nor as false positives. ``trees`` lists every
+    visible trunk (measured_distance_m etc. are None when it was missed).
+    """
+    from scipy.optimize import linear_sum_assignment
+
+    t = _truth_table(truth)
+    vis = np.ones(len(t), bool) if visible is None else np.asarray(visible, bool)
+    if vis.shape != (len(t),):
+        raise HawkStereoError(f"visible mask has shape {vis.shape}, truth has {len(t)} rows")
+    d = np.array([[tr.x, tr.y, tr.radius] for tr in detected], dtype=np.float64).reshape(-1, 3)
+    dist = np.hypot(d[:, None, 0] - t[None, :, 0], d[:, None, 1] - t[None, :, 1])
+    rows, cols = linear_sum_assignment(np.where(dist <= match_radius_m, dist, 1e6))
+    ok = dist[rows, cols] <= match_radius_m
+    match = dict(zip(cols[ok], rows[ok]))  # truth row -> detection row
+    pairs = [(k, j) for k, j in sorted(match.items()) if vis[k]]
+    pos_err = [dist[j, k] for k, j in pairs]
+    rad_err = [abs(d[j, 2] - t[k, 3]) for k, j in pairs]
+    ox, oy = origin_xy
+    trees = []
+    for k in np.flatnonzero(vis):
+        true_d = float(np.hypot(t[k, 0] - ox, t[k, 1] - oy))
+        row = {"id": int(k), "true_distance_m": true_d, "measured_distance_m": None, "error_m": None, "error_pct": None}
+        if k in match:
+            meas = float(np.hypot(d[match[k], 0] - ox, d[match[k], 1] - oy))
+            row.update(measured_distance_m=meas, error_m=meas - true_d, error_pct=100 * abs(meas - true_d) / true_d)
+        trees.append(row)
+    n_vis = int(vis.sum())
+    return {"truth_visible": n_vis, "detected": len(d), "matched": len(pairs),
+            "detection_rate": len(pairs) / n_vis if n_vis else None,
+            "false_positives": int(len(d) - ok.sum()),
+            "position_error_m": {"median": _stat(pos_err, 50), "p90": _stat(pos_err, 90)},
+            "radius_error_m": {"median": _stat(rad_err, 50)},
+            "trees": trees}
+
+
+def trunks_markdown(score: dict) -> str:
+    from hawkstereo.report import markdown_table
+
+    rows = [{k: ("missed" if v is None else v) for k, v in row.items()} for row in score["trees"]]
+    table = markdown_table(rows, ["id", "true_distance_m", "measured_distance_m", "error_m", "error_pct"],
+                           ["tree", "true distance (m)", "measured (m)", "error (m)", "error (%)"], digits=3)
+    fmt = lambda v, f: "n/a" if v is None else format(v, f)  # noqa: E731
+    pos, rad = score["position_error_m"], score["radius_error_m"]
+    summary = (f"Matched {score['matched']} of {score['truth_visible']} visible trunks "
+               f"(rate {fmt(score['detection_rate'], '.1%')}), {score['detected']} detected, "
+               f"{score['false_positives']} false positives; position error median {fmt(pos['median'], '.3f')} m, "
+               f"p90 {fmt(pos['p90'], '.3f')} m; radius error median {fmt(rad['median'], '.3f')} m.")
+    return table + "\n" + summary + "\n"

@@ -1,0 +1,162 @@
+"""The one frame interface every recording reader returns.
+
+A `StereoSequence` holds paths and small tables only (times, poses, IMU samples); the images of
+a frame are read when `read(i)` asks for them, so a long recording never sits in memory.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.errors import HawkStereoError
+
+
+@dataclass(frozen=True)
+class ImuSamples:
+    """Body-frame gyroscope (rad/s) and accelerometer (specific force, m/s^2) samples."""
+
+    t_ns: np.ndarray  # int64, increasing
+    gyro: np.ndarray  # Nx3
+    accel: np.ndarray  # Nx3
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+@dataclass
+class StereoSequence:
+    """A recording of rectified stereo frames (or frames the reader rectifies as it reads them)."""
+
+    name: str
+    root: Path
+    layout: str  # which reader made it
+    calib: StereoCalibration  # of the (rectified) frames that read() returns
+    times_ns: np.ndarray  # int64, one per frame
+    left_paths: list[Path]
+    right_paths: list[Path]
+    T_body_camera: np.ndarray  # 4x4 body-from-(rectified left) camera
+    truth_poses: np.ndarray | None = None  # Nx4x4 world-from-camera, NaN where not covered
+    truth_source: str | None = None  # "ground truth", "INS", "synthetic truth"
+    imu: ImuSamples | None = None
+    trunks_path: Path | None = None  # true trunks (synthetic sequences)
+    depth_paths: list[Path] | None = None  # true left depth per frame (synthetic sequences)
+    transform: Callable | None = None  # (left, right) -> (left, right), e.g. rectification
+    notes: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.left_paths)
+
+    def read(self, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """The grey uint8 pair of frame ``index``, rectified."""
+        from hawkstereo.imageio import read_grey
+
+        left, right = read_grey(self.left_paths[index]), read_grey(self.right_paths[index])
+        if self.transform is not None:
+            left, right = self.transform(left, right)
+        return left, right
+
+    def true_depth(self, index: int) -> np.ndarray | None:
+        if not self.depth_paths or not self.depth_paths[index].is_file():
+            return None
+        return np.load(self.depth_paths[index])
+
+    def describe(self) -> dict:
+        return {"name": self.name, "root": str(self.root), "layout": self.layout, "frames": len(self),
+                "size": list(self.calib.size or ()), "truth_poses": self.truth_source,
+                "imu_samples": 0 if self.imu is None else len(self.imu), "notes": self.notes}
+
+
+# ---------------------------------------------------------------- small table readers shared by the layouts
+
+
+def read_numeric_csv(path: Path, min_columns: int) -> np.ndarray:
+    """The first ``min_columns`` numbers of each row of a CSV (comma or whitespace separated; '#' lines
+    and a text header skipped)."""
+    rows = []
+    try:
+        with open(path, newline="") as handle:
+            for lineno, line in enumerate(handle, 1):
+                line = line.strip()
+                if not line or line.startswith("#"):
+                    continue
+                fields = [f for f in (line.split(",") if "," in line else line.split()) if f.strip()]
+                fields = fields[:min_columns]  # trailing columns (file names, comments) are not read
+                try:
+                    values = [float(f) for f in fields]
+                except ValueError:
+                    if not rows:  # a header line
+                        continue
+                    raise HawkStereoError(f"{path}: line {lineno} is not numeric: {line[:60]!r}") from None
+                if len(values) < min_columns:
+                    raise HawkStereoError(f"{path}: line {lineno} has {len(values)} columns, expected {min_columns}")
+                rows.append(values)
+    except FileNotFoundError:
+        raise HawkStereoError(f"file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise HawkStereoError(f"cannot read {path}: {exc}") from None
+    if not rows:
+        raise HawkStereoError(f"{path} holds no data rows")
+    table = np.array(rows, np.float64)
+    if not np.isfinite(table).all():
+        raise HawkStereoError(f"{path} holds non-finite values; fix or remove those rows")
+    return table
+
+
+def read_poses_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """``t_ns,px,py,pz,qw,qx,qy,qz`` rows (EuRoC ground truth and the project's poses.csv): times, Nx4x4."""
+    from hawkstereo.mapping.transforms import pose_from_quaternion
+
+    table = read_numeric_csv(path, 8)
+    quats = table[:, 4:8]
+    norms = np.linalg.norm(quats, axis=1)
+    if np.any(np.abs(norms - 1) > 1e-3):
+        raise HawkStereoError(f"{path}: quaternions (columns qw,qx,qy,qz) must have unit norm")
+    poses = np.array([pose_from_quaternion(row[1:4], row[4:8] / n) for row, n in zip(table, norms)])
+    return table[:, 0].astype(np.int64), poses
+
+
+def read_imu_csv(path: Path) -> ImuSamples:
+    """``t_ns,gx,gy,gz,ax,ay,az`` rows (EuRoC imu0/data.csv and the project's imu.csv)."""
+    table = read_numeric_csv(path, 7)
+    t = table[:, 0].astype(np.int64)
+    if np.any(np.diff(t) <= 0):
+        raise HawkStereoError(f"{path}: timestamps must increase")
+    return ImuSamples(t, table[:, 1:4], table[:, 4:7])
+
+
+def frame_names(folder: Path) -> list[str]:
+    from hawkstereo.imageio import natural_key
+
+    suffixes = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
+    return sorted((p.name for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith(".")),
+                  key=natural_key)
+
+
+def paired_paths(left_dir: Path, right_dir: Path) -> tuple[list[Path], list[Path]]:
+    """Left and right frames with the same file name; a missing right frame is an error naming it."""
+    names = frame_names(left_dir)
+    if not names:
+        raise HawkStereoError(f"{left_dir} holds no image frames (png, jpg, bmp, tif, pgm)")
+    missing = [n for n in names if not (right_dir / n).is_file()]
+    if missing:
+        raise HawkStereoError(f"right frame {right_dir / missing[0]} is missing ({len(missing)} of {len(names)} "
+                              f"left frames have no right frame of the same name)")
+    return [left_dir / n for n in names], [right_dir / n for n in names]
+
+
+def write_csv(path: Path, header: list[str], rows) -> None:
+    import io
+
+    from hawkstereo.imageio import atomic_write_text
+
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows(rows)
+    atomic_write_text(Path(path), buffer.getvalue())

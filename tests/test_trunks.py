@@ -1,0 +1,149 @@
+"""Trunk detection on synthetic orchard clouds with exact answers, and trunk scoring."""
+
+import numpy as np
+import pytest
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.mapping.trunks import (Trunk, detect_trunks, fit_ground_plane, read_trunks_csv, score_trunks,
+                                       trunks_markdown, write_trunks_csv)
+
+TILT = np.deg2rad(2.0)
+NORMAL = np.array([np.sin(TILT), 0.0, np.cos(TILT)])  # ground rises 2 deg toward -x
+OFFSET = 0.3
+VIEW = np.array([4.0, -1.0, 3.0])  # camera position; trunks are seen from here
+
+
+def ground_z(x, y):
+    return (OFFSET - NORMAL[0] * x - NORMAL[1] * y) / NORMAL[2]
+
+
+def orchard(sigma, seed=0):
+    """Ground, 8 half-seen trunks (rows x = 2, 6; trees every 2 m in y), crowns, clutter.
+
+    Trunk points cover a 120 deg arc facing VIEW, from the ground to 1.1 m, with Gaussian
+    noise of ``sigma`` along the viewing ray (stereo depth noise). Returns (points, truth Nx4).
+    """
+    rng = np.random.default_rng(seed)
+    parts = []
+    gx, gy = rng.uniform(-1, 9, 40000), rng.uniform(-1, 11, 40000)
+    parts.append(np.c_[gx, gy, ground_z(gx, gy) + rng.normal(0, 0.02, gx.size)])
+    truth = []
+    for k, (x, y) in enumerate([(2, 2), (2, 4), (2, 6), (2, 8), (6, 2), (6, 4), (6, 6), (6, 8)]):
+        x, y, r = x + rng.uniform(-0.2, 0.2), y + rng.uniform(-0.2, 0.2), 0.08 + 0.01 * k
+        zb = ground_z(x, y)
+        truth.append((x, y, zb, r))
+        facing = np.arctan2(VIEW[1] - y, VIEW[0] - x)
+        a, h = facing + np.deg2rad(rng.uniform(-60, 60, 800)), rng.uniform(0, 1.1, 800)
+        p = np.c_[x + r * np.cos(a), y + r * np.sin(a), zb + h]
+        ray = (p - VIEW) / np.linalg.norm(p - VIEW, axis=1, keepdims=True)
+        parts.append(p + ray * rng.normal(0, sigma, (len(p), 1)))
+        u = rng.normal(size=(1500, 3))  # crown: ellipsoid surface from 1.2 m to 2.8 m
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        parts.append(np.array([x, y, zb + 2.0]) + u * (0.9, 0.9, 0.8) + rng.normal(0, 0.05, (1500, 3)))
+    parts.append(rng.uniform((-1, -1, 0), (9, 11, 3), (600, 3)))  # sparse clutter
+    bx, by = rng.uniform(3.3, 4.7, 3000), rng.uniform(4.3, 5.7, 3000)  # tall-grass patch: too wide
+    parts.append(np.c_[bx, by, ground_z(bx, by) + rng.uniform(0.25, 0.8, 3000)])
+    bush = rng.normal(0, 1, (600, 3)) * (0.12, 0.12, 0.05) + (4.0, 8.0, 0.0)  # low bush: too short
+    bush[:, 2] += ground_z(bush[:, 0], bush[:, 1]) + 0.35
+    parts.append(bush)
+    return np.concatenate(parts), np.array(truth)
+
+
+def errors(trunks, truth):
+    found = np.array([[t.x, t.y, t.radius] for t in trunks])
+    nearest = [np.argmin(np.hypot(*(found[:, :2] - tr[:2]).T)) for tr in truth]
+    centre = np.array([np.hypot(*(found[j, :2] - tr[:2])) for j, tr in zip(nearest, truth)])
+    radius = np.array([abs(found[j, 2] - tr[3]) for j, tr in zip(nearest, truth)])
+    return nearest, centre, radius
+
+
+def test_ground_plane_tilted_with_offset():
+    points, _ = orchard(0.02)
+    plane = fit_ground_plane(points)
+    assert plane[2] > 0 and np.isclose(np.linalg.norm(plane[:3]), 1)
+    assert np.degrees(np.arccos(plane[:3] @ NORMAL)) < 1.0
+    assert abs(-plane[3] - OFFSET) < 0.02
+
+
+# At 3 cm the noise nears the sagitta of a 120 deg arc of an 8 cm trunk (4 cm): the circle
+# shrinks toward the seen side, so that level gets 6 cm / 4 cm (5 seeds measured: 5.2 / 3.1 cm).
+@pytest.mark.parametrize("sigma, centre_tol, radius_tol", [(0.01, 0.02, 0.015), (0.02, 0.05, 0.03), (0.03, 0.06, 0.04)])
+def test_trunks_low_noise(sigma, centre_tol, radius_tol):
+    points, truth = orchard(sigma)
+    trunks = detect_trunks(points)
+    assert len(trunks) == len(truth)  # no crown, clutter, grass patch or bush taken for a trunk
+    nearest, centre, radius = errors(trunks, truth)
+    assert sorted(nearest) == list(range(len(truth)))
+    assert centre.max() < centre_tol and radius.max() < radius_tol
+    for j, tr in zip(nearest, truth):
+        assert abs(trunks[j].z_base - tr[2]) < 0.02 and trunks[j].n_points > 300
+
+
+@pytest.mark.parametrize("sigma", [0.05, 0.10])
+def test_trunks_high_noise(sigma):
+    points, truth = orchard(sigma, seed=1)
+    trunks = detect_trunks(points)
+    assert len(trunks) == len(truth)
+    nearest, centre, _ = errors(trunks, truth)
+    assert sorted(nearest) == list(range(len(truth)))
+    assert centre.max() < 0.15
+
+
+def test_no_trunks_without_trunks():
+    points, truth = orchard(0.02)
+    near_trunk = np.zeros(len(points), bool)
+    for x, y, zb, r in truth:  # drop the trunks, keep ground, crowns and clutter
+        near_trunk |= (np.hypot(points[:, 0] - x, points[:, 1] - y) < r + 0.1) & (points[:, 2] < zb + 1.15)
+    assert detect_trunks(points[~near_trunk], ground=fit_ground_plane(points)) == []
+
+
+def test_too_few_points():
+    with pytest.raises(HawkStereoError, match="at least"):
+        fit_ground_plane(np.zeros((10, 3)))
+    with pytest.raises(HawkStereoError, match="Nx3"):
+        detect_trunks(np.zeros((10, 2)))
+
+
+def test_score_exact():
+    truth = np.array([[3.0, 4.0, 0.0, 0.10],   # 5 m from the origin
+                      [0.0, 10.0, 0.0, 0.10],  # 10 m
+                      [6.0, 8.0, 0.0, 0.10],   # 10 m, missed
+                      [0.0, -20.0, 0.0, 0.1]])  # not visible
+    det = [Trunk(3.0, 4.3, 0.0, 0.12, 50),   # 0.3 m off trunk 0, 0.12 m farther from the origin
+           Trunk(0.1, 10.0, 0.0, 0.05, 50),  # 0.1 m off trunk 1, same distance to 1e-3
+           Trunk(0.0, -20.2, 0.0, 0.1, 50),  # matches the invisible trunk: neither match nor FP
+           Trunk(20.0, 20.0, 0.0, 0.1, 50)]  # false positive
+    s = score_trunks(det, truth, origin_xy=(0.0, 0.0), visible=np.array([True, True, True, False]))
+    assert (s["truth_visible"], s["detected"], s["matched"], s["false_positives"]) == (3, 4, 2, 1)
+    assert s["detection_rate"] == pytest.approx(2 / 3)
+    assert s["position_error_m"]["median"] == pytest.approx(0.2)
+    assert s["position_error_m"]["p90"] == pytest.approx(0.28)
+    assert s["radius_error_m"]["median"] == pytest.approx(0.035)
+    t0, t1, t2 = s["trees"]
+    assert (t0["id"], t1["id"], t2["id"]) == (0, 1, 2)
+    assert t0["true_distance_m"] == pytest.approx(5.0)
+    assert t0["measured_distance_m"] == pytest.approx(np.hypot(3.0, 4.3))
+    assert t0["error_pct"] == pytest.approx(100 * (np.hypot(3.0, 4.3) - 5.0) / 5.0)
+    assert t1["error_m"] == pytest.approx(np.hypot(0.1, 10.0) - 10.0)
+    assert t2["measured_distance_m"] is None and t2["true_distance_m"] == pytest.approx(10.0)
+    md = trunks_markdown(s)
+    assert md.count("\n|") == 4 and "missed" in md and "Matched 2 of 3" in md
+    # beyond match_radius_m nothing matches; an empty detection list scores cleanly
+    assert score_trunks(det, truth, origin_xy=(0, 0), match_radius_m=0.05)["matched"] == 0
+    empty = score_trunks([], truth, origin_xy=(0, 0))
+    assert empty["matched"] == 0 and empty["position_error_m"]["median"] is None
+
+
+def test_csv_round_trip(tmp_path):
+    trunks = [Trunk(1.25, 2.5, 0.1, 0.12, 40), Trunk(-3.0, 4.0, 0.0, 0.08, 7)]
+    write_trunks_csv(tmp_path / "det.csv", trunks)
+    assert (tmp_path / "det.csv").read_text().splitlines()[0] == "x,y,z_base,radius,n_points"
+    got = read_trunks_csv(tmp_path / "det.csv")
+    assert got.x.tolist() == [1.25, -3.0] and got["radius"].tolist() == [0.12, 0.08]
+    (tmp_path / "trunks.csv").write_text("id,x,y,z_base,radius,height\n0,1.0,2.0,0.0,0.1,1.1\n1,5.0,2.0,0.0,0.15,1.0\n")
+    truth = read_trunks_csv(tmp_path / "trunks.csv")
+    assert truth.dtype.names == ("x", "y", "z_base", "radius") and truth.y.tolist() == [2.0, 2.0]
+    assert score_trunks(trunks, truth, origin_xy=(0, 0))["detected"] == 2
+    (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(HawkStereoError, match="bad.csv"):
+        read_trunks_csv(tmp_path / "bad.csv")
