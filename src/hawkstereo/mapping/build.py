@@ -187,7 +187,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 if config.consistency:
                     row["consistency"] = point_to_plane_residual(world, target, 4 * config.voxel_m)
                 if use_icp:
-                    icp = refine_icp(cloud.xyz, target, pose, voxel_m=config.voxel_m)
+                    icp = refine_icp(cloud.xyz, target, pose, voxel_m=config.voxel_m, keep_rotation=prior is not None)
                     pose = icp.pose
                     row["icp"] = {"accepted": icp.accepted, "fitness": icp.fitness, "inlier_rmse_m": icp.inlier_rmse_m,
                                   "reason": icp.reason}

@@ -104,8 +104,12 @@ class IcpResult:
 
 
 def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max_correction_m: float = 1.0,
-               max_correction_deg: float = 10.0, min_fitness: float = 0.3) -> IcpResult:
+               max_correction_deg: float = 10.0, min_fitness: float = 0.3, keep_rotation: bool = False) -> IcpResult:
     """Point-to-plane ICP (Open3D) of one frame's camera-frame points onto the map, coarse to fine.
+
+    ``keep_rotation``: refine the translation only and keep the prior's attitude, for priors whose
+    attitude is better than ICP's (the IMU's: on foliage, 6-DoF ICP turned a 1.4 deg attitude
+    error into 23 deg on the synthetic orchard, docs/map.md).
 
     Gate: the fine stage's fitness (share of frame points with a map point within the
     correspondence distance) at least ``min_fitness``, its inlier RMSE under half that distance,
@@ -122,9 +126,15 @@ def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max
     src.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=6 * voxel_m, max_nn=30))
     pose = prior
     for distance in (12 * voxel_m, 4 * voxel_m):
-        result = reg.registration_icp(src, target_pcd, distance, pose, reg.TransformationEstimationPointToPlane(),
-                                      reg.ICPConvergenceCriteria(max_iteration=30))
-        pose = result.transformation
+        if keep_rotation:
+            pose = _translation_icp(src, target_pcd, pose, distance)
+            if pose is None:
+                return IcpResult(prior, False, 0.0, float("nan"), "geometry constrains the translation poorly")
+            result = reg.evaluate_registration(src, target_pcd, distance, pose)
+        else:
+            result = reg.registration_icp(src, target_pcd, distance, pose, reg.TransformationEstimationPointToPlane(),
+                                          reg.ICPConvergenceCriteria(max_iteration=30))
+            pose = result.transformation
     delta = invert(prior) @ pose
     moved_m = float(np.linalg.norm(delta[:3, 3]))
     turned_deg = float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude()))
@@ -138,3 +148,29 @@ def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max
     else:
         return IcpResult(np.asarray(pose), True, fitness, rmse, "")
     return IcpResult(prior, False, fitness, rmse, reason)
+
+
+def _translation_icp(src, target, pose: np.ndarray, distance: float, iterations: int = 15) -> np.ndarray | None:
+    """Point-to-plane ICP over the translation alone, on Open3D's correspondences: each step solves
+    sum (n . (R p + t + dt - q))^2 for dt, a 3x3 linear system. None when the normals leave a
+    direction unconstrained (a lone plane): the translation along it would be a guess."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    src_xyz, tgt_xyz, normals = np.asarray(src.points), np.asarray(target.points), np.asarray(target.normals)
+    pose = np.array(pose, float)
+    for _ in range(iterations):
+        corr = np.asarray(reg.evaluate_registration(src, target, distance, pose).correspondence_set)
+        if len(corr) < 50:
+            return pose
+        p = src_xyz[corr[:, 0]] @ pose[:3, :3].T + pose[:3, 3]
+        n = normals[corr[:, 1]]
+        r = np.einsum("ij,ij->i", p - tgt_xyz[corr[:, 1]], n)
+        A = n.T @ n
+        if np.linalg.eigvalsh(A)[0] < 0.02 * len(corr):
+            return None
+        step = np.linalg.solve(A, -(n * r[:, None]).sum(axis=0))
+        pose[:3, 3] += step
+        if np.linalg.norm(step) < 1e-4:
+            break
+    return pose

@@ -10,7 +10,7 @@ users' own recordings.
     trunks.csv, depth/NAME.npy      truth of synthetic sequences (optional)
 
 Frame times, first found: times.csv; poses.csv when it has one row per frame; sequence.json's
-``frame_times_s``; file names that are integer nanoseconds (EuRoC style). Without a
+``frame_times_s``; file names that are integer nanoseconds (EuRoC style, 10+ digits). Without a
 ``T_body_camera`` the camera looks forward, level, at the body origin.
 """
 
@@ -49,7 +49,7 @@ def _frame_times(root: Path, lefts: list[Path], info: dict, pose_times: np.ndarr
         if len(times) == n:
             return times
     stems = [p.stem for p in lefts]
-    if all(s.isdigit() for s in stems):
+    if all(s.isdigit() and len(s) >= 10 for s in stems):  # nanosecond stamps, as EuRoC names its frames
         return np.array([int(s) for s in stems], np.int64)
     if pose_times is None and not (root / "imu.csv").is_file():
         return np.arange(n, dtype=np.int64)  # no pose source needs times; frame order is enough

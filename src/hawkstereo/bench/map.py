@@ -1,0 +1,249 @@
+"""`hawkstereo bench map`: how good the fused map is (docs/map.md).
+
+Cases -> runs -> summary -> report:
+- synthetic sequences (Mitsuba orchards with exact truth; the rig travels 4 m while it turns):
+  orderly and disorderly planting, noon and mixed light, a 3 m UAV and a 1 m low pass under the
+  crowns. Per method: distance from the map to the true surface, points, horizontal view of one
+  frame and of the map, trunks against truth (the paper's Tables 6-7), time;
+- pose sources on the synthetic sequences: truth, IMU attitude, IMU + ICP (evo ATE/RPE);
+- EuRoC and Karlsruhe: consistency of each frame with the map before it, per pose source;
+- scale: time and peak memory for 10, 30, 100 frames, each in its own process.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+
+@dataclass(frozen=True)
+class SequenceCase:
+    planting: str
+    lighting: str
+    height_m: float
+    frames: int = 36
+    move_m: float = 4.0
+    seed: int = 1
+    depth: bool = True
+
+    @property
+    def name(self) -> str:
+        return f"{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}"
+
+
+SYNTHETIC = tuple(SequenceCase(p, light, h, seed=1 if h == 3.0 else 2) for h in (3.0, 1.0)
+                  for p in ("orderly", "disorderly") for light in ("noon", "mixed"))
+SCALE_CASE = SequenceCase("orderly", "noon", 3.0, frames=100, seed=0, depth=False)
+SCALE_FRAMES = (10, 30, 100)
+METHODS = (  # (name, enhance, upscale, fovea_px)
+    ("Raw", "none", "none", None),
+    ("HEHDR+HESR", "hehdr", "hesr", None),
+    ("HEHDR+HESR fovea", "hehdr", "hesr", 8.0),
+    ("SR+HE", "he", "srresnet", None),
+)
+POSES = ("gt", "imu", "imu+icp")
+REAL = (("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro", ("gt", "imu", "imu+icp")),
+        ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023", ("gt", "gt+icp")))
+
+
+def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
+    """The rendered sequence of a case, rendered once into the cache."""
+    from hawkstereo.synth.sequence import generate_sequence
+
+    path = Path(cache) / "map_sequences" / case.name
+    if not (path / "sequence.json").is_file():
+        generate_sequence(path, frames=case.frames, lighting=case.lighting, planting=case.planting, seed=case.seed,
+                          height_m=case.height_m, move_m=case.move_m, write_depth=case.depth,
+                          cache_dir=Path(cache), progress=False)
+    return path
+
+
+def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consistency: bool = False) -> tuple:
+    from hawkstereo.mapping.build import MapConfig, build_map
+    from hawkstereo.mapping.report import map_summary
+
+    name, enhance, upscale, fovea = method
+    config = MapConfig(enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses, consistency=consistency)
+    result = build_map(seq, config)
+    summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz)
+    return result, summary, found
+
+
+def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) -> dict:
+    row = {"sequence": case.name, "planting": case.planting, "lighting": case.lighting, "height_m": case.height_m,
+           "method": method, "poses": poses, "points": summary["points_in_map"],
+           "points_per_frame": summary["points_per_frame"]["median"],
+           "hfov_frame_deg": summary["hfov_deg"]["frame_measured"], "hfov_map_deg": summary["hfov_deg"]["map_measured"],
+           "time_s": summary["timings_s"]["total"], "frames": summary["frames_used"]}
+    surface = summary.get("surface_distance", {})
+    row.update(surface_median_m=surface.get("median_m"), surface_p90_m=surface.get("p90_m"))
+    score = summary.get("trunks", {}).get("score")
+    if score:
+        row.update(trunks_visible=score["truth_visible"], trunks_matched=score["matched"],
+                   trunk_detection_rate=score["detection_rate"], trunk_false_positives=score["false_positives"],
+                   trunk_error_median_m=score["position_error_m"]["median"],
+                   trunk_error_p90_m=score["position_error_m"]["p90"])
+    pose = summary.get("pose_error")
+    if pose:
+        row.update(ate_m=pose["ate_translation_m"]["rmse"], ate_deg=pose["ate_rotation_deg"]["rmse"],
+                   rpe_m=pose["rpe_translation_m"]["rmse"], rpe_deg=pose["rpe_rotation_deg"]["rmse"])
+    return row
+
+
+def consistency_row(name: str, poses: str, summary: dict) -> dict:
+    values = [f["consistency"] for f in summary["frames"] if "consistency" in f and np.isfinite(f["consistency"]["median_m"])]
+    icp = [f["icp"]["accepted"] for f in summary["frames"] if "icp" in f]
+    row = {"sequence": name, "poses": poses, "frames": summary["frames_used"], "points": summary["points_in_map"],
+           "residual_median_m": float(np.median([v["median_m"] for v in values])) if values else None,
+           "residual_p90_m": float(np.median([v["p90_m"] for v in values])) if values else None,
+           "overlap": float(np.median([v["overlap"] for v in values])) if values else None,
+           "icp_accepted": f"{sum(icp)}/{len(icp)}" if icp else "", "time_s": summary["timings_s"]["total"]}
+    pose = summary.get("pose_error")
+    if pose:
+        row.update(ate_m=pose["ate_translation_m"]["rmse"], ate_deg=pose["ate_rotation_deg"]["rmse"])
+    return row
+
+
+def scale_row(sequence: Path, frames: int, out: Path) -> dict:
+    """One `hawkstereo map` process over the first ``frames`` frames: its mapping time and peak memory."""
+    target = out / f"scale_{frames}"
+    cmd = [sys.executable, "-m", "hawkstereo.cli", "map", str(sequence), "--out", str(target), "--frames", f"0:{frames}",
+           "--no-progress"]
+    start = time.perf_counter()
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    if done.returncode != 0:
+        raise HawkStereoError(f"scale run over {frames} frames failed: {done.stderr.strip()[-300:]}")
+    summary = json.loads((target / "map.json").read_text())
+    return {"frames": frames, "mapping_s": summary["timings_s"]["total"], "process_s": wall,
+            "per_frame_s": summary["timings_s"]["total"] / frames, "peak_memory_mb": summary["peak_memory_mb"],
+            "map_mb": summary["map_bytes"] / 2**20, "points": summary["points_in_map"],
+            "voxels_total": summary["voxels_total"]}
+
+
+# ---------------------------------------------------------------- summary and report
+
+
+def methods_table(rows: list[dict]) -> str:
+    from hawkstereo.report import markdown_table
+
+    cols = ["sequence", "method", "points", "points_per_frame", "hfov_frame_deg", "hfov_map_deg", "surface_median_m",
+            "surface_p90_m", "trunks_matched", "trunks_visible", "trunk_error_median_m", "trunk_error_p90_m",
+            "trunk_false_positives", "time_s"]
+    heads = ["sequence", "method", "map points", "points/frame", "HFOV frame", "HFOV map", "to surface median (m)",
+             "p90 (m)", "trunks matched", "of visible", "trunk error median (m)", "p90 (m)", "false trunks", "time (s)"]
+    return markdown_table(rows, cols, heads, digits=3)
+
+
+def method_means(rows: list[dict]) -> list[dict]:
+    """Per method, the mean over sequences of each number (None where a sequence has none)."""
+    keys = ["surface_median_m", "surface_p90_m", "points", "hfov_map_deg", "trunk_detection_rate",
+            "trunk_error_median_m", "time_s"]
+    out = []
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == method]
+        mean = {"method": method, "sequences": len(mine)}
+        for k in keys:
+            vals = [r[k] for r in mine if r.get(k) is not None]
+            mean[k] = float(np.mean(vals)) if vals else None
+        out.append(mean)
+    return out
+
+
+def report_markdown(payload: dict) -> str:
+    from hawkstereo.mapping.trunks import trunks_markdown
+    from hawkstereo.report import markdown_table
+
+    md = ["# Map benchmark\n", "## Methods (truth poses)\n", methods_table(payload["methods"]), "\nMeans over sequences:\n",
+          markdown_table(method_means(payload["methods"]),
+                         ["method", "sequences", "surface_median_m", "surface_p90_m", "points", "hfov_map_deg",
+                          "trunk_detection_rate", "trunk_error_median_m", "time_s"], digits=3)]
+    md += ["\n## Pose sources (Raw)\n", markdown_table(payload["poses"], ["sequence", "poses", "ate_m", "ate_deg", "rpe_m",
+                                                                        "rpe_deg", "surface_median_m", "surface_p90_m"],
+                                                      digits=3)]
+    for title, score in payload.get("tables_6_7", {}).items():
+        md += [f"\n## Trunk distances from the start point, {title}\n", trunks_markdown(score)]
+    if payload.get("real"):
+        md += ["\n## Real sequences: consistency of each frame with the map before it\n",
+               markdown_table(payload["real"], ["sequence", "poses", "frames", "points", "residual_median_m",
+                                                "residual_p90_m", "overlap", "icp_accepted", "ate_m", "ate_deg",
+                                                "time_s"], digits=3)]
+    if payload.get("scale"):
+        md += ["\n## Scale\n", markdown_table(payload["scale"], ["frames", "mapping_s", "process_s", "per_frame_s",
+                                                                "peak_memory_mb", "map_mb", "points", "voxels_total"])]
+    return "\n".join(md)
+
+
+def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True,
+              log=print) -> dict:
+    from hawkstereo.mapping.evaluate import truth_cloud
+    from hawkstereo.mapping.report import write_map_outputs
+    from hawkstereo.report import write_results
+    from hawkstereo.sequences import open_sequence
+
+    out = Path(out)
+    payload = {"methods": [], "poses": [], "real": [], "scale": [], "tables_6_7": {}}
+    shown = [cases[0], next((c for c in cases if c.height_m < 2), cases[-1])]  # maps and Tables 6-7 kept for these
+    for case in cases:
+        seq = open_sequence(ensure_sequence(case, cache))
+        truth = truth_cloud(seq, max_depth_m=15.0)
+        for method in methods:
+            result, summary, found = run_map(seq, method, "gt", trunks=True, truth_xyz=truth)
+            payload["methods"].append(synthetic_row(case, method[0], "gt", summary))
+            log(f"{case.name} {method[0]}: {payload['methods'][-1]}")
+            score = summary.get("trunks", {}).get("score")
+            if case == shown[1] and score:
+                payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
+            if method[0] in ("Raw", "HEHDR+HESR fovea") and case in shown:
+                write_map_outputs(out / "maps" / f"{case.name}_{method[0].replace(' ', '_')}", seq, result, summary,
+                                  found)
+        for poses in POSES[1:]:
+            _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=truth)
+            payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))
+            log(f"{case.name} poses {poses}: {payload['poses'][-1]}")
+        payload["poses"].append(next(r for r in payload["methods"] if r["sequence"] == case.name))
+        write_results(out, "map", payload, report_markdown(payload))  # checkpoint after each sequence
+    for title, folder, sources in REAL:
+        if not (data_root / folder).is_dir():
+            log(f"skipped {title}: {data_root / folder} is absent")
+            continue
+        seq = open_sequence(data_root / folder)
+        for poses in sources:
+            _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=None, consistency=True)
+            payload["real"].append(consistency_row(title, poses, summary))
+            log(f"{title} {poses}: {payload['real'][-1]}")
+    if scale:
+        path = ensure_sequence(SCALE_CASE, cache)
+        payload["scale"] = [scale_row(path, n, out) for n in SCALE_FRAMES]
+        log(f"scale: {payload['scale']}")
+    payload["cases"] = [asdict(c) for c in cases]
+    write_results(out, "map", payload, report_markdown(payload))
+    return payload
+
+
+@click.command("map")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_map"),
+              show_default=True)
+@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path(".hawkstereo_cache"), show_default=True, help="rendered sequences are kept here")
+@click.option("--data", "data_root", type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True,
+              help="folder holding the EuRoC and Karlsruhe sequences")
+@click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
+@click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):
+    """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
+    cases = SYNTHETIC[4:5] if quick else SYNTHETIC
+    methods = (METHODS[0], METHODS[2]) if quick else METHODS
+    payload = run_bench(out_dir, cache_dir, data_root, cases=cases, methods=methods, scale=not (quick or no_scale),
+                        log=lambda m: click.echo(m, err=True))
+    click.echo(report_markdown(payload))
+    click.echo(f"wrote {out_dir}/map.json and map.md")
