@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import re
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -33,14 +34,42 @@ class StereoCalibration:
     min_disparity: float | None = None
 
     def __post_init__(self):
-        for name in ("fx", "fy", "baseline_m"):
+        """The one validation every loader goes through: finite numbers in range, stored as floats/ints."""
+        def number(name):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise HawkStereoError(f"calibration field '{name}' must be a positive number, got {value!r}")
-        for name in ("cx", "cy", "doffs"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
                 raise HawkStereoError(f"calibration field '{name}' must be a finite number, got {value!r}")
+            object.__setattr__(self, name, float(value))  # numpy scalars would not serialise to JSON
+            return float(value)
+
+        for name in ("fx", "fy", "baseline_m"):
+            if number(name) <= 0:
+                raise HawkStereoError(f"calibration field '{name}' must be a positive number, got {getattr(self, name)!r}")
+        for name in ("cx", "cy", "doffs"):
+            number(name)
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if (isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value)
+                    or value != int(value) or value < 1):
+                raise HawkStereoError(f"calibration field '{name}' must be a positive whole number of pixels, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("max_disparity", "min_disparity"):
+            if getattr(self, name) is not None:
+                number(name)
+        if self.max_disparity is not None:
+            if self.max_disparity <= 0:
+                raise HawkStereoError(
+                    f"calibration max_disparity (vmax/ndisp) must be positive, got {self.max_disparity:g}")
+            if self.width is not None and self.max_disparity > self.width:
+                raise HawkStereoError(
+                    f"calibration max_disparity (vmax/ndisp) {self.max_disparity:g} px exceeds "
+                    f"the image width {self.width} px")
+            if self.min_disparity is not None and self.min_disparity >= self.max_disparity:
+                raise HawkStereoError(
+                    f"calibration min_disparity (vmin) {self.min_disparity:g} must be below max_disparity (vmax) "
+                    f"{self.max_disparity:g}")
 
     @property
     def size(self) -> tuple[int, int] | None:
@@ -141,8 +170,27 @@ def _read_text(path: Path) -> str:
         raise HawkStereoError(f"cannot read calibration file {path}: {exc}") from None
 
 
-def _numbers(text: str) -> list[float]:
-    return [float(t) for t in re.findall(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?", text)]
+def _numbers(text: str, key: str, path: Path, count: int | None = None) -> list[float]:
+    """The numbers of one field (separated by spaces, commas, semicolons, brackets); anything else is an error."""
+    tokens = [t for t in re.split(r"[\s,;\[\]]+", text.strip()) if t]
+    try:
+        values = [float(t) for t in tokens]
+    except ValueError:
+        bad = next(t for t in tokens if not _is_float(t))
+        raise HawkStereoError(f"calibration {path}: '{key}' holds '{bad}', which is not a number; fix the file") from None
+    if count is not None and len(values) != count:
+        raise HawkStereoError(
+            f"calibration {path}: '{key}' must hold {count} number{'s' if count > 1 else ''}, found {len(values)} "
+            f"('{text.strip()[:60]}'); fix the file")
+    return values
+
+
+def _is_float(token: str) -> bool:
+    try:
+        float(token)
+        return True
+    except ValueError:
+        return False
 
 
 def _key_values(text: str, sep: str) -> dict[str, str]:
@@ -160,46 +208,75 @@ def _require(values: dict, key: str, path: Path, hint: str):
     return values[key]
 
 
+def _calibration(path: Path, **fields) -> StereoCalibration:
+    """Every loader builds through here, so each format gets the same validation, naming the file."""
+    try:
+        return StereoCalibration(**fields)
+    except HawkStereoError as exc:
+        raise HawkStereoError(f"calibration {path}: {str(exc).removeprefix('calibration ')}; fix the file") from None
+
+
+def _whole(value: float, key: str, path: Path) -> int:
+    if not (math.isfinite(value) and value == int(value) and value >= 1):
+        raise HawkStereoError(f"calibration {path}: '{key}' must be a positive whole number, got {value:g}; fix the file")
+    return int(value)
+
+
 def load_middlebury_calib(path: str | Path) -> StereoCalibration:
     """Middlebury 2014 / ETH3D ``calib.txt`` (cam0, cam1, doffs, baseline in mm, width, height...)."""
     path = Path(path)
     values = _key_values(_read_text(path), "=")
-    cam0 = _numbers(_require(values, "cam0", path, "left intrinsics [f 0 cx; 0 f cy; 0 0 1]"))
-    baseline = _numbers(_require(values, "baseline", path, "baseline in mm"))
-    if len(cam0) != 9 or not baseline:
-        raise HawkStereoError(f"calibration {path}: 'cam0' must hold 9 numbers and 'baseline' one")
-    doffs = _numbers(values["doffs"])[0] if "doffs" in values else 0.0
-    if "doffs" not in values and "cam1" in values:
-        doffs = _numbers(values["cam1"])[2] - cam0[2]
+    cam0 = _numbers(_require(values, "cam0", path, "left intrinsics [f 0 cx; 0 f cy; 0 0 1]"), "cam0", path, 9)
+    baseline = _numbers(_require(values, "baseline", path, "baseline in mm"), "baseline", path, 1)
+    if "doffs" in values:
+        doffs = _numbers(values["doffs"], "doffs", path, 1)[0]
+    elif "cam1" in values:
+        doffs = _numbers(values["cam1"], "cam1", path, 9)[2] - cam0[2]
+    else:
+        doffs = 0.0
 
-    def opt(key, cast):
-        return cast(_numbers(values[key])[0]) if key in values and _numbers(values[key]) else None
+    def opt(key):
+        return _numbers(values[key], key, path, 1)[0] if key in values else None
 
-    ndisp, width = opt("ndisp", int), opt("width", int)
-    vmax = opt("vmax", float)
+    width, height, ndisp = (None if opt(k) is None else _whole(opt(k), k, path) for k in ("width", "height", "ndisp"))
+    vmax = opt("vmax")
+    if ndisp is not None and width is not None and ndisp > width:
+        raise HawkStereoError(f"calibration {path}: ndisp={ndisp} exceeds the image width {width}; fix the file")
     # ETH3D writes ndisp = image width, which is no useful range; Middlebury's vmax is tighter.
     max_disp = vmax if vmax is not None else (ndisp if ndisp and width and ndisp < width / 2 else None)
-    return StereoCalibration(
-        fx=cam0[0], fy=cam0[4], cx=cam0[2], cy=cam0[5],
+    return _calibration(
+        path, fx=cam0[0], fy=cam0[4], cx=cam0[2], cy=cam0[5],
         baseline_m=baseline[0] / 1000.0, doffs=doffs,
-        width=width, height=opt("height", int),
-        max_disparity=max_disp, min_disparity=opt("vmin", float),
+        width=width, height=height,
+        max_disparity=max_disp, min_disparity=opt("vmin"),
     )
 
 
 def _projection(values: dict, key: str, path: Path) -> np.ndarray:
-    numbers = _numbers(_require(values, key, path, "3x4 projection matrix"))
-    if len(numbers) != 12:
-        raise HawkStereoError(f"calibration {path}: '{key}' must hold 12 numbers, found {len(numbers)}")
-    return np.array(numbers).reshape(3, 4)
+    numbers_ = _numbers(_require(values, key, path, "3x4 projection matrix"), key, path, 12)
+    p = np.array(numbers_).reshape(3, 4)
+    if not (np.isfinite(p).all() and p[0, 0] > 0):
+        raise HawkStereoError(
+            f"calibration {path}: '{key}' must be a finite 3x4 rectified projection matrix with fx > 0 at [0,0], "
+            f"got fx = {p[0, 0]:g}; fix the file")
+    return p
 
 
-def calibration_from_projections(p_left: np.ndarray, p_right: np.ndarray, size=None) -> StereoCalibration:
+def calibration_from_projections(p_left: np.ndarray, p_right: np.ndarray, size=None,
+                                 source: str = "projection matrices") -> StereoCalibration:
+    p_left, p_right = np.asarray(p_left, dtype=np.float64), np.asarray(p_right, dtype=np.float64)
+    for name, p in (("left", p_left), ("right", p_right)):
+        if p.shape != (3, 4) or not np.isfinite(p).all() or not p[0, 0] > 0:
+            raise HawkStereoError(f"calibration {source}: the {name} projection matrix must be finite 3x4 with fx > 0")
     fx = float(p_left[0, 0])
     baseline = -float(p_right[0, 3]) / float(p_right[0, 0]) + float(p_left[0, 3]) / fx
+    if not baseline > 0:
+        raise HawkStereoError(
+            f"calibration {source}: the baseline from the projection matrices is {baseline:g} m, not positive; "
+            "are the left and right matrices swapped?")
     width, height = size if size else (None, None)
-    return StereoCalibration(
-        fx=fx, fy=float(p_left[1, 1]), cx=float(p_left[0, 2]), cy=float(p_left[1, 2]),
+    return _calibration(
+        source, fx=fx, fy=float(p_left[1, 1]), cx=float(p_left[0, 2]), cy=float(p_left[1, 2]),
         baseline_m=baseline, doffs=float(p_right[0, 2] - p_left[0, 2]), width=width, height=height,
     )
 
@@ -208,7 +285,8 @@ def load_kitti_calib(path: str | Path, left: str = "P0", right: str = "P1") -> S
     """KITTI ``calib.txt`` / ``calib_cam_to_cam`` style: rows ``P0: 12 numbers``."""
     path = Path(path)
     values = _key_values(_read_text(path), ":")
-    return calibration_from_projections(_projection(values, left, path), _projection(values, right, path))
+    return calibration_from_projections(_projection(values, left, path), _projection(values, right, path),
+                                        source=f"{path} ({left}/{right})")
 
 
 def load_karlsruhe_calib(path: str | Path) -> StereoCalibration:
@@ -216,21 +294,38 @@ def load_karlsruhe_calib(path: str | Path) -> StereoCalibration:
     return load_kitti_calib(path, "P1_roi", "P2_roi")
 
 
+def _json_number(values: dict, key: str, path: Path, default=None):
+    value = values.get(key, default)
+    if isinstance(value, str):  # "451.0" in a hand-edited file is still meant as a number
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise HawkStereoError(f"calibration {path}: field '{key}' must be a number, got {json.dumps(value)}; fix the file")
+    return value
+
+
 def load_depthai_json(path: str | Path) -> StereoCalibration:
     """DepthAI / stereodemo JSON: fx, fy, cx0, cx1, cy, baseline_meters, width, height."""
     path = Path(path)
     try:
         values = json.loads(_read_text(path))
-    except json.JSONDecodeError as exc:
+    except (json.JSONDecodeError, RecursionError) as exc:
         raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
+    if not isinstance(values, dict):
+        raise HawkStereoError(
+            f"calibration {path} must hold a JSON object with fx, cx0, cy, baseline_meters; it holds a "
+            f"{type(values).__name__}")
     for key in ("fx", "cx0", "cy", "baseline_meters"):
         _require(values, key, path, "DepthAI stereo calibration")
-    return StereoCalibration(
-        fx=float(values["fx"]), fy=float(values.get("fy", values["fx"])),
-        cx=float(values["cx0"]), cy=float(values["cy"]),
-        baseline_m=float(values["baseline_meters"]),
-        doffs=float(values.get("cx1", values["cx0"])) - float(values["cx0"]),
-        width=values.get("width"), height=values.get("height"),
+    fx, cx0 = _json_number(values, "fx", path), _json_number(values, "cx0", path)
+    size = {k: None if values.get(k) is None else _json_number(values, k, path) for k in ("width", "height")}
+    return _calibration(
+        path, fx=fx, fy=_json_number(values, "fy", path, fx),
+        cx=cx0, cy=_json_number(values, "cy", path),
+        baseline_m=_json_number(values, "baseline_meters", path),
+        doffs=_json_number(values, "cx1", path, cx0) - cx0, **size,
     )
 
 
@@ -255,7 +350,13 @@ def write_middlebury_calib(calib: StereoCalibration, path: str | Path) -> None:
 
 
 def load_calibration(path: str | Path) -> StereoCalibration:
-    """Pick the loader from the file's content: JSON, Middlebury (cam0=), Karlsruhe (P1_roi), KITTI (P0)."""
+    """Pick the loader from the file's content: JSON, Middlebury (cam0=), Karlsruhe (P1_roi), KITTI (P0);
+    the OAK-D dump, ROS CameraInfo pairs and OpenCV stereo YAML through `calib_formats`."""
+    from hawkstereo.calib_formats import load_rectified_spec
+
+    found = load_rectified_spec(path)
+    if found is not None:
+        return found
     path = Path(path)
     text = _read_text(path)
     if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):

@@ -1,9 +1,12 @@
-"""The ``hawkstereo`` command line. Bad input ends in one line on stderr and exit code 2."""
+"""The ``hawkstereo`` command line. Bad input ends in one line on stderr and exit code 2; an unexpected
+internal error in one line and exit code 1, its traceback in a log file (on stderr with ``--debug``)."""
 
 from __future__ import annotations
 
 import importlib
 import json
+import math
+import os
 import sys
 from pathlib import Path
 
@@ -41,9 +44,37 @@ class LazyGroup(click.Group):
         return super().get_command(ctx, name)
 
 
+_DEBUG = {"on": False}
+
+
+def _set_debug(ctx, param, value):
+    if value:
+        _DEBUG["on"] = True
+    return value
+
+
+class PositiveFloat(click.ParamType):
+    """A finite number > 0 (click's FloatRange lets NaN and inf through)."""
+
+    name = "NUMBER"
+
+    def convert(self, value, param, ctx):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            number = float("nan")
+        if not (math.isfinite(number) and number > 0):
+            self.fail(f"'{value}' is not a positive number", param, ctx)
+        return number
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]},
-             lazy={"map": "hawkstereo.mapping.cli:map_command"})
+             lazy={"map": "hawkstereo.mapping.cli:map_command",
+                   "calibrate": "hawkstereo.calibrate:calibrate_command",
+                   "batch": "hawkstereo.batch:batch_command"})
 @click.version_option(package_name="hawkstereo")
+@click.option("--debug", is_flag=True, expose_value=False, is_eager=True, callback=_set_debug,
+              help="print the traceback of an unexpected error (also: HAWKSTEREO_DEBUG=1)")
 def cli():
     """Longer-range, lighting-robust stereo depth and point clouds (the hawk-eye method)."""
 
@@ -95,15 +126,19 @@ def stage_options(fn):
                    "folder, or LEFT.yaml,RIGHT.yaml Kalibr files); --calib is then optional")
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
 @stage_options
-@click.option("--max-depth", type=float, default=None, help="drop points farther than this (metres)")
+@click.option("--max-depth", type=PositiveFloat(), default=None, help="drop points farther than this (metres)")
 @click.option("--check-rectified/--no-check-rectified", default=True, show_default=True,
               help="refuse pairs whose features are vertically offset")
+@click.option("--max-megapixels", type=PositiveFloat(), default=40.0, show_default=True,
+              help="refuse pairs with more pixels per view than this (after --upscale); see docs/reliability.md")
+@click.option("--strict", is_flag=True, help="exit 2 (writing nothing) on a warning: swapped, identical or "
+              "textureless views, views that disagree, an empty result")
 def depth(left, right, calib_path, rectify_spec, out_dir, enhance, upscale, matcher, params, fovea_px, max_depth,
-          check_rectified):
+          check_rectified, max_megapixels, strict):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
-    from hawkstereo.outputs import write_depth_outputs
+    from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
     if calib_path is not None and rectify_spec is not None:
@@ -122,21 +157,33 @@ def depth(left, right, calib_path, rectify_spec, out_dir, enhance, upscale, matc
         calib = load_calibration(calib_path)
     result = run_pipeline(left_img, right_img, calib, enhance=enhance, upscale=upscale, matcher=matcher,
                           matcher_params=_parse_params(params), check_rectification=check_rectified,
-                          fovea_px=fovea_px)
-    summary = write_depth_outputs(out_dir, result, left_img, max_depth)
-    summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
-                   median_depth_m=_nanmedian(result.depth_m))
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2) + "\n")
+                          fovea_px=fovea_px, max_megapixels=max_megapixels)
+    # One output set: the files appear together (with manifest.json) or not at all.
+    with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
+        summary = write_depth_outputs(staging, result, left_img, max_depth)
+        if strict and summary["warnings"]:
+            raise HawkStereoError(f"{summary['warnings'][0]['message']} (--strict: nothing written)")
+        summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
+                       median_depth_m=_nanmedian(result.depth_m))
+        atomic_write_text(staging / "summary.json", json.dumps(summary, indent=2) + "\n")
+    _echo_warnings(summary["warnings"])
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
+    median = "n/a" if summary["median_depth_m"] is None else f"{summary['median_depth_m']:.2f} m"
     click.echo(f"{out_dir}: {summary['points']} points, density {100 * summary['density']:.1f} %, "
-               f"median depth {summary['median_depth_m']:.2f} m ({timing})")
+               f"median depth {median} ({timing})")
 
 
-def _nanmedian(values) -> float:
+def _echo_warnings(warnings) -> None:
+    for w in warnings:
+        click.echo(f"hawkstereo: warning: {w['message']}", err=True)
+
+
+def _nanmedian(values) -> float | None:
+    """Median of the finite values; None (JSON null, not NaN) when there are none."""
     import numpy as np
 
     finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if finite.size else float("nan")
+    return float(np.median(finite)) if finite.size else None
 
 
 def _load_pairs(dataset: Path):
@@ -188,17 +235,21 @@ def run_evaluation(pairs, config_list, out_dir: Path, far_threshold: float, para
 @click.option("--fovea", multiple=True, default=["none"], show_default=True,
               help="deep-fovea thresholds in native px (comma list; 'none' = full-frame), used with --upscale")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("out/eval"), show_default=True)
-@click.option("--far-threshold", type=float, default=10.0, show_default=True,
+@click.option("--far-threshold", type=PositiveFloat(), default=10.0, show_default=True,
               help="far field = pixels whose GT disparity is at most this (native px)")
 @click.option("--images/--no-images", default=True, show_default=True, help="write disparity and error PNGs")
 def eval_command(dataset, enhance, upscale, matcher, params, fovea, out_dir, far_threshold, images):
     """bad-N / EPE / density table for a dataset folder, a folder of them, or the shared data root."""
     from hawkstereo.evaluation import configs
+    from hawkstereo.outputs import output_set
 
     pairs, errors = _load_pairs(dataset)
     config_list = configs(_split(enhance), _split(upscale), _split(matcher), _split(fovea))
-    rows, md = run_evaluation(pairs, config_list, out_dir, far_threshold, _parse_params(params), images,
-                              errors=errors)
+    if not config_list:
+        raise HawkStereoError("no configuration to evaluate: a --fovea needs an --upscale other than none")
+    with output_set(out_dir, legacy_names=("eval.json", "eval.md", "images")) as staging:
+        rows, md = run_evaluation(pairs, config_list, staging, far_threshold, _parse_params(params), images,
+                                  errors=errors)
     click.echo(md)
     click.echo(f"wrote {out_dir / 'eval.json'} and {out_dir / 'eval.md'}")
     if not rows:
@@ -211,17 +262,18 @@ def demo(out_dir):
     """Run on scikit-image's bundled Middlebury Motorcycle pair; write every output and a comparison."""
     from hawkstereo.datasets import motorcycle_skimage
     from hawkstereo.evaluation import configs
-    from hawkstereo.outputs import write_depth_outputs
+    from hawkstereo.outputs import output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
     pair = motorcycle_skimage()
     result = run_pipeline(pair.left, pair.right, pair.calib, matcher="sgbm")
-    summary = write_depth_outputs(out_dir / "sgbm", result, pair.left_rgb)
-    click.echo(f"{out_dir / 'sgbm'}: {summary['points']} points, density {100 * summary['density']:.1f} %")
     config_list = configs(["none", "he"], ["none"], ["sgbm"]) + configs(["none"], ["bicubic"], ["sgbm"], ["none", "10"])
     config_list += [c for c in configs(["hehdr"], ["none"], ["sgbm"]) + configs(["none"], ["hesr"], ["sgbm"])
                     if _available(c)]
-    rows, md = run_evaluation([pair], config_list, out_dir, 10.0, {}, True, stem="demo")
+    with output_set(out_dir, legacy_names=("sgbm", "demo.json", "demo.md", "images")) as staging:
+        summary = write_depth_outputs(staging / "sgbm", result, pair.left_rgb)
+        rows, md = run_evaluation([pair], config_list, staging, 10.0, {}, True, stem="demo")
+    click.echo(f"{out_dir / 'sgbm'}: {summary['points']} points, density {100 * summary['density']:.1f} %")
     click.echo(md)
     click.echo(f"wrote {out_dir}")
 
@@ -251,6 +303,7 @@ cli.add_command(LazyGroup("bench", help="Benchmarks that write JSON, markdown an
     "lighting": "hawkstereo.bench.lighting:bench_lighting_command",
     "sr": "hawkstereo.bench.sr:bench_sr_command",
     "ranging": "hawkstereo.bench.ranging:bench_ranging_command",
+    "map": "hawkstereo.bench.map:bench_map_command",
 }))
 cli.add_command(LazyGroup("sr", help="HESR super-resolution: training and export (needs the train extra).", lazy={
     "train": "hawkstereo.sr.train:sr_train_command",
@@ -263,21 +316,61 @@ cli.add_command(LazyGroup("synth", help="Synthetic orchard scenes with exact gro
 
 
 def main(argv=None) -> int:
+    """The CLI's one error boundary: every failure becomes one line on stderr and an exit code.
+
+    2: bad input (`HawkStereoError`, a bad option, a file that cannot be read or written);
+    1: an unexpected internal error (a bug), its traceback in a log file named on that line, or on
+    stderr with ``--debug``; 130: interrupted.
+    """
+    _DEBUG["on"] = os.environ.get("HAWKSTEREO_DEBUG", "") not in ("", "0")
     try:
         cli.main(args=argv, prog_name="hawkstereo", standalone_mode=False)
     except HawkStereoError as exc:
-        click.echo(f"hawkstereo: error: {exc}", err=True)
-        return 2
-    except click.exceptions.Abort:
-        click.echo("hawkstereo: aborted", err=True)
-        return 130
+        return _fail(f"error: {exc}", 2)
+    except (click.exceptions.Abort, KeyboardInterrupt):
+        return _fail("interrupted", 130)
     except click.ClickException as exc:
-        exc.show()
-        return 2
+        hint = ""
+        if isinstance(exc, click.UsageError) and exc.ctx is not None:
+            hint = f" (see '{exc.ctx.command_path} --help')"
+        return _fail(f"error: {exc.format_message()}{hint}", 2)
     except OSError as exc:
-        click.echo(f"hawkstereo: error: {exc}", err=True)
-        return 2
+        where = f" {exc.filename}" if getattr(exc, "filename", None) else ""
+        return _fail(f"error: cannot access{where}: {exc.strerror or exc}; check the path and its permissions", 2)
+    except MemoryError:
+        return _fail("error: out of memory; use smaller images, a smaller disparity range or a lower "
+                     "--max-megapixels", 1)
+    except Exception as exc:  # noqa: BLE001 - the boundary: a bug still ends in one line
+        log = _traceback_log()
+        where = f"the traceback is in {log}" if log else "rerun with --debug for the traceback"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        return _fail(f"internal error: {type(exc).__name__}{': ' + first if first else ''}; {where} "
+                     "(please report it)", 1)
     return 0
+
+
+def _fail(message: str, code: int) -> int:
+    if _DEBUG["on"]:
+        import traceback
+
+        traceback.print_exc()
+    click.echo(f"hawkstereo: {' '.join(message.split())}", err=True)  # one line, whatever the message held
+    return code
+
+
+def _traceback_log() -> str | None:
+    """Write the current exception's traceback to a fresh file in the temp folder; its path, or None."""
+    import tempfile
+    import traceback
+
+    try:
+        fd, path = tempfile.mkstemp(prefix="hawkstereo-error-", suffix=".log")
+        with os.fdopen(fd, "w") as handle:
+            handle.write(f"hawkstereo {' '.join(sys.argv[1:])}\n")
+            traceback.print_exc(file=handle)
+        return path
+    except OSError:
+        return None
 
 
 if __name__ == "__main__":

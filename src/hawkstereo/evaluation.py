@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -35,9 +36,9 @@ def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: l
 def _positive(text) -> float:
     try:
         value = float(text)
-    except ValueError:
+    except (TypeError, ValueError):
         value = -1.0
-    if value <= 0:
+    if not (math.isfinite(value) and value > 0):
         raise HawkStereoError(f"fovea threshold must be a positive number of pixels or 'none', got '{text}'")
     return value
 
@@ -49,22 +50,32 @@ def matching_calibration(pair: GTPair) -> tuple[StereoCalibration, bool]:
     Middlebury's ``ndisp`` is: otherwise the width/8 default leaves a wide invalid left band.
     """
     max_gt = _gt_max(pair.gt)
+    width = pair.left.shape[1]
+    if not 0 < max_gt <= width:
+        raise HawkStereoError(
+            f"{pair.name}: the ground truth's largest disparity is {max_gt:g} px, outside (0, {width}] for "
+            f"{width} px wide images; check the GT file and its encoding")
     if pair.calib is not None:
         if pair.calib.max_disparity is None:
-            return replace(pair.calib, max_disparity=1.1 * max_gt), True
+            return replace(pair.calib, max_disparity=min(1.1 * max_gt, width)), True
         return pair.calib, True
     h, w = pair.left.shape
     stand_in = StereoCalibration(fx=1.0, fy=1.0, cx=w / 2, cy=h / 2, baseline_m=1.0, width=w, height=h,
-                                 max_disparity=1.1 * max_gt)
+                                 max_disparity=min(1.1 * max_gt, width))
     return stand_in, False
 
 
 def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
                   image_dir: Path | None = None) -> dict:
     calib, real_calib = matching_calibration(pair)
+    if pair.gt.shape != pair.left.shape:
+        raise HawkStereoError(f"{pair.name}: ground truth is {pair.gt.shape[1]}x{pair.gt.shape[0]} but the images are "
+                              f"{pair.left.shape[1]}x{pair.left.shape[0]}; use the GT of these images")
     result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
     disp = result.disparity.values
     row = {"pair": pair.name, **config, **disparity_metrics(disp, pair.gt)}
+    if result.warnings:
+        row["warnings"] = [w["message"] for w in result.warnings]
     if pair.mask is not None:
         row["bad3_nonocc"] = disparity_metrics(disp, pair.gt, pair.mask)["bad3"]
     if real_calib:

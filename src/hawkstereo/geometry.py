@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -64,13 +65,35 @@ def to_open3d(cloud: PointCloud):
     return pcd
 
 
+# Open3D's binary layout, written by hand for a cloud with no points (Open3D refuses to write one).
+_EMPTY_PLY = (b"ply\nformat binary_little_endian 1.0\ncomment Created by hawkstereo (no valid points)\n"
+              b"element vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
+              b"property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+
+
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
-    """Binary PLY through Open3D, written to a temporary name and renamed (atomic)."""
-    import open3d as o3d
+    """Binary PLY through Open3D, written to a unique temporary name beside ``path`` and renamed (atomic).
+
+    An empty cloud is a result too: it is written as a valid PLY with 0 vertices.
+    """
+    from hawkstereo.imageio import atomic_write_bytes, publish_file
 
     path = Path(path)
+    if len(cloud) == 0:
+        atomic_write_bytes(path, _EMPTY_PLY)
+        return
+    import open3d as o3d
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    if not o3d.io.write_point_cloud(str(tmp), to_open3d(cloud), write_ascii=False):
-        raise HawkStereoError(f"Open3D could not write point cloud {path}")
-    os.replace(tmp, path)
+    # A unique name (not one shared by every run) so concurrent writers never share a temporary;
+    # Open3D picks the format from the suffix, so the temporary ends in .ply.
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.ply")
+    os.close(fd)
+    try:
+        if not o3d.io.write_point_cloud(tmp, to_open3d(cloud), write_ascii=False):
+            raise HawkStereoError(f"Open3D could not write point cloud {path}; check the folder is writable and has space")
+        publish_file(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -6,6 +6,7 @@ as float32 pixels with NaN for unknown, whatever the file's encoding.
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import tempfile
@@ -31,12 +32,17 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
+        publish_file(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+def publish_file(tmp: str | Path, path: Path) -> None:
+    """Give a finished temporary file the usual permissions and rename it onto ``path`` (atomic)."""
+    os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600
+    os.replace(tmp, path)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -68,9 +74,12 @@ def write_npy(path: Path, array: np.ndarray) -> None:
 def _imread(path: Path, flags: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
-        raise HawkStereoError(f"image not found: {path}")
-    image = cv2.imread(str(path), flags)
-    if image is None:
+        raise HawkStereoError(f"image not found: {path}" + (" (it is a folder)" if path.is_dir() else ""))
+    try:
+        image = cv2.imread(str(path), flags)
+    except cv2.error as exc:  # e.g. a header claiming more pixels than OpenCV's decoder limit
+        raise HawkStereoError(f"cannot read image {path}: {str(exc).strip().splitlines()[-1]}") from None
+    if image is None or image.size == 0:
         raise HawkStereoError(f"cannot read image {path}: not an image file OpenCV can decode")
     return image
 
@@ -81,7 +90,8 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     if image.dtype == np.uint16:
         return (image.astype(np.float32) / 257.0 + 0.5).astype(np.uint8)
     if np.issubdtype(image.dtype, np.floating):
-        return np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        # NaN/inf pixels (float TIFF/EXR) would cast to arbitrary bytes: treat them as black/white
+        return np.clip(np.nan_to_num(image * 255.0 + 0.5, nan=0.0), 0, 255).astype(np.uint8)
     raise HawkStereoError(f"unsupported image dtype {image.dtype}")
 
 
@@ -116,23 +126,31 @@ def read_pfm(path: str | Path) -> np.ndarray:
     path = Path(path)
     try:
         with open(path, "rb") as handle:
-            header = handle.readline().decode("ascii").strip()
+            header = handle.readline(16).decode("ascii").strip()
             if header not in ("Pf", "PF"):
-                raise HawkStereoError(f"{path} is not a PFM file (header {header!r})")
-            dims = handle.readline().decode("ascii")
+                raise HawkStereoError(f"{path} is not a PFM file (header {header!r}); pass a PFM disparity file")
+            dims = handle.readline(256).decode("ascii")
             while dims.startswith("#"):
-                dims = handle.readline().decode("ascii")
+                dims = handle.readline(256).decode("ascii")
             width, height = (int(v) for v in dims.split())
-            scale = float(handle.readline().decode("ascii").strip())
+            scale = float(handle.readline(256).decode("ascii").strip())
+            if width < 1 or height < 1 or not math.isfinite(scale) or scale == 0:
+                raise HawkStereoError(
+                    f"PFM file {path} has a bad header (size {width}x{height}, scale {scale:g}); "
+                    "it needs a positive width and height and a non-zero scale")
             data = np.frombuffer(handle.read(), dtype="<f4" if scale < 0 else ">f4")
     except FileNotFoundError:
         raise HawkStereoError(f"PFM file not found: {path}") from None
+    except IsADirectoryError:
+        raise HawkStereoError(f"PFM file {path} is a folder") from None
     except (ValueError, UnicodeDecodeError) as exc:
         raise HawkStereoError(f"cannot parse PFM file {path}: {exc}") from None
     channels = 3 if header == "PF" else 1
     expected = width * height * channels
-    if data.size != expected:
+    if data.size < expected:
         raise HawkStereoError(f"PFM file {path} is truncated ({data.size} of {expected} values)")
+    if data.size > expected:
+        raise HawkStereoError(f"PFM file {path} holds {data.size} values, more than its {width}x{height} header says")
     shape = (height, width, 3) if channels == 3 else (height, width)
     return np.flipud(data.reshape(shape)).astype(np.float32)
 
@@ -164,9 +182,19 @@ def read_disparity(path: str | Path, png_scale: float | None = None) -> np.ndarr
     elif suffix in (".npz", ".npy"):
         if not path.is_file():
             raise HawkStereoError(f"disparity file not found: {path}")
-        loaded = np.load(path)
-        disp = loaded[loaded.files[0]] if suffix == ".npz" else loaded
-        disp = np.asarray(disp, dtype=np.float32)
+        try:
+            loaded = np.load(path, allow_pickle=False)  # never unpickle a data file
+            if suffix == ".npz":
+                with loaded:
+                    raw = loaded[loaded.files[0]]
+            else:
+                raw = loaded
+            if not (np.issubdtype(raw.dtype, np.floating) or np.issubdtype(raw.dtype, np.integer)):
+                raise TypeError(f"it holds {raw.dtype} values, not real numbers")
+            disp = np.asarray(raw, dtype=np.float32)
+        except (ValueError, OSError, EOFError, IndexError, TypeError, KeyError) as exc:
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise HawkStereoError(f"cannot read disparity file {path}: {first}; pass a float NPY/NPZ array") from None
     else:
         raw = _imread(path, cv2.IMREAD_UNCHANGED)
         if raw.ndim == 3:
@@ -182,6 +210,10 @@ def read_disparity(path: str | Path, png_scale: float | None = None) -> np.ndarr
         else:
             raise HawkStereoError(f"{path}: unsupported disparity PNG dtype {raw.dtype}")
         disp[raw == 0] = np.nan
+    if disp.ndim == 3 and suffix == ".pfm":
+        disp = disp[:, :, 0]
+    if disp.ndim != 2 or disp.size == 0:
+        raise HawkStereoError(f"disparity file {path} holds an array of shape {disp.shape}, not one HxW map")
     disp = disp.astype(np.float32, copy=True)
     disp[~np.isfinite(disp)] = np.nan
     return disp

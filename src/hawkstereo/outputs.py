@@ -1,14 +1,31 @@
-"""Files a user looks at or feeds to other tools: PFM, PNG previews, 16-bit depth, PLY."""
+"""Files a user looks at or feeds to other tools: PFM, PNG previews, 16-bit depth, PLY; and
+`output_set`, the one way a command publishes a folder of them (complete or absent)."""
 
 from __future__ import annotations
 
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from contextlib import contextmanager
+from datetime import datetime, timezone
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from hawkstereo.errors import HawkStereoError
 from hawkstereo.geometry import point_cloud, write_ply
-from hawkstereo.imageio import write_image, write_npy, write_pfm
+from hawkstereo.imageio import atomic_write_text, write_image, write_npy, write_pfm
+
+try:  # POSIX; without it (Windows) concurrent runs are not serialised and stale folders stay
+    import fcntl
+except ImportError:  # pragma: no cover
+    fcntl = None
+
+MANIFEST = "manifest.json"
+DEPTH_FILES = ("disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply", "summary.json")
 
 
 def colourise(values: np.ndarray, vmax: float | None = None, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
@@ -39,7 +56,11 @@ def depth_mm_uint16(depth_m: np.ndarray) -> np.ndarray:
 
 
 def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_depth_m: float | None = None) -> dict:
-    """disparity.pfm + disparity.png, depth_mm.png + depth.npy, cloud.ply; returns what was written."""
+    """disparity.pfm + disparity.png, depth_mm.png + depth.npy, cloud.ply; returns what was written.
+
+    Write into the staging folder of an `output_set`; an empty cloud is written (0 vertices) and the
+    returned ``warnings`` (the pipeline's, plus an empty cloud) say so.
+    """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     disp = result.disparity.values
@@ -49,5 +70,129 @@ def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_dept
     write_npy(out / "depth.npy", result.depth_m)
     cloud = point_cloud(result.disparity, result.calib, image, max_depth_m)
     write_ply(out / "cloud.ply", cloud)
-    return {"points": len(cloud), "density": result.disparity.density,
+    warnings = list(getattr(result, "warnings", []))
+    if len(cloud) == 0 and not (result.disparity.density == 0 and warnings):  # else a warning already says why
+        if result.disparity.density == 0:
+            reason = "no pixel got a disparity"
+        elif np.isfinite(result.depth_m).any() and max_depth_m is not None:
+            reason = f"no point is nearer than --max-depth {max_depth_m:g} m"
+        else:
+            reason = "no disparity gives a positive depth (check the calibration's doffs and baseline)"
+        warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
+    return {"points": len(cloud), "density": result.disparity.density, "warnings": warnings,
             "files": ["disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply"]}
+
+
+# ---------------------------------------------------------------- output sets
+
+
+@contextmanager
+def output_set(out_dir: str | Path, legacy_names=()):
+    """Publish a folder of outputs whole: readers see the previous set or the new one, never a mix.
+
+    ::
+
+        with output_set("out/pair") as staging:
+            write_image(staging / "a.png", ...)      # write every file into ``staging``
+        # here out/pair holds exactly what was written, plus manifest.json
+
+    Contract:
+
+    - ``staging`` is a fresh folder beside ``out_dir`` (same file system), ``.<name>.staging-*``.
+    - On a clean exit, ``manifest.json`` (every file with its size, the time, ``"complete": true``) is
+      written last, then the staging folder is renamed onto ``out_dir``; a previous set there is moved
+      aside and deleted. For a moment between the two renames ``out_dir`` is absent, never partial.
+    - On an exception (or Ctrl-C) the staging folder is deleted and ``out_dir`` is left as it was.
+    - A killed run leaves only its hidden staging folder (and its ``.lock``); the next run into the same
+      ``out_dir`` deletes every staging folder whose lock no live process holds.
+    - Two runs into one ``out_dir`` each write their own staging folder; the renames are serialised by
+      a lock on the parent folder, so the last run to finish wins, whole.
+    - An existing ``out_dir`` is replaced only if it is empty, holds a ``manifest.json`` of an earlier
+      set, or holds nothing but ``legacy_names`` (sets written before manifests existed); any other
+      folder is refused with a `HawkStereoError`, so a mistyped ``--out`` never deletes a user's files.
+    """
+    out_dir = Path(os.path.abspath(out_dir))
+    parent, name = out_dir.parent, out_dir.name
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HawkStereoError(f"cannot create output folder {parent}: {exc.strerror or exc}") from None
+    _check_replaceable(out_dir, legacy_names)
+    _remove_stale(parent, name)
+    fd, lock_path = tempfile.mkstemp(dir=parent, prefix=f".{name}.staging-", suffix=".lock")
+    staging = Path(lock_path[: -len(".lock")])
+    try:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held while this run lives: not stale
+        staging.mkdir()
+        yield staging
+        files = {str(p.relative_to(staging)): p.stat().st_size for p in sorted(staging.rglob("*")) if p.is_file()}
+        atomic_write_text(staging / MANIFEST, json.dumps({
+            "hawkstereo_output_set": 1, "complete": True,
+            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "files": files,
+        }, indent=2) + "\n")
+        _publish(staging, out_dir, legacy_names)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)  # gone already after a successful publish
+        os.close(fd)
+        try:
+            os.unlink(lock_path)
+        except FileNotFoundError:
+            pass
+
+
+def _check_replaceable(out_dir: Path, legacy_names) -> None:
+    if not os.path.lexists(out_dir):
+        return
+    if not out_dir.is_dir() or out_dir.is_symlink():
+        raise HawkStereoError(f"output folder {out_dir} exists and is not a folder; choose another output path")
+    entries = [p.name for p in out_dir.iterdir()]
+    if not entries or MANIFEST in entries:
+        return
+    foreign = [e for e in entries if e not in legacy_names and not (e.startswith(".") and ".tmp" in e)]
+    if foreign:
+        raise HawkStereoError(
+            f"output folder {out_dir} already holds files hawkstereo did not write (e.g. {sorted(foreign)[0]!r}); "
+            "choose a new or empty folder")
+
+
+def _publish(staging: Path, out_dir: Path, legacy_names) -> None:
+    parent_fd = os.open(out_dir.parent, os.O_RDONLY)
+    trash = None
+    try:
+        if fcntl is not None:
+            fcntl.flock(parent_fd, fcntl.LOCK_EX)  # one swap at a time in this folder
+        _check_replaceable(out_dir, legacy_names)  # again: another run may have written meanwhile
+        if os.path.lexists(out_dir):
+            trash = out_dir.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:12]}")
+            os.rename(out_dir, trash)
+        os.rename(staging, out_dir)
+    finally:
+        os.close(parent_fd)  # releases the lock
+    if trash is not None:
+        shutil.rmtree(trash, ignore_errors=True)
+
+
+def _remove_stale(parent: Path, name: str) -> None:
+    """Staging folders of dead runs (their lock is free) and previous sets left by a killed swap."""
+    for old in parent.glob(f".{name}.old-*"):
+        shutil.rmtree(old, ignore_errors=True)
+    if fcntl is None:
+        return
+    for lock in parent.glob(f".{name}.staging-*.lock"):
+        try:
+            fd = os.open(lock, os.O_RDWR)
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            continue  # a live run holds it
+        try:
+            shutil.rmtree(str(lock)[: -len(".lock")], ignore_errors=True)
+            os.unlink(lock)
+        except OSError:
+            pass
+        finally:
+            os.close(fd)

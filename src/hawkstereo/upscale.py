@@ -22,6 +22,7 @@ UPSCALERS = Registry(
         "srresnet": "hawkstereo.sr.infer:upscale_srresnet",
         "onnx": "hawkstereo.sr.infer:make_onnx_upscaler",
     },
+    factories={"onnx": "PATH"},
 )
 
 

@@ -18,16 +18,20 @@ from hawkstereo.errors import HawkStereoError
 
 
 def load_generator(checkpoint: str | Path):
-    import torch
-
-    from hawkstereo.sr.model import Generator, GeneratorConfig
+    from hawkstereo.sr.model import Generator, GeneratorConfig, load_state_file
 
     checkpoint = Path(checkpoint)
-    if not checkpoint.is_file():
-        raise HawkStereoError(f"checkpoint not found: {checkpoint}")
-    ck = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    gen = Generator(GeneratorConfig.from_dict(ck["gen_config"]))
-    gen.load_state_dict(ck["gen"])
+    ck = load_state_file(checkpoint, "checkpoint", weights_only=False)
+    missing = [k for k in ("gen_config", "gen", "step") if not (isinstance(ck, dict) and k in ck)]
+    if missing:
+        raise HawkStereoError(f"checkpoint {checkpoint} is not a HESR training checkpoint (lacks {missing}); "
+                              "pass a runs/*/latest.pt or best.pt written by `hawkstereo sr train`")
+    try:
+        gen = Generator(GeneratorConfig.from_dict(ck["gen_config"]))
+        gen.load_state_dict(ck["gen"])
+    except (TypeError, ValueError, KeyError, RuntimeError, AttributeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise HawkStereoError(f"checkpoint {checkpoint} does not fit the HESR generator: {first}") from None
     return gen.eval(), ck
 
 

@@ -223,5 +223,6 @@ def load_state_file(path: str | Path, what: str, weights_only: bool = True) -> d
     try:
         state = torch.load(path, map_location="cpu", weights_only=weights_only)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a bad file
-        raise HawkStereoError(f"cannot load {what} {path}: {exc}") from None
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise HawkStereoError(f"cannot load {what} {path}: {first}") from None
     return state.state_dict() if isinstance(state, nn.Module) else state

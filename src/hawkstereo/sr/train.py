@@ -102,7 +102,7 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
 
     from hawkstereo.sr.data import CropSampler, load_images, load_pairs
     from hawkstereo.sr.losses import content_loss, pixel_loss
-    from hawkstereo.sr.model import Discriminator
+    from hawkstereo.sr.model import Discriminator, load_state_file
 
     if cfg.pretrain_steps > cfg.steps:
         raise HawkStereoError(f"--pretrain-steps {cfg.pretrain_steps} exceeds --steps {cfg.steps}")
@@ -131,7 +131,7 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
     step, elapsed = 0, 0.0
     latest = out / "latest.pt"
     if resume and latest.is_file():
-        ck = torch.load(latest, map_location="cpu", weights_only=False)
+        ck = load_state_file(latest, "training checkpoint", weights_only=False)
         gen.load_state_dict(ck["gen"])
         disc.load_state_dict(ck["disc"])
         opt_g.load_state_dict(ck["opt_g"])

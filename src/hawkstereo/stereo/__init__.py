@@ -18,4 +18,5 @@ MATCHERS = Registry(
         "onnx": "hawkstereo.stereo.learned:make_onnx_matcher",
         "hitnet": "hawkstereo.stereo.learned:hitnet_default",
     },
+    factories={"onnx": "PATH"},
 )

@@ -66,11 +66,22 @@ def resolve_params(specs, params: dict | None, calib: StereoCalibration, eta: fl
     out = {}
     for spec in specs:
         value = params.get(spec.name, spec.default)
+        derived = None
         if value is None and spec.name == "num_disparities":
-            native_max = calib.max_disparity / eta if calib.max_disparity else width / eta / 8.0
+            if calib.max_disparity:
+                derived = "the calibration's vmax/ndisp"
+                native_max = calib.max_disparity / eta
+            else:
+                derived = f"the default, image width {width / eta:g} / 8, as the calibration gives no vmax/ndisp"
+                native_max = width / eta / 8.0
             value = native_max - float(params.get("min_disparity", 0))
         value = float(value)
         if not (spec.low <= value <= spec.high):
+            if derived:  # the user never set num_disparities: say where it came from and what to do
+                raise HawkStereoError(
+                    f"the disparity range {value:g} px ({derived}) is outside what the matcher searches "
+                    f"[{spec.low:g}, {spec.high:g}] px; set the calibration's vmax/ndisp or pass "
+                    f"--param num_disparities=N")
             raise HawkStereoError(
                 f"matcher parameter {spec.name}={value:g} is outside [{spec.low:g}, {spec.high:g}]"
             )
@@ -79,6 +90,50 @@ def resolve_params(specs, params: dict | None, calib: StereoCalibration, eta: fl
     out["min_disparity"] = int(math.floor(out["min_disparity"]))
     out["block_size"] = _odd(out["block_size"])
     return out
+
+
+# Peak extra memory of one compute call, measured with OpenCV 4.14 on 2000x1500 pairs (ru_maxrss):
+# SGBM/3WAY keep a few cost rows (W x D) and ~8 bytes per pixel; HH/HH4 keep the whole W x H x D
+# cost volume twice at 2 bytes (about 3.5-3.9 bytes per pixel and disparity); BM ~5-7 bytes per pixel.
+_MEMORY_MODEL = {  # family -> (bytes per pixel, bytes per pixel-disparity, bytes per row-disparity)
+    "bm": (8.0, 0.0, 0.0),
+    "sgbm": (12.0, 0.0, 64.0),
+    "hh": (12.0, 4.0, 0.0),
+}
+
+
+def matcher_limits(family: str, shape: tuple[int, int], params: dict | None, calib: StereoCalibration,
+                   eta: float = 1.0) -> dict:
+    """What one classic match of a ``shape`` (H, W) grid needs: the smallest size and the memory.
+
+    ``family``: "bm", "sgbm" (SGBM, 3WAY) or "hh" (HH, HH4). Returns ``min_width``, ``min_height``,
+    ``bytes`` and the resolved ``num_disparities`` / ``block_size``; raises on bad parameters.
+    """
+    h, w = shape
+    specs = BM_PARAMS if family == "bm" else SGBM_PARAMS
+    p = resolve_params(specs, params, calib, eta, w)
+    block = max(5, p["block_size"]) if family == "bm" else p["block_size"]
+    # OpenCV's SGBM needs W >= D + block/2 + 1 and BM min(W, H) > block; ask for one full window of
+    # columns beyond the searched range, so at least some pixels can get a disparity at all.
+    min_width = p["num_disparities"] + max(p["min_disparity"], 0) + block + 1
+    min_height = block + 1
+    per_px, per_px_d, per_row_d = _MEMORY_MODEL[family]
+    d = p["num_disparities"]
+    nbytes = per_px * w * h + per_px_d * w * h * d + per_row_d * w * d
+    return {"min_width": min_width, "min_height": min_height, "bytes": nbytes,
+            "num_disparities": d, "block_size": block}
+
+
+def _check_limits(family: str, left: np.ndarray, params, calib, eta) -> None:
+    """Refuse, in the project's words, what OpenCV would refuse with an assertion (or worse)."""
+    need = matcher_limits(family, left.shape, params, calib, eta)
+    h, w = left.shape
+    if w < need["min_width"] or h < need["min_height"]:
+        raise HawkStereoError(
+            f"the images ({w}x{h} px on the matching grid) are too small for {family.upper()} with "
+            f"{need['num_disparities']} disparities and a {need['block_size']} px window: they need at least "
+            f"{need['min_width']}x{need['min_height']} px; use larger images or a smaller range "
+            "(--param num_disparities=N, the calibration's ndisp/vmax)")
 
 
 def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
@@ -95,6 +150,7 @@ def _to_float(raw: np.ndarray, min_disparity: int) -> np.ndarray:
 
 def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):
     _check_pair(left, right)
+    _check_limits("bm", left, params, calib, eta)
     p = resolve_params(BM_PARAMS, params, calib, eta, left.shape[1])
     bm = cv2.StereoBM_create(numDisparities=p["num_disparities"], blockSize=max(5, p["block_size"]))
     bm.setMinDisparity(p["min_disparity"])
@@ -109,6 +165,7 @@ def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params:
 
 def _sgbm(left, right, calib, eta, params, mode):
     _check_pair(left, right)
+    _check_limits("hh" if mode in (cv2.StereoSGBM_MODE_HH, cv2.StereoSGBM_MODE_HH4) else "sgbm", left, params, calib, eta)
     p = resolve_params(SGBM_PARAMS, params, calib, eta, left.shape[1])
     area = p["block_size"] ** 2
     sgbm = cv2.StereoSGBM_create(
@@ -154,3 +211,9 @@ def params_markdown() -> str:
             lines.append(f"| `{s.name}` | {default} | {s.low:g} .. {s.high:g} | {scale} | {s.help} |")
         lines.append("")
     return "\n".join(lines)
+
+
+# The pipeline asks a matcher what it needs before the (slow) enhance and upscale stages run.
+match_bm.limits_family = "bm"
+match_sgbm.limits_family = match_sgbm_3way.limits_family = "sgbm"
+match_sgbm_hh.limits_family = match_sgbm_hh4.limits_family = "hh"
