@@ -262,3 +262,16 @@ def test_karlsruhe_reader():
     heading = seq.truth_poses[0, :3, 2]
     travel = seq.truth_poses[-1, :3, 3] - seq.truth_poses[0, :3, 3]
     assert heading @ travel / np.linalg.norm(travel) > 0.99
+
+
+def test_rerun_recording(tmp_path):
+    from hawkstereo.cli import main
+
+    pytest.importorskip("rerun", reason="rerun-sdk (the 'rerun' extra) is not installed")
+    plane_sequence(tmp_path / "seq")
+    rrd = tmp_path / "map.rrd"
+    assert main(["map", str(tmp_path / "seq"), "--out", str(tmp_path / "m"), "--rerun", str(rrd), "--no-progress"]) == 0
+    data = rrd.read_bytes()
+    assert data[:4] == b"RRF2"  # Rerun's file magic
+    n = json.loads((tmp_path / "m" / "map.json").read_text())["points_in_map"]
+    assert len(data) > 12 * n  # the map's points are in it

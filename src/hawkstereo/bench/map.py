@@ -69,12 +69,14 @@ def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
 
 def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consistency: bool = False) -> tuple:
     from hawkstereo.mapping.build import MapConfig, build_map
+    from hawkstereo.mapping.clouds import max_range_m
     from hawkstereo.mapping.report import map_summary
 
     name, enhance, upscale, fovea = method
     config = MapConfig(enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses, consistency=consistency)
     result = build_map(seq, config)
-    summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz)
+    native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
+    summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)
     return result, summary, found
 
 
@@ -85,7 +87,10 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
            "hfov_frame_deg": summary["hfov_deg"]["frame_measured"], "hfov_map_deg": summary["hfov_deg"]["map_measured"],
            "time_s": summary["timings_s"]["total"], "frames": summary["frames_used"]}
     surface = summary.get("surface_distance", {})
-    row.update(surface_median_m=surface.get("median_m"), surface_p90_m=surface.get("p90_m"))
+    common = summary.get("surface_distance_common", {})
+    row.update(surface_median_m=surface.get("median_m"), surface_p90_m=surface.get("p90_m"),
+               common_median_m=common.get("median_m"), common_p90_m=common.get("p90_m"),
+               common_points=common.get("points"))
     score = summary.get("trunks", {}).get("score")
     if score:
         row.update(trunks_visible=score["truth_visible"], trunks_matched=score["matched"],
@@ -137,16 +142,16 @@ def methods_table(rows: list[dict]) -> str:
     from hawkstereo.report import markdown_table
 
     cols = ["sequence", "method", "points", "points_per_frame", "hfov_frame_deg", "hfov_map_deg", "surface_median_m",
-            "surface_p90_m", "trunks_matched", "trunks_visible", "trunk_error_median_m", "trunk_error_p90_m",
+            "surface_p90_m", "common_median_m", "common_p90_m", "trunks_matched", "trunks_visible", "trunk_error_median_m", "trunk_error_p90_m",
             "trunk_false_positives", "time_s"]
     heads = ["sequence", "method", "map points", "points/frame", "HFOV frame", "HFOV map", "to surface median (m)",
-             "p90 (m)", "trunks matched", "of visible", "trunk error median (m)", "p90 (m)", "false trunks", "time (s)"]
+             "p90 (m)", "common range median (m)", "p90 (m)", "trunks matched", "of visible", "trunk error median (m)", "p90 (m)", "false trunks", "time (s)"]
     return markdown_table(rows, cols, heads, digits=3)
 
 
 def method_means(rows: list[dict]) -> list[dict]:
     """Per method, the mean over sequences of each number (None where a sequence has none)."""
-    keys = ["surface_median_m", "surface_p90_m", "points", "hfov_map_deg", "trunk_detection_rate",
+    keys = ["surface_median_m", "surface_p90_m", "common_median_m", "common_p90_m", "points", "hfov_map_deg", "trunk_detection_rate",
             "trunk_error_median_m", "time_s"]
     out = []
     for method in dict.fromkeys(r["method"] for r in rows):
@@ -165,7 +170,8 @@ def report_markdown(payload: dict) -> str:
 
     md = ["# Map benchmark\n", "## Methods (truth poses)\n", methods_table(payload["methods"]), "\nMeans over sequences:\n",
           markdown_table(method_means(payload["methods"]),
-                         ["method", "sequences", "surface_median_m", "surface_p90_m", "points", "hfov_map_deg",
+                         ["method", "sequences", "surface_median_m", "surface_p90_m", "common_median_m",
+                          "common_p90_m", "points", "hfov_map_deg",
                           "trunk_detection_rate", "trunk_error_median_m", "time_s"], digits=3)]
     md += ["\n## Pose sources (Raw)\n", markdown_table(payload["poses"], ["sequence", "poses", "ate_m", "ate_deg", "rpe_m",
                                                                         "rpe_deg", "surface_median_m", "surface_p90_m"],

@@ -64,6 +64,14 @@ def surface_distance(map_xyz: np.ndarray, truth_xyz: np.ndarray) -> dict:
             "within_0.1m": float(np.mean(d <= 0.1)), "points": int(len(d))}
 
 
+def within_range(points: np.ndarray, positions: np.ndarray, range_m: float) -> np.ndarray:
+    """Points within ``range_m`` of some camera position of the trajectory."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(positions).query(points)
+    return d <= range_m
+
+
 def horizontal_fov_deg(points_world: np.ndarray, centre_xy, bin_deg: float = 1.0, min_points: int = 5) -> float:
     """Degrees of azimuth around ``centre_xy`` that hold at least ``min_points`` points (1-degree bins)."""
     if points_world is None or len(points_world) == 0:

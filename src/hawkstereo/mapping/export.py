@@ -157,7 +157,7 @@ def write_rerun(path: Path, xyz: np.ndarray, intensity: np.ndarray, positions: n
         for row, pos in zip(frames, positions):
             rec.set_time("time", timestamp=row["t_ns"] * 1e-9)
             rec.log("world/camera", rr.Points3D([pos], radii=0.1))
-        rec.flush(blocking=True)
+        rec.flush()
         rec.disconnect()
 
     _atomic(path, write)

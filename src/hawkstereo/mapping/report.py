@@ -20,7 +20,8 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None) -> tuple[dict, list]:
+def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None,
+                common_range_m: float | None = None) -> tuple[dict, list]:
     """map.json's content; also the trunks found (when asked)."""
     used = [f["frame"] for f in result.frames]
     poses = result.poses[used]
@@ -50,6 +51,10 @@ def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False,
         summary["pose_error"] = evaluate.pose_errors(seq.times_ns[used], seq.truth_poses[used], poses)
     if truth_xyz is not None and len(result.xyz):
         summary["surface_distance"] = evaluate.surface_distance(result.xyz, truth_xyz)
+        if common_range_m:  # methods with a longer reach add far, noisier points: compare on a common range too
+            near = evaluate.within_range(result.xyz, poses[:, :3, 3], common_range_m)
+            summary["surface_distance_common"] = {"range_m": common_range_m,
+                                                  **evaluate.surface_distance(result.xyz[near], truth_xyz)}
     found = []
     if trunks:
         found, summary["trunks"] = find_and_score_trunks(seq, result, centre, truth_xyz)
