@@ -275,3 +275,24 @@ def test_rerun_recording(tmp_path):
     assert data[:4] == b"RRF2"  # Rerun's file magic
     n = json.loads((tmp_path / "m" / "map.json").read_text())["points_in_map"]
     assert len(data) > 12 * n  # the map's points are in it
+
+
+def test_bench_map_summaries_on_hand_written_rows():
+    from hawkstereo.bench.map import consistency_row, method_means, report_markdown
+
+    rows = [{"method": "Raw", "surface_median_m": 0.1, "points": 100, "trunk_detection_rate": None},
+            {"method": "Raw", "surface_median_m": 0.3, "points": 300, "trunk_detection_rate": 0.5},
+            {"method": "Fovea", "surface_median_m": 0.2, "points": 50}]
+    means = {m["method"]: m for m in method_means(rows)}
+    assert means["Raw"]["surface_median_m"] == pytest.approx(0.2) and means["Raw"]["points"] == 200
+    assert means["Raw"]["trunk_detection_rate"] == 0.5  # sequences without a value do not count
+    assert means["Fovea"]["sequences"] == 1 and means["Fovea"]["trunk_detection_rate"] is None
+    summary = {"frames_used": 3, "points_in_map": 10, "timings_s": {"total": 1.0},
+               "frames": [{"frame": 0}, {"consistency": {"median_m": 0.02, "p90_m": 0.05, "overlap": 0.9},
+                                         "icp": {"accepted": True}},
+                          {"consistency": {"median_m": 0.04, "p90_m": 0.07, "overlap": 0.7}, "icp": {"accepted": False}}]}
+    row = consistency_row("seq", "gt+icp", summary)
+    assert row["residual_median_m"] == pytest.approx(0.03) and row["residual_p90_m"] == pytest.approx(0.06)
+    assert row["overlap"] == pytest.approx(0.8) and row["icp_accepted"] == "1/2"
+    md = report_markdown({"methods": rows, "poses": [], "real": [row], "scale": []})
+    assert "| Raw | 2 | 0.200 |" in md and "1/2" in md

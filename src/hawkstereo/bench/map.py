@@ -105,7 +105,8 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
 
 
 def consistency_row(name: str, poses: str, summary: dict) -> dict:
-    values = [f["consistency"] for f in summary["frames"] if "consistency" in f and np.isfinite(f["consistency"]["median_m"])]
+    values = [f["consistency"] for f in summary["frames"]
+              if "consistency" in f and np.isfinite(f["consistency"]["median_m"])]
     icp = [f["icp"]["accepted"] for f in summary["frames"] if "icp" in f]
     row = {"sequence": name, "poses": poses, "frames": summary["frames_used"], "points": summary["points_in_map"],
            "residual_median_m": float(np.median([v["median_m"] for v in values])) if values else None,
@@ -121,8 +122,8 @@ def consistency_row(name: str, poses: str, summary: dict) -> dict:
 def scale_row(sequence: Path, frames: int, out: Path) -> dict:
     """One `hawkstereo map` process over the first ``frames`` frames: its mapping time and peak memory."""
     target = out / f"scale_{frames}"
-    cmd = [sys.executable, "-m", "hawkstereo.cli", "map", str(sequence), "--out", str(target), "--frames", f"0:{frames}",
-           "--no-progress"]
+    cmd = [sys.executable, "-m", "hawkstereo.cli", "map", str(sequence), "--out", str(target),
+           "--frames", f"0:{frames}", "--no-progress"]
     start = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
@@ -138,26 +139,34 @@ def scale_row(sequence: Path, frames: int, out: Path) -> dict:
 # ---------------------------------------------------------------- summary and report
 
 
+METHOD_COLUMNS = (  # (row key, table header): one list, so header and cells cannot drift apart
+    ("sequence", "sequence"), ("method", "method"), ("points", "map points"), ("points_per_frame", "points/frame"),
+    ("hfov_frame_deg", "HFOV frame"), ("hfov_map_deg", "HFOV map"), ("surface_median_m", "to surface median (m)"),
+    ("surface_p90_m", "p90 (m)"), ("common_median_m", "common range median (m)"), ("common_p90_m", "p90 (m)"),
+    ("trunks_matched", "trunks matched"), ("trunks_visible", "of visible"),
+    ("trunk_error_median_m", "trunk error median (m)"), ("trunk_error_p90_m", "p90 (m)"),
+    ("trunk_false_positives", "false trunks"), ("time_s", "time (s)"))
+MEAN_KEYS = ("surface_median_m", "surface_p90_m", "common_median_m", "common_p90_m", "points", "hfov_map_deg",
+             "trunk_detection_rate", "trunk_error_median_m", "time_s")
+POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surface_median_m", "surface_p90_m")
+REAL_KEYS = ("sequence", "poses", "frames", "points", "residual_median_m", "residual_p90_m", "overlap", "icp_accepted",
+             "ate_m", "ate_deg", "time_s")
+SCALE_KEYS = ("frames", "mapping_s", "process_s", "per_frame_s", "peak_memory_mb", "map_mb", "points", "voxels_total")
+
+
 def methods_table(rows: list[dict]) -> str:
     from hawkstereo.report import markdown_table
 
-    cols = ["sequence", "method", "points", "points_per_frame", "hfov_frame_deg", "hfov_map_deg", "surface_median_m",
-            "surface_p90_m", "common_median_m", "common_p90_m", "trunks_matched", "trunks_visible", "trunk_error_median_m", "trunk_error_p90_m",
-            "trunk_false_positives", "time_s"]
-    heads = ["sequence", "method", "map points", "points/frame", "HFOV frame", "HFOV map", "to surface median (m)",
-             "p90 (m)", "common range median (m)", "p90 (m)", "trunks matched", "of visible", "trunk error median (m)", "p90 (m)", "false trunks", "time (s)"]
-    return markdown_table(rows, cols, heads, digits=3)
+    return markdown_table(rows, [k for k, _ in METHOD_COLUMNS], [h for _, h in METHOD_COLUMNS], digits=3)
 
 
 def method_means(rows: list[dict]) -> list[dict]:
-    """Per method, the mean over sequences of each number (None where a sequence has none)."""
-    keys = ["surface_median_m", "surface_p90_m", "common_median_m", "common_p90_m", "points", "hfov_map_deg", "trunk_detection_rate",
-            "trunk_error_median_m", "time_s"]
+    """Per method, the mean over sequences of each number (None where no sequence has one)."""
     out = []
     for method in dict.fromkeys(r["method"] for r in rows):
         mine = [r for r in rows if r["method"] == method]
         mean = {"method": method, "sequences": len(mine)}
-        for k in keys:
+        for k in MEAN_KEYS:
             vals = [r[k] for r in mine if r.get(k) is not None]
             mean[k] = float(np.mean(vals)) if vals else None
         out.append(mean)
@@ -168,24 +177,17 @@ def report_markdown(payload: dict) -> str:
     from hawkstereo.mapping.trunks import trunks_markdown
     from hawkstereo.report import markdown_table
 
-    md = ["# Map benchmark\n", "## Methods (truth poses)\n", methods_table(payload["methods"]), "\nMeans over sequences:\n",
-          markdown_table(method_means(payload["methods"]),
-                         ["method", "sequences", "surface_median_m", "surface_p90_m", "common_median_m",
-                          "common_p90_m", "points", "hfov_map_deg",
-                          "trunk_detection_rate", "trunk_error_median_m", "time_s"], digits=3)]
-    md += ["\n## Pose sources (Raw)\n", markdown_table(payload["poses"], ["sequence", "poses", "ate_m", "ate_deg", "rpe_m",
-                                                                        "rpe_deg", "surface_median_m", "surface_p90_m"],
-                                                      digits=3)]
+    md = ["# Map benchmark\n", "## Methods (truth poses)\n", methods_table(payload["methods"]),
+          "\nMeans over sequences:\n",
+          markdown_table(method_means(payload["methods"]), ["method", "sequences", *MEAN_KEYS], digits=3),
+          "\n## Pose sources (Raw)\n", markdown_table(payload["poses"], list(POSE_KEYS), digits=3)]
     for title, score in payload.get("tables_6_7", {}).items():
         md += [f"\n## Trunk distances from the start point, {title}\n", trunks_markdown(score)]
     if payload.get("real"):
         md += ["\n## Real sequences: consistency of each frame with the map before it\n",
-               markdown_table(payload["real"], ["sequence", "poses", "frames", "points", "residual_median_m",
-                                                "residual_p90_m", "overlap", "icp_accepted", "ate_m", "ate_deg",
-                                                "time_s"], digits=3)]
+               markdown_table(payload["real"], list(REAL_KEYS), digits=3)]
     if payload.get("scale"):
-        md += ["\n## Scale\n", markdown_table(payload["scale"], ["frames", "mapping_s", "process_s", "per_frame_s",
-                                                                "peak_memory_mb", "map_mb", "points", "voxels_total"])]
+        md += ["\n## Scale\n", markdown_table(payload["scale"], list(SCALE_KEYS))]
     return "\n".join(md)
 
 

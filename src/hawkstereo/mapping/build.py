@@ -82,7 +82,8 @@ def prior_poses(seq: StereoSequence, source: str) -> tuple[np.ndarray | None, li
             covered = np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2)))
             anchor = (int(covered[0]), seq.truth_poses[covered[0]]) if len(covered) else None
         att = imu_attitude(seq, anchor=anchor)
-        where = f"anchored at the true pose of frame {anchor[0]}" if anchor else "levelled by gravity, yaw 0 at the origin"
+        where = (f"anchored at the true pose of frame {anchor[0]}" if anchor
+                 else "levelled by gravity, yaw 0 at the origin")
         return att.poses, [f"IMU attitude ({att.note}; {where}; position held)"]
     return None, ["ICP odometry against the map, constant-velocity prior"]
 

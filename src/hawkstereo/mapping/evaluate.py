@@ -23,7 +23,8 @@ def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray) -
     ref = PoseTrajectory3D(poses_se3=list(truth[ok]), timestamps=t)
     est = PoseTrajectory3D(poses_se3=list(estimate[ok]), timestamps=t)
     out = {"frames": int(ok.sum())}
-    for name, relation in (("translation_m", PoseRelation.translation_part), ("rotation_deg", PoseRelation.rotation_angle_deg)):
+    relations = (("translation_m", PoseRelation.translation_part), ("rotation_deg", PoseRelation.rotation_angle_deg))
+    for name, relation in relations:
         ape = main_ape.ape(ref, est, relation).stats
         rpe = main_rpe.rpe(ref, est, relation, delta=1, delta_unit=Unit.frames).stats
         out[f"ate_{name}"] = {"rmse": float(ape["rmse"]), "max": float(ape["max"])}

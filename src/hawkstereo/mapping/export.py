@@ -138,7 +138,38 @@ def render_views(out_dir: Path, xyz: np.ndarray, positions: np.ndarray, trunks=N
     ax.view_init(elev=25, azim=-60)
     ax.set_title(f"{title} perspective view")
     save_figure(fig, out_dir / "map_view.png")
-    return ["map_top.png", "map_view.png"]
+    if not trunks:
+        return ["map_top.png", "map_view.png"]
+    render_trunks(out_dir / "map_trunks.png", xyz, trunks)
+    return ["map_top.png", "map_view.png", "map_trunks.png"]
+
+
+def render_trunks(path: Path, xyz: np.ndarray, trunks, count: int = 8, reach_m: float = 0.6) -> None:
+    """Side views (x-z and y-z) of the map around the trunks with the most points, each with its fitted
+    cylinder drawn: a trunk should stand as an upright band of points under its crown."""
+    import matplotlib.pyplot as plt
+
+    from hawkstereo.report import save_figure
+
+    chosen = sorted(trunks, key=lambda t: -t.n_points)[:count]
+    fig, axes = plt.subplots(2, len(chosen), figsize=(2.2 * len(chosen), 6), squeeze=False)
+    for i, t in enumerate(chosen):
+        near = np.hypot(xyz[:, 0] - t.x, xyz[:, 1] - t.y) <= reach_m
+        p = xyz[near]
+        for row, (axis, centre) in enumerate(((0, t.x), (1, t.y))):
+            ax = axes[row, i]
+            ax.scatter(p[:, axis] - centre, p[:, 2] - t.z_base, s=1, c=p[:, 2], cmap="viridis", linewidths=0)
+            for side in (-t.radius, t.radius):
+                ax.axvline(side, color="r", lw=0.8)
+            ax.set_xlim(-reach_m, reach_m)
+            ax.set_ylim(-0.3, 2.5)
+            ax.set_xlabel(f"{'xy'[axis]} - trunk (m)", fontsize=7)
+            ax.tick_params(labelsize=6)
+        axes[0, i].set_title(f"({t.x:.1f}, {t.y:.1f}) r={t.radius:.2f}", fontsize=7)
+    axes[0, 0].set_ylabel("height above ground (m)", fontsize=7)
+    fig.suptitle("trunks found: side views, fitted radius in red")
+    fig.tight_layout()
+    save_figure(fig, path)
 
 
 def write_rerun(path: Path, xyz: np.ndarray, intensity: np.ndarray, positions: np.ndarray, frames: list[dict]) -> None:

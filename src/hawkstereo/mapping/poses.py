@@ -46,7 +46,8 @@ def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
     return Rotation.concatenate(out)
 
 
-def imu_attitude(seq: StereoSequence, still_s: float = 0.25, anchor: tuple[int, np.ndarray] | None = None) -> ImuAttitude:
+def imu_attitude(seq: StereoSequence, still_s: float = 0.25,
+                 anchor: tuple[int, np.ndarray] | None = None) -> ImuAttitude:
     """Attitude of every frame from the gyroscope, position held (a hovering UAV).
 
     Bias: the mean rate over the still start (the interval before the first frame when the IMU

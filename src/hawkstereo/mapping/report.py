@@ -65,7 +65,8 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     from hawkstereo.mapping.trunks import detect_trunks, fit_ground_plane, read_trunks_csv, score_trunks
 
     ground = fit_ground_plane(result.xyz)
-    found = detect_trunks(result.xyz, ground=ground)
+    used = [f["frame"] for f in result.frames]
+    found = detect_trunks(result.xyz, ground=ground, viewpoints=result.poses[used, :3, 3])
     info = {"found": len(found), "ground_plane": [float(v) for v in ground]}
     if seq.trunks_path is not None:
         truth = read_trunks_csv(seq.trunks_path)

@@ -96,15 +96,41 @@ def _circle(xy: np.ndarray, max_radius: float) -> tuple[float, float, float]:
     return float(centroid[0]), float(centroid[1]), float(np.clip(r, 0.03, max_radius))
 
 
+def _ray_fit(xy: np.ndarray, viewpoints: np.ndarray, max_radius: float) -> tuple[float, float, float]:
+    """Centre and radius of a trunk seen by a stereo camera from ``viewpoints`` (x-y of the trajectory).
+
+    Stereo depth noise lies along the viewing ray (tens of cm at 5 m) while the lateral position is
+    good to a pixel (1 cm), so a circle fit to a smeared arc fails. Across the ray, the visible half
+    spans the diameter: r = (95th - 5th percentile of the lateral offsets) / 1.8 (a half-circle seen
+    front-on puts points uniformly across it). Along the ray the noise is symmetric about the front
+    surface, whose mean lies pi/4 r in front of the centre.
+    """
+    centroid = xy.mean(axis=0)
+    view = viewpoints[np.argmin(np.hypot(*(viewpoints - centroid).T))]
+    along = (centroid - view) / max(np.hypot(*(centroid - view)), 1e-6)
+    across = np.array([-along[1], along[0]])
+    lateral, depth = (xy - centroid) @ across, (xy - centroid) @ along
+    lo, hi = np.percentile(lateral, [5, 95])
+    r = float(np.clip((hi - lo) / 1.8, 0.02, max_radius))
+    centre = centroid + across * (lo + hi) / 2 + along * (np.median(depth) + np.pi / 4 * r)
+    return float(centre[0]), float(centre[1]), r
+
+
 def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.85), cluster_eps_m: float = 0.25,
-                  min_points: int = 30, max_radius_m: float = 0.35, ground: np.ndarray | None = None) -> list[Trunk]:
-    """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y)."""
+                  min_points: int = 30, max_radius_m: float = 0.35, ground: np.ndarray | None = None,
+                  viewpoints: np.ndarray | None = None) -> list[Trunk]:
+    """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y).
+
+    ``viewpoints``: the camera positions (Nx2 or Nx3) the map was seen from; with them a trunk is
+    fitted across and along the viewing ray (`_ray_fit`), which stereo's range-dependent depth
+    noise needs; without them (a cloud of unknown origin), by a robust circle fit."""
     import open3d as o3d
 
     p = _points(points)
     plane = fit_ground_plane(p) if ground is None else np.asarray(ground, dtype=np.float64)
     if plane.shape != (4,) or not plane[2] > 0:
         raise HawkStereoError(f"ground must be a plane (a, b, c, d) with c > 0 (fit_ground_plane), got {plane}")
+    views = None if viewpoints is None else np.asarray(viewpoints, np.float64)[:, :2]
     h = p @ plane[:3] + plane[3]
     keep = (h >= band_m[0]) & (h <= band_m[1])
     p, h = p[keep], h[keep]
@@ -132,7 +158,7 @@ def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.
         ext = np.ptp(np.percentile((xy - xy.mean(axis=0)) @ axes, [5, 95], axis=0), axis=0)  # minor, major
         if ext[0] > 2 * max_radius_m or ext[1] > 4 * max_radius_m:
             continue
-        x, y, r = _circle(xy, max_radius_m)
+        x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m)
         z_base = -(plane[0] * x + plane[1] * y + plane[3]) / plane[2]
         trunks.append(Trunk(x, y, float(z_base), r, int(idx.sum())))
     return sorted(trunks, key=lambda t: (t.x, t.y))
