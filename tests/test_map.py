@@ -296,3 +296,24 @@ def test_bench_map_summaries_on_hand_written_rows():
     assert row["overlap"] == pytest.approx(0.8) and row["icp_accepted"] == "1/2"
     md = report_markdown({"methods": rows, "poses": [], "real": [row], "scale": []})
     assert "| Raw | 2 | 0.200 |" in md and "1/2" in md
+
+
+@pytest.mark.slow
+def test_synthetic_orchard_pass_maps_trunks(tmp_path):
+    """Render a short low pass through a Mitsuba orchard, map it from the CLI, score it against truth."""
+    pytest.importorskip("mitsuba", reason="needs the synth extra (Mitsuba 3)")
+    from hawkstereo.cli import main
+    from hawkstereo.synth.sequence import generate_sequence
+
+    seq = tmp_path / "seq"
+    generate_sequence(seq, frames=12, duration_s=12.0, height_m=1.0, move_m=1.0, spp=4,
+                      cache_dir=tmp_path / "cache", progress=False)
+    out = tmp_path / "map"
+    assert main(["map", str(seq), "--out", str(out), "--trunks", "--no-progress"]) == 0
+    summary = json.loads((out / "map.json").read_text())
+    assert summary["sequence"]["layout"] == "hawkstereo folder" and summary["pose_source"] == "gt"
+    assert summary["surface_distance"]["median_m"] < 0.15  # the map lies on the true surface
+    assert summary["hfov_deg"]["map_measured"] > summary["hfov_deg"]["frame_measured"] + 90
+    score = summary["trunks"]["score"]
+    assert score["matched"] >= 3 and score["position_error_m"]["median"] < 0.3
+    assert (out / "trunks.csv").is_file() and (out / "map_trunks.png").is_file()

@@ -147,3 +147,22 @@ def test_csv_round_trip(tmp_path):
     (tmp_path / "bad.csv").write_text("a,b\n1,2\n")
     with pytest.raises(HawkStereoError, match="bad.csv"):
         read_trunks_csv(tmp_path / "bad.csv")
+
+
+def test_ray_fit_handles_depth_smear_along_the_viewing_ray():
+    """Stereo noise lies along the ray: 10 cm of it breaks a circle fit, not the ray-aware fit."""
+    from hawkstereo.mapping.trunks import _circle, _ray_fit
+
+    rng = np.random.default_rng(7)
+    centre, radius, view = np.array([5.0, 2.0]), 0.12, np.array([0.0, 0.0])
+    to_view = (view - centre) / np.linalg.norm(view - centre)
+    ang0 = np.arctan2(to_view[1], to_view[0])
+    phi = ang0 + np.arcsin(rng.uniform(-1, 1, 3000))  # the visible half, uniform across the image
+    surface = centre + radius * np.c_[np.cos(phi), np.sin(phi)]
+    ray = (surface - view) / np.linalg.norm(surface - view, axis=1, keepdims=True)
+    xy = surface + ray * rng.normal(0, 0.10, (len(surface), 1))
+    x, y, r = _ray_fit(xy, view[None], 0.35)
+    assert np.hypot(x - centre[0], y - centre[1]) < 0.03
+    assert abs(r - radius) < 0.02
+    cx, cy, cr = _circle(xy, 0.35)
+    assert abs(cr - radius) > 0.05  # what the circle fit makes of the smear
