@@ -45,11 +45,25 @@ def main(argv=None):
         for stage in ("upscale", "match", "total"):
             row[f"{stage}_ms"] = 1000 * statistics.median(r[stage] for r in runs)
         rows.append(row)
+    from hawkstereo.presets import PRESETS
+    from hawkstereo.stereo.learned import default_hitnet_path
+
+    for name, preset in PRESETS.items():  # the presets, timed the same way (best only with its model)
+        if "hitnet" in preset["matcher"] and not default_hitnet_path().is_file():
+            continue
+        runs = [run_pipeline(left, right, calib, preset=name).timings_s for _ in range(args.repeats)]
+        row = {"matcher": f"preset {name}", "upscale": preset["upscale"]}
+        for stage in ("upscale", "match", "total"):
+            row[f"{stage}_ms"] = 1000 * statistics.median(r.get(stage, 0.0) for r in runs)
+        rows.append(row)
     base = next(r["total_ms"] for r in rows if r["matcher"] == "sgbm" and r["upscale"] == "none")
+    base3 = next(r["total_ms"] for r in rows if r["matcher"] == "sgbm-3way" and r["upscale"] == "none")
     for row in rows:
         row["ratio_to_sgbm"] = row["total_ms"] / base
+        row["ratio_to_sgbm3way"] = row["total_ms"] / base3
     md = ("Median of %d runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n" % args.repeats
-          + markdown_table(rows, ["matcher", "upscale", "upscale_ms", "match_ms", "total_ms", "ratio_to_sgbm"]))
+          + markdown_table(rows, ["matcher", "upscale", "upscale_ms", "match_ms", "total_ms", "ratio_to_sgbm",
+                                 "ratio_to_sgbm3way"]))
     write_results(args.out, "bench_pipeline", {"repeats": args.repeats, "rows": rows}, md)
     print(md)
 

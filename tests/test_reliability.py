@@ -100,7 +100,7 @@ def test_bad_calibration_values_name_the_file(tmp_path, name, text, needle):
 
 
 @pytest.mark.parametrize("option", [["--upscale", "onnx:"], ["--matcher", "onnx:"], ["--enhance", "he:foo"],
-                                    ["--matcher", "sgbm:7"], ["--fovea", "0"], ["--fovea", "-3"], ["--fovea", "5"],
+                                    ["--matcher", "sgbm:7"], ["--fovea", "0"], ["--fovea", "-3"], ["--fovea", "5", "--upscale", "none"],
                                     ["--fovea", "1e6", "--upscale", "bicubic"], ["--fovea", "nan", "--upscale", "bicubic"],
                                     ["--max-depth", "-1"], ["--max-megapixels", "0"]])
 def test_bad_stage_options_are_one_line(pair_dir, capsys, option):
@@ -235,7 +235,7 @@ def test_empty_cloud_is_a_result(pair_dir, capsys, case):
     assert summary["points"] == 0 and summary["warnings"][-1]["check"] == "empty-cloud"
     manifest = json.loads((out / MANIFEST).read_text())
     assert set(manifest["files"]) == {"disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply",
-                                      "summary.json"}
+                                      "uncertainty_m.npy", "uncertainty.png", "summary.json"}
     assert (out / "cloud.ply").read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     assert len(o3d.io.read_point_cloud(str(out / "cloud.ply")).points) == 0
 

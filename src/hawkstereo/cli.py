@@ -116,6 +116,32 @@ def stage_options(fn):
     return fn
 
 
+def _preset_stage_options(fn):
+    """The stage options of `depth`: unset (None) unless given, so --preset (default hawk) fills the rest."""
+    from hawkstereo.presets import DEFAULT_PRESET, PRESETS
+
+    options = [
+        click.option("--preset", default=None, metavar="|".join(PRESETS),
+                     help=f"named stage settings chosen by measurement (docs/presets.md); default {DEFAULT_PRESET}; "
+                          "stage options given explicitly override it"),
+        click.option("--enhance", default=None, help="none | he | clahe | retinex | hehdr-paper | hehdr [preset]"),
+        click.option("--upscale", default=None,
+                     help="none | bicubic | lanczos | hesr | srresnet | onnx:PATH (x2 grey model) [preset]"),
+        click.option("--matcher", default=None,
+                     help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | hitnet-tiled | onnx:PATH [preset]"),
+        click.option("--param", "params", multiple=True, metavar="NAME=VALUE",
+                     help="matcher parameter in native-grid pixels (see `hawkstereo params`); repeatable"),
+        click.option("--fovea", "fovea_px", type=float, default=None, metavar="PX",
+                     help="with --upscale: match the fine grid only on tiles where native disparity <= PX [preset]"),
+        click.option("--fovea-matcher", default=None,
+                     help="the deep fovea's matcher (default: --matcher); a classic one with a learned --matcher "
+                          "fuses learned near with deep-fovea far [preset]"),
+    ]
+    for option in reversed(options):
+        fn = option(fn)
+    return fn
+
+
 @cli.command()
 @click.argument("left", type=click.Path(path_type=Path))
 @click.argument("right", type=click.Path(path_type=Path))
@@ -125,22 +151,37 @@ def stage_options(fn):
               help="unrectified pair: rectify first with this calibration (OpenCV stereo YAML/XML, a EuRoC mav0 "
                    "folder, or LEFT.yaml,RIGHT.yaml Kalibr files); --calib is then optional")
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
-@stage_options
-@click.option("--max-depth", type=PositiveFloat(), default=None, help="drop points farther than this (metres)")
+@_preset_stage_options
+@click.option("--max-depth", type=PositiveFloat(), default=None,
+              help="depth farther than this (metres) is invalid in every output")
+@click.option("--min-depth", type=PositiveFloat(), default=None,
+              help="depth nearer than this (metres) is invalid in every output")
+@click.option("--max-sigma", default=None, metavar="M|P%",
+              help="cloud: keep points whose depth standard deviation is at most M metres (0.5) or P %% of the "
+                   "depth (5%%); uncertainty_m.npy holds it for every pixel")
 @click.option("--check-rectified/--no-check-rectified", default=True, show_default=True,
               help="refuse pairs whose features are vertically offset")
 @click.option("--max-megapixels", type=PositiveFloat(), default=40.0, show_default=True,
               help="refuse pairs with more pixels per view than this (after --upscale); see docs/reliability.md")
 @click.option("--strict", is_flag=True, help="exit 2 (writing nothing) on a warning: swapped, identical or "
               "textureless views, views that disagree, an empty result")
-def depth(left, right, calib_path, rectify_spec, out_dir, enhance, upscale, matcher, params, fovea_px, max_depth,
-          check_rectified, max_megapixels, strict):
+def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upscale, matcher, params, fovea_px,
+          fovea_matcher, max_depth, min_depth, max_sigma, check_rectified, max_megapixels, strict):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
     from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
+    from hawkstereo.presets import DEFAULT_PRESET, resolve
 
+    resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any file is read
+    sigma_limit = None
+    if max_sigma is not None:
+        from hawkstereo.uncertainty import parse_max_sigma
+
+        sigma_limit = parse_max_sigma(max_sigma)
+    if min_depth is not None and max_depth is not None and min_depth >= max_depth:
+        raise HawkStereoError(f"--min-depth {min_depth:g} must be below --max-depth {max_depth:g}")
     if calib_path is not None and rectify_spec is not None:
         raise HawkStereoError("give one of --calib (rectified pair) or --rectify (unrectified pair), not both")
     if calib_path is None and rectify_spec is None:
@@ -155,12 +196,13 @@ def depth(left, right, calib_path, rectify_spec, out_dir, enhance, upscale, matc
         calib = rectifier.calib
     else:
         calib = load_calibration(calib_path)
-    result = run_pipeline(left_img, right_img, calib, enhance=enhance, upscale=upscale, matcher=matcher,
-                          matcher_params=_parse_params(params), check_rectification=check_rectified,
-                          fovea_px=fovea_px, max_megapixels=max_megapixels)
+    result = run_pipeline(left_img, right_img, calib, preset=preset or DEFAULT_PRESET, enhance=enhance,
+                          upscale=upscale, matcher=matcher, matcher_params=_parse_params(params),
+                          check_rectification=check_rectified, fovea_px=fovea_px, fovea_matcher=fovea_matcher,
+                          max_megapixels=max_megapixels)
     # One output set: the files appear together (with manifest.json) or not at all.
     with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
-        summary = write_depth_outputs(staging, result, left_img, max_depth)
+        summary = write_depth_outputs(staging, result, left_img, max_depth, min_depth, sigma_limit)
         if strict and summary["warnings"]:
             raise HawkStereoError(f"{summary['warnings'][0]['message']} (--strict: nothing written)")
         summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
@@ -234,17 +276,20 @@ def run_evaluation(pairs, config_list, out_dir: Path, far_threshold: float, para
 @click.option("--param", "params", multiple=True, metavar="NAME=VALUE", help="matcher parameter (native px)")
 @click.option("--fovea", multiple=True, default=["none"], show_default=True,
               help="deep-fovea thresholds in native px (comma list; 'none' = full-frame), used with --upscale")
+@click.option("--preset", "presets", multiple=True, default=[], help="also evaluate these presets (comma list: "
+              "fast,hawk,best)")
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=Path("out/eval"), show_default=True)
 @click.option("--far-threshold", type=PositiveFloat(), default=10.0, show_default=True,
               help="far field = pixels whose GT disparity is at most this (native px)")
 @click.option("--images/--no-images", default=True, show_default=True, help="write disparity and error PNGs")
-def eval_command(dataset, enhance, upscale, matcher, params, fovea, out_dir, far_threshold, images):
-    """bad-N / EPE / density table for a dataset folder, a folder of them, or the shared data root."""
+def eval_command(dataset, enhance, upscale, matcher, params, fovea, presets, out_dir, far_threshold, images):
+    """bad-N / EPE / density / far-field table (the far field also at common coverage and with invalid counted)
+    for a dataset folder, a folder of them, or the shared data root."""
     from hawkstereo.evaluation import configs
     from hawkstereo.outputs import output_set
 
+    config_list = configs(_split(enhance), _split(upscale), _split(matcher), _split(fovea), _split(presets))
     pairs, errors = _load_pairs(dataset)
-    config_list = configs(_split(enhance), _split(upscale), _split(matcher), _split(fovea))
     if not config_list:
         raise HawkStereoError("no configuration to evaluate: a --fovea needs an --upscale other than none")
     with output_set(out_dir, legacy_names=("eval.json", "eval.md", "images")) as staging:

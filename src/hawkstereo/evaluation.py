@@ -13,18 +13,25 @@ from hawkstereo.calib import StereoCalibration
 from hawkstereo.datasets import GTPair
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
-from hawkstereo.metrics import disparity_metrics, far_field_depth_error
+from hawkstereo.metrics import disparity_metrics, far_field_common, far_field_depth_error
 from hawkstereo.outputs import colourise, error_map
 from hawkstereo.pipeline import run_pipeline
 from hawkstereo.report import markdown_table
 
-TABLE_COLUMNS = ["pair", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
-                 "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median", "far_coverage", "match_s"]
+TABLE_COLUMNS = ["pair", "preset", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
+                 "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median", "far_coverage", "far_rel_err_common", "far_rel_err_all",
+                 "far_common_coverage", "match_s"]
 
 
-def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",)) -> list[dict]:
-    """The cross product of stage names; a deep fovea only makes sense with an upscaler."""
+def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",),
+            presets: list[str] = ()) -> list[dict]:
+    """The cross product of stage names (a deep fovea only makes sense with an upscaler), then each preset."""
+    from hawkstereo.presets import resolve
+
     out = []
+    for p in presets:
+        resolve(p)  # an unknown name: one clear error before any pair runs
+        out.append({"preset": p})
     for e, u, m, f in itertools.product(enhance, upscale, matcher, fovea):
         fovea_px = None if f in ("none", None) else _positive(f)
         if fovea_px is not None and u == "none":
@@ -67,13 +74,19 @@ def matching_calibration(pair: GTPair) -> tuple[StereoCalibration, bool]:
 
 def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
                   image_dir: Path | None = None) -> dict:
+    return _evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir)[0]
+
+
+def _evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
+                   image_dir: Path | None = None):
     calib, real_calib = matching_calibration(pair)
     if pair.gt.shape != pair.left.shape:
         raise HawkStereoError(f"{pair.name}: ground truth is {pair.gt.shape[1]}x{pair.gt.shape[0]} but the images are "
                               f"{pair.left.shape[1]}x{pair.left.shape[0]}; use the GT of these images")
     result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
     disp = result.disparity.values
-    row = {"pair": pair.name, **config, **disparity_metrics(disp, pair.gt)}
+    row = {"pair": pair.name, **{k: result.config.get(k) for k in ("preset", "enhance", "upscale", "matcher", "fovea_px")},
+           **disparity_metrics(disp, pair.gt)}
     if result.warnings:
         row["warnings"] = [w["message"] for w in result.warnings]
     if pair.mask is not None:
@@ -84,11 +97,14 @@ def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, ma
     row["timings_s"] = result.timings_s
     if image_dir is not None:
         fovea = "" if config.get("fovea_px") is None else f"_fovea{config['fovea_px']:g}"
-        stem = f"{pair.name}_{config['enhance']}_{config['upscale']}_{config['matcher']}{fovea}"
+        c = result.config
+        preset = f"{c['preset']}_" if c.get("preset") else ""
+        fovea = "" if c.get("fovea_px") is None else f"_fovea{c['fovea_px']:g}"
+        stem = f"{pair.name}_{preset}{c['enhance']}_{c['upscale']}_{c['matcher']}{fovea}"
         stem = stem.replace(":", "-").replace("/", "-")
         write_image(image_dir / f"{stem}_disparity.png", colourise(disp, vmax=_gt_max(pair.gt)))
         write_image(image_dir / f"{stem}_error.png", error_map(disp, pair.gt))
-    return row
+    return row, (disp if real_calib else None), calib
 
 
 def _gt_max(gt: np.ndarray) -> float:
@@ -100,15 +116,25 @@ def evaluate(pairs, config_list, far_threshold_px=10.0, matcher_params=None, ima
     """Every pair x config; a failing pair is reported through ``on_error`` and skipped."""
     rows = []
     for pair in pairs:
-        for config in config_list:
+        pair_rows, disps, calib = [], {}, None
+        for i, config in enumerate(config_list):
             try:
-                rows.append(evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir))
+                row, disp, calib = _evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir)
+                pair_rows.append(row)
+                if disp is not None:
+                    disps[len(pair_rows) - 1] = disp
             except HawkStereoError as exc:
                 if on_error is None:
                     raise
                 on_error(f"{pair.name} {config}: {exc}")
             if progress is not None:
                 progress()
+        if disps:  # far field at common coverage and with invalid counted, across this pair's configs
+            fair = far_field_common(disps, pair.gt, calib, far_threshold_px)
+            for i, values in fair.items():
+                if np.isfinite(values["far_common_coverage"]):
+                    pair_rows[i].update(values)
+        rows += pair_rows
     return rows
 
 

@@ -68,6 +68,48 @@ def far_field_depth_error(
     }
 
 
+INVALID_REL_ERR = 1.0  # "invalid counted": a far pixel without depth counts as 100 % relative error
+
+
+def far_field_mask(gt: np.ndarray, calib: StereoCalibration, max_gt_disparity: float) -> np.ndarray:
+    return np.isfinite(gt) & (gt <= max_gt_disparity) & (gt + calib.doffs > 0)
+
+
+def relative_depth_error(pred: np.ndarray, gt: np.ndarray, calib: StereoCalibration, mask: np.ndarray) -> np.ndarray:
+    """|Z_pred - Z_gt| / Z_gt on ``mask`` (NaN where the prediction gives no positive depth)."""
+    z_gt = calib.depth_from_disparity(np.where(mask, gt, np.nan))
+    z_pred = calib.depth_from_disparity(np.where(mask, pred, np.nan))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.abs(z_pred - z_gt) / z_gt
+
+
+def far_field_common(preds: dict, gt: np.ndarray, calib: StereoCalibration, max_gt_disparity: float) -> dict:
+    """A far-field comparison no method can win by dropping hard pixels.
+
+    ``preds``: name -> disparity on the GT grid. For each name: ``far_rel_err_common`` = median relative
+    depth error (%) on the far pixels (GT disparity <= threshold) that *every* method gave a depth to,
+    ``far_rel_err_all`` = median over *all* far GT pixels with an invalid pixel counted as
+    `INVALID_REL_ERR` (100 %) and errors capped there, and ``far_common_coverage`` = percent of the far
+    pixels in the common set.
+    """
+    far = far_field_mask(gt, calib, max_gt_disparity)
+    n_far = int(far.sum())
+    if n_far == 0:
+        nan = float("nan")
+        return {k: {"far_rel_err_common": nan, "far_rel_err_all": nan, "far_common_coverage": nan} for k in preds}
+    rel = {k: relative_depth_error(np.asarray(v, np.float32), gt, calib, far) for k, v in preds.items()}
+    common = far.copy()
+    for r in rel.values():
+        common &= np.isfinite(r)
+    out = {}
+    for k, r in rel.items():
+        capped = np.where(np.isfinite(r[far]), np.minimum(r[far], INVALID_REL_ERR), INVALID_REL_ERR)
+        out[k] = {"far_rel_err_common": 100.0 * float(np.median(r[common])) if common.any() else float("nan"),
+                  "far_rel_err_all": 100.0 * float(np.median(capped)),
+                  "far_common_coverage": 100.0 * common.sum() / n_far}
+    return out
+
+
 def ranging_stats(perceived_m: np.ndarray, true_m: float) -> dict:
     """The paper's ranging metrics: error ratio tau = |mean - L| / L (percent) and STD (metres)."""
     values = np.asarray(perceived_m, dtype=np.float64)

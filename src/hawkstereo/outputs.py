@@ -25,7 +25,8 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 MANIFEST = "manifest.json"
-DEPTH_FILES = ("disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply", "summary.json")
+DEPTH_FILES = ("disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "uncertainty_m.npy", "uncertainty.png",
+               "cloud.ply", "summary.json")
 
 
 def colourise(values: np.ndarray, vmax: float | None = None, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
@@ -55,32 +56,76 @@ def depth_mm_uint16(depth_m: np.ndarray) -> np.ndarray:
     return np.round(mm).astype(np.uint16)
 
 
-def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_depth_m: float | None = None) -> dict:
-    """disparity.pfm + disparity.png, depth_mm.png + depth.npy, cloud.ply; returns what was written.
+def depth_limits_mask(depth_m: np.ndarray, min_depth_m: float | None = None, max_depth_m: float | None = None):
+    """Pixels whose depth is within [min_depth_m, max_depth_m] (either may be None)."""
+    keep = np.isfinite(depth_m)
+    with np.errstate(invalid="ignore"):
+        if min_depth_m is not None:
+            keep &= depth_m >= min_depth_m
+        if max_depth_m is not None:
+            keep &= depth_m <= max_depth_m
+    return keep
 
-    Write into the staging folder of an `output_set`; an empty cloud is written (0 vertices) and the
-    returned ``warnings`` (the pipeline's, plus an empty cloud) say so.
+
+def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_depth_m: float | None = None,
+                        min_depth_m: float | None = None, max_sigma: tuple[float, bool] | None = None) -> dict:
+    """disparity.pfm + disparity.png, depth_mm.png + depth.npy, uncertainty_m.npy + uncertainty.png, cloud.ply.
+
+    ``min_depth_m`` / ``max_depth_m`` apply to every output (a pixel outside is invalid in all of them);
+    ``max_sigma`` = (value, relative): the cloud keeps only points whose depth standard deviation is at
+    most ``value`` metres (or ``value`` x depth when relative). Write into the staging folder of an
+    `output_set`; an empty cloud is written (0 vertices) and the returned ``warnings`` say so.
     """
+    from hawkstereo.types import Disparity
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    disp = result.disparity.values
+    depth_m = result.depth_m
+    disparity = result.disparity
+    sigma = getattr(result, "depth_sigma_m", None)
+    if min_depth_m is not None or max_depth_m is not None:
+        keep = depth_limits_mask(depth_m, min_depth_m, max_depth_m)
+        depth_m = np.where(keep, depth_m, np.nan).astype(np.float32)
+        disparity = Disparity(np.where(keep, disparity.values, np.nan).astype(np.float32), disparity.eta)
+        if sigma is not None:
+            sigma = np.where(keep, sigma, np.nan).astype(np.float32)
+    disp = disparity.values
     write_pfm(out / "disparity.pfm", np.where(np.isfinite(disp), disp, np.inf).astype(np.float32))
     write_image(out / "disparity.png", colourise(disp))
-    write_image(out / "depth_mm.png", depth_mm_uint16(result.depth_m))
-    write_npy(out / "depth.npy", result.depth_m)
-    cloud = point_cloud(result.disparity, result.calib, image, max_depth_m)
+    write_image(out / "depth_mm.png", depth_mm_uint16(depth_m))
+    write_npy(out / "depth.npy", depth_m)
+    files = ["disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy"]
+    cloud_disp = disparity
+    summary_extra = {}
+    if sigma is not None:
+        write_npy(out / "uncertainty_m.npy", sigma.astype(np.float32))
+        write_image(out / "uncertainty.png", colourise(sigma))
+        files += ["uncertainty_m.npy", "uncertainty.png"]
+        finite = np.isfinite(sigma)
+        summary_extra["median_sigma_m"] = float(np.median(sigma[finite])) if finite.any() else None
+        if max_sigma is not None:
+            from hawkstereo.uncertainty import sigma_gate
+
+            gate = sigma_gate(depth_m, sigma, *max_sigma)
+            cloud_disp = Disparity(np.where(gate, disp, np.nan).astype(np.float32), disparity.eta)
+            summary_extra["max_sigma"] = {"value": max_sigma[0], "relative": max_sigma[1]}
+    cloud = point_cloud(cloud_disp, result.calib, image, None)
     write_ply(out / "cloud.ply", cloud)
+    files.append("cloud.ply")
     warnings = list(getattr(result, "warnings", []))
     if len(cloud) == 0 and not (result.disparity.density == 0 and warnings):  # else a warning already says why
         if result.disparity.density == 0:
             reason = "no pixel got a disparity"
-        elif np.isfinite(result.depth_m).any() and max_depth_m is not None:
-            reason = f"no point is nearer than --max-depth {max_depth_m:g} m"
+        elif np.isfinite(result.depth_m).any() and (max_depth_m is not None or min_depth_m is not None) \
+                and not np.isfinite(depth_m).any():
+            reason = "no point is within --min-depth/--max-depth"
+        elif np.isfinite(depth_m).any() and max_sigma is not None:
+            reason = "no point is as precise as --max-sigma"
         else:
             reason = "no disparity gives a positive depth (check the calibration's doffs and baseline)"
         warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
     return {"points": len(cloud), "density": result.disparity.density, "warnings": warnings,
-            "files": ["disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply"]}
+            "files": files, **summary_extra}
 
 
 # ---------------------------------------------------------------- output sets

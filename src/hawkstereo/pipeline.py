@@ -28,6 +28,11 @@ class PipelineResult:
     config: dict = field(default_factory=dict)
     # Degenerate input found by the checks ({"check": name, "message": text}); docs/reliability.md
     warnings: list = field(default_factory=list)
+    # Depth standard deviation (metres) and confidence in [0, 1], native grid; NaN / 0 where invalid
+    depth_sigma_m: np.ndarray | None = None
+    confidence: np.ndarray | None = None
+    # int8 map, native grid: which stage gave each pixel's value, an index into config["disparity_sources"]
+    disparity_source: np.ndarray | None = None
 
 
 def prepare_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration | None = None):
@@ -48,33 +53,30 @@ def prepare_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration |
     return left, right
 
 
-def vertical_offset_px(left: np.ndarray, right: np.ndarray, max_features: int = 1500) -> tuple[float, int]:
-    """Median |dy| of cross-checked ORB matches between the views, and the number of matches.
+def vertical_offset_px(left: np.ndarray, right: np.ndarray, max_features: int | None = None) -> tuple[float, int]:
+    """Row offset between the views (px) and the number of agreeing matches behind it.
 
-    A rectified pair has corresponding points on the same row, so the median is ~0 px.
+    `hawkstereo.rectcheck.row_check`: ratio-tested SIFT matches, a RANSAC row model; the offset is
+    the model's median |dy| at the agreeing matches (NaN, 0 when there are too few to judge).
     """
-    orb = cv2.ORB_create(nfeatures=max_features)
-    # Equalise first so an exposure difference between the views does not starve the matcher.
-    kp1, des1 = orb.detectAndCompute(cv2.equalizeHist(left), None)
-    kp2, des2 = orb.detectAndCompute(cv2.equalizeHist(right), None)
-    if des1 is None or des2 is None:
-        return 0.0, 0
-    matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(des1, des2)
-    matches = [m for m in matches if m.distance < 40]
-    if len(matches) < 12:
-        return 0.0, len(matches)
-    dy = np.array([kp1[m.queryIdx].pt[1] - kp2[m.trainIdx].pt[1] for m in matches])
-    return float(np.median(np.abs(dy))), len(matches)
+    from hawkstereo.rectcheck import row_check
+
+    check = row_check(left, right)
+    return check.offset_px, check.inliers if check.judged else 0
 
 
 def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | None = None) -> None:
-    tolerance = tolerance_px if tolerance_px is not None else max(2.0, 0.005 * left.shape[0])
-    offset, n = vertical_offset_px(left, right)
-    if n >= 12 and offset > tolerance:
+    """Refuse a pair whose matched features are not on the same rows (shifted or rolled right view)."""
+    from hawkstereo.rectcheck import MAX_ROTATION_DEG, default_tolerance, refuses, row_check
+
+    tolerance = tolerance_px if tolerance_px is not None else default_tolerance(left.shape[0])
+    check = row_check(left, right)
+    if refuses(check, tolerance):
         raise HawkStereoError(
-            f"the pair does not look rectified: matched features are {offset:.1f} px apart vertically "
-            f"(median of {n}, tolerance {tolerance:.1f} px); rectify it first (cv2.stereoRectify)"
-        )
+            f"the pair does not look rectified: matched features are {check.offset_px:.1f} px apart vertically and "
+            f"the right view is rolled {check.rotation_deg:+.2f} deg ({check.inliers} of {check.matches} matches agree; "
+            f"tolerance {tolerance:.1f} px, {MAX_ROTATION_DEG:g} deg); rectify it first (cv2.stereoRectify, "
+            "--rectify) or pass --no-check-rectified")
 
 
 def run_pipeline(
@@ -82,27 +84,41 @@ def run_pipeline(
     right: np.ndarray,
     calib: StereoCalibration,
     *,
-    enhance: str = "none",
-    upscale: str = "none",
-    matcher: str = "sgbm",
+    preset: str | None = None,
+    enhance: str | None = None,
+    upscale: str | None = None,
+    matcher: str | None = None,
     matcher_params: dict | None = None,
     enhance_params: dict | None = None,
     check_rectification: bool = False,
     fovea_px: float | None = None,
+    fovea_matcher: str | None = None,
     verify: bool = True,
     max_megapixels: float | None = checks.DEFAULT_MAX_MEGAPIXELS,
 ) -> PipelineResult:
     """Run one rectified pair through the named stages; every stage is timed.
 
-    ``fovea_px``: with an upscaler, match at the fine grid only where the native match finds
-    disparities at most this large (the far field, where resolution pays) and keep the native
-    match elsewhere; see `_foveated_match`.
+    ``preset`` (`hawkstereo.presets.PRESETS`: fast, hawk, best) fills the stage settings left as None;
+    without a preset they default to enhance none, upscale none, matcher sgbm.
+
+    ``fovea_px``: with an upscaler, match at the fine grid only where the whole-frame match finds
+    disparities at most this large (the far field, where resolution pays), and only on the tiles that
+    hold such pixels; keep the whole-frame match elsewhere; see `_foveated_match`. ``fovea_matcher``:
+    the deep fovea's matcher (default: ``matcher``); with a learned ``matcher`` and a classic
+    ``fovea_matcher`` this is the learned-near / deep-fovea-far fusion.
 
     Before any stage runs, the pair is checked against what the stages can take (`checks.check_limits`:
     smallest size, ``max_megapixels`` matched per view, memory). After matching, pixels without texture
     are invalid for every matcher; with ``verify`` a disparity map the views do not agree with is
     dropped and identical or swapped views are reported in ``warnings`` (docs/reliability.md).
+    The result carries ``depth_sigma_m`` and ``confidence`` (`hawkstereo.uncertainty`).
     """
+    from hawkstereo import presets, uncertainty
+
+    stages = presets.resolve(preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px,
+                             fovea_matcher=fovea_matcher)
+    enhance, upscale, matcher = stages["enhance"], stages["upscale"], stages["matcher"]
+    fovea_px, fovea_matcher = stages["fovea_px"], stages["fovea_matcher"] or stages["matcher"]
     left, right = prepare_pair(left, right, calib)
     if calib.max_disparity is not None and calib.max_disparity > left.shape[1]:
         raise HawkStereoError(
@@ -116,34 +132,57 @@ def run_pipeline(
     def timed(stage, fn, *args, **kwargs):
         start = time.perf_counter()
         result = fn(*args, **kwargs)
-        timings[stage] = time.perf_counter() - start
+        timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - start
         return result
 
     enhance_fn, upscale_fn, match_fn = ENHANCERS.get(enhance), UPSCALERS.get(upscale), MATCHERS.get(matcher)
-    checks.check_limits(left.shape, calib, upscale, match_fn, matcher_params, fovea_px, max_megapixels)
+    deep_fn = MATCHERS.get(fovea_matcher) if fovea_matcher != matcher else match_fn
+    for name in {matcher, fovea_matcher}:
+        if name in ("hitnet", "hitnet-tiled"):  # before the (slow) stages: one line naming the path
+            from hawkstereo.stereo.learned import require_hitnet
+
+            require_hitnet()
+    learned_coarse = getattr(match_fn, "limits_family", None) is None
+    checks.check_limits(left.shape, calib, upscale, deep_fn if learned_coarse else match_fn, matcher_params,
+                        fovea_px, max_megapixels)
     if check_rectification:
         timed("check", check_rectified, left, right)
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
-    u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
-    fine_calib = calib.scaled(eta) if eta != 1.0 else calib
-    if fovea_px is not None and eta != 1.0:
-        fine, native = timed("match", _foveated_match, match_fn, (e_left, e_right), (u_left, u_right), calib,
-                             fine_calib, eta, matcher_params, fovea_px)
+    source_names = [matcher]
+    extra = {}
+    if fovea_px is not None:
+        coarse_params = None if learned_coarse else matcher_params
+        deep_params = matcher_params if learned_coarse or deep_fn is match_fn else None
+        fine, native, source, extra = _foveated_match(
+            match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed)
+        source_names = [matcher, f"{fovea_matcher}@x{fine.eta:g}"]
+        timings.setdefault("upscale", 0.0)
     else:
+        u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
+        fine_calib = calib.scaled(eta) if eta != 1.0 else calib
         values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
         values = np.asarray(values, dtype=np.float32)
         if values.shape != u_left.shape:
             raise HawkStereoError(f"matcher '{matcher}' returned a {values.shape} map for {u_left.shape} views")
         fine = Disparity(values, eta)
         native = fine.to_native(left.shape)
+        source = np.zeros(left.shape, np.int8)
+        if eta != 1.0:
+            source_names = [f"{matcher}@x{eta:g}"]
     start = time.perf_counter()
     fine, native, warnings = _checked(left, right, calib, fine, native, verify)
     timings["verify"] = time.perf_counter() - start
     depth = calib.depth_from_disparity(native.values)
+    start = time.perf_counter()
+    _, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
+    timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
-    config = {"enhance": enhance, "upscale": upscale, "matcher": matcher, "matcher_params": matcher_params or {},
-              "fovea_px": fovea_px}
-    return PipelineResult(native, fine, depth, calib, timings, config, warnings)
+    config = {"preset": preset, "enhance": enhance, "upscale": upscale, "matcher": matcher,
+              "matcher_params": matcher_params or {}, "fovea_px": fovea_px, **extra,
+              "disparity_sources": source_names, "uncertainty_sources": used}
+    if fovea_px is not None:
+        config["fovea_matcher"] = fovea_matcher
+    return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source)
 
 
 def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: bool):
@@ -176,20 +215,107 @@ def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: boo
     return fine, native, warnings
 
 
-def _foveated_match(match_fn, native_pair, fine_pair, calib, fine_calib, eta, params, fovea_px):
-    """The hawk's two foveae: a shallow one at native resolution over the whole range, a deep one
-    at the fine grid searched only over the far field's small disparities.
+FOVEA_TILE = 32  # native px: the deep fovea super-resolves and matches only tiles holding far-field pixels
+FOVEA_TILE_MIN_FRACTION = 0.02  # of a tile's pixels in the far field for the tile to be matched deep
+FOVEA_CONTEXT = 12  # native px of context above, below and right of a tile run (SR receptive field, block)
+FOVEA_RAMP = 2.0  # native px: the deep value's weight falls from 1 to 0 over fovea +- this
+FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the whole-frame value
 
-    Upscaling costs eta^2 more pixels and eta more disparities everywhere, but buys precision
-    only where disparities are small (method.md section 5). Here the fine grid searches
-    ``[0, eta * (fovea_px + 4)]`` only, and its result replaces the native one on pixels the
-    native match put in the far field (disparity <= fovea_px).
+
+def far_tiles(coarse: np.ndarray, fovea_px: float, tile: int = FOVEA_TILE,
+              min_fraction: float = FOVEA_TILE_MIN_FRACTION) -> np.ndarray:
+    """Boolean (rows, cols) of tiles where enough of the whole-frame disparities are in the far field."""
+    h, w = coarse.shape
+    far = (np.isfinite(coarse) & (coarse <= fovea_px + FOVEA_RAMP)).astype(np.float32)
+    th, tw = -(-h // tile), -(-w // tile)
+    padded = np.zeros((th * tile, tw * tile), np.float32)
+    padded[:h, :w] = far
+    return padded.reshape(th, tile, tw, tile).mean(axis=(1, 3)) >= min_fraction
+
+
+def _tile_runs(tiles: np.ndarray, merge_gap: int) -> list[tuple[int, int, int]]:
+    """(tile row, first tile col, end tile col) runs of selected tiles; runs closer than ``merge_gap`` merge."""
+    runs = []
+    for r, row in enumerate(tiles):
+        cols = np.flatnonzero(row)
+        if not cols.size:
+            continue
+        a = b = cols[0]
+        for c in cols[1:]:
+            if c - b - 1 <= merge_gap:
+                b = c
+            else:
+                runs.append((r, a, b + 1))
+                a = b = c
+        runs.append((r, a, b + 1))
+    return runs
+
+
+def _foveated_match(coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params,
+                    fovea_px, timed):
+    """The hawk's two foveae: a shallow one at native resolution over the whole frame and range, a deep
+    one at the fine grid, searched only over the far field's small disparities and only on the tiles
+    that hold far-field pixels (both views super-resolved there, with the disparity margin on the left).
+
+    Upscaling costs eta^2 more pixels and eta more disparities everywhere but buys precision only where
+    disparities are small (method.md section 5), so SR and deep matching time scale with the far area.
+    Fusion, per pixel, with ``c`` the whole-frame value and ``f`` the deep one (mapped to the native grid):
+    ``f`` is used where it is valid, both say far and they agree within `FOVEA_GATE` px; its weight
+    falls linearly from 1 at ``c <= fovea - FOVEA_RAMP`` to 0 at ``c >= fovea + FOVEA_RAMP`` (no seam
+    where the band ends); elsewhere ``c`` is kept. The same rule serves a classic whole-frame match
+    and a learned one (HITNet: dense, robust near, imprecise far).
+
+    Returns (fine-grid Disparity, NaN outside the deep tiles; native Disparity; source map
+    0 = whole-frame, 1 = deep; extra config).
     """
-    coarse = np.asarray(match_fn(*native_pair, calib=calib, eta=1.0, params=params), np.float32)
-    deep_params = {k: v for k, v in (params or {}).items() if k not in ("num_disparities", "min_disparity")}
+    h, w = e_left.shape
+    coarse = np.asarray(timed("match", coarse_fn, e_left, e_right, calib=calib, eta=1.0, params=coarse_params),
+                        np.float32)
+    if coarse.shape != e_left.shape:
+        raise HawkStereoError(f"matcher returned a {coarse.shape} map for {e_left.shape} views")
+    deep_params = {k: v for k, v in (deep_params or {}).items() if k not in ("num_disparities", "min_disparity")}
     deep_params["num_disparities"] = fovea_px + 4.0
-    deep = np.asarray(match_fn(*fine_pair, calib=fine_calib, eta=eta, params=deep_params), np.float32)
-    fine = Disparity(deep, eta)
-    deep_native = fine.to_native(coarse.shape).values
-    far = np.isfinite(coarse) & (coarse <= fovea_px) & np.isfinite(deep_native) & (deep_native <= fovea_px + 2)
-    return fine, Disparity(np.where(far, deep_native, coarse).astype(np.float32), 1.0)
+    tile = FOVEA_TILE
+    # Left margin: the fine grid's search range (rounded up to 16 by OpenCV) in native px, plus the window.
+    margin = int(np.ceil(16 * np.ceil(2 * (fovea_px + 4.0) / 16) / 2)) + 4
+    tiles = far_tiles(coarse, fovea_px, tile)
+    runs = _tile_runs(tiles, merge_gap=max(1, margin // tile))
+    eta = None
+    fine_values = None
+    area = 0
+    for r, c0, c1 in runs:
+        y0, y1 = r * tile, min(h, (r + 1) * tile)
+        x0, x1 = c0 * tile, min(w, c1 * tile)
+        cy0, cy1 = max(0, y0 - FOVEA_CONTEXT), min(h, y1 + FOVEA_CONTEXT)
+        cx0, cx1 = max(0, x0 - margin), min(w, x1 + FOVEA_CONTEXT)
+        if cx1 - cx0 < margin + 24:  # OpenCV needs room for the search range plus a window
+            cx0 = max(0, cx1 - margin - 24)
+            cx1 = min(w, cx0 + margin + 24)
+        u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
+        eta = eta_run if eta is None else eta
+        if fine_values is None:
+            fine_values = np.full((int(round(h * eta)), int(round(w * eta))), np.nan, np.float32)
+        crop_calib = calib.scaled(eta)
+        try:
+            deep = np.asarray(timed("match", deep_fn, u_left, u_right, calib=crop_calib, eta=eta,
+                                    params=deep_params), np.float32)
+        except HawkStereoError:
+            continue  # a run too small to match at the image border: the whole-frame values stay
+        k = int(round(eta))
+        fy0, fx0 = (y0 - cy0) * k, (x0 - cx0) * k
+        fine_values[y0 * k:y1 * k, x0 * k:x1 * k] = deep[fy0:fy0 + (y1 - y0) * k, fx0:fx0 + (x1 - x0) * k]
+        area += (y1 - y0) * (x1 - x0)
+    extra = {"fovea_area_fraction": area / float(h * w), "fovea_tiles": int(tiles.sum())}
+    if fine_values is None:  # no far field at all
+        eta = 2.0
+        fine_values = np.full((2 * h, 2 * w), np.nan, np.float32)
+    fine = Disparity(fine_values, eta)
+    deep_native = fine.to_native((h, w)).values
+    with np.errstate(invalid="ignore"):
+        weight = np.clip((fovea_px + FOVEA_RAMP - coarse) / (2 * FOVEA_RAMP), 0.0, 1.0)
+        use = (np.isfinite(coarse) & np.isfinite(deep_native) & (deep_native <= fovea_px + FOVEA_RAMP)
+               & (np.abs(deep_native - coarse) <= FOVEA_GATE) & (weight > 0))
+    out = coarse.copy()
+    out[use] = weight[use] * deep_native[use] + (1 - weight[use]) * coarse[use]
+    source = np.where(use & (weight >= 0.5), 1, 0).astype(np.int8)
+    return fine, Disparity(out.astype(np.float32), 1.0), source, extra

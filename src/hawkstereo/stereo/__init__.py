@@ -17,6 +17,7 @@ MATCHERS = Registry(
         "sgbm-hh4": "hawkstereo.stereo.classic:match_sgbm_hh4",
         "onnx": "hawkstereo.stereo.learned:make_onnx_matcher",
         "hitnet": "hawkstereo.stereo.learned:hitnet_default",
+        "hitnet-tiled": "hawkstereo.stereo.learned:hitnet_tiled",
     },
     factories={"onnx": "PATH"},
 )

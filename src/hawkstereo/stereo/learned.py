@@ -154,3 +154,100 @@ def hitnet_default(left, right, *, calib=None, eta: float = 1.0, params: dict | 
 @lru_cache(maxsize=4)
 def _matcher(path: str) -> OnnxStereoMatcher:
     return OnnxStereoMatcher(path)
+
+
+# ---------------------------------------------------------------- tiles at the image's own resolution
+
+TILE_OVERLAP = 32  # px of overlap between neighbouring tiles, blended linearly (no seams)
+
+
+def _starts(length: int, tile: int, lead: int, overlap: int) -> list[int]:
+    """Input-window starts along one axis: each window gives output from ``start + lead`` (0 for the first)
+    to ``start + tile``; neighbouring outputs overlap by ``overlap`` px; the last window ends at ``length``."""
+    if length <= tile:
+        return [0]
+    step = tile - lead - overlap
+    starts, s = [0], 0
+    while s + tile < length:
+        s = min(s + step, length - tile)
+        starts.append(s)
+    return starts
+
+
+def _ramp(n: int, start: int, stop: int, fade_in: bool, fade_out: bool, width: int) -> np.ndarray:
+    """Weights over a window of ``n`` px: 0 outside [start, stop), linear over ``width`` px at faded edges."""
+    w = np.zeros(n, np.float32)
+    w[start:stop] = 1.0
+    x = np.arange(n, dtype=np.float32)
+    if fade_in:
+        w *= np.clip((x - start + 1) / width, 0.0, 1.0)
+    if fade_out:
+        w *= np.clip((stop - x) / width, 0.0, 1.0)
+    return w
+
+
+def tiled_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray, max_disparity: float,
+                overlap: int = TILE_OVERLAP) -> np.ndarray:
+    """Run a fixed-size network on overlapping windows of the pair at its own resolution, and stitch.
+
+    A left pixel at x matches the right view at x - d, so each window's output starts ``margin`` px
+    in from its left edge (``margin`` >= the largest disparity, so every match lies inside the window);
+    the first window of a row starts at the image border. Overlaps are blended with linear weights.
+    """
+    if matcher.height is None or matcher.width is None:
+        return matcher(left, right)
+    th, tw = matcher.height, matcher.width
+    h, w = left.shape
+    if h < th or w < tw:
+        raise HawkStereoError(
+            f"the tile {tw}x{th} px of the learned matcher is larger than the image {w}x{h} px; "
+            "use --matcher hitnet (the whole frame resized to the network) for images this small")
+    margin = int(np.ceil(max_disparity)) + 4
+    if margin + overlap >= tw - 16:
+        raise HawkStereoError(
+            f"the disparity range {max_disparity:g} px leaves no room in a {tw} px wide tile; "
+            "use --matcher hitnet (resized) or a narrower range (the calibration's vmax/ndisp)")
+    acc = np.zeros((h, w), np.float64)
+    wsum = np.zeros((h, w), np.float64)
+    ys = _starts(h, th, 0, overlap)
+    xs = _starts(w, tw, margin, overlap)
+    for y0 in ys:
+        wy = _ramp(th, 0, th, y0 > 0, y0 + th < h, overlap)
+        for x0 in xs:
+            lead = margin if x0 > 0 else 0
+            wx = _ramp(tw, lead, tw, x0 > 0, x0 + tw < w, overlap)
+            d = matcher(left[y0:y0 + th, x0:x0 + tw], right[y0:y0 + th, x0:x0 + tw])
+            weight = wy[:, None] * wx[None, :]
+            ok = np.isfinite(d)
+            acc[y0:y0 + th, x0:x0 + tw] += np.where(ok, d, 0.0) * weight * ok
+            wsum[y0:y0 + th, x0:x0 + tw] += weight * ok
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = (acc / wsum).astype(np.float32)
+    out[wsum <= 0] = np.nan
+    return out
+
+
+def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
+    """Registry ``hitnet-tiled``: HITNet on overlapping 240x320 windows at the image's own resolution."""
+    if params:
+        raise HawkStereoError(f"hitnet-tiled takes no parameters, got {sorted(params)}")
+    path = default_hitnet_path()
+    if not path.is_file():
+        raise HawkStereoError(
+            f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} or use onnx:PATH"
+        )
+    if calib is not None and calib.max_disparity:
+        max_d = float(calib.max_disparity)
+    else:
+        max_d = left.shape[1] / 8.0
+    return tiled_match(_matcher(str(path)), left, right, max_d)
+
+
+def require_hitnet() -> Path:
+    """The HITNet model's path, or the one-line error that says where it was looked for."""
+    path = default_hitnet_path()
+    if not path.is_file():
+        raise HawkStereoError(
+            f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} (or pass "
+            "--matcher onnx:PATH), or use --preset hawk, which needs no model")
+    return path

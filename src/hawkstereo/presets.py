@@ -1,0 +1,40 @@
+"""Named stage settings (``--preset``, ``run_pipeline(preset=...)``), chosen by measurement.
+
+How each was chosen, and its measured numbers: docs/presets.md (benchmarks/bench_presets.py on every
+GT pair of ../shared/data). A preset fills the stage settings the caller leaves unset (None);
+anything passed explicitly wins.
+"""
+
+from __future__ import annotations
+
+from hawkstereo.errors import HawkStereoError
+
+STAGES = ("enhance", "upscale", "matcher", "fovea_px", "fovea_matcher")
+
+PRESETS: dict[str, dict] = {
+    # hehdr + native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best
+    "fast": {"enhance": "hehdr", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
+    # hehdr + native SGBM 3-way + bicubic deep fovea on far tiles only
+    "hawk": {"enhance": "hehdr", "upscale": "bicubic", "matcher": "sgbm-3way", "fovea_px": 10.0,
+             "fovea_matcher": None},
+    # HITNet on overlapping 240x320 tiles at the image's own resolution; needs the HITNet model.
+    # Fusing it with the deep fovea was measured and lost on the far field (docs/presets.md).
+    "best": {"enhance": "none", "upscale": "none", "matcher": "hitnet-tiled", "fovea_px": None,
+             "fovea_matcher": None},
+}
+DEFAULT_PRESET = "hawk"  # what `hawkstereo depth` runs with no stage options; needs no data files
+LEGACY = {"enhance": "none", "upscale": "none", "matcher": "sgbm", "fovea_px": None, "fovea_matcher": None}
+
+
+def resolve(preset: str | None, **given) -> dict:
+    """Stage settings: the explicit values in ``given`` (non-None), else the preset's, else the legacy defaults."""
+    if preset is None:
+        base = LEGACY
+    else:
+        if preset not in PRESETS:
+            raise HawkStereoError(f"unknown preset '{preset}'; known: {', '.join(PRESETS)}")
+        base = PRESETS[preset]
+    out = {k: (given[k] if given.get(k) is not None else base[k]) for k in STAGES}
+    if given.get("upscale") == "none" and given.get("fovea_px") is None:
+        out["fovea_px"] = None  # an explicit --upscale none turns the preset's deep fovea off
+    return out

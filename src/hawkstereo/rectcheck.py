@@ -1,0 +1,129 @@
+"""Is a pair rectified? A row-consistency test that lighting cannot fool.
+
+A rectified pair puts corresponding points on the same row. The test:
+
+1. SIFT features on CLAHE-equalised views (an exposure change, a shadow or dusk changes the grey
+   levels, not where corners are), Lowe's ratio test (0.75) and a mutual best match;
+2. RANSAC (deterministic seed) of the row offset model ``dy = y_left - y_right = a + b x_r + c y_r``
+   (a vertical shift is ``a``, a roll of the right view by theta gives ``b = -theta``, a vertical scale
+   ``c``) with a 1 px inlier threshold, so the wrong matches of repeated texture or of a shadow edge
+   are outvoted instead of averaged;
+3. no verdict unless at least `MIN_INLIERS` matches and `MIN_INLIER_FRACTION` of them agree;
+4. the offset is the median of the model's |dy| at the agreeing matches: refuse when it is above
+   the tolerance (default 1 px, or 0.1 % of the height on images over 1000 rows), or when the
+   model's roll is above `MAX_ROTATION_DEG` (features near the centre column hide a roll from the median).
+
+Measured on every rectified pair of ../shared/data and the lighting benchmark's changed views
+(tests/test_rectcheck.py, docs/reliability.md): largest fitted offset well under the tolerance; a 2 px
+vertical shift and a 1 degree rotation are refused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+RATIO = 0.75
+INLIER_PX = 1.0
+MIN_INLIERS = 20
+MAX_ROTATION_DEG = 0.5  # a roll this large puts the image edges ~3 px off at 640 px wide
+MIN_INLIER_FRACTION = 0.25
+RANSAC_ITERATIONS = 400
+MAX_FEATURES = 1000
+MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled back to full resolution)
+
+
+@dataclass(frozen=True)
+class RowCheck:
+    offset_px: float  # median |dy| of the fitted model at the agreeing matches; nan when no verdict
+    shift_px: float  # the model at the image centre
+    rotation_deg: float  # roll of the right view implied by the model's x slope
+    inliers: int
+    matches: int
+    judged: bool  # enough agreeing matches to judge
+
+
+def _features(view: np.ndarray, sift):
+    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
+    return sift.detectAndCompute(clahe.apply(view), None)
+
+
+def matches(left: np.ndarray, right: np.ndarray, max_features: int = MAX_FEATURES):
+    """Ratio-tested mutual SIFT matches: (left points Nx2, right points Nx2)."""
+    sift = cv2.SIFT_create(nfeatures=max_features)
+    kp1, des1 = _features(left, sift)
+    kp2, des2 = _features(right, sift)
+    empty = np.zeros((0, 2), np.float32)
+    if des1 is None or des2 is None or len(kp1) < 2 or len(kp2) < 2:
+        return empty, empty
+    bf = cv2.BFMatcher(cv2.NORM_L2)
+    fwd = bf.knnMatch(des1, des2, k=2)
+    back = {m.queryIdx: m.trainIdx for m in bf.match(des2, des1)}
+    pairs = [(m.queryIdx, m.trainIdx) for m, n in (p for p in fwd if len(p) == 2)
+             if m.distance < RATIO * n.distance and back.get(m.trainIdx) == m.queryIdx]
+    if not pairs:
+        return empty, empty
+    p1 = np.array([kp1[i].pt for i, _ in pairs], np.float32)
+    p2 = np.array([kp2[j].pt for _, j in pairs], np.float32)
+    return p1, p2
+
+
+def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
+    """RANSAC fit of dy = a + b x_r + c y_r; (coefficients, inlier mask)."""
+    n = len(p1)
+    dy = (p1[:, 1] - p2[:, 1]).astype(np.float64)
+    A = np.column_stack([np.ones(n), p2[:, 0], p2[:, 1]]).astype(np.float64)
+    if n < 3:
+        return np.zeros(3), np.zeros(n, bool)
+    rng = np.random.default_rng(seed)
+    best, best_count = None, -1
+    for _ in range(RANSAC_ITERATIONS):
+        idx = rng.choice(n, 3, replace=False)
+        try:
+            coef = np.linalg.solve(A[idx], dy[idx])
+        except np.linalg.LinAlgError:
+            continue
+        inl = np.abs(A @ coef - dy) <= INLIER_PX
+        count = int(inl.sum())
+        if count > best_count:
+            best, best_count = inl, count
+    if best is None or best_count < 3:
+        return np.zeros(3), np.zeros(n, bool)
+    coef, *_ = np.linalg.lstsq(A[best], dy[best], rcond=None)  # refit on the consensus
+    inl = np.abs(A @ coef - dy) <= INLIER_PX
+    coef, *_ = np.linalg.lstsq(A[inl], dy[inl], rcond=None)
+    return coef, inl
+
+
+def row_check(left: np.ndarray, right: np.ndarray) -> RowCheck:
+    h, w = left.shape[:2]
+    scale = min(1.0, MAX_WIDTH / w)
+    if scale < 1.0:
+        size = (int(round(w * scale)), int(round(h * scale)))
+        q1, q2 = matches(cv2.resize(left, size, interpolation=cv2.INTER_AREA),
+                         cv2.resize(right, size, interpolation=cv2.INTER_AREA))
+        p1, p2 = (q1 + 0.5) / scale - 0.5, (q2 + 0.5) / scale - 0.5  # pixel-centre convention
+    else:
+        p1, p2 = matches(left, right)
+    if len(p1) < MIN_INLIERS:
+        return RowCheck(float("nan"), float("nan"), float("nan"), 0, len(p1), False)
+    coef, inl = fit_rows(p1, p2)
+    k = int(inl.sum())
+    judged = k >= MIN_INLIERS and k >= MIN_INLIER_FRACTION * len(p1)
+    # the model's |dy| where the scene has features (median): a shift gives |a|, a roll about
+    # |theta| x the mean distance of the features from the centre column
+    A = np.column_stack([np.ones(len(p2)), p2[:, 0], p2[:, 1]])
+    offset = float(np.median(np.abs(A[inl] @ coef)))
+    centre = float(coef[0] + coef[1] * (w - 1) / 2 + coef[2] * (h - 1) / 2)
+    rotation = float(np.degrees(np.arctan(-coef[1])))
+    return RowCheck(offset if judged else float("nan"), centre, rotation, k, len(p1), judged)
+
+
+def refuses(check: RowCheck, tolerance_px: float) -> bool:
+    return check.judged and (check.offset_px > tolerance_px or abs(check.rotation_deg) > MAX_ROTATION_DEG)
+
+
+def default_tolerance(height: int) -> float:
+    return max(1.0, 0.001 * height)

@@ -1,0 +1,212 @@
+"""Presets, per-pixel uncertainty, the fair far-field measure, the tiled fovea and tiled HITNet."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import shared, shifted_pair
+from hawkstereo.calib import StereoCalibration, write_middlebury_calib
+from hawkstereo.cli import main
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import write_image
+from hawkstereo.metrics import far_field_common
+from hawkstereo.pipeline import far_tiles, run_pipeline
+from hawkstereo.presets import DEFAULT_PRESET, PRESETS, resolve
+from hawkstereo.stereo.learned import default_hitnet_path, tiled_match
+from hawkstereo import uncertainty
+
+CALIB = StereoCalibration(fx=400, fy=400, cx=119.5, cy=59.5, baseline_m=0.1, width=240, height=120, max_disparity=32)
+
+
+def run(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_preset_table_and_resolution():
+    assert set(PRESETS) == {"fast", "hawk", "best"} and DEFAULT_PRESET == "hawk"
+    assert "hitnet" not in PRESETS["hawk"]["matcher"]  # the default needs no model file
+    assert resolve(None)["matcher"] == "sgbm"  # the API without a preset: unchanged defaults
+    hawk = resolve("hawk", matcher="sgbm")
+    assert hawk["matcher"] == "sgbm" and hawk["enhance"] == PRESETS["hawk"]["enhance"]
+    assert resolve("hawk", upscale="none")["fovea_px"] is None
+    with pytest.raises(HawkStereoError, match="unknown preset 'turbo'; known: fast, hawk, best"):
+        resolve("turbo")
+
+
+def test_uncertainty_fields(motorcycle):
+    r = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, preset="hawk")
+    d, s, c = r.disparity.values, r.depth_sigma_m, r.confidence
+    assert s.shape == c.shape == d.shape and s.dtype == c.dtype == np.float32
+    valid = np.isfinite(r.depth_m)
+    assert np.array_equal(np.isfinite(s), valid)
+    assert np.all(c[~valid] == 0) and c.min() >= 0 and c.max() <= 1 and c[valid].mean() > 0.3
+    # sigma_Z = Z^2 sigma_d / (f B): precision falls with the square of range
+    sigma_d = s[valid] * motorcycle.calib.fx * motorcycle.calib.baseline_m / r.depth_m[valid] ** 2
+    table = uncertainty.shipped_table()["sources"]
+    allowed = np.unique(np.concatenate([table[k]["sigma_d_px"] for k in r.config["uncertainty_sources"].values()]))
+    assert np.isclose(sigma_d[:, None], allowed[None, :], rtol=1e-3).any(axis=1).all()
+    # on the GT: the true depth lies within 2 sigma for 90-98 % of the pixels
+    gt_depth = motorcycle.calib.depth_from_disparity(motorcycle.gt)
+    ok = valid & np.isfinite(gt_depth)
+    inside = np.abs(r.depth_m[ok] - gt_depth[ok]) <= 2 * s[ok]
+    assert 0.90 <= inside.mean() <= 0.99
+
+
+def test_uncertainty_fit_and_gate():
+    rng = np.random.default_rng(0)
+    bins = rng.integers(0, 3, 5000).astype(np.int16)
+    e = np.abs(rng.normal(0, 0.2 * (1 + bins), 5000)).astype(np.float32)
+    table = uncertainty.fit_table([{"m": (bins, e, e)}])
+    sig = table["sources"]["m"]["sigma_d_px"]
+    assert sig[0] < sig[1] < sig[2]  # rougher bins are less precise
+    for b in range(3):
+        assert np.mean(e[bins == b] <= 2 * sig[b]) == pytest.approx(0.95, abs=0.01)
+    depth = np.array([1.0, 10.0, np.nan], np.float32)
+    sigma = np.array([0.02, 0.2, np.nan], np.float32)
+    assert uncertainty.sigma_gate(depth, sigma, 0.1, False).tolist() == [True, False, False]
+    assert uncertainty.sigma_gate(depth, sigma, 0.03, True).tolist() == [True, True, False]
+    assert uncertainty.parse_max_sigma("5%") == (0.05, True) and uncertainty.parse_max_sigma("0.5") == (0.5, False)
+    with pytest.raises(HawkStereoError, match="--max-sigma"):
+        uncertainty.parse_max_sigma("-1")
+
+
+def test_far_field_common_cannot_be_won_by_dropping_pixels():
+    calib = StereoCalibration(fx=100, fy=100, cx=50, cy=50, baseline_m=1.0, width=100, height=100)
+    gt = np.full((100, 100), 5.0, np.float32)
+    easy = np.broadcast_to(np.arange(100) < 50, gt.shape)
+    honest = np.where(easy, gt + 0.05, gt + 1.0).astype(np.float32)  # the hard half: 1 px off
+    dropper = np.where(easy, gt + 0.05, np.nan).astype(np.float32)  # the hard half: dropped
+    fair = far_field_common({"honest": honest, "dropper": dropper}, gt, calib, 10.0)
+    assert fair["honest"]["far_common_coverage"] == pytest.approx(50.0)
+    assert fair["honest"]["far_rel_err_common"] == pytest.approx(fair["dropper"]["far_rel_err_common"], rel=1e-4)
+    assert fair["dropper"]["far_rel_err_all"] > fair["honest"]["far_rel_err_all"]
+
+
+def test_fovea_tiles_follow_the_far_area(motorcycle):
+    r = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm-3way", upscale="bicubic",
+                     fovea_px=10.0)
+    assert 0 < r.config["fovea_area_fraction"] < 0.5  # the background only, not the full frame
+    coarse = np.full((64, 96), 30.0, np.float32)
+    assert not far_tiles(coarse, 10.0).any()
+    coarse[:32, :32] = 5.0
+    assert far_tiles(coarse, 10.0).tolist() == [[True, False, False], [False, False, False]]
+    left, right = shifted_pair(12)  # nothing far: no tile is super-resolved, the native result stays
+    near = run_pipeline(left, right, CALIB, matcher="sgbm", upscale="bicubic", fovea_px=6.0)
+    native = run_pipeline(left, right, CALIB, matcher="sgbm")
+    assert near.config["fovea_area_fraction"] == 0.0
+    np.testing.assert_array_equal(near.disparity.values, native.disparity.values)
+
+
+class _Constant:
+    """A fixed-size 'network' returning a constant: stitching must not leave seams or holes."""
+
+    height, width = 60, 80
+
+    def __init__(self):
+        self.calls = 0
+
+    def __call__(self, left, right):
+        assert left.shape == (60, 80)
+        self.calls += 1
+        return np.full(left.shape, 3.5, np.float32)
+
+
+def test_tiled_stitching_has_no_seams():
+    fake = _Constant()
+    view = np.zeros((150, 230), np.uint8)
+    out = tiled_match(fake, view, view, max_disparity=10)
+    assert out.shape == view.shape and np.all(out == np.float32(3.5)) and fake.calls > 4
+    with pytest.raises(HawkStereoError, match="larger than the image"):
+        tiled_match(fake, view[:50], view[:50], max_disparity=10)
+    with pytest.raises(HawkStereoError, match="no room"):
+        tiled_match(fake, view, view, max_disparity=60)
+
+
+def test_cli_default_preset_writes_uncertainty(tmp_path, motorcycle, capsys):
+    folder = tmp_path / "pair"
+    write_image(folder / "im0.png", motorcycle.left)
+    write_image(folder / "im1.png", motorcycle.right)
+    write_middlebury_calib(motorcycle.calib, folder / "calib.txt")
+    base = ["depth", folder / "im0.png", folder / "im1.png", "--calib", folder / "calib.txt"]
+    code, text, err = run([*base, "--out", tmp_path / "a"], capsys)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "a" / "summary.json").read_text())
+    assert summary["config"]["preset"] == "hawk" and summary["config"]["enhance"] == PRESETS["hawk"]["enhance"]
+    sigma = np.load(tmp_path / "a" / "uncertainty_m.npy")
+    depth = np.load(tmp_path / "a" / "depth.npy")
+    assert sigma.shape == depth.shape and np.array_equal(np.isfinite(sigma), np.isfinite(depth))
+    assert (tmp_path / "a" / "uncertainty.png").is_file()
+    code, _, _ = run([*base, "--out", tmp_path / "b", "--max-sigma", "1%", "--min-depth", "2", "--max-depth", "3"],
+                     capsys)
+    assert code == 0
+    gated = json.loads((tmp_path / "b" / "summary.json").read_text())
+    assert 0 < gated["points"] < summary["points"]
+    d2 = np.load(tmp_path / "b" / "depth.npy")
+    assert np.nanmin(d2) >= 2 and np.nanmax(d2) <= 3  # limits apply to every output, not only the cloud
+    for bad, words in ((["--preset", "turbo"], "unknown preset 'turbo'"), (["--max-sigma", "x"], "--max-sigma")):
+        code, _, err = run([*base, "--out", tmp_path / "c", *bad], capsys)
+        assert code == 2 and words in err and err.count("\n") == 1
+
+
+def test_best_without_the_model_is_one_line(tmp_path, motorcycle, capsys, monkeypatch):
+    monkeypatch.setenv("HAWKSTEREO_HITNET", str(tmp_path / "absent.onnx"))
+    folder = tmp_path / "pair"
+    write_image(folder / "im0.png", motorcycle.left)
+    write_image(folder / "im1.png", motorcycle.right)
+    write_middlebury_calib(motorcycle.calib, folder / "calib.txt")
+    code, _, err = run(["depth", folder / "im0.png", folder / "im1.png", "--calib", folder / "calib.txt",
+                        "--out", tmp_path / "o", "--preset", "best"], capsys)
+    assert code == 2 and "absent.onnx" in err and "HAWKSTEREO_HITNET" in err and err.count("\n") == 1
+    assert not (tmp_path / "o").exists()
+
+
+def _hitnet():
+    if not default_hitnet_path().is_file():
+        pytest.skip(f"needs the HITNet model at {default_hitnet_path()} (not present on this machine)")
+
+
+def test_tiled_hitnet_beats_squeezing(motorcycle):
+    _hitnet()
+    from hawkstereo.metrics import disparity_metrics
+
+    squeezed = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="hitnet")
+    tiled = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, preset="best")
+    b_s = disparity_metrics(squeezed.disparity.values, motorcycle.gt)["bad3"]
+    b_t = disparity_metrics(tiled.disparity.values, motorcycle.gt)["bad3"]
+    assert b_t < b_s - 3  # measured 5.1 against 11.3
+    fair = far_field_common({"s": squeezed.disparity.values, "t": tiled.disparity.values}, motorcycle.gt,
+                            motorcycle.calib, 10.0)
+    assert fair["t"]["far_rel_err_common"] < fair["s"]["far_rel_err_common"]
+
+
+def test_learned_near_deep_fovea_far_fusion(motorcycle):
+    _hitnet()
+    from hawkstereo.metrics import disparity_metrics
+
+    kw = dict(matcher="hitnet")
+    learned = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, **kw)
+    fused = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, upscale="bicubic", fovea_px=10.0,
+                         fovea_matcher="sgbm-3way", **kw)
+    near = learned.disparity.values > 12
+    np.testing.assert_array_equal(fused.disparity.values[near], learned.disparity.values[near])
+    assert abs(disparity_metrics(fused.disparity.values, motorcycle.gt)["bad3"]
+               - disparity_metrics(learned.disparity.values, motorcycle.gt)["bad3"]) < 0.5
+    fair = far_field_common({"l": learned.disparity.values, "f": fused.disparity.values}, motorcycle.gt,
+                            motorcycle.calib, 10.0)
+    assert fair["f"]["far_rel_err_common"] < fair["l"]["far_rel_err_common"]  # measured 0.88 -> 0.70 %
+    assert set(fused.config["disparity_sources"]) == {"hitnet", "sgbm-3way@x2"}
+
+
+def test_eval_reports_fair_far_field_and_presets(tmp_path, capsys):
+    data = shared()
+    from hawkstereo.datasets import motorcycle_skimage
+    from hawkstereo.evaluation import configs, evaluate
+
+    rows = evaluate([motorcycle_skimage()], configs(["none"], ["none"], ["sgbm-3way"], presets=["hawk"]))
+    assert [r["preset"] for r in rows] == ["hawk", None]
+    assert all(np.isfinite(r["far_rel_err_common"]) and r["far_rel_err_all"] >= r["far_rel_err_common"] for r in rows)
+    assert rows[0]["far_common_coverage"] == rows[1]["far_common_coverage"]
+    assert data.is_dir()

@@ -1,0 +1,75 @@
+"""The rectification check: no false alarms on rectified pairs (lighting changes, cast shadows), and it
+still catches a 2 px vertical shift and a 1 degree roll."""
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.pipeline import check_rectified, vertical_offset_px
+from hawkstereo.rectcheck import MAX_ROTATION_DEG, default_tolerance, refuses, row_check
+
+
+def shifted(view, dy=2):
+    return np.roll(view, dy, axis=0)
+
+
+def rolled(view, degrees=1.0):
+    h, w = view.shape
+    m = cv2.getRotationMatrix2D(((w - 1) / 2, (h - 1) / 2), degrees, 1.0)
+    return cv2.warpAffine(view, m, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+
+
+def test_bundled_pair_both_ways(motorcycle):
+    left, right = motorcycle.left, motorcycle.right
+    check_rectified(left, right)
+    offset, n = vertical_offset_px(left, right)
+    assert n >= 100 and offset < 0.3
+    for bad in (shifted(right, 2), shifted(right, -2), rolled(right, 1.0), rolled(right, -1.0)):
+        with pytest.raises(HawkStereoError, match="not look rectified"):
+            check_rectified(left, bad)
+
+
+def test_cast_shadows_and_exposure_are_no_false_alarm(motorcycle):
+    from hawkstereo.lighting import apply_change
+
+    for change in ("shadows", "exposure0.4", "exposure2.5", "gamma2.0", "gradient"):
+        right = apply_change(motorcycle.right, change, pair=motorcycle.name)
+        check_rectified(motorcycle.left, right)
+        with pytest.raises(HawkStereoError, match="not look rectified"):
+            check_rectified(motorcycle.left, shifted(right, 2))
+
+
+def test_too_few_matches_gives_no_verdict():
+    flat = np.full((200, 300), 128, np.uint8)
+    check = row_check(flat, flat)
+    assert not check.judged and not refuses(check, 1.0)
+    check_rectified(flat, shifted(flat, 5))  # nothing to judge by: not refused
+
+
+@pytest.mark.parametrize("change", ["none", "exposure0.4", "exposure2.5", "shadows"])
+def test_gt_pairs_and_lighting_changes(change):
+    from hawkstereo.datasets import gt_pairs
+    from hawkstereo.lighting import apply_change
+
+    for pair in gt_pairs(shared()):
+        right = apply_change(pair.right, change, pair=pair.name)
+        tol = default_tolerance(pair.left.shape[0])
+        good = row_check(pair.left, right)
+        assert not refuses(good, tol), (pair.name, change, good)
+        if change == "shadows":  # both directions on the hardest view
+            assert refuses(row_check(pair.left, shifted(right, 2)), tol), pair.name
+            assert refuses(row_check(pair.left, rolled(right, 1.0)), tol), pair.name
+
+
+def test_oakd_pairs_are_rectified():
+    from hawkstereo.imageio import read_grey
+
+    folder = shared("oakd_stereodemo")
+    for f in sorted(folder.glob("*_left.png"))[:6]:
+        left, right = read_grey(f), read_grey(f.with_name(f.name.replace("_left", "_right")))
+        check = row_check(left, right)
+        assert check.judged and not refuses(check, default_tolerance(left.shape[0])), (f.name, check)
+        assert abs(check.rotation_deg) < MAX_ROTATION_DEG
+        assert refuses(row_check(left, rolled(right, 1.0)), default_tolerance(left.shape[0])), f.name
