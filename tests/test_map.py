@@ -317,3 +317,18 @@ def test_synthetic_orchard_pass_maps_trunks(tmp_path):
     score = summary["trunks"]["score"]
     assert score["matched"] >= 3 and score["position_error_m"]["median"] < 0.3
     assert (out / "trunks.csv").is_file() and (out / "map_trunks.png").is_file()
+
+
+def test_pixel_sigma_gates_and_weights():
+    from hawkstereo.mapping.clouds import CloudGate, frame_cloud
+
+    calib = StereoCalibration(400.0, 400.0, 4.5, 4.5, 0.1, width=10, height=10)
+    depth = np.full((10, 10), 5.0, np.float32)
+    sigma = np.full((10, 10), 0.1, np.float32)
+    sigma[:5] = 1.0  # 20 % of the depth: dropped by the 5 % rule
+    left = textured((10, 10))
+    plain = frame_cloud(depth, calib, left, CloudGate(min_texture=0))
+    gated = frame_cloud(depth, calib, left, CloudGate(min_texture=0, use_pixel_sigma=True), sigma_m=sigma)
+    assert len(plain) == 100 and len(gated) == 50
+    np.testing.assert_allclose(gated.sigma_m, 0.1)
+    np.testing.assert_allclose(plain.sigma_m, 25.0 * 0.25 / 40.0)  # Z^2 sigma_d / (f B)

@@ -6,8 +6,8 @@ Cases -> runs -> summary -> report:
   crowns. Per method: distance from the map to the true surface, points, horizontal view of one
   frame and of the map, trunks against truth (the paper's Tables 6-7), time;
 - pose sources on the synthetic sequences: truth, IMU attitude, IMU + ICP (evo ATE/RPE);
-- EuRoC and Karlsruhe: consistency of each frame with the map before it, per pose source;
-- scale: time and peak memory for 10, 30, 100 frames, each in its own process.
+- EuRoC and Karlsruhe (default preset): consistency of each frame with the map before it, per pose source;
+- scale (default preset): time and peak memory for 10, 30, 100 frames, each in its own process.
 """
 
 from __future__ import annotations
@@ -44,11 +44,12 @@ SYNTHETIC = tuple(SequenceCase(p, light, h, seed=1 if h == 3.0 else 2) for h in 
                   for p in ("orderly", "disorderly") for light in ("noon", "mixed"))
 SCALE_CASE = SequenceCase("orderly", "noon", 3.0, frames=100, seed=0, depth=False)
 SCALE_FRAMES = (10, 30, 100)
-METHODS = (  # (name, enhance, upscale, fovea_px)
-    ("Raw", "none", "none", None),
-    ("HEHDR+HESR", "hehdr", "hesr", None),
-    ("HEHDR+HESR fovea", "hehdr", "hesr", 8.0),
-    ("SR+HE", "he", "srresnet", None),
+METHODS = (  # (name, preset, enhance, upscale, fovea_px); matcher SGBM unless the preset says otherwise
+    ("Raw", None, "none", "none", None),
+    ("HEHDR+HESR", None, "hehdr", "hesr", None),
+    ("HEHDR+HESR fovea", None, "hehdr", "hesr", 8.0),
+    ("SR+HE", None, "he", "srresnet", None),
+    ("hawk preset (default)", "hawk", None, None, None),
 )
 POSES = ("gt", "imu", "imu+icp")
 REAL = (("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro", ("gt", "imu", "imu+icp")),
@@ -72,8 +73,9 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
     from hawkstereo.mapping.clouds import max_range_m
     from hawkstereo.mapping.report import map_summary
 
-    name, enhance, upscale, fovea = method
-    config = MapConfig(enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses, consistency=consistency)
+    name, preset, enhance, upscale, fovea = method
+    config = MapConfig(preset=preset, enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses,
+                       consistency=consistency)
     result = build_map(seq, config)
     native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
     summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)
@@ -211,7 +213,7 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
             score = summary.get("trunks", {}).get("score")
             if case == shown[1] and score:
                 payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
-            if method[0] in ("Raw", "HEHDR+HESR fovea") and case in shown:
+            if method[0] in ("Raw", METHODS[-1][0]) and case in shown:
                 write_map_outputs(out / "maps" / f"{case.name}_{method[0].replace(' ', '_')}", seq, result, summary,
                                   found)
         for poses in POSES[1:]:
@@ -226,7 +228,7 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
             continue
         seq = open_sequence(data_root / folder)
         for poses in sources:
-            _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=None, consistency=True)
+            _, summary, _ = run_map(seq, METHODS[-1], poses, trunks=False, truth_xyz=None, consistency=True)
             payload["real"].append(consistency_row(title, poses, summary))
             log(f"{title} {poses}: {payload['real'][-1]}")
     if scale:
@@ -250,7 +252,7 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
 def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
     cases = SYNTHETIC[4:5] if quick else SYNTHETIC
-    methods = (METHODS[0], METHODS[2]) if quick else METHODS
+    methods = (METHODS[0], METHODS[-1]) if quick else METHODS
     payload = run_bench(out_dir, cache_dir, data_root, cases=cases, methods=methods, scale=not (quick or no_scale),
                         log=lambda m: click.echo(m, err=True))
     click.echo(report_markdown(payload))

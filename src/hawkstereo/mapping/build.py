@@ -19,16 +19,19 @@ from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
 from hawkstereo.mapping.transforms import invert, transform_points
+from hawkstereo.presets import DEFAULT_PRESET
 from hawkstereo.sequences.base import StereoSequence
 
 
 @dataclass(frozen=True)
 class MapConfig:
-    enhance: str = "none"
-    upscale: str = "none"
-    matcher: str = "sgbm"
+    preset: str | None = DEFAULT_PRESET  # fills the stage settings left None (docs/presets.md)
+    enhance: str | None = None
+    upscale: str | None = None
+    matcher: str | None = None
     matcher_params: dict = field(default_factory=dict)
     fovea_px: float | None = None
+    fovea_matcher: str | None = None
     poses: str = "auto"  # auto | gt | imu | icp | gt+icp | imu+icp
     gate: CloudGate = CloudGate()
     voxel_m: float = 0.05
@@ -39,8 +42,9 @@ class MapConfig:
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
 
     def pipeline_kwargs(self) -> dict:
-        return {"enhance": self.enhance, "upscale": self.upscale, "matcher": self.matcher,
-                "matcher_params": dict(self.matcher_params), "fovea_px": self.fovea_px}
+        return {"preset": self.preset, "enhance": self.enhance, "upscale": self.upscale, "matcher": self.matcher,
+                "matcher_params": dict(self.matcher_params), "fovea_px": self.fovea_px,
+                "fovea_matcher": self.fovea_matcher}
 
 
 @dataclass
@@ -138,7 +142,8 @@ def _process(seq: StereoSequence, k: int, config: MapConfig):
     left, right = seq.read(k)
     result = run_pipeline(left, right, seq.calib, **config.pipeline_kwargs())
     eta = result.disparity_fine.eta
-    cloud = frame_cloud(result.depth_m, result.calib, left, config.gate, eta)
+    sigma = result.depth_sigma_m if config.gate.use_pixel_sigma else None
+    cloud = frame_cloud(result.depth_m, result.calib, left, config.gate, eta, sigma_m=sigma)
     return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.cli import _parse_params, stage_options
+from hawkstereo.cli import _parse_params, _preset_stage_options
 from hawkstereo.errors import HawkStereoError
 
 
@@ -34,7 +34,7 @@ def _positive(name):
 @click.argument("sequence", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="output folder [default: out/map/<sequence name>]")
-@stage_options
+@_preset_stage_options
 @click.option("--poses", default="auto", show_default=True,
               help="auto (truth/INS, else IMU, else ICP) | gt | imu | icp | gt+icp | imu+icp")
 @click.option("--voxel", "voxel_m", type=float, default=0.05, show_default=True, callback=_positive("--voxel"),
@@ -45,6 +45,8 @@ def _positive(name):
               callback=_positive("--max-relative-sigma"), help="keep points whose depth std is at most this fraction")
 @click.option("--sigma-d", "sigma_d_px", type=float, default=0.25, show_default=True, callback=_positive("--sigma-d"),
               help="disparity precision of the matcher at the native grid (px)")
+@click.option("--pixel-sigma", is_flag=True,
+              help="gate and weight points by the pipeline's per-pixel depth sigma instead of the range limit alone")
 @click.option("--max-depth", "max_depth_m", type=float, default=None, callback=_positive("--max-depth"),
               help="drop points farther than this (m), on top of the precision limit")
 @click.option("--frames", "frames_spec", default=None, metavar="START:STOP[:STEP]", help="use a slice of the frames")
@@ -53,8 +55,8 @@ def _positive(name):
 @click.option("--rerun", "rerun_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="also write a Rerun recording (.rrd)")
 @click.option("--no-progress", is_flag=True)
-def map_command(sequence, out_dir, enhance, upscale, matcher, params, fovea_px, poses, voxel_m, min_frames,
-                max_relative_sigma, sigma_d_px, max_depth_m, frames_spec, trunks, consistency, rerun_path,
+def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, poses, voxel_m, min_frames,
+                max_relative_sigma, sigma_d_px, pixel_sigma, max_depth_m, frames_spec, trunks, consistency, rerun_path,
                 no_progress):
     """Fuse a stereo sequence (hawkstereo folder, Karlsruhe, EuRoC) into a 3D point-cloud map."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -70,9 +72,14 @@ def map_command(sequence, out_dir, enhance, upscale, matcher, params, fovea_px, 
         raise HawkStereoError(f"--min-frames must be at least 1, got {min_frames}")
     seq = open_sequence(sequence)
     out_dir = out_dir or Path("out/map") / seq.name
-    gate = CloudGate(sigma_d_px=sigma_d_px, max_relative_sigma=max_relative_sigma, max_depth_m=max_depth_m)
-    config = MapConfig(enhance=enhance, upscale=upscale, matcher=matcher, matcher_params=_parse_params(params),
-                       fovea_px=fovea_px, poses=poses, gate=gate, voxel_m=voxel_m, min_frames=min_frames,
+    gate = CloudGate(sigma_d_px=sigma_d_px, max_relative_sigma=max_relative_sigma, max_depth_m=max_depth_m,
+                     use_pixel_sigma=pixel_sigma)
+    from hawkstereo.presets import DEFAULT_PRESET, resolve
+
+    resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any frame is read
+    config = MapConfig(preset=preset or DEFAULT_PRESET, enhance=enhance, upscale=upscale, matcher=matcher,
+                       matcher_params=_parse_params(params), fovea_px=fovea_px, fovea_matcher=fovea_matcher,
+                       poses=poses, gate=gate, voxel_m=voxel_m, min_frames=min_frames,
                        frames=_frames(frames_spec), consistency=consistency)
     columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} frames"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())

@@ -7,6 +7,13 @@ percent smears the map, so each frame keeps points whose relative precision
 ``max_relative_sigma * f B / sigma_d``. ``sigma_d_px`` = 0.25 px at the native grid is
 conservative for SGBM: the ranging benchmark's repeat STD at 21 m corresponds to 0.13 px
 (noon) to 0.30 px (dusk). Matching on the x2 grid (`--upscale`, the deep fovea) halves it.
+
+With ``use_pixel_sigma`` the pipeline's own per-pixel depth sigma (`PipelineResult.depth_sigma_m`,
+calibrated on the GT pairs: docs/presets.md) is the confidence gate too (a pixel stays only if its
+sigma is within ``max_relative_sigma`` of its depth) and the fusion weight (1 / sigma^2). It is off
+by default: that sigma is a 95 %-coverage bound that includes gross matching errors on indoor
+pairs; on a synthetic orchard frame its sigma_d is 1.2 px at 3 m and 2.7 px at 5 m, so the 5 % rule
+kept 26 % of the valid pixels and none beyond 4 m.
 """
 
 from __future__ import annotations
@@ -26,6 +33,7 @@ class CloudGate:
     min_depth_m: float = 0.2
     max_depth_m: float | None = None  # a user's cap on top of the precision limit
     min_texture: float = 2.0  # grey-level std over 7x7: below it a match is a guess (sky, glare, black)
+    use_pixel_sigma: bool = False  # gate and weight by the pipeline's per-pixel sigma (see above)
 
 
 @dataclass(frozen=True)
@@ -53,15 +61,22 @@ def local_texture(image: np.ndarray, size: int = 7) -> np.ndarray:
 
 
 def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray, gate: CloudGate = CloudGate(),
-                eta: float = 1.0) -> FrameCloud:
-    """Back-project the gated pixels of a native-grid depth map; ``eta`` = the matching grid's scale."""
+                eta: float = 1.0, sigma_m: np.ndarray | None = None) -> FrameCloud:
+    """Back-project the gated pixels of a native-grid depth map; ``eta`` = the matching grid's scale;
+    ``sigma_m``: the pipeline's per-pixel depth sigma, when it has one."""
     limit = max_range_m(calib, gate, eta)
     z = depth_m
     keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= limit)
+    if sigma_m is not None:
+        with np.errstate(invalid="ignore"):
+            keep &= np.isfinite(sigma_m) & (sigma_m <= gate.max_relative_sigma * z)
     if gate.min_texture > 0:
         keep &= local_texture(left) >= gate.min_texture
     rows, cols = np.nonzero(keep)
     zs = z[rows, cols].astype(np.float64)
     xyz = np.stack([(cols - calib.cx) * zs / calib.fx, (rows - calib.cy) * zs / calib.fy, zs], axis=1)
-    sigma = zs * zs * (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)
+    if sigma_m is not None:
+        sigma = sigma_m[rows, cols].astype(np.float64)
+    else:
+        sigma = zs * zs * (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)
     return FrameCloud(xyz.astype(np.float32), left[rows, cols].astype(np.uint8), sigma.astype(np.float32), limit)
