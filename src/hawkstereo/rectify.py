@@ -254,7 +254,13 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
 
 def load_raw_calibration(spec: str | Path) -> RawStereoCalibration:
     """What ``--rectify`` accepts: an OpenCV YAML/XML file, a EuRoC ``mav0`` folder (or the folder
-    holding it), or ``LEFT.yaml,RIGHT.yaml`` (two Kalibr sensor.yaml files)."""
+    holding it), or ``LEFT.yaml,RIGHT.yaml`` (two Kalibr sensor.yaml files); the OAK-D dump and ROS
+    CameraInfo YAML pairs through `calib_formats`."""
+    from hawkstereo.calib_formats import load_raw_spec
+
+    found = load_raw_spec(spec)
+    if found is not None:
+        return found
     text = str(spec)
     path = Path(text)
     if "," in text and not path.exists():

@@ -36,6 +36,8 @@ def environment() -> dict:
 
 
 def _fmt(value, digits: int) -> str:
+    if value is None:
+        return "n/a"
     if isinstance(value, float):
         return "n/a" if math.isnan(value) else f"{value:.{digits}f}"
     return str(value)

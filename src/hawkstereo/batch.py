@@ -1,0 +1,383 @@
+"""``hawkstereo batch``: every frame of a recording through the pipeline, resumable, optionally on Dask.
+
+Layout of ``--out DIR``::
+
+    frames/<index>/      write_depth_outputs + frame.json, published whole by `outputs.output_set`
+    manifest.jsonl       one JSON line per finished frame: input hash, settings hash, status
+    summary.json/.md     version, inputs, settings, counts, failures, throughput
+
+The manifest is appended (and flushed) per frame, so a killed run loses at most the frame in
+flight; a restart skips a frame when its input hash and the settings hash match the manifest and
+its output folder is complete. Workers get the source path and frame indices, never images: each
+opens the recording once (`_worker_sequence`) and the stages' models are cached per process.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import uuid
+from pathlib import Path
+
+import click
+
+from hawkstereo.cli import PositiveFloat, _parse_params, _preset_stage_options  # batch is loaded lazily by the cli
+from hawkstereo.errors import HawkStereoError
+
+MANIFEST = "manifest.jsonl"
+_WORKER: dict = {}  # per process: opened sequences keyed by (source, options)
+
+
+def settings_hash(settings: dict) -> str:
+    kept = {k: v for k, v in settings.items() if k != "run_id"}  # the run id is no setting
+    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def frame_digest(seq, index: int) -> str:
+    """Hash of a frame's inputs: its two files' bytes, or what the reader says (bag messages, video frames)."""
+    if hasattr(seq, "frame_digest"):
+        return seq.frame_digest(index)[:16]
+    digest = hashlib.sha256()
+    for path in (seq.left_paths[index], seq.right_paths[index]):
+        try:
+            with open(path, "rb") as handle:
+                for block in iter(lambda: handle.read(1 << 20), b""):
+                    digest.update(block)
+        except OSError as exc:
+            raise HawkStereoError(f"cannot read frame file {path}: {exc.strerror or exc}") from None
+        digest.update(b"|")
+    return digest.hexdigest()[:16]
+
+
+def _worker_sequence(source: str, options: dict, run_id: str):
+    """The recording, opened once per worker and run: a later run re-opens it (the files may have changed)
+    and the cache keeps only the latest run's, so a long-lived Dask worker does not pile them up."""
+    key = (run_id, source, json.dumps(options, sort_keys=True, default=repr))
+    if key not in _WORKER:
+        from hawkstereo.sequences import open_sequence
+
+        sequence = open_sequence(source, **options)
+        _WORKER.clear()
+        _WORKER[key] = sequence
+    return _WORKER[key]
+
+
+def frame_dir(out_dir: Path, index: int) -> Path:
+    return Path(out_dir) / "frames" / f"{index:06d}"
+
+
+def process_frame(source: str, options: dict, index: int, out_dir: str, settings: dict, expected: dict | None):
+    """Run one frame (on whichever worker): a record for the manifest. Never raises: a bad frame is a
+    'failed' record, so the batch goes on. Any exception is caught here, not only HawkStereoError,
+    because one frame's unexpected failure (a decoder, a matcher) must not end a whole flight."""
+    start = time.perf_counter()
+    record = {"index": index, "settings_hash": settings_hash(settings)}
+    try:
+        seq = _worker_sequence(source, options, settings["run_id"])
+        record["input_hash"] = frame_digest(seq, index)
+        record["input"] = [str(seq.left_paths[index]), str(seq.right_paths[index])]
+        folder = frame_dir(Path(out_dir), index)
+        if (expected and expected.get("status") == "done" and expected.get("input_hash") == record["input_hash"]
+                and expected.get("settings_hash") == record["settings_hash"] and (folder / "manifest.json").is_file()):
+            return {**expected, "status": "skipped"}
+        record.update(_run(seq, index, folder, settings), status="done")
+    except HawkStereoError as exc:
+        record.update(status="failed", error=" ".join(str(exc).splitlines()))  # one line in the summary
+    except Exception as exc:  # noqa: BLE001 - see the docstring
+        record.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0])
+    record["seconds"] = round(time.perf_counter() - start, 4)
+    return record
+
+
+def _run(seq, index: int, folder: Path, settings: dict) -> dict:
+    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.outputs import output_set, write_depth_outputs
+    from hawkstereo.pipeline import run_pipeline
+
+    left, right = seq.read(index)
+    result = run_pipeline(left, right, seq.calib, enhance=settings["enhance"], upscale=settings["upscale"],
+                          matcher=settings["matcher"], matcher_params=settings["matcher_params"],
+                          fovea_px=settings["fovea_px"], fovea_matcher=settings.get("fovea_matcher"),
+                          check_rectification=settings["check_rectified"])
+    with output_set(folder) as staging:
+        written = write_depth_outputs(staging, result, left, settings["max_depth_m"])
+        frame = {"index": index, "t_ns": int(seq.times_ns[index]), "timings_s": result.timings_s,
+                 "points": written["points"], "density": written["density"], "warnings": written["warnings"]}
+        atomic_write_text(staging / "frame.json", json.dumps(frame, indent=2) + "\n")
+    return {"points": written["points"], "density": round(float(written["density"]), 4),
+            "warnings": [w["message"] for w in written["warnings"]]}
+
+
+def read_manifest(out_dir: Path) -> dict[int, dict]:
+    """Last record per frame; a line cut short by a kill is ignored (that frame is simply redone)."""
+    records = {}
+    path = Path(out_dir) / MANIFEST
+    if not path.is_file():
+        return records
+    for line in path.read_text(errors="replace").splitlines():
+        try:
+            record = json.loads(line)
+            records[int(record["index"])] = record
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            continue
+    return records
+
+
+class _Journal:
+    """Appends manifest lines; flushed and fsynced so a kill keeps every finished frame's line."""
+
+    def __init__(self, out_dir: Path):
+        self.handle = open(Path(out_dir) / MANIFEST, "a")
+
+    def write(self, record: dict) -> None:
+        self.handle.write(json.dumps(record, sort_keys=True) + "\n")
+        self.handle.flush()
+        os.fsync(self.handle.fileno())
+
+    def close(self):
+        self.handle.close()
+
+
+def _executor(scheduler: str, workers: int | None):
+    """(a Dask Client or None for in-process, a description for the summary)."""
+    if scheduler == "local":
+        return None, "local (this process)"
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise HawkStereoError(f"--scheduler {scheduler} needs Dask: pip install 'hawkstereo[dask]'") from None
+    if scheduler == "processes":
+        import logging
+
+        import dask
+
+        n = workers or os.cpu_count() or 1
+        threads = max(1, (os.cpu_count() or 1) // n)
+        # Dask's sampling profiler walks the worker's stack every 10 ms: CPU the frames need, so off.
+        # Its nanny also sets MALLOC_TRIM_THRESHOLD_, which turns off glibc's adaptive mmap threshold:
+        # every image-sized array becomes a fresh mmap, page faults and all. Keep only the thread caps.
+        environ = {k: threads for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
+        with dask.config.set({"distributed.worker.profile.enabled": False,
+                              "distributed.nanny.pre-spawn-environ": environ}):
+            # one thread per worker: the stages hold the GIL for much of their time, processes scale
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
+                                   silence_logs=logging.ERROR)
+        return Client(cluster), f"dask LocalCluster, {n} worker processes"
+    if scheduler.startswith("dask://"):
+        address = "tcp://" + scheduler[len("dask://"):]
+        try:
+            client = Client(address, timeout=10)
+        except (OSError, TimeoutError) as exc:
+            raise HawkStereoError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+        return client, f"dask cluster at {address}, {len(client.scheduler_info().get('workers', {}))} workers"
+    raise HawkStereoError(f"--scheduler '{scheduler}': expected local, processes or dask://HOST:PORT")
+
+
+def run_batch(source, out_dir, settings: dict, options: dict | None = None, scheduler: str = "local",
+              workers: int | None = None, frames: slice | None = None, progress: bool = True,
+              calibration_file: str | None = None) -> dict:
+    """Process every frame; returns the summary (also written as summary.json and summary.md)."""
+    from hawkstereo import __version__
+
+    source, out_dir, options = str(source), Path(out_dir), dict(options or {})
+    run_id = uuid.uuid4().hex
+    seq = _worker_sequence(source, options, run_id)  # in-process runs use this one for every frame
+    indices = list(range(len(seq)))[frames or slice(None)]
+    settings = {**settings, "calib": seq.calib.to_dict(), "layout": seq.layout}
+    try:
+        (out_dir / "frames").mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise HawkStereoError(f"cannot create output folder {out_dir}: {exc.strerror or exc}") from None
+    previous = read_manifest(out_dir)
+    setup = time.perf_counter()
+    client, how = _executor(scheduler, workers)
+    journal, records, job = _Journal(out_dir), {}, {**settings, "run_id": run_id}
+    try:
+        if client is not None:  # every worker opens the recording and loads the stages once, now
+            local_workers = len(client.scheduler_info().get("workers", {})) if scheduler == "processes" else 0
+            threads = max(1, (os.cpu_count() or 1) // local_workers) if local_workers else None
+            client.run(_prepare_worker, source, options, job, threads)
+        start = time.perf_counter()
+        setup = start - setup
+        with _progress(progress, len(indices)) as advance:
+            args = [(source, options, i, str(out_dir), job, previous.get(i)) for i in indices]
+            results = (process_frame(*a) for a in args) if client is None else _dask_results(client, args)
+            for record in results:
+                records[record["index"]] = record
+                if record["status"] != "skipped":
+                    journal.write(record)
+                advance(record["status"])
+    finally:
+        journal.close()
+        if client is not None:
+            cluster = getattr(client, "cluster", None)
+            client.close()
+            if cluster is not None and scheduler == "processes":
+                cluster.close()
+    wall = time.perf_counter() - start
+    summary = _summary(seq, source, out_dir, settings, options, records, wall, how, __version__)
+    summary["startup_s"] = round(setup, 3)
+    summary["calibration_file"] = calibration_file  # a spec: PATH, PATH@400P or LEFT,RIGHT
+    _write_summary(out_dir, summary)
+    return summary
+
+
+def _dask_results(client, args):
+    """Records as frames finish; a frame whose worker died (Dask gave up retrying) is a failed record."""
+    from distributed import as_completed
+
+    futures = {client.submit(process_frame, *a, pure=False): a[2] for a in args}
+    for future in as_completed(futures):
+        try:
+            yield future.result()
+        except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: that frame failed, not the batch
+            yield {"index": futures[future], "status": "failed",
+                   "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300]}
+
+
+def _prepare_worker(source: str, options: dict, settings: dict, cv_threads: int | None = None):
+    """Open the recording and load the stages' code and models before the first frame, so the
+    frames are not slowed by start-up (open3d's import alone takes about a second)."""
+    import cv2
+
+    from hawkstereo import geometry  # noqa: F401 - imports open3d
+    from hawkstereo.enhance import ENHANCERS
+    from hawkstereo.stereo import MATCHERS
+    from hawkstereo.upscale import UPSCALERS
+
+    if cv_threads:  # the machine's cores shared out among its worker processes, not each taking all
+        cv2.setNumThreads(cv_threads)
+    _worker_sequence(source, options, settings["run_id"])
+    for registry, name in ((ENHANCERS, "enhance"), (UPSCALERS, "upscale"), (MATCHERS, "matcher")):
+        try:
+            registry.get(settings[name])
+        except Exception:  # noqa: BLE001 - a bad name is reported per frame, with the frame
+            pass
+
+
+class _progress:
+    """rich progress bar with ETA on stderr (or nothing)."""
+
+    def __init__(self, show: bool, total: int):
+        self.show, self.total = show, total
+
+    def __enter__(self):
+        if not self.show:
+            return lambda status: None
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
+                            TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+        self.bar.__enter__()
+        task, counts = self.bar.add_task("", total=self.total), {}
+
+        def advance(status):
+            counts[status] = counts.get(status, 0) + 1
+            self.bar.update(task, advance=1, description=", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
+
+        return advance
+
+    def __exit__(self, *exc):
+        if self.show:
+            self.bar.__exit__(*exc)
+
+
+def _summary(seq, source, out_dir, settings, options, records, wall, how, version) -> dict:
+    rows = [records[i] for i in sorted(records)]
+    counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "skipped", "failed")}
+    return {"hawkstereo_version": version, "source": str(Path(source).resolve()), "layout": seq.layout,
+            "out": str(out_dir.resolve()), "options": {k: repr(v) if not isinstance(v, (str, int, float)) else v
+                                                       for k, v in options.items()},
+            "settings": settings, "settings_hash": settings_hash(settings), "scheduler": how,
+            "frames": len(rows), **counts, "wall_s": round(wall, 3),
+            "frames_per_s": round(counts["done"] / wall, 3) if counts["done"] and wall > 0 else None,
+            "sequence_notes": list(seq.notes),
+            "failures": [{"index": r["index"], "input": r.get("input"), "error": r.get("error")}
+                         for r in rows if r["status"] == "failed"],
+            "per_frame": rows}
+
+
+def _write_summary(out_dir: Path, summary: dict) -> None:
+    from hawkstereo.imageio import atomic_write_text
+
+    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    lines = [f"# hawkstereo batch: {Path(summary['source']).name}", "",
+             f"- hawkstereo {summary['hawkstereo_version']}, {summary['scheduler']}",
+             f"- source: `{summary['source']}` ({summary['layout']})"
+             + (f", calibration `{summary['calibration_file']}`" if summary.get("calibration_file") else ""),
+             f"- settings: `{json.dumps({k: v for k, v in summary['settings'].items() if k != 'calib'})}`",
+             f"- frames: {summary['frames']} ({summary['done']} done, {summary['skipped']} skipped as already "
+             f"done, {summary['failed']} failed) in {summary['wall_s']:.1f} s"
+             + (f", {summary['frames_per_s']:.2f} frames/s" if summary["frames_per_s"] else "")]
+    lines += [f"- note: {n}" for n in summary["sequence_notes"]]
+    if summary["failures"]:
+        lines += ["", "| frame | input | error |", "|---|---|---|"]
+        lines += [f"| {f['index']} | `{(f['input'] or ['?'])[0]}` | {f['error']} |" for f in summary["failures"]]
+    atomic_write_text(out_dir / "summary.md", "\n".join(lines) + "\n")
+
+
+def _frames_option(text: str | None) -> slice | None:
+    if not text:
+        return None
+    try:
+        parts = [int(p) if p.strip() else None for p in text.split(":")]
+        if len(parts) > 3:
+            raise ValueError
+        return slice(*parts) if len(parts) > 1 else slice(parts[0], parts[0] + 1)
+    except (TypeError, ValueError):
+        raise HawkStereoError(f"--frames '{text}': expected START:STOP[:STEP] or one index") from None
+
+
+@click.command("batch")
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
+@_preset_stage_options
+@click.option("--calib", "calib_spec", default=None, help="calibration of rectified frames (overrides the source's)")
+@click.option("--rectify", "rectify_spec", default=None, help="raw frames: rectify with this calibration first")
+@click.option("--left-topic", default=None, help="bags: the left image topic (default: found by name)")
+@click.option("--right-topic", default=None, help="bags: the right image topic")
+@click.option("--tolerance-ms", type=PositiveFloat(), default=None, help="bags: pairing tolerance of the stamps [5 ms]")
+@click.option("--max-depth", type=PositiveFloat(), default=None, help="drop points farther than this (metres)")
+@click.option("--check-rectified/--no-check-rectified", default=False, show_default=True,
+              help="refuse frames whose features are vertically offset (costs an ORB match per frame)")
+@click.option("--frames", "frames_spec", default=None, metavar="START:STOP", help="only these frame indices")
+@click.option("--scheduler", default="local", show_default=True, help="local | processes | dask://HOST:PORT")
+@click.option("--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]")
+def batch_command(source, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, calib_spec,
+                  rectify_spec, left_topic, right_topic, tolerance_ms, max_depth, check_rectified, frames_spec,
+                  scheduler, workers):
+    """Every stereo frame of a folder, bag, video, EuRoC or Karlsruhe sequence; resumable (docs/batch.md).
+    Stage options as `depth` (default --preset hawk)."""
+    if calib_spec and rectify_spec:
+        raise HawkStereoError("give one of --calib (rectified frames) or --rectify (raw frames), not both")
+    calib = None
+    if calib_spec:
+        from hawkstereo.calib import load_calibration
+
+        calib = load_calibration(calib_spec)
+    elif rectify_spec:
+        from hawkstereo.rectify import load_raw_calibration
+
+        calib = load_raw_calibration(rectify_spec)
+    options = {"calib": calib, "left_topic": left_topic, "right_topic": right_topic,
+               "tolerance_ns": None if tolerance_ms is None else int(tolerance_ms * 1e6)}
+    from hawkstereo.presets import DEFAULT_PRESET, resolve
+
+    # The preset resolved here, so the manifest's settings hash covers the stages actually run.
+    stages = resolve(preset or DEFAULT_PRESET, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px,
+                     fovea_matcher=fovea_matcher)
+    settings = {"preset": preset or DEFAULT_PRESET, **stages, "matcher_params": _parse_params(params),
+                "max_depth_m": max_depth, "check_rectified": check_rectified}
+    summary = run_batch(source, out_dir, settings, {k: v for k, v in options.items() if v is not None}, scheduler,
+                        workers, _frames_option(frames_spec), calibration_file=calib_spec or rectify_spec)
+    click.echo(f"{out_dir}: {summary['done']} frames done, {summary['skipped']} already done, "
+               f"{summary['failed']} failed, {summary['wall_s']:.1f} s ({summary['scheduler']})")
+    for note in summary["sequence_notes"]:
+        click.echo(f"hawkstereo: note: {note}", err=True)
+    if summary["failed"]:
+        first = summary["failures"][0]
+        raise HawkStereoError(f"{summary['failed']} of {summary['frames']} frames failed (first: frame "
+                              f"{first['index']}: {first['error']}); see {out_dir / 'summary.md'}")
