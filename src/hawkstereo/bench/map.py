@@ -13,6 +13,7 @@ Cases -> runs -> summary -> report:
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
@@ -214,8 +215,8 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
             if case == shown[1] and score:
                 payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
             if method[0] in ("Raw", METHODS[-1][0]) and case in shown:
-                write_map_outputs(out / "maps" / f"{case.name}_{method[0].replace(' ', '_')}", seq, result, summary,
-                                  found)
+                slug = re.sub(r"[^A-Za-z0-9+]+", "_", method[0]).strip("_")
+                write_map_outputs(out / "maps" / f"{case.name}_{slug}", seq, result, summary, found)
         for poses in POSES[1:]:
             _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=truth)
             payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))

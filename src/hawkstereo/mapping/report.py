@@ -16,7 +16,14 @@ from hawkstereo.sequences.base import StereoSequence
 
 
 def peak_memory_mb() -> float:
-    """Peak resident memory of this process so far (Linux reports kB)."""
+    """Peak resident memory of this process so far. Linux's VmHWM, not ru_maxrss: a child's
+    ru_maxrss includes the memory of the parent it was forked from (a benchmark's 2 GB)."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
