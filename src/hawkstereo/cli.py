@@ -315,6 +315,7 @@ def demo(out_dir):
     config_list = configs(["none", "he"], ["none"], ["sgbm"]) + configs(["none"], ["bicubic"], ["sgbm"], ["none", "10"])
     config_list += [c for c in configs(["hehdr"], ["none"], ["sgbm"]) + configs(["none"], ["hesr"], ["sgbm"])
                     if _available(c)]
+    config_list += configs([], [], [], presets=["fast", "hawk"])  # what `depth` and `map` run by default
     with output_set(out_dir, legacy_names=("sgbm", "demo.json", "demo.md", "images")) as staging:
         summary = write_depth_outputs(staging / "sgbm", result, pair.left_rgb)
         rows, md = run_evaluation([pair], config_list, staging, 10.0, {}, True, stem="demo")
