@@ -332,3 +332,16 @@ def test_pixel_sigma_gates_and_weights():
     assert len(plain) == 100 and len(gated) == 50
     np.testing.assert_allclose(gated.sigma_m, 0.1)
     np.testing.assert_allclose(plain.sigma_m, 25.0 * 0.25 / 40.0)  # Z^2 sigma_d / (f B)
+
+
+def test_a_corrupt_frame_is_skipped_and_the_map_still_written(tmp_path):
+    from hawkstereo.cli import main
+
+    plane_sequence(tmp_path / "seq", frames=5)
+    (tmp_path / "seq" / "left" / "0002.png").write_bytes(b"not a png")
+    out = tmp_path / "map"
+    assert main(["map", str(tmp_path / "seq"), "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "map.json").read_text())
+    assert summary["frames_used"] == 4
+    assert summary["frames_skipped"][0]["frame"] == 2 and "0002.png" in summary["frames_skipped"][0]["file"]
+    assert (out / "map.ply").is_file()

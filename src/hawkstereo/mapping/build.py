@@ -175,8 +175,9 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
             submit(pos + 1)  # the next frame matches while this one is fused
             try:
                 cloud, info = pending.pop(pos).result()
-            except (HawkStereoError, OSError, ValueError) as exc:
-                skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": str(exc)})
+            except Exception as exc:  # noqa: BLE001 - one bad frame (unreadable, a matcher error) must not lose the map
+                reason = str(exc) if isinstance(exc, HawkStereoError) else f"{type(exc).__name__}: {exc}"
+                skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": reason})
                 _tick(progress)
                 continue
             start = time.perf_counter()
