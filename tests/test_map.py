@@ -55,6 +55,10 @@ def test_interpolated_poses_exact_at_samples_nan_outside():
     out = interpolate_poses(times, poses, np.array([100, 150, 400]) * 1_000_000)
     np.testing.assert_allclose(out[0], poses[1], atol=1e-9)
     assert np.isfinite(out[1]).all() and np.isnan(out[2]).all()
+    # a gap longer than max_gap leaves its inside empty, but the samples at its ends still hold
+    sparse = interpolate_poses(times, poses, np.array([100, 150]) * 1_000_000, max_gap_ns=50e6)
+    np.testing.assert_allclose(sparse[0], poses[1], atol=1e-9)
+    assert np.isnan(sparse[1]).all()
     mid = (poses[1][:3, 3] + poses[2][:3, 3]) / 2
     np.testing.assert_allclose(out[1][:3, 3], mid, atol=1e-9)
 

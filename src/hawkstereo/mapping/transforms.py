@@ -68,15 +68,13 @@ def interpolate_poses(times_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndar
         return out
     order = np.argsort(times)
     times, poses = times[order], np.asarray(poses)[order]
-    exact = np.searchsorted(times, query)
-    inside = (query >= times[0]) & (query <= times[-1])
+    exact = np.isin(query, times)  # a query at a sample needs no neighbour
     if len(times) == 1:
-        hit = inside
-        out[hit] = poses[0]
+        out[exact] = poses[0]
         return out
-    hi = np.clip(exact, 1, len(times) - 1)
-    gap = times[hi] - times[hi - 1]
-    ok = inside & (gap <= max_gap_ns)
+    hi = np.clip(np.searchsorted(times, query), 1, len(times) - 1)
+    inside = (query >= times[0]) & (query <= times[-1])
+    ok = exact | (inside & (times[hi] - times[hi - 1] <= max_gap_ns))
     if not ok.any():
         return out
     slerp = Slerp(times, Rotation.from_matrix(poses[:, :3, :3]))

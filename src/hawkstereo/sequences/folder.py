@@ -78,7 +78,9 @@ def read_folder_sequence(root: Path) -> StereoSequence:
     times = _frame_times(root, lefts, info, pose_times)
     truth = None
     if poses is not None:
-        truth = poses if np.array_equal(pose_times, times) else interpolate_poses(pose_times, poses, times)
+        # poses may be sparser than frames (1 Hz GNSS): interpolate across gaps up to 1 s, not longer
+        truth = poses if np.array_equal(pose_times, times) else interpolate_poses(pose_times, poses, times,
+                                                                                   max_gap_ns=1e9)
     imu = read_imu_csv(root / "imu.csv") if (root / "imu.csv").is_file() else None
     depth_dir = root / "depth"
     depth_paths = [depth_dir / f"{p.stem}.npy" for p in lefts] if depth_dir.is_dir() else None
