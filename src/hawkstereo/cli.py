@@ -165,8 +165,11 @@ def _preset_stage_options(fn):
               help="refuse pairs with more pixels per view than this (after --upscale); see docs/reliability.md")
 @click.option("--strict", is_flag=True, help="exit 2 (writing nothing) on a warning: swapped, identical or "
               "textureless views, views that disagree, an empty result")
+@click.option("--postprocess", default="none", show_default=True, metavar="none|wls|median|fill",
+              help="disparity post-processing: WLS filter (classic matchers), 5x5 median on valid pixels, or "
+                   "row-wise hole filling; off by default, measured in docs/postprocess.md")
 def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upscale, matcher, params, fovea_px,
-          fovea_matcher, max_depth, min_depth, max_sigma, check_rectified, max_megapixels, strict):
+          fovea_matcher, max_depth, min_depth, max_sigma, check_rectified, max_megapixels, strict, postprocess):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
@@ -175,6 +178,9 @@ def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upsca
     from hawkstereo.presets import DEFAULT_PRESET, resolve
 
     resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any file is read
+    from hawkstereo.postprocess import check_name
+
+    check_name(postprocess)
     sigma_limit = None
     if max_sigma is not None:
         from hawkstereo.uncertainty import parse_max_sigma
@@ -199,7 +205,7 @@ def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upsca
     result = run_pipeline(left_img, right_img, calib, preset=preset or DEFAULT_PRESET, enhance=enhance,
                           upscale=upscale, matcher=matcher, matcher_params=_parse_params(params),
                           check_rectification=check_rectified, fovea_px=fovea_px, fovea_matcher=fovea_matcher,
-                          max_megapixels=max_megapixels)
+                          max_megapixels=max_megapixels, postprocess=postprocess)
     # One output set: the files appear together (with manifest.json) or not at all.
     with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
         summary = write_depth_outputs(staging, result, left_img, max_depth, min_depth, sigma_limit)

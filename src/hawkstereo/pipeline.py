@@ -95,6 +95,7 @@ def run_pipeline(
     fovea_matcher: str | None = None,
     verify: bool = True,
     max_megapixels: float | None = checks.DEFAULT_MAX_MEGAPIXELS,
+    postprocess: str = "none",
 ) -> PipelineResult:
     """Run one rectified pair through the named stages; every stage is timed.
 
@@ -112,7 +113,12 @@ def run_pipeline(
     are invalid for every matcher; with ``verify`` a disparity map the views do not agree with is
     dropped and identical or swapped views are reported in ``warnings`` (docs/reliability.md).
     The result carries ``depth_sigma_m`` and ``confidence`` (`hawkstereo.uncertainty`).
+
+    ``postprocess`` (`hawkstereo.postprocess.POSTPROCESSORS`: none, wls, median, fill) filters the native
+    disparity after matching, before the checks, depth and uncertainty (the fine grid is left as matched
+    when it differs from the native one); off by default, measured in docs/postprocess.md.
     """
+    from hawkstereo import postprocess as post
     from hawkstereo import presets, uncertainty
 
     stages = presets.resolve(preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px,
@@ -127,6 +133,8 @@ def run_pipeline(
     if calib.size is None:
         calib = calib.with_image_size(left.shape[1], left.shape[0])
     fovea_px = checks.check_fovea(fovea_px, upscale)
+    postprocess = post.check_name(postprocess)
+    post.check_supported(postprocess, matcher)
     timings = {}
 
     def timed(stage, fn, *args, **kwargs):
@@ -169,6 +177,13 @@ def run_pipeline(
         source = np.zeros(left.shape, np.int8)
         if eta != 1.0:
             source_names = [f"{matcher}@x{eta:g}"]
+    if postprocess != "none":
+        native_params = None if fovea_px is not None and learned_coarse else matcher_params
+        values = timed("postprocess", post.apply, postprocess, native.values, e_left, e_right, matcher=matcher,
+                       calib=calib, params=native_params)
+        native = Disparity(np.asarray(values, np.float32), native.eta)
+        if fine.eta == 1.0:
+            fine = native
     start = time.perf_counter()
     fine, native, warnings = _checked(left, right, calib, fine, native, verify)
     timings["verify"] = time.perf_counter() - start
@@ -179,7 +194,7 @@ def run_pipeline(
     timings["total"] = sum(timings.values())
     config = {"preset": preset, "enhance": enhance, "upscale": upscale, "matcher": matcher,
               "matcher_params": matcher_params or {}, "fovea_px": fovea_px, **extra,
-              "disparity_sources": source_names, "uncertainty_sources": used}
+              "disparity_sources": source_names, "uncertainty_sources": used, "postprocess": postprocess}
     if fovea_px is not None:
         config["fovea_matcher"] = fovea_matcher
     return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source)

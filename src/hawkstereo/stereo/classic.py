@@ -148,23 +148,25 @@ def _to_float(raw: np.ndarray, min_disparity: int) -> np.ndarray:
     return disp
 
 
-def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):
-    _check_pair(left, right)
-    _check_limits("bm", left, params, calib, eta)
-    p = resolve_params(BM_PARAMS, params, calib, eta, left.shape[1])
-    bm = cv2.StereoBM_create(numDisparities=p["num_disparities"], blockSize=max(5, p["block_size"]))
-    bm.setMinDisparity(p["min_disparity"])
-    bm.setSpeckleWindowSize(int(p["speckle_window"]))
-    bm.setSpeckleRange(int(math.ceil(p["speckle_range"])))
-    bm.setDisp12MaxDiff(int(math.ceil(p["disp12_max_diff"])))
-    bm.setUniquenessRatio(int(p["uniqueness_ratio"]))
-    bm.setTextureThreshold(int(p["texture_threshold"]))
-    bm.setPreFilterCap(int(p["pre_filter_cap"]))
-    return _to_float(bm.compute(left, right), p["min_disparity"])
-
-
-def _sgbm(left, right, calib, eta, params, mode):
-    _check_pair(left, right)
+def create_matcher(name: str, left: np.ndarray, calib: StereoCalibration, eta: float = 1.0,
+                   params: dict | None = None):
+    """The OpenCV matcher object behind a classic matcher name (bm, sgbm, sgbm-3way, sgbm-hh, sgbm-hh4)
+    for views like ``left``, and its minimum disparity; raises on bad parameters or views too small."""
+    if name == "bm":
+        _check_limits("bm", left, params, calib, eta)
+        p = resolve_params(BM_PARAMS, params, calib, eta, left.shape[1])
+        bm = cv2.StereoBM_create(numDisparities=p["num_disparities"], blockSize=max(5, p["block_size"]))
+        bm.setMinDisparity(p["min_disparity"])
+        bm.setSpeckleWindowSize(int(p["speckle_window"]))
+        bm.setSpeckleRange(int(math.ceil(p["speckle_range"])))
+        bm.setDisp12MaxDiff(int(math.ceil(p["disp12_max_diff"])))
+        bm.setUniquenessRatio(int(p["uniqueness_ratio"]))
+        bm.setTextureThreshold(int(p["texture_threshold"]))
+        bm.setPreFilterCap(int(p["pre_filter_cap"]))
+        return bm, p["min_disparity"]
+    if name not in SGBM_MODES:
+        raise HawkStereoError(f"'{name}' is not a classic OpenCV matcher; known: bm, {', '.join(SGBM_MODES)}")
+    mode = SGBM_MODES[name]
     _check_limits("hh" if mode in (cv2.StereoSGBM_MODE_HH, cv2.StereoSGBM_MODE_HH4) else "sgbm", left, params, calib, eta)
     p = resolve_params(SGBM_PARAMS, params, calib, eta, left.shape[1])
     area = p["block_size"] ** 2
@@ -181,7 +183,24 @@ def _sgbm(left, right, calib, eta, params, mode):
         speckleRange=int(math.ceil(p["speckle_range"])),
         mode=mode,
     )
-    return _to_float(sgbm.compute(left, right), p["min_disparity"])
+    return sgbm, p["min_disparity"]
+
+
+SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "sgbm-3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
+              "sgbm-hh": cv2.StereoSGBM_MODE_HH, "sgbm-hh4": cv2.StereoSGBM_MODE_HH4}
+
+
+def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):
+    _check_pair(left, right)
+    bm, min_disparity = create_matcher("bm", left, calib, eta, params)
+    return _to_float(bm.compute(left, right), min_disparity)
+
+
+def _sgbm(left, right, calib, eta, params, mode):
+    _check_pair(left, right)
+    name = next(k for k, v in SGBM_MODES.items() if v == mode)
+    sgbm, min_disparity = create_matcher(name, left, calib, eta, params)
+    return _to_float(sgbm.compute(left, right), min_disparity)
 
 
 def match_sgbm(left, right, *, calib, eta=1.0, params=None):
