@@ -28,14 +28,40 @@ import numpy as np
 from hawkstereo.errors import HawkStereoError
 
 FOVEA_PX = 8.0  # deep fovea: x2 matching only where the native disparity is <= 8 px (beyond ~4 m on an OAK-D)
-METHODS = [  # (name, enhance, upscale, fovea_px)
-    ("Raw", "none", "none", None),
-    ("HEHDR", "hehdr", "none", None),
-    ("HESR", "none", "hesr", None),
-    ("HEHDR+HESR", "hehdr", "hesr", None),
-    ("HEHDR+HESR fovea", "hehdr", "hesr", FOVEA_PX),
-    ("SR+HE", "he", "srresnet", None),
-    ("Bicubic x2", "none", "bicubic", None),
+HITNET_TILE = (320, 240)  # (w, h) of the shipped HITNet model's input (hitnet_1x240x320)
+
+
+@dataclass(frozen=True)
+class Method:
+    """One column of the tables: explicit stages (matcher: the config's), or a preset (its own matcher).
+
+    ``pad_to`` (w, h): pad the crop symmetrically to at least this size with a flat grey (the crop's mean)
+    before matching, and read the target from the padded result; for matchers with a fixed input tile
+    larger than the 192x120 crop (``hitnet-tiled``, 320x240). The target stays in the real content.
+    """
+
+    name: str
+    enhance: str | None = None
+    upscale: str | None = None
+    fovea_px: float | None = None
+    preset: str | None = None
+    pad_to: tuple | None = None
+
+    def __iter__(self):  # the legacy (name, enhance, upscale, fovea_px) unpacking
+        return iter((self.name, self.enhance, self.upscale, self.fovea_px))
+
+
+METHODS = [
+    Method("Raw", "none", "none"),
+    Method("HEHDR", "hehdr", "none"),
+    Method("HESR", "none", "hesr"),
+    Method("HEHDR+HESR", "hehdr", "hesr"),
+    Method("HEHDR+HESR fovea", "hehdr", "hesr", FOVEA_PX),
+    Method("SR+HE", "he", "srresnet"),
+    Method("Bicubic x2", "none", "bicubic"),
+    # presets (hawkstereo.presets.PRESETS): stages and matcher are the preset's, not --matcher
+    Method("hawk", preset="hawk"),
+    Method("best", preset="best", pad_to=HITNET_TILE),
 ]
 NATIVE_800P = "800P native"  # reference: the sensor's full-resolution mode, no SR
 CACHE_VERSION = "r2"  # bump when scene, texture or render code changes
@@ -147,22 +173,51 @@ def _crop_calibrations(cfg: RangingConfig):
     return lr_crop, hr_crop
 
 
-def available_methods(cfg: RangingConfig) -> tuple[list, dict]:
-    """Methods whose stages run here; the others with the reason they were skipped."""
+def _pad_pair(left: np.ndarray, right: np.ndarray, calib, pad_to):
+    """Both views padded to at least ``pad_to`` (w, h), centred, with the left view's mean; the calibration's
+    principal point shifted to match. Returns (left, right, calib, (y0, x0)) with the crop's offset."""
+    h, w = left.shape[:2]
+    W, H = max(w, int(pad_to[0])), max(h, int(pad_to[1]))
+    x0, y0 = (W - w) // 2, (H - h) // 2
+    fill = float(np.mean(left))
+    spec = ((y0, H - h - y0), (x0, W - w - x0)) + ((0, 0),) * (left.ndim - 2)
+    out = [np.pad(v, spec, mode="constant", constant_values=np.asarray(fill).astype(v.dtype)) for v in (left, right)]
+    calib = replace(calib, cx=calib.cx + x0, cy=calib.cy + y0, width=W, height=H)
+    return out[0], out[1], calib, (y0, x0)
+
+
+def run_method(method: Method, left: np.ndarray, right: np.ndarray, calib, matcher: str) -> np.ndarray:
+    """Depth (m) of one method on the crop's grid (padding, if any, removed)."""
     from hawkstereo.pipeline import run_pipeline
 
+    method = method if isinstance(method, Method) else Method(*method)
+    h, w = left.shape[:2]
+    offset = (0, 0)
+    if method.pad_to is not None:
+        left, right, calib, offset = _pad_pair(left, right, calib, method.pad_to)
+    if method.preset is not None:
+        res = run_pipeline(left, right, calib, preset=method.preset)
+    else:
+        res = run_pipeline(left, right, calib, enhance=method.enhance, upscale=method.upscale, matcher=matcher,
+                           fovea_px=method.fovea_px)
+    y0, x0 = offset
+    return res.depth_m[y0:y0 + h, x0:x0 + w]
+
+
+def available_methods(cfg: RangingConfig, methods=None) -> tuple[list, dict]:
+    """Methods whose stages run here (e.g. the HITNet model is present); the others with the reason."""
     lr_crop, _ = _crop_calibrations(cfg)
     rng = np.random.default_rng(0)
     left = rng.integers(0, 255, (lr_crop.height, lr_crop.width), dtype=np.uint8)
     right = np.roll(left, -3, axis=1)
     ok, skipped = [], {}
-    for name, enhance, upscale, fovea_px in METHODS:
+    for method in (METHODS if methods is None else methods):
+        method = method if isinstance(method, Method) else Method(*method)
         try:
-            run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale, matcher=cfg.matcher,
-                         fovea_px=fovea_px)
-            ok.append((name, enhance, upscale, fovea_px))
+            run_method(method, left, right, lr_crop, cfg.matcher)
+            ok.append(method)
         except (HawkStereoError, ImportError, FileNotFoundError, RuntimeError) as exc:
-            skipped[name] = f"{type(exc).__name__}: {exc}"
+            skipped[method.name] = f"{type(exc).__name__}: {exc}"
     return ok, skipped
 
 
@@ -176,6 +231,8 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
 
     t_start = time.perf_counter()
     methods, skipped = available_methods(cfg)
+    for name, reason in skipped.items():
+        click.echo(f"ranging: skipping {name}: {reason}", err=True)
     lr_crop, hr_crop = _crop_calibrations(cfg)
     rows, cols = _target_pixels(cfg.crop_lr)
     rows_hr, cols_hr = _target_pixels((2 * cfg.crop_lr[0], 2 * cfg.crop_lr[1]))
@@ -190,10 +247,11 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
         return scenes[lighting]
 
     sensor = SensorModel()
-    names = [m[0] for m in methods] + ([NATIVE_800P] if cfg.native_800p else [])
+    names = [m.name for m in methods] + ([NATIVE_800P] if cfg.native_800p else [])
     results = {"config": asdict(cfg), "methods": names, "skipped": skipped, "weights": _weights_provenance(),
                "scenes": {}}
     render_s = match_s = 0.0
+    method_s: dict = {}
     n_renders = n_cached = 0
     total = len(cfg.lightings) * len(cfg.distances) * cfg.repeats
     with Progress(disable=not progress) as bar:
@@ -219,11 +277,11 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
                     left = sensor.capture(view.radiance_left, exposure, rng, binning=True)
                     right = sensor.capture(view.radiance_right, exposure, rng, binning=True)
                     t0 = time.perf_counter()
-                    for name, enhance, upscale, fovea_px in methods:
-                        res = run_pipeline(left, right, lr_crop, enhance=enhance, upscale=upscale,
-                                           matcher=cfg.matcher, fovea_px=fovea_px)
-                        perceived[name].append(float(np.nanmean(res.depth_m[rows, cols]))
-                                               if np.isfinite(res.depth_m[rows, cols]).any() else float("nan"))
+                    for method in methods:
+                        t_m = time.perf_counter()
+                        z = run_method(method, left, right, lr_crop, cfg.matcher)[rows, cols]
+                        method_s[method.name] = method_s.get(method.name, 0.0) + time.perf_counter() - t_m
+                        perceived[method.name].append(float(np.nanmean(z)) if np.isfinite(z).any() else float("nan"))
                     if cfg.native_800p:
                         left_hr = sensor.capture(view.radiance_left, exposure, rng, binning=False)
                         right_hr = sensor.capture(view.radiance_right, exposure, rng, binning=False)
@@ -251,7 +309,8 @@ def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bo
                 scene_res[f"{L:g}"] = entry
             results["scenes"][lighting] = scene_res
     results["timing_s"] = {"render": render_s, "renders": n_renders, "cached_views": n_cached,
-                           "match": match_s, "total": time.perf_counter() - t_start}
+                           "match": match_s, "total": time.perf_counter() - t_start,
+                           "per_method": method_s}
     results["goal"] = goal_check(results, max(cfg.distances))
     write_outputs(results, Path(out_dir))
     return results
