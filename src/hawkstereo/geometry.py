@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,12 +55,32 @@ def point_cloud(
 
 
 def to_open3d(cloud: PointCloud):
+    return _open3d_cloud(cloud.xyz, cloud.colors)
+
+
+def _open3d_cloud(xyz: np.ndarray, colors: np.ndarray):
     import open3d as o3d
 
     pcd = o3d.geometry.PointCloud()
-    pcd.points = o3d.utility.Vector3dVector(cloud.xyz.astype(np.float64))
-    pcd.colors = o3d.utility.Vector3dVector(np.clip(cloud.colors, 0, 1).astype(np.float64))
+    pcd.points = o3d.utility.Vector3dVector(np.asarray(xyz, np.float64))
+    pcd.colors = o3d.utility.Vector3dVector(np.clip(colors, 0, 1).astype(np.float64))
     return pcd
+
+
+def write_cloud(path: str | Path, xyz: np.ndarray, colors: np.ndarray) -> None:
+    """PLY or PCD (by suffix), binary, through Open3D, written atomically under a unique temporary
+    name (concurrent writers never share one)."""
+    import open3d as o3d
+
+    from hawkstereo.imageio import write_atomically
+
+    pcd = _open3d_cloud(xyz, colors)
+
+    def write(tmp):
+        if not o3d.io.write_point_cloud(tmp, pcd, write_ascii=False):
+            raise HawkStereoError(f"Open3D could not write point cloud {path}; check the folder is writable and has space")
+
+    write_atomically(Path(path), write)
 
 
 # Open3D's binary layout, written by hand for a cloud with no points (Open3D refuses to write one).
@@ -72,28 +90,11 @@ _EMPTY_PLY = (b"ply\nformat binary_little_endian 1.0\ncomment Created by hawkste
 
 
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
-    """Binary PLY through Open3D, written to a unique temporary name beside ``path`` and renamed (atomic).
+    """Binary PLY through Open3D, atomic (`write_cloud`). An empty cloud is a result too: it is written
+    as a valid PLY with 0 vertices."""
+    from hawkstereo.imageio import atomic_write_bytes
 
-    An empty cloud is a result too: it is written as a valid PLY with 0 vertices.
-    """
-    from hawkstereo.imageio import atomic_write_bytes, publish_file
-
-    path = Path(path)
     if len(cloud) == 0:
-        atomic_write_bytes(path, _EMPTY_PLY)
+        atomic_write_bytes(Path(path), _EMPTY_PLY)
         return
-    import open3d as o3d
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A unique name (not one shared by every run) so concurrent writers never share a temporary;
-    # Open3D picks the format from the suffix, so the temporary ends in .ply.
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".tmp.ply")
-    os.close(fd)
-    try:
-        if not o3d.io.write_point_cloud(tmp, to_open3d(cloud), write_ascii=False):
-            raise HawkStereoError(f"Open3D could not write point cloud {path}; check the folder is writable and has space")
-        publish_file(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    write_cloud(path, cloud.xyz, cloud.colors)

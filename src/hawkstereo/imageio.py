@@ -45,6 +45,21 @@ def publish_file(tmp: str | Path, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def write_atomically(path: Path, write) -> None:
+    """Call ``write(tmp)`` with a unique temporary path beside ``path`` that keeps its suffix (libraries
+    such as Open3D and laspy pick the format from it), then publish it; the temporary never stays."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}")
+    os.close(fd)
+    try:
+        write(tmp)
+        publish_file(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 

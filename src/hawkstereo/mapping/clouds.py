@@ -20,10 +20,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from hawkstereo.calib import StereoCalibration
+from hawkstereo.checks import local_std
 
 
 @dataclass(frozen=True)
@@ -52,14 +52,6 @@ def max_range_m(calib: StereoCalibration, gate: CloudGate, eta: float = 1.0) -> 
     return min(limit, gate.max_depth_m) if gate.max_depth_m else limit
 
 
-def local_texture(image: np.ndarray, size: int = 7) -> np.ndarray:
-    """Standard deviation of the grey level over a size x size window."""
-    img = image.astype(np.float32)
-    mean = cv2.boxFilter(img, -1, (size, size))
-    mean_sq = cv2.boxFilter(img * img, -1, (size, size))
-    return np.sqrt(np.maximum(mean_sq - mean * mean, 0.0))
-
-
 def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray, gate: CloudGate = CloudGate(),
                 eta: float = 1.0, sigma_m: np.ndarray | None = None) -> FrameCloud:
     """Back-project the gated pixels of a native-grid depth map; ``eta`` = the matching grid's scale;
@@ -71,7 +63,7 @@ def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray,
         with np.errstate(invalid="ignore"):
             keep &= np.isfinite(sigma_m) & (sigma_m <= gate.max_relative_sigma * z)
     if gate.min_texture > 0:
-        keep &= local_texture(left) >= gate.min_texture
+        keep &= local_std(left, 7) >= gate.min_texture
     rows, cols = np.nonzero(keep)
     zs = z[rows, cols].astype(np.float64)
     xyz = np.stack([(cols - calib.cx) * zs / calib.fx, (rows - calib.cy) * zs / calib.fy, zs], axis=1)

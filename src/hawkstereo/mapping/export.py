@@ -1,55 +1,28 @@
 """Writing a map: PLY and PCD (Open3D), LAS (laspy), the trajectory, and PNG views.
 
-Every file is written to a unique temporary name beside its target and renamed, so a reader
-never sees half a file.
+Every file is written to a unique temporary name beside its target and renamed
+(`imageio.write_atomically`), so a reader never sees half a file.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import write_atomically
 from hawkstereo.mapping.transforms import quaternion_wxyz
-
-
-_UMASK = os.umask(0)
-os.umask(_UMASK)
-
-
-def _atomic(path: Path, write) -> None:
-    """Call ``write(tmp_path)`` with a unique temporary path of the same suffix, then rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=path.suffix)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; give the file the usual permissions
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def write_open3d_cloud(path: Path, xyz: np.ndarray, intensity: np.ndarray) -> None:
     """PLY or PCD (by suffix), binary, grey colour = intensity / 255."""
-    import open3d as o3d
+    from hawkstereo.geometry import write_cloud
 
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(xyz, np.float64)))
+    if len(xyz) == 0:
+        raise HawkStereoError(f"the map has no points; {path} not written")
     grey = np.clip(np.asarray(intensity, np.float64) / 255.0, 0, 1)
-    pcd.colors = o3d.utility.Vector3dVector(np.repeat(grey[:, None], 3, axis=1))
-
-    def write(tmp):
-        if len(xyz) == 0:
-            raise HawkStereoError(f"the map has no points; {path} not written")
-        if not o3d.io.write_point_cloud(tmp, pcd, write_ascii=False):
-            raise HawkStereoError(f"Open3D could not write {path}")
-
-    _atomic(path, write)
+    write_cloud(path, xyz, np.repeat(grey[:, None], 3, axis=1))
 
 
 def write_las(path: Path, xyz: np.ndarray, intensity: np.ndarray, n_frames: np.ndarray | None = None) -> None:
@@ -68,7 +41,7 @@ def write_las(path: Path, xyz: np.ndarray, intensity: np.ndarray, n_frames: np.n
     las.intensity = np.clip(np.asarray(intensity, np.float64) * 257.0, 0, 65535).astype(np.uint16)
     if n_frames is not None:
         las.point_source_id = np.clip(n_frames, 0, 65535).astype(np.uint16)
-    _atomic(path, lambda tmp: las.write(tmp))
+    write_atomically(path, las.write)
 
 
 def write_trajectory(path: Path, times_ns: np.ndarray, poses: np.ndarray, extra: dict[str, list] | None = None) -> None:
@@ -191,4 +164,4 @@ def write_rerun(path: Path, xyz: np.ndarray, intensity: np.ndarray, positions: n
         rec.flush()
         rec.disconnect()
 
-    _atomic(path, write)
+    write_atomically(path, write)

@@ -36,6 +36,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.mapping.transforms import body_from_camera, quaternion_wxyz
 
 GRAVITY = 9.81
 
@@ -91,17 +92,6 @@ class Trajectory:
                         axis=-1) / 2.0
 
 
-def body_from_camera(pitch_down_deg: float = 10.0, offset=(0.10, 0.0, 0.0)) -> np.ndarray:
-    """4x4 body(FLU)-from-camera(OpenCV) transform of a forward-looking, down-pitched camera."""
-    th = math.radians(pitch_down_deg)
-    z_c = np.array([math.cos(th), 0.0, -math.sin(th)])
-    x_c = np.array([0.0, -1.0, 0.0])
-    y_c = np.cross(z_c, x_c)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x_c, y_c, z_c, offset
-    return T
-
-
 @dataclass(frozen=True)
 class ImuNoise:
     gyro_noise: float = 0.004  # rad/s, std per 200 Hz sample
@@ -134,12 +124,6 @@ def imu_samples(traj: Trajectory, rate_hz: float = 200.0, noise: ImuNoise | None
     return out
 
 
-def quaternion_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix."""
-    q = Rotation.from_matrix(np.asarray(R, float)).as_quat(scalar_first=True)
-    return q if q[0] >= 0 else -q
-
-
 def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) -> np.ndarray:
     """World-from-camera 4x4 for each time."""
     out = np.zeros((len(times), 4, 4))
@@ -151,21 +135,15 @@ def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) ->
     return out
 
 
-def integrate_gyro(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> np.ndarray:
-    """Dead-reckon the attitude from body-frame rates alone: R_{k+1} = R_k exp([w dt]x) (midpoint)."""
-    R = np.eye(3) if R0 is None else np.array(R0, float)
-    out = [R]
-    for k in range(len(t) - 1):
-        w = 0.5 * (gyro[k] + gyro[k + 1]) * (t[k + 1] - t[k])
-        R = R @ Rotation.from_rotvec(w).as_matrix()
-        out.append(R)
-    return np.array(out)
-
-
 def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> float:
-    """Total (unwrapped) heading change from the gyro alone, radians."""
-    R = integrate_gyro(t, gyro, R0)
-    heading = np.unwrap(np.arctan2(R[:, 1, 0], R[:, 0, 0]))
+    """Total (unwrapped) heading change from the gyro alone, radians (``t`` in seconds)."""
+    from hawkstereo.mapping.poses import integrate_gyro
+
+    R = integrate_gyro(np.round(np.asarray(t, float) * 1e9).astype(np.int64), np.asarray(gyro, float))
+    if R0 is not None:
+        R = Rotation.from_matrix(R0) * R
+    m = R.as_matrix()
+    heading = np.unwrap(np.arctan2(m[:, 1, 0], m[:, 0, 0]))
     return float(heading[-1] - heading[0])
 
 
@@ -196,7 +174,7 @@ def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12
         calib = calib.scaled(size_scale)
     binned = resolution == "400p"
     traj = Trajectory(duration_s=duration_s, start=(0.0, 0.0, height_m), move_m=move_m)
-    T_bc = body_from_camera(camera_pitch_deg)
+    T_bc = body_from_camera(camera_pitch_deg, (0.10, 0.0, 0.0))  # 10 cm ahead of the body origin
     times = np.arange(frames) * duration_s / frames  # a full turn: the last frame is one step short of 360 deg
     poses = camera_poses(traj, times, T_bc)
     layout = make_layout(seed, planting)
