@@ -12,9 +12,8 @@ import argparse
 import statistics
 from pathlib import Path
 
-import cv2
 
-from hawkstereo.datasets import motorcycle_skimage
+from hawkstereo.datasets import motorcycle_640x400
 from hawkstereo.pipeline import run_pipeline
 from hawkstereo.report import markdown_table, write_results
 
@@ -27,16 +26,7 @@ def main(argv=None):
     parser.add_argument("--out", type=Path, default=Path("out/bench_pipeline"))
     args = parser.parse_args(argv)
 
-    pair = motorcycle_skimage()
-    # Resample the bundled pair to 640x400 and its calibration with it (sx != sy is fine: fx, fy apart).
-    left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
-    sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
-    c = pair.calib
-    from hawkstereo.calib import StereoCalibration
-
-    calib = StereoCalibration(fx=c.fx * sx, fy=c.fy * sy, cx=sx * (c.cx + 0.5) - 0.5, cy=sy * (c.cy + 0.5) - 0.5,
-                              baseline_m=c.baseline_m, doffs=c.doffs * sx, width=640, height=400,
-                              max_disparity=c.max_disparity * sx)
+    left, right, calib = motorcycle_640x400()
     rows = []
     for matcher, upscale in CONFIGS:
         runs = [run_pipeline(left, right, calib, matcher=matcher, upscale=upscale).timings_s

@@ -33,12 +33,10 @@ import statistics
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from hawkstereo import uncertainty
-from hawkstereo.calib import StereoCalibration
-from hawkstereo.datasets import gt_pairs, motorcycle_skimage
+from hawkstereo.datasets import gt_pairs, motorcycle_640x400
 from hawkstereo.evaluation import matching_calibration
 from hawkstereo.metrics import disparity_metrics, far_field_common
 from hawkstereo.pipeline import run_pipeline
@@ -70,17 +68,6 @@ def candidates() -> dict[str, dict]:
 
 def learned(cfg: dict) -> bool:
     return "hitnet" in cfg["matcher"] or "hitnet" in (cfg.get("fovea_matcher") or "")
-
-
-def timing_pair():
-    pair = motorcycle_skimage()
-    left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
-    sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
-    c = pair.calib
-    calib = StereoCalibration(fx=c.fx * sx, fy=c.fy * sy, cx=sx * (c.cx + 0.5) - 0.5, cy=sy * (c.cy + 0.5) - 0.5,
-                              baseline_m=c.baseline_m, doffs=c.doffs * sx, width=640, height=400,
-                              max_disparity=c.max_disparity * sx)
-    return left, right, calib
 
 
 def samples_of(result, pair, calib, stride: int = 3) -> dict:
@@ -197,7 +184,7 @@ def main(argv=None):
         print(f"{pair.name}: {time.time() - started:.0f} s", flush=True)
 
     # time per 640x400 frame, rounds of every candidate so drift hits all alike
-    left, right, tcalib = timing_pair()
+    left, right, tcalib = motorcycle_640x400()
     base = {"enhance": "none", "matcher": "sgbm-3way", "upscale": "none"}
     timed = {n: [] for n in cands}
     timed["_base"] = []

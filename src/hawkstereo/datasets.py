@@ -94,6 +94,21 @@ def motorcycle_skimage() -> GTPair:
                   left_rgb=left)
 
 
+
+def motorcycle_640x400():
+    """The bundled Motorcycle pair resampled to an OAK-D's 640x400 (grey left, right, calibration): the
+    frame every timing benchmark quotes. sx != sy is fine: fx and fy are kept apart."""
+    import cv2
+
+    pair = motorcycle_skimage()
+    left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
+    sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
+    c = pair.calib
+    calib = StereoCalibration(fx=c.fx * sx, fy=c.fy * sy, cx=sx * (c.cx + 0.5) - 0.5, cy=sy * (c.cy + 0.5) - 0.5,
+                              baseline_m=c.baseline_m, doffs=c.doffs * sx, width=640, height=400,
+                              max_disparity=c.max_disparity * sx)
+    return left, right, calib
+
 def _png_pair(name, left, right, gt, scale, mask=None) -> GTPair:
     return GTPair(
         name, read_grey(left), read_grey(right), read_disparity(gt, png_scale=scale),
