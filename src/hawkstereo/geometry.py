@@ -27,6 +27,13 @@ def depth_map(disparity: Disparity, calib: StereoCalibration) -> np.ndarray:
     return calib.scaled(disparity.eta).depth_from_disparity(disparity.values)
 
 
+def backproject(rows: np.ndarray, cols: np.ndarray, z_m: np.ndarray, calib: StereoCalibration) -> np.ndarray:
+    """Nx3 camera-frame points (float64) of pixels (row, col) at depths ``z_m``: X = (u - cx) Z / fx,
+    Y = (v - cy) Z / fy; ``calib`` is that of the pixels' grid."""
+    z = np.asarray(z_m, np.float64)
+    return np.stack([(cols - calib.cx) * z / calib.fx, (rows - calib.cy) * z / calib.fy, z], axis=1)
+
+
 def point_cloud(
     disparity: Disparity,
     calib: StereoCalibration,
@@ -40,10 +47,7 @@ def point_cloud(
     if max_depth_m is not None:
         valid &= z <= max_depth_m
     rows, cols = np.nonzero(valid)
-    zs = z[rows, cols].astype(np.float64)
-    xs = (cols - grid_calib.cx) * zs / grid_calib.fx
-    ys = (rows - grid_calib.cy) * zs / grid_calib.fy
-    xyz = np.stack([xs, ys, zs], axis=1).astype(np.float32)
+    xyz = backproject(rows, cols, z[rows, cols], grid_calib).astype(np.float32)
     if image is None:
         colors = np.full((len(xyz), 3), 0.5, np.float32)
     else:

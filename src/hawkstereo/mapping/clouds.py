@@ -24,6 +24,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.checks import local_std
+from hawkstereo.geometry import backproject
 
 
 @dataclass(frozen=True)
@@ -66,7 +67,7 @@ def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray,
         keep &= local_std(left, 7) >= gate.min_texture
     rows, cols = np.nonzero(keep)
     zs = z[rows, cols].astype(np.float64)
-    xyz = np.stack([(cols - calib.cx) * zs / calib.fx, (rows - calib.cy) * zs / calib.fy, zs], axis=1)
+    xyz = backproject(rows, cols, zs, calib)
     if sigma_m is not None:
         sigma = sigma_m[rows, cols].astype(np.float64)
     else:

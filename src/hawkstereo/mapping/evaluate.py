@@ -36,6 +36,7 @@ def truth_cloud(seq: StereoSequence, max_depth_m: float, step: int = 2, voxel_m:
     """The true surface seen by the frames: every true depth map, back-projected with the true poses."""
     import open3d as o3d
 
+    from hawkstereo.geometry import backproject
     from hawkstereo.mapping.transforms import transform_points
 
     if not seq.depth_paths or seq.truth_poses is None:
@@ -48,9 +49,7 @@ def truth_cloud(seq: StereoSequence, max_depth_m: float, step: int = 2, voxel_m:
             continue
         z = z[::step, ::step]
         rows, cols = np.nonzero(np.isfinite(z) & (z <= max_depth_m))
-        zs = z[rows, cols].astype(np.float64)
-        u, v = cols * step, rows * step
-        cam = np.stack([(u - c.cx) * zs / c.fx, (v - c.cy) * zs / c.fy, zs], axis=1)
+        cam = backproject(rows * step, cols * step, z[rows, cols], c)
         acc += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(seq.truth_poses[k], cam)))
         acc = acc.voxel_down_sample(voxel_m)
     return np.asarray(acc.points) if len(acc.points) else None
