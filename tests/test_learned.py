@@ -106,3 +106,62 @@ def test_hitnet_on_motorcycle_scales_disparities(motorcycle):
                     cv2.resize(right, half, interpolation=cv2.INTER_AREA))
     ratio = np.nanmedian(small) / np.nanmedian(full)
     assert 0.4 < ratio < 0.6, ratio
+
+
+def test_left_right_check_exact():
+    from hawkstereo.stereo.learned import left_right_consistent
+
+    left = np.full((4, 10), 3.0, np.float32)
+    right = np.full((4, 10), 3.0, np.float32)
+    right[1, 4] = 6.0  # what the right view sees at x = 4 (met by left x = 7) is another surface
+    left[2, 5] = np.nan
+    ok = left_right_consistent(left, right, 1.0)
+    expected = np.ones((4, 10), bool)
+    expected[:, :3] = False  # x - d falls outside the right view
+    expected[1, 7] = False
+    expected[2, 5] = False
+    np.testing.assert_array_equal(ok, expected)
+    assert left_right_consistent(left, right, 3.0)[1, 7]  # within a 3 px tolerance it passes
+
+
+def test_with_lr_check_runs_the_mirrored_pair_and_marks_failures():
+    from hawkstereo.stereo.learned import with_lr_check
+
+    calls = []
+
+    def match(a, b):  # a fake network: 2 px everywhere, but the mirrored pass disagrees on one column
+        calls.append(a)
+        d = np.full(a.shape, 2.0, np.float32)
+        if len(calls) == 2:
+            d[:, -1 - 5] = 9.0  # right-view column 5, met by left column 7
+        return d
+
+    left = np.zeros((3, 12), np.uint8)
+    out = with_lr_check(match, left, left, 1.0)
+    assert len(calls) == 2
+    assert np.isnan(out[:, 7]).all() and np.isnan(out[:, :2]).all()
+    assert np.isfinite(np.delete(out, [0, 1, 7], axis=1)).all()
+    calls.clear()
+    assert np.isfinite(with_lr_check(match, left, left, 0.0)).all() and len(calls) == 1  # off: one pass, dense
+
+
+@pytest.mark.parametrize("params", [{"window": 5}, {"lr_check": -1}, {"lr_check": float("nan")}])
+def test_learned_matchers_refuse_bad_parameters(tmp_path, params):
+    from hawkstereo.stereo.learned import lr_check_px
+
+    with pytest.raises(HawkStereoError, match="lr_check"):
+        lr_check_px(params, "hitnet-tiled")
+
+
+@pytest.mark.skipif(not HITNET.is_file(), reason=f"HITNet model not found at {HITNET}")
+def test_hitnet_lr_check_drops_the_wrong_pixels(motorcycle):
+    """Measured on Motorcycle: density 99.98 -> 85.6 %, bad-3 among the kept pixels 5.09 -> 1.80 %."""
+    from hawkstereo.metrics import disparity_metrics
+    from hawkstereo.stereo.learned import hitnet_tiled
+
+    dense = disparity_metrics(hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib),
+                              motorcycle.gt, motorcycle.mask)
+    checked = disparity_metrics(hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib,
+                                             params={"lr_check": 1.0}), motorcycle.gt, motorcycle.mask)
+    assert 80.0 < checked["density"] < 90.0, checked["density"]
+    assert dense["bad3_valid"] > 4.5 and checked["bad3_valid"] < 2.2, (dense, checked)

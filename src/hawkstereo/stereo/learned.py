@@ -77,10 +77,11 @@ class OnnxStereoMatcher:
         return h, w
 
     def __call__(self, left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
-        if params:
-            raise HawkStereoError(
-                f"the ONNX matcher takes no parameters, got {sorted(params)}; its range is fixed by the network"
-            )
+        max_diff = lr_check_px(params, "the ONNX matcher") * eta
+        return with_lr_check(self.match, left, right, max_diff)
+
+    def match(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        """The network's left-view disparity on the input grid, NaN where it is not finite or negative."""
         for name, view in (("left", left), ("right", right)):
             if not isinstance(view, np.ndarray) or view.ndim != 2 or view.dtype != np.uint8:
                 raise HawkStereoError(f"ONNX matcher needs grey uint8 HxW views; {name} is {getattr(view, 'shape', view)}")
@@ -149,6 +150,52 @@ def hitnet_default(left, right, *, calib=None, eta: float = 1.0, params: dict | 
             f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} or use onnx:PATH"
         )
     return _matcher(str(path))(left, right, calib=calib, eta=eta, params=params)
+
+
+# ---------------------------------------------------------------- left-right check: pixels a network cannot vouch for
+
+LR_CHECK = "lr_check"  # the learned matchers' one parameter: tolerance in native px, 0 = off (dense output)
+
+
+def lr_check_px(params: dict | None, who: str) -> float:
+    """The ``lr_check`` tolerance (native px) from a learned matcher's parameters; 0 when not given."""
+    params = dict(params or {})
+    value = params.pop(LR_CHECK, 0.0)
+    if params:
+        raise HawkStereoError(f"{who} takes only the parameter {LR_CHECK}=PX (left-right check tolerance, "
+                              f"native px; 0 = off), got {sorted(params)}; its range is fixed by the network")
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise HawkStereoError(f"{LR_CHECK}={value:g} is not a tolerance in px; use a value >= 0 (0 = off), e.g. 1")
+    return value
+
+
+def left_right_consistent(disp_left: np.ndarray, disp_right: np.ndarray, max_diff_px: float) -> np.ndarray:
+    """True where the left view's disparity d at x is met by the right view's at x - d within ``max_diff_px``.
+
+    Occluded pixels and wrong matches fail: the right view sees another surface there (Hirschmueller's check).
+    """
+    h, w = disp_left.shape
+    x_right = np.arange(w)[None, :] - np.rint(np.nan_to_num(disp_left, nan=-1e6)).astype(np.int64)
+    inside = np.isfinite(disp_left) & (x_right >= 0) & (x_right < w)
+    met = disp_right[np.arange(h)[:, None], np.clip(x_right, 0, w - 1)]
+    with np.errstate(invalid="ignore"):
+        return inside & (np.abs(disp_left - met) <= max_diff_px)
+
+
+def with_lr_check(match, left: np.ndarray, right: np.ndarray, max_diff_px: float) -> np.ndarray:
+    """``match(left, right)`` with the pixels failing the left-right check set to NaN (``max_diff_px`` 0: as is).
+
+    The right view's disparity is the same network on the mirrored pair (right flipped as the left input), so
+    the check costs a second inference and needs nothing the network does not output.
+    """
+    disp = match(left, right)
+    if max_diff_px <= 0:
+        return disp
+    mirrored = match(np.ascontiguousarray(right[:, ::-1]), np.ascontiguousarray(left[:, ::-1]))
+    disp = disp.copy()
+    disp[~left_right_consistent(disp, mirrored[:, ::-1], max_diff_px)] = np.nan
+    return disp
 
 
 @lru_cache(maxsize=4)
@@ -229,8 +276,7 @@ def tiled_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray,
 
 def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
     """Registry ``hitnet-tiled``: HITNet on overlapping 240x320 windows at the image's own resolution."""
-    if params:
-        raise HawkStereoError(f"hitnet-tiled takes no parameters, got {sorted(params)}")
+    max_diff = lr_check_px(params, "hitnet-tiled") * eta
     path = default_hitnet_path()
     if not path.is_file():
         raise HawkStereoError(
@@ -240,7 +286,8 @@ def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | No
         max_d = float(calib.max_disparity)
     else:
         max_d = left.shape[1] / 8.0
-    return tiled_match(_matcher(str(path)), left, right, max_d)
+    matcher = _matcher(str(path))
+    return with_lr_check(lambda a, b: tiled_match(matcher, a, b, max_d), left, right, max_diff)
 
 
 def require_hitnet() -> Path:
