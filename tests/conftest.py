@@ -40,3 +40,11 @@ def shifted_pair(disparity: int, shape=(120, 240), seed=0):
     left = wide[:, : shape[1]].copy()
     right = wide[:, disparity:].copy()
     return left, right
+
+
+MEASURED_MARGIN = 0.10  # a headline score may move 10 % either way before its test fails (then re-measure it)
+
+
+def measured(value: float, rel: float = MEASURED_MARGIN):
+    """``pytest.approx`` around a measured number: ``assert bad3 == measured(11.25)``."""
+    return pytest.approx(value, rel=rel)

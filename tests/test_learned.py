@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import measured
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.stereo.learned import (HITNET_FILE, OnnxStereoMatcher, hitnet_default,
@@ -99,7 +100,7 @@ def test_hitnet_on_motorcycle_scales_disparities(motorcycle):
     full = matcher(left, right, calib=None, eta=1.0, params={})
     assert full.shape == left.shape and full.dtype == np.float32
     bad3 = disparity_metrics(full, gt)["bad3"]
-    assert bad3 < 25.0, bad3  # measured 11.3
+    assert bad3 == measured(11.25), bad3  # the whole frame squeezed into 320x240
     # the same scene at half size: disparities halve
     half = (left.shape[1] // 2, left.shape[0] // 2)
     small = matcher(cv2.resize(left, half, interpolation=cv2.INTER_AREA),

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from conftest import shared, shifted_pair
+from conftest import measured, shared, shifted_pair
 from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
@@ -176,10 +176,10 @@ def test_tiled_hitnet_beats_squeezing(motorcycle):
     tiled = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, preset="best")
     b_s = disparity_metrics(squeezed.disparity.values, motorcycle.gt)["bad3"]
     b_t = disparity_metrics(tiled.disparity.values, motorcycle.gt)["bad3"]
-    assert b_t < b_s - 3  # measured 5.1 against 11.3
+    assert b_t == measured(5.11) and b_s == measured(11.27)
     fair = far_field_common({"s": squeezed.disparity.values, "t": tiled.disparity.values}, motorcycle.gt,
                             motorcycle.calib, 10.0)
-    assert fair["t"]["far_rel_err_common"] < fair["s"]["far_rel_err_common"]
+    assert fair["t"]["far_rel_err_common"] == measured(0.369) and fair["s"]["far_rel_err_common"] == measured(1.312)
 
 
 def test_learned_near_deep_fovea_far_fusion(motorcycle):
@@ -196,7 +196,7 @@ def test_learned_near_deep_fovea_far_fusion(motorcycle):
                - disparity_metrics(learned.disparity.values, motorcycle.gt)["bad3"]) < 0.5
     fair = far_field_common({"l": learned.disparity.values, "f": fused.disparity.values}, motorcycle.gt,
                             motorcycle.calib, 10.0)
-    assert fair["f"]["far_rel_err_common"] < fair["l"]["far_rel_err_common"]  # measured 0.88 -> 0.70 %
+    assert fair["f"]["far_rel_err_common"] == measured(0.829) and fair["l"]["far_rel_err_common"] == measured(1.312)
     assert set(fused.config["disparity_sources"]) == {"hitnet", "sgbm-3way@x2"}
 
 

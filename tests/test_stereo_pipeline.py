@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from conftest import shifted_pair
+from conftest import measured, shifted_pair
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.metrics import disparity_metrics
@@ -63,10 +63,10 @@ def test_inputs_are_not_mutated(motorcycle):
 
 
 def test_sgbm_on_bundled_motorcycle_stays_under_measured_bad3(motorcycle):
-    # Measured 2026-12-13: SGBM bad-3 20.2 %, density 84.4 %, EPE 1.1 px; bicubic x2 19.5 %.
+    # Measured 2026-12-15 (OpenCV 4.14): SGBM bad-3 20.19 %, density 84.39 %, EPE 1.112 px; BM bad-3 29.79 %.
     raw = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm")
     m = disparity_metrics(raw.disparity.values, motorcycle.gt)
-    assert m["bad3"] < 22.0 and m["density"] > 82.0 and m["epe"] < 1.3
+    assert m["bad3"] == measured(20.19, 0.05) and m["density"] == measured(84.39, 0.02) and m["epe"] == measured(1.112)
     bm = disparity_metrics(run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib,
                                         matcher="bm").disparity.values, motorcycle.gt)
     assert m["bad3"] < bm["bad3"]  # SGBM's smoothness term must help on this scene
