@@ -172,6 +172,7 @@ def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upsca
           fovea_matcher, max_depth, min_depth, max_sigma, check_rectified, max_megapixels, strict, postprocess):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib import load_calibration
+    from hawkstereo.evaluation import finite_median
     from hawkstereo.imageio import atomic_write_text, read_grey
     from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
@@ -212,7 +213,7 @@ def depth(left, right, calib_path, rectify_spec, out_dir, preset, enhance, upsca
         if strict and summary["warnings"]:
             raise HawkStereoError(f"{summary['warnings'][0]['message']} (--strict: nothing written)")
         summary.update(config=result.config, timings_s=result.timings_s, calib=result.calib.to_dict(),
-                       median_depth_m=_nanmedian(result.depth_m))
+                       median_depth_m=finite_median(result.depth_m))
         atomic_write_text(staging / "summary.json", json.dumps(summary, indent=2) + "\n")
     _echo_warnings(summary["warnings"])
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
@@ -226,52 +227,20 @@ def _echo_warnings(warnings) -> None:
         click.echo(f"hawkstereo: warning: {w['message']}", err=True)
 
 
-def _nanmedian(values) -> float | None:
-    """Median of the finite values; None (JSON null, not NaN) when there are none."""
-    import numpy as np
-
-    finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if finite.size else None
-
-
-def _load_pairs(dataset: Path):
-    from hawkstereo import datasets
-
-    if (dataset / "middlebury_2b-t").is_dir() or (dataset / "eth3d_two_view").is_dir():
-        return datasets.gt_pairs(dataset), []
-    pairs, errors = [], []
-    dirs = datasets.dataset_dirs(dataset)
-    if not dirs:
-        raise HawkStereoError(f"{dataset} holds no dataset folder (im0.png, im1.png, calib.txt, disp0*.pfm)")
-    for folder in dirs:
-        try:
-            pairs.append(datasets.load_dataset_dir(folder))
-        except HawkStereoError as exc:  # a bad folder is reported, the rest still evaluated
-            errors.append(str(exc))
-    return pairs, errors
-
-
-def run_evaluation(pairs, config_list, out_dir: Path, far_threshold: float, params: dict, images: bool,
-                   stem: str = "eval", errors: list[str] | None = None) -> list[dict]:
+def _evaluate(pairs, config_list, out_dir: Path, far_threshold: float, params: dict, images: bool,
+              stem: str = "eval", errors: list[str] | None = None) -> tuple[list[dict], str]:
+    """`evaluation.run_evaluation` with a progress bar; each skipped pair or config as one line on stderr."""
     from rich.progress import Progress
 
-    from hawkstereo import evaluation
-    from hawkstereo.report import write_results
+    from hawkstereo.evaluation import run_evaluation
 
-    errors = list(errors or [])
     with Progress(transient=True) as progress:
         task = progress.add_task("evaluating", total=len(pairs) * len(config_list))
-        rows = evaluation.evaluate(pairs, config_list, far_threshold, params,
-                                   out_dir / "images" if images else None,
-                                   progress=lambda: progress.advance(task), on_error=errors.append)
-    md = evaluation.table(rows)
-    if errors:
-        md += "\nSkipped:\n" + "".join(f"- {e}\n" for e in errors)
-    write_results(out_dir, stem, {"far_threshold_px": far_threshold, "matcher_params": params,
-                                  "rows": rows, "errors": errors}, md)
-    for e in errors:
+        run = run_evaluation(pairs, config_list, out_dir, far_threshold, params, images, stem=stem, errors=errors,
+                             progress=lambda: progress.advance(task))
+    for e in run.errors:
         click.echo(f"hawkstereo: skipped: {e}", err=True)
-    return rows, md
+    return run.rows, run.markdown
 
 
 @cli.command("eval")
@@ -291,16 +260,16 @@ def run_evaluation(pairs, config_list, out_dir: Path, far_threshold: float, para
 def eval_command(dataset, enhance, upscale, matcher, params, fovea, presets, out_dir, far_threshold, images):
     """bad-N / EPE / density / far-field table (the far field also at common coverage and with invalid counted)
     for a dataset folder, a folder of them, or the shared data root."""
-    from hawkstereo.evaluation import configs
+    from hawkstereo.evaluation import configs, load_pairs
     from hawkstereo.outputs import output_set
 
     config_list = configs(_split(enhance), _split(upscale), _split(matcher), _split(fovea), _split(presets))
-    pairs, errors = _load_pairs(dataset)
+    pairs, errors = load_pairs(dataset)
     if not config_list:
         raise HawkStereoError("no configuration to evaluate: a --fovea needs an --upscale other than none")
     with output_set(out_dir, legacy_names=("eval.json", "eval.md", "images")) as staging:
-        rows, md = run_evaluation(pairs, config_list, staging, far_threshold, _parse_params(params), images,
-                                  errors=errors)
+        rows, md = _evaluate(pairs, config_list, staging, far_threshold, _parse_params(params), images,
+                             errors=errors)
     click.echo(md)
     click.echo(f"wrote {out_dir / 'eval.json'} and {out_dir / 'eval.md'}")
     if not rows:
@@ -312,7 +281,7 @@ def eval_command(dataset, enhance, upscale, matcher, params, fovea, presets, out
 def demo(out_dir):
     """Run on scikit-image's bundled Middlebury Motorcycle pair; write every output and a comparison."""
     from hawkstereo.datasets import motorcycle_skimage
-    from hawkstereo.evaluation import configs
+    from hawkstereo.evaluation import config_available, configs
     from hawkstereo.outputs import output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
@@ -320,27 +289,14 @@ def demo(out_dir):
     result = run_pipeline(pair.left, pair.right, pair.calib, matcher="sgbm")
     config_list = configs(["none", "he"], ["none"], ["sgbm"]) + configs(["none"], ["bicubic"], ["sgbm"], ["none", "10"])
     config_list += [c for c in configs(["hehdr"], ["none"], ["sgbm"]) + configs(["none"], ["hesr"], ["sgbm"])
-                    if _available(c)]
+                    if config_available(c)]
     config_list += configs([], [], [], presets=["fast", "hawk"])  # what `depth` and `map` run by default
     with output_set(out_dir, legacy_names=("sgbm", "demo.json", "demo.md", "images")) as staging:
         summary = write_depth_outputs(staging / "sgbm", result, pair.left_rgb)
-        rows, md = run_evaluation([pair], config_list, staging, 10.0, {}, True, stem="demo")
+        rows, md = _evaluate([pair], config_list, staging, 10.0, {}, True, stem="demo")
     click.echo(f"{out_dir / 'sgbm'}: {summary['points']} points, density {100 * summary['density']:.1f} %")
     click.echo(md)
     click.echo(f"wrote {out_dir}")
-
-
-def _available(config: dict) -> bool:
-    """Whether the stages a config names can be loaded here (optional models may be absent)."""
-    from hawkstereo.enhance import ENHANCERS
-    from hawkstereo.upscale import UPSCALERS
-
-    try:
-        ENHANCERS.get(config["enhance"])
-        UPSCALERS.get(config["upscale"])
-        return True
-    except (HawkStereoError, ImportError, AttributeError):
-        return False
 
 
 @cli.command()
@@ -356,6 +312,11 @@ cli.add_command(LazyGroup("bench", help="Benchmarks that write JSON, markdown an
     "sr": "hawkstereo.bench.sr:bench_sr_command",
     "ranging": "hawkstereo.bench.ranging:bench_ranging_command",
     "map": "hawkstereo.bench.map:bench_map_command",
+    "batch": "hawkstereo.bench.batch:bench_batch_command",
+    "depth-survey": "hawkstereo.bench.depth_survey:bench_depth_survey_command",
+    "pipeline": "hawkstereo.bench.pipeline:bench_pipeline_command",
+    "postprocess": "hawkstereo.bench.postprocess:bench_postprocess_command",
+    "presets": "hawkstereo.bench.presets:bench_presets_command",
 }))
 cli.add_command(LazyGroup("sr", help="HESR super-resolution: training and export (needs the train extra).", lazy={
     "train": "hawkstereo.sr.train:sr_train_command",

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -16,11 +17,11 @@ from hawkstereo.imageio import write_image
 from hawkstereo.metrics import disparity_metrics, far_field_common, far_field_depth_error
 from hawkstereo.outputs import colourise, error_map
 from hawkstereo.pipeline import run_pipeline
-from hawkstereo.report import markdown_table
+from hawkstereo.report import markdown_table, write_results
 
-TABLE_COLUMNS = ["pair", "preset", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3", "bad4", "bad3_valid",
-                 "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median", "far_coverage", "far_rel_err_common", "far_rel_err_all",
-                 "far_common_coverage", "match_s"]
+TABLE_COLUMNS = ["pair", "preset", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3",
+                 "bad4", "bad3_valid", "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median",
+                 "far_coverage", "far_rel_err_common", "far_rel_err_all", "far_common_coverage", "match_s"]
 
 
 def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",),
@@ -85,8 +86,8 @@ def _evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, m
                               f"{pair.left.shape[1]}x{pair.left.shape[0]}; use the GT of these images")
     result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
     disp = result.disparity.values
-    row = {"pair": pair.name, **{k: result.config.get(k) for k in ("preset", "enhance", "upscale", "matcher", "fovea_px")},
-           **disparity_metrics(disp, pair.gt)}
+    stages = ("preset", "enhance", "upscale", "matcher", "fovea_px")
+    row = {"pair": pair.name, **{k: result.config.get(k) for k in stages}, **disparity_metrics(disp, pair.gt)}
     if result.warnings:
         row["warnings"] = [w["message"] for w in result.warnings]
     if pair.mask is not None:
@@ -96,7 +97,6 @@ def _evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, m
     row["match_s"] = result.timings_s.get("match", float("nan"))
     row["timings_s"] = result.timings_s
     if image_dir is not None:
-        fovea = "" if config.get("fovea_px") is None else f"_fovea{config['fovea_px']:g}"
         c = result.config
         preset = f"{c['preset']}_" if c.get("preset") else ""
         fovea = "" if c.get("fovea_px") is None else f"_fovea{c['fovea_px']:g}"
@@ -117,7 +117,7 @@ def evaluate(pairs, config_list, far_threshold_px=10.0, matcher_params=None, ima
     rows = []
     for pair in pairs:
         pair_rows, disps, calib = [], {}, None
-        for i, config in enumerate(config_list):
+        for config in config_list:
             try:
                 row, disp, calib = _evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir)
                 pair_rows.append(row)
@@ -140,3 +140,65 @@ def evaluate(pairs, config_list, far_threshold_px=10.0, matcher_params=None, ima
 
 def table(rows: list[dict]) -> str:
     return markdown_table(rows, TABLE_COLUMNS)
+
+
+def finite_median(values) -> float | None:
+    """Median of the finite values; None (JSON null, not NaN) when there are none (`depth`'s median depth)."""
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else None
+
+
+def load_pairs(dataset: Path) -> tuple[list[GTPair], list[str]]:
+    """The GT pairs of the shared data root, or of a dataset folder / a folder of them; and the load errors."""
+    from hawkstereo import datasets
+
+    if (dataset / "middlebury_2b-t").is_dir() or (dataset / "eth3d_two_view").is_dir():
+        return datasets.gt_pairs(dataset), []
+    pairs, errors = [], []
+    dirs = datasets.dataset_dirs(dataset)
+    if not dirs:
+        raise HawkStereoError(f"{dataset} holds no dataset folder (im0.png, im1.png, calib.txt, disp0*.pfm)")
+    for folder in dirs:
+        try:
+            pairs.append(datasets.load_dataset_dir(folder))
+        except HawkStereoError as exc:  # a bad folder is reported, the rest still evaluated
+            errors.append(str(exc))
+    return pairs, errors
+
+
+def config_available(config: dict) -> bool:
+    """Whether the stages a config names can be loaded here (optional models may be absent)."""
+    from hawkstereo.enhance import ENHANCERS
+    from hawkstereo.upscale import UPSCALERS
+
+    try:
+        ENHANCERS.get(config["enhance"])
+        UPSCALERS.get(config["upscale"])
+        return True
+    except (HawkStereoError, ImportError, AttributeError):
+        return False
+
+
+@dataclass(frozen=True)
+class EvaluationRun:
+    rows: list[dict]
+    markdown: str
+    errors: list[str]  # pairs or configs skipped, with the reason
+
+
+def run_evaluation(pairs, config_list, out_dir: Path, far_threshold_px: float, matcher_params: dict, images: bool,
+                   stem: str = "eval", errors: list[str] | None = None,
+                   progress: Callable[[], None] | None = None) -> EvaluationRun:
+    """Every pair x config, scored and written as ``stem.json`` + ``stem.md`` (and PNGs with ``images``).
+
+    ``errors``: earlier skips (folders that did not load), listed with this run's under "Skipped".
+    """
+    errors = list(errors or [])
+    rows = evaluate(pairs, config_list, far_threshold_px, matcher_params, out_dir / "images" if images else None,
+                    progress=progress, on_error=errors.append)
+    md = table(rows)
+    if errors:
+        md += "\nSkipped:\n" + "".join(f"- {e}\n" for e in errors)
+    write_results(out_dir, stem, {"far_threshold_px": far_threshold_px, "matcher_params": matcher_params,
+                                  "rows": rows, "errors": errors}, md)
+    return EvaluationRun(rows, md, errors)
