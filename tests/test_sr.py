@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -21,7 +22,7 @@ def _tiny_cfg(tmp_path, **kw):
 
     base = dict(images=[], out=str(tmp_path / "run"), skimage=True, steps=4, pretrain_steps=2,
                 batch=2, crop=32, width=8, blocks=1, d_width=4, val_crops=4, log_every=1,
-                checkpoint_every_s=0.0, seed=3, pretrain_lr=1e-3)
+                checkpoint_every_s=0.0, seed=3, pretrain_learning_rate=1e-3)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -110,7 +111,7 @@ def test_training_is_deterministic_and_resumes_exactly(tmp_path):
     train(b, progress=False)
     c = _tiny_cfg(tmp_path / "c", steps=3)  # interrupted after 3 steps, then resumed to 4
     train(c, progress=False)
-    c.steps = 4
+    c = dataclasses.replace(c, steps=4)
     train(c, progress=False, resume=True)
     sa = torch.load(Path(a.out) / "final.pt", weights_only=False)["gen"]
     sb = torch.load(Path(b.out) / "final.pt", weights_only=False)["gen"]
@@ -128,7 +129,7 @@ def test_short_training_lowers_the_loss(tmp_path):
     from hawkstereo.sr.train import train
 
     cfg = _tiny_cfg(tmp_path, steps=300, pretrain_steps=300, batch=8, crop=48, width=8, blocks=1,
-                    pretrain_lr=3e-3, val_crops=16, log_every=100, checkpoint_every_s=1e9)
+                    pretrain_learning_rate=3e-3, val_crops=16, log_every=100, checkpoint_every_s=1e9)
     summary = train(cfg, progress=False)
     # a fresh generator is exactly bicubic (zero-initialised tail), so the validation loss starts
     # at bicubic's: training (seeded, deterministic) must lower it

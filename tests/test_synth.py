@@ -26,7 +26,7 @@ def cache(tmp_path_factory):
 def small_layout():
     from hawkstereo.synth.scene import make_layout
 
-    return make_layout(3, "orderly", n_rows=2, y_range=(0.0, 40.0), board_y=20.0)
+    return make_layout(3, "orderly", n_rows=2, y_range_m=(0.0, 40.0), board_y_m=20.0)
 
 
 def _tiny(res="800p"):
@@ -49,8 +49,8 @@ def test_depth_aov_gives_exact_z_on_a_fronto_parallel_plane():
     mi_ = require_mitsuba()
     T = mi_.ScalarTransform4f
     # Camera at the origin looking along +y; a wall at y = 7.5 m facing it, much wider than the view.
-    scene = mi_.load_dict({"type": "scene", "wall": {"type": "rectangle",
-                                                      "to_world": T().translate([0, 7.5, 0]).rotate([1, 0, 0], 90).scale(50)}})
+    wall = T().translate([0, 7.5, 0]).rotate([1, 0, 0], 90).scale(50)
+    scene = mi_.load_dict({"type": "scene", "wall": {"type": "rectangle", "to_world": wall}})
     calib = _tiny()
     z = render_depth(scene, look_pose([0, 0, 0], 90.0), calib)
     assert np.all(np.isfinite(z))
@@ -60,9 +60,9 @@ def test_depth_aov_gives_exact_z_on_a_fronto_parallel_plane():
 def test_gt_disparity_is_fB_over_Z_and_target_depth_is_L(small_layout, cache):
     from hawkstereo.bench.ranging import RangingConfig, _pose, _target_pixels
     from hawkstereo.synth.render import gt_disparity, render_depth
-    from hawkstereo.synth.scene import get_lighting, load_scene
+    from hawkstereo.synth.scene import load_scene, sun_sky
 
-    scene = load_scene(small_layout, get_lighting("noon"), cache, max_depth=2)
+    scene = load_scene(small_layout, sun_sky("noon"), cache, max_bounces=2)
     lr = oakd_calibration("400p")
     cfg = RangingConfig(board_y=20.0)
     crop = (320 - 8, 200 - 6, 16, 12)
@@ -80,9 +80,9 @@ def test_binned_grid_matches_scaled_calibration(cache):
     """Ground plane only: HR GT disparity averaged over 2x2 blocks / 2 equals the LR GT exactly
     (disparity is linear in the image on a plane), which holds only if LR = calib.scaled(0.5)."""
     from hawkstereo.synth.render import gt_disparity, look_pose, render_depth
-    from hawkstereo.synth.scene import OrchardLayout, get_lighting, load_scene
+    from hawkstereo.synth.scene import OrchardLayout, load_scene, sun_sky
 
-    scene = load_scene(OrchardLayout(seed=0, planting="orderly", trees=[]), get_lighting("noon"), cache)
+    scene = load_scene(OrchardLayout(seed=0, planting="orderly", trees=[]), sun_sky("noon"), cache)
     hr = _tiny("800p")
     lr = hr.scaled(0.5)
     T = look_pose([0, 0, 1.5], 90.0, pitch_deg=-15.0, roll_deg=3.0)
@@ -98,13 +98,13 @@ def test_binned_grid_matches_scaled_calibration(cache):
 
 def test_lightings_differ_measurably(small_layout, cache):
     from hawkstereo.synth.render import look_pose, render_radiance
-    from hawkstereo.synth.scene import get_lighting, load_scene
+    from hawkstereo.synth.scene import load_scene, sun_sky
 
     T = look_pose([0, 8, 1.5], 90.0)
     calib = oakd_calibration("400p").scaled(0.25)  # 160x100
     stats = {}
     for name in ("dusk", "noon", "mixed"):
-        rad = render_radiance(load_scene(small_layout, get_lighting(name), cache, max_depth=2), T, calib, spp=2)
+        rad = render_radiance(load_scene(small_layout, sun_sky(name), cache, max_bounces=2), T, calib, spp=2)
         p5, p95 = np.percentile(rad, [5, 95])
         stats[name] = (rad.mean(), p95 / max(p5, 1e-9))
     assert stats["dusk"][0] < 0.1 * stats["noon"][0]  # dim
@@ -116,9 +116,9 @@ def test_lightings_differ_measurably(small_layout, cache):
 def test_same_seed_same_images(small_layout, cache):
     from hawkstereo.synth.orchard import capture_pair, render_pair
     from hawkstereo.synth.render import look_pose
-    from hawkstereo.synth.scene import get_lighting, load_scene
+    from hawkstereo.synth.scene import load_scene, sun_sky
 
-    scene = load_scene(small_layout, get_lighting("mixed"), cache, max_depth=2)
+    scene = load_scene(small_layout, sun_sky("mixed"), cache, max_bounces=2)
     T = look_pose([0.5, 5, 1.6], 92.0)
     out = []
     for _ in range(2):
@@ -194,10 +194,10 @@ def test_rendered_pair_is_rectified_and_matches_to_the_true_range(small_layout, 
     from hawkstereo.bench.ranging import RangingConfig, _crop_calibrations, _target_pixels, render_view
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.synth.camera import Exposure
-    from hawkstereo.synth.scene import get_lighting, load_scene
+    from hawkstereo.synth.scene import load_scene, sun_sky
 
     cfg = RangingConfig(board_y=20.0, crop_lr=(96, 64), spp=4)
-    scene = load_scene(small_layout, get_lighting("noon"), cache, max_depth=2)
+    scene = load_scene(small_layout, sun_sky("noon"), cache, max_bounces=2)
     view = render_view(cfg, lambda _: scene, "noon", 6.0, 0, cache)
     sensor = SensorModel()
     exposure = Exposure(**view.exposure)

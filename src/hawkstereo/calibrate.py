@@ -106,16 +106,16 @@ class StereoRig:
     P1: np.ndarray
     P2: np.ndarray
     Q: np.ndarray
-    size: tuple[int, int]
-    rms_left: float
-    rms_right: float
-    rms_stereo: float
+    size_px: tuple[int, int]  # (width, height) of the images
+    rms_left_px: float  # reprojection RMS of each view's fit and of the stereo fit
+    rms_right_px: float
+    rms_stereo_px: float
     vertical_error_px: float  # median |dy| of matching corners after rectification
     pairs_used: list[str]
     pairs_skipped: list[str]
 
     def report(self) -> dict:
-        return {"rms_stereo_px": self.rms_stereo, "rms_left_px": self.rms_left, "rms_right_px": self.rms_right,
+        return {"rms_stereo_px": self.rms_stereo_px, "rms_left_px": self.rms_left_px, "rms_right_px": self.rms_right_px,
                 "vertical_error_px": self.vertical_error_px, "baseline_m": float(np.linalg.norm(self.T)),
                 "pairs_used": len(self.pairs_used), "pairs_skipped": self.pairs_skipped}
 
@@ -226,12 +226,12 @@ def write_rig_yaml(rig: StereoRig, path: Path, board, square_m: float, descripti
     os.close(fd)
     try:
         fs = cv2.FileStorage(tmp, cv2.FILE_STORAGE_WRITE)
-        fs.write("image_width", rig.size[0])
-        fs.write("image_height", rig.size[1])
+        fs.write("image_width", rig.size_px[0])
+        fs.write("image_height", rig.size_px[1])
         for name in ("K1", "D1", "K2", "D2", "R", "T", "R1", "R2", "P1", "P2", "Q"):
             value = getattr(rig, name)
             fs.write(name, value.reshape(3, 1) if name == "T" else value)
-        fs.write("rms_stereo_px", rig.rms_stereo)
+        fs.write("rms_stereo_px", rig.rms_stereo_px)
         fs.write("vertical_error_px", rig.vertical_error_px)
         fs.write("board", description or f"{board[0]}x{board[1]} inner corners, square {square_m} m (T is in metres)")
         fs.release()
@@ -283,6 +283,6 @@ def calibrate_command(ctx, left_glob, right_glob, board, charuco, square_m, mark
     atomic_write_text(out_path.with_suffix(".report.json"), json.dumps(rig.report(), indent=2) + "\n")
     for line in rig.pairs_skipped:
         click.echo(f"hawkstereo: skipped {line}", err=True)
-    click.echo(f"{out_path}: {len(rig.pairs_used)} pairs, RMS {rig.rms_stereo:.3f} px (left {rig.rms_left:.3f}, "
-               f"right {rig.rms_right:.3f}), rectified vertical error {rig.vertical_error_px:.3f} px (median |dy|), "
+    click.echo(f"{out_path}: {len(rig.pairs_used)} pairs, RMS {rig.rms_stereo_px:.3f} px (left {rig.rms_left_px:.3f}, "
+               f"right {rig.rms_right_px:.3f}), rectified vertical error {rig.vertical_error_px:.3f} px (median |dy|), "
                f"baseline {np.linalg.norm(rig.T):.4f} m")

@@ -17,7 +17,6 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 
-
 # ---------------------------------------------------------------- atomic writes
 
 _UMASK = os.umask(0)
@@ -137,7 +136,13 @@ def read_rgb(path: str | Path) -> np.ndarray:
 
 
 def read_pfm(path: str | Path) -> np.ndarray:
-    """PFM as float32, top row first (PFM stores bottom-up)."""
+    """PFM as float32, top row first (PFM stores bottom-up), colour channels in file order (RGB).
+
+    Parsed here rather than by ``cv2.imread``, which agrees on standard files (scale -1 or 1;
+    tests/test_library_equivalence.py) but divides the samples by a scale magnitude other than 1,
+    returns colour as BGR, refuses comment lines and CRLF headers, accepts trailing bytes, and says
+    only "None" (plus a log line on stderr) where this reader names what is wrong.
+    """
     path = Path(path)
     try:
         with open(path, "rb") as handle:
@@ -171,12 +176,14 @@ def read_pfm(path: str | Path) -> np.ndarray:
 
 
 def write_pfm(path: str | Path, array: np.ndarray) -> None:
-    array = np.asarray(array, dtype="<f4")
-    if array.ndim != 2:
-        raise HawkStereoError("write_pfm expects a 2-D array")
-    height, width = array.shape
-    header = f"Pf\n{width} {height}\n-1\n".encode("ascii")
-    atomic_write_bytes(Path(path), header + np.flipud(array).tobytes())
+    """A 2-D array as a grey float32 PFM (little-endian, scale -1, bottom row first), written atomically."""
+    array = np.ascontiguousarray(array, dtype=np.float32)
+    if array.ndim != 2 or array.size == 0:
+        raise HawkStereoError(f"write_pfm expects a non-empty 2-D array, got shape {array.shape}")
+    ok, buffer = cv2.imencode(".pfm", array)  # OpenCV flips to PFM's bottom-up order itself
+    if not ok:
+        raise HawkStereoError(f"cannot encode {path} as PFM")
+    atomic_write_bytes(Path(path), buffer.tobytes())
 
 
 # ---------------------------------------------------------------- ground-truth disparity

@@ -1,6 +1,6 @@
 """Named stage settings (``--preset``, ``run_pipeline(preset=...)``), chosen by measurement.
 
-How each was chosen, and its measured numbers: docs/presets.md (benchmarks/bench_presets.py on every
+How each was chosen, and its measured numbers: docs/presets.md (`hawkstereo bench presets` on every
 GT pair of ../shared/data). A preset fills the stage settings the caller leaves unset (None);
 anything passed explicitly wins.
 """

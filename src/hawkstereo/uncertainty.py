@@ -15,7 +15,7 @@ For each source the roughness axis is cut into fixed bins, and for each bin the 
 ``sigma_d`` = half the 95th percentile of the depth-equivalent disparity error
 ``e = |D - D_gt| D / D_gt`` (so ``|Z - Z_gt| <= 2 sigma_Z`` exactly when ``e <= 2 sigma_d``), and the
 confidence = the fraction of pixels whose disparity is within 1 native px of the truth. The table is
-measured on the ground-truth pairs of ``../shared/data`` by ``benchmarks/bench_presets.py``
+measured on the ground-truth pairs of ``../shared/data`` by ``hawkstereo bench presets``
 (each pair weighted equally, leave-one-out coverage reported in docs/presets.md) and shipped as
 ``uncertainty_table.json`` beside this module, so no data is needed at run time.
 """

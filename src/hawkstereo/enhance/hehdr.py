@@ -5,18 +5,31 @@ Two enhancers, both ``fn(left uint8 HxW, right uint8 HxW, **params) -> (left, ri
 - ``hehdr_paper``: the paper's illumination-reflectance method as rebuilt in
   the project brief (``../shared/docs/method.md``, section 4), every constant a parameter.
 - ``hehdr`` (registry name ``hehdr``): the variant that actually stabilises matching; design and
-  measurements in ``docs/hehdr.md``.
+  measurements in ``docs/hehdr.md``. Its parameters are one validated `HehdrParams`.
 """
 
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
+from typing import Literal
 
 import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import to_uint8
+from hawkstereo.params import check, positive, replace_checked
+
+# The paper's illumination Gaussian, sigma as a fraction of the width: 30 px at 640 px (method.md section 4).
+PAPER_SIGMA_FRAC = 0.047
+# tone="linear" spreads the 1st-99th percentile span over this many sd: the span of a normal distribution
+# between those percentiles, 2 x 2.3263 (2 * scipy.stats.norm.ppf(0.99) = 4.6527), so it meets the gauss target.
+LINEAR_SPAN_SD = 4.653
+# eps is set in log units^2. Local variances in the linear domain (v / 255) are those of the log domain times
+# the squared slope ratio of the two maps, ((v + log_offset) / 255)^2: 0.02 is that ratio at grey level 32
+# (log_offset 4), so the linear eps smooths the darks as the log eps does.
+LINEAR_EPS_SCALE = 0.02
 
 
 def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
@@ -35,7 +48,6 @@ def _nor(x: np.ndarray, lo: float | None = None, hi: float | None = None) -> np.
     if hi - lo < 1e-12:
         return np.zeros_like(x)
     return np.clip((x - lo) / (hi - lo), 0.0, 1.0)
-
 
 
 # ----------------------------------------------------------------------------- the paper's form
@@ -71,13 +83,13 @@ def hehdr_paper(
     right: np.ndarray,
     *,
     sigma: float | None = None,
-    sigma_frac: float = 0.047,
+    sigma_frac: float = PAPER_SIGMA_FRAC,
     delta: float = 0.5,
     beta: float = 1.0,
     threshold: float = 0.5,
     eps: float = 1e-3,
-    stats: str = "per_image",
-    illum_region: str = "under",
+    stats: Literal["per_image", "shared"] = "per_image",
+    illum_region: Literal["under", "all"] = "under",
 ) -> tuple[np.ndarray, np.ndarray]:
     """The paper's HEHDR as rebuilt in method.md section 4 (literal form).
 
@@ -143,6 +155,60 @@ def _log_lut(offset: float) -> np.ndarray:
     return np.log(np.arange(256, dtype=np.float64) + offset).astype(np.float32)
 
 
+Illumination = Literal["guided", "gaussian", "none"]
+Domain = Literal["log", "linear"]
+ToneTarget = Literal["gauss", "uniform", "linear"]
+
+
+# (field, test, what it must be): checked once, when the parameters are made
+_RANGES = (
+    ("alpha", lambda v: 0 <= v <= 1, "a fraction in [0, 1] (the share of the illumination taken out)"),
+    ("radius", lambda v: v is None or positive(v), "None or a positive radius in px"),
+    ("radius_frac", positive, "a positive fraction of the width"),
+    ("eps", positive, "positive (log units squared)"),
+    ("sigma", lambda v: v is None or positive(v), "None or a positive sigma in px"),
+    ("log_offset", positive, "positive (log(v + log_offset) must be finite at v = 0)"),
+    ("sd", positive, "a positive standard deviation in grey levels"),
+    ("knots", lambda v: v >= 2, "at least 2"),
+    ("tail", lambda v: 0 <= v < 50, "a percentage in [0, 50)"),
+    ("sample_step", lambda v: v >= 1, "at least 1"),
+    ("clip_frac", lambda v: 0 < v <= 1, "a fraction in (0, 1]"),
+)
+
+
+@dataclass(frozen=True)
+class HehdrParams:
+    """Parameters of `hehdr` (what each step does: `hehdr` and docs/hehdr.md), validated when made."""
+
+    clip_match: bool = True  # both views clip the same fraction of pixels (`match_clipping`)
+    alpha: float = 0.5  # share of the illumination taken out: x = s - alpha L
+    illum: Illumination = "guided"  # illumination estimate: edge-preserving guided filter, one Gaussian, none
+    radius: float | None = None  # guided-filter radius, px; None: radius_frac x width
+    radius_frac: float = 1.0 / 12.0
+    eps: float = 0.01  # guided-filter eps, log units squared (rescaled for the linear domain)
+    sigma: float | None = None  # Gaussian illumination sigma, px; None: PAPER_SIGMA_FRAC x width
+    domain: Domain = "log"  # s = log(v + log_offset), or v / 255
+    log_offset: float = 4.0
+    tone: ToneTarget = "gauss"  # tone-map target: normal, uniform (HE-like), or a linear stretch
+    sd: float = 60.0  # target standard deviation, grey levels
+    knots: int = 17  # quantiles of the tone curve
+    tail: float = 0.5  # percent left out at each end of the tone curve (clipped)
+    sample_step: int = 2  # histogram on every sample_step-th pixel in x and y
+    keep_clipped: bool = True  # clipped pixels stay one flat level above (below) all others
+    clip_frac: float = 0.005  # ... when at least this fraction of the view is clipped
+
+    def __post_init__(self) -> None:
+        check(self, "hehdr", _RANGES)
+
+    @classmethod
+    def resolve(cls, params: HehdrParams | None = None, overrides: dict | None = None) -> HehdrParams:
+        """``params`` (default: the defaults) with the keyword ``overrides`` applied (and validated)."""
+        base = cls() if params is None else params
+        if not isinstance(base, cls):
+            raise HawkStereoError(f"hehdr: params must be a HehdrParams, got {type(base).__name__}")
+        return replace_checked(base, "hehdr", overrides) if overrides else base
+
+
 def fast_guided_filter(image: np.ndarray, radius: int, eps: float, subsample: int = 4) -> np.ndarray:
     """Self-guided edge-preserving smoothing (He & Sun 2015's fast guided filter).
 
@@ -171,14 +237,26 @@ def fast_guided_filter(image: np.ndarray, radius: int, eps: float, subsample: in
     return cv2.add(cv2.multiply(a, image), b)
 
 
-def _normal_quantiles(p: np.ndarray) -> np.ndarray:
-    from statistics import NormalDist
+@functools.lru_cache(maxsize=16)
+def _knot_percents(knots: int, tail: float) -> np.ndarray:
+    p = np.linspace(tail, 100.0 - tail, knots)
+    p.flags.writeable = False  # shared by every call (cached)
+    return p
 
-    nd = NormalDist()
-    return np.array([nd.inv_cdf(float(q)) for q in p], dtype=np.float64)
+
+@functools.lru_cache(maxsize=16)
+def _normal_knots(knots: int, tail: float) -> np.ndarray:
+    """Standard normal quantiles at the knot percentages (``scipy.stats.norm.ppf``)."""
+    # norm.ppf evaluates scipy.special.ndtri; calling it directly spares a cold CLI run the 0.7 s
+    # import of scipy.stats (tests/test_library_equivalence.py checks the two agree exactly).
+    from scipy.special import ndtri
+
+    z = ndtri(_knot_percents(knots, tail) / 100.0)
+    z.flags.writeable = False
+    return z
 
 
-def _tone_map(x: np.ndarray, tone: str, knots: int, sd: float, tail: float, sample_step: int = 1,
+def _tone_map(x: np.ndarray, tone: ToneTarget, knots: int, sd: float, tail: float, sample_step: int = 1,
               bins: int = 16384) -> np.ndarray:
     """Robust per-view normalisation of ``x`` onto one fixed target, returned as uint8.
 
@@ -203,16 +281,12 @@ def _tone_map(x: np.ndarray, tone: str, knots: int, sd: float, tail: float, samp
 
     if tone == "linear":
         lo, mid, hi = quantiles([1.0, 50.0, 99.0])
-        curve = 128.0 + sd * 4.653 * (levels - mid) / max(hi - lo, 1e-9)
+        curve = 128.0 + sd * LINEAR_SPAN_SD * (levels - mid) / max(hi - lo, 1e-9)
     else:
-        p = np.linspace(tail, 100.0 - tail, knots)
+        p = _knot_percents(knots, tail)
+        # a tiny ramp keeps the knots strictly increasing where quantiles tie (np.interp needs that)
         q = np.maximum.accumulate(quantiles(p) + np.arange(knots) * 1e-7)
-        if tone == "gauss":
-            target = 128.0 + sd * _normal_quantiles(p / 100.0)
-        elif tone == "uniform":
-            target = p / 100.0 * 255.0
-        else:
-            raise HawkStereoError(f"hehdr: tone must be 'gauss', 'uniform' or 'linear', got {tone!r}")
+        target = 128.0 + sd * _normal_knots(knots, tail) if tone == "gauss" else p / 100.0 * 255.0
         curve = np.interp(levels, q, target)
     lut = np.clip(curve + 0.5, 0, 255).astype(np.uint8)
     return np.take(lut, idx)
@@ -249,61 +323,48 @@ def match_clipping(left: np.ndarray, right: np.ndarray, high: int = 254, low: in
     return views[0], views[1]
 
 
-def hehdr_view(
-    view: np.ndarray,
-    *,
-    alpha: float = 0.5,
-    illum: str = "guided",
-    radius: float | None = None,
-    radius_frac: float = 1.0 / 12.0,
-    eps: float = 0.01,
-    sigma: float | None = None,
-    domain: str = "log",
-    log_offset: float = 4.0,
-    tone: str = "gauss",
-    sd: float = 60.0,
-    knots: int = 17,
-    tail: float = 0.5,
-    sample_step: int = 2,
-    keep_clipped: bool = True,
-    clip_frac: float = 0.005,
-) -> np.ndarray:
+def _to_domain(view: np.ndarray, p: HehdrParams) -> np.ndarray:
+    if p.domain == "log":
+        return cv2.LUT(view, _log_lut(float(p.log_offset)))
+    return view.astype(np.float32) * np.float32(1.0 / 255.0)
+
+
+def _illumination(s: np.ndarray, p: HehdrParams) -> np.ndarray:
+    width = s.shape[1]
+    if p.illum == "guided":
+        rad = float(p.radius) if p.radius is not None else max(2.0, p.radius_frac * width)
+        eps = p.eps if p.domain == "log" else p.eps * LINEAR_EPS_SCALE
+        return fast_guided_filter(s, int(round(rad)), eps)
+    sig = float(p.sigma) if p.sigma is not None else PAPER_SIGMA_FRAC * width
+    return cv2.GaussianBlur(s, (0, 0), sig, borderType=cv2.BORDER_REFLECT)
+
+
+def _flatten_clipped(view: np.ndarray, x: np.ndarray, clip_frac: float) -> None:
+    """Clipped pixels carry no texture: keep them one flat level at the top (bottom) of ``x``, in place,
+    rather than letting the illumination estimate paint a gradient into them."""
+    vmin, vmax, _, _ = cv2.minMaxLoc(view)
+    hist = cv2.calcHist([view], [0], None, [256], [0, 256]).ravel()
+    for level, top in ((int(vmax), True), (int(vmin), False)):
+        frac = float(hist[level]) / view.size
+        if clip_frac <= frac < 1.0:
+            clipped = view == level
+            lo, hi, _, _ = cv2.minMaxLoc(x, mask=np.logical_not(clipped).view(np.uint8))
+            x[clipped] = hi if top else lo
+
+
+def hehdr_view(view: np.ndarray, params: HehdrParams | None = None) -> np.ndarray:
     """One view of `hehdr`: its own illumination, taken out partly, then robust tone normalisation."""
-    if domain == "log":
-        s = cv2.LUT(view, _log_lut(float(log_offset)))
-    elif domain == "linear":
-        s = view.astype(np.float32) * np.float32(1.0 / 255.0)
-    else:
-        raise HawkStereoError(f"hehdr: domain must be 'log' or 'linear', got {domain!r}")
-    if alpha and illum != "none":
-        width = view.shape[1]
-        if illum == "guided":
-            rad = float(radius) if radius is not None else max(2.0, radius_frac * width)
-            # eps is given for the log domain (natural-log units squared); rescale for linear.
-            e = eps if domain == "log" else eps * 0.02
-            light = fast_guided_filter(s, int(round(rad)), e)
-        elif illum == "gaussian":
-            sig = float(sigma) if sigma is not None else 0.047 * width
-            light = cv2.GaussianBlur(s, (0, 0), sig, borderType=cv2.BORDER_REFLECT)
-        else:
-            raise HawkStereoError(f"hehdr: illum must be 'guided', 'gaussian' or 'none', got {illum!r}")
-        x = cv2.addWeighted(s, 1.0, light, -float(alpha), 0.0)
-        if keep_clipped:
-            # Clipped pixels carry no texture: keep them one flat level at the top (bottom),
-            # rather than letting the illumination estimate paint a gradient into them.
-            vmin, vmax, _, _ = cv2.minMaxLoc(view)
-            hist = cv2.calcHist([view], [0], None, [256], [0, 256]).ravel()
-            for level, top in ((int(vmax), True), (int(vmin), False)):
-                frac = float(hist[level]) / view.size
-                if clip_frac <= frac < 1.0:
-                    clipped = view == level
-                    lo, hi, _, _ = cv2.minMaxLoc(x, mask=np.logical_not(clipped).view(np.uint8))
-                    x[clipped] = hi if top else lo
-        s = x
-    return _tone_map(s, tone, int(knots), float(sd), float(tail), int(sample_step))
+    p = HehdrParams() if params is None else params
+    s = _to_domain(view, p)
+    if p.alpha and p.illum != "none":
+        s = cv2.addWeighted(s, 1.0, _illumination(s, p), -float(p.alpha), 0.0)
+        if p.keep_clipped:
+            _flatten_clipped(view, s, p.clip_frac)
+    return _tone_map(s, p.tone, int(p.knots), float(p.sd), float(p.tail), int(p.sample_step))
 
 
-def hehdr(left: np.ndarray, right: np.ndarray, *, clip_match: bool = True, **view_params) -> tuple[np.ndarray, np.ndarray]:
+def hehdr(left: np.ndarray, right: np.ndarray, params: HehdrParams | None = None,
+          **overrides) -> tuple[np.ndarray, np.ndarray]:
     """HEHDR, improved: each view adapts to its own illumination (design and numbers: docs/hehdr.md).
 
     1. ``clip_match``: both views clip the same fraction of pixels (`match_clipping`).
@@ -320,11 +381,13 @@ def hehdr(left: np.ndarray, right: np.ndarray, *, clip_match: bool = True, **vie
        ``100 - tail`` %; ``"uniform"``; ``"linear"``), which matches the two views' statistics
        without either seeing the other.
 
-    ``view_params`` are the keyword parameters of `hehdr_view` (defaults there), applied to each view.
+    ``params``: a `HehdrParams` (default: its defaults); keyword ``overrides`` replace its fields, so
+    ``hehdr(l, r, alpha=1.0)`` and ``hehdr(l, r, HehdrParams(alpha=1.0))`` are the same call.
     Inputs are never modified; returns two new uint8 arrays of the input shape.
     """
+    p = HehdrParams.resolve(params, overrides)
     _check_pair(left, right)
     if left.shape != right.shape:
         raise HawkStereoError(f"hehdr: views differ in size {left.shape} vs {right.shape}")
-    a, b = match_clipping(left, right) if clip_match else (left, right)
-    return hehdr_view(a, **view_params), hehdr_view(b, **view_params)
+    a, b = match_clipping(left, right) if p.clip_match else (left, right)
+    return hehdr_view(a, p), hehdr_view(b, p)

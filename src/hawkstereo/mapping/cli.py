@@ -55,9 +55,9 @@ def _positive(name):
 @click.option("--rerun", "rerun_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="also write a Rerun recording (.rrd)")
 @click.option("--no-progress", is_flag=True)
-def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, poses, voxel_m, min_frames,
-                max_relative_sigma, sigma_d_px, pixel_sigma, max_depth_m, frames_spec, trunks, consistency, rerun_path,
-                no_progress):
+def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, poses, voxel_m,
+                min_frames, max_relative_sigma, sigma_d_px, pixel_sigma, max_depth_m, frames_spec, trunks, consistency,
+                rerun_path, no_progress):
     """Fuse a stereo sequence (hawkstereo folder, Karlsruhe, EuRoC) into a 3D point-cloud map."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 

@@ -18,45 +18,68 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 import click
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import atomic_write_text
+from hawkstereo.params import check, click_options, positive
 
 
-@dataclass
+def _f(default, help: str | None = None, **cli):
+    """A field with its command-line help (and any `params.click_options` metadata)."""
+    meta = {"help": help, **cli}
+    if isinstance(default, list):
+        return field(default_factory=lambda: list(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
 class TrainConfig:
-    images: list[str] = field(default_factory=list)
-    out: str = "runs/hesr"
-    skimage: bool = True
-    pairs: list[str] = field(default_factory=list)
-    pair_fraction: float = 0.25
-    steps: int = 37_500
-    pretrain_steps: int = 30_000
-    batch: int = 16
-    crop: int = 96
-    lr: float = 1e-4
-    pretrain_lr: float | None = None
-    decay_start: int = 10_000
-    decay_final: float = 0.1
-    adv_weight: float = 1e-3
-    pixel_loss: str = "l1"
-    content: str | None = None
-    d_width: int = 16
-    degrade: str = "mix"
-    seed: int = 0
-    threads: int = 1
-    checkpoint_every_s: float = 180.0
-    log_every: int = 100
-    val_crops: int = 64
-    init: str | None = None
-    width: int = 24
-    blocks: int = 4
-    head_kernel: int = 3
-    sn: bool = True
-    residual: bool = True
+    """One training run; the CLI's options are made from these fields (`params.click_options`)."""
+
+    images: list[str] = _f([], "training image folders (searched recursively; evaluation images are refused). "
+                           "Repeat the option or pass several after one --images.", required=True, path=True)
+    out: str = _f("runs/hesr", "run folder (checkpoints, logs)", required=True, path=True)
+    skimage: bool = _f(True, "also train on scikit-image's bundled images (never its Motorcycle pair)")
+    pairs: list[str] = _f([], "real x2 pair LR_PATH:HR_PATH (repeatable)", flags=["--pair"])
+    pair_fraction: float = _f(0.25, "share of crops from real pairs")
+    steps: int = _f(37_500, "total steps (both phases)")
+    pretrain_steps: int = _f(30_000, "phase 1 (pixel loss) steps")
+    batch: int = _f(16, "crops per step")
+    crop: int = _f(96, "HR crop size (even)")
+    learning_rate: float = _f(1e-4, "Adam learning rate (phase 2; phase 1 too unless --pretrain-learning-rate)",
+                              aliases=["--lr"])
+    pretrain_learning_rate: float | None = _f(None, "phase 1 learning rate (default: --learning-rate)",
+                                              aliases=["--pretrain-lr"])
+    decay_start: int = _f(10_000, "step from which the learning rate decays exponentially to --decay-final x "
+                          "the rate at the last step")
+    decay_final: float = _f(0.1, "learning-rate factor reached at the last step")
+    adv_weight: float = _f(1e-3, "weight of the adversarial loss in phase 2")
+    pixel_loss: Literal["l1", "mse"] = _f("l1", "phase 1 pixel loss")
+    content: str | None = _f(None, "phase 2 content loss: vgg19:PATH (local VGG19 state_dict), l1 or mse "
+                             "(default: the pixel loss)")
+    d_width: int = _f(16, "discriminator base channels")
+    degrade: Literal["mix", "aa", "cubic", "area"] = _f("mix", "how LR crops are made from HR (docs/hesr.md)")
+    seed: int = _f(0, "seed of the batches, the validation crops and the initial weights")
+    threads: int = _f(1, "torch CPU threads")
+    checkpoint_every_s: float = _f(180.0, "seconds between checkpoints", aliases=["--checkpoint-every"])
+    log_every: int = _f(100, "steps between log lines")
+    val_crops: int = _f(64, "validation crops (fixed, from the training images)")
+    init: str | None = _f(None, "initialise from a pretrained SRGAN generator state_dict (64 ch, 5 blocks; "
+                          "RGB->grey)", path=True)
+    width: int = _f(24, "generator channels")
+    blocks: int = _f(4, "generator residual blocks")
+    head_kernel: int = _f(3, "generator head convolution kernel (odd)")
+    sn: bool = _f(True, "spectral normalisation of the generator")
+    residual: bool = _f(True, "generator adds its output to the bicubic upscale")
+
+    def __post_init__(self) -> None:
+        check(self, "sr train", _RANGES)
+        if self.pretrain_steps > self.steps:
+            raise HawkStereoError(f"--pretrain-steps {self.pretrain_steps} exceeds --steps {self.steps}")
 
     def gen_config(self):
         from hawkstereo.sr.model import GeneratorConfig
@@ -64,12 +87,39 @@ class TrainConfig:
         return GeneratorConfig(width=self.width, blocks=self.blocks, head_kernel=self.head_kernel,
                                sn=self.sn, residual=self.residual)
 
-    def lr_at(self, step: int) -> float:
-        base = self.pretrain_lr if (self.pretrain_lr and step < self.pretrain_steps) else self.lr
+    def learning_rate_at(self, step: int) -> float:
+        base = (self.pretrain_learning_rate if (self.pretrain_learning_rate and step < self.pretrain_steps)
+                else self.learning_rate)
         if step >= self.decay_start and self.steps > self.decay_start:
             frac = (step - self.decay_start) / (self.steps - self.decay_start)
             base *= self.decay_final ** frac
         return base
+
+
+def _at_least(n):
+    return lambda v: v >= n
+
+
+_RANGES = (
+    ("pair_fraction", lambda v: 0 <= v <= 1, "a fraction in [0, 1]"),
+    ("steps", _at_least(1), "at least 1"),
+    ("pretrain_steps", _at_least(0), "at least 0"),
+    ("batch", _at_least(1), "at least 1"),
+    ("crop", lambda v: v >= 2 and v % 2 == 0, "an even size of at least 2 px"),
+    ("learning_rate", positive, "positive"),
+    ("pretrain_learning_rate", lambda v: v is None or positive(v), "None or positive"),
+    ("decay_start", _at_least(0), "at least 0"),
+    ("decay_final", lambda v: 0 < v <= 1, "a factor in (0, 1]"),
+    ("adv_weight", lambda v: v >= 0, "at least 0"),
+    ("d_width", _at_least(1), "at least 1"),
+    ("threads", _at_least(1), "at least 1"),
+    ("checkpoint_every_s", lambda v: v >= 0, "at least 0 s"),
+    ("log_every", _at_least(1), "at least 1"),
+    ("val_crops", _at_least(1), "at least 1"),
+    ("width", _at_least(1), "at least 1"),
+    ("blocks", _at_least(0), "at least 0"),
+    ("head_kernel", lambda v: v >= 1 and v % 2 == 1, "an odd size of at least 1"),
+)
 
 
 def _psnr(a, b) -> float:
@@ -95,208 +145,242 @@ def build_generator(cfg: TrainConfig):
     return Generator(cfg.gen_config())
 
 
-def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=print) -> dict:
-    """Run (or resume) training; returns a summary dict (also in RUN_DIR/summary.json)."""
+# ---------------------------------------------------------------- the steps of a run
+
+
+@dataclass
+class _Data:
+    images: object  # sr.data.ImageSet
+    sampler: object  # sr.data.CropSampler: batch k of (low_res, high_res) crops depends only on (seed, k)
+    val_low_res: object  # torch tensor, fixed validation crops
+    val_high_res: np.ndarray
+    val_psnr_bicubic: float
+
+
+def _data(cfg: TrainConfig) -> _Data:
     import torch
     import torch.nn.functional as F
 
     from hawkstereo.sr.data import CropSampler, load_images, load_pairs
-    from hawkstereo.sr.losses import content_loss, pixel_loss
-    from hawkstereo.sr.model import Discriminator, load_state_file
-
-    if cfg.pretrain_steps > cfg.steps:
-        raise HawkStereoError(f"--pretrain-steps {cfg.pretrain_steps} exceeds --steps {cfg.steps}")
-    torch.set_num_threads(max(1, cfg.threads))
-    torch.use_deterministic_algorithms(True)
-    torch.manual_seed(cfg.seed)
-    out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
 
     images = load_images(cfg.images, use_skimage=cfg.skimage)
     pairs = load_pairs(cfg.pairs) if cfg.pairs else []
     sampler = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade, seed=cfg.seed,
                           pairs=pairs, pair_fraction=cfg.pair_fraction)
-    val_lr, val_hr = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade,
-                                 seed=cfg.seed + 1_000_003).batch(0, cfg.val_crops)
-    val_lr_t = torch.from_numpy(val_lr)
-    val_bicubic = _psnr(F.interpolate(val_lr_t, scale_factor=2, mode="bicubic",
-                                      align_corners=False).clamp(0, 1).numpy(), val_hr)
+    val_low_res, val_high_res = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade,
+                                            seed=cfg.seed + 1_000_003).batch(0, cfg.val_crops)
+    val_low_res = torch.from_numpy(val_low_res)
+    bicubic = F.interpolate(val_low_res, scale_factor=2, mode="bicubic", align_corners=False).clamp(0, 1)
+    return _Data(images, sampler, val_low_res, val_high_res, _psnr(bicubic.numpy(), val_high_res))
+
+
+@dataclass
+class _Models:
+    gen: object
+    disc: object
+    opt_g: object
+    opt_d: object
+    pix: object  # phase 1 loss
+    content: object  # phase 2 content loss
+
+    def state(self, cfg: TrainConfig, step: int, elapsed_s: float) -> dict:
+        import torch
+
+        return {"step": step, "elapsed_s": elapsed_s, "gen": self.gen.state_dict(), "disc": self.disc.state_dict(),
+                "opt_g": self.opt_g.state_dict(), "opt_d": self.opt_d.state_dict(),
+                "torch_rng": torch.get_rng_state(), "gen_config": self.gen.config.to_dict(),
+                "train_config": dataclasses.asdict(cfg)}
+
+    def load(self, ck: dict) -> tuple[int, float]:
+        import torch
+
+        for name in ("gen", "disc", "opt_g", "opt_d"):
+            getattr(self, name).load_state_dict(ck[name])
+        torch.set_rng_state(ck["torch_rng"])
+        return ck["step"], ck["elapsed_s"]
+
+    def validate(self, data: _Data) -> float:
+        import torch
+
+        self.gen.eval()
+        with torch.no_grad():
+            v = _psnr(self.gen(data.val_low_res).clamp(0, 1).numpy(), data.val_high_res)
+        self.gen.train()
+        return v
+
+
+def _models(cfg: TrainConfig) -> _Models:
+    import torch
+
+    from hawkstereo.sr.losses import content_loss, pixel_loss
+    from hawkstereo.sr.model import Discriminator
 
     gen = build_generator(cfg)
     disc = Discriminator(cfg.d_width)
-    opt_g = torch.optim.Adam(gen.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
-    opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
-    pix = pixel_loss(cfg.pixel_loss)
-    content = content_loss(cfg.content, cfg.pixel_loss)
+    opt_g = torch.optim.Adam(gen.parameters(), lr=cfg.learning_rate, betas=(0.9, 0.999))
+    opt_d = torch.optim.Adam(disc.parameters(), lr=cfg.learning_rate, betas=(0.9, 0.999))
+    return _Models(gen, disc, opt_g, opt_d, pixel_loss(cfg.pixel_loss), content_loss(cfg.content, cfg.pixel_loss))
+
+
+def _train_step(cfg: TrainConfig, m: _Models, low_res, high_res, phase: int) -> dict[str, float]:
+    """One optimiser step: phase 1 the pixel loss, phase 2 the discriminator then the generator."""
+    import torch
+    import torch.nn.functional as F
+
+    sr = m.gen(low_res)
+    if phase == 1:
+        loss = m.pix(sr, high_res)
+        m.opt_g.zero_grad(set_to_none=True)
+        loss.backward()
+        m.opt_g.step()
+        return {"pix": float(loss.detach())}
+    real = m.disc.logits(high_res)
+    fake = m.disc.logits(sr.detach())
+    d_loss = (F.binary_cross_entropy_with_logits(real, torch.ones_like(real))
+              + F.binary_cross_entropy_with_logits(fake, torch.zeros_like(fake)))
+    m.opt_d.zero_grad(set_to_none=True)
+    d_loss.backward()
+    m.opt_d.step()
+    adv_logit = m.disc.logits(sr)
+    adv = F.binary_cross_entropy_with_logits(adv_logit, torch.ones_like(adv_logit))
+    c = m.content(sr, high_res)
+    g_loss = c + cfg.adv_weight * adv
+    m.opt_g.zero_grad(set_to_none=True)
+    g_loss.backward()
+    m.opt_g.step()
+    return {"content": float(c.detach()), "adv": float(adv.detach()), "d": float(d_loss.detach()),
+            "pix": float(m.pix(sr.detach(), high_res))}
+
+
+class _Bar:
+    """The rich progress bar, or nothing."""
+
+    def __init__(self, enabled: bool, total: int, completed: int):
+        self.bar = None
+        if enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self.bar = Progress(TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
+                                TimeRemainingColumn(), TextColumn("{task.fields[losses]}"))
+            self.bar.start()
+            self.task = self.bar.add_task("train", total=total, completed=completed, phase="", losses="")
+
+    def update(self, step: int, phase: int, losses: dict) -> None:
+        if self.bar is not None:
+            self.bar.update(self.task, completed=step, phase=f"phase {phase}",
+                            losses=" ".join(f"{k}={v:.4f}" for k, v in losses.items()))
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+
+
+def _setup(cfg: TrainConfig) -> Path:
+    import torch
+
+    torch.set_num_threads(max(1, cfg.threads))
+    torch.use_deterministic_algorithms(True)
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def _write_config(out: Path, cfg: TrainConfig, m: _Models, data: _Data) -> None:
+    config_d = dataclasses.asdict(cfg)
+    config_d["generator"] = m.gen.config.to_dict()
+    config_d["images_per_group"] = data.images.summary()
+    atomic_write_text(out / "config.json", json.dumps(config_d, indent=2))
+
+
+def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=print) -> dict:
+    """Run (or resume) training; returns a summary dict (also in RUN_DIR/summary.json)."""
+    import torch
+
+    from hawkstereo.sr.model import load_state_file
+
+    out = _setup(cfg)
+    data = _data(cfg)
+    m = _models(cfg)
     step, elapsed = 0, 0.0
     latest = out / "latest.pt"
     if resume and latest.is_file():
-        ck = load_state_file(latest, "training checkpoint", weights_only=False)
-        gen.load_state_dict(ck["gen"])
-        disc.load_state_dict(ck["disc"])
-        opt_g.load_state_dict(ck["opt_g"])
-        opt_d.load_state_dict(ck["opt_d"])
-        torch.set_rng_state(ck["torch_rng"])
-        step, elapsed = ck["step"], ck["elapsed_s"]
+        step, elapsed = m.load(load_state_file(latest, "training checkpoint", weights_only=False))
         echo(f"resumed {latest} at step {step}")
-    config_d = dataclasses.asdict(cfg)
-    config_d["generator"] = gen.config.to_dict()
-    config_d["images_per_group"] = images.summary()
-    atomic_write_text(out / "config.json", json.dumps(config_d, indent=2))
+    _write_config(out, cfg, m, data)
 
     def checkpoint(path: Path, s: int) -> None:
-        _save({"step": s, "elapsed_s": elapsed + (time.perf_counter() - t_start),
-               "gen": gen.state_dict(), "disc": disc.state_dict(), "opt_g": opt_g.state_dict(),
-               "opt_d": opt_d.state_dict(), "torch_rng": torch.get_rng_state(),
-               "gen_config": gen.config.to_dict(), "train_config": dataclasses.asdict(cfg)}, path)
-
-    def validate() -> float:
-        gen.eval()
-        with torch.no_grad():
-            v = _psnr(gen(val_lr_t).clamp(0, 1).numpy(), val_hr)
-        gen.train()
-        return v
+        _save(m.state(cfg, s, elapsed + (time.perf_counter() - t_start)), path)
 
     log = open(out / "log.jsonl", "a", encoding="utf-8")
-    t_start = time.perf_counter()
-    last_ck = t_start
+    t_start = last_ck = time.perf_counter()
     acc: dict[str, list[float]] = {}
-    bar = None
-    if progress:
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
-
-        bar = Progress(TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
-                       TimeRemainingColumn(), TextColumn("{task.fields[losses]}"))
-        bar.start()
-        task = bar.add_task("train", total=cfg.steps, completed=step, phase="", losses="")
-    gen.train()
-    disc.train()
+    bar = _Bar(progress, cfg.steps, step)
+    m.gen.train()
+    m.disc.train()
     try:
         while step < cfg.steps:
             phase = 1 if step < cfg.pretrain_steps else 2
-            lr = cfg.lr_at(step)
-            for opt in (opt_g, opt_d):
+            rate = cfg.learning_rate_at(step)
+            for opt in (m.opt_g, m.opt_d):
                 for group in opt.param_groups:
-                    group["lr"] = lr
-            lr_np, hr_np = sampler.batch(step, cfg.batch)
-            lr_t, hr_t = torch.from_numpy(lr_np), torch.from_numpy(hr_np)
-            losses = {}
-            if phase == 1:
-                sr = gen(lr_t)
-                loss = pix(sr, hr_t)
-                opt_g.zero_grad(set_to_none=True)
-                loss.backward()
-                opt_g.step()
-                losses["pix"] = float(loss.detach())
-            else:
-                sr = gen(lr_t)
-                real = disc.logits(hr_t)
-                fake = disc.logits(sr.detach())
-                d_loss = (F.binary_cross_entropy_with_logits(real, torch.ones_like(real))
-                          + F.binary_cross_entropy_with_logits(fake, torch.zeros_like(fake)))
-                opt_d.zero_grad(set_to_none=True)
-                d_loss.backward()
-                opt_d.step()
-                adv_logit = disc.logits(sr)
-                adv = F.binary_cross_entropy_with_logits(adv_logit, torch.ones_like(adv_logit))
-                c = content(sr, hr_t)
-                g_loss = c + cfg.adv_weight * adv
-                opt_g.zero_grad(set_to_none=True)
-                g_loss.backward()
-                opt_g.step()
-                losses.update(content=float(c.detach()), adv=float(adv.detach()), d=float(d_loss.detach()),
-                              pix=float(pix(sr.detach(), hr_t)))
+                    group["lr"] = rate
+            low_res, high_res = (torch.from_numpy(a) for a in data.sampler.batch(step, cfg.batch))
+            losses = _train_step(cfg, m, low_res, high_res, phase)
             for k, v in losses.items():
                 acc.setdefault(k, []).append(v)
             step += 1
-            if bar is not None:
-                bar.update(task, completed=step, phase=f"phase {phase}",
-                           losses=" ".join(f"{k}={v:.4f}" for k, v in losses.items()))
+            bar.update(step, phase, losses)
             now = time.perf_counter()
             end_of_phase1 = step == cfg.pretrain_steps
             if step % cfg.log_every == 0 or step == cfg.steps or end_of_phase1:
-                rec = {"step": step, "phase": phase, "lr": lr,
+                rec = {"step": step, "phase": phase, "learning_rate": rate,
                        "elapsed_s": round(elapsed + now - t_start, 1),
                        **{k: float(np.mean(v)) for k, v in acc.items()}}
                 acc = {}
                 if now - last_ck >= cfg.checkpoint_every_s or step == cfg.steps or end_of_phase1:
-                    rec["val_psnr"] = round(validate(), 3)
-                    rec["val_psnr_bicubic"] = round(val_bicubic, 3)
+                    rec["val_psnr"] = round(m.validate(data), 3)
+                    rec["val_psnr_bicubic"] = round(data.val_psnr_bicubic, 3)
                     checkpoint(latest, step)
                     last_ck = now
                     if end_of_phase1:
                         checkpoint(out / "pretrain.pt", step)
                 log.write(json.dumps(rec) + "\n")
                 log.flush()
-                if bar is None:
+                if bar.bar is None:
                     echo(json.dumps(rec))
         checkpoint(latest, step)
         checkpoint(out / "final.pt", step)
         if cfg.pretrain_steps == cfg.steps and not (out / "pretrain.pt").is_file():
             checkpoint(out / "pretrain.pt", step)
     finally:
-        if bar is not None:
-            bar.stop()
+        bar.stop()
         log.close()
-    summary = {"steps": step, "train_time_s": round(elapsed + time.perf_counter() - t_start, 1),
-               "val_psnr": round(validate(), 3), "val_psnr_bicubic": round(val_bicubic, 3),
-               "images_per_group": images.summary()}
+    return _write_summary(out, step, elapsed + time.perf_counter() - t_start, m, data)
+
+
+def _write_summary(out: Path, step: int, train_time_s: float, m: _Models, data: _Data) -> dict:
+    summary = {"steps": step, "train_time_s": round(train_time_s, 1),
+               "val_psnr": round(m.validate(data), 3), "val_psnr_bicubic": round(data.val_psnr_bicubic, 3),
+               "images_per_group": data.images.summary()}
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
 
 
 @click.command("train")
-@click.option("--images", "images", multiple=True, required=True, type=click.Path(),
-              help="training image folders (searched recursively; evaluation images are refused). "
-                   "Repeat the option or pass several after one --images.")
 @click.argument("more_images", nargs=-1, type=click.Path())
-@click.option("--out", "out", required=True, type=click.Path(), help="run folder (checkpoints, logs)")
-@click.option("--skimage/--no-skimage", default=True, show_default=True,
-              help="also train on scikit-image's bundled images (never its Motorcycle pair)")
-@click.option("--pair", "pairs", multiple=True, help="real x2 pair LR_PATH:HR_PATH (repeatable)")
-@click.option("--pair-fraction", default=0.25, show_default=True, help="share of crops from real pairs")
-@click.option("--steps", default=37_500, show_default=True, help="total steps (both phases)")
-@click.option("--pretrain-steps", default=30_000, show_default=True, help="phase 1 (pixel loss) steps")
-@click.option("--batch", default=16, show_default=True)
-@click.option("--crop", default=96, show_default=True, help="HR crop size")
-@click.option("--lr", default=1e-4, show_default=True, help="Adam learning rate (phase 2; phase 1 too unless --pretrain-lr)")
-@click.option("--pretrain-lr", default=None, type=float, help="phase 1 learning rate (default: --lr)")
-@click.option("--decay-start", default=10_000, show_default=True,
-              help="step from which the learning rate decays exponentially to --decay-final x lr at the last step")
-@click.option("--decay-final", default=0.1, show_default=True)
-@click.option("--adv-weight", default=1e-3, show_default=True)
-@click.option("--pixel-loss", type=click.Choice(["l1", "mse"]), default="l1", show_default=True)
-@click.option("--content", default=None,
-              help="phase 2 content loss: vgg19:PATH (local VGG19 state_dict), l1 or mse (default: the pixel loss)")
-@click.option("--width", default=24, show_default=True, help="generator channels")
-@click.option("--blocks", default=4, show_default=True, help="generator residual blocks")
-@click.option("--d-width", default=16, show_default=True, help="discriminator base channels")
-@click.option("--degrade", type=click.Choice(["mix", "aa", "cubic", "area"]), default="mix", show_default=True)
-@click.option("--init", default=None, type=click.Path(),
-              help="initialise from a pretrained SRGAN generator state_dict (64 ch, 5 blocks; RGB->grey)")
-@click.option("--seed", default=0, show_default=True)
-@click.option("--threads", default=1, show_default=True, help="torch CPU threads")
-@click.option("--checkpoint-every", default=180.0, show_default=True, help="seconds between checkpoints")
-@click.option("--log-every", default=100, show_default=True)
+@click_options(TrainConfig)
 @click.option("--resume/--no-resume", default=True, show_default=True, help="continue from RUN_DIR/latest.pt")
 @click.option("--progress/--no-progress", default=True, show_default=True, help="rich progress bar")
-def sr_train_command(images, more_images, out, skimage, pairs, pair_fraction, steps, pretrain_steps,
-                     batch, crop, lr, pretrain_lr, decay_start, decay_final, adv_weight, pixel_loss,
-                     content, width, blocks, d_width, degrade, init, seed, threads, checkpoint_every,
-                     log_every, resume, progress):
+def sr_train_command(more_images, resume, progress, **fields):
     """Train the HESR generator (phase 1 pixel loss, phase 2 SRGAN adversarial fine-tuning)."""
     try:
         import torch  # noqa: F401
     except ImportError:
         raise HawkStereoError("training needs torch: install the 'train' extra (see README)") from None
-    cfg = TrainConfig(images=list(images) + list(more_images), out=str(out), skimage=skimage,
-                      pairs=list(pairs), pair_fraction=pair_fraction, steps=steps,
-                      pretrain_steps=pretrain_steps, batch=batch, crop=crop, lr=lr,
-                      pretrain_lr=pretrain_lr, decay_start=decay_start, decay_final=decay_final,
-                      adv_weight=adv_weight, pixel_loss=pixel_loss, content=content, width=width,
-                      blocks=blocks, d_width=d_width, degrade=degrade, init=init, seed=seed,
-                      threads=threads, checkpoint_every_s=checkpoint_every, log_every=log_every)
-    summary = train(cfg, progress=progress, resume=resume, echo=click.echo)
+    fields["images"] = list(fields["images"]) + list(more_images)
+    fields["pairs"] = list(fields["pairs"])
+    summary = train(TrainConfig(**fields), progress=progress, resume=resume, echo=click.echo)
     click.echo(json.dumps(summary))
 
 

@@ -19,16 +19,17 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 @click.option("--pairs", type=int, default=2, show_default=True, help="camera poses per lighting")
 @click.option("--spp", type=int, default=9, show_default=True,
               help="samples per pixel at 1280x800 (rounded up to a square)")
-@click.option("--max-depth", type=int, default=3, show_default=True, help="path length (2 = direct light only)")
+@click.option("--max-bounces", type=click.IntRange(min=1), default=3, show_default=True,
+              help="longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)")
 @click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
               default=Path(".hawkstereo_cache"), show_default=True, help="textures and meshes cache")
 @click.option("--no-progress", is_flag=True)
-def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_depth, cache_dir, no_progress):
+def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bounces, cache_dir, no_progress):
     """Render synthetic orchard stereo pairs (OAK-D rig, 800p and binned 400p) with exact GT."""
     from hawkstereo.synth.orchard import generate_orchard
 
     written = generate_orchard(out_dir, lightings=tuple(lightings) or ("dusk", "noon", "mixed"), planting=planting,
-                               seed=seed, pairs=pairs, spp=spp, max_depth=max_depth, cache_dir=cache_dir,
+                               seed=seed, pairs=pairs, spp=spp, max_bounces=max_bounces, cache_dir=cache_dir,
                                progress=not no_progress)
     click.echo(f"wrote {len(written)} pairs (two resolutions each) under {out_dir}")
 

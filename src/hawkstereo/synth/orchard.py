@@ -11,7 +11,7 @@ exactly ``calib.scaled(0.5)``. Each resolution gets its own folder per pair::
 no surface (sky; Middlebury's "unknown"). ``depth0.npy``: float32 z-depth in metres, +inf for
 sky. Both come from Mitsuba's depth AOV through the pixel centres of that grid (rendered at
 each resolution, not resampled). ``calib.txt``: Middlebury layout; ``ndisp``/``vmax`` give the
-largest GT disparity. ``meta.json``: lighting, planting, seed, pose, exposure, spp.
+largest GT disparity. ``meta.json``: lighting, planting, seed, pose, exposure, spp, max_bounces.
 """
 
 from __future__ import annotations
@@ -96,25 +96,26 @@ def write_pair(out_dir: Path, name: str, pair: RenderedPair, sensor: SensorModel
     return folders
 
 
-def random_aisle_pose(rng: np.random.Generator, layout_row_spacing: float = 4.0, y_range=(-10.0, 30.0)):
+def random_aisle_pose(rng: np.random.Generator, row_spacing_m: float = 4.0, y_range_m=(-10.0, 30.0)):
     """A camera somewhere in an aisle, 1.2-2.5 m high, looking roughly along the rows."""
     from hawkstereo.synth.render import look_pose
 
     aisle = int(rng.integers(-1, 2))
-    x = aisle * layout_row_spacing + rng.uniform(-0.6, 0.6)
-    y = rng.uniform(*y_range)
+    x = aisle * row_spacing_m + rng.uniform(-0.6, 0.6)
+    y = rng.uniform(*y_range_m)
     z = rng.uniform(1.2, 2.5)
     yaw = 90.0 + rng.uniform(-20, 20) + (180.0 if rng.random() < 0.3 else 0.0)
     return look_pose([x, y, z], yaw, pitch_deg=rng.uniform(-8, 3), roll_deg=rng.normal(0, 1.0))
 
 
 def generate_orchard(out_dir: Path, *, lightings=("dusk", "noon", "mixed"), planting: str = "orderly",
-                     seed: int = 0, pairs: int = 2, spp: int = 9, max_depth: int = 3,
+                     seed: int = 0, pairs: int = 2, spp: int = 9, max_bounces: int = 3,
                      cache_dir: Path = Path(".hawkstereo_cache"), progress: bool = True) -> list[dict]:
-    """Render ``pairs`` poses per lighting (same poses in every lighting) and write them."""
+    """Render ``pairs`` poses per lighting (same poses in every lighting) and write them; returns the
+    folders of each pair (`write_pair`). ``max_bounces``: the longest light path (`scene.scene_dict`)."""
     from rich.progress import Progress
 
-    from hawkstereo.synth.scene import get_lighting, load_scene, make_layout
+    from hawkstereo.synth.scene import load_scene, make_layout, sun_sky
 
     if pairs < 1:
         raise HawkStereoError("--pairs must be at least 1")
@@ -126,14 +127,13 @@ def generate_orchard(out_dir: Path, *, lightings=("dusk", "noon", "mixed"), plan
     with Progress(disable=not progress) as bar:
         task = bar.add_task("rendering orchard pairs", total=len(lightings) * pairs)
         for lighting_name in lightings:
-            lighting = get_lighting(lighting_name)
-            scene = load_scene(layout, lighting, cache_dir, max_depth=max_depth)
+            scene = load_scene(layout, sun_sky(lighting_name), cache_dir, max_bounces=max_bounces)
             for i, pose in enumerate(poses):
                 name = f"orchard_{planting}_s{seed}_{lighting_name}_{i:03d}"
                 pair = render_pair(scene, pose, spp=spp, seed=seed * 1000 + i)
                 rng = np.random.default_rng([seed, i, sum(map(ord, lighting_name))])
                 meta = {"lighting": lighting_name, "planting": planting, "seed": seed, "index": i, "spp": spp,
-                        "max_depth": max_depth, "generator": "hawkstereo.synth.orchard"}
+                        "max_bounces": max_bounces, "generator": "hawkstereo.synth.orchard"}
                 written.append(write_pair(out_dir, name, pair, sensor, rng, meta))
                 bar.advance(task)
     atomic_write_text(Path(out_dir) / "layout.json", json.dumps(layout.to_dict(), indent=1))

@@ -29,8 +29,8 @@ import numpy as np
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.synth.camera import grey_from_rgb
 
-NEAR_CLIP = 0.01
-FAR_CLIP = 10000.0
+NEAR_CLIP_M = 0.01
+FAR_CLIP_M = 10000.0
 
 
 def look_pose(position, yaw_deg: float, pitch_deg: float = 0.0, roll_deg: float = 0.0) -> np.ndarray:
@@ -71,7 +71,7 @@ def sensor_dict(T_world_cam: np.ndarray, calib: StereoCalibration, *, spp: int =
         x0, y0, cw, ch = (int(v) for v in crop)
         film.update(crop_offset_x=x0, crop_offset_y=y0, crop_width=cw, crop_height=ch)
     return {
-        "type": "perspective", "fov": fov, "fov_axis": "x", "near_clip": NEAR_CLIP, "far_clip": FAR_CLIP,
+        "type": "perspective", "fov": fov, "fov_axis": "x", "near_clip": NEAR_CLIP_M, "far_clip": FAR_CLIP_M,
         "to_world": mi.ScalarTransform4f(to_world.tolist()),
         "sampler": {"type": "stratified", "sample_count": int(spp), "jitter": bool(jitter), "seed": int(sampler_seed)},
         "film": film,
@@ -111,7 +111,7 @@ def z_from_ray_depth(t: np.ndarray, calib: StereoCalibration, offset: tuple = (0
     u += offset[0]
     v += offset[1]
     cos = 1.0 / np.sqrt(1.0 + ((u - calib.cx) / calib.fx) ** 2 + ((v - calib.cy) / calib.fy) ** 2)
-    z = t * cos + NEAR_CLIP
+    z = t * cos + NEAR_CLIP_M
     z[~(t > 0)] = np.inf
     return z.astype(np.float32)
 

@@ -1,7 +1,7 @@
-"""Orchard layouts, the three lightings, and Mitsuba scene dictionaries.
+"""Orchard layouts, the sun and sky of the three lightings, and Mitsuba scene dictionaries.
 
 World frame: metres, z up, tree rows parallel to +y, the aisle the camera stands in at x = 0
-(rows at x = +-row_spacing/2, +-3 row_spacing/2, ...). Trees have a bark-textured trunk
+(rows at x = +-row_spacing_m/2, +-3 row_spacing_m/2, ...). Trees have a bark-textured trunk
 (cylinder) and a crown of 3-5 leaf-textured ellipsoids. The ground is one large textured
 plane; the sky is a procedural environment map and the sun a directional emitter.
 
@@ -16,6 +16,7 @@ is sunlit; under ``noon`` (70 deg) the board is in the sun; at ``dusk`` everythi
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,8 +26,26 @@ import numpy as np
 from hawkstereo.errors import HawkStereoError
 
 
+def _accepts_old_names(**old_to_new: str):
+    """Let a function take its parameters' old names too (bench/ranging.py still passes them)."""
+
+    def decorate(fn):
+        @functools.wraps(fn)
+        def wrapper(*args, **kwargs):
+            for old, new in old_to_new.items():
+                if old in kwargs:
+                    kwargs[new] = kwargs.pop(old)
+            return fn(*args, **kwargs)
+
+        return wrapper
+
+    return decorate
+
+
 @dataclass(frozen=True)
-class Lighting:
+class SunSky:
+    """The illumination of one lighting: a directional sun and a gradient sky."""
+
     name: str
     sun_elevation_deg: float
     sun_azimuth_deg: float  # 0 = +x (across the rows), 90 = +y (along the rows, ahead)
@@ -42,21 +61,28 @@ class Lighting:
         return np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
 
 
-LIGHTINGS: dict[str, Lighting] = {
-    "dusk": Lighting("dusk", 4.0, -120.0, (0.08, 0.045, 0.02), (0.006, 0.008, 0.014),
+SUN_SKIES: dict[str, SunSky] = {
+    "dusk": SunSky("dusk", 4.0, -120.0, (0.08, 0.045, 0.02), (0.006, 0.008, 0.014),
                      (0.020, 0.014, 0.010), "low, dim sun from behind-left; dark, noisy frames at the AE caps"),
-    "noon": Lighting("noon", 65.0, -60.0, (4.0, 3.85, 3.6), (0.25, 0.40, 0.80), (0.55, 0.65, 0.80),
+    "noon": SunSky("noon", 65.0, -60.0, (4.0, 3.85, 3.6), (0.25, 0.40, 0.80), (0.55, 0.65, 0.80),
                      "high bright sun from behind the camera, short hard shadows, bright sky"),
-    "mixed": Lighting("mixed", 35.0, -15.0, (5.0, 4.7, 4.2), (0.06, 0.09, 0.18), (0.14, 0.16, 0.20),
+    "mixed": SunSky("mixed", 35.0, -15.0, (5.0, 4.7, 4.2), (0.06, 0.09, 0.18), (0.14, 0.16, 0.20),
                       "strong side sun with a dim sky: large, deep shadows across the aisle; the target "
                       "board is shaded by the tree beside it"),
 }
 
 
-def get_lighting(name: str) -> Lighting:
-    if name not in LIGHTINGS:
-        raise HawkStereoError(f"unknown lighting '{name}'; choose one of {', '.join(LIGHTINGS)}")
-    return LIGHTINGS[name]
+def sun_sky(name: str) -> SunSky:
+    """The sun and sky of the lighting ``name`` (dusk, noon, mixed)."""
+    if name not in SUN_SKIES:
+        raise HawkStereoError(f"unknown lighting '{name}'; choose one of {', '.join(SUN_SKIES)}")
+    return SUN_SKIES[name]
+
+
+get_lighting = sun_sky  # the old name, still used by bench/ranging.py
+
+
+# Trees and the board are in the world frame, every length in metres.
 
 
 @dataclass(frozen=True)
@@ -88,40 +114,42 @@ class OrchardLayout:
                 "board": None if self.board is None else asdict(self.board)}
 
 
-def make_layout(seed: int = 0, planting: str = "orderly", *, n_rows: int = 6, row_spacing: float = 4.0,
-                tree_spacing: float = 2.0, y_range: tuple = (-30.0, 60.0), board_y: float | None = None,
-                board_z: float = 1.5) -> OrchardLayout:
-    """A seeded orchard. ``board_y`` places the ranging board at (0, board_y, board_z)."""
+@_accepts_old_names(board_y="board_y_m", board_z="board_z_m")
+def make_layout(seed: int = 0, planting: str = "orderly", *, n_rows: int = 6, row_spacing_m: float = 4.0,
+                tree_spacing_m: float = 2.0, y_range_m: tuple = (-30.0, 60.0), board_y_m: float | None = None,
+                board_z_m: float = 1.5) -> OrchardLayout:
+    """A seeded orchard. ``board_y_m`` places the ranging board's centre at (0, board_y_m, board_z_m)."""
     if planting not in ("orderly", "disorderly"):
         raise HawkStereoError(f"planting must be 'orderly' or 'disorderly', got '{planting}'")
     rng = np.random.default_rng([seed, 7])
     disorder = planting == "disorderly"
     trees = []
-    row_xs = [(i - (n_rows - 1) / 2.0) * row_spacing for i in range(n_rows)]
+    row_xs = [(i - (n_rows - 1) / 2.0) * row_spacing_m for i in range(n_rows)]
     for row_x in row_xs:
         lean = rng.normal(0, 0.015) if disorder else 0.0  # row not quite straight
-        phase = rng.uniform(0, tree_spacing)
-        y = y_range[0] + phase
-        while y < y_range[1]:
+        phase = rng.uniform(0, tree_spacing_m)
+        y = y_range_m[0] + phase
+        while y < y_range_m[1]:
             if disorder and rng.random() < 0.12:
-                y += tree_spacing * rng.uniform(0.8, 1.2)
+                y += tree_spacing_m * rng.uniform(0.8, 1.2)
                 continue
             jitter = 0.35 if disorder else 0.06
             tx = row_x + lean * y + rng.normal(0, jitter * 0.5)
             ty = y + rng.normal(0, jitter)
             size = rng.uniform(0.7, 1.3) if disorder else rng.uniform(0.9, 1.1)
             trees.append(_tree(rng, tx, ty, size))
-            y += tree_spacing * (rng.uniform(0.7, 1.3) if disorder else 1.0)
+            y += tree_spacing_m * (rng.uniform(0.7, 1.3) if disorder else 1.0)
     board = None
-    if board_y is not None:
-        board = Board(0.0, float(board_y), float(board_z))
+    if board_y_m is not None:
+        board = Board(0.0, float(board_y_m), float(board_z_m))
         # Keep the aisle in front of the board clear and put the shade tree beside it.
-        trees = [t for t in trees if not (abs(t.x) < 1.6 and t.y < board_y + 1.0)]
-        trees = [t for t in trees if not (abs(t.x - row_spacing / 2) < 1.0 and abs(t.y - board_y) < 2.5)]
-        trees.append(Tree(x=row_spacing / 2 + 0.3, y=board_y + 0.3, trunk_radius=0.14, trunk_height=2.2,
-                          crown=((row_spacing / 2 + 0.5, board_y + 0.3, 3.4, 1.5, 1.4, 1.0),
-                                 (row_spacing / 2 - 0.1, board_y - 0.3, 3.1, 1.1, 1.1, 0.8),
-                                 (row_spacing / 2 + 0.6, board_y + 0.9, 2.9, 1.0, 1.0, 0.8))))
+        half = row_spacing_m / 2
+        trees = [t for t in trees if not (abs(t.x) < 1.6 and t.y < board_y_m + 1.0)]
+        trees = [t for t in trees if not (abs(t.x - half) < 1.0 and abs(t.y - board_y_m) < 2.5)]
+        trees.append(Tree(x=half + 0.3, y=board_y_m + 0.3, trunk_radius=0.14, trunk_height=2.2,
+                          crown=((half + 0.5, board_y_m + 0.3, 3.4, 1.5, 1.4, 1.0),
+                                 (half - 0.1, board_y_m - 0.3, 3.1, 1.1, 1.1, 0.8),
+                                 (half + 0.6, board_y_m + 0.9, 2.9, 1.0, 1.0, 0.8))))
     return OrchardLayout(seed=seed, planting=planting, trees=trees, board=board)
 
 
@@ -219,7 +247,8 @@ def trunk_mesh(layout: OrchardLayout, bark_tile_m: float = 0.8, segments: int = 
         normal = np.column_stack([ring, np.zeros(len(ring))])
         N.append(np.concatenate([normal, normal]))
         u = ang / (2 * np.pi) * max(1.0, round(2 * np.pi * r / (bark_tile_m / 2)))
-        U.append(np.concatenate([np.column_stack([u, np.zeros_like(u)]), np.column_stack([u, np.full_like(u, h / bark_tile_m)])]))
+        U.append(np.concatenate([np.column_stack([u, np.zeros_like(u)]),
+                                 np.column_stack([u, np.full_like(u, h / bark_tile_m)])]))
         k = np.arange(segments)
         m = segments + 1
         F.append(base + np.concatenate([np.stack([k, k + 1, m + k], 1), np.stack([k + 1, m + k + 1, m + k], 1)]))
@@ -249,9 +278,13 @@ def mesh_files(layout: OrchardLayout, cache_dir: Path) -> dict:
     return paths
 
 
-def scene_dict(layout: OrchardLayout, lighting: Lighting, cache_dir: Path, *, texture_seed: int | None = None,
-               max_depth: int = 3) -> dict:
+@_accepts_old_names(max_depth="max_bounces")
+def scene_dict(layout: OrchardLayout, illumination: SunSky, cache_dir: Path, *, texture_seed: int | None = None,
+               max_bounces: int = 3) -> dict:
     """The Mitsuba scene (no sensor: sensors are passed to `mi.render`).
+
+    ``max_bounces``: the longest light path, Mitsuba's ``max_depth`` (2 = direct light only, 3 = one
+    bounce of indirect light).
 
     Trees are two triangle meshes (all crowns, all trunks): Mitsuba's scalar AOV integrator
     slows down with the number of shapes, meshes keep it at a fraction of a second.
@@ -267,13 +300,13 @@ def scene_dict(layout: OrchardLayout, lighting: Lighting, cache_dir: Path, *, te
     ground, board_tex = texture_file("ground", tseed, cache_dir), texture_file("board", tseed, cache_dir)
     meshes = mesh_files(layout, cache_dir)
 
-    envmap = sky((lighting.sky_zenith, lighting.sky_horizon, (0.02, 0.02, 0.02)))
+    envmap = sky((illumination.sky_zenith, illumination.sky_horizon, (0.02, 0.02, 0.02)))
     d: dict = {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": max_depth},
+        "integrator": {"type": "path", "max_depth": max_bounces},  # Mitsuba's name for the path length
         "sky": {"type": "envmap", "bitmap": mi.Bitmap(envmap), "to_world": T().rotate([1, 0, 0], 90)},
-        "sun": {"type": "directional", "direction": (-lighting.sun_direction).tolist(),
-                "irradiance": {"type": "rgb", "value": list(lighting.sun_irradiance)}},
+        "sun": {"type": "directional", "direction": (-illumination.sun_direction).tolist(),
+                "irradiance": {"type": "rgb", "value": list(illumination.sun_irradiance)}},
         "ground": {"type": "rectangle", "to_world": T().scale([400.0, 400.0, 1.0]),
                    "bsdf": {"type": "diffuse", "reflectance": _bitmap(ground, (200.0, 200.0))}},
     }
@@ -285,14 +318,16 @@ def scene_dict(layout: OrchardLayout, lighting: Lighting, cache_dir: Path, *, te
                        "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(leaves)}}}
     if layout.board is not None:
         b = layout.board
+        half = b.size / 2
         d["board"] = {"type": "rectangle",
-                      "to_world": T().translate([b.x, b.y, b.z]).rotate([1, 0, 0], 90).scale([b.size / 2, b.size / 2, 1]),
+                      "to_world": T().translate([b.x, b.y, b.z]).rotate([1, 0, 0], 90).scale([half, half, 1]),
                       "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(board_tex)}}}
     return d
 
 
-def load_scene(layout: OrchardLayout, lighting: Lighting, cache_dir: Path, **kwargs):
+def load_scene(layout: OrchardLayout, illumination: SunSky, cache_dir: Path, **kwargs):
+    """The loaded Mitsuba scene; ``kwargs`` go to `scene_dict` (``texture_seed``, ``max_bounces``)."""
     from hawkstereo.synth import require_mitsuba
 
     mi = require_mitsuba()
-    return mi.load_dict(scene_dict(layout, lighting, cache_dir, **kwargs))
+    return mi.load_dict(scene_dict(layout, illumination, cache_dir, **kwargs))

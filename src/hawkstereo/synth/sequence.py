@@ -44,7 +44,7 @@ GRAVITY = 9.81
 @dataclass(frozen=True)
 class Trajectory:
     duration_s: float = 12.0
-    start: tuple = (0.0, 0.0, 3.0)
+    start_m: tuple = (0.0, 0.0, 3.0)  # world position at t = 0
     yaw0_deg: float = 90.0
     move_m: float = 0.0
     wobble_m: float = 0.02
@@ -57,9 +57,9 @@ class Trajectory:
     def position(self, t) -> np.ndarray:
         t = np.asarray(t, float)
         w = self.wobble_m
-        p = np.stack([self.start[0] + w * np.sin(1.3 * t),
-                      self.start[1] + self.move_m * self.s(t) + w * np.sin(0.9 * t + 1.0),
-                      self.start[2] + w * np.sin(1.7 * t + 2.0)], axis=-1)
+        p = np.stack([self.start_m[0] + w * np.sin(1.3 * t),
+                      self.start_m[1] + self.move_m * self.s(t) + w * np.sin(0.9 * t + 1.0),
+                      self.start_m[2] + w * np.sin(1.7 * t + 2.0)], axis=-1)
         return p
 
     def acceleration(self, t) -> np.ndarray:
@@ -149,14 +149,15 @@ def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None)
 
 def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12.0, lighting: str = "noon",
                       planting: str = "orderly", seed: int = 0, height_m: float = 3.0, move_m: float = 0.0,
-                      resolution: str = "400p", spp: int = 4, max_depth: int = 2, camera_pitch_deg: float = 10.0,
+                      resolution: str = "400p", spp: int = 4, max_bounces: int = 2, camera_pitch_deg: float = 10.0,
                       imu_rate_hz: float = 200.0, write_depth: bool = True, size_scale: float = 1.0,
                       cache_dir: Path = Path(".hawkstereo_cache"), progress: bool = True) -> dict:
     """Render the sequence and write it in the format above; returns its sequence.json content.
 
     Frames are rendered directly on the output grid with a box pixel filter (for 400p: exactly
     the 2x2 mean of a 1280x800 render, up to Monte Carlo noise); sensor noise is that of the
-    binned read-out. ``size_scale`` < 1 shrinks the images (tests).
+    binned read-out. ``size_scale`` < 1 shrinks the images (tests). ``max_bounces``: the longest light
+    path (`scene.scene_dict`; 2 = direct light only).
     """
     from rich.progress import Progress
 
@@ -164,7 +165,7 @@ def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12
     from hawkstereo.imageio import atomic_write_text, write_image, write_npy
     from hawkstereo.synth.camera import SensorModel, oakd_calibration
     from hawkstereo.synth.render import render_depth, render_radiance, right_pose
-    from hawkstereo.synth.scene import get_lighting, load_scene, make_layout
+    from hawkstereo.synth.scene import load_scene, make_layout, sun_sky
 
     if frames < 2:
         raise HawkStereoError("--frames must be at least 2")
@@ -173,12 +174,12 @@ def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12
     if size_scale != 1.0:
         calib = calib.scaled(size_scale)
     binned = resolution == "400p"
-    traj = Trajectory(duration_s=duration_s, start=(0.0, 0.0, height_m), move_m=move_m)
+    traj = Trajectory(duration_s=duration_s, start_m=(0.0, 0.0, height_m), move_m=move_m)
     T_bc = body_from_camera(camera_pitch_deg, (0.10, 0.0, 0.0))  # 10 cm ahead of the body origin
     times = np.arange(frames) * duration_s / frames  # a full turn: the last frame is one step short of 360 deg
     poses = camera_poses(traj, times, T_bc)
     layout = make_layout(seed, planting)
-    scene = load_scene(layout, get_lighting(lighting), cache_dir, max_depth=max_depth)
+    scene = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=max_bounces)
     sensor = SensorModel()
     rng = np.random.default_rng([seed, 5])
     with Progress(disable=not progress) as bar:
@@ -214,12 +215,13 @@ def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12
             for t, gi, ai in zip(imu["t"], g, a)]
         atomic_write_text(out_dir / name, "\n".join(rows) + "\n")
     trunk_rows = ["id,x,y,z_base,radius,height"] + [
-        f"{k},{tr.x:.4f},{tr.y:.4f},0.0,{tr.trunk_radius:.4f},{tr.trunk_height:.4f}" for k, tr in enumerate(layout.trees)]
+        f"{k},{tr.x:.4f},{tr.y:.4f},0.0,{tr.trunk_radius:.4f},{tr.trunk_height:.4f}"
+        for k, tr in enumerate(layout.trees)]
     atomic_write_text(out_dir / "trunks.csv", "\n".join(trunk_rows) + "\n")
     info = {
         "format": "hawkstereo synthetic UAV sequence v1 (see hawkstereo.synth.sequence docstring / docs/synth.md)",
         "frames": frames, "duration_s": duration_s, "frame_times_s": times.tolist(),
-        "resolution": resolution, "size": [calib.width, calib.height], "spp": spp, "max_depth": max_depth,
+        "resolution": resolution, "size": [calib.width, calib.height], "spp": spp, "max_bounces": max_bounces,
         "lighting": lighting, "planting": planting, "seed": seed,
         "trajectory": asdict(traj), "T_body_camera": T_bc.tolist(),
         "camera_frame": "OpenCV (x right, y down, z forward); poses.csv = world-from-left-camera",
