@@ -5,11 +5,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hawkstereo.enhance.hehdr import (fast_guided_filter, hehdr, hehdr_paper, match_clipping,
-                                      reflectance_gamma, tanh_kernel)
+from hawkstereo.bench.relight import CHANGES, apply_change
+from hawkstereo.enhance.hehdr import (
+    fast_guided_filter,
+    hehdr,
+    hehdr_paper,
+    match_clipping,
+    reflectance_gamma,
+    tanh_kernel,
+)
 from hawkstereo.enhance.retinex import msr
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.lighting import CHANGES, apply_change
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 

@@ -1,6 +1,9 @@
-"""The ranging benchmark's method list: presets as rows, padding for fixed-tile matchers, skips with a reason."""
+"""The ranging benchmark's method list (presets as rows, padding for fixed-tile matchers, skips with a reason),
+its crop window and its target reading."""
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,10 +15,18 @@ from hawkstereo.bench.ranging import (
     RangingConfig,
     _crop_calibrations,
     _pad_pair,
+    _target_pixels,
     available_methods,
+    crop_window,
+    crop_window_hr,
     markdown_tables,
+    ranging_cases,
     run_method,
+    target_depth,
+    target_depth_hr,
+    unavailable_reason,
 )
+from hawkstereo.upscale import UPSCALERS
 
 
 def _pair(cfg, shift=3):
@@ -59,9 +70,65 @@ def test_best_is_skipped_with_the_reason_when_hitnet_is_missing(monkeypatch, tmp
     ok, skipped = available_methods(cfg, [Method("Raw", "none", "none"), Method("best", preset="best",
                                                                              pad_to=HITNET_TILE)])
     assert [m.name for m in ok] == ["Raw"]
-    assert "HITNet model not found" in skipped["best"]
+    assert skipped["best"] == f"HITNet model not found at {tmp_path / 'missing.onnx'}"
     text = markdown_tables({"methods": ["Raw"], "skipped": skipped, "scenes": {}})
-    assert "best: HawkStereoError: HITNet model not found" in text
+    assert "Skipped methods (stage not available): best: HITNet model not found at" in text
+
+
+def test_unavailable_reasons_are_found_without_running_the_pipeline(monkeypatch):
+    import hawkstereo.pipeline as pipeline
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("available_methods must not run the pipeline")
+
+    monkeypatch.setattr(pipeline, "run_pipeline", refuse)
+    cfg = RangingConfig()
+    assert unavailable_reason(Method("Raw", "none", "none"), cfg) is None
+    assert unavailable_reason(Method("x", "nope", "none"), cfg).startswith("unknown enhancer 'nope'")
+    assert unavailable_reason(Method("x", preset="nope"), cfg).startswith("unknown preset 'nope'")
+    assert unavailable_reason(Method("x", "none", "none"), replace(cfg, matcher="onnx:/no/such.onnx")) == (
+        "ONNX matcher model not found at /no/such.onnx")
+    ok, skipped = available_methods(cfg, [Method("Raw", "none", "none"), Method("bad", "none", "nope")])
+    assert [m.name for m in ok] == ["Raw"] and skipped == {"bad": f"unknown upscaler 'nope'; known: "
+                                                                  f"{', '.join(UPSCALERS.names())}"}
+
+
+def test_tile_reason_counts_the_pad_and_the_x2_grid(monkeypatch, tmp_path):
+    model = tmp_path / "hitnet.onnx"
+    model.write_bytes(b"")  # only its presence is checked
+    monkeypatch.setenv("HAWKSTEREO_HITNET", str(model))
+    cfg = RangingConfig()
+    reason = unavailable_reason(Method("unpadded", preset="best"), cfg)
+    assert reason == ("the 320x240 px tile of hitnet-tiled is larger than the 192x120 px image it would match; "
+                      "pad the crop (Method.pad_to)")
+    assert unavailable_reason(Method("best", preset="best", pad_to=HITNET_TILE), cfg) is None
+    assert unavailable_reason(Method("x2", "none", "bicubic"), replace(cfg, matcher="hitnet-tiled")) is None  # 384x240
+
+
+def test_crop_window_is_centred_and_doubles_on_the_800p_grid():
+    assert crop_window((192, 120)) == (224, 140, 192, 120)
+    assert crop_window_hr((192, 120)) == (448, 280, 384, 240)
+    lr, hr = _crop_calibrations(RangingConfig())
+    assert (lr.width, lr.height, hr.width, hr.height) == (192, 120, 384, 240)
+    assert (lr.max_disparity, hr.max_disparity) == (16.0, 32.0)
+
+
+def test_target_depth_on_both_grids():
+    rows, cols = _target_pixels((6, 4))  # centre (row 2, col 3): neighbours (2, 2), (2, 4), (1, 3), (3, 3)
+    lr = np.full((4, 6), np.nan)
+    lr[2, 2], lr[2, 4], lr[1, 3] = 10.0, 12.0, 14.0
+    assert target_depth(lr, rows, cols) == 12.0
+    assert np.isnan(target_depth(np.full((4, 6), np.nan), rows, cols))
+    hr = np.full((8, 12), np.nan)
+    hr[4:6, 4:6] = [[10.0, 11.0], [np.nan, 12.0]]  # LR (2, 2): block mean 11
+    hr[2, 6] = 20.0  # LR (1, 3): one valid pixel
+    assert target_depth_hr(hr, rows, cols) == 15.5
+
+
+def test_ranging_cases_cover_every_lighting_and_distance_in_order():
+    cases = ranging_cases(RangingConfig(distances=(6.0, 21.0), lightings=("dusk", "noon")))
+    assert [(c.lighting, c.lighting_index, c.distance_m) for c in cases] == [
+        ("dusk", 0, 6.0), ("dusk", 0, 21.0), ("noon", 1, 6.0), ("noon", 1, 21.0)]
 
 
 def test_best_needs_the_pad_on_the_crop():
@@ -72,7 +139,7 @@ def test_best_needs_the_pad_on_the_crop():
     cfg = RangingConfig()
     left, right, lr = _pair(cfg)
     ok, skipped = available_methods(cfg, [Method("unpadded", preset="best")])
-    assert not ok and "larger than the image" in skipped["unpadded"]
+    assert not ok and "larger than the 192x120 px image" in skipped["unpadded"]
     z = run_method(Method("best", preset="best", pad_to=HITNET_TILE), left, right, lr, "sgbm")
     assert z.shape == left.shape
     truth = lr.fx * lr.baseline_m / 3.0

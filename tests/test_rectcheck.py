@@ -32,7 +32,7 @@ def test_bundled_pair_both_ways(motorcycle):
 
 
 def test_cast_shadows_and_exposure_are_no_false_alarm(motorcycle):
-    from hawkstereo.lighting import apply_change
+    from hawkstereo.bench.relight import apply_change
 
     for change in ("shadows", "exposure0.4", "exposure2.5", "gamma2.0", "gradient"):
         right = apply_change(motorcycle.right, change, pair=motorcycle.name)
@@ -50,8 +50,8 @@ def test_too_few_matches_gives_no_verdict():
 
 @pytest.mark.parametrize("change", ["none", "exposure0.4", "exposure2.5", "shadows"])
 def test_gt_pairs_and_lighting_changes(change):
+    from hawkstereo.bench.relight import apply_change
     from hawkstereo.datasets import gt_pairs
-    from hawkstereo.lighting import apply_change
 
     for pair in gt_pairs(shared()):
         right = apply_change(pair.right, change, pair=pair.name)

@@ -4,7 +4,7 @@
 enhancers (none, HE, CLAHE, multi-scale Retinex, hehdr-paper, hehdr) on
 
 - every ground-truth pair of the shared data (`datasets.gt_pairs`), in its own lighting and with
-  each seeded lighting change of `hawkstereo.lighting` applied to the right view;
+  each seeded lighting change of `hawkstereo.bench.relight` applied to the right view;
 - the real exposure change AdirondackE (Adirondack's left view and GT, the right view re-shot);
 - MiddEval3 Motorcycle/MotorcycleE and Piano/PianoL (no GT): agreement of the changed pair's
   disparity with the unchanged pair's (same matcher and enhancer), within 3 px, over the pixels
@@ -15,31 +15,52 @@ accuracy = 100 - bad-3. SGBM also runs the ``hehdr`` ablations (each design step
 in turn). Search range: the calibration's, else (pairs without calibration) 1.1 x the largest GT
 disparity + 1, as Middlebury's ``ndisp`` is set from its GT.
 
-Writes ``lighting.json`` (every score, the summary, the targets, parameters, versions, machine,
-enhancer timings on a 640x400 image), ``lighting.md`` and ``lighting.png`` under ``--out``.
+Cases (`build_cases`) -> run (`run_cases`, `run_ablations`: one `Row` per score) -> summary
+(`summarise`, `summarise_ablations`, both through `aggregate`; `targets` against `LIMITS`) ->
+report (`markdown`, `plot`). Writes ``lighting.json`` (every score, the summary, the targets,
+parameters, versions, machine, enhancer timings on a 640x400 image), ``lighting.md`` and
+``lighting.png`` under ``--out``.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import click
 import numpy as np
 
+from hawkstereo.bench.relight import CHANGES, DEFAULT_SEED, apply_change
 from hawkstereo.calib import StereoCalibration, load_calibration
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import read_grey
-from hawkstereo.lighting import CHANGES, DEFAULT_SEED, apply_change
 
 ENHANCERS_RUN = ["none", "he", "clahe", "retinex", "hehdr-paper", "hehdr"]
 MATCHERS_RUN = ["bm", "sgbm", "hitnet"]
 QUICK_CONDITIONS = ["none", "exposure0.4", "exposure2.5", "shadows"]
 AGREEMENT_PAIRS = [("Motorcycle", "MotorcycleE"), ("Piano", "PianoL")]
 REAL_CHANGE = "real"
-REAL_CHANGED_GT = {"AdirondackE"}  # gt_pairs names that are a real lighting change
+REAL_GT_PAIR = "AdirondackE"  # the real exposure change that has GT; its own column in the summary
+REAL_CHANGED_GT = {REAL_GT_PAIR}  # gt_pairs names that are a real lighting change
+AGREEMENT_PX = 3.0  # no-GT pairs: a disparity agrees with the unchanged pair's within this many px
+TIMING_SIZE = (640, 400)  # (w, h) of the enhancer timing image
+TIMING_REPS = 21
+
+
+@dataclass(frozen=True)
+class Limits:
+    """What hehdr (with SGBM) must reach: beat the better of HE and CLAHE on changed pairs and on
+    AdirondackE, lose at most ``fine_delta_max`` bad-3 points against raw on well-lit pairs, and take
+    at most ``time_ms_max`` per 640x400 image."""
+
+    fine_delta_max: float = 0.5
+    time_ms_max: float = 10.0
+
+
+LIMITS = Limits()
 
 # hehdr ablations: each row switches off (or swaps) one design step of the final hehdr.
 ABLATIONS: dict[str, tuple[str, dict]] = {
@@ -63,7 +84,10 @@ ABLATIONS: dict[str, tuple[str, dict]] = {
 }
 
 
-@dataclass
+# ---------------------------------------------------------------- cases
+
+
+@dataclass(frozen=True)
 class Case:
     pair: str
     condition: str  # a lighting change, or "real"
@@ -90,7 +114,11 @@ def build_cases(data: Path, conditions: list[str], seed: int = DEFAULT_SEED) -> 
         for change in conditions:
             right = apply_change(pair.right, change, pair=pair.name, seed=seed)
             cases.append(Case(pair.name, change, "gt", pair.left, right, calib, pair.gt))
-    mid = data / "middeval3_trainingQ"
+    return cases + _agreement_cases(data / "middeval3_trainingQ")
+
+
+def _agreement_cases(mid: Path) -> list[Case]:
+    cases = []
     for base, changed in AGREEMENT_PAIRS:
         b, c = mid / base, mid / changed
         if not all((d / f).is_file() for d in (b, c) for f in ("im0.png", "im1.png", "calib.txt")):
@@ -99,6 +127,41 @@ def build_cases(data: Path, conditions: list[str], seed: int = DEFAULT_SEED) -> 
         cases.append(Case(changed, REAL_CHANGE, "agreement", read_grey(c / "im0.png"), read_grey(c / "im1.png"),
                           cal, ref_left=read_grey(b / "im0.png"), ref_right=read_grey(b / "im1.png")))
     return cases
+
+
+def check_conditions(conditions: Iterable[str]) -> list[str]:
+    conditions = list(conditions)
+    for c in conditions:
+        if c not in CHANGES:
+            raise HawkStereoError(f"unknown lighting condition '{c}'; known: {', '.join(CHANGES)}")
+    return conditions
+
+
+# ---------------------------------------------------------------- run
+
+
+@dataclass(frozen=True)
+class Row:
+    """One score: a matcher and an enhancer on one case."""
+
+    pair: str
+    condition: str
+    kind: str
+    matcher: str
+    enhance: str
+    bad3: float
+    accuracy: float
+    density: float
+    epe: float
+    ref_density: float | None = None  # agreement rows: % of pixels the unchanged pair has a disparity for
+
+
+@dataclass(frozen=True)
+class AblationRow(Row):
+    """One score of an hehdr ablation (SGBM): ``enhance`` with ``params``."""
+
+    variant: str = ""
+    params: dict = field(default_factory=dict)
 
 
 def _scores(pred: np.ndarray, gt: np.ndarray) -> dict:
@@ -112,7 +175,7 @@ def _agreement(pred: np.ndarray, ref: np.ndarray) -> dict:
     known = np.isfinite(ref)
     if not known.any():
         return {"bad3": 100.0, "accuracy": 0.0, "density": 0.0, "epe": float("nan"), "ref_density": 0.0}
-    ok = known & np.isfinite(pred) & (np.abs(pred - ref) <= 3.0)
+    ok = known & np.isfinite(pred) & (np.abs(pred - ref) <= AGREEMENT_PX)
     agree = 100.0 * ok.sum() / known.sum()
     return {"bad3": 100.0 - agree, "accuracy": agree,
             "density": 100.0 * float((known & np.isfinite(pred)).sum()) / known.sum(),
@@ -136,7 +199,65 @@ def load_matchers(names: list[str], data: Path) -> tuple[dict, list[str]]:
     return matchers, notes
 
 
-def time_enhancers(names: list[str], left: np.ndarray, right: np.ndarray, reps: int = 21) -> dict:
+@dataclass(frozen=True)
+class TimedMatchers:
+    """The matchers by name; each call's seconds are kept per matcher."""
+
+    fns: dict[str, Callable]
+    seconds: dict[str, list[float]] = field(default_factory=dict)
+
+    def __call__(self, name: str, left: np.ndarray, right: np.ndarray, calib) -> np.ndarray:
+        start = time.perf_counter()
+        d = self.fns[name](left, right, calib=calib, eta=1.0, params={})
+        self.seconds.setdefault(name, []).append(time.perf_counter() - start)
+        return d
+
+    def medians(self) -> dict[str, float]:
+        return {m: float(np.median(self.seconds[m])) if self.seconds.get(m) else float("nan") for m in self.fns}
+
+
+def score_case(case: Case, match: TimedMatchers, matcher: str, enhanced: tuple, ref_enhanced: tuple | None) -> dict:
+    """GT scores of the enhanced pair, or (no GT) its agreement with the enhanced unchanged pair."""
+    d = match(matcher, *enhanced, case.calib)
+    if case.kind == "gt":
+        return _scores(d, case.gt)
+    return _agreement(d, match(matcher, *ref_enhanced, case.calib))
+
+
+def _enhanced(fn: Callable, case: Case, **params) -> tuple[tuple, tuple | None]:
+    """The case's pair through one enhancer, and (agreement cases) the unchanged pair through it."""
+    ref = fn(case.ref_left, case.ref_right, **params) if case.kind == "agreement" else None
+    return fn(case.left, case.right, **params), ref
+
+
+def run_cases(cases: Sequence[Case], enhancers: dict[str, Callable], match: TimedMatchers, progress=None) -> list[Row]:
+    start = time.perf_counter()
+    rows = []
+    for i, case in enumerate(cases):
+        for ename, efn in enhancers.items():
+            enh, ref = _enhanced(efn, case)
+            for mname in match.fns:
+                rows.append(Row(case.pair, case.condition, case.kind, mname, ename,
+                                **score_case(case, match, mname, enh, ref)))
+        if progress:
+            progress(f"[{i + 1}/{len(cases)}] {case.pair} {case.condition} ({time.perf_counter() - start:.0f} s)")
+    return rows
+
+
+def run_ablations(cases: Sequence[Case], match: TimedMatchers, ablations: dict = ABLATIONS) -> list[AblationRow]:
+    from hawkstereo.enhance import ENHANCERS
+
+    rows = []
+    for label, (ename, params) in ablations.items():
+        fn = ENHANCERS.get(ename)
+        for case in cases:
+            enh, ref = _enhanced(fn, case, **params)
+            rows.append(AblationRow(case.pair, case.condition, case.kind, "sgbm", ename,
+                                    **score_case(case, match, "sgbm", enh, ref), variant=label, params=params))
+    return rows
+
+
+def time_enhancers(names: list[str], left: np.ndarray, right: np.ndarray, reps: int = TIMING_REPS) -> dict:
     """Median time per image (ms) of each enhancer on one pair, in this process; ratio to HE."""
     from hawkstereo.enhance import ENHANCERS
 
@@ -167,11 +288,11 @@ def _timing_pair(data: Path) -> tuple[np.ndarray, np.ndarray, str]:
 
         from hawkstereo.imageio import to_grey
 
-        l, r, _ = skdata.stereo_motorcycle()
-        left, right, src = to_grey(l), to_grey(r), "skimage Motorcycle"
-    size = (640, 400)
-    return (cv2.resize(left, size, interpolation=cv2.INTER_AREA),
-            cv2.resize(right, size, interpolation=cv2.INTER_AREA), src + " resized to 640x400")
+        left_rgb, right_rgb, _ = skdata.stereo_motorcycle()
+        left, right, src = to_grey(left_rgb), to_grey(right_rgb), "skimage Motorcycle"
+    return (cv2.resize(left, TIMING_SIZE, interpolation=cv2.INTER_AREA),
+            cv2.resize(right, TIMING_SIZE, interpolation=cv2.INTER_AREA),
+            f"{src} resized to {TIMING_SIZE[0]}x{TIMING_SIZE[1]}")
 
 
 def run_benchmark(data: Path, out: Path, *, quick: bool = False, matchers: list[str] | None = None,
@@ -182,95 +303,34 @@ def run_benchmark(data: Path, out: Path, *, quick: bool = False, matchers: list[
     data, out = Path(data), Path(out)
     if not data.is_dir():
         raise HawkStereoError(f"data folder not found: {data}; pass --data /path/to/shared/data")
-    conditions = list(conditions or (QUICK_CONDITIONS if quick else list(CHANGES)))
-    for c in conditions:
-        if c not in CHANGES:
-            raise HawkStereoError(f"unknown lighting condition '{c}'; known: {', '.join(CHANGES)}")
+    conditions = check_conditions(conditions or (QUICK_CONDITIONS if quick else list(CHANGES)))
     t_start = time.perf_counter()
     cases = build_cases(data, conditions, seed)
     if not cases:
         raise HawkStereoError(f"no stereo pairs found under {data}")
     match_fns, notes = load_matchers(list(matchers or MATCHERS_RUN), data)
-    enh_fns = {name: ENHANCERS.get(name) for name in ENHANCERS_RUN}
-    rows = []
-    match_time: dict[str, list[float]] = {m: [] for m in match_fns}
-
-    def match(mname, left, right, calib):
-        start = time.perf_counter()
-        d = match_fns[mname](left, right, calib=calib, eta=1.0, params={})
-        match_time[mname].append(time.perf_counter() - start)
-        return d
-
-    def score(case, mname, enh_pair, ref_pair):
-        d = match(mname, *enh_pair, case.calib)
-        if case.kind == "gt":
-            return _scores(d, case.gt)
-        ref = match(mname, *ref_pair, case.calib)
-        return _agreement(d, ref)
-
-    for i, case in enumerate(cases):
-        for ename, efn in enh_fns.items():
-            enh = efn(case.left, case.right)
-            ref = efn(case.ref_left, case.ref_right) if case.kind == "agreement" else None
-            for mname in match_fns:
-                s = score(case, mname, enh, ref)
-                rows.append({"pair": case.pair, "condition": case.condition, "kind": case.kind,
-                             "matcher": mname, "enhance": ename, **s})
-        if progress:
-            progress(f"[{i + 1}/{len(cases)}] {case.pair} {case.condition} ({time.perf_counter() - t_start:.0f} s)")
-
+    match = TimedMatchers(match_fns)
+    rows = run_cases(cases, {name: ENHANCERS.get(name) for name in ENHANCERS_RUN}, match, progress)
     ablation_rows = []
     if ablations and "sgbm" in match_fns and not quick:
-        for label, (ename, params) in ABLATIONS.items():
-            fn = ENHANCERS.get(ename)
-            for case in cases:
-                enh = fn(case.left, case.right, **params)
-                ref = fn(case.ref_left, case.ref_right, **params) if case.kind == "agreement" else None
-                s = score(case, "sgbm", enh, ref)
-                ablation_rows.append({"variant": label, "enhance": ename, "params": params, "pair": case.pair,
-                                      "condition": case.condition, "kind": case.kind, **s})
+        ablation_rows = run_ablations(cases, match)
         if progress:
             progress(f"ablations done ({time.perf_counter() - t_start:.0f} s)")
-
     tl, tr, tsrc = _timing_pair(data)
     timing = time_enhancers(ENHANCERS_RUN, tl, tr)
-    summary = summarise(rows)
-    payload = {
-        "benchmark": "lighting",
-        "data": str(data),
-        "quick": quick,
-        "seed": seed,
-        "conditions": conditions,
-        "matchers": list(match_fns),
-        "enhancers": ENHANCERS_RUN,
-        "notes": notes,
-        "parameters": _parameters(),
-        "timing_enhancers_640x400": {"image": tsrc, "reps": 21, "results": timing},
-        "timing_matchers_s_median": {m: float(np.median(v)) if v else float("nan") for m, v in match_time.items()},
-        "summary": summary,
-        "targets_hehdr_sgbm": targets(summary, timing),
-        "ablations_sgbm": summarise_ablations(ablation_rows, rows),
-        "results": rows,
-        "ablation_results": ablation_rows,
-        "wall_s": time.perf_counter() - t_start,
-    }
-    from hawkstereo.report import environment, write_results
-
-    payload = {"environment": environment(), **payload}
-    md = markdown(payload)
-
-    out.mkdir(parents=True, exist_ok=True)
-    write_results(out, "lighting", payload, md)
-    plot(payload, out / "lighting.png")
+    payload = build_payload(rows, ablation_rows, timing, data=data, quick=quick, seed=seed, conditions=conditions,
+                            matchers=list(match_fns), notes=notes, timing_image=tsrc,
+                            matcher_s=match.medians(), wall_s=time.perf_counter() - t_start)
+    report(payload, out)
     return payload
 
 
 def _parameters() -> dict:
     import inspect
 
+    from hawkstereo.bench.relight import __doc__ as relight_doc
     from hawkstereo.enhance import hehdr as hh
     from hawkstereo.enhance import retinex
-    from hawkstereo.lighting import __doc__ as lighting_doc
 
     def defaults(fn):
         return {k: v.default for k, v in inspect.signature(fn).parameters.items()
@@ -280,9 +340,29 @@ def _parameters() -> dict:
         "hehdr": defaults(hh.hehdr), "hehdr-paper": defaults(hh.hehdr_paper), "retinex": defaults(retinex.msr),
         "clahe": {"clip_limit": 2.0, "tiles": 8}, "matchers": "registry defaults (hawkstereo params)",
         "search_range": "calibration max_disparity, else 1.1 x max GT + 1",
-        "lighting_changes": (lighting_doc or "").strip(),
-        "agreement": "within 3 px of the unchanged pair (same matcher and enhancer), over its valid pixels",
+        "lighting_changes": (relight_doc or "").strip(),
+        "agreement": f"within {AGREEMENT_PX:g} px of the unchanged pair (same matcher and enhancer), "
+                     "over its valid pixels",
+        "limits": asdict(LIMITS),
     }
+
+
+# ---------------------------------------------------------------- summary
+
+
+@dataclass(frozen=True)
+class Aggregate:
+    """Mean bad-3 of one group of rows (one matcher and enhancer, or one ablation)."""
+
+    fine_mean: float  # GT pairs in their own lighting
+    fine_delta_vs_raw: float  # mean over those pairs of (bad-3 - raw's bad-3 on the same pair)
+    fine_worst_delta_vs_raw: float
+    changed_mean: float  # GT pairs under a seeded lighting change
+    per_condition: dict[str, float]
+    AdirondackE: float  # the pair REAL_GT_PAIR; named as its JSON key
+    agreement_bad3_mean: float  # no-GT pairs: 100 - agreement with the unchanged pair
+    n_fine: int
+    n_changed: int
 
 
 def _mean(values) -> float:
@@ -290,88 +370,175 @@ def _mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
-def summarise(rows: list[dict]) -> dict:
-    """Per matcher and enhancer: mean bad-3 on fine pairs, changed pairs, AdirondackE, agreement."""
+def raw_fine_bad3(rows: Iterable[Row], matcher: str) -> dict[str, float]:
+    """Per pair, the matcher's bad-3 without enhancement in the pair's own lighting: what 'vs raw' is against."""
+    return {r.pair: r.bad3 for r in rows
+            if r.matcher == matcher and r.enhance == "none" and r.kind == "gt" and r.condition == "none"}
+
+
+def aggregate(rows: Sequence[Row], raw_fine: dict[str, float]) -> Aggregate:
+    gt = [r for r in rows if r.kind == "gt"]
+    fine = [r for r in gt if r.condition == "none"]
+    changed = [r for r in gt if r.condition != "none"]
+    deltas = [r.bad3 - raw_fine[r.pair] for r in fine if r.pair in raw_fine]
+    return Aggregate(
+        fine_mean=_mean(r.bad3 for r in fine),
+        fine_delta_vs_raw=_mean(deltas),
+        fine_worst_delta_vs_raw=max(deltas, default=float("nan")),
+        changed_mean=_mean(r.bad3 for r in changed),
+        per_condition={c: _mean(r.bad3 for r in changed if r.condition == c)
+                       for c in dict.fromkeys(r.condition for r in changed)},
+        AdirondackE=_mean(r.bad3 for r in gt if r.pair == REAL_GT_PAIR),
+        agreement_bad3_mean=_mean(r.bad3 for r in rows if r.kind == "agreement"),
+        n_fine=len(fine), n_changed=len(changed))
+
+
+def _groups(rows: Iterable[Row], key: Callable[[Row], object]) -> dict:
     out: dict = {}
     for r in rows:
-        out.setdefault(r["matcher"], {}).setdefault(r["enhance"], []).append(r)
-    summary = {}
-    for m, by_enh in out.items():
-        summary[m] = {}
-        raw_fine = {(r["pair"]): r["bad3"] for r in by_enh.get("none", [])
-                    if r["kind"] == "gt" and r["condition"] == "none"}
-        for e, rs in by_enh.items():
-            gt = [r for r in rs if r["kind"] == "gt"]
-            fine = [r for r in gt if r["condition"] == "none"]
-            changed = [r for r in gt if r["condition"] != "none"]
-            per_cond = {}
-            for r in changed:
-                per_cond.setdefault(r["condition"], []).append(r["bad3"])
-            summary[m][e] = {
-                "fine_mean": _mean(r["bad3"] for r in fine),
-                "fine_delta_vs_raw": _mean(r["bad3"] - raw_fine[r["pair"]] for r in fine if r["pair"] in raw_fine),
-                "fine_worst_delta_vs_raw": max((r["bad3"] - raw_fine[r["pair"]] for r in fine
-                                                if r["pair"] in raw_fine), default=float("nan")),
-                "changed_mean": _mean(r["bad3"] for r in changed),
-                "per_condition": {c: _mean(v) for c, v in per_cond.items()},
-                "AdirondackE": _mean(r["bad3"] for r in gt if r["pair"] == "AdirondackE"),
-                "agreement_bad3_mean": _mean(r["bad3"] for r in rs if r["kind"] == "agreement"),
-                "n_fine": len(fine), "n_changed": len(changed),
-            }
+        out.setdefault(key(r), []).append(r)
+    return out
+
+
+def summarise(rows: Sequence[Row]) -> dict:
+    """Per matcher and enhancer: the `Aggregate` (as a dict) of its rows."""
+    summary: dict = {}
+    for (m, e), group in _groups(rows, lambda r: (r.matcher, r.enhance)).items():
+        summary.setdefault(m, {})[e] = asdict(aggregate(group, raw_fine_bad3(rows, m)))
     return summary
 
 
-def targets(summary: dict, timing: dict) -> dict:
+def summarise_ablations(ablation_rows: Sequence[AblationRow], rows: Sequence[Row]) -> list[dict]:
+    """Per ablation: its `Aggregate`, 'vs raw' against SGBM without enhancement in ``rows``."""
+    raw_fine = raw_fine_bad3(rows, "sgbm")
+    return [{"variant": label, "enhance": group[0].enhance, "params": group[0].params,
+             **asdict(aggregate(group, raw_fine))}
+            for label, group in _groups(ablation_rows, lambda r: r.variant).items()]
+
+
+def targets(summary: dict, timing: dict, limits: Limits = LIMITS) -> dict:
+    """hehdr (SGBM) against `Limits`; ``summary`` as from `summarise`, ``timing`` as from `time_enhancers`."""
     s = summary.get("sgbm")
     if not s or "hehdr" not in s:
         return {"available": False}
     h, he, cl = s["hehdr"], s.get("he", {}), s.get("clahe", {})
-    best_changed = min(he.get("changed_mean", math.inf), cl.get("changed_mean", math.inf))
-    best_e = min(he.get("AdirondackE", math.inf), cl.get("AdirondackE", math.inf))
+
+    def versus_baselines(key):  # hehdr must beat the better of HE and CLAHE
+        best = min(he.get(key, math.inf), cl.get(key, math.inf))
+        return {"hehdr": h[key], "he": he.get(key), "clahe": cl.get(key), "met": h[key] < best}
+
     ms = timing.get("hehdr", {}).get("ms_per_image", float("nan"))
     return {
         "available": True,
-        "changed_mean": {"hehdr": h["changed_mean"], "he": he.get("changed_mean"), "clahe": cl.get("changed_mean"),
-                         "met": h["changed_mean"] < best_changed},
-        "AdirondackE": {"hehdr": h["AdirondackE"], "he": he.get("AdirondackE"), "clahe": cl.get("AdirondackE"),
-                        "met": h["AdirondackE"] < best_e},
+        "changed_mean": versus_baselines("changed_mean"),
+        "AdirondackE": versus_baselines("AdirondackE"),
         "fine_delta_vs_raw": {"hehdr": h["fine_delta_vs_raw"], "he": he.get("fine_delta_vs_raw"),
-                              "limit": 0.5, "met": h["fine_delta_vs_raw"] <= 0.5},
-        "time_ms_640x400": {"hehdr": ms, "limit": 10.0, "met": ms <= 10.0},
+                              "limit": limits.fine_delta_max,
+                              "met": h["fine_delta_vs_raw"] <= limits.fine_delta_max},
+        "time_ms_640x400": {"hehdr": ms, "limit": limits.time_ms_max, "met": ms <= limits.time_ms_max},
     }
 
 
-def summarise_ablations(ablation_rows: list[dict], rows: list[dict]) -> list[dict]:
-    if not ablation_rows:
-        return []
-    raw_fine = {r["pair"]: r["bad3"] for r in rows
-                if r["matcher"] == "sgbm" and r["enhance"] == "none" and r["kind"] == "gt" and r["condition"] == "none"}
-    out = []
-    for label in dict.fromkeys(r["variant"] for r in ablation_rows):
-        rs = [r for r in ablation_rows if r["variant"] == label]
-        gt = [r for r in rs if r["kind"] == "gt"]
-        fine = [r for r in gt if r["condition"] == "none"]
-        changed = [r for r in gt if r["condition"] != "none"]
-        out.append({
-            "variant": label, "enhance": rs[0]["enhance"], "params": rs[0]["params"],
-            "fine_mean": _mean(r["bad3"] for r in fine),
-            "fine_delta_vs_raw": _mean(r["bad3"] - raw_fine[r["pair"]] for r in fine if r["pair"] in raw_fine),
-            "changed_mean": _mean(r["bad3"] for r in changed),
-            "AdirondackE": _mean(r["bad3"] for r in gt if r["pair"] == "AdirondackE"),
-            "agreement_bad3_mean": _mean(r["bad3"] for r in rs if r["kind"] == "agreement"),
-            "per_condition": {c: _mean(r["bad3"] for r in changed if r["condition"] == c)
-                              for c in dict.fromkeys(r["condition"] for r in changed)},
-        })
-    return out
+def build_payload(rows: list[Row], ablation_rows: list[AblationRow], timing: dict, *, data: Path, quick: bool,
+                  seed: int, conditions: list[str], matchers: list[str], notes: list[str], timing_image: str,
+                  matcher_s: dict[str, float], wall_s: float) -> dict:
+    summary = summarise(rows)
+    return {
+        "benchmark": "lighting",
+        "data": str(data),
+        "quick": quick,
+        "seed": seed,
+        "conditions": conditions,
+        "matchers": matchers,
+        "enhancers": ENHANCERS_RUN,
+        "notes": notes,
+        "parameters": _parameters(),
+        "timing_enhancers_640x400": {"image": timing_image, "reps": TIMING_REPS, "results": timing},
+        "timing_matchers_s_median": matcher_s,
+        "summary": summary,
+        "targets_hehdr_sgbm": targets(summary, timing),
+        "ablations_sgbm": summarise_ablations(ablation_rows, rows),
+        "results": [asdict(r) for r in rows],
+        "ablation_results": [asdict(r) for r in ablation_rows],
+        "wall_s": wall_s,
+    }
+
+
+# ---------------------------------------------------------------- report
 
 
 def _f(v, d=1) -> str:
     return "n/a" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{d}f}"
 
 
-def markdown(payload: dict) -> str:
-    summary, enh = payload["summary"], payload["enhancers"]
-    env_t = payload["timing_enhancers_640x400"]
+@dataclass(frozen=True)
+class Column:
+    """One table column: its header and how a cell is read from an item, so the two cannot drift apart."""
+
+    header: str
+    cell: Callable[[dict], str]
+
+
+def _line(cells: Iterable[str]) -> str:
+    return "|" + "|".join(f" {c} " if c else " " for c in cells) + "|"
+
+
+def table(columns: Sequence[Column], items: Iterable[dict]) -> list[str]:
+    return [_line(c.header for c in columns), "|" + "---|" * len(columns),
+            *(_line(c.cell(item) for c in columns) for item in items)]
+
+
+def _key(key: str, fmt: Callable = str) -> Callable[[dict], str]:
+    return lambda item: fmt(item[key])
+
+
+def _aggregate_columns(conds: Sequence[str]) -> dict[str, Column | list[Column]]:
+    """The columns of an `Aggregate`, shared by the summary and the ablation tables."""
+    return {
+        "fine": Column("fine", lambda s: _f(s["fine_mean"], 2)),
+        "vs_raw": Column("fine vs raw", lambda s: f"{s['fine_delta_vs_raw']:+.2f}"),
+        "changed": Column("changed", lambda s: _f(s["changed_mean"], 2)),
+        "conditions": [Column(c, lambda s, c=c: _f(s["per_condition"].get(c))) for c in conds],
+        "real": Column(REAL_GT_PAIR, lambda s: _f(s["AdirondackE"], 2)),
+        "agreement": Column("no-GT disagreement", lambda s: _f(s["agreement_bad3_mean"], 2)),
+    }
+
+
+def summary_columns(conds: Sequence[str]) -> list[Column]:
+    a = _aggregate_columns(conds)
+    return [Column("matcher", _key("matcher")), Column("enhance", _key("enhance")), a["fine"], a["vs_raw"],
+            a["changed"], *a["conditions"], a["real"], a["agreement"]]
+
+
+def ablation_columns(conds: Sequence[str]) -> list[Column]:
+    a = _aggregate_columns(conds)
+    return [Column("variant", _key("variant")), a["fine"], a["vs_raw"], a["changed"], a["real"], a["agreement"],
+            *a["conditions"]]
+
+
+TARGET_COLUMNS = [Column(h, _key(h)) for h in ("target", "hehdr", "HE", "CLAHE", "met")]
+TIMING_COLUMNS = [Column("enhance", _key("enhance")), Column("ms", lambda v: f"{v['ms_per_image']:.2f}"),
+                  Column("x HE", lambda v: f"{v['ratio_to_he']:.1f}")]
+
+
+def target_items(t: dict, he_ms: float | None) -> list[dict]:
+    """The rows of the targets table, from `targets` (``he_ms``: HE's time per image)."""
+    c, a, f, tm = t["changed_mean"], t["AdirondackE"], t["fine_delta_vs_raw"], t["time_ms_640x400"]
+
+    def item(target, v, he, clahe=""):
+        return {"target": target, "hehdr": _f(v["hehdr"], 2), "HE": _f(he, 2), "CLAHE": clahe, "met": str(v["met"])}
+
+    return [item("changed-lighting pairs, mean bad-3", c, c["he"], _f(c["clahe"], 2)),
+            item(f"{REAL_GT_PAIR} bad-3", a, a["he"], _f(a["clahe"], 2)),
+            item(f"fine pairs, mean bad-3 change vs raw (<= {f['limit']:+g})", f, f["he"]),
+            item(f"time per 640x400 image, ms (<= {tm['limit']:g})", tm, he_ms)]
+
+
+def _conditions_changed(payload: dict) -> list[str]:
+    return [c for c in payload["conditions"] if c != "none"]
+
+
+def _intro(payload: dict) -> list[str]:
     lines = ["# Lighting benchmark", "",
              f"Conditions: {', '.join(payload['conditions'])} (seed {payload['seed']}), plus the real "
              "AdirondackE and, without GT, MotorcycleE / PianoL agreement with the unchanged pair. "
@@ -379,61 +546,68 @@ def markdown(payload: dict) -> str:
              f"{payload['quick']}. Wall time {payload['wall_s']:.0f} s.", ""]
     if payload["notes"]:
         lines += ["Notes: " + "; ".join(payload["notes"]), ""]
+    return lines
+
+
+def targets_section(payload: dict) -> list[str]:
     t = payload["targets_hehdr_sgbm"]
-    if t.get("available"):
-        lines += ["## hehdr targets (SGBM)", "", "| target | hehdr | HE | CLAHE | met |", "|---|---|---|---|---|",
-                  f"| changed-lighting pairs, mean bad-3 | {_f(t['changed_mean']['hehdr'], 2)} | "
-                  f"{_f(t['changed_mean']['he'], 2)} | {_f(t['changed_mean']['clahe'], 2)} | {t['changed_mean']['met']} |",
-                  f"| AdirondackE bad-3 | {_f(t['AdirondackE']['hehdr'], 2)} | {_f(t['AdirondackE']['he'], 2)} | "
-                  f"{_f(t['AdirondackE']['clahe'], 2)} | {t['AdirondackE']['met']} |",
-                  f"| fine pairs, mean bad-3 change vs raw (<= +0.5) | {_f(t['fine_delta_vs_raw']['hehdr'], 2)} | "
-                  f"{_f(t['fine_delta_vs_raw']['he'], 2)} | | {t['fine_delta_vs_raw']['met']} |",
-                  f"| time per 640x400 image, ms (<= 10) | {_f(t['time_ms_640x400']['hehdr'], 2)} | "
-                  f"{_f(env_t['results'].get('he', {}).get('ms_per_image'), 2)} | | {t['time_ms_640x400']['met']} |", ""]
-    lines += ["## Summary: mean bad-3 per matcher and enhancer", "",
-              "| matcher | enhance | fine | fine vs raw | changed | " +
-              " | ".join(payload["conditions"][1:] if payload["conditions"][0] == "none" else payload["conditions"]) +
-              " | AdirondackE | no-GT disagreement |",
-              "|" + "---|" * (7 + len([c for c in payload["conditions"] if c != "none"]))]
-    conds = [c for c in payload["conditions"] if c != "none"]
-    for m, by in summary.items():
-        for e in enh:
-            if e not in by:
-                continue
-            s = by[e]
-            lines.append(f"| {m} | {e} | {_f(s['fine_mean'], 2)} | {s['fine_delta_vs_raw']:+.2f} | "
-                         f"{_f(s['changed_mean'], 2)} | " + " | ".join(_f(s["per_condition"].get(c)) for c in conds) +
-                         f" | {_f(s['AdirondackE'], 2)} | {_f(s['agreement_bad3_mean'], 2)} |")
-    lines += ["", "## Enhancer time per 640x400 image (median, this process)", "",
-              f"Image: {env_t['image']}.", "", "| enhance | ms | x HE |", "|---|---|---|"]
-    for e, v in env_t["results"].items():
-        lines.append(f"| {e} | {v['ms_per_image']:.2f} | {v['ratio_to_he']:.1f} |")
-    lines += ["", "Matcher time per pair (median, s): " +
-              ", ".join(f"{m} {v:.3f}" for m, v in payload["timing_matchers_s_median"].items()), ""]
-    if payload["ablations_sgbm"]:
-        lines += ["## hehdr ablations (SGBM)", "", "| variant | fine | fine vs raw | changed | AdirondackE | "
-                  "no-GT disagreement | " + " | ".join(conds) + " |", "|" + "---|" * (6 + len(conds))]
-        for a in payload["ablations_sgbm"]:
-            lines.append(f"| {a['variant']} | {_f(a['fine_mean'], 2)} | {a['fine_delta_vs_raw']:+.2f} | "
-                         f"{_f(a['changed_mean'], 2)} | {_f(a['AdirondackE'], 2)} | {_f(a['agreement_bad3_mean'], 2)} | "
-                         + " | ".join(_f(a["per_condition"].get(c)) for c in conds) + " |")
-        lines.append("")
-    lines += ["## Per pair: bad-3 / accuracy (%)", "",
-              "No-GT rows (kind agreement): 100 - agreement with the unchanged pair / agreement.", "",
-              "| pair | condition | matcher | " + " | ".join(enh) + " |", "|" + "---|" * (3 + len(enh))]
+    if not t.get("available"):
+        return []
+    he_ms = payload["timing_enhancers_640x400"]["results"].get("he", {}).get("ms_per_image")
+    return ["## hehdr targets (SGBM)", "", *table(TARGET_COLUMNS, target_items(t, he_ms)), ""]
+
+
+def summary_section(payload: dict) -> list[str]:
+    items = [{"matcher": m, "enhance": e, **by[e]} for m, by in payload["summary"].items()
+             for e in payload["enhancers"] if e in by]
+    return ["## Summary: mean bad-3 per matcher and enhancer", "",
+            *table(summary_columns(_conditions_changed(payload)), items)]
+
+
+def timing_section(payload: dict) -> list[str]:
+    t = payload["timing_enhancers_640x400"]
+    items = [{"enhance": e, **v} for e, v in t["results"].items()]
+    matchers = ", ".join(f"{m} {v:.3f}" for m, v in payload["timing_matchers_s_median"].items())
+    return ["", "## Enhancer time per 640x400 image (median, this process)", "", f"Image: {t['image']}.", "",
+            *table(TIMING_COLUMNS, items), "", "Matcher time per pair (median, s): " + matchers, ""]
+
+
+def ablation_section(payload: dict) -> list[str]:
+    if not payload["ablations_sgbm"]:
+        return []
+    return ["## hehdr ablations (SGBM)", "",
+            *table(ablation_columns(_conditions_changed(payload)), payload["ablations_sgbm"]), ""]
+
+
+def per_pair_section(payload: dict) -> list[str]:
+    enh = payload["enhancers"]
     index = {(r["pair"], r["condition"], r["matcher"], r["enhance"]): r for r in payload["results"]}
-    keys = list(dict.fromkeys((r["pair"], r["condition"], r["matcher"]) for r in payload["results"]))
-    for pair, cond, m in keys:
-        cells = []
-        for e in enh:
-            r = index.get((pair, cond, m, e))
-            cells.append("" if r is None else f"{r['bad3']:.1f} / {r['accuracy']:.1f}")
-        lines.append(f"| {pair} | {cond} | {m} | " + " | ".join(cells) + " |")
+    keys = dict.fromkeys((r["pair"], r["condition"], r["matcher"]) for r in payload["results"])
+
+    def cell(e):
+        def read(key):
+            r = index.get((*key, e))
+            return "" if r is None else f"{r['bad3']:.1f} / {r['accuracy']:.1f}"
+        return read
+
+    columns = [Column("pair", lambda k: k[0]), Column("condition", lambda k: k[1]), Column("matcher", lambda k: k[2]),
+               *[Column(e, cell(e)) for e in enh]]
+    return ["## Per pair: bad-3 / accuracy (%)", "",
+            "No-GT rows (kind agreement): 100 - agreement with the unchanged pair / agreement.", "",
+            *table(columns, keys)]
+
+
+def _environment_line(payload: dict) -> list[str]:
     env = payload.get("environment") or {}
     versions = ", ".join(f"{k} {v}" for k, v in (env.get("versions") or {}).items())
-    lines += ["", f"Measured {env.get('date_utc', '?')} on {env.get('cpu_count', '?')} CPU cores "
-              f"({env.get('machine', '?')}), Python {env.get('python', '?')}; {versions}.", ""]
-    return "\n".join(lines)
+    return ["", f"Measured {env.get('date_utc', '?')} on {env.get('cpu_count', '?')} CPU cores "
+            f"({env.get('machine', '?')}), Python {env.get('python', '?')}; {versions}.", ""]
+
+
+def markdown(payload: dict) -> str:
+    sections = (_intro, targets_section, summary_section, timing_section, ablation_section, per_pair_section,
+                _environment_line)
+    return "\n".join(line for section in sections for line in section(payload))
 
 
 def plot(payload: dict, path: Path) -> None:
@@ -445,8 +619,8 @@ def plot(payload: dict, path: Path) -> None:
     from hawkstereo.report import save_figure
 
     summary, enh = payload["summary"], payload["enhancers"]
-    conds = [c for c in payload["conditions"]]
-    groups = ["fine" if c == "none" else c for c in conds] + ["AdirondackE", "no-GT"]
+    conds = list(payload["conditions"])
+    groups = ["fine" if c == "none" else c for c in conds] + [REAL_GT_PAIR, "no-GT"]
     mats = list(summary)
     fig, axes = plt.subplots(len(mats), 1, figsize=(max(9, 1.1 * len(groups) + 2), 3.2 * len(mats)), squeeze=False)
     width = 0.8 / len(enh)
@@ -468,6 +642,16 @@ def plot(payload: dict, path: Path) -> None:
     fig.legend(handles, labels, ncol=len(enh), fontsize=8, loc="upper center")
     fig.tight_layout(rect=(0, 0, 1, 0.97))
     save_figure(fig, path)
+
+
+def report(payload: dict, out: Path) -> None:
+    """``lighting.json``, ``lighting.md`` and ``lighting.png`` under ``out``."""
+    from hawkstereo.report import environment, write_results
+
+    payload = {"environment": environment(), **payload}
+    out.mkdir(parents=True, exist_ok=True)
+    write_results(out, "lighting", payload, markdown(payload))
+    plot(payload, out / "lighting.png")
 
 
 @click.command("lighting")

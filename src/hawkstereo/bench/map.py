@@ -155,6 +155,7 @@ POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surfa
 REAL_KEYS = ("sequence", "poses", "frames", "points", "residual_median_m", "residual_p90_m", "overlap", "icp_accepted",
              "ate_m", "ate_deg", "time_s")
 SCALE_KEYS = ("frames", "mapping_s", "process_s", "per_frame_s", "peak_memory_mb", "map_mb", "points", "voxels_total")
+TRUNK_RANGE_M = 8.0  # the paper's Tables 6-7 list the trunks within about this distance of the start point
 
 
 def methods_table(rows: list[dict]) -> str:
@@ -176,6 +177,32 @@ def method_means(rows: list[dict]) -> list[dict]:
     return out
 
 
+def _trunk_cell(tree: dict) -> str:
+    if tree["measured_distance_m"] is None:
+        return "missed"
+    return f"{tree['measured_distance_m']:.2f} ({tree['error_m']:+.2f}, {tree['error_pct']:.1f} %)"
+
+
+def trunk_distance_table(tables_6_7: dict, within_m: float = TRUNK_RANGE_M) -> str:
+    """Tables 6-7 side by side: per trunk within ``within_m`` of the start point (nearest first), each method's
+    measured distance (error m, |error| %); then per method how many it measured, median and largest |error| %.
+    ``tables_6_7``: "sequence, method" -> trunk score (`mapping.trunks`), all of one sequence."""
+    from hawkstereo.report import markdown_table
+
+    methods = {key.split(", ", 1)[-1]: {t["id"]: t for t in score["trees"]} for key, score in tables_6_7.items()}
+    truth = {i: t["true_distance_m"] for trees in methods.values() for i, t in trees.items()}
+    near = sorted((i for i, d in truth.items() if d <= within_m), key=lambda i: truth[i])
+    headers = ["tree", "true distance (m)", *(f"{m} (m, %)" for m in methods)]
+    rows = [dict(zip(headers, [i, f"{truth[i]:.2f}", *(_trunk_cell(trees[i]) for trees in methods.values())]))
+            for i in near]
+    lines = []
+    for m, trees in methods.items():
+        errors = [abs(trees[i]["error_pct"]) for i in near if trees[i]["measured_distance_m"] is not None]
+        stats = f", median |error| {np.median(errors):.1f} %, max {max(errors):.1f} %" if errors else ""
+        lines.append(f"- {m}: {len(errors)} of {len(near)} trunks within {within_m:g} m measured{stats}")
+    return markdown_table(rows, headers) + "\n" + "\n".join(lines) + "\n"
+
+
 def report_markdown(payload: dict) -> str:
     from hawkstereo.mapping.trunks import trunks_markdown
     from hawkstereo.report import markdown_table
@@ -184,6 +211,10 @@ def report_markdown(payload: dict) -> str:
           "\nMeans over sequences:\n",
           markdown_table(method_means(payload["methods"]), ["method", "sequences", *MEAN_KEYS], digits=3),
           "\n## Pose sources (Raw)\n", markdown_table(payload["poses"], list(POSE_KEYS), digits=3)]
+    if payload.get("tables_6_7"):
+        sequence = next(iter(payload["tables_6_7"])).split(", ", 1)[0]
+        md += [f"\n## Trunk distances from the start point within {TRUNK_RANGE_M:g} m, {sequence}\n",
+               trunk_distance_table(payload["tables_6_7"])]
     for title, score in payload.get("tables_6_7", {}).items():
         md += [f"\n## Trunk distances from the start point, {title}\n", trunks_markdown(score)]
     if payload.get("real"):
@@ -194,35 +225,35 @@ def report_markdown(payload: dict) -> str:
     return "\n".join(md)
 
 
-def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True,
-              log=print) -> dict:
+def _synthetic_runs(payload: dict, case: SequenceCase, cache: Path, methods, shown, out: Path, log) -> None:
+    """Every method with truth poses, then the other pose sources with the first method, on one sequence."""
     from hawkstereo.mapping.evaluate import truth_cloud
     from hawkstereo.mapping.report import write_map_outputs
-    from hawkstereo.report import write_results
     from hawkstereo.sequences import open_sequence
 
-    out = Path(out)
-    payload = {"methods": [], "poses": [], "real": [], "scale": [], "tables_6_7": {}}
-    shown = [cases[0], next((c for c in cases if c.height_m < 2), cases[-1])]  # maps and Tables 6-7 kept for these
-    for case in cases:
-        seq = open_sequence(ensure_sequence(case, cache))
-        truth = truth_cloud(seq, max_depth_m=15.0)
-        for method in methods:
-            result, summary, found = run_map(seq, method, "gt", trunks=True, truth_xyz=truth)
-            payload["methods"].append(synthetic_row(case, method[0], "gt", summary))
-            log(f"{case.name} {method[0]}: {payload['methods'][-1]}")
-            score = summary.get("trunks", {}).get("score")
-            if case == shown[1] and score:
-                payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
-            if method[0] in ("Raw", METHODS[-1][0]) and case in shown:
-                slug = re.sub(r"[^A-Za-z0-9+]+", "_", method[0]).strip("_")
-                write_map_outputs(out / "maps" / f"{case.name}_{slug}", seq, result, summary, found)
-        for poses in POSES[1:]:
-            _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=truth)
-            payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))
-            log(f"{case.name} poses {poses}: {payload['poses'][-1]}")
-        payload["poses"].append(next(r for r in payload["methods"] if r["sequence"] == case.name))
-        write_results(out, "map", payload, report_markdown(payload))  # checkpoint after each sequence
+    seq = open_sequence(ensure_sequence(case, cache))
+    truth = truth_cloud(seq, max_depth_m=15.0)
+    for method in methods:
+        result, summary, found = run_map(seq, method, "gt", trunks=True, truth_xyz=truth)
+        payload["methods"].append(synthetic_row(case, method[0], "gt", summary))
+        log(f"{case.name} {method[0]}: {payload['methods'][-1]}")
+        score = summary.get("trunks", {}).get("score")
+        if case == shown[1] and score:
+            payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
+        if method[0] in ("Raw", METHODS[-1][0]) and case in shown:
+            slug = re.sub(r"[^A-Za-z0-9+]+", "_", method[0]).strip("_")
+            write_map_outputs(out / "maps" / f"{case.name}_{slug}", seq, result, summary, found)
+    for poses in POSES[1:]:
+        _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=truth)
+        payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))
+        log(f"{case.name} poses {poses}: {payload['poses'][-1]}")
+    payload["poses"].append(next(r for r in payload["methods"] if r["sequence"] == case.name))
+
+
+def _real_runs(data_root: Path, log) -> list[dict]:
+    from hawkstereo.sequences import open_sequence
+
+    rows = []
     for title, folder, sources in REAL:
         if not (data_root / folder).is_dir():
             log(f"skipped {title}: {data_root / folder} is absent")
@@ -230,8 +261,22 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
         seq = open_sequence(data_root / folder)
         for poses in sources:
             _, summary, _ = run_map(seq, METHODS[-1], poses, trunks=False, truth_xyz=None, consistency=True)
-            payload["real"].append(consistency_row(title, poses, summary))
-            log(f"{title} {poses}: {payload['real'][-1]}")
+            rows.append(consistency_row(title, poses, summary))
+            log(f"{title} {poses}: {rows[-1]}")
+    return rows
+
+
+def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True,
+              log=print) -> dict:
+    from hawkstereo.report import write_results
+
+    out = Path(out)
+    payload = {"methods": [], "poses": [], "real": [], "scale": [], "tables_6_7": {}}
+    shown = [cases[0], next((c for c in cases if c.height_m < 2), cases[-1])]  # maps and Tables 6-7 kept for these
+    for case in cases:
+        _synthetic_runs(payload, case, cache, methods, shown, out, log)
+        write_results(out, "map", payload, report_markdown(payload))  # checkpoint after each sequence
+    payload["real"] = _real_runs(data_root, log)
     if scale:
         path = ensure_sequence(SCALE_CASE, cache)
         payload["scale"] = [scale_row(path, n, out) for n in SCALE_FRAMES]

@@ -12,6 +12,10 @@ pose), only in a window around the target (an HR film crop, 384x240 -> 192x120 b
 the whole view. Each repeat draws fresh sensor noise (shot, read, quantisation) in numpy on
 the stored noise-free radiance and cycles through the jitter poses, so 20 repeats use
 ``jitters`` renders. Renders are cached on disk keyed by their parameters.
+
+Cases (`ranging_cases`: one per lighting and distance) -> run (`run_case`: its renders and
+repeats, one `CaseRun`) -> summary (`method_stats`, `summarise`, `goal_check` against `GOAL`)
+-> report (`markdown_tables`, `plot`).
 """
 
 from __future__ import annotations
@@ -19,6 +23,7 @@ from __future__ import annotations
 import hashlib
 import json
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -29,6 +34,8 @@ from hawkstereo.errors import HawkStereoError
 
 FOVEA_PX = 8.0  # deep fovea: x2 matching only where the native disparity is <= 8 px (beyond ~4 m on an OAK-D)
 HITNET_TILE = (320, 240)  # (w, h) of the shipped HITNet model's input (hitnet_1x240x320)
+TILED_MATCHERS = {"hitnet-tiled": HITNET_TILE}  # matchers that run a fixed (w, h) tile: the image must hold it
+HR_PER_LR = 2  # the 800P grid is the binned 400P grid at twice the resolution
 
 
 @dataclass(frozen=True)
@@ -63,11 +70,24 @@ METHODS = [
     Method("hawk", preset="hawk"),
     Method("best", preset="best", pad_to=HITNET_TILE),
 ]
+RAW = "Raw"  # the baseline the goal's STD is compared with
 NATIVE_800P = "800P native"  # reference: the sensor's full-resolution mode, no SR
 CACHE_VERSION = "r2"  # bump when scene, texture or render code changes
 
 
-@dataclass
+@dataclass(frozen=True)
+class Goal:
+    """The paper's claim at the farthest distance: a method other than Raw ranges within ``tau_max_pct``
+    and with at most ``std_ratio_max`` times Raw's STD."""
+
+    tau_max_pct: float = 5.0
+    std_ratio_max: float = 0.5
+
+
+GOAL = Goal()
+
+
+@dataclass(frozen=True)
 class RangingConfig:
     distances: tuple = (6.0, 9.0, 12.0, 15.0, 18.0, 21.0)
     lightings: tuple = ("dusk", "noon", "mixed")
@@ -87,11 +107,11 @@ class RangingConfig:
     native_800p: bool = True
 
     @classmethod
-    def quick(cls) -> "RangingConfig":
+    def quick(cls) -> RangingConfig:
         return cls(distances=(6.0, 12.0, 21.0), repeats=6, jitters=3, spp=4)
 
 
-@dataclass
+@dataclass(frozen=True)
 class View:
     radiance_left: np.ndarray  # HR crop
     radiance_right: np.ndarray
@@ -101,10 +121,61 @@ class View:
     cached: bool = False
 
 
+# ---------------------------------------------------------------- the window around the target
+
+
+def crop_window(crop_lr) -> tuple[int, int, int, int]:
+    """(x0, y0, w, h) of the ``crop_lr`` (w, h) window centred on the 640x400 grid."""
+    from hawkstereo.synth.camera import oakd_calibration
+
+    lr = oakd_calibration("400p")
+    cw, ch = crop_lr
+    return (lr.width - cw) // 2, (lr.height - ch) // 2, cw, ch
+
+
+def crop_window_hr(crop_lr) -> tuple[int, int, int, int]:
+    """The same window on the 1280x800 grid."""
+    return tuple(HR_PER_LR * c for c in crop_window(crop_lr))
+
+
 def _target_pixels(crop_lr) -> tuple[np.ndarray, np.ndarray]:
     """Rows and columns of the 4 neighbours of the target pixel (the crop's centre pixel)."""
     u, v = crop_lr[0] // 2, crop_lr[1] // 2
     return np.array([v, v, v - 1, v + 1]), np.array([u - 1, u + 1, u, u])
+
+
+def _cropped(calib, window, max_disparity: float):
+    x0, y0, w, h = window
+    return replace(calib, cx=calib.cx - x0, cy=calib.cy - y0, width=w, height=h, max_disparity=max_disparity,
+                   min_disparity=0.0)
+
+
+def _crop_calibrations(cfg: RangingConfig):
+    """Calibrations of the window on the 640x400 and 1280x800 grids."""
+    from hawkstereo.synth.camera import oakd_calibration
+
+    return (_cropped(oakd_calibration("400p"), crop_window(cfg.crop_lr), cfg.max_disparity_lr),
+            _cropped(oakd_calibration("800p"), crop_window_hr(cfg.crop_lr), HR_PER_LR * cfg.max_disparity_lr))
+
+
+def target_depth(depth_lr: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> float:
+    """A repeat's perception: the mean of the valid depths at the target's 4 neighbours (NaN: none valid)."""
+    z = depth_lr[rows, cols]
+    return float(np.nanmean(z)) if np.isfinite(z).any() else float("nan")
+
+
+def target_depth_hr(depth_hr: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> float:
+    """The same on the 800P grid: each LR neighbour is a 2x2 HR block, averaged over its valid pixels."""
+    s = HR_PER_LR
+    vals = []
+    for rr, cc in zip(rows, cols):
+        block = depth_hr[s * rr:s * rr + s, s * cc:s * cc + s]
+        if np.isfinite(block).any():
+            vals.append(np.nanmean(block))
+    return float(np.mean(vals)) if vals else float("nan")
+
+
+# ---------------------------------------------------------------- rendering
 
 
 def _cache_key(cfg: RangingConfig, lighting: str, L: float, j: int) -> str:
@@ -137,9 +208,7 @@ def render_view(cfg: RangingConfig, scene_getter, lighting: str, L: float, j: in
     start = time.perf_counter()
     scene = scene_getter(lighting)
     hr, lr = oakd_calibration("800p"), oakd_calibration("400p")
-    cw, ch = cfg.crop_lr
-    crop_lr = ((lr.width - cw) // 2, (lr.height - ch) // 2, cw, ch)
-    crop_hr = tuple(2 * c for c in crop_lr)
+    crop_lr, crop_hr = crop_window(cfg.crop_lr), crop_window_hr(cfg.crop_lr)
     T = _pose(cfg, L, j)
     seed = int(round(L * 100)) * 10 + j
     left = render_radiance(scene, T, hr, spp=cfg.spp, seed=2 * seed, crop=crop_hr)
@@ -160,17 +229,23 @@ def render_view(cfg: RangingConfig, scene_getter, lighting: str, L: float, j: in
     return View(left, right, depth, exposure, render_s)
 
 
-def _crop_calibrations(cfg: RangingConfig):
-    from hawkstereo.synth.camera import oakd_calibration
+def _scene_getter(cfg: RangingConfig, cache_dir: Path) -> Callable[[str], object]:
+    """Loads a lighting's scene on first use, keeping only the latest one in memory."""
+    from hawkstereo.synth.scene import load_scene, make_layout, sun_sky
 
-    lr, hr = oakd_calibration("400p"), oakd_calibration("800p")
-    cw, ch = cfg.crop_lr
-    x0, y0 = (lr.width - cw) // 2, (lr.height - ch) // 2
-    lr_crop = replace(lr, cx=lr.cx - x0, cy=lr.cy - y0, width=cw, height=ch,
-                      max_disparity=cfg.max_disparity_lr, min_disparity=0.0)
-    hr_crop = replace(hr, cx=hr.cx - 2 * x0, cy=hr.cy - 2 * y0, width=2 * cw, height=2 * ch,
-                      max_disparity=2 * cfg.max_disparity_lr, min_disparity=0.0)
-    return lr_crop, hr_crop
+    layout = make_layout(cfg.seed, cfg.planting, board_y_m=cfg.board_y, board_z_m=cfg.camera_height)
+    scenes: dict = {}
+
+    def get(lighting):
+        if lighting not in scenes:
+            scenes.clear()
+            scenes[lighting] = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=cfg.max_depth)
+        return scenes[lighting]
+
+    return get
+
+
+# ---------------------------------------------------------------- methods
 
 
 def _pad_pair(left: np.ndarray, right: np.ndarray, calib, pad_to):
@@ -204,114 +279,179 @@ def run_method(method: Method, left: np.ndarray, right: np.ndarray, calib, match
     return res.depth_m[y0:y0 + h, x0:x0 + w]
 
 
+def _stages(method: Method, matcher: str) -> dict:
+    """The stage names ``run_method`` runs for ``method`` (a preset's own, else the explicit ones)."""
+    from hawkstereo import presets
+
+    return presets.resolve(method.preset, enhance=method.enhance, upscale=method.upscale,
+                           matcher=None if method.preset else matcher, fovea_px=method.fovea_px)
+
+
+def _model_file(stage: str, name: str) -> tuple[str, Path] | None:
+    """(what, path) of the file a learned stage loads, or None for a stage that needs none."""
+    from hawkstereo.sr.infer import HESR_ONNX, SRRESNET_ONNX
+    from hawkstereo.stereo.learned import default_hitnet_path
+
+    base, _, arg = name.partition(":")
+    if base == "onnx":
+        return f"ONNX {stage} model", Path(arg).expanduser()
+    if stage == "upscale" and base in ("hesr", "srresnet"):
+        return f"{base} weights", HESR_ONNX if base == "hesr" else SRRESNET_ONNX
+    if stage == "matcher" and base in ("hitnet", "hitnet-tiled"):
+        return "HITNet model", default_hitnet_path()
+    return None
+
+
+def unavailable_reason(method: Method, cfg: RangingConfig) -> str | None:
+    """Why ``method`` cannot run here, or None: a stage name no registry knows, a learned stage's model
+    file missing, or a fixed-tile matcher's tile larger than the (padded) crop it would match."""
+    from hawkstereo import presets
+    from hawkstereo.enhance import ENHANCERS
+    from hawkstereo.stereo import MATCHERS
+    from hawkstereo.upscale import UPSCALERS
+
+    if method.preset is not None and method.preset not in presets.PRESETS:
+        return f"unknown preset '{method.preset}'; known: {', '.join(presets.PRESETS)}"
+    stages = _stages(method, cfg.matcher)
+    checks = [("enhance", ENHANCERS, stages["enhance"]), ("upscale", UPSCALERS, stages["upscale"]),
+              ("matcher", MATCHERS, stages["matcher"])]
+    if stages["fovea_matcher"]:
+        checks.append(("matcher", MATCHERS, stages["fovea_matcher"]))
+    for stage, registry, name in checks:
+        if name.partition(":")[0] not in registry.names():
+            return f"unknown {registry.kind} '{name}'; known: {', '.join(registry.names())}"
+        needs = _model_file(stage, name)
+        if needs is not None and not needs[1].is_file():
+            return f"{needs[0]} not found at {needs[1]}"
+    return _tile_reason(method, cfg, stages)
+
+
+def _tile_reason(method: Method, cfg: RangingConfig, stages: dict) -> str | None:
+    tile = TILED_MATCHERS.get(stages["matcher"])
+    if tile is None:
+        return None
+    w, h = cfg.crop_lr
+    if method.pad_to is not None:
+        w, h = max(w, int(method.pad_to[0])), max(h, int(method.pad_to[1]))
+    if stages["upscale"] != "none" and stages["fovea_px"] is None:  # the whole pair matched at x2
+        w, h = HR_PER_LR * w, HR_PER_LR * h
+    if w < tile[0] or h < tile[1]:
+        return (f"the {tile[0]}x{tile[1]} px tile of {stages['matcher']} is larger than the {w}x{h} px image it "
+                "would match; pad the crop (Method.pad_to)")
+    return None
+
+
 def available_methods(cfg: RangingConfig, methods=None) -> tuple[list, dict]:
-    """Methods whose stages run here (e.g. the HITNet model is present); the others with the reason."""
-    lr_crop, _ = _crop_calibrations(cfg)
-    rng = np.random.default_rng(0)
-    left = rng.integers(0, 255, (lr_crop.height, lr_crop.width), dtype=np.uint8)
-    right = np.roll(left, -3, axis=1)
+    """Methods whose stages can run here; the others by name, with the reason (`unavailable_reason`)."""
     ok, skipped = [], {}
     for method in (METHODS if methods is None else methods):
         method = method if isinstance(method, Method) else Method(*method)
-        try:
-            run_method(method, left, right, lr_crop, cfg.matcher)
+        reason = unavailable_reason(method, cfg)
+        if reason is None:
             ok.append(method)
-        except (HawkStereoError, ImportError, FileNotFoundError, RuntimeError) as exc:
-            skipped[method.name] = f"{type(exc).__name__}: {exc}"
+        else:
+            skipped[method.name] = reason
     return ok, skipped
+
+
+# ---------------------------------------------------------------- cases and run
+
+
+@dataclass(frozen=True)
+class RangingCase:
+    """One (scene, distance): its jitter poses are rendered once, each repeat draws fresh sensor noise."""
+
+    lighting: str
+    lighting_index: int  # seeds the repeats' sensor noise
+    distance_m: float
+
+
+def ranging_cases(cfg: RangingConfig) -> list[RangingCase]:
+    return [RangingCase(lighting, li, L) for li, lighting in enumerate(cfg.lightings) for L in cfg.distances]
+
+
+@dataclass(frozen=True)
+class CaseRun:
+    """What one case measured: per method, each repeat's perceived depth (NaN: no valid depth)."""
+
+    case: RangingCase
+    gt_target_m: float  # the rendered truth at the target pixels, mean over the poses
+    exposure: dict  # of the first pose
+    perceived: dict[str, list[float]]
+    render_s: float  # renders done now (not from the cache)
+    renders: int
+    cached_views: int
+    match_s: float
+    method_s: dict[str, float]
+
+
+def _perceive_repeat(cfg: RangingConfig, view: View, rng: np.random.Generator, methods: Sequence[Method],
+                     calibs) -> tuple[dict[str, float], dict[str, float], float]:
+    """One repeat: fresh sensor noise on the view, every method's perceived depth, their seconds, total seconds."""
+    from hawkstereo.pipeline import run_pipeline
+    from hawkstereo.synth.camera import Exposure, SensorModel
+
+    sensor, exposure = SensorModel(), Exposure(**view.exposure)
+    lr_crop, hr_crop = calibs
+    rows, cols = _target_pixels(cfg.crop_lr)
+    left = sensor.capture(view.radiance_left, exposure, rng, binning=True)
+    right = sensor.capture(view.radiance_right, exposure, rng, binning=True)
+    t0 = time.perf_counter()
+    values, seconds = {}, {}
+    for method in methods:
+        t_m = time.perf_counter()
+        values[method.name] = target_depth(run_method(method, left, right, lr_crop, cfg.matcher), rows, cols)
+        seconds[method.name] = time.perf_counter() - t_m
+    if cfg.native_800p:
+        left_hr = sensor.capture(view.radiance_left, exposure, rng, binning=False)
+        right_hr = sensor.capture(view.radiance_right, exposure, rng, binning=False)
+        depth = run_pipeline(left_hr, right_hr, hr_crop, matcher=cfg.matcher).depth_m
+        values[NATIVE_800P] = target_depth_hr(depth, rows, cols)
+    return values, seconds, time.perf_counter() - t0
+
+
+def run_case(cfg: RangingConfig, case: RangingCase, methods: Sequence[Method], scene_getter, cache_dir: Path,
+             advance: Callable[[], None] | None = None) -> CaseRun:
+    L = case.distance_m
+    views = [render_view(cfg, scene_getter, case.lighting, L, j, cache_dir) for j in range(cfg.jitters)]
+    rows, cols = _target_pixels(cfg.crop_lr)
+    calibs = _crop_calibrations(cfg)
+    perceived: dict[str, list[float]] = {name: [] for name in method_names(methods, cfg)}
+    method_s: dict[str, float] = {}
+    match_s = 0.0
+    for r in range(cfg.repeats):
+        rng = np.random.default_rng([cfg.seed, case.lighting_index, int(round(L * 100)), r])
+        values, seconds, total = _perceive_repeat(cfg, views[r % cfg.jitters], rng, methods, calibs)
+        for name, v in values.items():
+            perceived[name].append(v)
+        for name, s in seconds.items():
+            method_s[name] = method_s.get(name, 0.0) + s
+        match_s += total
+        if advance:
+            advance()
+    fresh = [v for v in views if not v.cached]
+    return CaseRun(case, float(np.mean([v.depth_lr[rows, cols].mean() for v in views])), views[0].exposure,
+                   perceived, sum((v.render_s for v in fresh), 0.0), len(fresh), len(views) - len(fresh), match_s,
+                   method_s)
+
+
+def method_names(methods: Sequence[Method], cfg: RangingConfig) -> list[str]:
+    return [m.name for m in methods] + ([NATIVE_800P] if cfg.native_800p else [])
 
 
 def run_ranging(cfg: RangingConfig, out_dir: Path, cache_dir: Path, progress: bool = True) -> dict:
     from rich.progress import Progress
 
-    from hawkstereo.metrics import ranging_stats
-    from hawkstereo.pipeline import run_pipeline
-    from hawkstereo.synth.camera import Exposure, SensorModel
-    from hawkstereo.synth.scene import get_lighting, load_scene, make_layout
-
     t_start = time.perf_counter()
     methods, skipped = available_methods(cfg)
     for name, reason in skipped.items():
         click.echo(f"ranging: skipping {name}: {reason}", err=True)
-    lr_crop, hr_crop = _crop_calibrations(cfg)
-    rows, cols = _target_pixels(cfg.crop_lr)
-    rows_hr, cols_hr = _target_pixels((2 * cfg.crop_lr[0], 2 * cfg.crop_lr[1]))
-    # On the 800P grid, the LR target pixel is a 2x2 block; its 4 LR neighbours are 2 HR pixels away.
-    layout = make_layout(cfg.seed, cfg.planting, board_y=cfg.board_y, board_z=cfg.camera_height)
-    scenes: dict = {}
-
-    def scene_getter(lighting):
-        if lighting not in scenes:
-            scenes.clear()
-            scenes[lighting] = load_scene(layout, get_lighting(lighting), cache_dir, max_depth=cfg.max_depth)
-        return scenes[lighting]
-
-    sensor = SensorModel()
-    names = [m.name for m in methods] + ([NATIVE_800P] if cfg.native_800p else [])
-    results = {"config": asdict(cfg), "methods": names, "skipped": skipped, "weights": _weights_provenance(),
-               "scenes": {}}
-    render_s = match_s = 0.0
-    method_s: dict = {}
-    n_renders = n_cached = 0
-    total = len(cfg.lightings) * len(cfg.distances) * cfg.repeats
+    scene_getter = _scene_getter(cfg, cache_dir)
+    cases = ranging_cases(cfg)
     with Progress(disable=not progress) as bar:
-        task = bar.add_task("ranging", total=total)
-        for li, lighting in enumerate(cfg.lightings):
-            scene_res = {}
-            for L in cfg.distances:
-                views = []
-                for j in range(cfg.jitters):
-                    view = render_view(cfg, scene_getter, lighting, L, j, cache_dir)
-                    views.append(view)
-                    if view.cached:
-                        n_cached += 1
-                    else:
-                        n_renders += 1
-                        render_s += view.render_s
-                gt = float(np.mean([v.depth_lr[rows, cols].mean() for v in views]))
-                perceived = {name: [] for name in names}
-                for r in range(cfg.repeats):
-                    view = views[r % cfg.jitters]
-                    exposure = Exposure(**view.exposure)
-                    rng = np.random.default_rng([cfg.seed, li, int(round(L * 100)), r])
-                    left = sensor.capture(view.radiance_left, exposure, rng, binning=True)
-                    right = sensor.capture(view.radiance_right, exposure, rng, binning=True)
-                    t0 = time.perf_counter()
-                    for method in methods:
-                        t_m = time.perf_counter()
-                        z = run_method(method, left, right, lr_crop, cfg.matcher)[rows, cols]
-                        method_s[method.name] = method_s.get(method.name, 0.0) + time.perf_counter() - t_m
-                        perceived[method.name].append(float(np.nanmean(z)) if np.isfinite(z).any() else float("nan"))
-                    if cfg.native_800p:
-                        left_hr = sensor.capture(view.radiance_left, exposure, rng, binning=False)
-                        right_hr = sensor.capture(view.radiance_right, exposure, rng, binning=False)
-                        res = run_pipeline(left_hr, right_hr, hr_crop, matcher=cfg.matcher)
-                        # The LR target's 4 neighbours sit at the centres of 2x2 HR blocks; average each block.
-                        z = res.depth_m
-                        vals = []
-                        for rr, cc in zip(rows, cols):
-                            block = z[2 * rr:2 * rr + 2, 2 * cc:2 * cc + 2]
-                            if np.isfinite(block).any():
-                                vals.append(np.nanmean(block))
-                        perceived[NATIVE_800P].append(float(np.mean(vals)) if vals else float("nan"))
-                    match_s += time.perf_counter() - t0
-                    bar.advance(task)
-                entry = {"gt_target_m": gt, "exposure": views[0].exposure, "methods": {}}
-                for name in names:
-                    values = np.array(perceived[name], float)
-                    stats = ranging_stats(values, L)
-                    stats["failures"] = int((~np.isfinite(values)).sum())
-                    # Standard error of tau (percentage points): how far tau moves with another draw of repeats.
-                    stats["tau_se"] = (100.0 * stats["std_m"] / np.sqrt(max(stats["n"], 1)) / L
-                                       if stats["n"] else float("nan"))
-                    stats["values_m"] = [None if not np.isfinite(v) else round(v, 4) for v in values]
-                    entry["methods"][name] = stats
-                scene_res[f"{L:g}"] = entry
-            results["scenes"][lighting] = scene_res
-    results["timing_s"] = {"render": render_s, "renders": n_renders, "cached_views": n_cached,
-                           "match": match_s, "total": time.perf_counter() - t_start,
-                           "per_method": method_s}
-    results["goal"] = goal_check(results, max(cfg.distances))
+        task = bar.add_task("ranging", total=len(cases) * cfg.repeats)
+        runs = [run_case(cfg, case, methods, scene_getter, cache_dir, lambda: bar.advance(task)) for case in cases]
+    results = summarise(cfg, method_names(methods, cfg), skipped, runs, total_s=time.perf_counter() - t_start)
     write_outputs(results, Path(out_dir))
     return results
 
@@ -323,27 +463,76 @@ def _weights_provenance() -> dict:
     return {path.name: hashlib.md5(path.read_bytes()).hexdigest() for path in sorted(WEIGHTS_DIR.glob("*.onnx"))}
 
 
-def goal_check(results: dict, L_far: float) -> dict:
-    """Best method at the farthest L per scene: tau <= 5 % and STD <= half of Raw's?"""
+# ---------------------------------------------------------------- summary
+
+
+def method_stats(values: Sequence[float], L: float) -> dict:
+    """tau (%), STD (m), mean, n of the valid repeats, the failures, tau's standard error and the values."""
+    from hawkstereo.metrics import ranging_stats
+
+    values = np.array(values, float)
+    stats = ranging_stats(values, L)
+    stats["failures"] = int((~np.isfinite(values)).sum())
+    # Standard error of tau (percentage points): how far tau moves with another draw of repeats.
+    stats["tau_se"] = 100.0 * stats["std_m"] / np.sqrt(max(stats["n"], 1)) / L if stats["n"] else float("nan")
+    stats["values_m"] = [None if not np.isfinite(v) else round(v, 4) for v in values]
+    return stats
+
+
+def case_entry(run: CaseRun, names: Sequence[str]) -> dict:
+    return {"gt_target_m": run.gt_target_m, "exposure": run.exposure,
+            "methods": {name: method_stats(run.perceived[name], run.case.distance_m) for name in names}}
+
+
+def timing(runs: Sequence[CaseRun], total_s: float) -> dict:
+    per_method: dict[str, float] = {}
+    for run in runs:
+        for name, s in run.method_s.items():
+            per_method[name] = per_method.get(name, 0.0) + s
+    return {"render": sum((r.render_s for r in runs), 0.0), "renders": sum(r.renders for r in runs),
+            "cached_views": sum(r.cached_views for r in runs), "match": sum((r.match_s for r in runs), 0.0),
+            "total": total_s, "per_method": per_method}
+
+
+def summarise(cfg: RangingConfig, names: list[str], skipped: dict, runs: Sequence[CaseRun], total_s: float) -> dict:
+    """The results payload: per scene and distance, each method's `method_stats`; timing; the goal."""
+    scenes: dict = {}
+    for run in runs:
+        scenes.setdefault(run.case.lighting, {})[f"{run.case.distance_m:g}"] = case_entry(run, names)
+    results = {"config": asdict(cfg), "methods": names, "skipped": skipped, "weights": _weights_provenance(),
+               "scenes": scenes, "timing_s": timing(runs, total_s)}
+    results["goal"] = goal_check(results, max(cfg.distances))
+    return results
+
+
+def goal_check(results: dict, L_far: float, goal: Goal = GOAL) -> dict:
+    """Best method at the farthest L per scene: tau within the goal, and STD within the goal's share of Raw's?"""
     out = {}
     for lighting, scene in results["scenes"].items():
         entry = scene.get(f"{L_far:g}")
         if entry is None:
             continue
-        candidates = {n: s for n, s in entry["methods"].items() if n not in ("Raw", NATIVE_800P) and np.isfinite(s["tau"])}
+        candidates = {n: s for n, s in entry["methods"].items()
+                      if n not in (RAW, NATIVE_800P) and np.isfinite(s["tau"])}
         if not candidates:
             continue
         best = min(candidates, key=lambda n: candidates[n]["tau"])
-        raw_std = entry["methods"].get("Raw", {}).get("std_m", float("nan"))
+        raw_std = entry["methods"].get(RAW, {}).get("std_m", float("nan"))
         best_std = candidates[best]["std_m"]
-        both = [n for n, st in candidates.items()
-                if st["tau"] <= 5.0 and np.isfinite(raw_std) and st["std_m"] <= 0.5 * raw_std]
+
+        def std_met(std, raw_std=raw_std):
+            return bool(np.isfinite(raw_std) and std <= goal.std_ratio_max * raw_std)
+
+        both = [n for n, st in candidates.items() if st["tau"] <= goal.tau_max_pct and std_met(st["std_m"])]
         out[lighting] = {"L": L_far, "best": best, "tau": candidates[best]["tau"], "std_m": best_std,
                          "tau_se": candidates[best].get("tau_se"), "meeting_both": both,
-                         "raw_tau": entry["methods"].get("Raw", {}).get("tau"), "raw_std_m": raw_std,
-                         "tau_goal_met": bool(candidates[best]["tau"] <= 5.0),
-                         "std_goal_met": bool(np.isfinite(raw_std) and best_std <= 0.5 * raw_std)}
+                         "raw_tau": entry["methods"].get(RAW, {}).get("tau"), "raw_std_m": raw_std,
+                         "tau_goal_met": bool(candidates[best]["tau"] <= goal.tau_max_pct),
+                         "std_goal_met": std_met(best_std)}
     return out
+
+
+# ---------------------------------------------------------------- report
 
 
 def _fmt(stats: dict) -> str:
@@ -353,33 +542,46 @@ def _fmt(stats: dict) -> str:
     return f"{stats['tau']:.1f} / {stats['std_m']:.2f}{fail}"
 
 
-def markdown_tables(results: dict) -> str:
-    names = results["methods"]
+def _table(columns: Sequence[tuple[str, Callable]], items) -> str:
+    """A markdown table; ``columns`` (header, cell from an item): one list, so header and cells cannot drift."""
+    from hawkstereo.report import markdown_table
+
+    headers = [h for h, _ in columns]
+    return markdown_table([{h: fn(item) for h, fn in columns} for item in items], headers)
+
+
+def _yes(flag: bool) -> str:
+    return "yes" if flag else "no"
+
+
+def goal_columns(goal: Goal = GOAL) -> list[tuple[str, Callable]]:
+    return [("scene", lambda g: g["scene"]), ("L", lambda g: f"{g['L']:g}"), ("lowest tau", lambda g: g["best"]),
+            ("tau % (+- s.e.)", lambda g: f"{g['tau']:.1f} +- {g['tau_se']:.1f}"),
+            ("STD m", lambda g: f"{g['std_m']:.2f}"), ("Raw tau %", lambda g: f"{g['raw_tau']:.1f}"),
+            ("Raw STD m", lambda g: f"{g['raw_std_m']:.2f}"),
+            (f"tau <= {goal.tau_max_pct:g} %", lambda g: _yes(g["tau_goal_met"])),
+            (f"STD <= {goal.std_ratio_max:g} Raw", lambda g: _yes(g["std_goal_met"])),
+            ("methods meeting both", lambda g: ", ".join(g["meeting_both"]) or "none")]
+
+
+def scene_columns(names: Sequence[str]) -> list[tuple[str, Callable]]:
+    return [("L (m)", lambda item: item[0]),
+            *[(n, lambda item, n=n: _fmt(item[1]["methods"][n])) for n in names]]
+
+
+def markdown_tables(results: dict, goal: Goal = GOAL) -> str:
     lines = []
     for lighting, scene in results["scenes"].items():
-        lines.append(f"### Scene: {lighting}\n")
-        lines.append("tau (%) / STD (m) over the repeats; `[k fail]` = repeats with no valid depth at the target "
-                     "(left out of tau and STD).\n")
-        lines.append("| L (m) | " + " | ".join(names) + " |")
-        lines.append("|---" * (len(names) + 1) + "|")
-        for L, entry in scene.items():
-            lines.append(f"| {L} | " + " | ".join(_fmt(entry["methods"][n]) for n in names) + " |")
-        lines.append("")
+        lines += [f"### Scene: {lighting}\n",
+                  "tau (%) / STD (m) over the repeats; `[k fail]` = repeats with no valid depth at the target "
+                  "(left out of tau and STD).\n", _table(scene_columns(results["methods"]), scene.items())]
     if results.get("skipped"):
         lines.append("Skipped methods (stage not available): " +
                      "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()) + "\n")
-    goal = results.get("goal", {})
-    if goal:
-        lines.append("### Goal at the farthest distance (best method other than Raw)\n")
-        lines.append("| scene | L | lowest tau | tau % (+- s.e.) | STD m | Raw tau % | Raw STD m | tau <= 5 % | "
-                     "STD <= 0.5 Raw | methods meeting both |")
-        lines.append("|---|---|---|---|---|---|---|---|---|---|")
-        for lighting, g in goal.items():
-            lines.append(f"| {lighting} | {g['L']:g} | {g['best']} | {g['tau']:.1f} +- {g['tau_se']:.1f} | "
-                         f"{g['std_m']:.2f} | {g['raw_tau']:.1f} | {g['raw_std_m']:.2f} | "
-                         f"{'yes' if g['tau_goal_met'] else 'no'} | {'yes' if g['std_goal_met'] else 'no'} | "
-                         f"{', '.join(g['meeting_both']) or 'none'} |")
-        lines.append("")
+    if results.get("goal"):
+        items = [{"scene": lighting, **g} for lighting, g in results["goal"].items()]
+        lines += ["### Goal at the farthest distance (best method other than Raw)\n",
+                  _table(goal_columns(goal), items)]
     if results.get("weights"):
         lines.append("SR weights measured (md5): " + ", ".join(f"`{k}` {v[:8]}" for k, v in results["weights"].items())
                      + "\n")
@@ -408,7 +610,7 @@ def plot(results: dict, out_dir: Path) -> list[Path]:
             style = "--" if name in (NATIVE_800P, "Bicubic x2") else "-"
             axes[0].plot(Ls, tau, style, marker="o", label=name)
             axes[1].plot(Ls, std, style, marker="o", label=name)
-        axes[0].axhline(5.0, color="grey", lw=0.8, ls=":")
+        axes[0].axhline(GOAL.tau_max_pct, color="grey", lw=0.8, ls=":")
         axes[0].set(xlabel="target distance L (m)", ylabel="error ratio tau (%)", title=f"{lighting}: tau")
         axes[1].set(xlabel="target distance L (m)", ylabel="STD over repeats (m)", title=f"{lighting}: STD")
         axes[1].legend(fontsize=7)
@@ -435,8 +637,10 @@ def write_outputs(results: dict, out_dir: Path) -> None:
               default=Path(".hawkstereo_cache"), show_default=True, help="cache of rendered views and textures")
 @click.option("--quick", is_flag=True, help="3 distances, 6 repeats, 3 jitter poses (about a minute)")
 @click.option("--repeats", type=int, default=None, help="repeats per (scene, L); default 20 (6 with --quick)")
-@click.option("--jitters", type=int, default=None, help="rendered jitter poses per (scene, L); default 8 (3 with --quick)")
-@click.option("--spp", type=int, default=None, help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 4")
+@click.option("--jitters", type=int, default=None,
+              help="rendered jitter poses per (scene, L); default 8 (3 with --quick)")
+@click.option("--spp", type=int, default=None,
+              help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 4")
 @click.option("--lighting", "lightings", multiple=True, type=click.Choice(["dusk", "noon", "mixed"]),
               help="scenes to run (repeatable); default all three")
 @click.option("--matcher", default="sgbm", show_default=True, help="matcher name for run_pipeline")

@@ -12,6 +12,9 @@ Methods: bicubic, Lanczos (OpenCV), OpenCV ``dnn_superres`` FSRCNN_x2 and ESPCN_
 image as three equal channels; their Y output is kept), the shipped pixel-loss model (``srresnet``)
 and HESR (onnxruntime). Time: median over repetitions of one 640x400 grey image, same process.
 Writes ``sr_bench.json``, ``sr_bench.md`` and ``sr_crops.png`` in ``--out``.
+
+Cases (`load_sets`) -> run (`run_methods`: one `SRRow` per method and image, `time_methods`) ->
+summary (`summarise`, `target_check` against `TARGET`) -> report (`markdown_table`, `_plot_crops`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,8 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import click
@@ -31,6 +36,20 @@ from hawkstereo.report import environment, save_figure
 
 SET5 = ("baby", "bird", "butterfly", "head", "woman")
 BORDER = 2
+SET5_CUBIC, SET5_PROVIDED, MOTORCYCLE = "Set5 (cv2 bicubic LR)", "Set5 (provided LR)", "Motorcycle Q->H"
+SHOWN = ("butterfly", "Motorcycle")  # images whose crops are plotted
+TABLE_IMAGES = ("butterfly", "bird")  # Set5 images with their own PSNR column
+
+
+@dataclass(frozen=True)
+class Target:
+    """The shipped model's claim: ``method`` beats ``rival`` on mean PSNR in every set and on time."""
+
+    method: str = "HESR"
+    rival: str = "FSRCNN_x2"
+
+
+TARGET = Target()
 
 
 def y_channel(bgr: np.ndarray) -> np.ndarray:
@@ -48,18 +67,25 @@ def _read_bgr(path: Path) -> np.ndarray:
     return img
 
 
+def _crop(image: np.ndarray, border: int) -> np.ndarray:
+    """``image`` without ``border`` px on each side (border 0: the whole image)."""
+    h, w = image.shape[:2]
+    return image[border:h - border, border:w - border]
+
+
 def psnr(pred: np.ndarray, ref: np.ndarray, border: int = BORDER) -> float:
-    a = pred[border:-border, border:-border].astype(np.float64)
-    b = ref[border:-border, border:-border].astype(np.float64)
-    mse = float(np.mean((a - b) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+    """PSNR (dB, peak 255) after cropping ``border`` px; inf for identical images."""
+    from skimage.metrics import peak_signal_noise_ratio
+
+    with np.errstate(divide="ignore"):  # identical images: mse 0 gives inf, as it should
+        return float(peak_signal_noise_ratio(_crop(ref, border), _crop(pred, border), data_range=255.0))
 
 
 def ssim(pred: np.ndarray, ref: np.ndarray, border: int = BORDER) -> float:
     from skimage.metrics import structural_similarity
 
-    a = pred[border:-border, border:-border].astype(np.float64)
-    b = ref[border:-border, border:-border].astype(np.float64)
+    a = _crop(pred, border).astype(np.float64)
+    b = _crop(ref, border).astype(np.float64)
     return float(structural_similarity(a, b, data_range=255.0, gaussian_weights=True, sigma=1.5,
                                        use_sample_covariance=False))
 
@@ -132,16 +158,15 @@ def load_sets(data: Path) -> dict[str, list[tuple[str, np.ndarray, np.ndarray]]]
     hr = _read_bgr(data / "middeval3_H" / "Motorcycle" / "im0.png")
     h = min(q.shape[0], hr.shape[0] // 2)
     w = min(q.shape[1], hr.shape[1] // 2)
-    sets = {"Set5 (cv2 bicubic LR)": set5,
-            "Motorcycle Q->H": [("Motorcycle", y_channel(q[:h, :w]), y_channel(hr[:2 * h, :2 * w]))]}
+    sets = {SET5_CUBIC: set5, MOTORCYCLE: [("Motorcycle", y_channel(q[:h, :w]), y_channel(hr[:2 * h, :2 * w]))]}
     if set5_provided:
-        sets["Set5 (provided LR)"] = set5_provided
+        sets[SET5_PROVIDED] = set5_provided
     return sets
 
 
 def _timing_image(sets: dict) -> np.ndarray:
     """A 640x400 crop of the Motorcycle LR view (already loaded with the sets)."""
-    return np.ascontiguousarray(sets["Motorcycle Q->H"][0][1][:400, :640])
+    return np.ascontiguousarray(sets[MOTORCYCLE][0][1][:400, :640])
 
 
 def time_methods(methods: dict, image: np.ndarray, reps: int) -> dict[str, float]:
@@ -157,49 +182,102 @@ def time_methods(methods: dict, image: np.ndarray, reps: int) -> dict[str, float
     return {m: float(np.median(v)) for m, v in times.items()}
 
 
+# ---------------------------------------------------------------- run
+
+
+@dataclass(frozen=True)
+class SRRow:
+    """One method on one image, scores rounded as reported (PSNR 3 decimals, SSIM 4)."""
+
+    method: str
+    set: str
+    image: str
+    psnr: float
+    ssim: float
+
+
+def score(method: str, set_name: str, image: str, pred: np.ndarray, ref: np.ndarray) -> SRRow:
+    if pred.shape != ref.shape:  # a model may return a pixel more or less than 2x: compare the common part
+        hh, ww = min(pred.shape[0], ref.shape[0]), min(pred.shape[1], ref.shape[1])
+        pred, ref = pred[:hh, :ww], ref[:hh, :ww]
+    return SRRow(method, set_name, image, round(psnr(pred, ref), 3), round(ssim(pred, ref), 4))
+
+
+def run_methods(methods: dict, sets: dict) -> tuple[list[SRRow], dict[str, dict[str, np.ndarray]]]:
+    """Every method on every image; and the outputs of the `SHOWN` images, for the crops figure."""
+    rows, outputs = [], {}
+    for mname, fn in methods.items():
+        for sname, items in sets.items():
+            for iname, lr, ref in items:
+                pred = fn(lr)
+                rows.append(score(mname, sname, iname, pred, ref))
+                if iname in SHOWN and sname != SET5_PROVIDED:
+                    outputs.setdefault(iname, {})[mname] = pred
+    return rows, outputs
+
+
+# ---------------------------------------------------------------- summary
+
+
+def summarise(rows: Sequence[SRRow], times: dict[str, float]) -> dict:
+    """Per method and set: the image scores and their means (PSNR 3 decimals, SSIM 4); time per 640x400 image."""
+    methods: dict = {}
+    for r in rows:
+        sets = methods.setdefault(r.method, {"sets": {}})["sets"]
+        sets.setdefault(r.set, {"images": {}})["images"][r.image] = {"psnr": r.psnr, "ssim": r.ssim}
+    for rec in methods.values():
+        for entry in rec["sets"].values():
+            per = entry["images"].values()
+            entry["mean_psnr"] = round(float(np.mean([v["psnr"] for v in per])), 3)
+            entry["mean_ssim"] = round(float(np.mean([v["ssim"] for v in per])), 4)
+    for mname, t in times.items():
+        methods[mname]["time_640x400_s"] = round(t, 4)
+    return methods
+
+
+def target_check(methods: dict, target: Target = TARGET) -> dict:
+    """Does ``target.method`` beat ``target.rival`` on mean PSNR in every set and on time?"""
+    if target.method not in methods or target.rival not in methods:
+        return {"available": False}
+    mine, rival = methods[target.method], methods[target.rival]
+    psnr = {s: {target.method: mine["sets"][s]["mean_psnr"], target.rival: rival["sets"][s]["mean_psnr"],
+                "met": mine["sets"][s]["mean_psnr"] > rival["sets"][s]["mean_psnr"]} for s in mine["sets"]}
+    time_met = mine["time_640x400_s"] < rival["time_640x400_s"]
+    return {"available": True, "method": target.method, "rival": target.rival, "psnr": psnr,
+            "time_met": time_met, "met": time_met and all(v["met"] for v in psnr.values())}
+
+
+def _notes(sets: dict, reps: int) -> dict:
+    notes = {}
+    if SET5_PROVIDED not in sets:
+        notes["set5_provided_lr"] = (
+            "the provided *_GT_scale_2.bmp files have the HR size (bicubic re-upsampled), "
+            "not true x2 LR images, so they were not used")
+    notes["protocol"] = ("PSNR/SSIM on OpenCV YCrCb Y (ITU-R 601), 2-px border cropped; "
+                         "SSIM Gaussian 11x11 sigma 1.5; time = median of "
+                         f"{reps} round-robin runs on one 640x400 grey image (after one warm-up)")
+    return notes
+
+
+def _environment(hesr: Path | None, srresnet: Path | None) -> dict:
+    import onnxruntime
+
+    return {**environment(), "opencv_threads": cv2.getNumThreads(), "onnxruntime": onnxruntime.__version__,
+            "onnxruntime_threads": "default (one per physical core)",
+            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+            "hesr_model": str(hesr) if hesr else "shipped", "srresnet_model": str(srresnet) if srresnet else "shipped"}
+
+
 def run_benchmark(data: Path, out: Path, reps: int = 7, hesr: Path | None = None,
                   srresnet: Path | None = None, extra: dict[str, Path] | None = None,
                   plot: bool = True) -> dict:
     data, out = Path(data), Path(out)
     sets = load_sets(data)
     methods = build_methods(data, hesr, srresnet, extra)
-    timing_img = _timing_image(sets)
-    results: dict = {"methods": {}, "notes": {}}
-    outputs: dict[str, dict[str, np.ndarray]] = {}
-    for mname, fn in methods.items():
-        rec: dict = {"sets": {}}
-        for sname, items in sets.items():
-            per = {}
-            for iname, lr, ref in items:
-                pred = fn(lr)
-                if pred.shape != ref.shape:
-                    hh, ww = min(pred.shape[0], ref.shape[0]), min(pred.shape[1], ref.shape[1])
-                    pred, ref = pred[:hh, :ww], ref[:hh, :ww]
-                per[iname] = {"psnr": round(psnr(pred, ref), 3), "ssim": round(ssim(pred, ref), 4)}
-                if iname in ("butterfly", "Motorcycle") and "provided" not in sname:
-                    outputs.setdefault(iname, {})[mname] = pred
-            rec["sets"][sname] = {
-                "images": per,
-                "mean_psnr": round(float(np.mean([v["psnr"] for v in per.values()])), 3),
-                "mean_ssim": round(float(np.mean([v["ssim"] for v in per.values()])), 4)}
-        results["methods"][mname] = rec
-    for mname, t in time_methods(methods, timing_img, reps).items():
-        results["methods"][mname]["time_640x400_s"] = round(t, 4)
-    if "Set5 (provided LR)" not in sets:
-        results["notes"]["set5_provided_lr"] = (
-            "the provided *_GT_scale_2.bmp files have the HR size (bicubic re-upsampled), "
-            "not true x2 LR images, so they were not used")
-    results["notes"]["protocol"] = ("PSNR/SSIM on OpenCV YCrCb Y (ITU-R 601), 2-px border cropped; "
-                                    "SSIM Gaussian 11x11 sigma 1.5; time = median of "
-                                    f"{reps} round-robin runs on one 640x400 grey image (after one warm-up)")
-    import onnxruntime
-
-    results["environment"] = {**environment(), "opencv_threads": cv2.getNumThreads(),
-                              "onnxruntime": onnxruntime.__version__,
-                              "onnxruntime_threads": "default (one per physical core)",
-                              "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-                              "hesr_model": str(hesr) if hesr else "shipped",
-                              "srresnet_model": str(srresnet) if srresnet else "shipped"}
+    rows, outputs = run_methods(methods, sets)
+    summary = summarise(rows, time_methods(methods, _timing_image(sets), reps))
+    results = {"methods": summary, "notes": _notes(sets, reps), "target": target_check(summary),
+               "rows": [asdict(r) for r in rows], "environment": _environment(hesr, srresnet)}
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sr_bench.json", json.dumps(results, indent=2))
     atomic_write_text(out / "sr_bench.md", markdown_table(results))
@@ -208,24 +286,35 @@ def run_benchmark(data: Path, out: Path, reps: int = 7, hesr: Path | None = None
     return results
 
 
+# ---------------------------------------------------------------- report
+
+
+def table_columns(set_names: Sequence[str]) -> list[tuple[str, Callable[[str, dict], str]]]:
+    """(header, cell from (method, its summary)): one list, so header and cells cannot drift apart."""
+    columns: list[tuple[str, Callable[[str, dict], str]]] = [("method", lambda m, rec: m)]
+    for s in set_names:
+        columns += [(f"{s} PSNR", lambda m, rec, s=s: f"{rec['sets'][s]['mean_psnr']:.2f}"),
+                    (f"{s} SSIM", lambda m, rec, s=s: f"{rec['sets'][s]['mean_ssim']:.4f}")]
+    columns += [(f"{i} PSNR", lambda m, rec, i=i: f"{rec['sets'][SET5_CUBIC]['images'][i]['psnr']:.2f}")
+                for i in TABLE_IMAGES]
+    return columns + [("time 640x400 (s)", lambda m, rec: f"{rec['time_640x400_s']:.3f}")]
+
+
+def _target_line(t: dict) -> str:
+    psnr = "; ".join(f"{s} {v[t['method']]:.2f} vs {v[t['rival']]:.2f}" for s, v in t["psnr"].items())
+    return (f"Target ({t['method']} beats {t['rival']} on mean PSNR in every set and on time): "
+            f"{'met' if t['met'] else 'not met'} (PSNR {psnr}; time {'met' if t['time_met'] else 'not met'})")
+
+
 def markdown_table(results: dict) -> str:
     methods = results["methods"]
-    first = next(iter(methods.values()))
-    set_names = list(first["sets"])
-    head = ["method"]
-    for s in set_names:
-        head += [f"{s} PSNR", f"{s} SSIM"]
-    head += ["butterfly PSNR", "bird PSNR", "time 640x400 (s)"]
-    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for m, rec in methods.items():
-        row = [m]
-        for s in set_names:
-            row += [f"{rec['sets'][s]['mean_psnr']:.2f}", f"{rec['sets'][s]['mean_ssim']:.4f}"]
-        imgs = rec["sets"]["Set5 (cv2 bicubic LR)"]["images"]
-        row += [f"{imgs['butterfly']['psnr']:.2f}", f"{imgs['bird']['psnr']:.2f}", f"{rec['time_640x400_s']:.3f}"]
-        lines.append("| " + " | ".join(row) + " |")
+    columns = table_columns(list(next(iter(methods.values()))["sets"]))
+    lines = ["| " + " | ".join(h for h, _ in columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(m, rec) for _, cell in columns) + " |" for m, rec in methods.items()]
     notes = "\n".join(f"- {k}: {v}" for k, v in results.get("notes", {}).items())
-    return "\n".join(lines) + "\n\n" + notes + "\n"
+    target = results.get("target", {})
+    tail = "\n" + _target_line(target) + "\n" if target.get("available") else ""
+    return "\n".join(lines) + "\n\n" + notes + "\n" + tail
 
 
 def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
@@ -234,10 +323,10 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    refs = {"butterfly": next(r for n, _, r in sets["Set5 (cv2 bicubic LR)"] if n == "butterfly"),
-            "Motorcycle": sets["Motorcycle Q->H"][0][2]}
+    refs = {"butterfly": next(r for n, _, r in sets[SET5_CUBIC] if n == "butterfly"),
+            "Motorcycle": sets[MOTORCYCLE][0][2]}
     boxes = {"butterfly": (60, 60, 120), "Motorcycle": (420, 700, 160)}  # y, x, size (HR pixels)
-    rows = [r for r in ("butterfly", "Motorcycle") if r in outputs]
+    rows = [r for r in SHOWN if r in outputs]
     cols = list(next(iter(outputs.values())).keys()) + ["HR reference"]
     fig, axes = plt.subplots(len(rows), len(cols), figsize=(2.2 * len(cols), 2.75 * len(rows)), squeeze=False)
     for i, r in enumerate(rows):

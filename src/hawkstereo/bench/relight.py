@@ -1,4 +1,4 @@
-"""Seeded, documented lighting changes applied to one view of a stereo pair.
+"""Benchmark relighting: seeded, documented lighting changes applied to one view of a stereo pair.
 
 The lighting benchmark (``hawkstereo bench lighting``) takes every ground-truth pair in its own
 lighting and again with one of these changes applied to the **right view only** (the left view
@@ -7,15 +7,17 @@ where the right view was re-shot under another exposure or lighting). Every chan
 8-bit display values (what an auto-exposed camera hands over), in float, and is clipped and
 rounded back to uint8, so clipping and quantisation losses are real, as on a sensor.
 
-| name | what it does to the view ``v`` in [0, 1] |
-|---|---|
-| ``none`` | nothing |
-| ``exposure0.4`` | ``clip(0.4 v)``: under-exposure, two thirds of the grey levels lost to quantisation |
-| ``exposure2.5`` | ``clip(2.5 v)``: over-exposure, everything above 0.4 saturates |
-| ``gamma0.5`` / ``gamma2.0`` | ``v ** g``: a different tone curve (brightening / darkening the mid-tones) |
-| ``vignette`` | ``v * (1 - a rho^2)``, ``rho`` = distance from a seeded centre near the image centre, normalised to 1 at the farthest corner, ``a`` seeded in [0.5, 0.7] |
-| ``gradient`` | ``v * ramp``, a linear ramp from 0.35 to 1.25 along a seeded direction (sun from one side) |
-| ``shadows`` | 3 seeded convex polygons (each 10-25 % of the image side), inside them ``v * f`` with ``f`` seeded in [0.3, 0.5], edges softened by a 2-px Gaussian (penumbra) |
+What each change does to the view ``v`` in [0, 1]:
+
+- ``none``: nothing;
+- ``exposure0.4``: ``clip(0.4 v)``, under-exposure, two thirds of the grey levels lost to quantisation;
+- ``exposure2.5``: ``clip(2.5 v)``, over-exposure, everything above 0.4 saturates;
+- ``gamma0.5`` / ``gamma2.0``: ``v ** g``, a different tone curve (brightening / darkening the mid-tones);
+- ``vignette``: ``v * (1 - a rho^2)``, ``rho`` = distance from a seeded centre near the image centre,
+  normalised to 1 at the farthest corner, ``a`` seeded in [0.5, 0.7];
+- ``gradient``: ``v * ramp``, a linear ramp from 0.35 to 1.25 along a seeded direction (sun from one side);
+- ``shadows``: 3 seeded convex polygons (each 10-25 % of the image side), inside them ``v * f`` with
+  ``f`` seeded in [0.3, 0.5], edges softened by a 2-px Gaussian (penumbra).
 
 Seeding: each change draws from ``numpy.random.default_rng(seed_for(seed, change, pair))``,
 ``seed_for`` being a CRC32 of the three, so one pair always gets the same field and different
@@ -27,7 +29,7 @@ shadow model.
 from __future__ import annotations
 
 import zlib
-from typing import Callable
+from collections.abc import Callable
 
 import cv2
 import numpy as np
@@ -39,14 +41,13 @@ DEFAULT_SEED = 2023
 
 
 def seed_for(seed: int, change: str, pair: str = "") -> int:
-    return zlib.crc32(f"{seed}|{change}|{pair}".encode("utf-8")) & 0x7FFFFFFF
+    return zlib.crc32(f"{seed}|{change}|{pair}".encode()) & 0x7FFFFFFF
 
 
 def _to_float(view: np.ndarray) -> np.ndarray:
     if view.dtype != np.uint8 or view.ndim != 2:
         raise HawkStereoError(f"lighting changes take grey uint8 HxW images, got {view.dtype} {view.shape}")
     return view.astype(np.float32) / 255.0
-
 
 
 def exposure(view: np.ndarray, k: float, rng=None) -> np.ndarray:

@@ -1,0 +1,420 @@
+"""The benchmark summaries behind the headline numbers of README.md and docs/, with exact answers.
+
+Each summary is tested on small hand-written rows; where a benchmark's rows are committed (docs/bench_map.json,
+docs/bench_ranging.json) or printed in the docs (the lighting per-pair table), the summary and report are rerun
+on them and must give the committed tables. The slow tests rerun the cheap benchmarks on the shared data.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hawkstereo.bench import lighting, ranging, sr
+from hawkstereo.bench import map as bench_map
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+DATA = ROOT.parent / "shared" / "data"
+
+
+def _doc_lines(name: str) -> set[str]:
+    return set((DOCS / name).read_text().splitlines())
+
+
+def _table_after(text: str, heading: str) -> list[list[str]]:
+    """The cells of the first markdown table after ``heading`` (header row first, separator dropped)."""
+    lines = text[text.index(heading):].splitlines()
+    start = next(i for i, line in enumerate(lines) if line.startswith("|"))
+    rows = []
+    for line in lines[start:]:
+        if not line.startswith("|"):
+            break
+        if not line.startswith("|---"):
+            rows.append([c.strip() for c in line.strip("|").split("|")])
+    return rows
+
+
+# ---------------------------------------------------------------- lighting
+
+
+def _row(pair, condition, bad3, matcher="sgbm", enhance="none", kind="gt"):
+    return lighting.Row(pair, condition, kind, matcher, enhance, bad3, 100.0 - bad3, 90.0, 1.0)
+
+
+LIGHTING_ROWS = [
+    _row("A", "none", 10.0), _row("B", "none", 20.0), _row("A", "gamma2.0", 30.0), _row("B", "gamma2.0", 50.0),
+    _row("A", "shadows", 12.0), _row("AdirondackE", "real", 40.0), _row("PianoL", "real", 7.0, kind="agreement"),
+    _row("A", "none", 9.0, enhance="hehdr"), _row("B", "none", 21.5, enhance="hehdr"),
+    _row("A", "gamma2.0", 11.0, enhance="hehdr"), _row("AdirondackE", "real", 20.0, enhance="hehdr"),
+    _row("A", "none", 30.0, matcher="bm"),
+]
+
+
+def test_lighting_aggregate_means_and_deltas_against_raw():
+    s = lighting.summarise(LIGHTING_ROWS)
+    assert list(s) == ["sgbm", "bm"] and list(s["sgbm"]) == ["none", "hehdr"]
+    raw, h = s["sgbm"]["none"], s["sgbm"]["hehdr"]
+    assert raw == {"fine_mean": 15.0, "fine_delta_vs_raw": 0.0, "fine_worst_delta_vs_raw": 0.0,
+                   "changed_mean": 33.0, "per_condition": {"gamma2.0": 40.0, "shadows": 12.0, "real": 40.0},
+                   "AdirondackE": 40.0, "agreement_bad3_mean": 7.0, "n_fine": 2, "n_changed": 4}
+    # AdirondackE (a real change, with GT) counts as a changed pair too
+    assert h["fine_mean"] == 15.25 and h["fine_delta_vs_raw"] == 0.25 and h["fine_worst_delta_vs_raw"] == 1.5
+    assert h["changed_mean"] == 15.5 and h["per_condition"] == {"gamma2.0": 11.0, "real": 20.0}
+    assert h["AdirondackE"] == 20.0
+    assert math.isnan(h["agreement_bad3_mean"])  # no agreement row: NaN, shown as n/a
+    assert s["bm"]["none"]["fine_delta_vs_raw"] == 0.0  # each matcher against its own raw
+
+
+def test_lighting_ablations_use_the_same_aggregation():
+    abl = [lighting.AblationRow(r.pair, r.condition, r.kind, "sgbm", "hehdr", r.bad3, r.accuracy, r.density, r.epe,
+                                variant="G", params={"alpha": 1.0})
+           for r in LIGHTING_ROWS if r.matcher == "sgbm" and r.enhance == "hehdr"]
+    (out,) = lighting.summarise_ablations(abl, LIGHTING_ROWS)
+    assert out["variant"] == "G" and out["enhance"] == "hehdr" and out["params"] == {"alpha": 1.0}
+    expected = lighting.summarise(LIGHTING_ROWS)["sgbm"]["hehdr"]
+    same = {k: v for k, v in out.items() if k in expected}
+    assert json.dumps(same, sort_keys=True) == json.dumps(expected, sort_keys=True)  # NaN included
+
+
+def _summary(**hehdr):
+    base = {"changed_mean": 20.0, "AdirondackE": 20.0, "fine_delta_vs_raw": 0.5}
+    return {"sgbm": {"hehdr": {**base, **hehdr}, "he": {"changed_mean": 25.0, "AdirondackE": 20.5,
+                                                         "fine_delta_vs_raw": -0.5},
+                     "clahe": {"changed_mean": 21.0, "AdirondackE": 31.0}}}
+
+
+def test_lighting_targets_against_the_named_limits():
+    timing = {"hehdr": {"ms_per_image": 10.0}}
+    t = lighting.targets(_summary(), timing)
+    assert t["changed_mean"] == {"hehdr": 20.0, "he": 25.0, "clahe": 21.0, "met": True}
+    assert t["AdirondackE"]["met"] and t["fine_delta_vs_raw"] == {"hehdr": 0.5, "he": -0.5, "limit": 0.5, "met": True}
+    assert t["time_ms_640x400"] == {"hehdr": 10.0, "limit": 10.0, "met": True}  # the limits are inclusive
+    t = lighting.targets(_summary(changed_mean=21.0, AdirondackE=20.5, fine_delta_vs_raw=0.51),
+                         {"hehdr": {"ms_per_image": 10.01}})
+    assert not any(t[k]["met"] for k in ("changed_mean", "AdirondackE", "fine_delta_vs_raw", "time_ms_640x400"))
+    strict = lighting.targets(_summary(), timing, lighting.Limits(fine_delta_max=0.0, time_ms_max=5.0))
+    assert not strict["fine_delta_vs_raw"]["met"] and strict["time_ms_640x400"]["limit"] == 5.0
+    assert lighting.targets({"bm": {}}, timing) == {"available": False}
+
+
+def test_lighting_markdown_rows():
+    rows = LIGHTING_ROWS
+    payload = {"conditions": ["none", "gamma2.0", "shadows"], "enhancers": ["none", "hehdr"],
+               "summary": lighting.summarise(rows), "ablations_sgbm": [],
+               "targets_hehdr_sgbm": lighting.targets(_summary(), {"hehdr": {"ms_per_image": 4.281}}),
+               "timing_enhancers_640x400": {"image": "x", "results": {"he": {"ms_per_image": 0.18, "ratio_to_he": 1}}},
+               "results": [vars(r) for r in rows]}
+    summary = lighting.summary_section(payload)
+    assert summary[2:5] == ["| matcher | enhance | fine | fine vs raw | changed | gamma2.0 | shadows | AdirondackE | "
+                            "no-GT disagreement |", "|---|---|---|---|---|---|---|---|---|",
+                            "| sgbm | none | 15.00 | +0.00 | 33.00 | 40.0 | 12.0 | 40.00 | 7.00 |"]
+    assert summary[5] == "| sgbm | hehdr | 15.25 | +0.25 | 15.50 | 11.0 | n/a | 20.00 | n/a |"
+    targets = lighting.targets_section(payload)
+    assert targets[4] == "| changed-lighting pairs, mean bad-3 | 20.00 | 25.00 | 21.00 | True |"
+    assert targets[6] == "| fine pairs, mean bad-3 change vs raw (<= +0.5) | 0.50 | -0.50 | | True |"
+    assert targets[7] == "| time per 640x400 image, ms (<= 10) | 4.28 | 0.18 | | True |"
+    per_pair = lighting.per_pair_section(payload)
+    assert "| A | none | sgbm | 10.0 / 90.0 | 9.0 / 91.0 |" in per_pair
+    assert "| A | shadows | sgbm | 12.0 / 88.0 | |" in per_pair  # no hehdr row: an empty cell
+
+
+def _lighting_doc_payload() -> dict:
+    """docs/bench_lighting.md read back: its summary and timing tables, and its per-pair rows as `Row`s."""
+    text = (DOCS / "bench_lighting.md").read_text()
+    head, *body = _table_after(text, "## Summary: mean bad-3")
+    conds = head[5:-2]
+    num = lambda c: float("nan") if c == "n/a" else float(c)  # noqa: E731
+    summary: dict = {}
+    for cells in body:
+        m, e, fine, delta, changed, *per, real, agreement = cells
+        summary.setdefault(m, {})[e] = {"fine_mean": num(fine), "fine_delta_vs_raw": num(delta),
+                                        "changed_mean": num(changed), "per_condition": dict(zip(conds, map(num, per))),
+                                        "AdirondackE": num(real), "agreement_bad3_mean": num(agreement)}
+    _, *timing = _table_after(text, "## Enhancer time per 640x400 image")
+    results = {e: {"ms_per_image": float(ms), "ratio_to_he": float(x)} for e, ms, x in timing}
+    head, *body = _table_after(text, "## Per pair: bad-3")
+    rows = []
+    for pair, cond, m, *cells in body:
+        for e, cell in zip(head[3:], cells):
+            bad3, acc = map(float, cell.split(" / "))
+            kind = "agreement" if pair in ("MotorcycleE", "PianoL") else "gt"
+            rows.append(lighting.Row(pair, cond, kind, m, e, bad3, acc, float("nan"), float("nan")))
+    return {"conditions": ["none", *conds], "enhancers": head[3:], "summary": summary, "rows": rows,
+            "timing_enhancers_640x400": {"image": "Adirondack resized to 640x400.", "results": results},
+            "targets_hehdr_sgbm": lighting.targets(summary, results)}
+
+
+def test_lighting_docs_tables_are_the_report_of_their_summary():
+    doc = _doc_lines("bench_lighting.md")
+    payload = _lighting_doc_payload()
+    for line in lighting.targets_section(payload) + lighting.summary_section(payload):
+        assert line in doc, line
+
+
+def test_lighting_docs_summary_is_the_summary_of_the_docs_rows():
+    """The per-pair table holds bad-3 to 0.1, so a mean of it is within 0.05 of the mean of the exact rows; the
+    docs print that mean to 0.01 or 0.1: they agree within 0.1 (0.15 for a difference of two means)."""
+    payload = _lighting_doc_payload()
+    again = lighting.summarise(payload["rows"])
+    for m, by in payload["summary"].items():
+        for e, s in by.items():
+            got = again[m][e]
+            assert got["fine_mean"] == pytest.approx(s["fine_mean"], abs=0.1), (m, e)
+            assert got["fine_delta_vs_raw"] == pytest.approx(s["fine_delta_vs_raw"], abs=0.15), (m, e)
+            assert got["changed_mean"] == pytest.approx(s["changed_mean"], abs=0.1), (m, e)
+            assert got["AdirondackE"] == pytest.approx(s["AdirondackE"], abs=0.1), (m, e)
+            assert got["agreement_bad3_mean"] == pytest.approx(s["agreement_bad3_mean"], abs=0.1), (m, e)
+            shown = {c: v for c, v in got["per_condition"].items() if c in s["per_condition"]}  # not "real"
+            assert shown == pytest.approx(s["per_condition"], abs=0.1), (m, e)
+            assert (got["n_fine"], got["n_changed"]) == (5, 36)  # 5 pairs x 7 changes, and AdirondackE
+
+
+def test_readme_lighting_headline():
+    t = _lighting_doc_payload()["targets_hehdr_sgbm"]
+    s = _lighting_doc_payload()["summary"]["sgbm"]
+    assert all(t[k]["met"] for k in ("changed_mean", "AdirondackE", "fine_delta_vs_raw", "time_ms_640x400"))
+    # README: "21.4 % on pairs whose views differ in lighting (histogram equalisation 25.4, CLAHE 29.2, raw 31.8),
+    # 20.3 on the real AdirondackE exposure change (raw 36.2) ... (-0.49 points) ... hehdr-paper hurts (+1.5)"
+    got = [t["changed_mean"]["hehdr"], t["changed_mean"]["he"], t["changed_mean"]["clahe"],
+           s["none"]["changed_mean"], t["AdirondackE"]["hehdr"], s["none"]["AdirondackE"]]
+    assert got == pytest.approx([21.4, 25.4, 29.2, 31.8, 20.3, 36.2], abs=0.051)  # 36.15 is shown as 36.2
+    assert t["fine_delta_vs_raw"]["hehdr"] == -0.49 and round(s["hehdr-paper"]["fine_delta_vs_raw"], 1) == 1.5
+    readme = (ROOT / "README.md").read_text()
+    assert "bad-3 21.4 %" in readme and "(histogram equalisation 25.4, CLAHE 29.2, raw 31.8)" in readme
+
+
+# ---------------------------------------------------------------- ranging
+
+
+def test_ranging_method_stats():
+    s = ranging.method_stats([20.0, 22.0, float("nan"), 21.0], 20.0)
+    assert s["n"] == 3 and s["failures"] == 1 and s["mean_m"] == 21.0
+    assert s["tau"] == pytest.approx(5.0) and s["std_m"] == pytest.approx(1.0)  # ddof 1
+    assert s["tau_se"] == pytest.approx(100.0 * 1.0 / math.sqrt(3) / 20.0)
+    assert s["values_m"] == [20.0, 22.0, None, 21.0]
+    none = ranging.method_stats([float("nan")] * 2, 6.0)
+    assert none["n"] == 0 and none["failures"] == 2 and math.isnan(none["tau"]) and math.isnan(none["tau_se"])
+
+
+def _stats(tau, std):
+    return {"tau": tau, "std_m": std, "tau_se": 0.5, "failures": 0}
+
+
+def _ranging_results():
+    far = {"Raw": _stats(10.0, 2.0), "A": _stats(5.0, 1.0), "B": _stats(4.0, 1.01), "C": _stats(float("nan"), 0.1),
+           ranging.NATIVE_800P: _stats(0.1, 0.1)}
+    return {"methods": ["Raw", "A", "B", "C", ranging.NATIVE_800P],
+            "scenes": {"dusk": {"6": {"methods": {n: _stats(1.0, 0.2) for n in far}}, "21": {"methods": far}}}}
+
+
+def test_ranging_goal_against_the_named_goal():
+    g = ranging.goal_check(_ranging_results(), 21.0)["dusk"]
+    # B has the lowest tau (800P native and NaN taus are not candidates); A meets both goals exactly at the limits
+    assert g["best"] == "B" and g["tau"] == 4.0 and g["raw_tau"] == 10.0 and g["raw_std_m"] == 2.0
+    assert g["tau_goal_met"] and not g["std_goal_met"] and g["meeting_both"] == ["A"]
+    strict = ranging.goal_check(_ranging_results(), 21.0, ranging.Goal(tau_max_pct=4.5, std_ratio_max=0.6))
+    assert strict["dusk"]["meeting_both"] == ["B"] and strict["dusk"]["std_goal_met"]
+    assert ranging.goal_check(_ranging_results(), 24.0) == {}  # no such distance
+
+
+def test_ranging_markdown_rows():
+    results = _ranging_results()
+    results["goal"] = ranging.goal_check(results, 21.0)
+    results["scenes"]["dusk"]["21"]["methods"]["A"]["failures"] = 2
+    md = ranging.markdown_tables(results).splitlines()
+    assert "| L (m) | Raw | A | B | C | 800P native |" in md
+    assert "| 21 | 10.0 / 2.00 | 5.0 / 1.00 [2 fail] | 4.0 / 1.01 | n/a | 0.1 / 0.10 |" in md
+    assert ("| scene | L | lowest tau | tau % (+- s.e.) | STD m | Raw tau % | Raw STD m | tau <= 5 % | STD <= 0.5 Raw "
+            "| methods meeting both |") in md
+    assert "| dusk | 21 | B | 4.0 +- 0.5 | 1.01 | 10.0 | 2.00 | yes | no | A |" in md
+
+
+def test_ranging_summarise_orders_scenes_and_sums_timing(monkeypatch):
+    monkeypatch.setattr(ranging, "_weights_provenance", lambda: {})
+    cfg = ranging.RangingConfig(distances=(6.0, 21.0), lightings=("noon",), native_800p=False)
+    runs = [ranging.CaseRun(c, c.distance_m, {"exposure_ms": 1.0}, {"Raw": [c.distance_m + 1.0, c.distance_m - 1.0]},
+                            2.0, 1, 2, 3.0, {"Raw": 1.5}) for c in ranging.ranging_cases(cfg)]
+    res = ranging.summarise(cfg, ["Raw"], {}, runs, total_s=9.0)
+    assert list(res["scenes"]["noon"]) == ["6", "21"] and res["scenes"]["noon"]["21"]["gt_target_m"] == 21.0
+    assert res["scenes"]["noon"]["21"]["methods"]["Raw"]["tau"] == 0.0
+    assert res["timing_s"] == {"render": 4.0, "renders": 2, "cached_views": 4, "match": 6.0, "total": 9.0,
+                               "per_method": {"Raw": 3.0}}
+    assert res["goal"] == {}  # Raw alone: no candidate
+
+
+RANGING_JSON = DOCS / "bench_ranging.json"  # the committed rows of the run docs/ranging.md reports
+
+
+def _committed_ranging() -> dict:
+    if not RANGING_JSON.is_file():
+        pytest.skip(f"{RANGING_JSON.name} is not committed (copy out/bench_ranging/ranging.json of the docs' run)")
+    return json.loads(RANGING_JSON.read_text())
+
+
+def _rerun_ranging_summary(results: dict) -> dict:
+    again = {**results, "scenes": {}}
+    for lighting_name, scene in results["scenes"].items():
+        for L, entry in scene.items():
+            methods = {n: ranging.method_stats([np.nan if v is None else v for v in s["values_m"]], float(L))
+                       for n, s in entry["methods"].items()}
+            again["scenes"].setdefault(lighting_name, {})[L] = {**entry, "methods": methods}
+    again["goal"] = ranging.goal_check(again, max(results["config"]["distances"]))
+    return again
+
+
+def test_ranging_docs_tables_are_the_summary_of_the_committed_repeats():
+    """Every repeat's perceived depth is committed (to 0.1 mm); tau, STD and the goal are recomputed from them."""
+    again = _rerun_ranging_summary(_committed_ranging())
+    doc = _doc_lines("ranging.md")
+    table_lines = [line for line in ranging.markdown_tables(again).splitlines() if line.startswith("|")]
+    assert len(table_lines) == 3 * (2 + 6) + 2 + 3
+    for line in table_lines:
+        assert line in doc, line
+    mixed, noon, dusk = (again["scenes"][s]["21"]["methods"] for s in ("mixed", "noon", "dusk"))
+    # README: "at 21 m HEHDR+HESR reaches tau 1.6 % and STD 1.35 m in sun-and-shadow (raw 10.2 % / 3.21 m),
+    # 1.3 % / 0.57 m at noon; dusk stays hard (3.4 % / 2.75 m)"
+    got = [(m[n]["tau"], m[n]["std_m"]) for m, n in ((mixed, "HEHDR+HESR"), (mixed, "Raw"), (noon, "HEHDR+HESR"),
+                                                      (dusk, "HEHDR+HESR"))]
+    assert [(round(t, 1), round(s, 2)) for t, s in got] == [(1.6, 1.35), (10.2, 3.21), (1.3, 0.57), (3.4, 2.75)]
+
+
+# ---------------------------------------------------------------- SR
+
+
+def _old_psnr(pred, ref, border=sr.BORDER):
+    a = pred[border:-border, border:-border].astype(np.float64)
+    b = ref[border:-border, border:-border].astype(np.float64)
+    mse = float(np.mean((a - b) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+
+
+def test_psnr_is_skimage_and_agrees_with_the_old_formula():
+    rng = np.random.default_rng(0)
+    ref = rng.integers(0, 256, (40, 60), dtype=np.uint8)
+    for sigma in (1.0, 5.0, 40.0):
+        pred = np.clip(ref + rng.normal(0, sigma, ref.shape), 0, 255).astype(np.uint8)
+        for border in (1, 2, 5):
+            assert sr.psnr(pred, ref, border) == pytest.approx(_old_psnr(pred, ref, border), rel=1e-12, abs=0)
+    pred = np.clip(ref.astype(int) + 3, 0, 255).astype(np.uint8)
+    whole = 10.0 * np.log10(255.0 ** 2 / np.mean((pred.astype(float) - ref) ** 2))
+    assert sr.psnr(pred, ref, 0) == pytest.approx(whole, rel=1e-12)  # border 0: the whole image
+    with pytest.warns(RuntimeWarning):  # the old slice [0:-0] was empty: the NaN the issue reports
+        assert math.isnan(_old_psnr(pred, ref, 0))
+    assert np.isfinite(sr.ssim(pred, ref, 0)) and sr.psnr(ref, ref) == math.inf
+
+
+def _sr_rows():
+    rows = []
+    for m, base in (("HESR", 30.0), ("FSRCNN_x2", 29.0)):
+        rows += [sr.SRRow(m, sr.SET5_CUBIC, "butterfly", base, 0.9),
+                 sr.SRRow(m, sr.SET5_CUBIC, "bird", base + 1.0, 0.95),
+                 sr.SRRow(m, sr.SET5_CUBIC, "baby", base + 3.0, 0.951),
+                 sr.SRRow(m, sr.MOTORCYCLE, "Motorcycle", base, 0.8)]
+    return rows
+
+
+def test_sr_summary_means_target_and_table():
+    methods = sr.summarise(_sr_rows(), {"HESR": 0.19876, "FSRCNN_x2": 0.3})
+    s5 = methods["HESR"]["sets"][sr.SET5_CUBIC]
+    assert s5["mean_psnr"] == 31.333 and s5["mean_ssim"] == 0.9337 and s5["images"]["bird"] == {"psnr": 31.0,
+                                                                                                  "ssim": 0.95}
+    assert methods["HESR"]["time_640x400_s"] == 0.1988
+    t = sr.target_check(methods)
+    assert t["met"] and t["psnr"][sr.MOTORCYCLE] == {"HESR": 30.0, "FSRCNN_x2": 29.0, "met": True}
+    assert not sr.target_check(methods, sr.Target(method="FSRCNN_x2", rival="HESR"))["met"]
+    assert sr.target_check(methods, sr.Target(rival="ESPCN_x2")) == {"available": False}
+    md = sr.markdown_table({"methods": methods, "notes": {"protocol": "p"}, "target": t}).splitlines()
+    assert md[0] == ("| method | Set5 (cv2 bicubic LR) PSNR | Set5 (cv2 bicubic LR) SSIM | Motorcycle Q->H PSNR | "
+                     "Motorcycle Q->H SSIM | butterfly PSNR | bird PSNR | time 640x400 (s) |")
+    assert md[1] == "|---|---|---|---|---|---|---|---|"
+    assert md[2] == "| HESR | 31.33 | 0.9337 | 30.00 | 0.8000 | 30.00 | 31.00 | 0.199 |"
+    assert md[-1].startswith("Target (HESR beats FSRCNN_x2 on mean PSNR in every set and on time): met")
+
+
+# ---------------------------------------------------------------- map
+
+
+def _tree(i, true_m, measured=None):
+    err = None if measured is None else measured - true_m
+    return {"id": i, "true_distance_m": true_m, "measured_distance_m": measured, "error_m": err,
+            "error_pct": None if err is None else 100.0 * abs(err) / true_m}
+
+
+def test_map_trunk_distance_table():
+    tables = {"seq, Raw": {"trees": [_tree(2, 5.0, 5.5), _tree(1, 2.0, 1.9), _tree(3, 9.0, 9.0)]},
+              "seq, SR": {"trees": [_tree(2, 5.0), _tree(1, 2.0, 2.05), _tree(3, 9.0)]}}
+    lines = bench_map.trunk_distance_table(tables).splitlines()
+    assert lines[:4] == ["| tree | true distance (m) | Raw (m, %) | SR (m, %) |", "|---|---|---|---|",
+                         "| 1 | 2.00 | 1.90 (-0.10, 5.0 %) | 2.05 (+0.05, 2.5 %) |",
+                         "| 2 | 5.00 | 5.50 (+0.50, 10.0 %) | missed |"]
+    assert lines[5:] == ["- Raw: 2 of 2 trunks within 8 m measured, median |error| 7.5 %, max 10.0 %",
+                         "- SR: 1 of 2 trunks within 8 m measured, median |error| 2.5 %, max 2.5 %"]
+    assert "| 3 |" in bench_map.trunk_distance_table(tables, within_m=10.0)
+
+
+def test_map_docs_tables_are_the_report_of_the_committed_rows():
+    payload = json.loads((DOCS / "bench_map.json").read_text())
+    doc = _doc_lines("map.md")
+    md = bench_map.report_markdown(payload)
+    wanted = [line for line in md.split("## Trunk distances from the start point, ")[0].splitlines()
+              if line.startswith(("|", "- "))]
+    assert len(wanted) > 100
+    for line in wanted:  # every table but the per-method trunk lists (in map.json only) is in docs/map.md
+        assert line in doc, line
+    means = {m["method"]: m for m in bench_map.method_means(payload["methods"])}
+    # docs/map.md: "HEHDR+HESR is the most accurate (mean median 6.3 cm against Raw's 7.1 cm ..."
+    assert round(100 * means["HEHDR+HESR"]["common_median_m"], 1) == 6.3
+    assert round(100 * means["Raw"]["common_median_m"], 1) == 7.1
+
+
+# ---------------------------------------------------------------- benchmark reruns on the shared data
+
+
+def _need(*paths):
+    missing = [p for p in paths if not (DATA / p).exists()]
+    if missing:
+        pytest.skip(f"shared data absent ({DATA}): {', '.join(missing)}")
+
+
+def _model_card_scores() -> dict:
+    text = (ROOT / "src" / "hawkstereo" / "sr" / "weights" / "MODEL_CARD.md").read_text()
+    _, *body = _table_after(text, "| method | Set5 x2 PSNR / SSIM (mean)")
+    names = {"lanczos": "lanczos", "SR (pixel loss)": "SR (pixel loss)"}
+    return {names.get(r[0], r[0]): r[1:5] for r in body}
+
+
+@pytest.mark.slow
+def test_sr_benchmark_rerun_gives_the_model_card_scores(tmp_path):
+    _need("sr_eval_set5", "middeval3_trainingQ/Motorcycle", "middeval3_H/Motorcycle",
+          "sr_models/opencv_dnn_superres")
+    res = sr.run_benchmark(DATA, tmp_path, reps=1, plot=False)
+    for m, (set5, butterfly, bird, moto) in _model_card_scores().items():
+        rec = res["methods"][m]["sets"]
+        s5, mc = rec[sr.SET5_CUBIC], rec[sr.MOTORCYCLE]
+        assert f"{s5['mean_psnr']:.2f} / {s5['mean_ssim']:.4f}" == set5, m
+        assert f"{s5['images']['butterfly']['psnr']:.2f}" == butterfly and f"{s5['images']['bird']['psnr']:.2f}" == bird
+        assert f"{mc['mean_psnr']:.2f} / {mc['mean_ssim']:.4f}" == moto, m
+    assert res["target"]["psnr"][sr.SET5_CUBIC]["met"] and res["target"]["psnr"][sr.MOTORCYCLE]["met"]
+
+
+@pytest.mark.slow
+def test_lighting_benchmark_rerun_gives_the_docs_columns(tmp_path):
+    """SGBM on every GT pair in its own lighting and over-exposed, AdirondackE and the no-GT pairs: the same
+    cells as the full run in docs/bench_lighting.md (the other conditions are the same code path)."""
+    _need("middlebury_2b-t", "middeval3_trainingQ/MotorcycleE", "middeval3_trainingQ/PianoL")
+    payload = lighting.run_benchmark(DATA, tmp_path, matchers=["sgbm"], conditions=["none", "exposure2.5"],
+                                     ablations=False)
+    doc = _lighting_doc_payload()["summary"]["sgbm"]
+    for e, s in payload["summary"]["sgbm"].items():
+        d = doc[e]
+        assert [round(s[k], 2) for k in ("fine_mean", "fine_delta_vs_raw", "AdirondackE", "agreement_bad3_mean")] == [
+            d[k] for k in ("fine_mean", "fine_delta_vs_raw", "AdirondackE", "agreement_bad3_mean")], e
+        assert round(s["per_condition"]["exposure2.5"], 1) == d["per_condition"]["exposure2.5"], e
+    text = (tmp_path / "lighting.md").read_text()
+    assert re.search(r"\| sgbm \| hehdr \| 18\.33 \| -0\.49 \| \d+\.\d\d \| 28\.3 \| 20\.32 \| 19\.94 \|", text)
