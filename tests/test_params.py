@@ -101,12 +101,11 @@ def test_train_cli_keeps_the_old_option_names():
 # ---------------------------------------------------------------- renamed names
 
 
-def test_synth_layout_takes_metres_and_its_old_names():
-    from hawkstereo.synth.scene import get_lighting, make_layout, sun_sky
+def test_synth_layout_takes_metres():
+    from hawkstereo.synth.scene import make_layout, sun_sky
 
-    new = make_layout(3, "orderly", n_rows=2, y_range_m=(0.0, 40.0), board_y_m=20.0, board_z_m=1.4)
-    old = make_layout(3, "orderly", n_rows=2, y_range_m=(0.0, 40.0), board_y=20.0, board_z=1.4)
-    assert new.to_dict() == old.to_dict() and new.board.y == 20.0 and new.board.z == 1.4
-    assert get_lighting is sun_sky and sun_sky("noon").name == "noon"
+    layout = make_layout(3, "orderly", n_rows=2, y_range_m=(0.0, 40.0), board_y_m=20.0, board_z_m=1.4)
+    assert layout.board.y == 20.0 and layout.board.z == 1.4
+    assert sun_sky("noon").name == "noon"
     with pytest.raises(HawkStereoError, match="unknown lighting 'dawn'"):
         sun_sky("dawn")

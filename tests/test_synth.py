@@ -64,7 +64,7 @@ def test_gt_disparity_is_fB_over_Z_and_target_depth_is_L(small_layout, cache):
 
     scene = load_scene(small_layout, sun_sky("noon"), cache, max_bounces=2)
     lr = oakd_calibration("400p")
-    cfg = RangingConfig(board_y=20.0)
+    cfg = RangingConfig(board_y_m=20.0)
     crop = (320 - 8, 200 - 6, 16, 12)
     for L, j in ((6.0, 0), (21.0, 1)):
         z = render_depth(scene, _pose(cfg, L, j), lr, crop=crop)
@@ -196,7 +196,7 @@ def test_rendered_pair_is_rectified_and_matches_to_the_true_range(small_layout, 
     from hawkstereo.synth.camera import Exposure
     from hawkstereo.synth.scene import load_scene, sun_sky
 
-    cfg = RangingConfig(board_y=20.0, crop_lr=(96, 64), spp=4)
+    cfg = RangingConfig(board_y_m=20.0, crop_lr=(96, 64), spp=4)
     scene = load_scene(small_layout, sun_sky("noon"), cache, max_bounces=2)
     view = render_view(cfg, lambda _: scene, "noon", 6.0, 0, cache)
     sensor = SensorModel()

@@ -326,6 +326,7 @@ def run_benchmark(data: Path, out: Path, *, quick: bool = False, matchers: list[
 
 
 def _parameters() -> dict:
+    import dataclasses
     import inspect
 
     from hawkstereo.bench.relight import __doc__ as relight_doc
@@ -337,7 +338,8 @@ def _parameters() -> dict:
                 if v.default is not inspect.Parameter.empty}
 
     return {
-        "hehdr": defaults(hh.hehdr), "hehdr-paper": defaults(hh.hehdr_paper), "retinex": defaults(retinex.msr),
+        "hehdr": dataclasses.asdict(hh.HehdrParams()), "hehdr-paper": defaults(hh.hehdr_paper),
+        "retinex": defaults(retinex.msr),
         "clahe": {"clip_limit": 2.0, "tiles": 8}, "matchers": "registry defaults (hawkstereo params)",
         "search_range": "calibration max_disparity, else 1.1 x max GT + 1",
         "lighting_changes": (relight_doc or "").strip(),

@@ -94,12 +94,12 @@ class RangingConfig:
     repeats: int = 20
     jitters: int = 8  # rendered poses per (scene, L); repeat r uses pose r % jitters
     spp: int = 4  # per 1280x800 pixel (2x2 stratified), i.e. 16 per binned 640x400 pixel
-    max_depth: int = 2
+    max_bounces: int = 2  # longest light path (2 = direct sun and sky light)
     crop_lr: tuple = (192, 120)  # window around the target on the 640x400 grid
     seed: int = 0
     planting: str = "orderly"
-    board_y: float = 30.0
-    camera_height: float = 1.5
+    board_y_m: float = 30.0
+    camera_height_m: float = 1.5
     jitter_xy_m: float = 0.02
     jitter_deg: float = 0.15
     matcher: str = "sgbm"
@@ -178,9 +178,14 @@ def target_depth_hr(depth_hr: np.ndarray, rows: np.ndarray, cols: np.ndarray) ->
 # ---------------------------------------------------------------- rendering
 
 
+# The render cache is keyed by the fields' names before they got units, so renamed fields keep the cached renders.
+_CACHE_KEY_NAMES = {"spp": "spp", "max_bounces": "max_depth", "crop_lr": "crop_lr", "seed": "seed",
+                    "planting": "planting", "board_y_m": "board_y", "camera_height_m": "camera_height",
+                    "jitter_xy_m": "jitter_xy_m", "jitter_deg": "jitter_deg"}
+
+
 def _cache_key(cfg: RangingConfig, lighting: str, L: float, j: int) -> str:
-    fields = {k: getattr(cfg, k) for k in ("spp", "max_depth", "crop_lr", "seed", "planting", "board_y",
-                                           "camera_height", "jitter_xy_m", "jitter_deg")}
+    fields = {key: getattr(cfg, name) for name, key in _CACHE_KEY_NAMES.items()}
     text = json.dumps({"v": CACHE_VERSION, "lighting": lighting, "L": L, "j": j, **fields}, sort_keys=True)
     return hashlib.sha1(text.encode()).hexdigest()[:16]
 
@@ -192,7 +197,7 @@ def _pose(cfg: RangingConfig, L: float, j: int) -> np.ndarray:
     dx, dz = rng.normal(0, cfg.jitter_xy_m, 2)
     dyaw, dpitch, droll = rng.normal(0, cfg.jitter_deg, 3)
     # No jitter along the line of sight: the board stays at range L.
-    return look_pose([dx, cfg.board_y - L, cfg.camera_height + dz], 90.0 + dyaw, dpitch, droll)
+    return look_pose([dx, cfg.board_y_m - L, cfg.camera_height_m + dz], 90.0 + dyaw, dpitch, droll)
 
 
 def render_view(cfg: RangingConfig, scene_getter, lighting: str, L: float, j: int, cache_dir: Path) -> View:
@@ -233,13 +238,13 @@ def _scene_getter(cfg: RangingConfig, cache_dir: Path) -> Callable[[str], object
     """Loads a lighting's scene on first use, keeping only the latest one in memory."""
     from hawkstereo.synth.scene import load_scene, make_layout, sun_sky
 
-    layout = make_layout(cfg.seed, cfg.planting, board_y_m=cfg.board_y, board_z_m=cfg.camera_height)
+    layout = make_layout(cfg.seed, cfg.planting, board_y_m=cfg.board_y_m, board_z_m=cfg.camera_height_m)
     scenes: dict = {}
 
     def get(lighting):
         if lighting not in scenes:
             scenes.clear()
-            scenes[lighting] = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=cfg.max_depth)
+            scenes[lighting] = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=cfg.max_bounces)
         return scenes[lighting]
 
     return get

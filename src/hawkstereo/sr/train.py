@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import time
 from dataclasses import dataclass, field
@@ -123,8 +122,12 @@ _RANGES = (
 
 
 def _psnr(a, b) -> float:
-    mse = float(((a - b) ** 2).mean())
-    return 10.0 * math.log10(1.0 / max(mse, 1e-12))
+    """PSNR (dB) of two arrays in [0, 1]; a perfect match is held at 120 dB so logs stay finite."""
+    from skimage.metrics import peak_signal_noise_ratio
+
+    if np.array_equal(a, b):
+        return 120.0
+    return float(peak_signal_noise_ratio(np.asarray(b, np.float64), np.asarray(a, np.float64), data_range=1.0))
 
 
 def _save(obj, path: Path) -> None:

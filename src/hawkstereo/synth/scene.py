@@ -16,7 +16,6 @@ is sunlit; under ``noon`` (70 deg) the board is in the sun; at ``dusk`` everythi
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -24,22 +23,6 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
-
-
-def _accepts_old_names(**old_to_new: str):
-    """Let a function take its parameters' old names too (bench/ranging.py still passes them)."""
-
-    def decorate(fn):
-        @functools.wraps(fn)
-        def wrapper(*args, **kwargs):
-            for old, new in old_to_new.items():
-                if old in kwargs:
-                    kwargs[new] = kwargs.pop(old)
-            return fn(*args, **kwargs)
-
-        return wrapper
-
-    return decorate
 
 
 @dataclass(frozen=True)
@@ -79,9 +62,6 @@ def sun_sky(name: str) -> SunSky:
     return SUN_SKIES[name]
 
 
-get_lighting = sun_sky  # the old name, still used by bench/ranging.py
-
-
 # Trees and the board are in the world frame, every length in metres.
 
 
@@ -114,7 +94,6 @@ class OrchardLayout:
                 "board": None if self.board is None else asdict(self.board)}
 
 
-@_accepts_old_names(board_y="board_y_m", board_z="board_z_m")
 def make_layout(seed: int = 0, planting: str = "orderly", *, n_rows: int = 6, row_spacing_m: float = 4.0,
                 tree_spacing_m: float = 2.0, y_range_m: tuple = (-30.0, 60.0), board_y_m: float | None = None,
                 board_z_m: float = 1.5) -> OrchardLayout:
@@ -278,7 +257,6 @@ def mesh_files(layout: OrchardLayout, cache_dir: Path) -> dict:
     return paths
 
 
-@_accepts_old_names(max_depth="max_bounces")
 def scene_dict(layout: OrchardLayout, illumination: SunSky, cache_dir: Path, *, texture_seed: int | None = None,
                max_bounces: int = 3) -> dict:
     """The Mitsuba scene (no sensor: sensors are passed to `mi.render`).
