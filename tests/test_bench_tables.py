@@ -155,6 +155,39 @@ def test_presets_summary_and_leave_one_out():
     assert presets.fold_agreement(folds, chosen) == {"fast": 2, "hawk": 2, "best": 2}
 
 
+def test_presets_sets_weigh_alike_and_poses_are_held_out_together():
+    # two real pairs and three rendered ones (two lightings of pose p0, one of p1)
+    bad3 = {"A": 10.0, "B": 20.0, "p0/dusk": 40.0, "p0/noon": 20.0, "p1/noon": 30.0}
+    rows = [presets.PairRow(p, "none/sgbm-3way", v, 5.0, 80.0, 1.0, 0.1, None) for p, v in bad3.items()]
+    assert presets.set_of("p0/dusk") == "synthetic" and presets.set_of("A") == "real"
+    assert presets.group_of("p0/dusk") == presets.group_of("p0/noon") == "p0"
+    assert presets.set_mean(rows, "bad3") == (15.0 + 30.0) / 2  # not the mean of the five (24.0)
+    assert presets.set_mean(rows[:2], "bad3") == 15.0  # one set: its own mean
+    cands = {"none/sgbm-3way": CANDS["none/sgbm-3way"]}
+    folds = presets.leave_one_out(rows, list(cands), list(bad3), {"none/sgbm-3way": 50.0}, 50.0, cands)
+    assert [f.held_out for f in folds] == ["A", "B", "p0", "p1"]
+    table = presets.set_summaries(rows, list(cands))[0]
+    assert (table["real_bad3"], table["synthetic_bad3"]) == (15.0, 30.0)
+
+
+def test_synthetic_orchard_pairs_are_named_by_pose_and_lighting(tmp_path):
+    from hawkstereo.calib import StereoCalibration, write_middlebury_calib
+    from hawkstereo.datasets import synthetic_orchard_pairs
+    from hawkstereo.imageio import write_image, write_pfm
+
+    for lighting in ("dusk", "noon"):
+        d = tmp_path / "set" / "400p" / f"orchard_orderly_s0_{lighting}_001"
+        view = np.full((8, 12), 100, np.uint8)
+        write_image(d / "im0.png", view)
+        write_image(d / "im1.png", view)
+        write_pfm(d / "disp0GT.pfm", np.full((8, 12), 2.0, np.float32))
+        write_middlebury_calib(StereoCalibration(10.0, 10.0, 6.0, 4.0, 0.075, width=12, height=8), d / "calib.txt")
+    pairs = synthetic_orchard_pairs(tmp_path)
+    assert [p.name for p in pairs] == ["orchard_orderly_s0_001/dusk", "orchard_orderly_s0_001/noon"]
+    assert pairs[0].gt.shape == (8, 12) and pairs[0].calib.baseline_m == 0.075
+    assert synthetic_orchard_pairs(tmp_path / "set" / "800p") == []
+
+
 def test_presets_two_sigma_coverage_and_shipped_names():
     table = {"sources": {"sgbm": {"sigma_d_px": [1.0, 2.0]}}}
     e = np.array([1.5, 2.5, 3.9, 4.1], np.float32)

@@ -142,3 +142,19 @@ def gt_pairs(data_root: str | Path, include_changed: bool = True) -> list[GTPair
             pair.name = f"ETH3D-{folder.name}"
             pairs.append(pair)
     return pairs
+
+
+
+def synthetic_orchard_pairs(root: str | Path, resolution: str = "400p") -> list[GTPair]:
+    """Every pair of the `hawkstereo synth orchard` datasets under ``root`` (any depth), at ``resolution``.
+
+    Named ``<layout and pose>/<lighting>`` (``orchard_orderly_s0_000/dusk``), so the lightings of one pose,
+    which share their geometry, can be held out together. A folder without such pairs gives an empty list.
+    """
+    pairs = []
+    for gt in sorted(Path(root).glob(f"**/{resolution}/*/disp0GT.pfm")):
+        pair = load_dataset_dir(gt.parent)
+        scene, lighting, index = gt.parent.name.rsplit("_", 2)
+        pair.name = f"{scene}_{index}/{lighting}"
+        pairs.append(pair)
+    return pairs

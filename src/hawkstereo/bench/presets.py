@@ -17,10 +17,13 @@ Rules (fixed before the run, `RULES`, docs/presets.md):
 - best: any candidate; among those within 0.5 bad-3 points of the lowest mean bad-3, the lowest mean
   far-field error at common coverage.
 
-Each rule is also applied to every leave-one-out subset (5 of the 6 pairs) and the chosen candidate per
-fold is reported. The uncertainty table (``src/hawkstereo/uncertainty_table.json``, written with
-``--write-table``) is fitted on all candidates' pixels; its 2-sigma coverage per preset is reported per
-held-out pair with the table fitted on the other pairs.
+The pairs come in two sets, weighted alike: the real GT pairs of ../shared/data, and the rendered orchard
+pairs of ``hawkstereo synth orchard`` (``--synthetic``, `hawkstereo.datasets.synthetic_orchard_pairs`, 400p),
+the field the presets are for. A candidate's score is the mean of its two set means. Each rule is also
+applied with every group held out in turn (a real pair, or one rendered pose in all its lightings, which
+share their geometry) and the chosen candidate per fold is reported. The uncertainty table (``src/hawkstereo/uncertainty_table.json``, written with ``--write-table``)
+is fitted on all candidates' pixels of the real pairs; its 2-sigma coverage per preset is reported per
+held-out real pair with the table fitted on the other pairs.
 
 Writes ``bench_presets.json`` and ``bench_presets.md`` under ``--out``, and the markdown to ``--docs``
 (committed: docs/presets.md, whose hand-written "Reading" section follows the generated part).
@@ -42,6 +45,7 @@ CLASSIC = ("bm", "sgbm", "sgbm-3way")
 BASE = {"enhance": "none", "matcher": "sgbm-3way", "upscale": "none"}  # times are ratios to this, same run
 FAR_FIELDS = ("far_rel_err_common", "far_rel_err_all", "far_common_coverage")  # only pairs with a real calibration
 SAMPLE_STRIDE = 3  # every third valid pixel feeds the uncertainty fit
+LR_CHECK = {"lr_check": 1.0}  # the learned matcher with its left-right check (docs/matchers.md)
 # --smoke: a test of the benchmark on two pairs and a few candidates
 SMOKE_PAIRS = ("Motorcycle-skimage", "Teddy-2003")
 SMOKE_CANDIDATES = ("none/sgbm", "none/sgbm-3way", "hehdr/sgbm-3way", "hehdr/sgbm-3way/bicubic-fovea10",
@@ -136,7 +140,19 @@ def candidates() -> dict[str, dict]:
             c[f"{e}/{m}"] = {"enhance": e, "matcher": m, "upscale": "none"}
             c[f"{e}/{m}+sgbm-3way/bicubic-fovea10"] = {"enhance": e, "matcher": m, "upscale": "bicubic",
                                                        "fovea_px": 10.0, "fovea_matcher": "sgbm-3way"}
+    c["none/hitnet-tiled-lr1"] = {"enhance": "none", "matcher": "hitnet-tiled", "upscale": "none",
+                                  "matcher_params": LR_CHECK}
     return c
+
+
+def set_of(pair: str) -> str:
+    """Which set a pair belongs to: rendered orchard pairs are named ``<layout and pose>/<lighting>``."""
+    return "synthetic" if "/" in pair else "real"
+
+
+def group_of(pair: str) -> str:
+    """What leave-one-out holds out together: a real pair, or one rendered pose in all its lightings."""
+    return pair.split("/")[0]
 
 
 def learned(cfg: dict) -> bool:
@@ -146,7 +162,8 @@ def learned(cfg: dict) -> bool:
 def _norm(c: dict) -> tuple:
     fovea = c.get("fovea_px")
     return (c.get("enhance") or "none", c["matcher"], c.get("upscale") if fovea else "none", fovea,
-            (c.get("fovea_matcher") or c["matcher"]) if fovea else None)
+            (c.get("fovea_matcher") or c["matcher"]) if fovea else None,
+            tuple(sorted((c.get("matcher_params") or {}).items())))
 
 
 def same_config(a: dict, b: dict) -> bool:
@@ -225,15 +242,21 @@ def mean(values) -> float:
     return float(np.mean(values)) if values else float("nan")
 
 
+def set_mean(rows, field: str) -> float:
+    """The mean over the sets present (real, synthetic) of each set's mean of ``field``: the sets weigh alike."""
+    sets = sorted({set_of(r.pair) for r in rows})
+    return mean(mean(getattr(r, field) for r in rows if set_of(r.pair) == s) for s in sets)
+
+
 def summarise(rows: list[PairRow], names, pairs, times: dict, base_ms: float,
               area: dict | None = None) -> dict[str, CandidateSummary]:
     """Per candidate: means over ``pairs`` and its time per 640x400 frame (and the ratio to the base's)."""
     out = {}
     for n in names:
         r = [x for x in rows if x.candidate == n and x.pair in pairs]
-        out[n] = CandidateSummary(mean(x.bad3 for x in r), mean(x.density for x in r),
-                                  mean(x.far_rel_err_common for x in r), mean(x.far_rel_err_all for x in r),
-                                  times[n], times[n] / base_ms, None if area is None else area.get(n))
+        out[n] = CandidateSummary(set_mean(r, "bad3"), set_mean(r, "density"), set_mean(r, "far_rel_err_common"),
+                                  set_mean(r, "far_rel_err_all"), times[n], times[n] / base_ms,
+                                  None if area is None else area.get(n))
     return out
 
 
@@ -262,10 +285,10 @@ def choose(summary: dict[str, CandidateSummary], cands: dict, rules: Rules = RUL
 
 def leave_one_out(rows: list[PairRow], names, pairs: list[str], times: dict, base_ms: float,
                   cands: dict) -> list[Fold]:
-    """The rules applied with each pair held out in turn."""
+    """The rules applied with each group (`group_of`: a real pair, or one rendered sequence) held out in turn."""
     folds = []
-    for held in pairs:
-        pick = choose(summarise(rows, names, [p for p in pairs if p != held], times, base_ms), cands)
+    for held in dict.fromkeys(group_of(p) for p in pairs):
+        pick = choose(summarise(rows, names, [p for p in pairs if group_of(p) != held], times, base_ms), cands)
         folds.append(Fold(held, **asdict(pick)))
     return folds
 
@@ -314,7 +337,7 @@ def uncertainty_fit(samples: dict, chosen: Choice, pairs: list[str]) -> tuple[di
 # report
 
 def markdown(p: dict) -> str:
-    return "\n".join(_md_presets(p) + _md_candidates(p) + _md_pairs(p) + _md_uncertainty(p)) + "\n"
+    return "\n".join(_md_presets(p) + _md_candidates(p) + _md_sets(p) + _md_pairs(p) + _md_uncertainty(p)) + "\n"
 
 
 def _md_presets(p: dict) -> list[str]:
@@ -325,8 +348,8 @@ def _md_presets(p: dict) -> list[str]:
     out = [
         "# Presets: what `--preset fast|hawk|best` run, and how they were chosen", "",
         "Generated by `hawkstereo bench presets --write-table` on every GT pair of ../shared/data "
-        f"({', '.join(sorted({r['pair'] for r in p['rows']}))}); this 2-core shared machine, "
-        f"{p['environment'].get('date_utc', '')}.", "",
+        f"({', '.join(sorted({r['pair'] for r in p['rows'] if set_of(r['pair']) == 'real'}))})"
+        + _synthetic_note(p) + f"; this 2-core shared machine, {p['environment'].get('date_utc', '')}.", "",
         "| preset | enhance | matcher | deep fovea | needs |", "|---|---|---|---|---|",
     ]
     for k, c in PRESETS.items():
@@ -347,10 +370,31 @@ def _md_presets(p: dict) -> list[str]:
             "lowest mean far-field error at common coverage.", "",
             f"Chosen: fast = `{chosen['fast']}`, hawk = `{chosen['hawk']}`, best = `{chosen['best']}`. "
             f"Shipped in `hawkstereo.presets.PRESETS`: {p['shipped_presets']}.", "",
-            "Leave-one-out (the rule applied to 5 of the 6 pairs; folds that pick the same candidate: "
+            "Leave-one-out (the rule applied with one real pair or one rendered sequence held out; folds that "
+            "pick the same candidate: "
             + ", ".join(f"{k} {v}/{len(p['folds'])}" for k, v in p["fold_agreement"].items()) + "):", "",
             markdown_table(p["folds"], ["held_out", "fast", "hawk", "best"]), ""]
     return out
+
+
+def _synthetic_note(p: dict) -> str:
+    synth = sorted({r["pair"] for r in p["rows"] if set_of(r["pair"]) == "synthetic"})
+    if not synth:
+        return ""
+    return (f" and {len(synth)} rendered orchard pairs at 400p ({len({group_of(n) for n in synth})} poses, "
+            "`hawkstereo synth orchard`; the two sets weigh alike in every mean)")
+
+
+def _md_sets(p: dict) -> list[str]:
+    from hawkstereo.report import markdown_table
+
+    rows = p.get("set_summary") or []
+    if not rows or len(rows[0]) <= 4:
+        return []
+    cols = list(rows[0])
+    return ["## Every candidate on each set", "",
+            "The means each combined score above is made of: the real GT pairs, and the rendered orchard frames.", "",
+            markdown_table(rows, cols), ""]
 
 
 def _md_candidates(p: dict) -> list[str]:
@@ -413,16 +457,42 @@ def _md_uncertainty(p: dict) -> list[str]:
     return out
 
 
+def load_pairs(data: Path, synthetic: Path | None, smoke: bool, progress=None) -> list:
+    """The real GT pairs, then the rendered orchard frames (none when ``synthetic`` is None or absent)."""
+    from hawkstereo.datasets import gt_pairs, synthetic_orchard_pairs
+
+    pairs = gt_pairs(data)
+    if smoke:
+        return [p for p in pairs if p.name in SMOKE_PAIRS]
+    if synthetic is not None and Path(synthetic).is_dir():
+        pairs += synthetic_orchard_pairs(synthetic)
+    if progress and not any(set_of(p.name) == "synthetic" for p in pairs):
+        progress(f"no rendered orchard pairs under {synthetic}: the presets are chosen on the real pairs only "
+                 "(`hawkstereo synth orchard --out DIR` renders them; docs/presets.md)")
+    return pairs
+
+
+def set_summaries(rows: list[PairRow], names) -> list[dict]:
+    """Per candidate and set: the means the combined score is made of."""
+    out = []
+    for n in names:
+        row = {"candidate": n}
+        for st in sorted({set_of(r.pair) for r in rows}):
+            r = [x for x in rows if x.candidate == n and set_of(x.pair) == st]
+            row.update({f"{st}_bad3": mean(x.bad3 for x in r), f"{st}_density": mean(x.density for x in r),
+                        f"{st}_far_common": mean(x.far_rel_err_common for x in r)})
+        out.append(row)
+    return out
+
+
 def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, write_table: bool = False,
-                  smoke: bool = False, progress=None) -> str:
+                  smoke: bool = False, progress=None, synthetic: Path | None = None) -> str:
     from hawkstereo import uncertainty
-    from hawkstereo.datasets import gt_pairs
     from hawkstereo.report import environment, write_results
 
     cands = candidates()
-    pairs = gt_pairs(data)
+    pairs = load_pairs(data, synthetic, smoke, progress)
     if smoke:
-        pairs = [p for p in pairs if p.name in SMOKE_PAIRS]
         cands = {k: v for k, v in cands.items() if k in SMOKE_CANDIDATES}
     rows, samples = [], {}  # samples[(candidate, pair)] = source -> arrays
     started = time.time()
@@ -438,7 +508,10 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, wr
     summary = summarise(rows, names, all_pairs, times, base_ms, area)
     chosen = choose(summary, cands)
     folds = leave_one_out(rows, names, all_pairs, times, base_ms, cands)
-    full_table, cov_rows = uncertainty_fit(samples, chosen, all_pairs)
+    # The shipped uncertainty table stays fitted on the real pairs (the rendered frames' noise is a model's).
+    real_pairs = [p for p in all_pairs if set_of(p) == "real"]
+    real_samples = {k: v for k, v in samples.items() if set_of(k[1]) == "real"}
+    full_table, cov_rows = uncertainty_fit(real_samples, chosen, real_pairs)
     if write_table:
         path = Path(uncertainty.__file__).with_name("uncertainty_table.json")
         path.write_text(json.dumps(full_table, indent=1) + "\n")
@@ -449,6 +522,7 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, wr
                "summary": {n: asdict(s) for n, s in summary.items()}, "time_640x400_ms": times,
                "base_sgbm3way_ms": base_ms, "chosen": asdict(chosen), "folds": [asdict(f) for f in folds],
                "fold_agreement": fold_agreement(folds, chosen), "shipped_presets": shipped_presets(cands),
+               "set_summary": set_summaries(rows, names),
                "coverage": [asdict(c) for c in cov_rows], "uncertainty_table": full_table}
     md = markdown(payload)
     write_results(out, "bench_presets", payload, md)
@@ -467,7 +541,10 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, wr
               show_default=True, help="also write the markdown here")
 @click.option("--write-table", is_flag=True, help="write src/hawkstereo/uncertainty_table.json")
 @click.option("--smoke", is_flag=True, help="two pairs, few candidates (a test of the benchmark)")
-def bench_presets_command(data, repeats, out, docs, write_table, smoke):
+@click.option("--synthetic", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("data/synth_orchard"), show_default=True,
+              help="datasets of `hawkstereo synth orchard` (searched recursively), the second set of pairs")
+def bench_presets_command(data, repeats, out, docs, write_table, smoke, synthetic):
     """Choose the presets by measurement on every GT pair; calibrate the depth uncertainty, leave-one-out."""
     click.echo(run_benchmark(data, out, docs, repeats, write_table, smoke,
-                             progress=lambda line: click.echo(line, err=True)))
+                             progress=lambda line: click.echo(line, err=True), synthetic=synthetic))
