@@ -21,8 +21,9 @@ The pairs come in two sets, weighted alike: the real GT pairs of ../shared/data,
 pairs of ``hawkstereo synth orchard`` (``--synthetic``, `hawkstereo.datasets.synthetic_orchard_pairs`, 400p),
 the field the presets are for. A candidate's score is the mean of its two set means. Each rule is also
 applied with every group held out in turn (a real pair, or one rendered pose in all its lightings, which
-share their geometry) and the chosen candidate per fold is reported. The uncertainty table (``src/hawkstereo/uncertainty_table.json``, written with ``--write-table``)
-is fitted on all candidates' pixels of the real pairs; its 2-sigma coverage per preset is reported per
+share their geometry) and the chosen candidate per fold is reported. The uncertainty table
+(``src/hawkstereo/uncertainty_table.json``, written with ``--write-table``) is fitted on all candidates'
+pixels of the real pairs; its 2-sigma coverage per preset is reported per
 held-out real pair with the table fitted on the other pairs.
 
 Writes ``bench_presets.json`` and ``bench_presets.md`` under ``--out``, and the markdown to ``--docs``
