@@ -41,14 +41,21 @@ def image_msg(ts, t, image, encoding, ros2, frame="cam"):
     channels = 1 if data.ndim == 2 else 3
     raw = np.ascontiguousarray(data).view(np.uint8).ravel()
     return ts.types["sensor_msgs/msg/Image"](
-        header=_header(ts, t, frame, ros2), height=image.shape[0], width=image.shape[1], encoding=encoding,
-        is_bigendian=0, step=image.shape[1] * channels * data.itemsize, data=raw)
+        header=_header(ts, t, frame, ros2),
+        height=image.shape[0],
+        width=image.shape[1],
+        encoding=encoding,
+        is_bigendian=0,
+        step=image.shape[1] * channels * data.itemsize,
+        data=raw,
+    )
 
 
 def compressed_msg(ts, t, image, ros2):
     ok, buf = cv2.imencode(".png", image)
-    return ts.types["sensor_msgs/msg/CompressedImage"](header=_header(ts, t, "cam", ros2), format="png",
-                                                       data=buf.ravel())
+    return ts.types["sensor_msgs/msg/CompressedImage"](
+        header=_header(ts, t, "cam", ros2), format="png", data=buf.ravel()
+    )
 
 
 def info_msg(ts, t, right: bool, ros2, raw=False):
@@ -63,27 +70,51 @@ def info_msg(ts, t, right: bool, ros2, raw=False):
     values = dict(zip(names, (D, np.array(K, float), R.ravel(), np.array(P, float))))
     Roi = ts.types["sensor_msgs/msg/RegionOfInterest"]
     return ts.types["sensor_msgs/msg/CameraInfo"](
-        header=_header(ts, t, "cam", ros2), height=SIZE[1], width=SIZE[0], distortion_model="plumb_bob",
-        binning_x=0, binning_y=0, roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False), **values)
+        header=_header(ts, t, "cam", ros2),
+        height=SIZE[1],
+        width=SIZE[0],
+        distortion_model="plumb_bob",
+        binning_x=0,
+        binning_y=0,
+        roi=Roi(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+        **values,
+    )
 
 
 def imu_msg(ts, t, ros2):
     V3, Q = ts.types["geometry_msgs/msg/Vector3"], ts.types["geometry_msgs/msg/Quaternion"]
     return ts.types["sensor_msgs/msg/Imu"](
-        header=_header(ts, t, "imu", ros2), orientation=Q(x=0, y=0, z=0, w=1), orientation_covariance=np.zeros(9),
-        angular_velocity=V3(x=0.01, y=0.0, z=0.0), angular_velocity_covariance=np.zeros(9),
-        linear_acceleration=V3(x=0.0, y=0.0, z=9.81), linear_acceleration_covariance=np.zeros(9))
+        header=_header(ts, t, "imu", ros2),
+        orientation=Q(x=0, y=0, z=0, w=1),
+        orientation_covariance=np.zeros(9),
+        angular_velocity=V3(x=0.01, y=0.0, z=0.0),
+        angular_velocity_covariance=np.zeros(9),
+        linear_acceleration=V3(x=0.0, y=0.0, z=9.81),
+        linear_acceleration_covariance=np.zeros(9),
+    )
 
 
-def write_bag(path: Path, kind="ros2", frames=None, encoding="mono8", compressed=False, info=True,
-              extra_left=False, right_offset_ns=1_000_000, imu=True, prefix="/stereo", raw=False):
+def write_bag(
+    path: Path,
+    kind="ros2",
+    frames=None,
+    encoding="mono8",
+    compressed=False,
+    info=True,
+    extra_left=False,
+    right_offset_ns=1_000_000,
+    imu=True,
+    prefix="/stereo",
+    raw=False,
+):
     """A stereo bag: kind 'ros1' (.bag), 'ros2' (sqlite3 folder) or 'mcap' (ROS 2 folder, mcap storage).
 
     Frames at 10 Hz; right stamps ``right_offset_ns`` after the left; ``extra_left`` adds a left
     frame with no partner. Returns the path to open.
     """
     from rosbags.rosbag1 import Writer as Writer1
-    from rosbags.rosbag2 import StoragePlugin, Writer as Writer2
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
 
     frames = stereo_frames() if frames is None else frames
     ros2 = kind != "ros1"
@@ -113,7 +144,11 @@ def write_bag(path: Path, kind="ros2", frames=None, encoding="mono8", compressed
                 writer.write(il, t, ser(info_msg(ts, t, False, ros2, raw), "sensor_msgs/msg/CameraInfo"))
                 writer.write(ir, t, ser(info_msg(ts, t, True, ros2, raw), "sensor_msgs/msg/CameraInfo"))
             for con, image, stamp in ((cl, left, t), (cr, right, t + right_offset_ns)):
-                msg = compressed_msg(ts, stamp, image, ros2) if compressed else image_msg(ts, stamp, image, encoding, ros2)
+                msg = (
+                    compressed_msg(ts, stamp, image, ros2)
+                    if compressed
+                    else image_msg(ts, stamp, image, encoding, ros2)
+                )
                 writer.write(con, stamp + 2_000_000, ser(msg, img_type))  # bag time after the stamp, as recorded
         if extra_left:
             t = T0 + len(frames) * 100_000_000

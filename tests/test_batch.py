@@ -13,8 +13,15 @@ from hawkstereo.cli import main
 from hawkstereo.imageio import write_image
 
 PLAIN = ["--enhance", "none", "--upscale", "none"]  # quick stages; the default preset (hawk) is tested once
-SETTINGS = {"enhance": "none", "upscale": "none", "matcher": "bm", "matcher_params": {}, "fovea_px": None,
-            "max_depth_m": None, "check_rectified": False}
+SETTINGS = {
+    "enhance": "none",
+    "upscale": "none",
+    "matcher": "bm",
+    "matcher_params": {},
+    "fovea_px": None,
+    "max_depth_m": None,
+    "check_rectified": False,
+}
 
 
 def folder_sequence(root, n=4, disparity=8, shape=(96, 160)):
@@ -23,8 +30,12 @@ def folder_sequence(root, n=4, disparity=8, shape=(96, 160)):
         left, right = shifted_pair(disparity, shape=shape, seed=k)
         write_image(root / "left" / f"{k:04d}.png", left)
         write_image(root / "right" / f"{k:04d}.png", right)
-    write_middlebury_calib(StereoCalibration(200.0, 200.0, shape[1] / 2, shape[0] / 2, 0.1, width=shape[1],
-                                             height=shape[0], max_disparity=32), root / "calib.txt")
+    write_middlebury_calib(
+        StereoCalibration(
+            200.0, 200.0, shape[1] / 2, shape[0] / 2, 0.1, width=shape[1], height=shape[0], max_disparity=32
+        ),
+        root / "calib.txt",
+    )
     return root
 
 
@@ -97,6 +108,7 @@ def test_batch_of_euroc_and_karlsruhe(tmp_path):
     assert summary["layout"] == "karlsruhe" and summary["done"] == 2
 
 
+@pytest.mark.slow
 def test_dask_local_cluster_of_two_workers(tmp_path):
     pytest.importorskip("distributed")
     src = folder_sequence(tmp_path / "seq", n=4)
@@ -127,7 +139,18 @@ def test_restart_after_a_kill_redoes_no_finished_frame(tmp_path):
 
     src = folder_sequence(tmp_path / "seq", n=30, shape=(120, 200))
     out = tmp_path / "out"
-    command = [sys.executable, "-m", "hawkstereo.cli", "batch", str(src), "--out", str(out), *PLAIN, "--matcher", "sgbm"]
+    command = [
+        sys.executable,
+        "-m",
+        "hawkstereo.cli",
+        "batch",
+        str(src),
+        "--out",
+        str(out),
+        *PLAIN,
+        "--matcher",
+        "sgbm",
+    ]
     proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:

@@ -29,7 +29,7 @@ def _doc_lines(name: str) -> set[str]:
 
 def _table_after(text: str, heading: str) -> list[list[str]]:
     """The cells of the first markdown table after ``heading`` (header row first, separator dropped)."""
-    lines = text[text.index(heading):].splitlines()
+    lines = text[text.index(heading) :].splitlines()
     start = next(i for i, line in enumerate(lines) if line.startswith("|"))
     rows = []
     for line in lines[start:]:
@@ -48,10 +48,17 @@ def _row(pair, condition, bad3, matcher="sgbm", enhance="none", kind="gt"):
 
 
 LIGHTING_ROWS = [
-    _row("A", "none", 10.0), _row("B", "none", 20.0), _row("A", "gamma2.0", 30.0), _row("B", "gamma2.0", 50.0),
-    _row("A", "shadows", 12.0), _row("AdirondackE", "real", 40.0), _row("PianoL", "real", 7.0, kind="agreement"),
-    _row("A", "none", 9.0, enhance="hehdr"), _row("B", "none", 21.5, enhance="hehdr"),
-    _row("A", "gamma2.0", 11.0, enhance="hehdr"), _row("AdirondackE", "real", 20.0, enhance="hehdr"),
+    _row("A", "none", 10.0),
+    _row("B", "none", 20.0),
+    _row("A", "gamma2.0", 30.0),
+    _row("B", "gamma2.0", 50.0),
+    _row("A", "shadows", 12.0),
+    _row("AdirondackE", "real", 40.0),
+    _row("PianoL", "real", 7.0, kind="agreement"),
+    _row("A", "none", 9.0, enhance="hehdr"),
+    _row("B", "none", 21.5, enhance="hehdr"),
+    _row("A", "gamma2.0", 11.0, enhance="hehdr"),
+    _row("AdirondackE", "real", 20.0, enhance="hehdr"),
     _row("A", "none", 30.0, matcher="bm"),
 ]
 
@@ -60,9 +67,17 @@ def test_lighting_aggregate_means_and_deltas_against_raw():
     s = lighting.summarise(LIGHTING_ROWS)
     assert list(s) == ["sgbm", "bm"] and list(s["sgbm"]) == ["none", "hehdr"]
     raw, h = s["sgbm"]["none"], s["sgbm"]["hehdr"]
-    assert raw == {"fine_mean": 15.0, "fine_delta_vs_raw": 0.0, "fine_worst_delta_vs_raw": 0.0,
-                   "changed_mean": 33.0, "per_condition": {"gamma2.0": 40.0, "shadows": 12.0, "real": 40.0},
-                   "AdirondackE": 40.0, "agreement_bad3_mean": 7.0, "n_fine": 2, "n_changed": 4}
+    assert raw == {
+        "fine_mean": 15.0,
+        "fine_delta_vs_raw": 0.0,
+        "fine_worst_delta_vs_raw": 0.0,
+        "changed_mean": 33.0,
+        "per_condition": {"gamma2.0": 40.0, "shadows": 12.0, "real": 40.0},
+        "AdirondackE": 40.0,
+        "agreement_bad3_mean": 7.0,
+        "n_fine": 2,
+        "n_changed": 4,
+    }
     # AdirondackE (a real change, with GT) counts as a changed pair too
     assert h["fine_mean"] == 15.25 and h["fine_delta_vs_raw"] == 0.25 and h["fine_worst_delta_vs_raw"] == 1.5
     assert h["changed_mean"] == 15.5 and h["per_condition"] == {"gamma2.0": 11.0, "real": 20.0}
@@ -72,9 +87,23 @@ def test_lighting_aggregate_means_and_deltas_against_raw():
 
 
 def test_lighting_ablations_use_the_same_aggregation():
-    abl = [lighting.AblationRow(r.pair, r.condition, r.kind, "sgbm", "hehdr", r.bad3, r.accuracy, r.density, r.epe,
-                                variant="G", params={"alpha": 1.0})
-           for r in LIGHTING_ROWS if r.matcher == "sgbm" and r.enhance == "hehdr"]
+    abl = [
+        lighting.AblationRow(
+            r.pair,
+            r.condition,
+            r.kind,
+            "sgbm",
+            "hehdr",
+            r.bad3,
+            r.accuracy,
+            r.density,
+            r.epe,
+            variant="G",
+            params={"alpha": 1.0},
+        )
+        for r in LIGHTING_ROWS
+        if r.matcher == "sgbm" and r.enhance == "hehdr"
+    ]
     (out,) = lighting.summarise_ablations(abl, LIGHTING_ROWS)
     assert out["variant"] == "G" and out["enhance"] == "hehdr" and out["params"] == {"alpha": 1.0}
     expected = lighting.summarise(LIGHTING_ROWS)["sgbm"]["hehdr"]
@@ -84,9 +113,13 @@ def test_lighting_ablations_use_the_same_aggregation():
 
 def _summary(**hehdr):
     base = {"changed_mean": 20.0, "AdirondackE": 20.0, "fine_delta_vs_raw": 0.5}
-    return {"sgbm": {"hehdr": {**base, **hehdr}, "he": {"changed_mean": 25.0, "AdirondackE": 20.5,
-                                                         "fine_delta_vs_raw": -0.5},
-                     "clahe": {"changed_mean": 21.0, "AdirondackE": 31.0}}}
+    return {
+        "sgbm": {
+            "hehdr": {**base, **hehdr},
+            "he": {"changed_mean": 25.0, "AdirondackE": 20.5, "fine_delta_vs_raw": -0.5},
+            "clahe": {"changed_mean": 21.0, "AdirondackE": 31.0},
+        }
+    }
 
 
 def test_lighting_targets_against_the_named_limits():
@@ -95,8 +128,9 @@ def test_lighting_targets_against_the_named_limits():
     assert t["changed_mean"] == {"hehdr": 20.0, "he": 25.0, "clahe": 21.0, "met": True}
     assert t["AdirondackE"]["met"] and t["fine_delta_vs_raw"] == {"hehdr": 0.5, "he": -0.5, "limit": 0.5, "met": True}
     assert t["time_ms_640x400"] == {"hehdr": 10.0, "limit": 10.0, "met": True}  # the limits are inclusive
-    t = lighting.targets(_summary(changed_mean=21.0, AdirondackE=20.5, fine_delta_vs_raw=0.51),
-                         {"hehdr": {"ms_per_image": 10.01}})
+    t = lighting.targets(
+        _summary(changed_mean=21.0, AdirondackE=20.5, fine_delta_vs_raw=0.51), {"hehdr": {"ms_per_image": 10.01}}
+    )
     assert not any(t[k]["met"] for k in ("changed_mean", "AdirondackE", "fine_delta_vs_raw", "time_ms_640x400"))
     strict = lighting.targets(_summary(), timing, lighting.Limits(fine_delta_max=0.0, time_ms_max=5.0))
     assert not strict["fine_delta_vs_raw"]["met"] and strict["time_ms_640x400"]["limit"] == 5.0
@@ -105,15 +139,21 @@ def test_lighting_targets_against_the_named_limits():
 
 def test_lighting_markdown_rows():
     rows = LIGHTING_ROWS
-    payload = {"conditions": ["none", "gamma2.0", "shadows"], "enhancers": ["none", "hehdr"],
-               "summary": lighting.summarise(rows), "ablations_sgbm": [],
-               "targets_hehdr_sgbm": lighting.targets(_summary(), {"hehdr": {"ms_per_image": 4.281}}),
-               "timing_enhancers_640x400": {"image": "x", "results": {"he": {"ms_per_image": 0.18, "ratio_to_he": 1}}},
-               "results": [vars(r) for r in rows]}
+    payload = {
+        "conditions": ["none", "gamma2.0", "shadows"],
+        "enhancers": ["none", "hehdr"],
+        "summary": lighting.summarise(rows),
+        "ablations_sgbm": [],
+        "targets_hehdr_sgbm": lighting.targets(_summary(), {"hehdr": {"ms_per_image": 4.281}}),
+        "timing_enhancers_640x400": {"image": "x", "results": {"he": {"ms_per_image": 0.18, "ratio_to_he": 1}}},
+        "results": [vars(r) for r in rows],
+    }
     summary = lighting.summary_section(payload)
-    assert summary[2:5] == ["| matcher | enhance | fine | fine vs raw | changed | gamma2.0 | shadows | AdirondackE | "
-                            "no-GT disagreement |", "|---|---|---|---|---|---|---|---|---|",
-                            "| sgbm | none | 15.00 | +0.00 | 33.00 | 40.0 | 12.0 | 40.00 | 7.00 |"]
+    assert summary[2:5] == [
+        "| matcher | enhance | fine | fine vs raw | changed | gamma2.0 | shadows | AdirondackE | no-GT disagreement |",
+        "|---|---|---|---|---|---|---|---|---|",
+        "| sgbm | none | 15.00 | +0.00 | 33.00 | 40.0 | 12.0 | 40.00 | 7.00 |",
+    ]
     assert summary[5] == "| sgbm | hehdr | 15.25 | +0.25 | 15.50 | 11.0 | n/a | 20.00 | n/a |"
     targets = lighting.targets_section(payload)
     assert targets[4] == "| changed-lighting pairs, mean bad-3 | 20.00 | 25.00 | 21.00 | True |"
@@ -133,9 +173,14 @@ def _lighting_doc_payload() -> dict:
     summary: dict = {}
     for cells in body:
         m, e, fine, delta, changed, *per, real, agreement = cells
-        summary.setdefault(m, {})[e] = {"fine_mean": num(fine), "fine_delta_vs_raw": num(delta),
-                                        "changed_mean": num(changed), "per_condition": dict(zip(conds, map(num, per))),
-                                        "AdirondackE": num(real), "agreement_bad3_mean": num(agreement)}
+        summary.setdefault(m, {})[e] = {
+            "fine_mean": num(fine),
+            "fine_delta_vs_raw": num(delta),
+            "changed_mean": num(changed),
+            "per_condition": dict(zip(conds, map(num, per))),
+            "AdirondackE": num(real),
+            "agreement_bad3_mean": num(agreement),
+        }
     _, *timing = _table_after(text, "## Enhancer time per 640x400 image")
     results = {e: {"ms_per_image": float(ms), "ratio_to_he": float(x)} for e, ms, x in timing}
     head, *body = _table_after(text, "## Per pair: bad-3")
@@ -145,9 +190,14 @@ def _lighting_doc_payload() -> dict:
             bad3, acc = map(float, cell.split(" / "))
             kind = "agreement" if pair in ("MotorcycleE", "PianoL") else "gt"
             rows.append(lighting.Row(pair, cond, kind, m, e, bad3, acc, float("nan"), float("nan")))
-    return {"conditions": ["none", *conds], "enhancers": head[3:], "summary": summary, "rows": rows,
-            "timing_enhancers_640x400": {"image": "Adirondack resized to 640x400.", "results": results},
-            "targets_hehdr_sgbm": lighting.targets(summary, results)}
+    return {
+        "conditions": ["none", *conds],
+        "enhancers": head[3:],
+        "summary": summary,
+        "rows": rows,
+        "timing_enhancers_640x400": {"image": "Adirondack resized to 640x400.", "results": results},
+        "targets_hehdr_sgbm": lighting.targets(summary, results),
+    }
 
 
 def test_lighting_docs_tables_are_the_report_of_their_summary():
@@ -181,8 +231,14 @@ def test_readme_lighting_headline():
     assert all(t[k]["met"] for k in ("changed_mean", "AdirondackE", "fine_delta_vs_raw", "time_ms_640x400"))
     # README: "21.4 % on pairs whose views differ in lighting (histogram equalisation 25.4, CLAHE 29.2, raw 31.8),
     # 20.3 on the real AdirondackE exposure change (raw 36.2) ... (-0.49 points) ... hehdr-paper hurts (+1.5)"
-    got = [t["changed_mean"]["hehdr"], t["changed_mean"]["he"], t["changed_mean"]["clahe"],
-           s["none"]["changed_mean"], t["AdirondackE"]["hehdr"], s["none"]["AdirondackE"]]
+    got = [
+        t["changed_mean"]["hehdr"],
+        t["changed_mean"]["he"],
+        t["changed_mean"]["clahe"],
+        s["none"]["changed_mean"],
+        t["AdirondackE"]["hehdr"],
+        s["none"]["AdirondackE"],
+    ]
     assert got == pytest.approx([21.4, 25.4, 29.2, 31.8, 20.3, 36.2], abs=0.051)  # 36.15 is shown as 36.2
     assert t["fine_delta_vs_raw"]["hehdr"] == -0.49 and round(s["hehdr-paper"]["fine_delta_vs_raw"], 1) == 1.5
     readme = (ROOT / "README.md").read_text()
@@ -207,10 +263,17 @@ def _stats(tau, std):
 
 
 def _ranging_results():
-    far = {"Raw": _stats(10.0, 2.0), "A": _stats(5.0, 1.0), "B": _stats(4.0, 1.01), "C": _stats(float("nan"), 0.1),
-           ranging.NATIVE_800P: _stats(0.1, 0.1)}
-    return {"methods": ["Raw", "A", "B", "C", ranging.NATIVE_800P],
-            "scenes": {"dusk": {"6": {"methods": {n: _stats(1.0, 0.2) for n in far}}, "21": {"methods": far}}}}
+    far = {
+        "Raw": _stats(10.0, 2.0),
+        "A": _stats(5.0, 1.0),
+        "B": _stats(4.0, 1.01),
+        "C": _stats(float("nan"), 0.1),
+        ranging.NATIVE_800P: _stats(0.1, 0.1),
+    }
+    return {
+        "methods": ["Raw", "A", "B", "C", ranging.NATIVE_800P],
+        "scenes": {"dusk": {"6": {"methods": {n: _stats(1.0, 0.2) for n in far}}, "21": {"methods": far}}},
+    }
 
 
 def test_ranging_goal_against_the_named_goal():
@@ -230,21 +293,41 @@ def test_ranging_markdown_rows():
     md = ranging.markdown_tables(results).splitlines()
     assert "| L (m) | Raw | A | B | C | 800P native |" in md
     assert "| 21 | 10.0 / 2.00 | 5.0 / 1.00 [2 fail] | 4.0 / 1.01 | n/a | 0.1 / 0.10 |" in md
-    assert ("| scene | L | lowest tau | tau % (+- s.e.) | STD m | Raw tau % | Raw STD m | tau <= 5 % | STD <= 0.5 Raw "
-            "| methods meeting both |") in md
+    assert (
+        "| scene | L | lowest tau | tau % (+- s.e.) | STD m | Raw tau % | Raw STD m | tau <= 5 % | STD <= 0.5 Raw "
+        "| methods meeting both |"
+    ) in md
     assert "| dusk | 21 | B | 4.0 +- 0.5 | 1.01 | 10.0 | 2.00 | yes | no | A |" in md
 
 
 def test_ranging_summarise_orders_scenes_and_sums_timing(monkeypatch):
     monkeypatch.setattr(ranging, "_weights_provenance", lambda: {})
     cfg = ranging.RangingConfig(distances=(6.0, 21.0), lightings=("noon",), native_800p=False)
-    runs = [ranging.CaseRun(c, c.distance_m, {"exposure_ms": 1.0}, {"Raw": [c.distance_m + 1.0, c.distance_m - 1.0]},
-                            2.0, 1, 2, 3.0, {"Raw": 1.5}) for c in ranging.ranging_cases(cfg)]
+    runs = [
+        ranging.CaseRun(
+            c,
+            c.distance_m,
+            {"exposure_ms": 1.0},
+            {"Raw": [c.distance_m + 1.0, c.distance_m - 1.0]},
+            2.0,
+            1,
+            2,
+            3.0,
+            {"Raw": 1.5},
+        )
+        for c in ranging.ranging_cases(cfg)
+    ]
     res = ranging.summarise(cfg, ["Raw"], {}, runs, total_s=9.0)
     assert list(res["scenes"]["noon"]) == ["6", "21"] and res["scenes"]["noon"]["21"]["gt_target_m"] == 21.0
     assert res["scenes"]["noon"]["21"]["methods"]["Raw"]["tau"] == 0.0
-    assert res["timing_s"] == {"render": 4.0, "renders": 2, "cached_views": 4, "match": 6.0, "total": 9.0,
-                               "per_method": {"Raw": 3.0}}
+    assert res["timing_s"] == {
+        "render": 4.0,
+        "renders": 2,
+        "cached_views": 4,
+        "match": 6.0,
+        "total": 9.0,
+        "per_method": {"Raw": 3.0},
+    }
     assert res["goal"] == {}  # Raw alone: no candidate
 
 
@@ -261,8 +344,10 @@ def _rerun_ranging_summary(results: dict) -> dict:
     again = {**results, "scenes": {}}
     for lighting_name, scene in results["scenes"].items():
         for L, entry in scene.items():
-            methods = {n: ranging.method_stats([np.nan if v is None else v for v in s["values_m"]], float(L))
-                       for n, s in entry["methods"].items()}
+            methods = {
+                n: ranging.method_stats([np.nan if v is None else v for v in s["values_m"]], float(L))
+                for n, s in entry["methods"].items()
+            }
             again["scenes"].setdefault(lighting_name, {})[L] = {**entry, "methods": methods}
     again["goal"] = ranging.goal_check(again, max(results["config"]["distances"]))
     return again
@@ -279,8 +364,10 @@ def test_ranging_docs_tables_are_the_summary_of_the_committed_repeats():
     mixed, noon, dusk = (again["scenes"][s]["21"]["methods"] for s in ("mixed", "noon", "dusk"))
     # README: "at 21 m HEHDR+HESR reaches tau 1.6 % and STD 1.35 m in sun-and-shadow (raw 10.2 % / 3.21 m),
     # 1.3 % / 0.57 m at noon; dusk stays hard (3.4 % / 2.75 m)"
-    got = [(m[n]["tau"], m[n]["std_m"]) for m, n in ((mixed, "HEHDR+HESR"), (mixed, "Raw"), (noon, "HEHDR+HESR"),
-                                                      (dusk, "HEHDR+HESR"))]
+    got = [
+        (m[n]["tau"], m[n]["std_m"])
+        for m, n in ((mixed, "HEHDR+HESR"), (mixed, "Raw"), (noon, "HEHDR+HESR"), (dusk, "HEHDR+HESR"))
+    ]
     assert [(round(t, 1), round(s, 2)) for t, s in got] == [(1.6, 1.35), (10.2, 3.21), (1.3, 0.57), (3.4, 2.75)]
 
 
@@ -291,7 +378,7 @@ def _old_psnr(pred, ref, border=sr.BORDER):
     a = pred[border:-border, border:-border].astype(np.float64)
     b = ref[border:-border, border:-border].astype(np.float64)
     mse = float(np.mean((a - b) ** 2))
-    return float("inf") if mse == 0 else 10.0 * np.log10(255.0 ** 2 / mse)
+    return float("inf") if mse == 0 else 10.0 * np.log10(255.0**2 / mse)
 
 
 def test_psnr_is_skimage_and_agrees_with_the_old_formula():
@@ -302,7 +389,7 @@ def test_psnr_is_skimage_and_agrees_with_the_old_formula():
         for border in (1, 2, 5):
             assert sr.psnr(pred, ref, border) == pytest.approx(_old_psnr(pred, ref, border), rel=1e-12, abs=0)
     pred = np.clip(ref.astype(int) + 3, 0, 255).astype(np.uint8)
-    whole = 10.0 * np.log10(255.0 ** 2 / np.mean((pred.astype(float) - ref) ** 2))
+    whole = 10.0 * np.log10(255.0**2 / np.mean((pred.astype(float) - ref) ** 2))
     assert sr.psnr(pred, ref, 0) == pytest.approx(whole, rel=1e-12)  # border 0: the whole image
     with pytest.warns(RuntimeWarning):  # the old slice [0:-0] was empty: the NaN the issue reports
         assert math.isnan(_old_psnr(pred, ref, 0))
@@ -312,26 +399,31 @@ def test_psnr_is_skimage_and_agrees_with_the_old_formula():
 def _sr_rows():
     rows = []
     for m, base in (("HESR", 30.0), ("FSRCNN_x2", 29.0)):
-        rows += [sr.SRRow(m, sr.SET5_CUBIC, "butterfly", base, 0.9),
-                 sr.SRRow(m, sr.SET5_CUBIC, "bird", base + 1.0, 0.95),
-                 sr.SRRow(m, sr.SET5_CUBIC, "baby", base + 3.0, 0.951),
-                 sr.SRRow(m, sr.MOTORCYCLE, "Motorcycle", base, 0.8)]
+        rows += [
+            sr.SRRow(m, sr.SET5_CUBIC, "butterfly", base, 0.9),
+            sr.SRRow(m, sr.SET5_CUBIC, "bird", base + 1.0, 0.95),
+            sr.SRRow(m, sr.SET5_CUBIC, "baby", base + 3.0, 0.951),
+            sr.SRRow(m, sr.MOTORCYCLE, "Motorcycle", base, 0.8),
+        ]
     return rows
 
 
 def test_sr_summary_means_target_and_table():
     methods = sr.summarise(_sr_rows(), {"HESR": 0.19876, "FSRCNN_x2": 0.3})
     s5 = methods["HESR"]["sets"][sr.SET5_CUBIC]
-    assert s5["mean_psnr"] == 31.333 and s5["mean_ssim"] == 0.9337 and s5["images"]["bird"] == {"psnr": 31.0,
-                                                                                                  "ssim": 0.95}
+    assert (
+        s5["mean_psnr"] == 31.333 and s5["mean_ssim"] == 0.9337 and s5["images"]["bird"] == {"psnr": 31.0, "ssim": 0.95}
+    )
     assert methods["HESR"]["time_640x400_s"] == 0.1988
     t = sr.target_check(methods)
     assert t["met"] and t["psnr"][sr.MOTORCYCLE] == {"HESR": 30.0, "FSRCNN_x2": 29.0, "met": True}
     assert not sr.target_check(methods, sr.Target(method="FSRCNN_x2", rival="HESR"))["met"]
     assert sr.target_check(methods, sr.Target(rival="ESPCN_x2")) == {"available": False}
     md = sr.markdown_table({"methods": methods, "notes": {"protocol": "p"}, "target": t}).splitlines()
-    assert md[0] == ("| method | Set5 (cv2 bicubic LR) PSNR | Set5 (cv2 bicubic LR) SSIM | Motorcycle Q->H PSNR | "
-                     "Motorcycle Q->H SSIM | butterfly PSNR | bird PSNR | time 640x400 (s) |")
+    assert md[0] == (
+        "| method | Set5 (cv2 bicubic LR) PSNR | Set5 (cv2 bicubic LR) SSIM | Motorcycle Q->H PSNR | "
+        "Motorcycle Q->H SSIM | butterfly PSNR | bird PSNR | time 640x400 (s) |"
+    )
     assert md[1] == "|---|---|---|---|---|---|---|---|"
     assert md[2] == "| HESR | 31.33 | 0.9337 | 30.00 | 0.8000 | 30.00 | 31.00 | 0.199 |"
     assert md[-1].startswith("Target (HESR beats FSRCNN_x2 on mean PSNR in every set and on time): met")
@@ -342,19 +434,31 @@ def test_sr_summary_means_target_and_table():
 
 def _tree(i, true_m, measured=None):
     err = None if measured is None else measured - true_m
-    return {"id": i, "true_distance_m": true_m, "measured_distance_m": measured, "error_m": err,
-            "error_pct": None if err is None else 100.0 * abs(err) / true_m}
+    return {
+        "id": i,
+        "true_distance_m": true_m,
+        "measured_distance_m": measured,
+        "error_m": err,
+        "error_pct": None if err is None else 100.0 * abs(err) / true_m,
+    }
 
 
 def test_map_trunk_distance_table():
-    tables = {"seq, Raw": {"trees": [_tree(2, 5.0, 5.5), _tree(1, 2.0, 1.9), _tree(3, 9.0, 9.0)]},
-              "seq, SR": {"trees": [_tree(2, 5.0), _tree(1, 2.0, 2.05), _tree(3, 9.0)]}}
+    tables = {
+        "seq, Raw": {"trees": [_tree(2, 5.0, 5.5), _tree(1, 2.0, 1.9), _tree(3, 9.0, 9.0)]},
+        "seq, SR": {"trees": [_tree(2, 5.0), _tree(1, 2.0, 2.05), _tree(3, 9.0)]},
+    }
     lines = bench_map.trunk_distance_table(tables).splitlines()
-    assert lines[:4] == ["| tree | true distance (m) | Raw (m, %) | SR (m, %) |", "|---|---|---|---|",
-                         "| 1 | 2.00 | 1.90 (-0.10, 5.0 %) | 2.05 (+0.05, 2.5 %) |",
-                         "| 2 | 5.00 | 5.50 (+0.50, 10.0 %) | missed |"]
-    assert lines[5:] == ["- Raw: 2 of 2 trunks within 8 m measured, median |error| 7.5 %, max 10.0 %",
-                         "- SR: 1 of 2 trunks within 8 m measured, median |error| 2.5 %, max 2.5 %"]
+    assert lines[:4] == [
+        "| tree | true distance (m) | Raw (m, %) | SR (m, %) |",
+        "|---|---|---|---|",
+        "| 1 | 2.00 | 1.90 (-0.10, 5.0 %) | 2.05 (+0.05, 2.5 %) |",
+        "| 2 | 5.00 | 5.50 (+0.50, 10.0 %) | missed |",
+    ]
+    assert lines[5:] == [
+        "- Raw: 2 of 2 trunks within 8 m measured, median |error| 7.5 %, max 10.0 %",
+        "- SR: 1 of 2 trunks within 8 m measured, median |error| 2.5 %, max 2.5 %",
+    ]
     assert "| 3 |" in bench_map.trunk_distance_table(tables, within_m=10.0)
 
 
@@ -362,8 +466,11 @@ def test_map_docs_tables_are_the_report_of_the_committed_rows():
     payload = json.loads((DOCS / "bench_map.json").read_text())
     doc = _doc_lines("map.md")
     md = bench_map.report_markdown(payload)
-    wanted = [line for line in md.split("## Trunk distances from the start point, ")[0].splitlines()
-              if line.startswith(("|", "- "))]
+    wanted = [
+        line
+        for line in md.split("## Trunk distances from the start point, ")[0].splitlines()
+        if line.startswith(("|", "- "))
+    ]
     assert len(wanted) > 100
     for line in wanted:  # every table but the per-method trunk lists (in map.json only) is in docs/map.md
         assert line in doc, line
@@ -391,8 +498,7 @@ def _model_card_scores() -> dict:
 
 @pytest.mark.slow
 def test_sr_benchmark_rerun_gives_the_model_card_scores(tmp_path):
-    _need("sr_eval_set5", "middeval3_trainingQ/Motorcycle", "middeval3_H/Motorcycle",
-          "sr_models/opencv_dnn_superres")
+    _need("sr_eval_set5", "middeval3_trainingQ/Motorcycle", "middeval3_H/Motorcycle", "sr_models/opencv_dnn_superres")
     res = sr.run_benchmark(DATA, tmp_path, reps=1, plot=False)
     for m, (set5, butterfly, bird, moto) in _model_card_scores().items():
         rec = res["methods"][m]["sets"]
@@ -408,13 +514,15 @@ def test_lighting_benchmark_rerun_gives_the_docs_columns(tmp_path):
     """SGBM on every GT pair in its own lighting and over-exposed, AdirondackE and the no-GT pairs: the same
     cells as the full run in docs/bench_lighting.md (the other conditions are the same code path)."""
     _need("middlebury_2b-t", "middeval3_trainingQ/MotorcycleE", "middeval3_trainingQ/PianoL")
-    payload = lighting.run_benchmark(DATA, tmp_path, matchers=["sgbm"], conditions=["none", "exposure2.5"],
-                                     ablations=False)
+    payload = lighting.run_benchmark(
+        DATA, tmp_path, matchers=["sgbm"], conditions=["none", "exposure2.5"], ablations=False
+    )
     doc = _lighting_doc_payload()["summary"]["sgbm"]
     for e, s in payload["summary"]["sgbm"].items():
         d = doc[e]
         assert [round(s[k], 2) for k in ("fine_mean", "fine_delta_vs_raw", "AdirondackE", "agreement_bad3_mean")] == [
-            d[k] for k in ("fine_mean", "fine_delta_vs_raw", "AdirondackE", "agreement_bad3_mean")], e
+            d[k] for k in ("fine_mean", "fine_delta_vs_raw", "AdirondackE", "agreement_bad3_mean")
+        ], e
         assert round(s["per_condition"]["exposure2.5"], 1) == d["per_condition"]["exposure2.5"], e
     text = (tmp_path / "lighting.md").read_text()
     assert re.search(r"\| sgbm \| hehdr \| 18\.33 \| -0\.49 \| \d+\.\d\d \| 28\.3 \| 20\.32 \| 19\.94 \|", text)

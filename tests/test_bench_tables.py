@@ -18,35 +18,53 @@ def test_bench_help_lists_every_benchmark(capsys):
 
 # batch
 
+
 def test_batch_medians_and_speedup_over_one_worker():
-    rows = batch.summarise([batch.Measurement("local (in-process)", (6.0, 8.0, 7.0), (3.0, 1.0, 2.0)),
-                            batch.Measurement("dask, 1 worker", (4.0, 6.0, 5.0), (4.0, 5.0, 6.0)),
-                            batch.Measurement("dask, 2 workers", (11.0, 9.0, 10.0), (2.5, 2.0, 3.0))])
+    rows = batch.summarise(
+        [
+            batch.Measurement("local (in-process)", (6.0, 8.0, 7.0), (3.0, 1.0, 2.0)),
+            batch.Measurement("dask, 1 worker", (4.0, 6.0, 5.0), (4.0, 5.0, 6.0)),
+            batch.Measurement("dask, 2 workers", (11.0, 9.0, 10.0), (2.5, 2.0, 3.0)),
+        ]
+    )
     assert [(r.setting, r.frames_per_s, r.total_s, r.speedup_vs_1_worker) for r in rows] == [
-        ("local (in-process)", 7.0, 2.0, 1.4), ("dask, 1 worker", 5.0, 5.0, 1.0), ("dask, 2 workers", 10.0, 2.5, 2.0)]
+        ("local (in-process)", 7.0, 2.0, 1.4),
+        ("dask, 1 worker", 5.0, 5.0, 1.0),
+        ("dask, 2 workers", 10.0, 2.5, 2.0),
+    ]
     assert rows[2].runs == (11.0, 9.0, 10.0)  # every run kept, in order
     env = {"cpu_count": 2, "processor": "x86_64", "python": "3.11"}
     md = batch.markdown(rows, 4, "sgbm", 3, env, {"before": 0.5, "after": 1.0})
-    assert md.startswith("Batch throughput, 4 frames 640x400, `sgbm`, median of 3 runs, 2 CPU cores (x86_64, "
-                         "Python 3.11), 1-min load average 0.5 before / 1.0 after:\n\n")
+    assert md.startswith(
+        "Batch throughput, 4 frames 640x400, `sgbm`, median of 3 runs, 2 CPU cores (x86_64, "
+        "Python 3.11), 1-min load average 0.5 before / 1.0 after:\n\n"
+    )
     assert "| setting | frames/s | x 1 worker | total s (incl. start-up) |\n|---|---|---|---|\n" in md
     assert "| dask, 2 workers | 10.00 | 2.00 | 2.50 |\n" in md
 
 
 # pipeline
 
+
 def test_pipeline_stage_medians_and_ratios_to_native_sgbm():
-    runs = [{"upscale": 0.002, "match": 0.010, "total": 0.020}, {"match": 0.030, "total": 0.040},
-            {"upscale": 0.004, "match": 0.020, "total": 0.030}]
+    runs = [
+        {"upscale": 0.002, "match": 0.010, "total": 0.020},
+        {"match": 0.030, "total": 0.040},
+        {"upscale": 0.004, "match": 0.020, "total": 0.030},
+    ]
     assert [pipeline.median_ms(runs, s) for s in pipeline.STAGES] == pytest.approx([2.0, 20.0, 30.0])
-    times = [pipeline.StageTimes("sgbm", "none", 0.0, 40.0, 50.0),
-             pipeline.StageTimes("sgbm-3way", "none", 0.0, 30.0, 40.0),
-             pipeline.StageTimes("bm", "bicubic", 2.0, 190.0, 200.0)]
+    times = [
+        pipeline.StageTimes("sgbm", "none", 0.0, 40.0, 50.0),
+        pipeline.StageTimes("sgbm-3way", "none", 0.0, 30.0, 40.0),
+        pipeline.StageTimes("bm", "bicubic", 2.0, 190.0, 200.0),
+    ]
     rows = pipeline.summarise(times)
     assert [(r.ratio_to_sgbm, r.ratio_to_sgbm3way) for r in rows] == [(1.0, 1.25), (0.8, 1.0), (4.0, 5.0)]
     md = pipeline.markdown(rows, 7)
-    assert md.startswith("Median of 7 runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n| matcher | "
-                         "upscale | upscale_ms | match_ms | total_ms | ratio_to_sgbm | ratio_to_sgbm3way |\n")
+    assert md.startswith(
+        "Median of 7 runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n| matcher | "
+        "upscale | upscale_ms | match_ms | total_ms | ratio_to_sgbm | ratio_to_sgbm3way |\n"
+    )
     assert "| bm | bicubic | 2.00 | 190.00 | 200.00 | 4.00 | 5.00 |\n" in md
 
 
@@ -59,13 +77,16 @@ def test_pipeline_cases_skip_the_learned_preset_without_its_model():
 
 # postprocess
 
+
 def _post_rows(fill_far_common=2.0):
     rows = []
     for base in postprocess.BASES:
-        rows += [postprocess.PairRow("P", base, "none", 20.0, 5.0, 80.0, 0.1, 0.0, 2.0, 50.0, 40.0),
-                 postprocess.PairRow("Q", base, "none", 30.0, 6.0, 70.0, 0.3, 0.0),
-                 postprocess.PairRow("P", base, "fill", 10.0, 9.0, 100.0, 0.2, 0.01, fill_far_common, 4.0, 40.0),
-                 postprocess.PairRow("Q", base, "fill", 39.0, 12.0, 100.0, 0.4, 0.03)]
+        rows += [
+            postprocess.PairRow("P", base, "none", 20.0, 5.0, 80.0, 0.1, 0.0, 2.0, 50.0, 40.0),
+            postprocess.PairRow("Q", base, "none", 30.0, 6.0, 70.0, 0.3, 0.0),
+            postprocess.PairRow("P", base, "fill", 10.0, 9.0, 100.0, 0.2, 0.01, fill_far_common, 4.0, 40.0),
+            postprocess.PairRow("Q", base, "fill", 39.0, 12.0, 100.0, 0.4, 0.03),
+        ]
     return rows
 
 
@@ -81,8 +102,12 @@ def test_postprocess_means_skip_pairs_without_a_far_field():
 def test_postprocess_rule_needs_half_a_point_on_every_base_and_no_far_field_loss():
     assert postprocess.wins(postprocess.summarise(_post_rows(), ("none", "fill"))) == {"fill": True}  # 25 -> 24.5
     assert postprocess.wins(postprocess.summarise(_post_rows(2.06), ("none", "fill"))) == {"fill": False}
-    rows = [r if not (r.base == "hawk" and r.postprocess == "fill" and r.pair == "Q")
-            else postprocess.PairRow("Q", "hawk", "fill", 39.5, 12.0, 100.0, 0.4, 0.03) for r in _post_rows()]
+    rows = [
+        r
+        if not (r.base == "hawk" and r.postprocess == "fill" and r.pair == "Q")
+        else postprocess.PairRow("Q", "hawk", "fill", 39.5, 12.0, 100.0, 0.4, 0.03)
+        for r in _post_rows()
+    ]
     assert postprocess.wins(postprocess.summarise(rows, ("none", "fill"))) == {"fill": False}  # one base short
 
 
@@ -92,12 +117,21 @@ def test_postprocess_tables():
     summary = postprocess.summarise(rows, ("none", "fill"))
     from dataclasses import asdict
 
-    md = postprocess.markdown({"environment": {"date_utc": "D"}, "far_threshold_px": 10.0, "pairs": ["P", "Q"],
-                               "rows": [postprocess.row_dict(r) for r in rows], "summary": [asdict(s) for s in summary],
-                               "wins": postprocess.wins(summary)})
-    assert ("| base | postprocess | bad3 | bad3_valid | density | far_common | far_all | ms_per_pair | post_ms |\n"
-            "|---|---|---|---|---|---|---|---|---|\n| sgbm | none | 25.00 | 5.50 | 75.00 | 2.00 | 50.00 | 200.00 | "
-            "0.00 |\n") in md
+    md = postprocess.markdown(
+        {
+            "environment": {"date_utc": "D"},
+            "far_threshold_px": 10.0,
+            "pairs": ["P", "Q"],
+            "rows": [postprocess.row_dict(r) for r in rows],
+            "summary": [asdict(s) for s in summary],
+            "wins": postprocess.wins(summary),
+        }
+    )
+    assert (
+        "| base | postprocess | bad3 | bad3_valid | density | far_common | far_all | ms_per_pair | post_ms |\n"
+        "|---|---|---|---|---|---|---|---|---|\n| sgbm | none | 25.00 | 5.50 | 75.00 | 2.00 | 50.00 | 200.00 | "
+        "0.00 |\n"
+    ) in md
     assert "Winners under the rule: fill.\n" in md
     assert "| Q | sgbm | none | 30.00 | 6.00 | 70.00 |  |  | 0.30 |\n" in md
 
@@ -105,23 +139,31 @@ def test_postprocess_tables():
 # presets
 
 NATIVE = {"enhance": "none", "matcher": "sgbm-3way", "upscale": "none"}
-CANDS = {"none/bm": {**NATIVE, "matcher": "bm"}, "none/sgbm-3way": NATIVE,
-         "hehdr/sgbm-3way": {**NATIVE, "enhance": "hehdr"},
-         "hehdr/sgbm-3way/bicubic-fovea10": {**NATIVE, "enhance": "hehdr", "upscale": "bicubic", "fovea_px": 10.0},
-         "none/hitnet": {**NATIVE, "matcher": "hitnet"}}
+CANDS = {
+    "none/bm": {**NATIVE, "matcher": "bm"},
+    "none/sgbm-3way": NATIVE,
+    "hehdr/sgbm-3way": {**NATIVE, "enhance": "hehdr"},
+    "hehdr/sgbm-3way/bicubic-fovea10": {**NATIVE, "enhance": "hehdr", "upscale": "bicubic", "fovea_px": 10.0},
+    "none/hitnet": {**NATIVE, "matcher": "hitnet"},
+}
 
 
 def _summary(**changes):
-    s = {"none/bm": (30.0, 3.0, 40.0, 0.8), "none/sgbm-3way": (21.0, 2.6, 50.0, 1.0),
-         "hehdr/sgbm-3way": (20.5, 2.4, 51.0, 1.02), "hehdr/sgbm-3way/bicubic-fovea10": (20.6, 2.3, 150.0, 3.0),
-         "none/hitnet": (15.0, 2.5, 900.0, 18.0)}
+    s = {
+        "none/bm": (30.0, 3.0, 40.0, 0.8),
+        "none/sgbm-3way": (21.0, 2.6, 50.0, 1.0),
+        "hehdr/sgbm-3way": (20.5, 2.4, 51.0, 1.02),
+        "hehdr/sgbm-3way/bicubic-fovea10": (20.6, 2.3, 150.0, 3.0),
+        "none/hitnet": (15.0, 2.5, 900.0, 18.0),
+    }
     s.update(changes)
     return {n: presets.CandidateSummary(bad3, 80.0, far, 50.0, ms, ratio) for n, (bad3, far, ms, ratio) in s.items()}
 
 
 def test_presets_rules_pick_fast_hawk_best():
-    assert presets.choose(_summary(), CANDS) == presets.Choice("none/sgbm-3way", "hehdr/sgbm-3way/bicubic-fovea10",
-                                                               "none/hitnet")
+    assert presets.choose(_summary(), CANDS) == presets.Choice(
+        "none/sgbm-3way", "hehdr/sgbm-3way/bicubic-fovea10", "none/hitnet"
+    )
     # far-field tie within 0.05 points: the quicker
     assert presets.choose(_summary(**{"hehdr/sgbm-3way": (20.5, 2.34, 51.0, 1.02)}), CANDS).hawk == "hehdr/sgbm-3way"
     # over 5x native SGBM 3-way's time: out of hawk's reach
@@ -143,15 +185,23 @@ def test_presets_summary_and_leave_one_out():
     summary = presets.summarise(rows, names, pairs, times, 50.0, {"none/sgbm-3way": None, "hehdr/sgbm-3way": 0.25})
     native, hehdr = summary["none/sgbm-3way"], summary["hehdr/sgbm-3way"]
     assert (native.bad3, native.density, native.time_ms, native.ratio, native.fovea_area_640x400) == (
-        22.0, 80.0, 50.0, 1.0, None)
+        22.0,
+        80.0,
+        50.0,
+        1.0,
+        None,
+    )
     assert math.isnan(native.far_common) and math.isnan(native.far_all)  # no pair with a far field
     assert (hehdr.bad3, hehdr.ratio, hehdr.fovea_area_640x400) == (20.0, 1.02, 0.25)
     chosen = presets.choose(summary, cands)
     assert chosen == presets.Choice("hehdr/sgbm-3way", "hehdr/sgbm-3way", "hehdr/sgbm-3way")
     folds = presets.leave_one_out(rows, names, pairs, times, 50.0, cands)
     # without B, both tie on bad-3 (and on the far field: no far pair): the quicker / the first wins
-    assert folds == [presets.Fold("A", *["hehdr/sgbm-3way"] * 3), presets.Fold("B", *["none/sgbm-3way"] * 3),
-                     presets.Fold("C", *["hehdr/sgbm-3way"] * 3)]
+    assert folds == [
+        presets.Fold("A", *["hehdr/sgbm-3way"] * 3),
+        presets.Fold("B", *["none/sgbm-3way"] * 3),
+        presets.Fold("C", *["hehdr/sgbm-3way"] * 3),
+    ]
     assert presets.fold_agreement(folds, chosen) == {"fast": 2, "hawk": 2, "best": 2}
 
 
@@ -193,7 +243,10 @@ def test_presets_two_sigma_coverage_and_shipped_names():
     e = np.array([1.5, 2.5, 3.9, 4.1], np.float32)
     assert presets.coverage(table, {"sgbm": (np.array([0, 0, 1, 1]), e, e)}) == (50.0, 4)
     assert presets.shipped_presets(presets.candidates()) == {
-        "fast": "hehdr/sgbm-3way", "hawk": "hehdr/sgbm-3way/bicubic-fovea10", "best": "none/hitnet-tiled"}
+        "fast": "hehdr/sgbm-3way",
+        "hawk": "hehdr/sgbm-3way/bicubic-fovea10",
+        "best": "none/hitnet-tiled",
+    }
 
 
 def test_presets_markdown():
@@ -202,21 +255,33 @@ def test_presets_markdown():
     rows = [presets.PairRow("A", "hehdr/sgbm-3way", 20.0, 5.0, 80.0, 1.0, 0.1, None, 2.0, 50.0, 30.0)]
     summary = {"hehdr/sgbm-3way": asdict(presets.CandidateSummary(20.0, 80.0, 2.0, 50.0, 51.0, 1.02, None))}
     choice = {"fast": "hehdr/sgbm-3way", "hawk": "hehdr/sgbm-3way", "best": "hehdr/sgbm-3way"}
-    md = presets.markdown({
-        "environment": {"date_utc": "D"}, "far_threshold_px": 10.0, "rows": [presets.row_dict(r) for r in rows],
-        "summary": summary, "base_sgbm3way_ms": 50.0, "chosen": choice, "folds": [{"held_out": "A", **choice}],
-        "fold_agreement": {"fast": 1, "hawk": 1, "best": 1}, "shipped_presets": {},
-        "coverage": [asdict(presets.CoverageRow(k, "hehdr/sgbm-3way", "A", 95.0, 96.0, 10)) for k in choice],
-        "uncertainty_table": {"sources": {"sgbm": {"sigma_d_px": [1.0, 2.0]}}, "roughness_edges_px": [0, 1, 9]}})
-    assert ("| candidate | chosen as | bad3 | density | far_common | far_all | ms_640x400 | x_sgbm3way | sr_area |\n"
-            "|---|---|---|---|---|---|---|---|---|\n"
-            "| hehdr/sgbm-3way | best | 20.00 | 80.00 | 2.00 | 50.00 | 51.00 | 1.02 | n/a |\n") in md
+    md = presets.markdown(
+        {
+            "environment": {"date_utc": "D"},
+            "far_threshold_px": 10.0,
+            "rows": [presets.row_dict(r) for r in rows],
+            "summary": summary,
+            "base_sgbm3way_ms": 50.0,
+            "chosen": choice,
+            "folds": [{"held_out": "A", **choice}],
+            "fold_agreement": {"fast": 1, "hawk": 1, "best": 1},
+            "shipped_presets": {},
+            "coverage": [asdict(presets.CoverageRow(k, "hehdr/sgbm-3way", "A", 95.0, 96.0, 10)) for k in choice],
+            "uncertainty_table": {"sources": {"sgbm": {"sigma_d_px": [1.0, 2.0]}}, "roughness_edges_px": [0, 1, 9]},
+        }
+    )
+    assert (
+        "| candidate | chosen as | bad3 | density | far_common | far_all | ms_640x400 | x_sgbm3way | sr_area |\n"
+        "|---|---|---|---|---|---|---|---|---|\n"
+        "| hehdr/sgbm-3way | best | 20.00 | 80.00 | 2.00 | 50.00 | 51.00 | 1.02 | n/a |\n"
+    ) in md
     assert "folds that pick the same candidate: fast 1/1, hawk 1/1, best 1/1" in md
     assert "- fast: leave-one-out coverage 95.0-95.0 %, mean 95.0 %" in md
     assert "| source | b0 | b1 |\n|---|---|---|\n| sgbm | 1.00 | 2.00 |" in md
 
 
 # depth survey
+
 
 def test_depth_survey_cases_and_table(tmp_path):
     (tmp_path / "middeval3_trainingQ" / "Teddy").mkdir(parents=True)
@@ -229,11 +294,18 @@ def test_depth_survey_cases_and_table(tmp_path):
     for k in range(5):
         (ka / f"I1_{k:06d}.png").write_bytes(b"")
     cases = depth_survey.calibrated_pairs(tmp_path)
-    assert [c.pair for c in cases] == ["MiddEval3Q-Teddy", "OAK-D-desk", "Karlsruhe-000000", "Karlsruhe-000001",
-                                       "Karlsruhe-000002"]
+    assert [c.pair for c in cases] == [
+        "MiddEval3Q-Teddy",
+        "OAK-D-desk",
+        "Karlsruhe-000000",
+        "Karlsruhe-000001",
+        "Karlsruhe-000002",
+    ]
     assert cases[1].right == oak / "desk_right.png" and cases[2].right == ka / "I2_000000.png"
     rows = [depth_survey.SurveyRow("T", 0, 100, 81.5, 1.5, 2.25, 120.0), depth_survey.SurveyRow("X", 2)]
     md = depth_survey.markdown(rows, "none", "none", "sgbm")
-    assert md.startswith("`hawkstereo depth --enhance none --upscale none --matcher sgbm`\n\n"
-                         "| pair | exit | points | density | median_depth_m | p95_depth_m | total_ms |\n")
+    assert md.startswith(
+        "`hawkstereo depth --enhance none --upscale none --matcher sgbm`\n\n"
+        "| pair | exit | points | density | median_depth_m | p95_depth_m | total_ms |\n"
+    )
     assert "| T | 0 | 100 | 81.50 | 1.50 | 2.25 | 120.00 |\n| X | 2 |  |  |  |  |  |\n" in md

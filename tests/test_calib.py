@@ -6,20 +6,29 @@ from hypothesis import strategies as st
 
 from conftest import shared
 from hawkstereo.calib import (
-    StereoCalibration, load_calibration, load_depthai_json, load_karlsruhe_calib, load_kitti_calib,
-    load_middlebury_calib, write_middlebury_calib,
+    StereoCalibration,
+    load_calibration,
+    load_depthai_json,
+    load_karlsruhe_calib,
+    load_kitti_calib,
+    load_middlebury_calib,
+    write_middlebury_calib,
 )
 from hawkstereo.errors import HawkStereoError
 
 OAKD = StereoCalibration(fx=441.25, fy=441.25, cx=319.5, cy=199.5, baseline_m=0.075, doffs=0.0, width=640, height=400)
-MIDDLEBURY = StereoCalibration(fx=1038.0, fy=1038.0, cx=322.0, cy=243.4, baseline_m=0.176, doffs=53.27,
-                               width=718, height=496)
+MIDDLEBURY = StereoCalibration(
+    fx=1038.0, fy=1038.0, cx=322.0, cy=243.4, baseline_m=0.176, doffs=53.27, width=718, height=496
+)
 
 
 @settings(max_examples=60, deadline=None)
 @given(
-    x=st.floats(-3, 3), y=st.floats(-2, 2), z=st.floats(0.5, 40),
-    eta=st.sampled_from([1.0, 2.0]), calib=st.sampled_from([OAKD, MIDDLEBURY]),
+    x=st.floats(-3, 3),
+    y=st.floats(-2, 2),
+    z=st.floats(0.5, 40),
+    eta=st.sampled_from([1.0, 2.0]),
+    calib=st.sampled_from([OAKD, MIDDLEBURY]),
 )
 def test_project_then_triangulate_recovers_point(x, y, z, eta, calib):
     c = calib.scaled(eta)

@@ -17,20 +17,38 @@ T_LR_CM = [-7.5, 0.05, 0.02]
 
 def oakd_dump(tmp_path, **changes):
     """A dump shaped like depthai's eepromToJsonFile: left -> right -> rgb -> end."""
-    def cam(fx, cx, cy, w, h, to, R, t):
-        return {"cameraType": 0, "width": w, "height": h, "specHfovDeg": 71.9,
-                "intrinsicMatrix": [[fx, 0, cx], [0, fx, cy], [0, 0, 1]],
-                "distortionCoeff": [-4.1, 13.6, 0.0003, -0.0002, -14.1, -4.1, 13.5, -13.9] + [0.0] * 6,
-                "extrinsics": {"rotationMatrix": np.asarray(R).tolist(), "toCameraSocket": to,
-                               "translation": dict(zip("xyz", t)), "specTranslation": dict(zip("xyz", t))}}
 
-    values = {"batchName": "", "boardName": "OAK-D", "cameraData": [
-        [0, cam(1500.0, 960.0, 540.0, 1920, 1080, -1, np.eye(3), [0, 0, 0])],
-        [1, cam(800.0, 640.0, 400.0, 1280, 800, 2, R_LR, T_LR_CM)],
-        [2, cam(802.0, 645.0, 398.0, 1280, 800, 0, np.eye(3), [3.75, 0, 0])],
-    ], "stereoRectificationData": {"leftCameraSocket": 1, "rightCameraSocket": 2,
-                                   "rectifiedRotationLeft": np.eye(3).tolist(),
-                                   "rectifiedRotationRight": np.eye(3).tolist()}}
+    def cam(fx, cx, cy, w, h, to, R, t):
+        return {
+            "cameraType": 0,
+            "width": w,
+            "height": h,
+            "specHfovDeg": 71.9,
+            "intrinsicMatrix": [[fx, 0, cx], [0, fx, cy], [0, 0, 1]],
+            "distortionCoeff": [-4.1, 13.6, 0.0003, -0.0002, -14.1, -4.1, 13.5, -13.9] + [0.0] * 6,
+            "extrinsics": {
+                "rotationMatrix": np.asarray(R).tolist(),
+                "toCameraSocket": to,
+                "translation": dict(zip("xyz", t)),
+                "specTranslation": dict(zip("xyz", t)),
+            },
+        }
+
+    values = {
+        "batchName": "",
+        "boardName": "OAK-D",
+        "cameraData": [
+            [0, cam(1500.0, 960.0, 540.0, 1920, 1080, -1, np.eye(3), [0, 0, 0])],
+            [1, cam(800.0, 640.0, 400.0, 1280, 800, 2, R_LR, T_LR_CM)],
+            [2, cam(802.0, 645.0, 398.0, 1280, 800, 0, np.eye(3), [3.75, 0, 0])],
+        ],
+        "stereoRectificationData": {
+            "leftCameraSocket": 1,
+            "rightCameraSocket": 2,
+            "rectifiedRotationLeft": np.eye(3).tolist(),
+            "rectifiedRotationRight": np.eye(3).tolist(),
+        },
+    }
     values.update(changes)
     path = tmp_path / "calib_dump.json"
     path.write_text(json.dumps(values))
@@ -53,8 +71,7 @@ def test_oakd_dump_gives_the_rig_and_400p_intrinsics(tmp_path):
     assert (rect.fx, rect.cx, rect.width, rect.doffs) == (401.0, 322.5, 640, 0.0)
     # sockets chained through the rgb camera: right -> rgb is composed with left -> right
     rgb_left = load_oakd_calibration(path, left="CAM_B", right="rgb")
-    np.testing.assert_allclose(rgb_left.T, (np.array(T_LR_CM) + R_LR.T @ np.zeros(3)) / 100 + [0.0375, 0, 0],
-                               atol=1e-9)
+    np.testing.assert_allclose(rgb_left.T, (np.array(T_LR_CM) + R_LR.T @ np.zeros(3)) / 100 + [0.0375, 0, 0], atol=1e-9)
 
 
 def test_720p_is_a_centre_crop():
@@ -62,11 +79,14 @@ def test_720p_is_a_centre_crop():
     np.testing.assert_allclose(scale_intrinsics(K, (1280, 800), (1280, 720)), [[800, 0, 640], [0, 800, 360], [0, 0, 1]])
 
 
-@pytest.mark.parametrize("change, words", [
-    ({"cameraData": [[1, {"width": 1280}]]}, "intrinsicMatrix"),
-    ({"cameraData": "x"}, "cameraData"),
-    ({"cameraData": [[7, {}]]}, "no camera on socket 1"),
-])
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        ({"cameraData": [[1, {"width": 1280}]]}, "intrinsicMatrix"),
+        ({"cameraData": "x"}, "cameraData"),
+        ({"cameraData": [[7, {}]]}, "no camera on socket 1"),
+    ],
+)
 def test_oakd_bad_dumps_name_the_file(tmp_path, change, words):
     path = oakd_dump(tmp_path, **change)
     with pytest.raises(HawkStereoError, match=words) as info:
@@ -78,10 +98,12 @@ def write_ros_yaml(path, name, K, D, R, P, size=(752, 480)):
     def mat(rows, cols, m):
         return f"  rows: {rows}\n  cols: {cols}\n  data: [{', '.join(f'{v:.12g}' for v in np.ravel(m))}]\n"
 
-    path.write_text(f"image_width: {size[0]}\nimage_height: {size[1]}\ncamera_name: {name}\n"
-                    f"camera_matrix:\n{mat(3, 3, K)}distortion_model: plumb_bob\n"
-                    f"distortion_coefficients:\n{mat(1, 5, D)}rectification_matrix:\n{mat(3, 3, R)}"
-                    f"projection_matrix:\n{mat(3, 4, P)}")
+    path.write_text(
+        f"image_width: {size[0]}\nimage_height: {size[1]}\ncamera_name: {name}\n"
+        f"camera_matrix:\n{mat(3, 3, K)}distortion_model: plumb_bob\n"
+        f"distortion_coefficients:\n{mat(1, 5, D)}rectification_matrix:\n{mat(3, 3, R)}"
+        f"projection_matrix:\n{mat(3, 4, P)}"
+    )
     return path
 
 

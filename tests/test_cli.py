@@ -29,10 +29,20 @@ def motorcycle_dir(tmp_path, motorcycle):
 
 def test_depth_writes_every_output(motorcycle_dir, tmp_path, capsys):
     out = tmp_path / "out"
-    code, text, _ = run([
-        "depth", str(motorcycle_dir / "im0.png"), str(motorcycle_dir / "im1.png"),
-        "--calib", str(motorcycle_dir / "calib.txt"), "--out", str(out), "--param", "block_size=7",
-    ], capsys)
+    code, text, _ = run(
+        [
+            "depth",
+            str(motorcycle_dir / "im0.png"),
+            str(motorcycle_dir / "im1.png"),
+            "--calib",
+            str(motorcycle_dir / "calib.txt"),
+            "--out",
+            str(out),
+            "--param",
+            "block_size=7",
+        ],
+        capsys,
+    )
     assert code == 0 and "points" in text
     for name in ("disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply", "summary.json"):
         assert (out / name).is_file(), name
@@ -77,8 +87,18 @@ def test_unrectified_pair_refused(motorcycle_dir, tmp_path, capsys):
 
     shifted = tmp_path / "shifted.png"
     write_image(shifted, np.roll(read_grey(motorcycle_dir / "im1.png"), 9, axis=0))
-    code, _, err = run(["depth", str(motorcycle_dir / "im0.png"), str(shifted), "--calib",
-                        str(motorcycle_dir / "calib.txt"), "--out", str(tmp_path / "o")], capsys)
+    code, _, err = run(
+        [
+            "depth",
+            str(motorcycle_dir / "im0.png"),
+            str(shifted),
+            "--calib",
+            str(motorcycle_dir / "calib.txt"),
+            "--out",
+            str(tmp_path / "o"),
+        ],
+        capsys,
+    )
     assert code == 2 and "rectified" in err
 
 
@@ -98,6 +118,7 @@ def test_eval_folder_of_folders_reports_bad_folder_and_goes_on(motorcycle_dir, t
     assert list((out / "images").glob("*_error.png"))
 
 
+@pytest.mark.slow
 def test_demo_runs_on_bundled_pair(tmp_path, capsys):
     code, text, _ = run(["demo", "--out", str(tmp_path / "demo")], capsys)
     assert code == 0
@@ -108,8 +129,16 @@ def test_demo_runs_on_bundled_pair(tmp_path, capsys):
 
 
 def test_help_on_every_command():
-    for args in (["--help"], ["depth", "--help"], ["eval", "--help"], ["demo", "--help"], ["params"],
-                 ["bench", "--help"], ["sr", "--help"], ["synth", "--help"]):
+    for args in (
+        ["--help"],
+        ["depth", "--help"],
+        ["eval", "--help"],
+        ["demo", "--help"],
+        ["params"],
+        ["bench", "--help"],
+        ["sr", "--help"],
+        ["synth", "--help"],
+    ):
         proc = subprocess.run([sys.executable, "-m", "hawkstereo.cli", *args], capture_output=True, text=True)
         assert proc.returncode == 0, (args, proc.stderr)
         assert "Traceback" not in proc.stderr
@@ -122,8 +151,12 @@ def test_depth_on_real_pairs(tmp_path, capsys):
     oak = shared("oakd_stereodemo")
     cases = {
         "adk": [str(adk / "im0.png"), str(adk / "im1.png"), "--calib", str(adk / "calib.txt")],
-        "oak": [str(oak / "desk_left.png"), str(oak / "desk_right.png"), "--calib",
-                str(oak / "stereodemo_calibration.json")],
+        "oak": [
+            str(oak / "desk_left.png"),
+            str(oak / "desk_right.png"),
+            "--calib",
+            str(oak / "stereodemo_calibration.json"),
+        ],
     }
     for name, args in cases.items():
         code, _, err = run(["depth", *args, "--out", str(tmp_path / name)], capsys)

@@ -18,8 +18,12 @@ from hypothesis import strategies as st
 from conftest import shifted_pair
 from hawkstereo.errors import HawkStereoError
 
-FUZZ = settings(max_examples=100, deadline=2000, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                       HealthCheck.too_slow], derandomize=True)
+FUZZ = settings(
+    max_examples=100,
+    deadline=None,  # no timing in tests: a loaded machine made single examples take 2.7 s
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    derandomize=True,
+)
 CASE_LIMIT_S = 20
 
 
@@ -49,10 +53,30 @@ def answers_or_refuses(fn, *args, **kwargs):
 
 # Tokens a careless or hostile file holds where a number belongs.
 NUMBERISH = st.one_of(
-    st.sampled_from(["nan", "NaN", "inf", "-inf", "1e400", "-0", "0", "abc", "", "1,5", "0x10", "[]", "null",
-                     "1e-320", "999999999999", "-1", "3.5.1", "∞"]),
+    st.sampled_from(
+        [
+            "nan",
+            "NaN",
+            "inf",
+            "-inf",
+            "1e400",
+            "-0",
+            "0",
+            "abc",
+            "",
+            "1,5",
+            "0x10",
+            "[]",
+            "null",
+            "1e-320",
+            "999999999999",
+            "-1",
+            "3.5.1",
+            "∞",
+        ]
+    ),
     st.floats(allow_nan=True, allow_infinity=True).map(repr),
-    st.integers(-10**12, 10**12).map(str),
+    st.integers(-(10**12), 10**12).map(str),
 )
 KEYS = ["cam0", "cam1", "doffs", "baseline", "width", "height", "ndisp", "vmin", "vmax"]
 
@@ -62,8 +86,7 @@ def _rows(draw_list):
 
 
 @FUZZ
-@given(fields=st.dictionaries(st.sampled_from(KEYS), _rows(None), max_size=9),
-       base=st.booleans())
+@given(fields=st.dictionaries(st.sampled_from(KEYS), _rows(None), max_size=9), base=st.booleans())
 def test_middlebury_calib_text(tmp_path_factory, fields, base):
     from hawkstereo.calib import load_calibration
 
@@ -79,8 +102,11 @@ def test_middlebury_calib_text(tmp_path_factory, fields, base):
 
 
 @FUZZ
-@given(p0=st.lists(NUMBERISH, min_size=10, max_size=13), p1=st.lists(NUMBERISH, min_size=10, max_size=13),
-       keys=st.sampled_from([("P0", "P1"), ("P1_roi", "P2_roi"), ("P2", "P3")]))
+@given(
+    p0=st.lists(NUMBERISH, min_size=10, max_size=13),
+    p1=st.lists(NUMBERISH, min_size=10, max_size=13),
+    keys=st.sampled_from([("P0", "P1"), ("P1_roi", "P2_roi"), ("P2", "P3")]),
+)
 def test_kitti_and_karlsruhe_calib_text(tmp_path_factory, p0, p1, keys):
     from hawkstereo.calib import load_calibration
 
@@ -90,16 +116,21 @@ def test_kitti_and_karlsruhe_calib_text(tmp_path_factory, p0, p1, keys):
 
 
 JSON_VALUES = st.recursive(
-    st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers(-10**20, 10**20) | st.text(max_size=8),
+    st.none() | st.booleans() | st.floats(allow_nan=False) | st.integers(-(10**20), 10**20) | st.text(max_size=8),
     lambda children: st.lists(children, max_size=3) | st.dictionaries(st.text(max_size=5), children, max_size=3),
     max_leaves=8,
 )
 
 
 @FUZZ
-@given(fields=st.dictionaries(st.sampled_from(["fx", "fy", "cx0", "cx1", "cy", "baseline_meters", "width",
-                                               "height", "other"]), JSON_VALUES, max_size=9),
-       top=st.one_of(st.none(), JSON_VALUES))
+@given(
+    fields=st.dictionaries(
+        st.sampled_from(["fx", "fy", "cx0", "cx1", "cy", "baseline_meters", "width", "height", "other"]),
+        JSON_VALUES,
+        max_size=9,
+    ),
+    top=st.one_of(st.none(), JSON_VALUES),
+)
 def test_depthai_json(tmp_path_factory, fields, top):
     from hawkstereo.calib import load_calibration
 
@@ -122,9 +153,14 @@ def test_any_bytes_as_calibration(tmp_path_factory, data):
 
 
 @FUZZ
-@given(kind=st.sampled_from(["Pf", "PF", "P6", ""]), w=st.integers(-5, 40), h=st.integers(-5, 40),
-       scale=st.sampled_from(["-1", "1", "0", "nan", "inf", "x", "-1.0e3"]), extra=st.integers(-8, 8),
-       junk=st.binary(max_size=64))
+@given(
+    kind=st.sampled_from(["Pf", "PF", "P6", ""]),
+    w=st.integers(-5, 40),
+    h=st.integers(-5, 40),
+    scale=st.sampled_from(["-1", "1", "0", "nan", "inf", "x", "-1.0e3"]),
+    extra=st.integers(-8, 8),
+    junk=st.binary(max_size=64),
+)
 def test_pfm_headers(tmp_path_factory, kind, w, h, scale, extra, junk):
     from hawkstereo.imageio import read_disparity, read_pfm
 
@@ -140,8 +176,11 @@ def test_pfm_headers(tmp_path_factory, kind, w, h, scale, extra, junk):
 
 
 @FUZZ
-@given(data=st.binary(max_size=600), suffix=st.sampled_from([".png", ".npy", ".npz", ".pfm", ".jpg"]),
-       png_scale=st.sampled_from([None, 1, 4]))
+@given(
+    data=st.binary(max_size=600),
+    suffix=st.sampled_from([".png", ".npy", ".npz", ".pfm", ".jpg"]),
+    png_scale=st.sampled_from([None, 1, 4]),
+)
 def test_any_bytes_as_image_or_ground_truth(tmp_path_factory, data, suffix, png_scale):
     from hawkstereo.imageio import read_disparity, read_grey, read_rgb
 
@@ -153,9 +192,11 @@ def test_any_bytes_as_image_or_ground_truth(tmp_path_factory, data, suffix, png_
 
 
 @FUZZ
-@given(shape=st.lists(st.integers(0, 6), min_size=0, max_size=4),
-       dtype=st.sampled_from(["float32", "float64", "int8", "uint16", "bool", "complex64", "U3", "O"]),
-       npz=st.booleans())
+@given(
+    shape=st.lists(st.integers(0, 6), min_size=0, max_size=4),
+    dtype=st.sampled_from(["float32", "float64", "int8", "uint16", "bool", "complex64", "U3", "O"]),
+    npz=st.booleans(),
+)
 def test_ground_truth_arrays(tmp_path_factory, shape, dtype, npz):
     from hawkstereo.imageio import read_disparity
 
@@ -197,8 +238,28 @@ def test_checkpoint_of_the_wrong_shape(tmp_path_factory, payload):
 # ---------------------------------------------------------------- option parsers
 
 STAGE_TEXT = st.one_of(
-    st.sampled_from(["none", "he", "clahe", "bicubic", "sgbm", "bm", "onnx", "onnx:", "onnx: ", "sgbm:7", "he:foo",
-                     ":", "", " ", "SGBM", "hitnet:x", "onnx:/nonexistent.onnx", "lanczos:2"]),
+    st.sampled_from(
+        [
+            "none",
+            "he",
+            "clahe",
+            "bicubic",
+            "sgbm",
+            "bm",
+            "onnx",
+            "onnx:",
+            "onnx: ",
+            "sgbm:7",
+            "he:foo",
+            ":",
+            "",
+            " ",
+            "SGBM",
+            "hitnet:x",
+            "onnx:/nonexistent.onnx",
+            "lanczos:2",
+        ]
+    ),
     st.text(alphabet=string.printable, max_size=12),
 )
 
@@ -216,15 +277,24 @@ def test_registry_names(spec):
 
 
 @FUZZ
-@given(items=st.lists(st.one_of(
-    st.builds(lambda k, v: f"{k}={v}", st.sampled_from(["block_size", "num_disparities", "min_disparity",
-                                                        "speckle_window", "nope", ""]), NUMBERISH),
-    st.text(max_size=10)), max_size=4),
-    matcher=st.sampled_from(["bm", "sgbm", "sgbm-hh"]))
+@given(
+    items=st.lists(
+        st.one_of(
+            st.builds(
+                lambda k, v: f"{k}={v}",
+                st.sampled_from(["block_size", "num_disparities", "min_disparity", "speckle_window", "nope", ""]),
+                NUMBERISH,
+            ),
+            st.text(max_size=10),
+        ),
+        max_size=4,
+    ),
+    matcher=st.sampled_from(["bm", "sgbm", "sgbm-hh"]),
+)
 def test_matcher_parameters(items, matcher):
+    from hawkstereo.calib import StereoCalibration
     from hawkstereo.cli import _parse_params
     from hawkstereo.stereo.classic import BM_PARAMS, SGBM_PARAMS, resolve_params
-    from hawkstereo.calib import StereoCalibration
 
     params = answers_or_refuses(_parse_params, tuple(items))
     if params is None:
@@ -235,8 +305,11 @@ def test_matcher_parameters(items, matcher):
 
 
 @FUZZ
-@given(value=st.one_of(NUMBERISH, st.none()), upscale=st.sampled_from(["none", "bicubic"]),
-       fovea=st.lists(st.one_of(NUMBERISH, st.just("none")), max_size=3))
+@given(
+    value=st.one_of(NUMBERISH, st.none()),
+    upscale=st.sampled_from(["none", "bicubic"]),
+    fovea=st.lists(st.one_of(NUMBERISH, st.just("none")), max_size=3),
+)
 def test_fovea_and_thresholds(value, upscale, fovea):
     import click
 
@@ -258,10 +331,16 @@ def test_fovea_and_thresholds(value, upscale, fovea):
 
 
 @settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow], derandomize=True)
-@given(h=st.one_of(st.integers(1, 20), st.integers(16, 80)), w=st.one_of(st.integers(1, 20), st.integers(40, 160)), content=st.sampled_from(["noise", "flat", "shift", "swap"]),
-       matcher=st.sampled_from(["bm", "sgbm", "sgbm-3way", "sgbm-hh"]), upscale=st.sampled_from(["none", "bicubic"]),
-       max_d=st.one_of(st.none(), st.floats(0.5, 200)), fovea=st.one_of(st.none(), st.floats(-2, 40)),
-       block=st.one_of(st.none(), st.integers(1, 40)))
+@given(
+    h=st.one_of(st.integers(1, 20), st.integers(16, 80)),
+    w=st.one_of(st.integers(1, 20), st.integers(40, 160)),
+    content=st.sampled_from(["noise", "flat", "shift", "swap"]),
+    matcher=st.sampled_from(["bm", "sgbm", "sgbm-3way", "sgbm-hh"]),
+    upscale=st.sampled_from(["none", "bicubic"]),
+    max_d=st.one_of(st.none(), st.floats(0.5, 200)),
+    fovea=st.one_of(st.none(), st.floats(-2, 40)),
+    block=st.one_of(st.none(), st.integers(1, 40)),
+)
 def test_pipeline_on_arbitrary_small_pairs(h, w, content, matcher, upscale, max_d, fovea, block):
     from hawkstereo.calib import StereoCalibration
     from hawkstereo.pipeline import run_pipeline
@@ -275,13 +354,15 @@ def test_pipeline_on_arbitrary_small_pairs(h, w, content, matcher, upscale, max_
         left, right = shifted_pair(3, (h, w))
         if content == "swap":
             left, right = right, left
-    calib = answers_or_refuses(StereoCalibration, fx=100.0, fy=100.0, cx=w / 2, cy=h / 2, baseline_m=0.1,
-                               max_disparity=max_d)
+    calib = answers_or_refuses(
+        StereoCalibration, fx=100.0, fy=100.0, cx=w / 2, cy=h / 2, baseline_m=0.1, max_disparity=max_d
+    )
     if calib is None:
         return
     params = {} if block is None else {"block_size": float(block)}
-    result = answers_or_refuses(run_pipeline, left, right, calib, matcher=matcher, upscale=upscale,
-                                matcher_params=params, fovea_px=fovea)
+    result = answers_or_refuses(
+        run_pipeline, left, right, calib, matcher=matcher, upscale=upscale, matcher_params=params, fovea_px=fovea
+    )
     if result is not None:
         assert result.disparity.shape == (h, w) and result.depth_m.shape == (h, w)
         assert all(set(x) == {"check", "message"} for x in result.warnings)
@@ -296,8 +377,10 @@ def small_pair(tmp_path_factory):
     left, right = shifted_pair(6, (64, 128))
     write_image(folder / "l.png", left)
     write_image(folder / "r.png", right)
-    write_middlebury_calib(StereoCalibration(fx=100, fy=100, cx=64, cy=32, baseline_m=0.1, width=128, height=64,
-                                             max_disparity=16), folder / "calib.txt")
+    write_middlebury_calib(
+        StereoCalibration(fx=100, fy=100, cx=64, cy=32, baseline_m=0.1, width=128, height=64, max_disparity=16),
+        folder / "calib.txt",
+    )
     return folder
 
 
@@ -312,15 +395,31 @@ OPTION_VALUES = {
 }
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                  HealthCheck.too_slow], derandomize=True)
-@given(options=st.dictionaries(st.sampled_from(sorted(OPTION_VALUES)), st.just(None), max_size=4).flatmap(
-    lambda keys: st.fixed_dictionaries({k: OPTION_VALUES[k] for k in keys})), strict=st.booleans())
+@settings(
+    max_examples=60,
+    deadline=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    derandomize=True,
+)
+@given(
+    options=st.dictionaries(st.sampled_from(sorted(OPTION_VALUES)), st.just(None), max_size=4).flatmap(
+        lambda keys: st.fixed_dictionaries({k: OPTION_VALUES[k] for k in keys})
+    ),
+    strict=st.booleans(),
+)
 def test_depth_command_options(small_pair, tmp_path_factory, capsys, options, strict):
     from hawkstereo.cli import main
 
-    args = ["depth", str(small_pair / "l.png"), str(small_pair / "r.png"), "--calib", str(small_pair / "calib.txt"),
-            "--out", str(tmp_path_factory.mktemp("o") / "out"), "--no-check-rectified"]
+    args = [
+        "depth",
+        str(small_pair / "l.png"),
+        str(small_pair / "r.png"),
+        "--calib",
+        str(small_pair / "calib.txt"),
+        "--out",
+        str(tmp_path_factory.mktemp("o") / "out"),
+        "--no-check-rectified",
+    ]
     for key, value in options.items():
         args += [key, value]
     if strict:

@@ -20,11 +20,14 @@ from hawkstereo.sequences.rosbag import decode_image
 
 # CI runs a fixed, derandomised set; HAWKSTEREO_FUZZ_EXAMPLES=2000 hunts longer with fresh random cases.
 _HUNT = os.environ.get("HAWKSTEREO_FUZZ_EXAMPLES")
-FUZZ = settings(max_examples=int(_HUNT or 40), deadline=None, derandomize=not _HUNT,
-                suppress_health_check=[HealthCheck.too_slow])
-JSON = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-                    max_leaves=20)
+FUZZ = settings(
+    max_examples=int(_HUNT or 40), deadline=None, derandomize=not _HUNT, suppress_health_check=[HealthCheck.too_slow]
+)
+JSON = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+    max_leaves=20,
+)
 
 
 def _only_our_error(fn, *args, **kwargs):
@@ -61,8 +64,11 @@ def test_random_bytes_as_a_recording(data, suffix):
 
 
 @FUZZ
-@given(cut=st.floats(0.0, 1.0), flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=6),
-       kind=st.sampled_from(["ros1", "mcap"]))
+@given(
+    cut=st.floats(0.0, 1.0),
+    flips=st.lists(st.tuples(st.floats(0, 1), st.integers(0, 255)), max_size=6),
+    kind=st.sampled_from(["ros1", "mcap"]),
+)
 def test_damaged_real_bags(valid_bags, cut, flips, kind):
     data = bytearray(valid_bags[kind])
     for where, value in flips:  # corrupt a few bytes anywhere: headers, indices, message data
@@ -99,16 +105,28 @@ def test_random_json_as_an_oakd_dump(values):
 
 
 @FUZZ
-@given(socket=st.sampled_from([0, 1, 2]), key=st.sampled_from(
-    ["intrinsicMatrix", "distortionCoeff", "extrinsics", "width", "height", "cameraType"]), value=JSON)
+@given(
+    socket=st.sampled_from([0, 1, 2]),
+    key=st.sampled_from(["intrinsicMatrix", "distortionCoeff", "extrinsics", "width", "height", "cameraType"]),
+    value=JSON,
+)
 def test_one_field_of_an_oakd_camera_replaced(socket, key, value):
     from test_calib_formats import R_LR
 
     cams = []
     for s in (0, 1, 2):
-        cam = {"cameraType": 0, "width": 1280, "height": 800, "intrinsicMatrix": [[800, 0, 640], [0, 800, 400], [0, 0, 1]],
-               "distortionCoeff": [0.0] * 14, "extrinsics": {"rotationMatrix": R_LR.tolist(), "toCameraSocket": s + 1
-                                                           if s < 2 else -1, "translation": {"x": -7.5, "y": 0, "z": 0}}}
+        cam = {
+            "cameraType": 0,
+            "width": 1280,
+            "height": 800,
+            "intrinsicMatrix": [[800, 0, 640], [0, 800, 400], [0, 0, 1]],
+            "distortionCoeff": [0.0] * 14,
+            "extrinsics": {
+                "rotationMatrix": R_LR.tolist(),
+                "toCameraSocket": s + 1 if s < 2 else -1,
+                "translation": {"x": -7.5, "y": 0, "z": 0},
+            },
+        }
         if s == socket:
             cam[key] = value
         cams.append([s, cam])
@@ -116,9 +134,24 @@ def test_one_field_of_an_oakd_camera_replaced(socket, key, value):
 
 
 @FUZZ
-@given(text=st.text(max_size=300), values=st.dictionaries(
-    st.sampled_from(["image_width", "image_height", "camera_matrix", "distortion_model", "distortion_coefficients",
-                     "rectification_matrix", "projection_matrix"]), JSON, max_size=7))
+@given(
+    text=st.text(max_size=300),
+    values=st.dictionaries(
+        st.sampled_from(
+            [
+                "image_width",
+                "image_height",
+                "camera_matrix",
+                "distortion_model",
+                "distortion_coefficients",
+                "rectification_matrix",
+                "projection_matrix",
+            ]
+        ),
+        JSON,
+        max_size=7,
+    ),
+)
 def test_random_ros_camera_yaml(text, values):
     import yaml
 
@@ -133,16 +166,29 @@ def test_random_ros_camera_yaml(text, values):
 
 
 @FUZZ
-@given(encoding=st.text(max_size=10) | st.sampled_from(["mono8", "mono16", "bgr8", "rgb8", "16UC1", "rgba8"]),
-       width=st.integers(-2, 9), height=st.integers(-2, 9), step=st.integers(-4, 40), big=st.booleans(),
-       data=st.binary(max_size=200), compressed=st.booleans(), fmt=st.sampled_from(["png", "jpeg", "compressedDepth"]))
+@given(
+    encoding=st.text(max_size=10) | st.sampled_from(["mono8", "mono16", "bgr8", "rgb8", "16UC1", "rgba8"]),
+    width=st.integers(-2, 9),
+    height=st.integers(-2, 9),
+    step=st.integers(-4, 40),
+    big=st.booleans(),
+    data=st.binary(max_size=200),
+    compressed=st.booleans(),
+    fmt=st.sampled_from(["png", "jpeg", "compressedDepth"]),
+)
 def test_random_image_messages(encoding, width, height, step, big, data, compressed, fmt):
     if compressed:
         msg = SimpleNamespace(format=fmt, data=np.frombuffer(data, np.uint8))
         _only_our_error(decode_image, msg, "sensor_msgs/msg/CompressedImage", "topic /x")
     else:
-        msg = SimpleNamespace(encoding=encoding, width=width, height=height, step=step, is_bigendian=int(big),
-                              data=np.frombuffer(data, np.uint8))
+        msg = SimpleNamespace(
+            encoding=encoding,
+            width=width,
+            height=height,
+            step=step,
+            is_bigendian=int(big),
+            data=np.frombuffer(data, np.uint8),
+        )
         image = _only_our_error(decode_image, msg, "sensor_msgs/msg/Image", "topic /x")
         if image is not None:
             assert image.shape[:2] == (height, width)

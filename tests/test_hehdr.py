@@ -23,20 +23,20 @@ DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 def _scene(h=120, w=160, seed=0):
     """Textured grey scene with smooth shading; the right view is the left shifted by 6 px."""
     rng = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:h, 0:w + 8].astype(np.float32)
+    yy, xx = np.mgrid[0:h, 0 : w + 8].astype(np.float32)
     texture = rng.uniform(0, 1, (h, w + 8)).astype(np.float32)
     shading = 0.35 + 0.5 * (xx / (w + 8)) * (0.6 + 0.4 * np.cos(yy / h * 3))
     img = np.clip(255 * shading * (0.6 + 0.4 * texture), 0, 255).astype(np.uint8)
-    return img[:, 6:w + 6].copy(), img[:, :w].copy()
+    return img[:, 6 : w + 6].copy(), img[:, :w].copy()
 
 
 ENHANCERS = {
     "hehdr": hehdr,
     "hehdr_paper": hehdr_paper,
-    "hehdr_paper_shared": lambda l, r: hehdr_paper(l, r, stats="shared"),
-    "hehdr_paper_all": lambda l, r: hehdr_paper(l, r, illum_region="all", beta=2.0),
-    "hehdr_gauss_linear": lambda l, r: hehdr(l, r, illum="gaussian", tone="linear", domain="linear"),
-    "hehdr_uniform": lambda l, r: hehdr(l, r, tone="uniform", illum="none", clip_match=False),
+    "hehdr_paper_shared": lambda a, b: hehdr_paper(a, b, stats="shared"),
+    "hehdr_paper_all": lambda a, b: hehdr_paper(a, b, illum_region="all", beta=2.0),
+    "hehdr_gauss_linear": lambda a, b: hehdr(a, b, illum="gaussian", tone="linear", domain="linear"),
+    "hehdr_uniform": lambda a, b: hehdr(a, b, tone="uniform", illum="none", clip_match=False),
     "msr": msr,
 }
 
@@ -136,7 +136,7 @@ def test_match_clipping():
 def test_hehdr_cancels_global_exposure_and_tone_changes(change):
     left, right = _scene()
     f = right.astype(np.float32) / 255
-    f = 0.6 * f if change == "gain0.6" else f ** 1.6
+    f = 0.6 * f if change == "gain0.6" else f**1.6
     changed = np.clip(f * 255 + 0.5, 0, 255).astype(np.uint8)
     _, ref = hehdr(left, right)
     _, out = hehdr(left, changed)
@@ -179,8 +179,10 @@ def test_hehdr_does_not_hurt_a_well_lit_pair(motorcycle):
     assert enh <= raw + 1.0, (raw, enh)
 
 
-@pytest.mark.skipif(not (DATA / "middlebury_2b-t" / "AdirondackE_right.png").is_file(),
-                    reason=f"shared data not found at {DATA} (AdirondackE)")
+@pytest.mark.skipif(
+    not (DATA / "middlebury_2b-t" / "AdirondackE_right.png").is_file(),
+    reason=f"shared data not found at {DATA} (AdirondackE)",
+)
 def test_gain_on_adirondackE_holds():
     """Measured with SGBM defaults: raw 36.2, HE 20.4, hehdr 20.3 bad-3 (docs/hehdr.md).
 

@@ -4,11 +4,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import measured
 
+from conftest import measured
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.stereo.learned import (HITNET_FILE, OnnxStereoMatcher, hitnet_default,
-                                       make_onnx_matcher)
+from hawkstereo.stereo.learned import HITNET_FILE, OnnxStereoMatcher, hitnet_default, make_onnx_matcher
 
 DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
 HITNET = DATA / "stereo_models" / HITNET_FILE
@@ -50,18 +49,24 @@ def _tiny_model(path: Path, layout: str, h: int = 24, w: int = 32, value: float 
     zero = helper.make_tensor("z", TensorProto.FLOAT, [1], [0.0])
     if layout == "stacked":
         inputs = [helper.make_tensor_value_info("input", TensorProto.FLOAT, [1, 2, h, w])]
-        nodes = [helper.make_node("ReduceMean", ["input"], ["m"], axes=[1], keepdims=1),
-                 helper.make_node("Mul", ["m", "z"], ["m0"]),
-                 helper.make_node("Add", ["m0", "c"], ["d"]),
-                 helper.make_node("Transpose", ["d"], ["out"], perm=[0, 2, 3, 1])]
+        nodes = [
+            helper.make_node("ReduceMean", ["input"], ["m"], axes=[1], keepdims=1),
+            helper.make_node("Mul", ["m", "z"], ["m0"]),
+            helper.make_node("Add", ["m0", "c"], ["d"]),
+            helper.make_node("Transpose", ["d"], ["out"], perm=[0, 2, 3, 1]),
+        ]
         outputs = [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, h, w, 1])]
     else:
-        inputs = [helper.make_tensor_value_info("left", TensorProto.FLOAT, [1, 3, h, w]),
-                  helper.make_tensor_value_info("right", TensorProto.FLOAT, [1, 3, h, w])]
-        nodes = [helper.make_node("Sub", ["left", "right"], ["s"]),
-                 helper.make_node("ReduceMean", ["s"], ["m"], axes=[1], keepdims=0),
-                 helper.make_node("Mul", ["m", "z"], ["m0"]),
-                 helper.make_node("Add", ["m0", "c"], ["out"])]
+        inputs = [
+            helper.make_tensor_value_info("left", TensorProto.FLOAT, [1, 3, h, w]),
+            helper.make_tensor_value_info("right", TensorProto.FLOAT, [1, 3, h, w]),
+        ]
+        nodes = [
+            helper.make_node("Sub", ["left", "right"], ["s"]),
+            helper.make_node("ReduceMean", ["s"], ["m"], axes=[1], keepdims=0),
+            helper.make_node("Mul", ["m", "z"], ["m0"]),
+            helper.make_node("Add", ["m0", "c"], ["out"]),
+        ]
         outputs = [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, h, w])]
     graph = helper.make_graph(nodes, "tiny", inputs, outputs, initializer=[const, zero])
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
@@ -103,8 +108,9 @@ def test_hitnet_on_motorcycle_scales_disparities(motorcycle):
     assert bad3 == measured(11.25), bad3  # the whole frame squeezed into 320x240
     # the same scene at half size: disparities halve
     half = (left.shape[1] // 2, left.shape[0] // 2)
-    small = matcher(cv2.resize(left, half, interpolation=cv2.INTER_AREA),
-                    cv2.resize(right, half, interpolation=cv2.INTER_AREA))
+    small = matcher(
+        cv2.resize(left, half, interpolation=cv2.INTER_AREA), cv2.resize(right, half, interpolation=cv2.INTER_AREA)
+    )
     ratio = np.nanmedian(small) / np.nanmedian(full)
     assert 0.4 < ratio < 0.6, ratio
 
@@ -154,15 +160,20 @@ def test_learned_matchers_refuse_bad_parameters(tmp_path, params):
         lr_check_px(params, "hitnet-tiled")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not HITNET.is_file(), reason=f"HITNet model not found at {HITNET}")
 def test_hitnet_lr_check_drops_the_wrong_pixels(motorcycle):
     """Measured on Motorcycle: density 99.98 -> 85.6 %, bad-3 among the kept pixels 5.09 -> 1.80 %."""
     from hawkstereo.metrics import disparity_metrics
     from hawkstereo.stereo.learned import hitnet_tiled
 
-    dense = disparity_metrics(hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib),
-                              motorcycle.gt, motorcycle.mask)
-    checked = disparity_metrics(hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib,
-                                             params={"lr_check": 1.0}), motorcycle.gt, motorcycle.mask)
+    dense = disparity_metrics(
+        hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib), motorcycle.gt, motorcycle.mask
+    )
+    checked = disparity_metrics(
+        hitnet_tiled(motorcycle.left, motorcycle.right, calib=motorcycle.calib, params={"lr_check": 1.0}),
+        motorcycle.gt,
+        motorcycle.mask,
+    )
     assert 80.0 < checked["density"] < 90.0, checked["density"]
     assert dense["bad3_valid"] > 4.5 and checked["bad3_valid"] < 2.2, (dense, checked)

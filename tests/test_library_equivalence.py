@@ -83,8 +83,11 @@ def _real_pfms():
     return sorted(SHARED_DATA.rglob("*.pfm"))[:20] if SHARED_DATA.is_dir() else []
 
 
-@pytest.mark.parametrize("path", _real_pfms() or [pytest.param(None, marks=pytest.mark.skip("no PFM in shared data"))],
-                         ids=lambda p: p.parent.name if p else "none")
+@pytest.mark.parametrize(
+    "path",
+    _real_pfms() or [pytest.param(None, marks=pytest.mark.skip("no PFM in shared data"))],
+    ids=lambda p: p.parent.name if p else "none",
+)
 def test_read_pfm_agrees_with_opencv_on_real_files(path):
     ours = read_pfm(path)
     theirs = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

@@ -7,16 +7,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import shared, textured
+from scipy.spatial.transform import Rotation
 
+from conftest import shared, textured
 from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
 from hawkstereo.mapping.fusion import VoxelMap
-from hawkstereo.mapping.transforms import (body_from_camera, interpolate_poses, invert, make_pose,
-                                           pose_from_quaternion, quaternion_wxyz, transform_points)
+from hawkstereo.mapping.transforms import (
+    body_from_camera,
+    interpolate_poses,
+    invert,
+    make_pose,
+    pose_from_quaternion,
+    quaternion_wxyz,
+    transform_points,
+)
 from hawkstereo.sequences import open_sequence
-from scipy.spatial.transform import Rotation
 
 
 def random_pose(rng) -> np.ndarray:
@@ -123,9 +130,18 @@ def test_imu_attitude_recovers_the_turn():
     times = np.arange(12) * 1.0
     T_bc = body_from_camera(10.0, (0.1, 0, 0))
     truth = camera_poses(traj, times, T_bc)
-    seq = StereoSequence("imu", Path("."), "test", StereoCalibration(400, 400, 100, 80, 0.075),
-                         (times * 1e9).astype(np.int64), [], [], T_bc, truth_poses=truth,
-                         imu=ImuSamples((imu["t"] * 1e9).astype(np.int64), imu["gyro"], imu["accel"]))
+    seq = StereoSequence(
+        "imu",
+        Path("."),
+        "test",
+        StereoCalibration(400, 400, 100, 80, 0.075),
+        (times * 1e9).astype(np.int64),
+        [],
+        [],
+        T_bc,
+        truth_poses=truth,
+        imu=ImuSamples((imu["t"] * 1e9).astype(np.int64), imu["gyro"], imu["accel"]),
+    )
     att = imu_attitude(seq, anchor=(0, truth[0]))
     assert att.still
     err = [np.degrees(Rotation.from_matrix(a[:3, :3].T @ t[:3, :3]).magnitude()) for a, t in zip(att.poses, truth)]
@@ -139,18 +155,20 @@ def test_imu_attitude_recovers_the_turn():
 # ---------------------------------------------------------------- a folder sequence with exact geometry
 
 
-def plane_sequence(root: Path, frames: int = 4, shift_px: int = 12, z_m: float = 4.0, poses: bool = True,
-                   size=(96, 160)):
+def plane_sequence(
+    root: Path, frames: int = 4, shift_px: int = 12, z_m: float = 4.0, poses: bool = True, size=(96, 160)
+):
     """A textured fronto-parallel plane at z_m, the rig sliding right by shift_px of image per frame."""
-    calib = StereoCalibration(200.0, 200.0, (size[1] - 1) / 2, (size[0] - 1) / 2, 0.1, width=size[1],
-                              height=size[0], max_disparity=16)
+    calib = StereoCalibration(
+        200.0, 200.0, (size[1] - 1) / 2, (size[0] - 1) / 2, 0.1, width=size[1], height=size[0], max_disparity=16
+    )
     d = int(round(calib.fx * calib.baseline_m / z_m))  # 5 px
     wide = textured((size[0], size[1] + frames * shift_px + d + 4), seed=4)
     lines = ["t_ns,px,py,pz,qw,qx,qy,qz"]
     for k in range(frames):
         x0 = k * shift_px  # the rig slides right: the scene slides left in the image
-        write_image(root / "left" / f"{k:04d}.png", wide[:, x0:x0 + size[1]])
-        write_image(root / "right" / f"{k:04d}.png", wide[:, x0 + d:x0 + d + size[1]])  # right(x) = left(x + d)
+        write_image(root / "left" / f"{k:04d}.png", wide[:, x0 : x0 + size[1]])
+        write_image(root / "right" / f"{k:04d}.png", wide[:, x0 + d : x0 + d + size[1]])  # right(x) = left(x + d)
         lines.append(f"{k * 100_000_000},{k * shift_px * z_m / calib.fx:.6f},0,0,1,0,0,0")
     write_middlebury_calib(calib, root / "calib.txt")
     if poses:
@@ -248,8 +266,22 @@ def test_euroc_reader_and_map(tmp_path):
     left, right = seq.read(5)
     assert left.shape == (480, 752) and left.dtype == np.uint8
     out = tmp_path / "euroc"
-    assert main(["map", str(shared("euroc_V1_01_easy_micro")), "--out", str(out), "--poses", "imu",
-                 "--frames", "0:10", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "map",
+                str(shared("euroc_V1_01_easy_micro")),
+                "--out",
+                str(out),
+                "--poses",
+                "imu",
+                "--frames",
+                "0:10",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     summary = json.loads((out / "map.json").read_text())
     # EuRoC's gyro bias (about 0.08 rad/s about z) is found on the still start; attitude then stays
     # within a fraction of a degree of the truth
@@ -284,17 +316,25 @@ def test_rerun_recording(tmp_path):
 def test_bench_map_summaries_on_hand_written_rows():
     from hawkstereo.bench.map import consistency_row, method_means, report_markdown
 
-    rows = [{"method": "Raw", "surface_median_m": 0.1, "points": 100, "trunk_detection_rate": None},
-            {"method": "Raw", "surface_median_m": 0.3, "points": 300, "trunk_detection_rate": 0.5},
-            {"method": "Fovea", "surface_median_m": 0.2, "points": 50}]
+    rows = [
+        {"method": "Raw", "surface_median_m": 0.1, "points": 100, "trunk_detection_rate": None},
+        {"method": "Raw", "surface_median_m": 0.3, "points": 300, "trunk_detection_rate": 0.5},
+        {"method": "Fovea", "surface_median_m": 0.2, "points": 50},
+    ]
     means = {m["method"]: m for m in method_means(rows)}
     assert means["Raw"]["surface_median_m"] == pytest.approx(0.2) and means["Raw"]["points"] == 200
     assert means["Raw"]["trunk_detection_rate"] == 0.5  # sequences without a value do not count
     assert means["Fovea"]["sequences"] == 1 and means["Fovea"]["trunk_detection_rate"] is None
-    summary = {"frames_used": 3, "points_in_map": 10, "timings_s": {"total": 1.0},
-               "frames": [{"frame": 0}, {"consistency": {"median_m": 0.02, "p90_m": 0.05, "overlap": 0.9},
-                                         "icp": {"accepted": True}},
-                          {"consistency": {"median_m": 0.04, "p90_m": 0.07, "overlap": 0.7}, "icp": {"accepted": False}}]}
+    summary = {
+        "frames_used": 3,
+        "points_in_map": 10,
+        "timings_s": {"total": 1.0},
+        "frames": [
+            {"frame": 0},
+            {"consistency": {"median_m": 0.02, "p90_m": 0.05, "overlap": 0.9}, "icp": {"accepted": True}},
+            {"consistency": {"median_m": 0.04, "p90_m": 0.07, "overlap": 0.7}, "icp": {"accepted": False}},
+        ],
+    }
     row = consistency_row("seq", "gt+icp", summary)
     assert row["residual_median_m"] == pytest.approx(0.03) and row["residual_p90_m"] == pytest.approx(0.06)
     assert row["overlap"] == pytest.approx(0.8) and row["icp_accepted"] == "1/2"
@@ -310,8 +350,9 @@ def test_synthetic_orchard_pass_maps_trunks(tmp_path):
     from hawkstereo.synth.sequence import generate_sequence
 
     seq = tmp_path / "seq"
-    generate_sequence(seq, frames=12, duration_s=12.0, height_m=1.0, move_m=1.0, spp=4,
-                      cache_dir=tmp_path / "cache", progress=False)
+    generate_sequence(
+        seq, frames=12, duration_s=12.0, height_m=1.0, move_m=1.0, spp=4, cache_dir=tmp_path / "cache", progress=False
+    )
     out = tmp_path / "map"
     assert main(["map", str(seq), "--out", str(out), "--trunks", "--no-progress"]) == 0
     summary = json.loads((out / "map.json").read_text())

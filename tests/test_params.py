@@ -14,20 +14,34 @@ from hawkstereo.sr.train import TrainConfig, sr_train_command
 # ---------------------------------------------------------------- HEHDR
 
 
-@pytest.mark.parametrize(("field", "value", "allowed"), [
-    ("illum", "box", "'guided', 'gaussian', 'none'"),
-    ("domain", "sqrt", "'log', 'linear'"),
-    ("tone", "rainbow", "'gauss', 'uniform', 'linear'"),
-])
+@pytest.mark.parametrize(
+    ("field", "value", "allowed"),
+    [
+        ("illum", "box", "'guided', 'gaussian', 'none'"),
+        ("domain", "sqrt", "'log', 'linear'"),
+        ("tone", "rainbow", "'gauss', 'uniform', 'linear'"),
+    ],
+)
 def test_hehdr_modes_name_the_field_the_value_and_the_choices(field, value, allowed):
     with pytest.raises(HawkStereoError) as info:
         HehdrParams(**{field: value})
     assert str(info.value) == f"hehdr: {field} must be one of {allowed}, got {value!r}"
 
 
-@pytest.mark.parametrize(("field", "value"), [("alpha", 1.5), ("alpha", "half"), ("knots", 1), ("sd", 0.0),
-                                              ("tail", 50.0), ("sample_step", 0), ("eps", float("nan")),
-                                              ("radius", -3.0), ("clip_frac", 0.0)])
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("alpha", 1.5),
+        ("alpha", "half"),
+        ("knots", 1),
+        ("sd", 0.0),
+        ("tail", 50.0),
+        ("sample_step", 0),
+        ("eps", float("nan")),
+        ("radius", -3.0),
+        ("clip_frac", 0.0),
+    ],
+)
 def test_hehdr_numbers_out_of_range_are_refused(field, value):
     with pytest.raises(HawkStereoError, match=f"hehdr: {field} must be"):
         HehdrParams(**{field: value})
@@ -67,11 +81,12 @@ def test_train_config_is_validated_once_when_made():
 
 
 def test_learning_rate_schedule():
-    cfg = TrainConfig(steps=100, pretrain_steps=40, learning_rate=1e-4, pretrain_learning_rate=1e-3,
-                      decay_start=60, decay_final=0.1)
+    cfg = TrainConfig(
+        steps=100, pretrain_steps=40, learning_rate=1e-4, pretrain_learning_rate=1e-3, decay_start=60, decay_final=0.1
+    )
     assert cfg.learning_rate_at(0) == 1e-3 and cfg.learning_rate_at(39) == 1e-3
     assert cfg.learning_rate_at(40) == 1e-4 and cfg.learning_rate_at(60) == 1e-4
-    assert cfg.learning_rate_at(80) == pytest.approx(1e-4 * 0.1 ** 0.5)
+    assert cfg.learning_rate_at(80) == pytest.approx(1e-4 * 0.1**0.5)
 
 
 def _parsed(*argv: str) -> dict:
@@ -90,8 +105,19 @@ def test_train_cli_is_made_from_the_config_fields():
 
 
 def test_train_cli_keeps_the_old_option_names():
-    params = _parsed("--lr", "2e-4", "--pretrain-lr", "1e-3", "--checkpoint-every", "60", "--pair", "a:b",
-                     "--no-skimage", "--degrade", "aa")
+    params = _parsed(
+        "--lr",
+        "2e-4",
+        "--pretrain-lr",
+        "1e-3",
+        "--checkpoint-every",
+        "60",
+        "--pair",
+        "a:b",
+        "--no-skimage",
+        "--degrade",
+        "aa",
+    )
     assert params["learning_rate"] == 2e-4 and params["pretrain_learning_rate"] == 1e-3
     assert params["checkpoint_every_s"] == 60.0 and params["pairs"] == ("a:b",)
     assert params["skimage"] is False and params["degrade"] == "aa"

@@ -4,8 +4,8 @@ import json
 
 import numpy as np
 import pytest
-from conftest import measured
 
+from conftest import measured
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.metrics import disparity_metrics
@@ -70,7 +70,10 @@ def test_wls_on_motorcycle_is_measured(motorcycle):
     # WLS does not lower bad-3 here; assert it is not better by a 0.5-point margin, and that it densifies.
     base = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm")
     wls = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm", postprocess="wls")
-    b, w = disparity_metrics(base.disparity.values, motorcycle.gt), disparity_metrics(wls.disparity.values, motorcycle.gt)
+    b, w = (
+        disparity_metrics(base.disparity.values, motorcycle.gt),
+        disparity_metrics(wls.disparity.values, motorcycle.gt),
+    )
     assert w["bad3"] == measured(21.54, 0.05) and w["density"] == measured(89.38, 0.02)
     assert w["bad3"] > b["bad3"] + 0.5 and w["density"] > b["density"] + 2.0
     assert wls.config["postprocess"] == "wls" and "postprocess" in wls.timings_s

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import measured, shared, shifted_pair
+from hawkstereo import uncertainty
 from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
@@ -14,7 +15,6 @@ from hawkstereo.metrics import far_field_common
 from hawkstereo.pipeline import far_tiles, run_pipeline
 from hawkstereo.presets import DEFAULT_PRESET, PRESETS, resolve
 from hawkstereo.stereo.learned import default_hitnet_path, tiled_match
-from hawkstereo import uncertainty
 
 CALIB = StereoCalibration(fx=400, fy=400, cx=119.5, cy=59.5, baseline_m=0.1, width=240, height=120, max_disparity=32)
 
@@ -86,8 +86,9 @@ def test_far_field_common_cannot_be_won_by_dropping_pixels():
 
 
 def test_fovea_tiles_follow_the_far_area(motorcycle):
-    r = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm-3way", upscale="bicubic",
-                     fovea_px=10.0)
+    r = run_pipeline(
+        motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm-3way", upscale="bicubic", fovea_px=10.0
+    )
     assert 0 < r.config["fovea_area_fraction"] < 0.5  # the background only, not the full frame
     coarse = np.full((64, 96), 30.0, np.float32)
     assert not far_tiles(coarse, 10.0).any()
@@ -139,8 +140,9 @@ def test_cli_default_preset_writes_uncertainty(tmp_path, motorcycle, capsys):
     depth = np.load(tmp_path / "a" / "depth.npy")
     assert sigma.shape == depth.shape and np.array_equal(np.isfinite(sigma), np.isfinite(depth))
     assert (tmp_path / "a" / "uncertainty.png").is_file()
-    code, _, _ = run([*base, "--out", tmp_path / "b", "--max-sigma", "1%", "--min-depth", "2", "--max-depth", "3"],
-                     capsys)
+    code, _, _ = run(
+        [*base, "--out", tmp_path / "b", "--max-sigma", "1%", "--min-depth", "2", "--max-depth", "3"], capsys
+    )
     assert code == 0
     gated = json.loads((tmp_path / "b" / "summary.json").read_text())
     assert 0 < gated["points"] < summary["points"]
@@ -157,8 +159,20 @@ def test_best_without_the_model_is_one_line(tmp_path, motorcycle, capsys, monkey
     write_image(folder / "im0.png", motorcycle.left)
     write_image(folder / "im1.png", motorcycle.right)
     write_middlebury_calib(motorcycle.calib, folder / "calib.txt")
-    code, _, err = run(["depth", folder / "im0.png", folder / "im1.png", "--calib", folder / "calib.txt",
-                        "--out", tmp_path / "o", "--preset", "best"], capsys)
+    code, _, err = run(
+        [
+            "depth",
+            folder / "im0.png",
+            folder / "im1.png",
+            "--calib",
+            folder / "calib.txt",
+            "--out",
+            tmp_path / "o",
+            "--preset",
+            "best",
+        ],
+        capsys,
+    )
     assert code == 2 and "absent.onnx" in err and "HAWKSTEREO_HITNET" in err and err.count("\n") == 1
     assert not (tmp_path / "o").exists()
 
@@ -168,6 +182,7 @@ def _hitnet():
         pytest.skip(f"needs the HITNet model at {default_hitnet_path()} (not present on this machine)")
 
 
+@pytest.mark.slow
 def test_tiled_hitnet_beats_squeezing(motorcycle):
     _hitnet()
     from hawkstereo.metrics import disparity_metrics
@@ -177,8 +192,9 @@ def test_tiled_hitnet_beats_squeezing(motorcycle):
     b_s = disparity_metrics(squeezed.disparity.values, motorcycle.gt)["bad3"]
     b_t = disparity_metrics(tiled.disparity.values, motorcycle.gt)["bad3"]
     assert b_t == measured(5.11) and b_s == measured(11.27)
-    fair = far_field_common({"s": squeezed.disparity.values, "t": tiled.disparity.values}, motorcycle.gt,
-                            motorcycle.calib, 10.0)
+    fair = far_field_common(
+        {"s": squeezed.disparity.values, "t": tiled.disparity.values}, motorcycle.gt, motorcycle.calib, 10.0
+    )
     assert fair["t"]["far_rel_err_common"] == measured(0.369) and fair["s"]["far_rel_err_common"] == measured(1.312)
 
 
@@ -188,14 +204,27 @@ def test_learned_near_deep_fovea_far_fusion(motorcycle):
 
     kw = dict(matcher="hitnet")
     learned = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, **kw)
-    fused = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, upscale="bicubic", fovea_px=10.0,
-                         fovea_matcher="sgbm-3way", **kw)
+    fused = run_pipeline(
+        motorcycle.left,
+        motorcycle.right,
+        motorcycle.calib,
+        upscale="bicubic",
+        fovea_px=10.0,
+        fovea_matcher="sgbm-3way",
+        **kw,
+    )
     near = learned.disparity.values > 12
     np.testing.assert_array_equal(fused.disparity.values[near], learned.disparity.values[near])
-    assert abs(disparity_metrics(fused.disparity.values, motorcycle.gt)["bad3"]
-               - disparity_metrics(learned.disparity.values, motorcycle.gt)["bad3"]) < 0.5
-    fair = far_field_common({"l": learned.disparity.values, "f": fused.disparity.values}, motorcycle.gt,
-                            motorcycle.calib, 10.0)
+    assert (
+        abs(
+            disparity_metrics(fused.disparity.values, motorcycle.gt)["bad3"]
+            - disparity_metrics(learned.disparity.values, motorcycle.gt)["bad3"]
+        )
+        < 0.5
+    )
+    fair = far_field_common(
+        {"l": learned.disparity.values, "f": fused.disparity.values}, motorcycle.gt, motorcycle.calib, 10.0
+    )
     assert fair["f"]["far_rel_err_common"] == measured(0.829) and fair["l"]["far_rel_err_common"] == measured(1.312)
     assert set(fused.config["disparity_sources"]) == {"hitnet", "sgbm-3way@x2"}
 

@@ -50,7 +50,7 @@ def test_pad_pair_centres_the_crop_and_shifts_the_principal_point():
     left, right, lr = _pair(cfg)
     pl, pr, calib, (y0, x0) = _pad_pair(left, right, lr, (320, 240))
     assert pl.shape == pr.shape == (240, 320) and (y0, x0) == (60, 64)
-    np.testing.assert_array_equal(pl[y0:y0 + 120, x0:x0 + 192], left)
+    np.testing.assert_array_equal(pl[y0 : y0 + 120, x0 : x0 + 192], left)
     assert calib.cx == lr.cx + 64 and calib.cy == lr.cy + 60 and (calib.width, calib.height) == (320, 240)
     assert calib.fx == lr.fx and calib.baseline_m == lr.baseline_m
 
@@ -67,8 +67,9 @@ def test_preset_row_runs_on_the_crop_and_reads_the_true_shift():
 def test_best_is_skipped_with_the_reason_when_hitnet_is_missing(monkeypatch, tmp_path):
     monkeypatch.setenv("HAWKSTEREO_HITNET", str(tmp_path / "missing.onnx"))
     cfg = RangingConfig()
-    ok, skipped = available_methods(cfg, [Method("Raw", "none", "none"), Method("best", preset="best",
-                                                                             pad_to=HITNET_TILE)])
+    ok, skipped = available_methods(
+        cfg, [Method("Raw", "none", "none"), Method("best", preset="best", pad_to=HITNET_TILE)]
+    )
     assert [m.name for m in ok] == ["Raw"]
     assert skipped["best"] == f"HITNet model not found at {tmp_path / 'missing.onnx'}"
     text = markdown_tables({"methods": ["Raw"], "skipped": skipped, "scenes": {}})
@@ -87,10 +88,12 @@ def test_unavailable_reasons_are_found_without_running_the_pipeline(monkeypatch)
     assert unavailable_reason(Method("x", "nope", "none"), cfg).startswith("unknown enhancer 'nope'")
     assert unavailable_reason(Method("x", preset="nope"), cfg).startswith("unknown preset 'nope'")
     assert unavailable_reason(Method("x", "none", "none"), replace(cfg, matcher="onnx:/no/such.onnx")) == (
-        "ONNX matcher model not found at /no/such.onnx")
+        "ONNX matcher model not found at /no/such.onnx"
+    )
     ok, skipped = available_methods(cfg, [Method("Raw", "none", "none"), Method("bad", "none", "nope")])
-    assert [m.name for m in ok] == ["Raw"] and skipped == {"bad": f"unknown upscaler 'nope'; known: "
-                                                                  f"{', '.join(UPSCALERS.names())}"}
+    assert [m.name for m in ok] == ["Raw"] and skipped == {
+        "bad": f"unknown upscaler 'nope'; known: {', '.join(UPSCALERS.names())}"
+    }
 
 
 def test_tile_reason_counts_the_pad_and_the_x2_grid(monkeypatch, tmp_path):
@@ -99,8 +102,10 @@ def test_tile_reason_counts_the_pad_and_the_x2_grid(monkeypatch, tmp_path):
     monkeypatch.setenv("HAWKSTEREO_HITNET", str(model))
     cfg = RangingConfig()
     reason = unavailable_reason(Method("unpadded", preset="best"), cfg)
-    assert reason == ("the 320x240 px tile of hitnet-tiled is larger than the 192x120 px image it would match; "
-                      "pad the crop (Method.pad_to)")
+    assert reason == (
+        "the 320x240 px tile of hitnet-tiled is larger than the 192x120 px image it would match; "
+        "pad the crop (Method.pad_to)"
+    )
     assert unavailable_reason(Method("best", preset="best", pad_to=HITNET_TILE), cfg) is None
     assert unavailable_reason(Method("x2", "none", "bicubic"), replace(cfg, matcher="hitnet-tiled")) is None  # 384x240
 
@@ -128,7 +133,11 @@ def test_target_depth_on_both_grids():
 def test_ranging_cases_cover_every_lighting_and_distance_in_order():
     cases = ranging_cases(RangingConfig(distances=(6.0, 21.0), lightings=("dusk", "noon")))
     assert [(c.lighting, c.lighting_index, c.distance_m) for c in cases] == [
-        ("dusk", 0, 6.0), ("dusk", 0, 21.0), ("noon", 1, 6.0), ("noon", 1, 21.0)]
+        ("dusk", 0, 6.0),
+        ("dusk", 0, 21.0),
+        ("noon", 1, 6.0),
+        ("noon", 1, 21.0),
+    ]
 
 
 def test_best_needs_the_pad_on_the_crop():

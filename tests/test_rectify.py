@@ -7,8 +7,14 @@ import pytest
 from conftest import shared
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.rectify import (RawStereoCalibration, load_kalibr_pair, load_opencv_stereo_yaml,
-                                load_raw_calibration, make_rectifier, rectify_pair)
+from hawkstereo.rectify import (
+    RawStereoCalibration,
+    load_kalibr_pair,
+    load_opencv_stereo_yaml,
+    load_raw_calibration,
+    make_rectifier,
+    rectify_pair,
+)
 
 SIZE = (752, 480)
 
@@ -38,8 +44,9 @@ def test_synthetic_points_share_rows_and_triangulate_exactly():
     left_px = cv2.projectPoints(points, np.zeros(3), np.zeros(3), raw.K_left, raw.dist_left)[0].reshape(-1, 2)
     right_px = cv2.projectPoints(points, cv2.Rodrigues(raw.R)[0], raw.T, raw.K_right, raw.dist_right)[0].reshape(-1, 2)
     # keep points well inside both views (radtan is not invertible far outside the image)
-    inside = np.all((left_px > 20) & (left_px < np.array(SIZE) - 20) & (right_px > 20)
-                    & (right_px < np.array(SIZE) - 20), axis=1)
+    inside = np.all(
+        (left_px > 20) & (left_px < np.array(SIZE) - 20) & (right_px > 20) & (right_px < np.array(SIZE) - 20), axis=1
+    )
     points, left_px, right_px = points[inside], left_px[inside], right_px[inside]
     assert len(points) > 150
     left_r, right_r = rect.rectify_points(left_px), rect.rectify_points(right_px, right=True)
@@ -94,8 +101,9 @@ def sift_vertical_offset(left: np.ndarray, right: np.ndarray) -> float:
 def euroc_frames(count: int):
     mav0 = shared("euroc_V1_01_easy_micro", "mav0")
     names = sorted(p.name for p in (mav0 / "cam0" / "data").glob("*.png"))[:count]
-    return mav0, [(cv2.imread(str(mav0 / "cam0" / "data" / n), 0), cv2.imread(str(mav0 / "cam1" / "data" / n), 0))
-                  for n in names]
+    return mav0, [
+        (cv2.imread(str(mav0 / "cam0" / "data" / n), 0), cv2.imread(str(mav0 / "cam1" / "data" / n), 0)) for n in names
+    ]
 
 
 def test_euroc_rectification_aligns_rows():
@@ -133,8 +141,9 @@ def write_cv_stereo(path, raw: RawStereoCalibration, skip=(), names=("K1", "D1",
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
     fs.write("image_width", raw.size[0])
     fs.write("image_height", raw.size[1])
-    for key, value in zip(names + ("R", "T"), (raw.K_left, raw.dist_left, raw.K_right, raw.dist_right,
-                                                raw.R, raw.T.reshape(3, 1))):
+    for key, value in zip(
+        names + ("R", "T"), (raw.K_left, raw.dist_left, raw.K_right, raw.dist_right, raw.R, raw.T.reshape(3, 1))
+    ):
         if key not in skip:
             fs.write(key, value)
     fs.release()
@@ -177,8 +186,9 @@ def test_cli_depth_with_rectify(tmp_path, capsys):
     assert summary["calib"]["baseline_m"] == pytest.approx(0.110, abs=0.002)
     assert 0.5 < summary["median_depth_m"] < 10  # a room a few metres deep
     capsys.readouterr()
-    assert main(["depth", left, right, "--rectify", str(mav0), "--calib", str(mav0 / "body.yaml"),
-                 "--out", str(out)]) == 2
+    assert (
+        main(["depth", left, right, "--rectify", str(mav0), "--calib", str(mav0 / "body.yaml"), "--out", str(out)]) == 2
+    )
     assert "one of" in capsys.readouterr().err
     assert main(["depth", left, right, "--out", str(out)]) == 2
     err = capsys.readouterr().err

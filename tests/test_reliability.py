@@ -18,13 +18,15 @@ from hawkstereo import checks
 from hawkstereo.calib import StereoCalibration, load_calibration, write_middlebury_calib
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.imageio import read_pfm, write_image, write_pfm
+from hawkstereo.imageio import read_pfm, write_image
 from hawkstereo.outputs import MANIFEST, output_set
 from hawkstereo.pipeline import run_pipeline
 
 CALIB = StereoCalibration(fx=400, fy=400, cx=119.5, cy=59.5, baseline_m=0.1, max_disparity=32)
-MIDDLEBURY = ("cam0=[999.421 0 294.182; 0 999.421 252.932; 0 0 1]\ncam1=[999.421 0 326.96; 0 999.421 252.932; 0 0 1]\n"
-              "baseline=193.001\nwidth=741\nheight=497\n")
+MIDDLEBURY = (
+    "cam0=[999.421 0 294.182; 0 999.421 252.932; 0 0 1]\ncam1=[999.421 0 326.96; 0 999.421 252.932; 0 0 1]\n"
+    "baseline=193.001\nwidth=741\nheight=497\n"
+)
 P_OK = "718 0 607 0 0 718 185 0 0 0 1 0"
 P_RIGHT = "718 0 607 -386 0 718 185 0 0 0 1 0"
 
@@ -65,8 +67,10 @@ def test_too_small_for_the_range_names_the_smallest_size(tmp_path, capsys):
     write_image(tmp_path / "l.png", left)
     write_image(tmp_path / "r.png", right)
     (tmp_path / "c.txt").write_text("cam0=[100 0 20; 0 100 20; 0 0 1]\nbaseline=100\nvmax=38\n")
-    code, _, err = run(["depth", tmp_path / "l.png", tmp_path / "r.png", "--calib", tmp_path / "c.txt",
-                        "--out", tmp_path / "o"], capsys)
+    code, _, err = run(
+        ["depth", tmp_path / "l.png", tmp_path / "r.png", "--calib", tmp_path / "c.txt", "--out", tmp_path / "o"],
+        capsys,
+    )
     assert code == 2 and one_line(err) and "too small" in err and "need at least 54x6 px" in err
     # and the matcher itself refuses before OpenCV would assert
     from hawkstereo.stereo.classic import match_sgbm
@@ -75,21 +79,24 @@ def test_too_small_for_the_range_names_the_smallest_size(tmp_path, capsys):
         match_sgbm(left, right, calib=CALIB.with_image_size(40, 40), params={"num_disparities": 38})
 
 
-@pytest.mark.parametrize("name,text,needle", [
-    ("nan.txt", MIDDLEBURY + "doffs=nan\n", "'doffs' must be a finite number"),
-    ("ndisp0.txt", MIDDLEBURY + "ndisp=0\n", "'ndisp' must be a positive whole number"),
-    ("ndispbig.txt", MIDDLEBURY + "ndisp=100000\n", "ndisp=100000 exceeds the image width 741"),
-    ("vmax0.txt", MIDDLEBURY + "vmax=0\n", "must be positive"),
-    ("vmaxbig.txt", MIDDLEBURY + "vmax=1e9\n", "exceeds the image width"),
-    ("wabc.txt", MIDDLEBURY.replace("width=741", "width=abc"), "'width' holds 'abc'"),
-    ("k0.txt", f"P0: {P_OK.replace('718 0 607 0', '0 0 607 0', 1)}\nP1: {P_RIGHT}\n", "'P0'"),
-    ("k1.txt", f"P0: {P_OK}\nP1: {P_RIGHT.replace('718 0 607 -386', '0 0 607 -386')}\n", "'P1'"),
-    ("kswap.txt", f"P0: {P_RIGHT}\nP1: {P_OK}\n", "swapped"),
-    ("abc.json", '{"fx": "abc", "cx0": 1, "cy": 1, "baseline_meters": 0.1}', "'fx' must be a number"),
-    ("null.json", '{"fx": null, "cx0": 1, "cy": 1, "baseline_meters": 0.1}', "'fx' must be a number, got null"),
-    ("42.json", "42", "must hold a JSON object"),
-    ("inf.json", '{"fx": 400, "cx0": 1, "cy": 1, "baseline_meters": 1e400}', "'baseline_m' must be a finite"),
-])
+@pytest.mark.parametrize(
+    "name,text,needle",
+    [
+        ("nan.txt", MIDDLEBURY + "doffs=nan\n", "'doffs' must be a finite number"),
+        ("ndisp0.txt", MIDDLEBURY + "ndisp=0\n", "'ndisp' must be a positive whole number"),
+        ("ndispbig.txt", MIDDLEBURY + "ndisp=100000\n", "ndisp=100000 exceeds the image width 741"),
+        ("vmax0.txt", MIDDLEBURY + "vmax=0\n", "must be positive"),
+        ("vmaxbig.txt", MIDDLEBURY + "vmax=1e9\n", "exceeds the image width"),
+        ("wabc.txt", MIDDLEBURY.replace("width=741", "width=abc"), "'width' holds 'abc'"),
+        ("k0.txt", f"P0: {P_OK.replace('718 0 607 0', '0 0 607 0', 1)}\nP1: {P_RIGHT}\n", "'P0'"),
+        ("k1.txt", f"P0: {P_OK}\nP1: {P_RIGHT.replace('718 0 607 -386', '0 0 607 -386')}\n", "'P1'"),
+        ("kswap.txt", f"P0: {P_RIGHT}\nP1: {P_OK}\n", "swapped"),
+        ("abc.json", '{"fx": "abc", "cx0": 1, "cy": 1, "baseline_meters": 0.1}', "'fx' must be a number"),
+        ("null.json", '{"fx": null, "cx0": 1, "cy": 1, "baseline_meters": 0.1}', "'fx' must be a number, got null"),
+        ("42.json", "42", "must hold a JSON object"),
+        ("inf.json", '{"fx": 400, "cx0": 1, "cy": 1, "baseline_meters": 1e400}', "'baseline_m' must be a finite"),
+    ],
+)
 def test_bad_calibration_values_name_the_file(tmp_path, name, text, needle):
     path = tmp_path / name
     path.write_text(text)
@@ -99,13 +106,36 @@ def test_bad_calibration_values_name_the_file(tmp_path, name, text, needle):
     assert needle in message and name in message and "\n" not in message
 
 
-@pytest.mark.parametrize("option", [["--upscale", "onnx:"], ["--matcher", "onnx:"], ["--enhance", "he:foo"],
-                                    ["--matcher", "sgbm:7"], ["--fovea", "0"], ["--fovea", "-3"], ["--fovea", "5", "--upscale", "none"],
-                                    ["--fovea", "1e6", "--upscale", "bicubic"], ["--fovea", "nan", "--upscale", "bicubic"],
-                                    ["--max-depth", "-1"], ["--max-megapixels", "0"]])
+@pytest.mark.parametrize(
+    "option",
+    [
+        ["--upscale", "onnx:"],
+        ["--matcher", "onnx:"],
+        ["--enhance", "he:foo"],
+        ["--matcher", "sgbm:7"],
+        ["--fovea", "0"],
+        ["--fovea", "-3"],
+        ["--fovea", "5", "--upscale", "none"],
+        ["--fovea", "1e6", "--upscale", "bicubic"],
+        ["--fovea", "nan", "--upscale", "bicubic"],
+        ["--max-depth", "-1"],
+        ["--max-megapixels", "0"],
+    ],
+)
 def test_bad_stage_options_are_one_line(pair_dir, capsys, option):
-    code, _, err = run(["depth", pair_dir / "im0.png", pair_dir / "im1.png", "--calib", pair_dir / "calib.txt",
-                        "--out", pair_dir / "o", *option], capsys)
+    code, _, err = run(
+        [
+            "depth",
+            pair_dir / "im0.png",
+            pair_dir / "im1.png",
+            "--calib",
+            pair_dir / "calib.txt",
+            "--out",
+            pair_dir / "o",
+            *option,
+        ],
+        capsys,
+    )
     assert code == 2 and one_line(err), err
     assert not (pair_dir / "o").exists()
 
@@ -140,8 +170,9 @@ def test_huge_pairs_are_refused_before_matching():
         checks.check_limits((20000, 20000), calib, "none", match_sgbm, None, None, max_megapixels=None)
     # the memory estimate, with a small limit: 12000x8000 needs about 12.9 GB (measured 11.2)
     with pytest.raises(HawkStereoError, match=r"about 1\d\.\d GB of memory"):
-        checks.check_limits((8000, 12000), calib, "none", match_sgbm, None, None, max_megapixels=None,
-                            memory_limit_bytes=4e9)
+        checks.check_limits(
+            (8000, 12000), calib, "none", match_sgbm, None, None, max_megapixels=None, memory_limit_bytes=4e9
+        )
     hh = checks.check_limits((1500, 2000), calib, "none", match_sgbm_hh, None, None, memory_limit_bytes=1e12)
     assert hh["estimated_bytes"] > 3e9  # HH keeps the whole cost volume (measured 2.6 GB extra at 256 px)
     with pytest.raises(HawkStereoError, match="after the x2 --upscale"):
@@ -170,9 +201,8 @@ def test_flat_pairs_give_no_depth(matcher, value):
 
 
 def test_learned_matcher_output_is_checked_against_the_views(tmp_path):
-    from test_learned import _tiny_model
-
     from hawkstereo.stereo import MATCHERS
+    from test_learned import _tiny_model
 
     path = tmp_path / "constant.onnx"
     _tiny_model(path, "stacked")  # answers disparity 2 (x width/32) everywhere, whatever it is shown
@@ -225,17 +255,30 @@ def test_empty_cloud_is_a_result(pair_dir, capsys, case):
     if case == "max-depth":
         extra = ["--max-depth", "0.5"]
     else:
-        calib.write_text("".join(line if not line.startswith("doffs") else "doffs=-1000\n"
-                                 for line in calib.read_text().splitlines(keepends=True)))
+        calib.write_text(
+            "".join(
+                line if not line.startswith("doffs") else "doffs=-1000\n"
+                for line in calib.read_text().splitlines(keepends=True)
+            )
+        )
     out = pair_dir / "o"
-    code, text, err = run(["depth", pair_dir / "im0.png", pair_dir / "im1.png", "--calib", calib, "--out", out,
-                           *extra], capsys)
+    code, text, err = run(
+        ["depth", pair_dir / "im0.png", pair_dir / "im1.png", "--calib", calib, "--out", out, *extra], capsys
+    )
     assert code == 0 and "0 points" in text and "0 points" in err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["points"] == 0 and summary["warnings"][-1]["check"] == "empty-cloud"
     manifest = json.loads((out / MANIFEST).read_text())
-    assert set(manifest["files"]) == {"disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "cloud.ply",
-                                      "uncertainty_m.npy", "uncertainty.png", "summary.json"}
+    assert set(manifest["files"]) == {
+        "disparity.pfm",
+        "disparity.png",
+        "depth_mm.png",
+        "depth.npy",
+        "cloud.ply",
+        "uncertainty_m.npy",
+        "uncertainty.png",
+        "summary.json",
+    }
     assert (out / "cloud.ply").read_bytes().startswith(b"ply\nformat binary_little_endian 1.0\n")
     assert len(o3d.io.read_point_cloud(str(out / "cloud.ply")).points) == 0
 
@@ -292,17 +335,27 @@ def test_concurrent_runs_into_one_folder_never_mix(tmp_path):
 
 def test_killed_runs_leave_nothing_half_written_and_are_cleaned_up(tmp_path):
     out = tmp_path / "set"
-    script = ("import sys, time; from hawkstereo.outputs import output_set\n"
-              "with output_set(sys.argv[1]) as s:\n"
-              "    for i in range(100):\n"
-              "        (s / f'f{i}.bin').write_bytes(b'x' * 1000); time.sleep(0.01)\n")
-    for delay in (0.3, 0.8):
+    script = (
+        "import sys, time; from hawkstereo.outputs import output_set\n"
+        "with output_set(sys.argv[1]) as s:\n"
+        "    for i in range(100):\n"
+        "        (s / f'f{i}.bin').write_bytes(b'x' * 1000); time.sleep(0.01)\n"
+    )
+
+    def staging() -> set:
+        return {p.name for p in tmp_path.iterdir() if p.name.startswith(".set.staging-") and p.is_dir()}
+
+    for delay in (0.05, 0.5):  # after the run's own staging folder appears: early and late in its writing
+        before = staging()  # a new run deletes the dead runs' folders first: wait for a new name
         proc = subprocess.Popen([sys.executable, "-c", script, str(out)])
+        deadline = time.time() + 60  # the import alone can take seconds on a loaded machine
+        while not staging() - before and time.time() < deadline:
+            time.sleep(0.01)
         time.sleep(delay)
         proc.send_signal(signal.SIGKILL)
         proc.wait()
         assert not out.exists()  # never a partial set
-        assert any(p.name.startswith(".set.staging-") for p in tmp_path.iterdir())  # the dead run's folder
+        assert staging() - before  # the dead run's folder stays until the next run
     _writer(out, "A")  # the next run deletes the dead runs' staging folders and locks
     assert sorted(os.listdir(tmp_path)) == ["set"]
 
@@ -343,8 +396,15 @@ def test_internal_error_is_one_line_exit_1_with_a_log(pair_dir, capsys, monkeypa
         return 1 / 0
 
     monkeypatch.setattr(hawkstereo.pipeline, "run_pipeline", broken)
-    args = ["depth", pair_dir / "im0.png", pair_dir / "im1.png", "--calib", pair_dir / "calib.txt",
-            "--out", pair_dir / "o"]
+    args = [
+        "depth",
+        pair_dir / "im0.png",
+        pair_dir / "im1.png",
+        "--calib",
+        pair_dir / "calib.txt",
+        "--out",
+        pair_dir / "o",
+    ]
     code, _, err = run(args, capsys)
     assert code == 1 and one_line(err, "hawkstereo: internal error: ZeroDivisionError")
     log = Path(err.split("the traceback is in ")[1].split(" ")[0])

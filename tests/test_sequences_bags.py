@@ -112,8 +112,9 @@ def test_side_by_side_video(tmp_path):
     path = write_video(tmp_path / "flight.avi", frames, fps=20.0)
     with pytest.raises(HawkStereoError, match="flight.avi.calib.txt"):
         open_sequence(path)
-    write_middlebury_calib(StereoCalibration(200.0, 200.0, 80, 48, 0.1, width=160, height=96),
-                           tmp_path / "flight.avi.calib.txt")
+    write_middlebury_calib(
+        StereoCalibration(200.0, 200.0, 80, 48, 0.1, width=160, height=96), tmp_path / "flight.avi.calib.txt"
+    )
     seq = open_sequence(path)
     assert seq.layout == "video" and len(seq) == 5 and seq.times_ns[1] == 50_000_000
     for k in (0, 3, 1):  # out of order: seeks

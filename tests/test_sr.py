@@ -20,9 +20,23 @@ REPO = Path(__file__).parents[1]
 def _tiny_cfg(tmp_path, **kw):
     from hawkstereo.sr.train import TrainConfig
 
-    base = dict(images=[], out=str(tmp_path / "run"), skimage=True, steps=4, pretrain_steps=2,
-                batch=2, crop=32, width=8, blocks=1, d_width=4, val_crops=4, log_every=1,
-                checkpoint_every_s=0.0, seed=3, pretrain_learning_rate=1e-3)
+    base = dict(
+        images=[],
+        out=str(tmp_path / "run"),
+        skimage=True,
+        steps=4,
+        pretrain_steps=2,
+        batch=2,
+        crop=32,
+        width=8,
+        blocks=1,
+        d_width=4,
+        val_crops=4,
+        log_every=1,
+        checkpoint_every_s=0.0,
+        seed=3,
+        pretrain_learning_rate=1e-3,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -128,8 +142,19 @@ def test_short_training_lowers_the_loss(tmp_path):
     pytest.importorskip("torch")
     from hawkstereo.sr.train import train
 
-    cfg = _tiny_cfg(tmp_path, steps=300, pretrain_steps=300, batch=8, crop=48, width=8, blocks=1,
-                    pretrain_learning_rate=3e-3, val_crops=16, log_every=100, checkpoint_every_s=1e9)
+    cfg = _tiny_cfg(
+        tmp_path,
+        steps=300,
+        pretrain_steps=300,
+        batch=8,
+        crop=48,
+        width=8,
+        blocks=1,
+        pretrain_learning_rate=3e-3,
+        val_crops=16,
+        log_every=100,
+        checkpoint_every_s=1e9,
+    )
     summary = train(cfg, progress=False)
     # a fresh generator is exactly bicubic (zero-initialised tail), so the validation loss starts
     # at bicubic's: training (seeded, deterministic) must lower it
@@ -240,7 +265,8 @@ def test_shipped_upscalers_work_without_torch():
         "for f in (upscale_hesr, upscale_srresnet):\n"
         "    a, b, eta = f(l, r)\n"
         "    assert a.shape == (64, 96) and b.shape == (64, 96) and a.dtype == np.uint8 and eta == 2.0\n"
-        "print('ok')\n")
+        "print('ok')\n"
+    )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=60)
     assert res.returncode == 0 and "ok" in res.stdout, res.stderr[-2000:]
 

@@ -67,8 +67,9 @@ def test_sgbm_on_bundled_motorcycle_stays_under_measured_bad3(motorcycle):
     raw = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="sgbm")
     m = disparity_metrics(raw.disparity.values, motorcycle.gt)
     assert m["bad3"] == measured(20.19, 0.05) and m["density"] == measured(84.39, 0.02) and m["epe"] == measured(1.112)
-    bm = disparity_metrics(run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib,
-                                        matcher="bm").disparity.values, motorcycle.gt)
+    bm = disparity_metrics(
+        run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="bm").disparity.values, motorcycle.gt
+    )
     assert m["bad3"] < bm["bad3"]  # SGBM's smoothness term must help on this scene
 
 
@@ -83,7 +84,9 @@ def test_depth_of_known_pixels_matches_gt_within_geometry(motorcycle):
     good = np.abs(result.disparity.values[ok] - motorcycle.gt[ok]) <= 1.0
     assert np.all(err_m[good] <= 1.05 * quantum[good])
     assert np.median(err_m) < 0.5 * np.median(quantum)  # typical match is sub-pixel
-    assert np.median(z_gt[ok]) == pytest.approx(calib.fx * calib.baseline_m / (np.nanmedian(motorcycle.gt) + calib.doffs), rel=0.05)
+    assert np.median(z_gt[ok]) == pytest.approx(
+        calib.fx * calib.baseline_m / (np.nanmedian(motorcycle.gt) + calib.doffs), rel=0.05
+    )
 
 
 def test_vertical_offset_check_refuses_unrectified_pair(motorcycle):
@@ -100,8 +103,11 @@ def test_deep_fovea_keeps_near_field_and_gains_far_field(motorcycle):
 
     def score(**kwargs):
         r = run_pipeline(motorcycle.left, motorcycle.right, calib, matcher="sgbm", **kwargs)
-        return (disparity_metrics(r.disparity.values, motorcycle.gt)["bad3"],
-                far_field_depth_error(r.disparity.values, motorcycle.gt, calib, 10)["far_rel_err_median"], r)
+        return (
+            disparity_metrics(r.disparity.values, motorcycle.gt)["bad3"],
+            far_field_depth_error(r.disparity.values, motorcycle.gt, calib, 10)["far_rel_err_median"],
+            r,
+        )
 
     native_bad3, native_far, native = score()
     fovea_bad3, fovea_far, fovea = score(upscale="bicubic", fovea_px=10.0)
@@ -120,6 +126,8 @@ def test_depth_is_the_same_from_either_grid():
     result = run_pipeline(left, right, CALIB, matcher="sgbm", upscale="bicubic")
     fine_depth = depth_map(result.disparity_fine, CALIB)  # x2 grid, scaled calibration inside
     assert fine_depth.shape == (240, 480)
-    assert np.nanmedian(fine_depth[20:-20, 100:-20]) == pytest.approx(np.nanmedian(result.depth_m[10:-10, 50:-10]), rel=0.01)
+    assert np.nanmedian(fine_depth[20:-20, 100:-20]) == pytest.approx(
+        np.nanmedian(result.depth_m[10:-10, 50:-10]), rel=0.01
+    )
     cloud = point_cloud(result.disparity, CALIB, left)
     assert np.allclose(np.median(cloud.xyz[:, 2]), 400 * 0.1 / 12, rtol=0.02)

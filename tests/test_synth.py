@@ -170,11 +170,21 @@ def test_quaternion_roundtrip():
 def test_tiny_sequence_is_written(tmp_path, cache):
     from hawkstereo.synth.sequence import generate_sequence
 
-    info = generate_sequence(tmp_path / "seq", frames=2, duration_s=2.0, size_scale=0.125, spp=1, cache_dir=cache,
-                             progress=False)
+    info = generate_sequence(
+        tmp_path / "seq", frames=2, duration_s=2.0, size_scale=0.125, spp=1, cache_dir=cache, progress=False
+    )
     seq = tmp_path / "seq"
-    for name in ("left/000000.png", "right/000001.png", "depth/000000.npy", "calib.txt", "poses.csv", "imu.csv",
-                 "imu_truth.csv", "trunks.csv", "sequence.json"):
+    for name in (
+        "left/000000.png",
+        "right/000001.png",
+        "depth/000000.npy",
+        "calib.txt",
+        "poses.csv",
+        "imu.csv",
+        "imu_truth.csv",
+        "trunks.csv",
+        "sequence.json",
+    ):
         assert (seq / name).is_file(), name
     assert len((seq / "poses.csv").read_text().splitlines()) == 3
     assert len((seq / "imu.csv").read_text().splitlines()) == 1 + 401

@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.mapping.trunks import (Trunk, detect_trunks, fit_ground_plane, read_trunks_csv, score_trunks,
-                                       trunks_markdown, write_trunks_csv)
+from hawkstereo.mapping.trunks import (
+    Trunk,
+    detect_trunks,
+    fit_ground_plane,
+    read_trunks_csv,
+    score_trunks,
+    trunks_markdown,
+    write_trunks_csv,
+)
 
 TILT = np.deg2rad(2.0)
 NORMAL = np.array([np.sin(TILT), 0.0, np.cos(TILT)])  # ground rises 2 deg toward -x
@@ -105,14 +112,20 @@ def test_too_few_points():
 
 
 def test_score_exact():
-    truth = np.array([[3.0, 4.0, 0.0, 0.10],   # 5 m from the origin
-                      [0.0, 10.0, 0.0, 0.10],  # 10 m
-                      [6.0, 8.0, 0.0, 0.10],   # 10 m, missed
-                      [0.0, -20.0, 0.0, 0.1]])  # not visible
-    det = [Trunk(3.0, 4.3, 0.0, 0.12, 50),   # 0.3 m off trunk 0, 0.12 m farther from the origin
-           Trunk(0.1, 10.0, 0.0, 0.05, 50),  # 0.1 m off trunk 1, same distance to 1e-3
-           Trunk(0.0, -20.2, 0.0, 0.1, 50),  # matches the invisible trunk: neither match nor FP
-           Trunk(20.0, 20.0, 0.0, 0.1, 50)]  # false positive
+    truth = np.array(
+        [
+            [3.0, 4.0, 0.0, 0.10],  # 5 m from the origin
+            [0.0, 10.0, 0.0, 0.10],  # 10 m
+            [6.0, 8.0, 0.0, 0.10],  # 10 m, missed
+            [0.0, -20.0, 0.0, 0.1],
+        ]
+    )  # not visible
+    det = [
+        Trunk(3.0, 4.3, 0.0, 0.12, 50),  # 0.3 m off trunk 0, 0.12 m farther from the origin
+        Trunk(0.1, 10.0, 0.0, 0.05, 50),  # 0.1 m off trunk 1, same distance to 1e-3
+        Trunk(0.0, -20.2, 0.0, 0.1, 50),  # matches the invisible trunk: neither match nor FP
+        Trunk(20.0, 20.0, 0.0, 0.1, 50),
+    ]  # false positive
     s = score_trunks(det, truth, origin_xy=(0.0, 0.0), visible=np.array([True, True, True, False]))
     assert (s["truth_visible"], s["detected"], s["matched"], s["false_positives"]) == (3, 4, 2, 1)
     assert s["detection_rate"] == pytest.approx(2 / 3)

@@ -79,8 +79,13 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, settings
         record["input_hash"] = frame_digest(seq, index)
         record["input"] = [str(seq.left_paths[index]), str(seq.right_paths[index])]
         folder = frame_dir(Path(out_dir), index)
-        if (expected and expected.get("status") == "done" and expected.get("input_hash") == record["input_hash"]
-                and expected.get("settings_hash") == record["settings_hash"] and (folder / "manifest.json").is_file()):
+        if (
+            expected
+            and expected.get("status") == "done"
+            and expected.get("input_hash") == record["input_hash"]
+            and expected.get("settings_hash") == record["settings_hash"]
+            and (folder / "manifest.json").is_file()
+        ):
             return {**expected, "status": "skipped"}
         record.update(_run(seq, index, folder, settings), status="done")
     except HawkStereoError as exc:
@@ -97,17 +102,34 @@ def _run(seq, index: int, folder: Path, settings: dict) -> dict:
     from hawkstereo.pipeline import run_pipeline
 
     left, right = seq.read(index)
-    result = run_pipeline(left, right, seq.calib, enhance=settings["enhance"], upscale=settings["upscale"],
-                          matcher=settings["matcher"], matcher_params=settings["matcher_params"],
-                          fovea_px=settings["fovea_px"], fovea_matcher=settings.get("fovea_matcher"),
-                          check_rectification=settings["check_rectified"])
+    result = run_pipeline(
+        left,
+        right,
+        seq.calib,
+        enhance=settings["enhance"],
+        upscale=settings["upscale"],
+        matcher=settings["matcher"],
+        matcher_params=settings["matcher_params"],
+        fovea_px=settings["fovea_px"],
+        fovea_matcher=settings.get("fovea_matcher"),
+        check_rectification=settings["check_rectified"],
+    )
     with output_set(folder) as staging:
         written = write_depth_outputs(staging, result, left, settings["max_depth_m"])
-        frame = {"index": index, "t_ns": int(seq.times_ns[index]), "timings_s": result.timings_s,
-                 "points": written["points"], "density": written["density"], "warnings": written["warnings"]}
+        frame = {
+            "index": index,
+            "t_ns": int(seq.times_ns[index]),
+            "timings_s": result.timings_s,
+            "points": written["points"],
+            "density": written["density"],
+            "warnings": written["warnings"],
+        }
         atomic_write_text(staging / "frame.json", json.dumps(frame, indent=2) + "\n")
-    return {"points": written["points"], "density": round(float(written["density"]), 4),
-            "warnings": [w["message"] for w in written["warnings"]]}
+    return {
+        "points": written["points"],
+        "density": round(float(written["density"]), 4),
+        "warnings": [w["message"] for w in written["warnings"]],
+    }
 
 
 def read_manifest(out_dir: Path) -> dict[int, dict]:
@@ -159,14 +181,16 @@ def _executor(scheduler: str, workers: int | None):
         # Its nanny also sets MALLOC_TRIM_THRESHOLD_, which turns off glibc's adaptive mmap threshold:
         # every image-sized array becomes a fresh mmap, page faults and all. Keep only the thread caps.
         environ = {k: threads for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-        with dask.config.set({"distributed.worker.profile.enabled": False,
-                              "distributed.nanny.pre-spawn-environ": environ}):
+        with dask.config.set(
+            {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": environ}
+        ):
             # one thread per worker: the stages hold the GIL for much of their time, processes scale
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                                   silence_logs=logging.ERROR)
+            cluster = LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
+            )
         return Client(cluster), f"dask LocalCluster, {n} worker processes"
     if scheduler.startswith("dask://"):
-        address = "tcp://" + scheduler[len("dask://"):]
+        address = "tcp://" + scheduler[len("dask://") :]
         try:
             client = Client(address, timeout=10)
         except (OSError, TimeoutError) as exc:
@@ -175,9 +199,17 @@ def _executor(scheduler: str, workers: int | None):
     raise HawkStereoError(f"--scheduler '{scheduler}': expected local, processes or dask://HOST:PORT")
 
 
-def run_batch(source, out_dir, settings: dict, options: dict | None = None, scheduler: str = "local",
-              workers: int | None = None, frames: slice | None = None, progress: bool = True,
-              calibration_file: str | None = None) -> dict:
+def run_batch(
+    source,
+    out_dir,
+    settings: dict,
+    options: dict | None = None,
+    scheduler: str = "local",
+    workers: int | None = None,
+    frames: slice | None = None,
+    progress: bool = True,
+    calibration_file: str | None = None,
+) -> dict:
     """Process every frame; returns the summary (also written as summary.json and summary.md)."""
     from hawkstereo import __version__
 
@@ -233,8 +265,11 @@ def _dask_results(client, args):
         try:
             yield future.result()
         except Exception as exc:  # noqa: BLE001 - e.g. KilledWorker: that frame failed, not the batch
-            yield {"index": futures[future], "status": "failed",
-                   "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300]}
+            yield {
+                "index": futures[future],
+                "status": "failed",
+                "error": f"{type(exc).__name__}: {exc}".splitlines()[0][:300],
+            }
 
 
 def _prepare_worker(source: str, options: dict, settings: dict, cv_threads: int | None = None):
@@ -269,8 +304,15 @@ class _progress:
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-        self.bar = Progress(TextColumn("batch"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.description}"),
-                            TimeRemainingColumn(), console=Console(stderr=True), transient=True)
+        self.bar = Progress(
+            TextColumn("batch"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("{task.description}"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=True,
+        )
         self.bar.__enter__()
         task, counts = self.bar.add_task("", total=self.total), {}
 
@@ -288,30 +330,44 @@ class _progress:
 def _summary(seq, source, out_dir, settings, options, records, wall, how, version) -> dict:
     rows = [records[i] for i in sorted(records)]
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "skipped", "failed")}
-    return {"hawkstereo_version": version, "source": str(Path(source).resolve()), "layout": seq.layout,
-            "out": str(out_dir.resolve()), "options": {k: repr(v) if not isinstance(v, (str, int, float)) else v
-                                                       for k, v in options.items()},
-            "settings": settings, "settings_hash": settings_hash(settings), "scheduler": how,
-            "frames": len(rows), **counts, "wall_s": round(wall, 3),
-            "frames_per_s": round(counts["done"] / wall, 3) if counts["done"] and wall > 0 else None,
-            "sequence_notes": list(seq.notes),
-            "failures": [{"index": r["index"], "input": r.get("input"), "error": r.get("error")}
-                         for r in rows if r["status"] == "failed"],
-            "per_frame": rows}
+    return {
+        "hawkstereo_version": version,
+        "source": str(Path(source).resolve()),
+        "layout": seq.layout,
+        "out": str(out_dir.resolve()),
+        "options": {k: repr(v) if not isinstance(v, (str, int, float)) else v for k, v in options.items()},
+        "settings": settings,
+        "settings_hash": settings_hash(settings),
+        "scheduler": how,
+        "frames": len(rows),
+        **counts,
+        "wall_s": round(wall, 3),
+        "frames_per_s": round(counts["done"] / wall, 3) if counts["done"] and wall > 0 else None,
+        "sequence_notes": list(seq.notes),
+        "failures": [
+            {"index": r["index"], "input": r.get("input"), "error": r.get("error")}
+            for r in rows
+            if r["status"] == "failed"
+        ],
+        "per_frame": rows,
+    }
 
 
 def _write_summary(out_dir: Path, summary: dict) -> None:
     from hawkstereo.imageio import atomic_write_text
 
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
-    lines = [f"# hawkstereo batch: {Path(summary['source']).name}", "",
-             f"- hawkstereo {summary['hawkstereo_version']}, {summary['scheduler']}",
-             f"- source: `{summary['source']}` ({summary['layout']})"
-             + (f", calibration `{summary['calibration_file']}`" if summary.get("calibration_file") else ""),
-             f"- settings: `{json.dumps({k: v for k, v in summary['settings'].items() if k != 'calib'})}`",
-             f"- frames: {summary['frames']} ({summary['done']} done, {summary['skipped']} skipped as already "
-             f"done, {summary['failed']} failed) in {summary['wall_s']:.1f} s"
-             + (f", {summary['frames_per_s']:.2f} frames/s" if summary["frames_per_s"] else "")]
+    lines = [
+        f"# hawkstereo batch: {Path(summary['source']).name}",
+        "",
+        f"- hawkstereo {summary['hawkstereo_version']}, {summary['scheduler']}",
+        f"- source: `{summary['source']}` ({summary['layout']})"
+        + (f", calibration `{summary['calibration_file']}`" if summary.get("calibration_file") else ""),
+        f"- settings: `{json.dumps({k: v for k, v in summary['settings'].items() if k != 'calib'})}`",
+        f"- frames: {summary['frames']} ({summary['done']} done, {summary['skipped']} skipped as already "
+        f"done, {summary['failed']} failed) in {summary['wall_s']:.1f} s"
+        + (f", {summary['frames_per_s']:.2f} frames/s" if summary["frames_per_s"] else ""),
+    ]
     lines += [f"- note: {n}" for n in summary["sequence_notes"]]
     if summary["failures"]:
         lines += ["", "| frame | input | error |", "|---|---|---|"]
@@ -341,14 +397,38 @@ def _frames_option(text: str | None) -> slice | None:
 @click.option("--right-topic", default=None, help="bags: the right image topic")
 @click.option("--tolerance-ms", type=PositiveFloat(), default=None, help="bags: pairing tolerance of the stamps [5 ms]")
 @click.option("--max-depth", type=PositiveFloat(), default=None, help="drop points farther than this (metres)")
-@click.option("--check-rectified/--no-check-rectified", default=False, show_default=True,
-              help="refuse frames whose features are vertically offset (costs an ORB match per frame)")
+@click.option(
+    "--check-rectified/--no-check-rectified",
+    default=False,
+    show_default=True,
+    help="refuse frames whose features are vertically offset (costs an ORB match per frame)",
+)
 @click.option("--frames", "frames_spec", default=None, metavar="START:STOP", help="only these frame indices")
 @click.option("--scheduler", default="local", show_default=True, help="local | processes | dask://HOST:PORT")
-@click.option("--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]")
-def batch_command(source, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, calib_spec,
-                  rectify_spec, left_topic, right_topic, tolerance_ms, max_depth, check_rectified, frames_spec,
-                  scheduler, workers):
+@click.option(
+    "--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]"
+)
+def batch_command(
+    source,
+    out_dir,
+    preset,
+    enhance,
+    upscale,
+    matcher,
+    params,
+    fovea_px,
+    fovea_matcher,
+    calib_spec,
+    rectify_spec,
+    left_topic,
+    right_topic,
+    tolerance_ms,
+    max_depth,
+    check_rectified,
+    frames_spec,
+    scheduler,
+    workers,
+):
     """Every stereo frame of a folder, bag, video, EuRoC or Karlsruhe sequence; resumable (docs/batch.md).
     Stage options as `depth` (default --preset hawk)."""
     if calib_spec and rectify_spec:
@@ -362,22 +442,49 @@ def batch_command(source, out_dir, preset, enhance, upscale, matcher, params, fo
         from hawkstereo.rectify import load_raw_calibration
 
         calib = load_raw_calibration(rectify_spec)
-    options = {"calib": calib, "left_topic": left_topic, "right_topic": right_topic,
-               "tolerance_ns": None if tolerance_ms is None else int(tolerance_ms * 1e6)}
+    options = {
+        "calib": calib,
+        "left_topic": left_topic,
+        "right_topic": right_topic,
+        "tolerance_ns": None if tolerance_ms is None else int(tolerance_ms * 1e6),
+    }
     from hawkstereo.presets import DEFAULT_PRESET, resolve
 
     # The preset resolved here, so the manifest's settings hash covers the stages actually run.
-    stages = resolve(preset or DEFAULT_PRESET, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px,
-                     fovea_matcher=fovea_matcher)
-    settings = {"preset": preset or DEFAULT_PRESET, **stages, "matcher_params": _parse_params(params),
-                "max_depth_m": max_depth, "check_rectified": check_rectified}
-    summary = run_batch(source, out_dir, settings, {k: v for k, v in options.items() if v is not None}, scheduler,
-                        workers, _frames_option(frames_spec), calibration_file=calib_spec or rectify_spec)
-    click.echo(f"{out_dir}: {summary['done']} frames done, {summary['skipped']} already done, "
-               f"{summary['failed']} failed, {summary['wall_s']:.1f} s ({summary['scheduler']})")
+    stages = resolve(
+        preset or DEFAULT_PRESET,
+        enhance=enhance,
+        upscale=upscale,
+        matcher=matcher,
+        fovea_px=fovea_px,
+        fovea_matcher=fovea_matcher,
+    )
+    settings = {
+        "preset": preset or DEFAULT_PRESET,
+        **stages,
+        "matcher_params": _parse_params(params),
+        "max_depth_m": max_depth,
+        "check_rectified": check_rectified,
+    }
+    summary = run_batch(
+        source,
+        out_dir,
+        settings,
+        {k: v for k, v in options.items() if v is not None},
+        scheduler,
+        workers,
+        _frames_option(frames_spec),
+        calibration_file=calib_spec or rectify_spec,
+    )
+    click.echo(
+        f"{out_dir}: {summary['done']} frames done, {summary['skipped']} already done, "
+        f"{summary['failed']} failed, {summary['wall_s']:.1f} s ({summary['scheduler']})"
+    )
     for note in summary["sequence_notes"]:
         click.echo(f"hawkstereo: note: {note}", err=True)
     if summary["failed"]:
         first = summary["failures"][0]
-        raise HawkStereoError(f"{summary['failed']} of {summary['frames']} frames failed (first: frame "
-                              f"{first['index']}: {first['error']}); see {out_dir / 'summary.md'}")
+        raise HawkStereoError(
+            f"{summary['failed']} of {summary['frames']} frames failed (first: frame "
+            f"{first['index']}: {first['error']}); see {out_dir / 'summary.md'}"
+        )

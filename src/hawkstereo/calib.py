@@ -35,6 +35,7 @@ class StereoCalibration:
 
     def __post_init__(self):
         """The one validation every loader goes through: finite numbers in range, stored as floats/ints."""
+
         def number(name):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
@@ -44,16 +45,25 @@ class StereoCalibration:
 
         for name in ("fx", "fy", "baseline_m"):
             if number(name) <= 0:
-                raise HawkStereoError(f"calibration field '{name}' must be a positive number, got {getattr(self, name)!r}")
+                raise HawkStereoError(
+                    f"calibration field '{name}' must be a positive number, got {getattr(self, name)!r}"
+                )
         for name in ("cx", "cy", "doffs"):
             number(name)
         for name in ("width", "height"):
             value = getattr(self, name)
             if value is None:
                 continue
-            if (isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value)
-                    or value != int(value) or value < 1):
-                raise HawkStereoError(f"calibration field '{name}' must be a positive whole number of pixels, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, numbers.Real)
+                or not math.isfinite(value)
+                or value != int(value)
+                or value < 1
+            ):
+                raise HawkStereoError(
+                    f"calibration field '{name}' must be a positive whole number of pixels, got {value!r}"
+                )
             object.__setattr__(self, name, int(value))
         for name in ("max_disparity", "min_disparity"):
             if getattr(self, name) is not None:
@@ -61,15 +71,18 @@ class StereoCalibration:
         if self.max_disparity is not None:
             if self.max_disparity <= 0:
                 raise HawkStereoError(
-                    f"calibration max_disparity (vmax/ndisp) must be positive, got {self.max_disparity:g}")
+                    f"calibration max_disparity (vmax/ndisp) must be positive, got {self.max_disparity:g}"
+                )
             if self.width is not None and self.max_disparity > self.width:
                 raise HawkStereoError(
                     f"calibration max_disparity (vmax/ndisp) {self.max_disparity:g} px exceeds "
-                    f"the image width {self.width} px")
+                    f"the image width {self.width} px"
+                )
             if self.min_disparity is not None and self.min_disparity >= self.max_disparity:
                 raise HawkStereoError(
                     f"calibration min_disparity (vmin) {self.min_disparity:g} must be below max_disparity (vmax) "
-                    f"{self.max_disparity:g}")
+                    f"{self.max_disparity:g}"
+                )
 
     @property
     def size(self) -> tuple[int, int] | None:
@@ -78,10 +91,10 @@ class StereoCalibration:
             return None
         return (self.width, self.height)
 
-    def with_image_size(self, width: int, height: int) -> "StereoCalibration":
+    def with_image_size(self, width: int, height: int) -> StereoCalibration:
         return replace(self, width=int(width), height=int(height))
 
-    def scaled(self, eta: float) -> "StereoCalibration":
+    def scaled(self, eta: float) -> StereoCalibration:
         """Calibration of the same rig after resampling both views by ``eta``.
 
         Pixel-centre convention: a pixel centre x maps to eta * (x + 0.5) - 0.5. The baseline
@@ -177,11 +190,14 @@ def _numbers(text: str, key: str, path: Path, count: int | None = None) -> list[
         values = [float(t) for t in tokens]
     except ValueError:
         bad = next(t for t in tokens if not _is_float(t))
-        raise HawkStereoError(f"calibration {path}: '{key}' holds '{bad}', which is not a number; fix the file") from None
+        raise HawkStereoError(
+            f"calibration {path}: '{key}' holds '{bad}', which is not a number; fix the file"
+        ) from None
     if count is not None and len(values) != count:
         raise HawkStereoError(
             f"calibration {path}: '{key}' must hold {count} number{'s' if count > 1 else ''}, found {len(values)} "
-            f"('{text.strip()[:60]}'); fix the file")
+            f"('{text.strip()[:60]}'); fix the file"
+        )
     return values
 
 
@@ -218,7 +234,9 @@ def _calibration(path: Path, **fields) -> StereoCalibration:
 
 def _whole(value: float, key: str, path: Path) -> int:
     if not (math.isfinite(value) and value == int(value) and value >= 1):
-        raise HawkStereoError(f"calibration {path}: '{key}' must be a positive whole number, got {value:g}; fix the file")
+        raise HawkStereoError(
+            f"calibration {path}: '{key}' must be a positive whole number, got {value:g}; fix the file"
+        )
     return int(value)
 
 
@@ -245,10 +263,17 @@ def load_middlebury_calib(path: str | Path) -> StereoCalibration:
     # ETH3D writes ndisp = image width, which is no useful range; Middlebury's vmax is tighter.
     max_disp = vmax if vmax is not None else (ndisp if ndisp and width and ndisp < width / 2 else None)
     return _calibration(
-        path, fx=cam0[0], fy=cam0[4], cx=cam0[2], cy=cam0[5],
-        baseline_m=baseline[0] / 1000.0, doffs=doffs,
-        width=width, height=height,
-        max_disparity=max_disp, min_disparity=opt("vmin"),
+        path,
+        fx=cam0[0],
+        fy=cam0[4],
+        cx=cam0[2],
+        cy=cam0[5],
+        baseline_m=baseline[0] / 1000.0,
+        doffs=doffs,
+        width=width,
+        height=height,
+        max_disparity=max_disp,
+        min_disparity=opt("vmin"),
     )
 
 
@@ -258,12 +283,14 @@ def _projection(values: dict, key: str, path: Path) -> np.ndarray:
     if not (np.isfinite(p).all() and p[0, 0] > 0):
         raise HawkStereoError(
             f"calibration {path}: '{key}' must be a finite 3x4 rectified projection matrix with fx > 0 at [0,0], "
-            f"got fx = {p[0, 0]:g}; fix the file")
+            f"got fx = {p[0, 0]:g}; fix the file"
+        )
     return p
 
 
-def calibration_from_projections(p_left: np.ndarray, p_right: np.ndarray, size=None,
-                                 source: str = "projection matrices") -> StereoCalibration:
+def calibration_from_projections(
+    p_left: np.ndarray, p_right: np.ndarray, size=None, source: str = "projection matrices"
+) -> StereoCalibration:
     p_left, p_right = np.asarray(p_left, dtype=np.float64), np.asarray(p_right, dtype=np.float64)
     for name, p in (("left", p_left), ("right", p_right)):
         if p.shape != (3, 4) or not np.isfinite(p).all() or not p[0, 0] > 0:
@@ -273,11 +300,19 @@ def calibration_from_projections(p_left: np.ndarray, p_right: np.ndarray, size=N
     if not baseline > 0:
         raise HawkStereoError(
             f"calibration {source}: the baseline from the projection matrices is {baseline:g} m, not positive; "
-            "are the left and right matrices swapped?")
+            "are the left and right matrices swapped?"
+        )
     width, height = size if size else (None, None)
     return _calibration(
-        source, fx=fx, fy=float(p_left[1, 1]), cx=float(p_left[0, 2]), cy=float(p_left[1, 2]),
-        baseline_m=baseline, doffs=float(p_right[0, 2] - p_left[0, 2]), width=width, height=height,
+        source,
+        fx=fx,
+        fy=float(p_left[1, 1]),
+        cx=float(p_left[0, 2]),
+        cy=float(p_left[1, 2]),
+        baseline_m=baseline,
+        doffs=float(p_right[0, 2] - p_left[0, 2]),
+        width=width,
+        height=height,
     )
 
 
@@ -285,8 +320,9 @@ def load_kitti_calib(path: str | Path, left: str = "P0", right: str = "P1") -> S
     """KITTI ``calib.txt`` / ``calib_cam_to_cam`` style: rows ``P0: 12 numbers``."""
     path = Path(path)
     values = _key_values(_read_text(path), ":")
-    return calibration_from_projections(_projection(values, left, path), _projection(values, right, path),
-                                        source=f"{path} ({left}/{right})")
+    return calibration_from_projections(
+        _projection(values, left, path), _projection(values, right, path), source=f"{path} ({left}/{right})"
+    )
 
 
 def load_karlsruhe_calib(path: str | Path) -> StereoCalibration:
@@ -302,7 +338,9 @@ def _json_number(values: dict, key: str, path: Path, default=None):
         except ValueError:
             pass
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise HawkStereoError(f"calibration {path}: field '{key}' must be a number, got {json.dumps(value)}; fix the file")
+        raise HawkStereoError(
+            f"calibration {path}: field '{key}' must be a number, got {json.dumps(value)}; fix the file"
+        )
     return value
 
 
@@ -316,16 +354,21 @@ def load_depthai_json(path: str | Path) -> StereoCalibration:
     if not isinstance(values, dict):
         raise HawkStereoError(
             f"calibration {path} must hold a JSON object with fx, cx0, cy, baseline_meters; it holds a "
-            f"{type(values).__name__}")
+            f"{type(values).__name__}"
+        )
     for key in ("fx", "cx0", "cy", "baseline_meters"):
         _require(values, key, path, "DepthAI stereo calibration")
     fx, cx0 = _json_number(values, "fx", path), _json_number(values, "cx0", path)
     size = {k: None if values.get(k) is None else _json_number(values, k, path) for k in ("width", "height")}
     return _calibration(
-        path, fx=fx, fy=_json_number(values, "fy", path, fx),
-        cx=cx0, cy=_json_number(values, "cy", path),
+        path,
+        fx=fx,
+        fy=_json_number(values, "fy", path, fx),
+        cx=cx0,
+        cy=_json_number(values, "cy", path),
         baseline_m=_json_number(values, "baseline_meters", path),
-        doffs=_json_number(values, "cx1", path, cx0) - cx0, **size,
+        doffs=_json_number(values, "cx1", path, cx0) - cx0,
+        **size,
     )
 
 

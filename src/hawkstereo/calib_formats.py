@@ -21,8 +21,14 @@ from hawkstereo.errors import HawkStereoError
 # OAK-D camera sockets: CAM_A = the colour camera, CAM_B / CAM_C = the left / right mono pair.
 SOCKETS = {"cam_a": 0, "rgb": 0, "cam_b": 1, "left": 1, "cam_c": 2, "right": 2, "cam_d": 3}
 # Named sensor modes of the OAK-D mono (OV9282) and colour cameras: (width, height).
-RESOLUTIONS = {"400p": (640, 400), "480p": (640, 480), "720p": (1280, 720), "800p": (1280, 800),
-               "1080p": (1920, 1080), "4k": (3840, 2160)}
+RESOLUTIONS = {
+    "400p": (640, 400),
+    "480p": (640, 480),
+    "720p": (1280, 720),
+    "800p": (1280, 800),
+    "1080p": (1920, 1080),
+    "4k": (3840, 2160),
+}
 
 
 def _read(path: Path) -> str:
@@ -58,8 +64,9 @@ def parse_resolution(value) -> tuple[int, int] | None:
     width, sep, height = text.partition("x")
     if sep and width.isdigit() and height.isdigit() and int(width) > 0 and int(height) > 0:
         return int(width), int(height)
-    raise HawkStereoError(f"resolution {str(value)[:30]!r}: expected one of {', '.join(k.upper() for k in RESOLUTIONS)} "
-                          "or WIDTHxHEIGHT")
+    raise HawkStereoError(
+        f"resolution {str(value)[:30]!r}: expected one of {', '.join(k.upper() for k in RESOLUTIONS)} or WIDTHxHEIGHT"
+    )
 
 
 def parse_socket(value) -> int:
@@ -69,7 +76,9 @@ def parse_socket(value) -> int:
     if text.isdigit():
         return int(text)
     if text not in SOCKETS:
-        raise HawkStereoError(f"camera socket {str(value)[:30]!r}: expected CAM_A/CAM_B/CAM_C (rgb/left/right) or a number")
+        raise HawkStereoError(
+            f"camera socket {str(value)[:30]!r}: expected CAM_A/CAM_B/CAM_C (rgb/left/right) or a number"
+        )
     return SOCKETS[text]
 
 
@@ -149,7 +158,9 @@ def _oakd_camera(cameras: dict, socket: int, path: Path, resolution):
         raise HawkStereoError(f"calibration {path} has no camera on socket {socket} (has {sorted(cameras)})")
     cam, where = cameras[socket], f"calibration {path}: camera {socket}"
     if cam.get("cameraType", 0) not in (0, None):
-        raise HawkStereoError(f"{where} is a fisheye (cameraType {str(cam['cameraType'])[:20]!r}); only perspective is supported")
+        raise HawkStereoError(
+            f"{where} is a fisheye (cameraType {str(cam['cameraType'])[:20]!r}); only perspective is supported"
+        )
     K = _matrix(cam.get("intrinsicMatrix"), (3, 3), f"{where} 'intrinsicMatrix'")
     coeffs = cam.get("distortionCoeff") or []
     if not isinstance(coeffs, list):
@@ -180,8 +191,7 @@ def load_oakd_calibration(path: str | Path, left="CAM_B", right="CAM_C", resolut
     if root_l != root_r:
         raise HawkStereoError(f"calibration {path}: sockets {ls} and {rs} are not linked by extrinsics")
     T_rl = np.linalg.inv(T_root_r) @ T_root_l  # right-from-left: x_right = R x_left + T
-    return _build(path, K_left=K1, dist_left=d1, K_right=K2, dist_right=d2, R=T_rl[:3, :3], T=T_rl[:3, 3],
-                  size=size)
+    return _build(path, K_left=K1, dist_left=d1, K_right=K2, dist_right=d2, R=T_rl[:3, :3], T=T_rl[:3, 3], size=size)
 
 
 def load_oakd_rectified(path: str | Path, left="CAM_B", right="CAM_C", resolution=None):
@@ -192,8 +202,17 @@ def load_oakd_rectified(path: str | Path, left="CAM_B", right="CAM_C", resolutio
 
     raw = load_oakd_calibration(path, left, right, resolution)
     K = raw.K_right
-    return _calibration(Path(path), fx=K[0, 0], fy=K[1, 1], cx=K[0, 2], cy=K[1, 2],
-                        baseline_m=float(np.linalg.norm(raw.T)), doffs=0.0, width=raw.size[0], height=raw.size[1])
+    return _calibration(
+        Path(path),
+        fx=K[0, 0],
+        fy=K[1, 1],
+        cx=K[0, 2],
+        cy=K[1, 2],
+        baseline_m=float(np.linalg.norm(raw.T)),
+        doffs=0.0,
+        width=raw.size[0],
+        height=raw.size[1],
+    )
 
 
 # ---------------------------------------------------------------- ROS CameraInfo (camera_calibration YAML, messages)
@@ -214,8 +233,10 @@ def _yaml_matrix(values: dict, key: str, shape, path: Path) -> np.ndarray:
 def camera_distortion(model, coeffs, where: str) -> np.ndarray:
     """OpenCV's distortion vector of a CameraInfo's model; fisheye models are refused, not misread."""
     if model not in ("plumb_bob", "rational_polynomial", "radtan", "", None):
-        raise HawkStereoError(f"{where}: distortion model {str(model)[:30]!r} is not supported (plumb_bob or "
-                              "rational_polynomial only); recalibrate with a pinhole model")
+        raise HawkStereoError(
+            f"{where}: distortion model {str(model)[:30]!r} is not supported (plumb_bob or "
+            "rational_polynomial only); recalibrate with a pinhole model"
+        )
     d = _matrix(list(coeffs), (len(coeffs),), f"{where} distortion coefficients") if len(coeffs) else np.zeros(5)
     if d.size not in (4, 5, 8, 12, 14):
         raise HawkStereoError(f"{where}: {d.size} distortion coefficients; expected 5 (plumb_bob) or 8")
@@ -242,11 +263,15 @@ def load_ros_camera_yaml(path: str | Path) -> dict:
     dist = dist.get("data") if isinstance(dist, dict) else dist
     if not isinstance(dist, list):
         raise HawkStereoError(f"calibration {path} 'distortion_coefficients' must be a list of numbers")
-    return {"size": size, "K": _yaml_matrix(values, "camera_matrix", (3, 3), path),
-            "D": camera_distortion(model, dist, f"calibration {path}"),
-            "R": _yaml_matrix(values, "rectification_matrix", (3, 3), path) if "rectification_matrix" in values
-            else np.eye(3),
-            "P": _yaml_matrix(values, "projection_matrix", (3, 4), path)}
+    return {
+        "size": size,
+        "K": _yaml_matrix(values, "camera_matrix", (3, 3), path),
+        "D": camera_distortion(model, dist, f"calibration {path}"),
+        "R": _yaml_matrix(values, "rectification_matrix", (3, 3), path)
+        if "rectification_matrix" in values
+        else np.eye(3),
+        "P": _yaml_matrix(values, "projection_matrix", (3, 4), path),
+    }
 
 
 def raw_from_camera_infos(left: dict, right: dict, source: str):
@@ -263,8 +288,16 @@ def raw_from_camera_infos(left: dict, right: dict, source: str):
     if not left["P"][0, 0] > 0:
         raise HawkStereoError(f"calibration {source}: the left projection matrix needs fx > 0 at [0,0]")
     t = np.array([P_r[0, 3] / P_r[0, 0] - left["P"][0, 3] / left["P"][0, 0], 0.0, 0.0])
-    return _build(source, K_left=left["K"], dist_left=left["D"], K_right=right["K"], dist_right=right["D"],
-                  R=R_r.T @ R_l, T=R_r.T @ t, size=left["size"])
+    return _build(
+        source,
+        K_left=left["K"],
+        dist_left=left["D"],
+        K_right=right["K"],
+        dist_right=right["D"],
+        R=R_r.T @ R_l,
+        T=R_r.T @ t,
+        size=left["size"],
+    )
 
 
 def rectified_from_camera_infos(left: dict, right: dict, source: str):
@@ -350,7 +383,10 @@ def opencv_rectified(path: Path):
     finally:
         fs.release()
     if P1 is None or P2 is None:
-        raise HawkStereoError(f"calibration {path} describes unrectified cameras (no P1/P2 from stereoRectify); "
-                              "pass the raw images with --rectify instead")
-    return calibration_from_projections(_matrix(P1, (3, 4), f"{path} 'P1'"), _matrix(P2, (3, 4), f"{path} 'P2'"),
-                                        raw.size, source=str(path))
+        raise HawkStereoError(
+            f"calibration {path} describes unrectified cameras (no P1/P2 from stereoRectify); "
+            "pass the raw images with --rectify instead"
+        )
+    return calibration_from_projections(
+        _matrix(P1, (3, 4), f"{path} 'P1'"), _matrix(P2, (3, 4), f"{path} 'P2'"), raw.size, source=str(path)
+    )

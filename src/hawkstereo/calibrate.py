@@ -44,8 +44,10 @@ def aruco_dictionary(name: str):
     key = key if key.startswith("DICT_") else f"DICT_{key}"
     if not hasattr(cv2, "aruco") or not isinstance(getattr(cv2.aruco, key, None), int):
         known = sorted(n for n in dir(getattr(cv2, "aruco", None)) if n.startswith("DICT_") and n.upper() == n)
-        raise HawkStereoError(f"--dictionary '{name}': not an OpenCV ArUco dictionary; use one of "
-                              f"{', '.join(known) or 'DICT_5X5_100 (needs opencv-contrib-python)'}")
+        raise HawkStereoError(
+            f"--dictionary '{name}': not an OpenCV ArUco dictionary; use one of "
+            f"{', '.join(known) or 'DICT_5X5_100 (needs opencv-contrib-python)'}"
+        )
     return cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, key))
 
 
@@ -54,14 +56,18 @@ def make_charuco_board(squares: tuple[int, int], square_m: float, marker_m: floa
     if not square_m > 0:
         raise HawkStereoError(f"--square must be a positive length in metres, got {square_m}")
     if not 0 < marker_m < square_m:
-        raise HawkStereoError(f"--marker {marker_m}: the marker side must be positive and smaller than "
-                              f"--square {square_m} (both in metres)")
+        raise HawkStereoError(
+            f"--marker {marker_m}: the marker side must be positive and smaller than "
+            f"--square {square_m} (both in metres)"
+        )
     dic = aruco_dictionary(dictionary)
     try:
         return cv2.aruco.CharucoBoard(tuple(squares), float(square_m), float(marker_m), dic)
     except cv2.error:
-        raise HawkStereoError(f"--dictionary {dictionary} has too few markers for a {squares[0]}x{squares[1]} "
-                              "ChArUco board; pick a larger one (e.g. DICT_5X5_250)") from None
+        raise HawkStereoError(
+            f"--dictionary {dictionary} has too few markers for a {squares[0]}x{squares[1]} "
+            "ChArUco board; pick a larger one (e.g. DICT_5X5_250)"
+        ) from None
 
 
 def _images(pattern: str) -> list[Path]:
@@ -115,15 +121,23 @@ class StereoRig:
     pairs_skipped: list[str]
 
     def report(self) -> dict:
-        return {"rms_stereo_px": self.rms_stereo_px, "rms_left_px": self.rms_left_px, "rms_right_px": self.rms_right_px,
-                "vertical_error_px": self.vertical_error_px, "baseline_m": float(np.linalg.norm(self.T)),
-                "pairs_used": len(self.pairs_used), "pairs_skipped": self.pairs_skipped}
+        return {
+            "rms_stereo_px": self.rms_stereo_px,
+            "rms_left_px": self.rms_left_px,
+            "rms_right_px": self.rms_right_px,
+            "vertical_error_px": self.vertical_error_px,
+            "baseline_m": float(np.linalg.norm(self.T)),
+            "pairs_used": len(self.pairs_used),
+            "pairs_skipped": self.pairs_skipped,
+        }
 
 
 def _check_pairs(left_paths, right_paths, square_m):
     if len(left_paths) != len(right_paths):
-        raise HawkStereoError(f"{len(left_paths)} left and {len(right_paths)} right images; the globs must "
-                              "list the pairs in the same order")
+        raise HawkStereoError(
+            f"{len(left_paths)} left and {len(right_paths)} right images; the globs must "
+            "list the pairs in the same order"
+        )
     if not square_m > 0:
         raise HawkStereoError(f"--square must be a positive length in metres, got {square_m}")
 
@@ -143,7 +157,7 @@ def _read_pairs(left_paths, right_paths):
 def calibrate_stereo(left_paths, right_paths, board=(9, 6), square_m=0.025) -> StereoRig:
     _check_pairs(left_paths, right_paths, square_m)
     grid = np.zeros((board[0] * board[1], 3), np.float32)
-    grid[:, :2] = np.mgrid[0: board[0], 0: board[1]].T.reshape(-1, 2) * square_m
+    grid[:, :2] = np.mgrid[0 : board[0], 0 : board[1]].T.reshape(-1, 2) * square_m
     objects, lefts, rights, used, skipped, size = [], [], [], [], [], None
     for lp, rp, left, right in _read_pairs(left_paths, right_paths):
         size = left.shape[::-1]
@@ -156,13 +170,16 @@ def calibrate_stereo(left_paths, right_paths, board=(9, 6), square_m=0.025) -> S
         rights.append(cr)
         used.append(f"{lp.name}/{rp.name}")
     if len(used) < 3:
-        raise HawkStereoError(f"the {board[0]}x{board[1]} board was found in both views of {len(used)} pairs; "
-                              "at least 3 are needed (is --board the count of INNER corners?)")
+        raise HawkStereoError(
+            f"the {board[0]}x{board[1]} board was found in both views of {len(used)} pairs; "
+            "at least 3 are needed (is --board the count of INNER corners?)"
+        )
     return _solve((objects, lefts), (objects, rights), (objects, lefts, rights), size, used, skipped)
 
 
-def calibrate_stereo_charuco(left_paths, right_paths, squares=(7, 5), square_m=0.04, marker_m=0.03,
-                             dictionary="DICT_5X5_100") -> StereoRig:
+def calibrate_stereo_charuco(
+    left_paths, right_paths, squares=(7, 5), square_m=0.04, marker_m=0.03, dictionary="DICT_5X5_100"
+) -> StereoRig:
     """ChArUco pairs: per-view fits on every corner each view saw, the stereo fit on the shared ids."""
     _check_pairs(left_paths, right_paths, square_m)
     board = make_charuco_board(squares, square_m, marker_m, dictionary)
@@ -179,14 +196,17 @@ def calibrate_stereo_charuco(left_paths, right_paths, squares=(7, 5), square_m=0
         name = f"{lp.name}/{rp.name}"
         missing = [side for side, hit in found.items() if hit is None]
         if missing:
-            skipped.append(f"{name}: fewer than {MIN_CHARUCO_CORNERS} ChArUco corners in the {' and '.join(missing)} "
-                           f"view{'s' if len(missing) == 2 else ''}")
+            skipped.append(
+                f"{name}: fewer than {MIN_CHARUCO_CORNERS} ChArUco corners in the {' and '.join(missing)} "
+                f"view{'s' if len(missing) == 2 else ''}"
+            )
             continue
         (ol, il, idl), (_or, ir, idr) = found["left"], found["right"]
         common, kl, kr = np.intersect1d(idl, idr, assume_unique=True, return_indices=True)
         if len(common) < MIN_CHARUCO_CORNERS:
-            skipped.append(f"{name}: only {len(common)} ChArUco corners seen in both views "
-                           f"(at least {MIN_CHARUCO_CORNERS} needed)")
+            skipped.append(
+                f"{name}: only {len(common)} ChArUco corners seen in both views (at least {MIN_CHARUCO_CORNERS} needed)"
+            )
             continue
         objects.append(ol[kl])
         lefts.append(il[kl])
@@ -196,11 +216,15 @@ def calibrate_stereo_charuco(left_paths, right_paths, squares=(7, 5), square_m=0
     for side, (objs, _) in mono.items():
         if len(objs) < 3:
             folder = (left_paths if side == "left" else right_paths)[0].parent
-            raise HawkStereoError(f"the {label} was found in {len(objs)} {side} images in {folder}; at least 3 "
-                                  "are needed (check --charuco SQUARES, --dictionary and --marker)")
+            raise HawkStereoError(
+                f"the {label} was found in {len(objs)} {side} images in {folder}; at least 3 "
+                "are needed (check --charuco SQUARES, --dictionary and --marker)"
+            )
     if len(used) < 3:
-        raise HawkStereoError(f"the {label} was found in both views of {len(used)} pairs (with at least "
-                              f"{MIN_CHARUCO_CORNERS} shared corners); at least 3 are needed")
+        raise HawkStereoError(
+            f"the {label} was found in both views of {len(used)} pairs (with at least "
+            f"{MIN_CHARUCO_CORNERS} shared corners); at least 3 are needed"
+        )
     return _solve(mono["left"], mono["right"], (objects, lefts, rights), size, used, skipped)
 
 
@@ -210,12 +234,33 @@ def _solve(mono_left, mono_right, stereo, size, used, skipped) -> StereoRig:
     objects, lefts, rights = stereo
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6)
     rms, K1, D1, K2, D2, R, T, _E, _F = cv2.stereoCalibrate(
-        objects, lefts, rights, K1, D1, K2, D2, size, criteria=criteria, flags=cv2.CALIB_FIX_INTRINSIC)
+        objects, lefts, rights, K1, D1, K2, D2, size, criteria=criteria, flags=cv2.CALIB_FIX_INTRINSIC
+    )
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(K1, D1, K2, D2, size, R, T, flags=cv2.CALIB_ZERO_DISPARITY, alpha=0)
-    dy = [cv2.undistortPoints(cl, K1, D1, R=R1, P=P1)[:, 0, 1] - cv2.undistortPoints(cr, K2, D2, R=R2, P=P2)[:, 0, 1]
-          for cl, cr in zip(lefts, rights)]
-    return StereoRig(K1, D1, K2, D2, R, T.ravel(), R1, R2, P1, P2, Q, tuple(size), float(rms1), float(rms2),
-                     float(rms), float(np.median(np.abs(np.concatenate(dy)))), used, skipped)
+    dy = [
+        cv2.undistortPoints(cl, K1, D1, R=R1, P=P1)[:, 0, 1] - cv2.undistortPoints(cr, K2, D2, R=R2, P=P2)[:, 0, 1]
+        for cl, cr in zip(lefts, rights)
+    ]
+    return StereoRig(
+        K1,
+        D1,
+        K2,
+        D2,
+        R,
+        T.ravel(),
+        R1,
+        R2,
+        P1,
+        P2,
+        Q,
+        tuple(size),
+        float(rms1),
+        float(rms2),
+        float(rms),
+        float(np.median(np.abs(np.concatenate(dy)))),
+        used,
+        skipped,
+    )
 
 
 def write_rig_yaml(rig: StereoRig, path: Path, board, square_m: float, description: str | None = None) -> None:
@@ -246,11 +291,16 @@ def write_rig_yaml(rig: StereoRig, path: Path, board, square_m: float, descripti
 @click.argument("left_glob")
 @click.argument("right_glob")
 @click.option("--board", default="9x6", show_default=True, help="chessboard inner corners COLSxROWS")
-@click.option("--charuco", default=None, metavar="COLSxROWS",
-              help="a ChArUco board instead, its SQUARES COLSxROWS (with --square, --marker, --dictionary)")
+@click.option(
+    "--charuco",
+    default=None,
+    metavar="COLSxROWS",
+    help="a ChArUco board instead, its SQUARES COLSxROWS (with --square, --marker, --dictionary)",
+)
 @click.option("--square", "square_m", type=float, default=0.025, show_default=True, help="square side in metres")
-@click.option("--marker", "marker_m", type=float, default=None,
-              help="ChArUco marker side in metres [default: 0.75 x --square]")
+@click.option(
+    "--marker", "marker_m", type=float, default=None, help="ChArUco marker side in metres [default: 0.75 x --square]"
+)
 @click.option("--dictionary", default="DICT_5X5_100", show_default=True, help="ChArUco ArUco dictionary")
 @click.option("--out", "out_path", type=click.Path(path_type=Path), default=Path("calib.yaml"), show_default=True)
 @click.pass_context
@@ -260,29 +310,38 @@ def calibrate_command(ctx, left_glob, right_glob, board, charuco, square_m, mark
 
     from hawkstereo.imageio import atomic_write_text
 
-    explicit = {name for name in ("board", "marker_m", "dictionary")
-                if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT}
+    explicit = {
+        name
+        for name in ("board", "marker_m", "dictionary")
+        if ctx.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+    }
     if charuco is None:
         if explicit & {"marker_m", "dictionary"}:
-            raise HawkStereoError("--marker and --dictionary describe a ChArUco board; add --charuco COLSxROWS "
-                                  "(its squares) or drop them")
+            raise HawkStereoError(
+                "--marker and --dictionary describe a ChArUco board; add --charuco COLSxROWS (its squares) or drop them"
+            )
         board = parse_board(board)
         rig = calibrate_stereo(_images(left_glob), _images(right_glob), board, square_m)
         description = None
     else:
         if "board" in explicit:
-            raise HawkStereoError("--board (chessboard inner corners) and --charuco (ChArUco squares) exclude "
-                                  "each other; give one")
+            raise HawkStereoError(
+                "--board (chessboard inner corners) and --charuco (ChArUco squares) exclude each other; give one"
+            )
         board = parse_charuco(charuco)
         marker_m = 0.75 * square_m if marker_m is None else marker_m
         make_charuco_board(board, square_m, marker_m, dictionary)  # bad values fail before any image is read
         rig = calibrate_stereo_charuco(_images(left_glob), _images(right_glob), board, square_m, marker_m, dictionary)
-        description = (f"{board[0]}x{board[1]} ChArUco squares, square {square_m} m, marker {marker_m} m, "
-                       f"{dictionary} (T is in metres)")
+        description = (
+            f"{board[0]}x{board[1]} ChArUco squares, square {square_m} m, marker {marker_m} m, "
+            f"{dictionary} (T is in metres)"
+        )
     write_rig_yaml(rig, out_path, board, square_m, description)
     atomic_write_text(out_path.with_suffix(".report.json"), json.dumps(rig.report(), indent=2) + "\n")
     for line in rig.pairs_skipped:
         click.echo(f"hawkstereo: skipped {line}", err=True)
-    click.echo(f"{out_path}: {len(rig.pairs_used)} pairs, RMS {rig.rms_stereo_px:.3f} px (left {rig.rms_left_px:.3f}, "
-               f"right {rig.rms_right_px:.3f}), rectified vertical error {rig.vertical_error_px:.3f} px (median |dy|), "
-               f"baseline {np.linalg.norm(rig.T):.4f} m")
+    click.echo(
+        f"{out_path}: {len(rig.pairs_used)} pairs, RMS {rig.rms_stereo_px:.3f} px (left {rig.rms_left_px:.3f}, "
+        f"right {rig.rms_right_px:.3f}), rectified vertical error {rig.vertical_error_px:.3f} px (median |dy|), "
+        f"baseline {np.linalg.norm(rig.T):.4f} m"
+    )

@@ -76,21 +76,31 @@ def check_fovea(fovea_px, upscale: str) -> float | None:
     if not (math.isfinite(value) and value > 0):
         raise HawkStereoError(f"--fovea must be a positive number of pixels, got {fovea_px!r}")
     if upscale == "none":
-        raise HawkStereoError("--fovea needs --upscale (the deep fovea matches the upscaled pair); "
-                              "add e.g. --upscale bicubic or drop --fovea")
+        raise HawkStereoError(
+            "--fovea needs --upscale (the deep fovea matches the upscaled pair); "
+            "add e.g. --upscale bicubic or drop --fovea"
+        )
     from hawkstereo.stereo.classic import COMMON
 
     high = next(s.high for s in COMMON if s.name == "num_disparities")
     if value + 4 > high:
         raise HawkStereoError(
             f"--fovea {value:g} px is too large: the deep fovea searches fovea + 4 px, more than the matchers' "
-            f"{high:g} px; use a far-field threshold below {high - 4:g} px (typically 5-20)")
+            f"{high:g} px; use a far-field threshold below {high - 4:g} px (typically 5-20)"
+        )
     return value
 
 
-def check_limits(shape: tuple[int, int], calib: StereoCalibration, upscale: str, match_fn, params: dict | None,
-                 fovea_px: float | None, max_megapixels: float | None = DEFAULT_MAX_MEGAPIXELS,
-                 memory_limit_bytes: float | None = None) -> dict:
+def check_limits(
+    shape: tuple[int, int],
+    calib: StereoCalibration,
+    upscale: str,
+    match_fn,
+    params: dict | None,
+    fovea_px: float | None,
+    max_megapixels: float | None = DEFAULT_MAX_MEGAPIXELS,
+    memory_limit_bytes: float | None = None,
+) -> dict:
     """Refuse, before any stage runs, a pair the chosen stages cannot take; return the estimate.
 
     ``upscale`` "none" matches the native grid, any other upscaler the x2 grid (the upscaler contract).
@@ -101,16 +111,20 @@ def check_limits(shape: tuple[int, int], calib: StereoCalibration, upscale: str,
     eta = 1.0 if upscale == "none" else 2.0
     fine_pixels = h * w * eta * eta
     matched = f"{w}x{h} px ({h * w / 1e6:.1f} MP)" + (
-        f", {fine_pixels / 1e6:.1f} MP per view after the x2 --upscale" if eta != 1.0 else "")
+        f", {fine_pixels / 1e6:.1f} MP per view after the x2 --upscale" if eta != 1.0 else ""
+    )
     if max_megapixels is not None and fine_pixels > max_megapixels * 1e6:
         raise HawkStereoError(
             f"the pair is {matched}, more than --max-megapixels {max_megapixels:g}; downscale the images"
-            + (", drop --upscale" if eta != 1.0 else "") + " or raise --max-megapixels")
+            + (", drop --upscale" if eta != 1.0 else "")
+            + " or raise --max-megapixels"
+        )
     family = getattr(match_fn, "limits_family", None)
     if family is not None and fine_pixels > OPENCV_MAX_PIXELS:
         raise HawkStereoError(
             f"the pair is {matched}; OpenCV's matchers fail past {OPENCV_MAX_PIXELS / 1e6:.0f} MP per view "
-            "(its speckle filter overflows); downscale the images")
+            "(its speckle filter overflows); downscale the images"
+        )
     estimate = PIPELINE_BYTES_PER_PIXEL * h * w + (FINE_BYTES_PER_PIXEL * fine_pixels if eta != 1.0 else 0.0)
     if family is not None:
         from hawkstereo.stereo.classic import matcher_limits
@@ -131,7 +145,8 @@ def check_limits(shape: tuple[int, int], calib: StereoCalibration, upscale: str,
                     f"the images ({w}x{h} px) are too small for this matcher: {need['num_disparities']} "
                     f"disparities and a {need['block_size']} px window need at least {native_w}x{native_h} px; "
                     "use larger images or a smaller disparity range (--param num_disparities=N, or the "
-                    "calibration's ndisp/vmax)")
+                    "calibration's ndisp/vmax)"
+                )
             need_bytes = max(need_bytes, need["bytes"])
         estimate += need_bytes
     limit = memory_limit_bytes if memory_limit_bytes is not None else _default_memory_limit()
@@ -139,7 +154,8 @@ def check_limits(shape: tuple[int, int], calib: StereoCalibration, upscale: str,
         raise HawkStereoError(
             f"the pair is {matched} and needs about {estimate / 1e9:.1f} GB of memory, more than the "
             f"{limit / 1e9:.1f} GB available; downscale the images, narrow the disparity range"
-            + (" or use sgbm instead of an HH mode" if family == "hh" else ""))
+            + (" or use sgbm instead of an HH mode" if family == "hh" else "")
+        )
     return {"estimated_bytes": estimate, "matched_pixels": fine_pixels}
 
 
@@ -168,8 +184,13 @@ def textureless(view: np.ndarray, window: int = TEXTURE_WINDOW, min_std: float =
     return local_std(view, window) < min_std
 
 
-def agreement(left: np.ndarray, right: np.ndarray, disparity: np.ndarray, window: int = AGREEMENT_WINDOW,
-              min_zncc: float = AGREEMENT_MIN_ZNCC) -> float:
+def agreement(
+    left: np.ndarray,
+    right: np.ndarray,
+    disparity: np.ndarray,
+    window: int = AGREEMENT_WINDOW,
+    min_zncc: float = AGREEMENT_MIN_ZNCC,
+) -> float:
     """Fraction of valid pixels whose window in the left view correlates (ZNCC > ``min_zncc``) with the
     right view shifted by the disparity; NaN when no pixel is valid. Gain and offset do not matter."""
     valid = np.isfinite(disparity)
@@ -195,12 +216,22 @@ def view_warnings(left: np.ndarray, right: np.ndarray, calib: StereoCalibration)
     """Identical or swapped views (grey uint8, native grid): warnings, not errors."""
     diff = float(cv2.absdiff(left, right).mean())
     if diff < IDENTICAL_MAX_MEAN_DIFF:
-        return [warning("identical-views", f"the left and right views are (nearly) identical (mean difference "
-                        f"{diff:.2f} grey levels): there is no parallax, so no depth; pass two views of the rig")]
+        return [
+            warning(
+                "identical-views",
+                f"the left and right views are (nearly) identical (mean difference "
+                f"{diff:.2f} grey levels): there is no parallax, so no depth; pass two views of the rig",
+            )
+        ]
     swapped = swap_fraction(left, right, calib)
     if swapped is not None and swapped > SWAP_MIN_FRACTION:
-        return [warning("swapped-views", f"the views look swapped: {100 * swapped:.0f} % of the disparities "
-                        "matched on a downscaled copy are negative; pass the left view first")]
+        return [
+            warning(
+                "swapped-views",
+                f"the views look swapped: {100 * swapped:.0f} % of the disparities "
+                "matched on a downscaled copy are negative; pass the left view first",
+            )
+        ]
     return []
 
 
@@ -221,8 +252,17 @@ def swap_fraction(left: np.ndarray, right: np.ndarray, calib: StereoCalibration)
     r = 16 * math.ceil(max(16.0, max_d) / 16.0)
     if left.shape[1] < 2 * r + 16 or left.shape[0] < 16:
         return None
-    sgbm = cv2.StereoSGBM_create(minDisparity=-r, numDisparities=2 * r, blockSize=5, P1=8 * 25, P2=32 * 25,
-                                 disp12MaxDiff=1, uniquenessRatio=10, speckleWindowSize=50, speckleRange=2)
+    sgbm = cv2.StereoSGBM_create(
+        minDisparity=-r,
+        numDisparities=2 * r,
+        blockSize=5,
+        P1=8 * 25,
+        P2=32 * 25,
+        disp12MaxDiff=1,
+        uniquenessRatio=10,
+        speckleWindowSize=50,
+        speckleRange=2,
+    )
     disp = sgbm.compute(left, right).astype(np.float32) / 16.0
     valid = disp >= -r
     valid[:, : 2 * r] = False  # columns OpenCV cannot search

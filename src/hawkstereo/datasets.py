@@ -58,7 +58,11 @@ def load_dataset_dir(path: str | Path, require_gt: bool = True) -> GTPair:
     left = read_grey(path / "im0.png")
     gt = read_disparity(gt_file) if gt_file else np.full(left.shape, np.nan, np.float32)
     return GTPair(
-        name=path.name, left=left, right=read_grey(path / "im1.png"), gt=gt, calib=calib,
+        name=path.name,
+        left=left,
+        right=read_grey(path / "im1.png"),
+        gt=gt,
+        calib=calib,
         mask=_read_mask(mask_file) if mask_file.is_file() else None,
     )
 
@@ -78,8 +82,15 @@ def dataset_dirs(root: str | Path) -> list[Path]:
 
 # scikit-image's docstring gives the calibration valid for its down-sampled Motorcycle pair.
 MOTORCYCLE_SKIMAGE_CALIB = StereoCalibration(
-    fx=994.978, fy=994.978, cx=311.193, cy=254.877, baseline_m=0.193001, doffs=31.086,
-    width=741, height=500, max_disparity=70.0,
+    fx=994.978,
+    fy=994.978,
+    cx=311.193,
+    cy=254.877,
+    baseline_m=0.193001,
+    doffs=31.086,
+    width=741,
+    height=500,
+    max_disparity=70.0,
 )
 
 
@@ -90,9 +101,7 @@ def motorcycle_skimage() -> GTPair:
     left, right, disp = data.stereo_motorcycle()
     gt = np.asarray(disp, dtype=np.float32).copy()
     gt[~np.isfinite(gt)] = np.nan
-    return GTPair("Motorcycle-skimage", to_grey(left), to_grey(right), gt, MOTORCYCLE_SKIMAGE_CALIB,
-                  left_rgb=left)
-
+    return GTPair("Motorcycle-skimage", to_grey(left), to_grey(right), gt, MOTORCYCLE_SKIMAGE_CALIB, left_rgb=left)
 
 
 def motorcycle_640x400():
@@ -104,14 +113,26 @@ def motorcycle_640x400():
     left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
     sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
     c = pair.calib
-    calib = StereoCalibration(fx=c.fx * sx, fy=c.fy * sy, cx=sx * (c.cx + 0.5) - 0.5, cy=sy * (c.cy + 0.5) - 0.5,
-                              baseline_m=c.baseline_m, doffs=c.doffs * sx, width=640, height=400,
-                              max_disparity=c.max_disparity * sx)
+    calib = StereoCalibration(
+        fx=c.fx * sx,
+        fy=c.fy * sy,
+        cx=sx * (c.cx + 0.5) - 0.5,
+        cy=sy * (c.cy + 0.5) - 0.5,
+        baseline_m=c.baseline_m,
+        doffs=c.doffs * sx,
+        width=640,
+        height=400,
+        max_disparity=c.max_disparity * sx,
+    )
     return left, right, calib
+
 
 def _png_pair(name, left, right, gt, scale, mask=None) -> GTPair:
     return GTPair(
-        name, read_grey(left), read_grey(right), read_disparity(gt, png_scale=scale),
+        name,
+        read_grey(left),
+        read_grey(right),
+        read_disparity(gt, png_scale=scale),
         mask=_read_mask(mask) if mask else None,
     )
 
@@ -124,17 +145,40 @@ def gt_pairs(data_root: str | Path, include_changed: bool = True) -> list[GTPair
     pairs = [motorcycle_skimage()]
     b2t = root / "middlebury_2b-t"
     if (b2t / "Adirondack_gt.png").is_file():
-        pairs.append(_png_pair("Adirondack", b2t / "Adirondack_left.png", b2t / "Adirondack_right.png",
-                               b2t / "Adirondack_gt.png", 1, b2t / "Adirondack_mask.png"))
+        pairs.append(
+            _png_pair(
+                "Adirondack",
+                b2t / "Adirondack_left.png",
+                b2t / "Adirondack_right.png",
+                b2t / "Adirondack_gt.png",
+                1,
+                b2t / "Adirondack_mask.png",
+            )
+        )
         if include_changed and (b2t / "AdirondackE_right.png").is_file():
-            pairs.append(_png_pair("AdirondackE", b2t / "Adirondack_left.png", b2t / "AdirondackE_right.png",
-                                   b2t / "Adirondack_gt.png", 1, b2t / "Adirondack_mask.png"))
+            pairs.append(
+                _png_pair(
+                    "AdirondackE",
+                    b2t / "Adirondack_left.png",
+                    b2t / "AdirondackE_right.png",
+                    b2t / "Adirondack_gt.png",
+                    1,
+                    b2t / "Adirondack_mask.png",
+                )
+            )
     # middlebury_2b-t's Cones is the 2003 Cones pair again (identical scores): loaded once, below.
     m2003 = root / "middlebury2003_teddy_cones"
     for scene in ("teddy", "cones"):
         if (m2003 / f"{scene}_disp_02.png").is_file():
-            pairs.append(_png_pair(f"{scene.capitalize()}-2003", m2003 / f"{scene}_image_02.png",
-                                   m2003 / f"{scene}_image_06.png", m2003 / f"{scene}_disp_02.png", 4))
+            pairs.append(
+                _png_pair(
+                    f"{scene.capitalize()}-2003",
+                    m2003 / f"{scene}_image_02.png",
+                    m2003 / f"{scene}_image_06.png",
+                    m2003 / f"{scene}_disp_02.png",
+                    4,
+                )
+            )
     eth3d = root / "eth3d_two_view"
     if eth3d.is_dir():
         for folder in dataset_dirs(eth3d):
@@ -142,7 +186,6 @@ def gt_pairs(data_root: str | Path, include_changed: bool = True) -> list[GTPair
             pair.name = f"ETH3D-{folder.name}"
             pairs.append(pair)
     return pairs
-
 
 
 def synthetic_orchard_pairs(root: str | Path, resolution: str = "400p") -> list[GTPair]:

@@ -19,13 +19,35 @@ from hawkstereo.outputs import colourise, error_map
 from hawkstereo.pipeline import run_pipeline
 from hawkstereo.report import markdown_table, write_results
 
-TABLE_COLUMNS = ["pair", "preset", "enhance", "upscale", "matcher", "fovea_px", "bad0.5", "bad1", "bad2", "bad3",
-                 "bad4", "bad3_valid", "bad3_nonocc", "epe", "density", "accuracy", "far_rel_err_median",
-                 "far_coverage", "far_rel_err_common", "far_rel_err_all", "far_common_coverage", "match_s"]
+TABLE_COLUMNS = [
+    "pair",
+    "preset",
+    "enhance",
+    "upscale",
+    "matcher",
+    "fovea_px",
+    "bad0.5",
+    "bad1",
+    "bad2",
+    "bad3",
+    "bad4",
+    "bad3_valid",
+    "bad3_nonocc",
+    "epe",
+    "density",
+    "accuracy",
+    "far_rel_err_median",
+    "far_coverage",
+    "far_rel_err_common",
+    "far_rel_err_all",
+    "far_common_coverage",
+    "match_s",
+]
 
 
-def configs(enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",),
-            presets: list[str] = ()) -> list[dict]:
+def configs(
+    enhance: list[str], upscale: list[str], matcher: list[str], fovea: list[str] = ("none",), presets: list[str] = ()
+) -> list[dict]:
     """The cross product of stage names (a deep fovea only makes sense with an upscaler), then each preset."""
     from hawkstereo.presets import resolve
 
@@ -62,28 +84,34 @@ def matching_calibration(pair: GTPair) -> tuple[StereoCalibration, bool]:
     if not 0 < max_gt <= width:
         raise HawkStereoError(
             f"{pair.name}: the ground truth's largest disparity is {max_gt:g} px, outside (0, {width}] for "
-            f"{width} px wide images; check the GT file and its encoding")
+            f"{width} px wide images; check the GT file and its encoding"
+        )
     if pair.calib is not None:
         if pair.calib.max_disparity is None:
             return replace(pair.calib, max_disparity=min(1.1 * max_gt, width)), True
         return pair.calib, True
     h, w = pair.left.shape
-    stand_in = StereoCalibration(fx=1.0, fy=1.0, cx=w / 2, cy=h / 2, baseline_m=1.0, width=w, height=h,
-                                 max_disparity=min(1.1 * max_gt, width))
+    stand_in = StereoCalibration(
+        fx=1.0, fy=1.0, cx=w / 2, cy=h / 2, baseline_m=1.0, width=w, height=h, max_disparity=min(1.1 * max_gt, width)
+    )
     return stand_in, False
 
 
-def evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
-                  image_dir: Path | None = None) -> dict:
+def evaluate_pair(
+    pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None, image_dir: Path | None = None
+) -> dict:
     return _evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir)[0]
 
 
-def _evaluate_pair(pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None,
-                   image_dir: Path | None = None):
+def _evaluate_pair(
+    pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None, image_dir: Path | None = None
+):
     calib, real_calib = matching_calibration(pair)
     if pair.gt.shape != pair.left.shape:
-        raise HawkStereoError(f"{pair.name}: ground truth is {pair.gt.shape[1]}x{pair.gt.shape[0]} but the images are "
-                              f"{pair.left.shape[1]}x{pair.left.shape[0]}; use the GT of these images")
+        raise HawkStereoError(
+            f"{pair.name}: ground truth is {pair.gt.shape[1]}x{pair.gt.shape[0]} but the images are "
+            f"{pair.left.shape[1]}x{pair.left.shape[0]}; use the GT of these images"
+        )
     result = run_pipeline(pair.left, pair.right, calib, matcher_params=matcher_params, **config)
     disp = result.disparity.values
     stages = ("preset", "enhance", "upscale", "matcher", "fovea_px")
@@ -111,8 +139,9 @@ def _gt_max(gt: np.ndarray) -> float:
     return float(np.nanmax(gt)) if np.isfinite(gt).any() else 1.0
 
 
-def evaluate(pairs, config_list, far_threshold_px=10.0, matcher_params=None, image_dir=None, progress=None,
-             on_error=None) -> list[dict]:
+def evaluate(
+    pairs, config_list, far_threshold_px=10.0, matcher_params=None, image_dir=None, progress=None, on_error=None
+) -> list[dict]:
     """Every pair x config; a failing pair is reported through ``on_error`` and skipped."""
     rows = []
     for pair in pairs:
@@ -186,19 +215,38 @@ class EvaluationRun:
     errors: list[str]  # pairs or configs skipped, with the reason
 
 
-def run_evaluation(pairs, config_list, out_dir: Path, far_threshold_px: float, matcher_params: dict, images: bool,
-                   stem: str = "eval", errors: list[str] | None = None,
-                   progress: Callable[[], None] | None = None) -> EvaluationRun:
+def run_evaluation(
+    pairs,
+    config_list,
+    out_dir: Path,
+    far_threshold_px: float,
+    matcher_params: dict,
+    images: bool,
+    stem: str = "eval",
+    errors: list[str] | None = None,
+    progress: Callable[[], None] | None = None,
+) -> EvaluationRun:
     """Every pair x config, scored and written as ``stem.json`` + ``stem.md`` (and PNGs with ``images``).
 
     ``errors``: earlier skips (folders that did not load), listed with this run's under "Skipped".
     """
     errors = list(errors or [])
-    rows = evaluate(pairs, config_list, far_threshold_px, matcher_params, out_dir / "images" if images else None,
-                    progress=progress, on_error=errors.append)
+    rows = evaluate(
+        pairs,
+        config_list,
+        far_threshold_px,
+        matcher_params,
+        out_dir / "images" if images else None,
+        progress=progress,
+        on_error=errors.append,
+    )
     md = table(rows)
     if errors:
         md += "\nSkipped:\n" + "".join(f"- {e}\n" for e in errors)
-    write_results(out_dir, stem, {"far_threshold_px": far_threshold_px, "matcher_params": matcher_params,
-                                  "rows": rows, "errors": errors}, md)
+    write_results(
+        out_dir,
+        stem,
+        {"far_threshold_px": far_threshold_px, "matcher_params": matcher_params, "rows": rows, "errors": errors},
+        md,
+    )
     return EvaluationRun(rows, md, errors)

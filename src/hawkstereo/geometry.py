@@ -82,15 +82,19 @@ def write_cloud(path: str | Path, xyz: np.ndarray, colors: np.ndarray) -> None:
 
     def write(tmp):
         if not o3d.io.write_point_cloud(tmp, pcd, write_ascii=False):
-            raise HawkStereoError(f"Open3D could not write point cloud {path}; check the folder is writable and has space")
+            raise HawkStereoError(
+                f"Open3D could not write point cloud {path}; check the folder is writable and has space"
+            )
 
     write_atomically(Path(path), write)
 
 
 # Open3D's binary layout, written by hand for a cloud with no points (Open3D refuses to write one).
-_EMPTY_PLY = (b"ply\nformat binary_little_endian 1.0\ncomment Created by hawkstereo (no valid points)\n"
-              b"element vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
-              b"property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+_EMPTY_PLY = (
+    b"ply\nformat binary_little_endian 1.0\ncomment Created by hawkstereo (no valid points)\n"
+    b"element vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
+    b"property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+)
 
 
 def write_ply(path: str | Path, cloud: PointCloud) -> None:

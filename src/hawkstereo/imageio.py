@@ -157,7 +157,8 @@ def read_pfm(path: str | Path) -> np.ndarray:
             if width < 1 or height < 1 or not math.isfinite(scale) or scale == 0:
                 raise HawkStereoError(
                     f"PFM file {path} has a bad header (size {width}x{height}, scale {scale:g}); "
-                    "it needs a positive width and height and a non-zero scale")
+                    "it needs a positive width and height and a non-zero scale"
+                )
             data = np.frombuffer(handle.read(), dtype="<f4" if scale < 0 else ">f4")
     except FileNotFoundError:
         raise HawkStereoError(f"PFM file not found: {path}") from None

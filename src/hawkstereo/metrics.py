@@ -47,15 +47,17 @@ def disparity_metrics(pred: np.ndarray, gt: np.ndarray, mask: np.ndarray | None 
     return out
 
 
-def far_field_depth_error(
-    pred: np.ndarray, gt: np.ndarray, calib: StereoCalibration, max_gt_disparity: float
-) -> dict:
+def far_field_depth_error(pred: np.ndarray, gt: np.ndarray, calib: StereoCalibration, max_gt_disparity: float) -> dict:
     """Relative depth error |Z_pred - Z_gt| / Z_gt on pixels whose GT disparity <= threshold."""
     far = np.isfinite(gt) & (gt <= max_gt_disparity) & (gt + calib.doffs > 0)
     n_far = int(far.sum())
     if n_far == 0:
-        return {"n_far": 0, "far_coverage": float("nan"), "far_rel_err_median": float("nan"),
-                "far_rel_err_mean": float("nan")}
+        return {
+            "n_far": 0,
+            "far_coverage": float("nan"),
+            "far_rel_err_median": float("nan"),
+            "far_rel_err_mean": float("nan"),
+        }
     z_gt = calib.depth_from_disparity(np.where(far, gt, np.nan))
     z_pred = calib.depth_from_disparity(np.where(far, pred, np.nan))
     ok = far & np.isfinite(z_pred)
@@ -104,9 +106,11 @@ def far_field_common(preds: dict, gt: np.ndarray, calib: StereoCalibration, max_
     out = {}
     for k, r in rel.items():
         capped = np.where(np.isfinite(r[far]), np.minimum(r[far], INVALID_REL_ERR), INVALID_REL_ERR)
-        out[k] = {"far_rel_err_common": 100.0 * float(np.median(r[common])) if common.any() else float("nan"),
-                  "far_rel_err_all": 100.0 * float(np.median(capped)),
-                  "far_common_coverage": 100.0 * common.sum() / n_far}
+        out[k] = {
+            "far_rel_err_common": 100.0 * float(np.median(r[common])) if common.any() else float("nan"),
+            "far_rel_err_all": 100.0 * float(np.median(capped)),
+            "far_common_coverage": 100.0 * common.sum() / n_far,
+        }
     return out
 
 

@@ -25,8 +25,16 @@ except ImportError:  # pragma: no cover
     fcntl = None
 
 MANIFEST = "manifest.json"
-DEPTH_FILES = ("disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy", "uncertainty_m.npy", "uncertainty.png",
-               "cloud.ply", "summary.json")
+DEPTH_FILES = (
+    "disparity.pfm",
+    "disparity.png",
+    "depth_mm.png",
+    "depth.npy",
+    "uncertainty_m.npy",
+    "uncertainty.png",
+    "cloud.ply",
+    "summary.json",
+)
 
 
 def colourise(values: np.ndarray, vmax: float | None = None, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
@@ -43,8 +51,9 @@ def colourise(values: np.ndarray, vmax: float | None = None, colormap: int = cv2
 def error_map(pred: np.ndarray, gt: np.ndarray, max_error_px: float = 4.0) -> np.ndarray:
     """RGB map of |pred - gt|: blue (0) to red (>= max_error_px); no GT black; invalid white."""
     err = np.abs(pred - gt)
-    rgb = colourise(np.where(np.isfinite(gt), np.nan_to_num(err, nan=max_error_px), np.nan), max_error_px,
-                    cv2.COLORMAP_JET)
+    rgb = colourise(
+        np.where(np.isfinite(gt), np.nan_to_num(err, nan=max_error_px), np.nan), max_error_px, cv2.COLORMAP_JET
+    )
     rgb[np.isfinite(gt) & ~np.isfinite(pred)] = 255
     return rgb
 
@@ -67,8 +76,14 @@ def depth_limits_mask(depth_m: np.ndarray, min_depth_m: float | None = None, max
     return keep
 
 
-def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_depth_m: float | None = None,
-                        min_depth_m: float | None = None, max_sigma: tuple[float, bool] | None = None) -> dict:
+def write_depth_outputs(
+    out_dir: str | Path,
+    result,
+    image: np.ndarray,
+    max_depth_m: float | None = None,
+    min_depth_m: float | None = None,
+    max_sigma: tuple[float, bool] | None = None,
+) -> dict:
     """disparity.pfm + disparity.png, depth_mm.png + depth.npy, uncertainty_m.npy + uncertainty.png, cloud.ply.
 
     ``min_depth_m`` / ``max_depth_m`` apply to every output (a pixel outside is invalid in all of them);
@@ -116,16 +131,24 @@ def write_depth_outputs(out_dir: str | Path, result, image: np.ndarray, max_dept
     if len(cloud) == 0 and not (result.disparity.density == 0 and warnings):  # else a warning already says why
         if result.disparity.density == 0:
             reason = "no pixel got a disparity"
-        elif np.isfinite(result.depth_m).any() and (max_depth_m is not None or min_depth_m is not None) \
-                and not np.isfinite(depth_m).any():
+        elif (
+            np.isfinite(result.depth_m).any()
+            and (max_depth_m is not None or min_depth_m is not None)
+            and not np.isfinite(depth_m).any()
+        ):
             reason = "no point is within --min-depth/--max-depth"
         elif np.isfinite(depth_m).any() and max_sigma is not None:
             reason = "no point is as precise as --max-sigma"
         else:
             reason = "no disparity gives a positive depth (check the calibration's doffs and baseline)"
         warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
-    return {"points": len(cloud), "density": result.disparity.density, "warnings": warnings,
-            "files": files, **summary_extra}
+    return {
+        "points": len(cloud),
+        "density": result.disparity.density,
+        "warnings": warnings,
+        "files": files,
+        **summary_extra,
+    }
 
 
 # ---------------------------------------------------------------- output sets
@@ -172,10 +195,19 @@ def output_set(out_dir: str | Path, legacy_names=()):
         staging.mkdir()
         yield staging
         files = {str(p.relative_to(staging)): p.stat().st_size for p in sorted(staging.rglob("*")) if p.is_file()}
-        atomic_write_text(staging / MANIFEST, json.dumps({
-            "hawkstereo_output_set": 1, "complete": True,
-            "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"), "files": files,
-        }, indent=2) + "\n")
+        atomic_write_text(
+            staging / MANIFEST,
+            json.dumps(
+                {
+                    "hawkstereo_output_set": 1,
+                    "complete": True,
+                    "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                    "files": files,
+                },
+                indent=2,
+            )
+            + "\n",
+        )
         _publish(staging, out_dir, legacy_names)
     finally:
         shutil.rmtree(staging, ignore_errors=True)  # gone already after a successful publish
@@ -198,7 +230,8 @@ def _check_replaceable(out_dir: Path, legacy_names) -> None:
     if foreign:
         raise HawkStereoError(
             f"output folder {out_dir} already holds files hawkstereo did not write (e.g. {sorted(foreign)[0]!r}); "
-            "choose a new or empty folder")
+            "choose a new or empty folder"
+        )
 
 
 def _publish(staging: Path, out_dir: Path, legacy_names) -> None:

@@ -74,9 +74,11 @@ def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | N
     if refuses(check, tolerance):
         raise HawkStereoError(
             f"the pair does not look rectified: matched features are {check.offset_px:.1f} px apart vertically and "
-            f"the right view is rolled {check.rotation_deg:+.2f} deg ({check.inliers} of {check.matches} matches agree; "
+            f"the right view is rolled {check.rotation_deg:+.2f} deg "
+            f"({check.inliers} of {check.matches} matches agree; "
             f"tolerance {tolerance:.1f} px, {MAX_ROTATION_DEG:g} deg); rectify it first (cv2.stereoRectify, "
-            "--rectify) or pass --no-check-rectified")
+            "--rectify) or pass --no-check-rectified"
+        )
 
 
 def run_pipeline(
@@ -121,15 +123,17 @@ def run_pipeline(
     from hawkstereo import postprocess as post
     from hawkstereo import presets, uncertainty
 
-    stages = presets.resolve(preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px,
-                             fovea_matcher=fovea_matcher)
+    stages = presets.resolve(
+        preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px, fovea_matcher=fovea_matcher
+    )
     enhance, upscale, matcher = stages["enhance"], stages["upscale"], stages["matcher"]
     fovea_px, fovea_matcher = stages["fovea_px"], stages["fovea_matcher"] or stages["matcher"]
     left, right = prepare_pair(left, right, calib)
     if calib.max_disparity is not None and calib.max_disparity > left.shape[1]:
         raise HawkStereoError(
             f"the calibration's largest disparity (vmax/ndisp) {calib.max_disparity:g} px exceeds the image width "
-            f"{left.shape[1]} px; fix the calibration's disparity range or use the images it belongs to")
+            f"{left.shape[1]} px; fix the calibration's disparity range or use the images it belongs to"
+        )
     if calib.size is None:
         calib = calib.with_image_size(left.shape[1], left.shape[0])
     fovea_px = checks.check_fovea(fovea_px, upscale)
@@ -151,8 +155,9 @@ def run_pipeline(
 
             require_hitnet()
     learned_coarse = getattr(match_fn, "limits_family", None) is None
-    checks.check_limits(left.shape, calib, upscale, deep_fn if learned_coarse else match_fn, matcher_params,
-                        fovea_px, max_megapixels)
+    checks.check_limits(
+        left.shape, calib, upscale, deep_fn if learned_coarse else match_fn, matcher_params, fovea_px, max_megapixels
+    )
     if check_rectification:
         timed("check", check_rectified, left, right)
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
@@ -162,7 +167,8 @@ def run_pipeline(
         coarse_params = None if learned_coarse else matcher_params
         deep_params = matcher_params if learned_coarse or deep_fn is match_fn else None
         fine, native, source, extra = _foveated_match(
-            match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed)
+            match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
+        )
         source_names = [matcher, f"{fovea_matcher}@x{fine.eta:g}"]
         timings.setdefault("upscale", 0.0)
     else:
@@ -179,8 +185,17 @@ def run_pipeline(
             source_names = [f"{matcher}@x{eta:g}"]
     if postprocess != "none":
         native_params = None if fovea_px is not None and learned_coarse else matcher_params
-        values = timed("postprocess", post.apply, postprocess, native.values, e_left, e_right, matcher=matcher,
-                       calib=calib, params=native_params)
+        values = timed(
+            "postprocess",
+            post.apply,
+            postprocess,
+            native.values,
+            e_left,
+            e_right,
+            matcher=matcher,
+            calib=calib,
+            params=native_params,
+        )
         native = Disparity(np.asarray(values, np.float32), native.eta)
         if fine.eta == 1.0:
             fine = native
@@ -192,9 +207,18 @@ def run_pipeline(
     _, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
-    config = {"preset": preset, "enhance": enhance, "upscale": upscale, "matcher": matcher,
-              "matcher_params": matcher_params or {}, "fovea_px": fovea_px, **extra,
-              "disparity_sources": source_names, "uncertainty_sources": used, "postprocess": postprocess}
+    config = {
+        "preset": preset,
+        "enhance": enhance,
+        "upscale": upscale,
+        "matcher": matcher,
+        "matcher_params": matcher_params or {},
+        "fovea_px": fovea_px,
+        **extra,
+        "disparity_sources": source_names,
+        "uncertainty_sources": used,
+        "postprocess": postprocess,
+    }
     if fovea_px is not None:
         config["fovea_matcher"] = fovea_matcher
     return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source)
@@ -206,24 +230,34 @@ def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: boo
     flat = checks.textureless(left)
     keep = ~flat
     if flat.mean() > 0.5:
-        warnings.append(checks.warning("textureless", f"{100 * flat.mean():.0f} % of the left view has no texture "
-                                       "(flat, black or saturated); those pixels get no depth"))
+        warnings.append(
+            checks.warning(
+                "textureless",
+                f"{100 * flat.mean():.0f} % of the left view has no texture "
+                "(flat, black or saturated); those pixels get no depth",
+            )
+        )
     if verify:
         warnings += checks.view_warnings(left, right, calib)
         agree = checks.agreement(left, right, np.where(keep, native.values, np.nan))
         if agree < checks.AGREEMENT_MIN_FRACTION:
             keep[:] = False
-            warnings.append(checks.warning(
-                "views-disagree", f"the views do not match under the computed disparities (only {100 * agree:.0f} % "
-                "of the pixels correlate): the pair is not a stereo pair of one scene (noise, unrelated or "
-                "swapped views); no depth is reported"))
+            warnings.append(
+                checks.warning(
+                    "views-disagree",
+                    f"the views do not match under the computed disparities (only {100 * agree:.0f} % "
+                    "of the pixels correlate): the pair is not a stereo pair of one scene (noise, unrelated or "
+                    "swapped views); no depth is reported",
+                )
+            )
     if not keep.all():
         native = Disparity(np.where(keep, native.values, np.nan).astype(np.float32), native.eta)
         if fine.eta == 1.0:
             fine = native
         else:
-            fine_keep = cv2.resize(keep.astype(np.uint8), (fine.shape[1], fine.shape[0]),
-                                   interpolation=cv2.INTER_NEAREST).astype(bool)
+            fine_keep = cv2.resize(
+                keep.astype(np.uint8), (fine.shape[1], fine.shape[0]), interpolation=cv2.INTER_NEAREST
+            ).astype(bool)
             fine = Disparity(np.where(fine_keep, fine.values, np.nan).astype(np.float32), fine.eta)
     if native.density == 0 and not any(w["check"] == "views-disagree" for w in warnings):
         warnings.append(checks.warning("no-disparity", "no pixel got a disparity: the result is empty"))
@@ -237,8 +271,9 @@ FOVEA_RAMP = 2.0  # native px: the deep value's weight falls from 1 to 0 over fo
 FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the whole-frame value
 
 
-def far_tiles(coarse: np.ndarray, fovea_px: float, tile: int = FOVEA_TILE,
-              min_fraction: float = FOVEA_TILE_MIN_FRACTION) -> np.ndarray:
+def far_tiles(
+    coarse: np.ndarray, fovea_px: float, tile: int = FOVEA_TILE, min_fraction: float = FOVEA_TILE_MIN_FRACTION
+) -> np.ndarray:
     """Boolean (rows, cols) of tiles where enough of the whole-frame disparities are in the far field."""
     h, w = coarse.shape
     far = (np.isfinite(coarse) & (coarse <= fovea_px + FOVEA_RAMP)).astype(np.float32)
@@ -266,8 +301,9 @@ def _tile_runs(tiles: np.ndarray, merge_gap: int) -> list[tuple[int, int, int]]:
     return runs
 
 
-def _foveated_match(coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params,
-                    fovea_px, timed):
+def _foveated_match(
+    coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
+):
     """The hawk's two foveae: a shallow one at native resolution over the whole frame and range, a deep
     one at the fine grid, searched only over the far field's small disparities and only on the tiles
     that hold far-field pixels (both views super-resolved there, with the disparity margin on the left).
@@ -284,8 +320,9 @@ def _foveated_match(coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coar
     0 = whole-frame, 1 = deep; extra config).
     """
     h, w = e_left.shape
-    coarse = np.asarray(timed("match", coarse_fn, e_left, e_right, calib=calib, eta=1.0, params=coarse_params),
-                        np.float32)
+    coarse = np.asarray(
+        timed("match", coarse_fn, e_left, e_right, calib=calib, eta=1.0, params=coarse_params), np.float32
+    )
     if coarse.shape != e_left.shape:
         raise HawkStereoError(f"matcher returned a {coarse.shape} map for {e_left.shape} views")
     deep_params = {k: v for k, v in (deep_params or {}).items() if k not in ("num_disparities", "min_disparity")}
@@ -312,13 +349,14 @@ def _foveated_match(coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coar
             fine_values = np.full((int(round(h * eta)), int(round(w * eta))), np.nan, np.float32)
         crop_calib = calib.scaled(eta)
         try:
-            deep = np.asarray(timed("match", deep_fn, u_left, u_right, calib=crop_calib, eta=eta,
-                                    params=deep_params), np.float32)
+            deep = np.asarray(
+                timed("match", deep_fn, u_left, u_right, calib=crop_calib, eta=eta, params=deep_params), np.float32
+            )
         except HawkStereoError:
             continue  # a run too small to match at the image border: the whole-frame values stay
         k = int(round(eta))
         fy0, fx0 = (y0 - cy0) * k, (x0 - cx0) * k
-        fine_values[y0 * k:y1 * k, x0 * k:x1 * k] = deep[fy0:fy0 + (y1 - y0) * k, fx0:fx0 + (x1 - x0) * k]
+        fine_values[y0 * k : y1 * k, x0 * k : x1 * k] = deep[fy0 : fy0 + (y1 - y0) * k, fx0 : fx0 + (x1 - x0) * k]
         area += (y1 - y0) * (x1 - x0)
     extra = {"fovea_area_fraction": area / float(h * w), "fovea_tiles": int(tiles.sum())}
     if fine_values is None:  # no far field at all
@@ -328,8 +366,13 @@ def _foveated_match(coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coar
     deep_native = fine.to_native((h, w)).values
     with np.errstate(invalid="ignore"):
         weight = np.clip((fovea_px + FOVEA_RAMP - coarse) / (2 * FOVEA_RAMP), 0.0, 1.0)
-        use = (np.isfinite(coarse) & np.isfinite(deep_native) & (deep_native <= fovea_px + FOVEA_RAMP)
-               & (np.abs(deep_native - coarse) <= FOVEA_GATE) & (weight > 0))
+        use = (
+            np.isfinite(coarse)
+            & np.isfinite(deep_native)
+            & (deep_native <= fovea_px + FOVEA_RAMP)
+            & (np.abs(deep_native - coarse) <= FOVEA_GATE)
+            & (weight > 0)
+        )
     out = coarse.copy()
     out[use] = weight[use] * deep_native[use] + (1 - weight[use]) * coarse[use]
     source = np.where(use & (weight >= 0.5), 1, 0).astype(np.int8)

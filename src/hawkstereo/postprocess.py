@@ -39,7 +39,8 @@ def check_supported(name: str, matcher: str) -> None:
     if name == "wls" and matcher not in CLASSIC_MATCHERS:
         raise HawkStereoError(
             f"--postprocess wls needs a classic OpenCV matcher ({', '.join(CLASSIC_MATCHERS)}) for the right "
-            f"view's disparity; matcher '{matcher}' has none: use --postprocess median or fill, or --matcher sgbm-3way")
+            f"view's disparity; matcher '{matcher}' has none: use --postprocess median or fill, or --matcher sgbm-3way"
+        )
 
 
 def median_valid(disp: np.ndarray, ksize: int = MEDIAN_KSIZE) -> np.ndarray:
@@ -50,8 +51,9 @@ def median_valid(disp: np.ndarray, ksize: int = MEDIAN_KSIZE) -> np.ndarray:
         return d.copy()
     filled = np.where(valid, d, 0).astype(np.float32)
     out = cv2.medianBlur(filled, ksize) if ksize in (3, 5) else filled
-    n_valid = cv2.boxFilter(valid.astype(np.float32), -1, (ksize, ksize), normalize=False,
-                            borderType=cv2.BORDER_CONSTANT)
+    n_valid = cv2.boxFilter(
+        valid.astype(np.float32), -1, (ksize, ksize), normalize=False, borderType=cv2.BORDER_CONSTANT
+    )
     partial = valid & (n_valid < ksize * ksize - 0.5)  # a window with invalid pixels (or the border)
     if ksize not in (3, 5):
         partial = valid
@@ -81,8 +83,17 @@ def fill_rows(disp: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def wls(disp: np.ndarray, left: np.ndarray, right: np.ndarray, *, matcher: str, calib, params: dict | None = None,
-        lam: float = WLS_LAMBDA, sigma_color: float = WLS_SIGMA_COLOR) -> np.ndarray:
+def wls(
+    disp: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    *,
+    matcher: str,
+    calib,
+    params: dict | None = None,
+    lam: float = WLS_LAMBDA,
+    sigma_color: float = WLS_SIGMA_COLOR,
+) -> np.ndarray:
     """OpenCV's WLS filter on ``disp`` (the left view's map on the grid of ``left``/``right``)."""
     from hawkstereo.stereo.classic import create_matcher
 
@@ -106,8 +117,9 @@ def wls(disp: np.ndarray, left: np.ndarray, right: np.ndarray, *, matcher: str, 
     return out
 
 
-def apply(name: str, disp: np.ndarray, left: np.ndarray, right: np.ndarray, *, matcher: str, calib,
-          params: dict | None = None) -> np.ndarray:
+def apply(
+    name: str, disp: np.ndarray, left: np.ndarray, right: np.ndarray, *, matcher: str, calib, params: dict | None = None
+) -> np.ndarray:
     """``name`` (`POSTPROCESSORS`) applied to ``disp``; ``left``/``right``: the views it was matched on."""
     name = check_name(name)
     if name == "none":

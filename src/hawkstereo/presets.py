@@ -15,12 +15,10 @@ PRESETS: dict[str, dict] = {
     # hehdr + native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best
     "fast": {"enhance": "hehdr", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
     # hehdr + native SGBM 3-way + bicubic deep fovea on far tiles only
-    "hawk": {"enhance": "hehdr", "upscale": "bicubic", "matcher": "sgbm-3way", "fovea_px": 10.0,
-             "fovea_matcher": None},
+    "hawk": {"enhance": "hehdr", "upscale": "bicubic", "matcher": "sgbm-3way", "fovea_px": 10.0, "fovea_matcher": None},
     # HITNet on overlapping 240x320 tiles at the image's own resolution; needs the HITNet model.
     # Fusing it with the deep fovea was measured and lost on the far field (docs/presets.md).
-    "best": {"enhance": "none", "upscale": "none", "matcher": "hitnet-tiled", "fovea_px": None,
-             "fovea_matcher": None},
+    "best": {"enhance": "none", "upscale": "none", "matcher": "hitnet-tiled", "fovea_px": None, "fovea_matcher": None},
 }
 DEFAULT_PRESET = "hawk"  # what `hawkstereo depth` runs with no stage options; needs no data files
 LEGACY = {"enhance": "none", "upscale": "none", "matcher": "sgbm", "fovea_px": None, "fovea_matcher": None}

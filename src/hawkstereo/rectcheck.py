@@ -61,8 +61,11 @@ def matches(left: np.ndarray, right: np.ndarray, max_features: int = MAX_FEATURE
     bf = cv2.BFMatcher(cv2.NORM_L2)
     fwd = bf.knnMatch(des1, des2, k=2)
     back = {m.queryIdx: m.trainIdx for m in bf.match(des2, des1)}
-    pairs = [(m.queryIdx, m.trainIdx) for m, n in (p for p in fwd if len(p) == 2)
-             if m.distance < RATIO * n.distance and back.get(m.trainIdx) == m.queryIdx]
+    pairs = [
+        (m.queryIdx, m.trainIdx)
+        for m, n in (p for p in fwd if len(p) == 2)
+        if m.distance < RATIO * n.distance and back.get(m.trainIdx) == m.queryIdx
+    ]
     if not pairs:
         return empty, empty
     p1 = np.array([kp1[i].pt for i, _ in pairs], np.float32)
@@ -102,8 +105,9 @@ def row_check(left: np.ndarray, right: np.ndarray) -> RowCheck:
     scale = min(1.0, MAX_WIDTH / w)
     if scale < 1.0:
         size = (int(round(w * scale)), int(round(h * scale)))
-        q1, q2 = matches(cv2.resize(left, size, interpolation=cv2.INTER_AREA),
-                         cv2.resize(right, size, interpolation=cv2.INTER_AREA))
+        q1, q2 = matches(
+            cv2.resize(left, size, interpolation=cv2.INTER_AREA), cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+        )
         p1, p2 = (q1 + 0.5) / scale - 0.5, (q2 + 0.5) / scale - 0.5  # pixel-centre convention
     else:
         p1, p2 = matches(left, right)

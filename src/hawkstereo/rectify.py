@@ -140,13 +140,16 @@ def _kalibr_camera(path: Path):
             f"calibration {path}: camera_model '{model}' with distortion_model '{distortion}' is not supported; "
             "only pinhole radial-tangential (radtan) is: recalibrate with that model"
         )
-    fu, fv, cu, cv = _finite_array(_field(values, "intrinsics", path, "[fu, fv, cu, cv]"), (4,),
-                                   f"{path} field 'intrinsics'")
+    fu, fv, cu, cv = _finite_array(
+        _field(values, "intrinsics", path, "[fu, fv, cu, cv]"), (4,), f"{path} field 'intrinsics'"
+    )
     coeffs = _field(values, "distortion_coefficients", path, "[k1, k2, p1, p2]")
-    dist = _finite_array(coeffs, (len(coeffs),) if isinstance(coeffs, list) else (4,),
-                         f"{path} field 'distortion_coefficients'")
-    resolution = _finite_array(_field(values, "resolution", path, "[width, height]"), (2,),
-                               f"{path} field 'resolution'")
+    dist = _finite_array(
+        coeffs, (len(coeffs),) if isinstance(coeffs, list) else (4,), f"{path} field 'distortion_coefficients'"
+    )
+    resolution = _finite_array(
+        _field(values, "resolution", path, "[width, height]"), (2,), f"{path} field 'resolution'"
+    )
     t_bs = _field(values, "T_BS", path, "4x4 body-from-sensor, rows/cols/data")
     data = t_bs.get("data") if isinstance(t_bs, dict) else t_bs  # also a plain nested list
     t_bs = _finite_array(data, (4, 4), f"{path} field 'T_BS'")
@@ -170,8 +173,17 @@ def load_kalibr_pair(left_yaml: str | Path, right_yaml: str | Path) -> RawStereo
             "differ in resolution; both views must share one image size"
         )
     t_rl = np.linalg.inv(tb2) @ tb1
-    return _build(f"{left_yaml},{right_yaml}", K_left=k1, dist_left=d1, K_right=k2, dist_right=d2,
-                  R=t_rl[:3, :3], T=t_rl[:3, 3], size=size1, T_body_left=tb1)
+    return _build(
+        f"{left_yaml},{right_yaml}",
+        K_left=k1,
+        dist_left=d1,
+        K_right=k2,
+        dist_right=d2,
+        R=t_rl[:3, :3],
+        T=t_rl[:3, 3],
+        size=size1,
+        T_body_left=tb1,
+    )
 
 
 # ---------------------------------------------------------------- OpenCV FileStorage
@@ -204,8 +216,9 @@ def _cv_get(fs, name: str, path: Path) -> np.ndarray:
         values = _node_values(fs.getNode(key))
         if values is not None:
             return values
-    raise HawkStereoError(f"calibration {path} lacks '{name}' (also tried {', '.join(_CV_KEYS[name][1:])}); "
-                          "write it from stereoCalibrate")
+    raise HawkStereoError(
+        f"calibration {path} lacks '{name}' (also tried {', '.join(_CV_KEYS[name][1:])}); write it from stereoCalibrate"
+    )
 
 
 def _cv_size(fs, path: Path) -> tuple[int, int]:
@@ -216,8 +229,9 @@ def _cv_size(fs, path: Path) -> tuple[int, int]:
         values = _node_values(fs.getNode(key))
         if values is not None and values.size == 2 and np.all(np.isfinite(values)):
             return int(values.ravel()[0]), int(values.ravel()[1])
-    raise HawkStereoError(f"calibration {path} lacks the image size; add image_width and image_height "
-                          "(or size: [width, height])")
+    raise HawkStereoError(
+        f"calibration {path} lacks the image size; add image_width and image_height (or size: [width, height])"
+    )
 
 
 def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
@@ -236,8 +250,10 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     except (cv2.error, SystemError) as exc:  # the Python binding wraps a parse error in SystemError
         cause = exc if isinstance(exc, cv2.error) else exc.__cause__
         reason = getattr(cause, "err", None) or "cannot parse it"
-        raise HawkStereoError(f"calibration {path} is not an OpenCV YAML/XML file ({reason}); "
-                              "pass a stereoCalibrate YAML/XML, a EuRoC mav0 folder or LEFT.yaml,RIGHT.yaml") from None
+        raise HawkStereoError(
+            f"calibration {path} is not an OpenCV YAML/XML file ({reason}); "
+            "pass a stereoCalibrate YAML/XML, a EuRoC mav0 folder or LEFT.yaml,RIGHT.yaml"
+        ) from None
     if not fs.isOpened():
         raise HawkStereoError(f"calibration {path} cannot be opened as OpenCV YAML/XML")
     try:
@@ -248,8 +264,16 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     rotation = values["R"]
     if rotation.size == 3:  # a Rodrigues vector, as solvePnP-style tools write
         rotation = cv2.Rodrigues(_finite_array(rotation, (3,), f"{path} field 'R'"))[0]
-    return _build(path, K_left=values["K1"], dist_left=values["D1"], K_right=values["K2"],
-                  dist_right=values["D2"], R=rotation, T=values["T"], size=size)
+    return _build(
+        path,
+        K_left=values["K1"],
+        dist_left=values["D1"],
+        K_right=values["K2"],
+        dist_right=values["D2"],
+        R=rotation,
+        T=values["T"],
+        size=size,
+    )
 
 
 def load_raw_calibration(spec: str | Path) -> RawStereoCalibration:
@@ -319,19 +343,32 @@ def make_rectifier(raw: RawStereoCalibration, alpha: float = 0.0) -> Rectifier:
     if not (isinstance(alpha, (int, float)) and 0.0 <= alpha <= 1.0):
         raise HawkStereoError(f"rectification alpha must be in [0, 1], got {alpha!r}")
     r1, r2, p1, p2, _q, _roi1, _roi2 = cv2.stereoRectify(
-        raw.K_left, raw.dist_left, raw.K_right, raw.dist_right, raw.size, raw.R, raw.T,
-        flags=cv2.CALIB_ZERO_DISPARITY, alpha=float(alpha),
+        raw.K_left,
+        raw.dist_left,
+        raw.K_right,
+        raw.dist_right,
+        raw.size,
+        raw.R,
+        raw.T,
+        flags=cv2.CALIB_ZERO_DISPARITY,
+        alpha=float(alpha),
     )
     # stereoRectify puts the baseline on y when the rig is mostly vertical; the matchers are horizontal.
     if abs(p2[1, 3]) > abs(p2[0, 3]):
-        raise HawkStereoError(f"the rig is vertical (T = {raw.T.round(4).tolist()} m); only side-by-side "
-                              "stereo is supported: rotate the images by 90 degrees and recalibrate")
+        raise HawkStereoError(
+            f"the rig is vertical (T = {raw.T.round(4).tolist()} m); only side-by-side "
+            "stereo is supported: rotate the images by 90 degrees and recalibrate"
+        )
     if p2[0, 3] >= 0:  # x of the right camera in the rectified frame must be positive
-        raise HawkStereoError(f"the right camera is left of the left one (T = {raw.T.round(4).tolist()} m); "
-                              "swap the left and right images and calibrations")
+        raise HawkStereoError(
+            f"the right camera is left of the left one (T = {raw.T.round(4).tolist()} m); "
+            "swap the left and right images and calibrations"
+        )
     calib = calibration_from_projections(p1, p2, raw.size)
-    maps = (*cv2.initUndistortRectifyMap(raw.K_left, raw.dist_left, r1, p1, raw.size, cv2.CV_32FC1),
-            *cv2.initUndistortRectifyMap(raw.K_right, raw.dist_right, r2, p2, raw.size, cv2.CV_32FC1))
+    maps = (
+        *cv2.initUndistortRectifyMap(raw.K_left, raw.dist_left, r1, p1, raw.size, cv2.CV_32FC1),
+        *cv2.initUndistortRectifyMap(raw.K_right, raw.dist_right, r2, p2, raw.size, cv2.CV_32FC1),
+    )
     return Rectifier(raw, calib, r1, maps, r2, p1, p2)
 
 
@@ -344,7 +381,9 @@ def rectify_pair(rectifier: Rectifier, left: np.ndarray, right: np.ndarray) -> t
     for name, image, (map_x, map_y) in (("left", left, rectifier.maps[:2]), ("right", right, rectifier.maps[2:])):
         image = to_uint8(to_grey(np.asarray(image)))
         if (image.shape[1], image.shape[0]) != (width, height):
-            raise HawkStereoError(f"{name} image is {image.shape[1]}x{image.shape[0]} but the rectification "
-                                  f"calibration is for {width}x{height}; use the images that calibration belongs to")
+            raise HawkStereoError(
+                f"{name} image is {image.shape[1]}x{image.shape[0]} but the rectification "
+                f"calibration is for {width}x{height}; use the images that calibration belongs to"
+            )
         out.append(cv2.remap(image, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0))
     return out[0], out[1]

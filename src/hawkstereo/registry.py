@@ -11,7 +11,8 @@ is a clear error instead of a stage called with the wrong arguments.
 from __future__ import annotations
 
 import importlib
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 from hawkstereo.errors import HawkStereoError
 

@@ -11,8 +11,16 @@ from pathlib import Path
 
 from hawkstereo.imageio import atomic_write_text
 
-_PACKAGES = ("hawkstereo", "numpy", "opencv-contrib-python-headless", "scikit-image", "open3d-cpu",
-             "onnxruntime", "torch", "mitsuba")
+_PACKAGES = (
+    "hawkstereo",
+    "numpy",
+    "opencv-contrib-python-headless",
+    "scikit-image",
+    "open3d-cpu",
+    "onnxruntime",
+    "torch",
+    "mitsuba",
+)
 
 
 def environment() -> dict:

@@ -32,7 +32,7 @@ class Disparity:
     def density(self) -> float:
         return float(np.isfinite(self.values).mean())
 
-    def to_native(self, native_shape: tuple[int, int] | None = None) -> "Disparity":
+    def to_native(self, native_shape: tuple[int, int] | None = None) -> Disparity:
         """Map to the native grid: average each eta x eta block of valid values, divide by eta.
 
         A native pixel centre x sits at eta (x + 0.5) - 0.5 on the fine grid, i.e. at the centre

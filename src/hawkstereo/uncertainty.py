@@ -110,10 +110,17 @@ def fit_table(samples: list[dict]) -> dict:
         firstg = next((g for g in good if np.isfinite(g)), 0.5)
         good = [firstg if not np.isfinite(g) else g for g in good]
         sigma = list(np.maximum.accumulate(np.maximum(sigma, 0.01)))
-        table[source] = {"sigma_d_px": [round(float(s), 4) for s in sigma],
-                         "p_within_1px": [round(float(g), 4) for g in good], "pixels": count}
-    return {"roughness_edges_px": [float(x) for x in ROUGHNESS_EDGES[:-1]] + ["inf"],
-            "window_px": ROUGHNESS_WINDOW, "coverage_quantile": COVERAGE_QUANTILE, "sources": table}
+        table[source] = {
+            "sigma_d_px": [round(float(s), 4) for s in sigma],
+            "p_within_1px": [round(float(g), 4) for g in good],
+            "pixels": count,
+        }
+    return {
+        "roughness_edges_px": [float(x) for x in ROUGHNESS_EDGES[:-1]] + ["inf"],
+        "window_px": ROUGHNESS_WINDOW,
+        "coverage_quantile": COVERAGE_QUANTILE,
+        "sources": table,
+    }
 
 
 @lru_cache(maxsize=1)
@@ -137,8 +144,13 @@ def _entry(table: dict, source: str) -> tuple[dict, str]:
     return sources[worst], worst
 
 
-def estimate(disparity: np.ndarray, source_map: np.ndarray, source_names: list[str], calib: StereoCalibration,
-             table: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
+def estimate(
+    disparity: np.ndarray,
+    source_map: np.ndarray,
+    source_names: list[str],
+    calib: StereoCalibration,
+    table: dict | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """(sigma_d px, depth sigma m, confidence, which table row each source used); native grid, NaN/0 invalid."""
     table = shipped_table() if table is None else table
     d = np.asarray(disparity, np.float32)
@@ -173,8 +185,9 @@ def parse_max_sigma(text) -> tuple[float, bool]:
     except ValueError:
         value = float("nan")
     if not (np.isfinite(value) and value > 0):
-        raise HawkStereoError(f"--max-sigma must be a positive number of metres (0.5) or a percentage of the depth "
-                              f"(5%), got '{text}'")
+        raise HawkStereoError(
+            f"--max-sigma must be a positive number of metres (0.5) or a percentage of the depth (5%), got '{text}'"
+        )
     return (value / 100.0 if relative else value), relative
 
 

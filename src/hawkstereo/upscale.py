@@ -42,4 +42,3 @@ def bicubic(left: np.ndarray, right: np.ndarray):
 
 def lanczos(left: np.ndarray, right: np.ndarray):
     return _resize_x2(left, cv2.INTER_LANCZOS4), _resize_x2(right, cv2.INTER_LANCZOS4), 2.0
-

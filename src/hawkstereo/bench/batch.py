@@ -27,8 +27,11 @@ class Setting:
     workers: int | None
 
 
-SETTINGS = (Setting("local (in-process)", "local", None), Setting("dask, 1 worker", "processes", 1),
-            Setting("dask, 2 workers", "processes", 2))
+SETTINGS = (
+    Setting("local (in-process)", "local", None),
+    Setting("dask, 1 worker", "processes", 1),
+    Setting("dask, 2 workers", "processes", 2),
+)
 BASELINE = "dask, 1 worker"  # speedups are against one worker process
 
 
@@ -67,11 +70,16 @@ class BatchRow:
     speedup_vs_1_worker: float
 
 
-COLUMNS = {"setting": "setting", "frames_per_s": "frames/s", "speedup_vs_1_worker": "x 1 worker",
-           "total_s": "total s (incl. start-up)"}
+COLUMNS = {
+    "setting": "setting",
+    "frames_per_s": "frames/s",
+    "speedup_vs_1_worker": "x 1 worker",
+    "total_s": "total s (incl. start-up)",
+}
 
 
 # cases
+
 
 def make_sequence(root: Path, frames: int, spec: Sequence = SEQUENCE) -> Path:
     """``left/``, ``right/`` PNGs and a Middlebury ``calib.txt``: a folder sequence `run_batch` reads."""
@@ -87,20 +95,36 @@ def make_sequence(root: Path, frames: int, spec: Sequence = SEQUENCE) -> Path:
         wide = cv2.GaussianBlur(wide, (0, 0), spec.blur_sigma_px)
         wide = cv2.normalize(wide, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
         write_image(root / "left" / f"{k:05d}.png", wide[:, : spec.width_px])
-        write_image(root / "right" / f"{k:05d}.png", wide[:, spec.disparity_px:])
-    calib = StereoCalibration(spec.focal_px, spec.focal_px, spec.width_px / 2, spec.height_px / 2, spec.baseline_m,
-                              width=spec.width_px, height=spec.height_px, max_disparity=spec.max_disparity_px)
+        write_image(root / "right" / f"{k:05d}.png", wide[:, spec.disparity_px :])
+    calib = StereoCalibration(
+        spec.focal_px,
+        spec.focal_px,
+        spec.width_px / 2,
+        spec.height_px / 2,
+        spec.baseline_m,
+        width=spec.width_px,
+        height=spec.height_px,
+        max_disparity=spec.max_disparity_px,
+    )
     write_middlebury_calib(calib, root / "calib.txt")
     return root
 
 
 def stage_settings(matcher: str) -> dict:
     """`run_batch`'s settings: only the matcher, no enhancement, upscaling or rectification check."""
-    return {"enhance": "none", "upscale": "none", "matcher": matcher, "matcher_params": {}, "fovea_px": None,
-            "max_depth_m": None, "check_rectified": False}
+    return {
+        "enhance": "none",
+        "upscale": "none",
+        "matcher": matcher,
+        "matcher_params": {},
+        "fovea_px": None,
+        "max_depth_m": None,
+        "check_rectified": False,
+    }
 
 
 # run
+
 
 def measure(source: Path, work: Path, setting: Setting, frames: int, repeats: int, matcher: str) -> Measurement:
     from hawkstereo.batch import run_batch
@@ -110,8 +134,9 @@ def measure(source: Path, work: Path, setting: Setting, frames: int, repeats: in
     for r in range(repeats):
         out = work / f"out_{setting.scheduler}_{setting.workers}_{r}"
         start = time.perf_counter()
-        summary = run_batch(source, out, stage_settings(matcher), scheduler=setting.scheduler,
-                            workers=setting.workers, progress=False)
+        summary = run_batch(
+            source, out, stage_settings(matcher), scheduler=setting.scheduler, workers=setting.workers, progress=False
+        )
         totals.append(time.perf_counter() - start)
         if summary["done"] != frames:
             raise HawkStereoError(f"{setting.label}: {summary['done']} of {frames} frames done: {summary['failures']}")
@@ -122,23 +147,29 @@ def measure(source: Path, work: Path, setting: Setting, frames: int, repeats: in
 
 # summary
 
+
 def summarise(measurements: list[Measurement], baseline: str = BASELINE) -> list[BatchRow]:
     """Median frames/s and total time per setting, and the speedup over the baseline's median frames/s."""
     medians = {m.setting: statistics.median(m.rates) for m in measurements}
     base = medians[baseline]
-    return [BatchRow(m.setting, medians[m.setting], statistics.median(m.totals_s), m.rates, medians[m.setting] / base)
-            for m in measurements]
+    return [
+        BatchRow(m.setting, medians[m.setting], statistics.median(m.totals_s), m.rates, medians[m.setting] / base)
+        for m in measurements
+    ]
 
 
 # report
 
+
 def markdown(rows: list[BatchRow], frames: int, matcher: str, repeats: int, env: dict, load: dict) -> str:
     from hawkstereo.report import markdown_table
 
-    return (f"Batch throughput, {frames} frames {SEQUENCE.width_px}x{SEQUENCE.height_px}, `{matcher}`, median of "
-            f"{repeats} runs, {env['cpu_count']} CPU cores ({env['processor']}, Python {env['python']}), 1-min load "
-            f"average {load['before']} before / {load['after']} after:\n\n"
-            + markdown_table([asdict(r) for r in rows], list(COLUMNS), list(COLUMNS.values())))
+    return (
+        f"Batch throughput, {frames} frames {SEQUENCE.width_px}x{SEQUENCE.height_px}, `{matcher}`, median of "
+        f"{repeats} runs, {env['cpu_count']} CPU cores ({env['processor']}, Python {env['python']}), 1-min load "
+        f"average {load['before']} before / {load['after']} after:\n\n"
+        + markdown_table([asdict(r) for r in rows], list(COLUMNS), list(COLUMNS.values()))
+    )
 
 
 def run_benchmark(frames: int, repeats: int, matcher: str, out: Path) -> str:
@@ -162,8 +193,9 @@ def run_benchmark(frames: int, repeats: int, matcher: str, out: Path) -> str:
 @click.option("--frames", type=int, default=32, show_default=True, help="frames in the synthetic sequence")
 @click.option("--repeats", type=int, default=3, show_default=True, help="runs per setting (median reported)")
 @click.option("--matcher", default="sgbm", show_default=True)
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_batch"),
-              show_default=True)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_batch"), show_default=True
+)
 def bench_batch_command(frames, repeats, matcher, out):
     """hawkstereo batch throughput: in-process, and a Dask LocalCluster of 1 and 2 worker processes."""
     click.echo(run_benchmark(frames, repeats, matcher, out))

@@ -41,6 +41,7 @@ class SurveyRow:
 
 # cases
 
+
 def calibrated_pairs(data: Path) -> list[Case]:
     """MiddEval3 quarter-size, ETH3D playground, the OAK-D demo pairs and the first Karlsruhe frames."""
     out = []
@@ -52,8 +53,14 @@ def calibrated_pairs(data: Path) -> list[Case]:
         out.append(Case("ETH3D-playground", d / "im0.png", d / "im1.png", d / "calib.txt"))
     oak = data / "oakd_stereodemo"
     for left in sorted(oak.glob("*_left.png")):
-        out.append(Case(f"OAK-D-{left.name[:-9]}", left, left.with_name(left.name.replace("_left", "_right")),
-                        oak / "stereodemo_calibration.json"))
+        out.append(
+            Case(
+                f"OAK-D-{left.name[:-9]}",
+                left,
+                left.with_name(left.name.replace("_left", "_right")),
+                oak / "stereodemo_calibration.json",
+            )
+        )
     ka = data / "karlsruhe_2010_03_09_drive_0023"
     for left in sorted((ka / "images").glob("I1_*.png"))[:KARLSRUHE_FRAMES]:
         out.append(Case(f"Karlsruhe-{left.stem[3:]}", left, left.with_name("I2" + left.name[2:]), ka / "calib.txt"))
@@ -61,6 +68,7 @@ def calibrated_pairs(data: Path) -> list[Case]:
 
 
 # run
+
 
 def survey_pair(case: Case, out_dir: Path, enhance: str, upscale: str, matcher: str) -> SurveyRow:
     """One pair through `hawkstereo depth`'s library calls, its outputs in ``out_dir``; a refused pair is a row."""
@@ -78,18 +86,35 @@ def survey_pair(case: Case, out_dir: Path, enhance: str, upscale: str, matcher: 
         calib = load_calibration(case.calib)
         left, right = read_grey(case.left), read_grey(case.right)
         # as `hawkstereo depth` runs it: the default preset fills what the stage options leave unset
-        result = run_pipeline(left, right, calib, preset=DEFAULT_PRESET, enhance=enhance, upscale=upscale,
-                              matcher=matcher, matcher_params={}, check_rectification=True)
+        result = run_pipeline(
+            left,
+            right,
+            calib,
+            preset=DEFAULT_PRESET,
+            enhance=enhance,
+            upscale=upscale,
+            matcher=matcher,
+            matcher_params={},
+            check_rectification=True,
+        )
         with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
             summary = write_depth_outputs(staging, result, left)
     except (HawkStereoError, OSError) as exc:
         click.echo(f"{case.pair}: {exc}", err=True)
         return SurveyRow(case.pair, EXIT_BAD_INPUT)
-    return SurveyRow(case.pair, 0, summary["points"], 100 * summary["density"], finite_median(result.depth_m),
-                     float(np.nanpercentile(result.depth_m, 95)), 1000 * result.timings_s["total"])
+    return SurveyRow(
+        case.pair,
+        0,
+        summary["points"],
+        100 * summary["density"],
+        finite_median(result.depth_m),
+        float(np.nanpercentile(result.depth_m, 95)),
+        1000 * result.timings_s["total"],
+    )
 
 
 # summary (the rows are the summary: one per pair)
+
 
 def row_dict(row: SurveyRow) -> dict:
     """A row for JSON and the table: a refused pair has only its name and exit code."""
@@ -99,15 +124,23 @@ def row_dict(row: SurveyRow) -> dict:
 
 # report
 
+
 def markdown(rows: list[SurveyRow], enhance: str, upscale: str, matcher: str) -> str:
     from hawkstereo.report import markdown_table
 
-    return (f"`hawkstereo depth --enhance {enhance} --upscale {upscale} --matcher {matcher}`\n\n"
-            + markdown_table([row_dict(r) for r in rows], COLUMNS))
+    return f"`hawkstereo depth --enhance {enhance} --upscale {upscale} --matcher {matcher}`\n\n" + markdown_table(
+        [row_dict(r) for r in rows], COLUMNS
+    )
 
 
-def run_benchmark(data: Path, out: Path, enhance: str = "none", upscale: str = "none", matcher: str = "sgbm",
-                  cases: list[Case] | None = None) -> str:
+def run_benchmark(
+    data: Path,
+    out: Path,
+    enhance: str = "none",
+    upscale: str = "none",
+    matcher: str = "sgbm",
+    cases: list[Case] | None = None,
+) -> str:
     from rich.progress import track
 
     from hawkstereo.report import write_results
@@ -121,10 +154,16 @@ def run_benchmark(data: Path, out: Path, enhance: str = "none", upscale: str = "
 
 
 @click.command("depth-survey")
-@click.option("--data", type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True,
-              help="shared data folder (its calibrated real pairs)")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/depth_survey"),
-              show_default=True)
+@click.option(
+    "--data",
+    type=click.Path(path_type=Path),
+    default=Path("../shared/data"),
+    show_default=True,
+    help="shared data folder (its calibrated real pairs)",
+)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/depth_survey"), show_default=True
+)
 @click.option("--enhance", default="none", show_default=True)
 @click.option("--upscale", default="none", show_default=True)
 @click.option("--matcher", default="sgbm", show_default=True)

@@ -66,10 +66,14 @@ LIMITS = Limits()
 ABLATIONS: dict[str, tuple[str, dict]] = {
     "A paper form (per-image stats)": ("hehdr-paper", {}),
     "A' paper form (shared stats)": ("hehdr-paper", {"stats": "shared"}),
-    "B log, 1 Gaussian, full removal, linear": ("hehdr", dict(clip_match=False, keep_clipped=False, illum="gaussian",
-                                                                alpha=1.0, tone="linear", sd=25.0)),
-    "C + guided (edge-preserving) illumination": ("hehdr", dict(clip_match=False, keep_clipped=False, alpha=1.0,
-                                                                  tone="linear", sd=25.0)),
+    "B log, 1 Gaussian, full removal, linear": (
+        "hehdr",
+        dict(clip_match=False, keep_clipped=False, illum="gaussian", alpha=1.0, tone="linear", sd=25.0),
+    ),
+    "C + guided (edge-preserving) illumination": (
+        "hehdr",
+        dict(clip_match=False, keep_clipped=False, alpha=1.0, tone="linear", sd=25.0),
+    ),
     "D + partial removal alpha=0.5": ("hehdr", dict(clip_match=False, keep_clipped=False, tone="linear", sd=25.0)),
     "E + quantile tone map (normal target)": ("hehdr", dict(clip_match=False, keep_clipped=False)),
     "F + clip matching between the views": ("hehdr", dict(keep_clipped=False)),
@@ -124,8 +128,18 @@ def _agreement_cases(mid: Path) -> list[Case]:
         if not all((d / f).is_file() for d in (b, c) for f in ("im0.png", "im1.png", "calib.txt")):
             continue
         cal = load_calibration(c / "calib.txt")
-        cases.append(Case(changed, REAL_CHANGE, "agreement", read_grey(c / "im0.png"), read_grey(c / "im1.png"),
-                          cal, ref_left=read_grey(b / "im0.png"), ref_right=read_grey(b / "im1.png")))
+        cases.append(
+            Case(
+                changed,
+                REAL_CHANGE,
+                "agreement",
+                read_grey(c / "im0.png"),
+                read_grey(c / "im1.png"),
+                cal,
+                ref_left=read_grey(b / "im0.png"),
+                ref_right=read_grey(b / "im1.png"),
+            )
+        )
     return cases
 
 
@@ -177,9 +191,13 @@ def _agreement(pred: np.ndarray, ref: np.ndarray) -> dict:
         return {"bad3": 100.0, "accuracy": 0.0, "density": 0.0, "epe": float("nan"), "ref_density": 0.0}
     ok = known & np.isfinite(pred) & (np.abs(pred - ref) <= AGREEMENT_PX)
     agree = 100.0 * ok.sum() / known.sum()
-    return {"bad3": 100.0 - agree, "accuracy": agree,
-            "density": 100.0 * float((known & np.isfinite(pred)).sum()) / known.sum(),
-            "epe": float("nan"), "ref_density": 100.0 * known.mean()}
+    return {
+        "bad3": 100.0 - agree,
+        "accuracy": agree,
+        "density": 100.0 * float((known & np.isfinite(pred)).sum()) / known.sum(),
+        "epe": float("nan"),
+        "ref_density": 100.0 * known.mean(),
+    }
 
 
 def load_matchers(names: list[str], data: Path) -> tuple[dict, list[str]]:
@@ -237,8 +255,9 @@ def run_cases(cases: Sequence[Case], enhancers: dict[str, Callable], match: Time
         for ename, efn in enhancers.items():
             enh, ref = _enhanced(efn, case)
             for mname in match.fns:
-                rows.append(Row(case.pair, case.condition, case.kind, mname, ename,
-                                **score_case(case, match, mname, enh, ref)))
+                rows.append(
+                    Row(case.pair, case.condition, case.kind, mname, ename, **score_case(case, match, mname, enh, ref))
+                )
         if progress:
             progress(f"[{i + 1}/{len(cases)}] {case.pair} {case.condition} ({time.perf_counter() - start:.0f} s)")
     return rows
@@ -252,8 +271,18 @@ def run_ablations(cases: Sequence[Case], match: TimedMatchers, ablations: dict =
         fn = ENHANCERS.get(ename)
         for case in cases:
             enh, ref = _enhanced(fn, case, **params)
-            rows.append(AblationRow(case.pair, case.condition, case.kind, "sgbm", ename,
-                                    **score_case(case, match, "sgbm", enh, ref), variant=label, params=params))
+            rows.append(
+                AblationRow(
+                    case.pair,
+                    case.condition,
+                    case.kind,
+                    "sgbm",
+                    ename,
+                    **score_case(case, match, "sgbm", enh, ref),
+                    variant=label,
+                    params=params,
+                )
+            )
     return rows
 
 
@@ -290,14 +319,24 @@ def _timing_pair(data: Path) -> tuple[np.ndarray, np.ndarray, str]:
 
         left_rgb, right_rgb, _ = skdata.stereo_motorcycle()
         left, right, src = to_grey(left_rgb), to_grey(right_rgb), "skimage Motorcycle"
-    return (cv2.resize(left, TIMING_SIZE, interpolation=cv2.INTER_AREA),
-            cv2.resize(right, TIMING_SIZE, interpolation=cv2.INTER_AREA),
-            f"{src} resized to {TIMING_SIZE[0]}x{TIMING_SIZE[1]}")
+    return (
+        cv2.resize(left, TIMING_SIZE, interpolation=cv2.INTER_AREA),
+        cv2.resize(right, TIMING_SIZE, interpolation=cv2.INTER_AREA),
+        f"{src} resized to {TIMING_SIZE[0]}x{TIMING_SIZE[1]}",
+    )
 
 
-def run_benchmark(data: Path, out: Path, *, quick: bool = False, matchers: list[str] | None = None,
-                  conditions: list[str] | None = None, ablations: bool = True, seed: int = DEFAULT_SEED,
-                  progress=None) -> dict:
+def run_benchmark(
+    data: Path,
+    out: Path,
+    *,
+    quick: bool = False,
+    matchers: list[str] | None = None,
+    conditions: list[str] | None = None,
+    ablations: bool = True,
+    seed: int = DEFAULT_SEED,
+    progress=None,
+) -> dict:
     from hawkstereo.enhance import ENHANCERS
 
     data, out = Path(data), Path(out)
@@ -318,9 +357,20 @@ def run_benchmark(data: Path, out: Path, *, quick: bool = False, matchers: list[
             progress(f"ablations done ({time.perf_counter() - t_start:.0f} s)")
     tl, tr, tsrc = _timing_pair(data)
     timing = time_enhancers(ENHANCERS_RUN, tl, tr)
-    payload = build_payload(rows, ablation_rows, timing, data=data, quick=quick, seed=seed, conditions=conditions,
-                            matchers=list(match_fns), notes=notes, timing_image=tsrc,
-                            matcher_s=match.medians(), wall_s=time.perf_counter() - t_start)
+    payload = build_payload(
+        rows,
+        ablation_rows,
+        timing,
+        data=data,
+        quick=quick,
+        seed=seed,
+        conditions=conditions,
+        matchers=list(match_fns),
+        notes=notes,
+        timing_image=tsrc,
+        matcher_s=match.medians(),
+        wall_s=time.perf_counter() - t_start,
+    )
     report(payload, out)
     return payload
 
@@ -334,17 +384,22 @@ def _parameters() -> dict:
     from hawkstereo.enhance import retinex
 
     def defaults(fn):
-        return {k: v.default for k, v in inspect.signature(fn).parameters.items()
-                if v.default is not inspect.Parameter.empty}
+        return {
+            k: v.default
+            for k, v in inspect.signature(fn).parameters.items()
+            if v.default is not inspect.Parameter.empty
+        }
 
     return {
-        "hehdr": dataclasses.asdict(hh.HehdrParams()), "hehdr-paper": defaults(hh.hehdr_paper),
+        "hehdr": dataclasses.asdict(hh.HehdrParams()),
+        "hehdr-paper": defaults(hh.hehdr_paper),
         "retinex": defaults(retinex.msr),
-        "clahe": {"clip_limit": 2.0, "tiles": 8}, "matchers": "registry defaults (hawkstereo params)",
+        "clahe": {"clip_limit": 2.0, "tiles": 8},
+        "matchers": "registry defaults (hawkstereo params)",
         "search_range": "calibration max_disparity, else 1.1 x max GT + 1",
         "lighting_changes": (relight_doc or "").strip(),
         "agreement": f"within {AGREEMENT_PX:g} px of the unchanged pair (same matcher and enhancer), "
-                     "over its valid pixels",
+        "over its valid pixels",
         "limits": asdict(LIMITS),
     }
 
@@ -374,8 +429,11 @@ def _mean(values) -> float:
 
 def raw_fine_bad3(rows: Iterable[Row], matcher: str) -> dict[str, float]:
     """Per pair, the matcher's bad-3 without enhancement in the pair's own lighting: what 'vs raw' is against."""
-    return {r.pair: r.bad3 for r in rows
-            if r.matcher == matcher and r.enhance == "none" and r.kind == "gt" and r.condition == "none"}
+    return {
+        r.pair: r.bad3
+        for r in rows
+        if r.matcher == matcher and r.enhance == "none" and r.kind == "gt" and r.condition == "none"
+    }
 
 
 def aggregate(rows: Sequence[Row], raw_fine: dict[str, float]) -> Aggregate:
@@ -388,11 +446,14 @@ def aggregate(rows: Sequence[Row], raw_fine: dict[str, float]) -> Aggregate:
         fine_delta_vs_raw=_mean(deltas),
         fine_worst_delta_vs_raw=max(deltas, default=float("nan")),
         changed_mean=_mean(r.bad3 for r in changed),
-        per_condition={c: _mean(r.bad3 for r in changed if r.condition == c)
-                       for c in dict.fromkeys(r.condition for r in changed)},
+        per_condition={
+            c: _mean(r.bad3 for r in changed if r.condition == c) for c in dict.fromkeys(r.condition for r in changed)
+        },
         AdirondackE=_mean(r.bad3 for r in gt if r.pair == REAL_GT_PAIR),
         agreement_bad3_mean=_mean(r.bad3 for r in rows if r.kind == "agreement"),
-        n_fine=len(fine), n_changed=len(changed))
+        n_fine=len(fine),
+        n_changed=len(changed),
+    )
 
 
 def _groups(rows: Iterable[Row], key: Callable[[Row], object]) -> dict:
@@ -413,9 +474,10 @@ def summarise(rows: Sequence[Row]) -> dict:
 def summarise_ablations(ablation_rows: Sequence[AblationRow], rows: Sequence[Row]) -> list[dict]:
     """Per ablation: its `Aggregate`, 'vs raw' against SGBM without enhancement in ``rows``."""
     raw_fine = raw_fine_bad3(rows, "sgbm")
-    return [{"variant": label, "enhance": group[0].enhance, "params": group[0].params,
-             **asdict(aggregate(group, raw_fine))}
-            for label, group in _groups(ablation_rows, lambda r: r.variant).items()]
+    return [
+        {"variant": label, "enhance": group[0].enhance, "params": group[0].params, **asdict(aggregate(group, raw_fine))}
+        for label, group in _groups(ablation_rows, lambda r: r.variant).items()
+    ]
 
 
 def targets(summary: dict, timing: dict, limits: Limits = LIMITS) -> dict:
@@ -434,16 +496,31 @@ def targets(summary: dict, timing: dict, limits: Limits = LIMITS) -> dict:
         "available": True,
         "changed_mean": versus_baselines("changed_mean"),
         "AdirondackE": versus_baselines("AdirondackE"),
-        "fine_delta_vs_raw": {"hehdr": h["fine_delta_vs_raw"], "he": he.get("fine_delta_vs_raw"),
-                              "limit": limits.fine_delta_max,
-                              "met": h["fine_delta_vs_raw"] <= limits.fine_delta_max},
+        "fine_delta_vs_raw": {
+            "hehdr": h["fine_delta_vs_raw"],
+            "he": he.get("fine_delta_vs_raw"),
+            "limit": limits.fine_delta_max,
+            "met": h["fine_delta_vs_raw"] <= limits.fine_delta_max,
+        },
         "time_ms_640x400": {"hehdr": ms, "limit": limits.time_ms_max, "met": ms <= limits.time_ms_max},
     }
 
 
-def build_payload(rows: list[Row], ablation_rows: list[AblationRow], timing: dict, *, data: Path, quick: bool,
-                  seed: int, conditions: list[str], matchers: list[str], notes: list[str], timing_image: str,
-                  matcher_s: dict[str, float], wall_s: float) -> dict:
+def build_payload(
+    rows: list[Row],
+    ablation_rows: list[AblationRow],
+    timing: dict,
+    *,
+    data: Path,
+    quick: bool,
+    seed: int,
+    conditions: list[str],
+    matchers: list[str],
+    notes: list[str],
+    timing_image: str,
+    matcher_s: dict[str, float],
+    wall_s: float,
+) -> dict:
     summary = summarise(rows)
     return {
         "benchmark": "lighting",
@@ -486,8 +563,11 @@ def _line(cells: Iterable[str]) -> str:
 
 
 def table(columns: Sequence[Column], items: Iterable[dict]) -> list[str]:
-    return [_line(c.header for c in columns), "|" + "---|" * len(columns),
-            *(_line(c.cell(item) for c in columns) for item in items)]
+    return [
+        _line(c.header for c in columns),
+        "|" + "---|" * len(columns),
+        *(_line(c.cell(item) for c in columns) for item in items),
+    ]
 
 
 def _key(key: str, fmt: Callable = str) -> Callable[[dict], str]:
@@ -508,19 +588,37 @@ def _aggregate_columns(conds: Sequence[str]) -> dict[str, Column | list[Column]]
 
 def summary_columns(conds: Sequence[str]) -> list[Column]:
     a = _aggregate_columns(conds)
-    return [Column("matcher", _key("matcher")), Column("enhance", _key("enhance")), a["fine"], a["vs_raw"],
-            a["changed"], *a["conditions"], a["real"], a["agreement"]]
+    return [
+        Column("matcher", _key("matcher")),
+        Column("enhance", _key("enhance")),
+        a["fine"],
+        a["vs_raw"],
+        a["changed"],
+        *a["conditions"],
+        a["real"],
+        a["agreement"],
+    ]
 
 
 def ablation_columns(conds: Sequence[str]) -> list[Column]:
     a = _aggregate_columns(conds)
-    return [Column("variant", _key("variant")), a["fine"], a["vs_raw"], a["changed"], a["real"], a["agreement"],
-            *a["conditions"]]
+    return [
+        Column("variant", _key("variant")),
+        a["fine"],
+        a["vs_raw"],
+        a["changed"],
+        a["real"],
+        a["agreement"],
+        *a["conditions"],
+    ]
 
 
 TARGET_COLUMNS = [Column(h, _key(h)) for h in ("target", "hehdr", "HE", "CLAHE", "met")]
-TIMING_COLUMNS = [Column("enhance", _key("enhance")), Column("ms", lambda v: f"{v['ms_per_image']:.2f}"),
-                  Column("x HE", lambda v: f"{v['ratio_to_he']:.1f}")]
+TIMING_COLUMNS = [
+    Column("enhance", _key("enhance")),
+    Column("ms", lambda v: f"{v['ms_per_image']:.2f}"),
+    Column("x HE", lambda v: f"{v['ratio_to_he']:.1f}"),
+]
 
 
 def target_items(t: dict, he_ms: float | None) -> list[dict]:
@@ -530,10 +628,12 @@ def target_items(t: dict, he_ms: float | None) -> list[dict]:
     def item(target, v, he, clahe=""):
         return {"target": target, "hehdr": _f(v["hehdr"], 2), "HE": _f(he, 2), "CLAHE": clahe, "met": str(v["met"])}
 
-    return [item("changed-lighting pairs, mean bad-3", c, c["he"], _f(c["clahe"], 2)),
-            item(f"{REAL_GT_PAIR} bad-3", a, a["he"], _f(a["clahe"], 2)),
-            item(f"fine pairs, mean bad-3 change vs raw (<= {f['limit']:+g})", f, f["he"]),
-            item(f"time per 640x400 image, ms (<= {tm['limit']:g})", tm, he_ms)]
+    return [
+        item("changed-lighting pairs, mean bad-3", c, c["he"], _f(c["clahe"], 2)),
+        item(f"{REAL_GT_PAIR} bad-3", a, a["he"], _f(a["clahe"], 2)),
+        item(f"fine pairs, mean bad-3 change vs raw (<= {f['limit']:+g})", f, f["he"]),
+        item(f"time per 640x400 image, ms (<= {tm['limit']:g})", tm, he_ms),
+    ]
 
 
 def _conditions_changed(payload: dict) -> list[str]:
@@ -541,11 +641,15 @@ def _conditions_changed(payload: dict) -> list[str]:
 
 
 def _intro(payload: dict) -> list[str]:
-    lines = ["# Lighting benchmark", "",
-             f"Conditions: {', '.join(payload['conditions'])} (seed {payload['seed']}), plus the real "
-             "AdirondackE and, without GT, MotorcycleE / PianoL agreement with the unchanged pair. "
-             "bad-3 in % (invalid counted as bad); accuracy = 100 - bad-3. Quick run: "
-             f"{payload['quick']}. Wall time {payload['wall_s']:.0f} s.", ""]
+    lines = [
+        "# Lighting benchmark",
+        "",
+        f"Conditions: {', '.join(payload['conditions'])} (seed {payload['seed']}), plus the real "
+        "AdirondackE and, without GT, MotorcycleE / PianoL agreement with the unchanged pair. "
+        "bad-3 in % (invalid counted as bad); accuracy = 100 - bad-3. Quick run: "
+        f"{payload['quick']}. Wall time {payload['wall_s']:.0f} s.",
+        "",
+    ]
     if payload["notes"]:
         lines += ["Notes: " + "; ".join(payload["notes"]), ""]
     return lines
@@ -560,25 +664,45 @@ def targets_section(payload: dict) -> list[str]:
 
 
 def summary_section(payload: dict) -> list[str]:
-    items = [{"matcher": m, "enhance": e, **by[e]} for m, by in payload["summary"].items()
-             for e in payload["enhancers"] if e in by]
-    return ["## Summary: mean bad-3 per matcher and enhancer", "",
-            *table(summary_columns(_conditions_changed(payload)), items)]
+    items = [
+        {"matcher": m, "enhance": e, **by[e]}
+        for m, by in payload["summary"].items()
+        for e in payload["enhancers"]
+        if e in by
+    ]
+    return [
+        "## Summary: mean bad-3 per matcher and enhancer",
+        "",
+        *table(summary_columns(_conditions_changed(payload)), items),
+    ]
 
 
 def timing_section(payload: dict) -> list[str]:
     t = payload["timing_enhancers_640x400"]
     items = [{"enhance": e, **v} for e, v in t["results"].items()]
     matchers = ", ".join(f"{m} {v:.3f}" for m, v in payload["timing_matchers_s_median"].items())
-    return ["", "## Enhancer time per 640x400 image (median, this process)", "", f"Image: {t['image']}.", "",
-            *table(TIMING_COLUMNS, items), "", "Matcher time per pair (median, s): " + matchers, ""]
+    return [
+        "",
+        "## Enhancer time per 640x400 image (median, this process)",
+        "",
+        f"Image: {t['image']}.",
+        "",
+        *table(TIMING_COLUMNS, items),
+        "",
+        "Matcher time per pair (median, s): " + matchers,
+        "",
+    ]
 
 
 def ablation_section(payload: dict) -> list[str]:
     if not payload["ablations_sgbm"]:
         return []
-    return ["## hehdr ablations (SGBM)", "",
-            *table(ablation_columns(_conditions_changed(payload)), payload["ablations_sgbm"]), ""]
+    return [
+        "## hehdr ablations (SGBM)",
+        "",
+        *table(ablation_columns(_conditions_changed(payload)), payload["ablations_sgbm"]),
+        "",
+    ]
 
 
 def per_pair_section(payload: dict) -> list[str]:
@@ -590,25 +714,45 @@ def per_pair_section(payload: dict) -> list[str]:
         def read(key):
             r = index.get((*key, e))
             return "" if r is None else f"{r['bad3']:.1f} / {r['accuracy']:.1f}"
+
         return read
 
-    columns = [Column("pair", lambda k: k[0]), Column("condition", lambda k: k[1]), Column("matcher", lambda k: k[2]),
-               *[Column(e, cell(e)) for e in enh]]
-    return ["## Per pair: bad-3 / accuracy (%)", "",
-            "No-GT rows (kind agreement): 100 - agreement with the unchanged pair / agreement.", "",
-            *table(columns, keys)]
+    columns = [
+        Column("pair", lambda k: k[0]),
+        Column("condition", lambda k: k[1]),
+        Column("matcher", lambda k: k[2]),
+        *[Column(e, cell(e)) for e in enh],
+    ]
+    return [
+        "## Per pair: bad-3 / accuracy (%)",
+        "",
+        "No-GT rows (kind agreement): 100 - agreement with the unchanged pair / agreement.",
+        "",
+        *table(columns, keys),
+    ]
 
 
 def _environment_line(payload: dict) -> list[str]:
     env = payload.get("environment") or {}
     versions = ", ".join(f"{k} {v}" for k, v in (env.get("versions") or {}).items())
-    return ["", f"Measured {env.get('date_utc', '?')} on {env.get('cpu_count', '?')} CPU cores "
-            f"({env.get('machine', '?')}), Python {env.get('python', '?')}; {versions}.", ""]
+    return [
+        "",
+        f"Measured {env.get('date_utc', '?')} on {env.get('cpu_count', '?')} CPU cores "
+        f"({env.get('machine', '?')}), Python {env.get('python', '?')}; {versions}.",
+        "",
+    ]
 
 
 def markdown(payload: dict) -> str:
-    sections = (_intro, targets_section, summary_section, timing_section, ablation_section, per_pair_section,
-                _environment_line)
+    sections = (
+        _intro,
+        targets_section,
+        summary_section,
+        timing_section,
+        ablation_section,
+        per_pair_section,
+        _environment_line,
+    )
     return "\n".join(line for section in sections for line in section(payload))
 
 
@@ -657,8 +801,14 @@ def report(payload: dict, out: Path) -> None:
 
 
 @click.command("lighting")
-@click.option("--data", "data", default="../shared/data", show_default=True, type=click.Path(),
-              help="shared data folder (GT pairs, MiddEval3, stereo_models)")
+@click.option(
+    "--data",
+    "data",
+    default="../shared/data",
+    show_default=True,
+    type=click.Path(),
+    help="shared data folder (GT pairs, MiddEval3, stereo_models)",
+)
 @click.option("--out", "out", default="out/bench_lighting", show_default=True, type=click.Path())
 @click.option("--quick", is_flag=True, help=f"conditions {', '.join(QUICK_CONDITIONS)} only, no ablations")
 @click.option("--matchers", default=",".join(MATCHERS_RUN), show_default=True, help="comma list")
@@ -669,12 +819,22 @@ def bench_lighting_command(data, out, quick, matchers, conditions, no_ablations,
     """Matchers x enhancers under seeded lighting changes, real exposure changes and no-GT agreement."""
     conds = [c.strip() for c in conditions.split(",") if c.strip()] if conditions else None
     mats = [m.strip() for m in matchers.split(",") if m.strip()]
-    payload = run_benchmark(Path(data), Path(out), quick=quick, matchers=mats, conditions=conds,
-                            ablations=not no_ablations, seed=seed, progress=lambda s: click.echo(s, err=True))
+    payload = run_benchmark(
+        Path(data),
+        Path(out),
+        quick=quick,
+        matchers=mats,
+        conditions=conds,
+        ablations=not no_ablations,
+        seed=seed,
+        progress=lambda s: click.echo(s, err=True),
+    )
     t = payload["targets_hehdr_sgbm"]
     if t.get("available"):
-        click.echo(f"hehdr (SGBM): changed {t['changed_mean']['hehdr']:.2f} (HE {t['changed_mean']['he']:.2f}, "
-                   f"CLAHE {t['changed_mean']['clahe']:.2f}); AdirondackE {t['AdirondackE']['hehdr']:.2f} "
-                   f"(HE {t['AdirondackE']['he']:.2f}); fine vs raw {t['fine_delta_vs_raw']['hehdr']:+.2f}; "
-                   f"{t['time_ms_640x400']['hehdr']:.2f} ms per 640x400 image")
+        click.echo(
+            f"hehdr (SGBM): changed {t['changed_mean']['hehdr']:.2f} (HE {t['changed_mean']['he']:.2f}, "
+            f"CLAHE {t['changed_mean']['clahe']:.2f}); AdirondackE {t['AdirondackE']['hehdr']:.2f} "
+            f"(HE {t['AdirondackE']['he']:.2f}); fine vs raw {t['fine_delta_vs_raw']['hehdr']:+.2f}; "
+            f"{t['time_ms_640x400']['hehdr']:.2f} ms per 640x400 image"
+        )
     click.echo(f"wrote {Path(out) / 'lighting.json'}, lighting.md, lighting.png ({payload['wall_s']:.0f} s)")

@@ -41,8 +41,12 @@ class SequenceCase:
         return f"{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}"
 
 
-SYNTHETIC = tuple(SequenceCase(p, light, h, seed=1 if h == 3.0 else 2) for h in (3.0, 1.0)
-                  for p in ("orderly", "disorderly") for light in ("noon", "mixed"))
+SYNTHETIC = tuple(
+    SequenceCase(p, light, h, seed=1 if h == 3.0 else 2)
+    for h in (3.0, 1.0)
+    for p in ("orderly", "disorderly")
+    for light in ("noon", "mixed")
+)
 SCALE_CASE = SequenceCase("orderly", "noon", 3.0, frames=100, seed=0, depth=False)
 SCALE_FRAMES = (10, 30, 100)
 METHODS = (  # (name, preset, enhance, upscale, fovea_px); matcher SGBM unless the preset says otherwise
@@ -53,8 +57,10 @@ METHODS = (  # (name, preset, enhance, upscale, fovea_px); matcher SGBM unless t
     ("hawk preset (default)", "hawk", None, None, None),
 )
 POSES = ("gt", "imu", "imu+icp")
-REAL = (("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro", ("gt", "imu", "imu+icp")),
-        ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023", ("gt", "gt+icp")))
+REAL = (
+    ("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro", ("gt", "imu", "imu+icp")),
+    ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023", ("gt", "gt+icp")),
+)
 
 
 def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
@@ -63,9 +69,18 @@ def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
 
     path = Path(cache) / "map_sequences" / case.name
     if not (path / "sequence.json").is_file():
-        generate_sequence(path, frames=case.frames, lighting=case.lighting, planting=case.planting, seed=case.seed,
-                          height_m=case.height_m, move_m=case.move_m, write_depth=case.depth,
-                          cache_dir=Path(cache), progress=False)
+        generate_sequence(
+            path,
+            frames=case.frames,
+            lighting=case.lighting,
+            planting=case.planting,
+            seed=case.seed,
+            height_m=case.height_m,
+            move_m=case.move_m,
+            write_depth=case.depth,
+            cache_dir=Path(cache),
+            progress=False,
+        )
     return path
 
 
@@ -75,8 +90,9 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
     from hawkstereo.mapping.report import map_summary
 
     name, preset, enhance, upscale, fovea = method
-    config = MapConfig(preset=preset, enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses,
-                       consistency=consistency)
+    config = MapConfig(
+        preset=preset, enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses, consistency=consistency
+    )
     result = build_map(seq, config)
     native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
     summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)
@@ -84,38 +100,66 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
 
 
 def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) -> dict:
-    row = {"sequence": case.name, "planting": case.planting, "lighting": case.lighting, "height_m": case.height_m,
-           "method": method, "poses": poses, "points": summary["points_in_map"],
-           "points_per_frame": summary["points_per_frame"]["median"],
-           "hfov_frame_deg": summary["hfov_deg"]["frame_measured"], "hfov_map_deg": summary["hfov_deg"]["map_measured"],
-           "time_s": summary["timings_s"]["total"], "frames": summary["frames_used"]}
+    row = {
+        "sequence": case.name,
+        "planting": case.planting,
+        "lighting": case.lighting,
+        "height_m": case.height_m,
+        "method": method,
+        "poses": poses,
+        "points": summary["points_in_map"],
+        "points_per_frame": summary["points_per_frame"]["median"],
+        "hfov_frame_deg": summary["hfov_deg"]["frame_measured"],
+        "hfov_map_deg": summary["hfov_deg"]["map_measured"],
+        "time_s": summary["timings_s"]["total"],
+        "frames": summary["frames_used"],
+    }
     surface = summary.get("surface_distance", {})
     common = summary.get("surface_distance_common", {})
-    row.update(surface_median_m=surface.get("median_m"), surface_p90_m=surface.get("p90_m"),
-               common_median_m=common.get("median_m"), common_p90_m=common.get("p90_m"),
-               common_points=common.get("points"))
+    row.update(
+        surface_median_m=surface.get("median_m"),
+        surface_p90_m=surface.get("p90_m"),
+        common_median_m=common.get("median_m"),
+        common_p90_m=common.get("p90_m"),
+        common_points=common.get("points"),
+    )
     score = summary.get("trunks", {}).get("score")
     if score:
-        row.update(trunks_visible=score["truth_visible"], trunks_matched=score["matched"],
-                   trunk_detection_rate=score["detection_rate"], trunk_false_positives=score["false_positives"],
-                   trunk_error_median_m=score["position_error_m"]["median"],
-                   trunk_error_p90_m=score["position_error_m"]["p90"])
+        row.update(
+            trunks_visible=score["truth_visible"],
+            trunks_matched=score["matched"],
+            trunk_detection_rate=score["detection_rate"],
+            trunk_false_positives=score["false_positives"],
+            trunk_error_median_m=score["position_error_m"]["median"],
+            trunk_error_p90_m=score["position_error_m"]["p90"],
+        )
     pose = summary.get("pose_error")
     if pose:
-        row.update(ate_m=pose["ate_translation_m"]["rmse"], ate_deg=pose["ate_rotation_deg"]["rmse"],
-                   rpe_m=pose["rpe_translation_m"]["rmse"], rpe_deg=pose["rpe_rotation_deg"]["rmse"])
+        row.update(
+            ate_m=pose["ate_translation_m"]["rmse"],
+            ate_deg=pose["ate_rotation_deg"]["rmse"],
+            rpe_m=pose["rpe_translation_m"]["rmse"],
+            rpe_deg=pose["rpe_rotation_deg"]["rmse"],
+        )
     return row
 
 
 def consistency_row(name: str, poses: str, summary: dict) -> dict:
-    values = [f["consistency"] for f in summary["frames"]
-              if "consistency" in f and np.isfinite(f["consistency"]["median_m"])]
+    values = [
+        f["consistency"] for f in summary["frames"] if "consistency" in f and np.isfinite(f["consistency"]["median_m"])
+    ]
     icp = [f["icp"]["accepted"] for f in summary["frames"] if "icp" in f]
-    row = {"sequence": name, "poses": poses, "frames": summary["frames_used"], "points": summary["points_in_map"],
-           "residual_median_m": float(np.median([v["median_m"] for v in values])) if values else None,
-           "residual_p90_m": float(np.median([v["p90_m"] for v in values])) if values else None,
-           "overlap": float(np.median([v["overlap"] for v in values])) if values else None,
-           "icp_accepted": f"{sum(icp)}/{len(icp)}" if icp else "", "time_s": summary["timings_s"]["total"]}
+    row = {
+        "sequence": name,
+        "poses": poses,
+        "frames": summary["frames_used"],
+        "points": summary["points_in_map"],
+        "residual_median_m": float(np.median([v["median_m"] for v in values])) if values else None,
+        "residual_p90_m": float(np.median([v["p90_m"] for v in values])) if values else None,
+        "overlap": float(np.median([v["overlap"] for v in values])) if values else None,
+        "icp_accepted": f"{sum(icp)}/{len(icp)}" if icp else "",
+        "time_s": summary["timings_s"]["total"],
+    }
     pose = summary.get("pose_error")
     if pose:
         row.update(ate_m=pose["ate_translation_m"]["rmse"], ate_deg=pose["ate_rotation_deg"]["rmse"])
@@ -125,35 +169,82 @@ def consistency_row(name: str, poses: str, summary: dict) -> dict:
 def scale_row(sequence: Path, frames: int, out: Path) -> dict:
     """One `hawkstereo map` process over the first ``frames`` frames: its mapping time and peak memory."""
     target = out / f"scale_{frames}"
-    cmd = [sys.executable, "-m", "hawkstereo.cli", "map", str(sequence), "--out", str(target),
-           "--frames", f"0:{frames}", "--no-progress"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "hawkstereo.cli",
+        "map",
+        str(sequence),
+        "--out",
+        str(target),
+        "--frames",
+        f"0:{frames}",
+        "--no-progress",
+    ]
     start = time.perf_counter()
     done = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
     if done.returncode != 0:
         raise HawkStereoError(f"scale run over {frames} frames failed: {done.stderr.strip()[-300:]}")
     summary = json.loads((target / "map.json").read_text())
-    return {"frames": frames, "mapping_s": summary["timings_s"]["total"], "process_s": wall,
-            "per_frame_s": summary["timings_s"]["total"] / frames, "peak_memory_mb": summary["peak_memory_mb"],
-            "map_mb": summary["map_bytes"] / 2**20, "points": summary["points_in_map"],
-            "voxels_total": summary["voxels_total"]}
+    return {
+        "frames": frames,
+        "mapping_s": summary["timings_s"]["total"],
+        "process_s": wall,
+        "per_frame_s": summary["timings_s"]["total"] / frames,
+        "peak_memory_mb": summary["peak_memory_mb"],
+        "map_mb": summary["map_bytes"] / 2**20,
+        "points": summary["points_in_map"],
+        "voxels_total": summary["voxels_total"],
+    }
 
 
 # ---------------------------------------------------------------- summary and report
 
 
 METHOD_COLUMNS = (  # (row key, table header): one list, so header and cells cannot drift apart
-    ("sequence", "sequence"), ("method", "method"), ("points", "map points"), ("points_per_frame", "points/frame"),
-    ("hfov_frame_deg", "HFOV frame"), ("hfov_map_deg", "HFOV map"), ("surface_median_m", "to surface median (m)"),
-    ("surface_p90_m", "p90 (m)"), ("common_median_m", "common range median (m)"), ("common_p90_m", "p90 (m)"),
-    ("trunks_matched", "trunks matched"), ("trunks_visible", "of visible"),
-    ("trunk_error_median_m", "trunk error median (m)"), ("trunk_error_p90_m", "p90 (m)"),
-    ("trunk_false_positives", "false trunks"), ("time_s", "time (s)"))
-MEAN_KEYS = ("surface_median_m", "surface_p90_m", "common_median_m", "common_p90_m", "points", "hfov_map_deg",
-             "trunk_detection_rate", "trunk_error_median_m", "time_s")
+    ("sequence", "sequence"),
+    ("method", "method"),
+    ("points", "map points"),
+    ("points_per_frame", "points/frame"),
+    ("hfov_frame_deg", "HFOV frame"),
+    ("hfov_map_deg", "HFOV map"),
+    ("surface_median_m", "to surface median (m)"),
+    ("surface_p90_m", "p90 (m)"),
+    ("common_median_m", "common range median (m)"),
+    ("common_p90_m", "p90 (m)"),
+    ("trunks_matched", "trunks matched"),
+    ("trunks_visible", "of visible"),
+    ("trunk_error_median_m", "trunk error median (m)"),
+    ("trunk_error_p90_m", "p90 (m)"),
+    ("trunk_false_positives", "false trunks"),
+    ("time_s", "time (s)"),
+)
+MEAN_KEYS = (
+    "surface_median_m",
+    "surface_p90_m",
+    "common_median_m",
+    "common_p90_m",
+    "points",
+    "hfov_map_deg",
+    "trunk_detection_rate",
+    "trunk_error_median_m",
+    "time_s",
+)
 POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surface_median_m", "surface_p90_m")
-REAL_KEYS = ("sequence", "poses", "frames", "points", "residual_median_m", "residual_p90_m", "overlap", "icp_accepted",
-             "ate_m", "ate_deg", "time_s")
+REAL_KEYS = (
+    "sequence",
+    "poses",
+    "frames",
+    "points",
+    "residual_median_m",
+    "residual_p90_m",
+    "overlap",
+    "icp_accepted",
+    "ate_m",
+    "ate_deg",
+    "time_s",
+)
 SCALE_KEYS = ("frames", "mapping_s", "process_s", "per_frame_s", "peak_memory_mb", "map_mb", "points", "voxels_total")
 TRUNK_RANGE_M = 8.0  # the paper's Tables 6-7 list the trunks within about this distance of the start point
 
@@ -193,8 +284,9 @@ def trunk_distance_table(tables_6_7: dict, within_m: float = TRUNK_RANGE_M) -> s
     truth = {i: t["true_distance_m"] for trees in methods.values() for i, t in trees.items()}
     near = sorted((i for i, d in truth.items() if d <= within_m), key=lambda i: truth[i])
     headers = ["tree", "true distance (m)", *(f"{m} (m, %)" for m in methods)]
-    rows = [dict(zip(headers, [i, f"{truth[i]:.2f}", *(_trunk_cell(trees[i]) for trees in methods.values())]))
-            for i in near]
+    rows = [
+        dict(zip(headers, [i, f"{truth[i]:.2f}", *(_trunk_cell(trees[i]) for trees in methods.values())])) for i in near
+    ]
     lines = []
     for m, trees in methods.items():
         errors = [abs(trees[i]["error_pct"]) for i in near if trees[i]["measured_distance_m"] is not None]
@@ -207,19 +299,28 @@ def report_markdown(payload: dict) -> str:
     from hawkstereo.mapping.trunks import trunks_markdown
     from hawkstereo.report import markdown_table
 
-    md = ["# Map benchmark\n", "## Methods (truth poses)\n", methods_table(payload["methods"]),
-          "\nMeans over sequences:\n",
-          markdown_table(method_means(payload["methods"]), ["method", "sequences", *MEAN_KEYS], digits=3),
-          "\n## Pose sources (Raw)\n", markdown_table(payload["poses"], list(POSE_KEYS), digits=3)]
+    md = [
+        "# Map benchmark\n",
+        "## Methods (truth poses)\n",
+        methods_table(payload["methods"]),
+        "\nMeans over sequences:\n",
+        markdown_table(method_means(payload["methods"]), ["method", "sequences", *MEAN_KEYS], digits=3),
+        "\n## Pose sources (Raw)\n",
+        markdown_table(payload["poses"], list(POSE_KEYS), digits=3),
+    ]
     if payload.get("tables_6_7"):
         sequence = next(iter(payload["tables_6_7"])).split(", ", 1)[0]
-        md += [f"\n## Trunk distances from the start point within {TRUNK_RANGE_M:g} m, {sequence}\n",
-               trunk_distance_table(payload["tables_6_7"])]
+        md += [
+            f"\n## Trunk distances from the start point within {TRUNK_RANGE_M:g} m, {sequence}\n",
+            trunk_distance_table(payload["tables_6_7"]),
+        ]
     for title, score in payload.get("tables_6_7", {}).items():
         md += [f"\n## Trunk distances from the start point, {title}\n", trunks_markdown(score)]
     if payload.get("real"):
-        md += ["\n## Real sequences: consistency of each frame with the map before it\n",
-               markdown_table(payload["real"], list(REAL_KEYS), digits=3)]
+        md += [
+            "\n## Real sequences: consistency of each frame with the map before it\n",
+            markdown_table(payload["real"], list(REAL_KEYS), digits=3),
+        ]
     if payload.get("scale"):
         md += ["\n## Scale\n", markdown_table(payload["scale"], list(SCALE_KEYS))]
     return "\n".join(md)
@@ -266,8 +367,9 @@ def _real_runs(data_root: Path, log) -> list[dict]:
     return rows
 
 
-def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True,
-              log=print) -> dict:
+def run_bench(
+    out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True, log=print
+) -> dict:
     from hawkstereo.report import write_results
 
     out = Path(out)
@@ -287,19 +389,43 @@ def run_bench(out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, metho
 
 
 @click.command("map")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_map"),
-              show_default=True)
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path(".hawkstereo_cache"), show_default=True, help="rendered sequences are kept here")
-@click.option("--data", "data_root", type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True,
-              help="folder holding the EuRoC and Karlsruhe sequences")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/bench_map"),
+    show_default=True,
+)
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".hawkstereo_cache"),
+    show_default=True,
+    help="rendered sequences are kept here",
+)
+@click.option(
+    "--data",
+    "data_root",
+    type=click.Path(path_type=Path),
+    default=Path("../shared/data"),
+    show_default=True,
+    help="folder holding the EuRoC and Karlsruhe sequences",
+)
 @click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
 @click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")
 def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
     cases = SYNTHETIC[4:5] if quick else SYNTHETIC
     methods = (METHODS[0], METHODS[-1]) if quick else METHODS
-    payload = run_bench(out_dir, cache_dir, data_root, cases=cases, methods=methods, scale=not (quick or no_scale),
-                        log=lambda m: click.echo(m, err=True))
+    payload = run_bench(
+        out_dir,
+        cache_dir,
+        data_root,
+        cases=cases,
+        methods=methods,
+        scale=not (quick or no_scale),
+        log=lambda m: click.echo(m, err=True),
+    )
     click.echo(report_markdown(payload))
     click.echo(f"wrote {out_dir}/map.json and map.md")

@@ -52,6 +52,7 @@ class PipelineRow:
 
 # cases
 
+
 def cases(hitnet_available: bool) -> list[Case]:
     """Every matcher x upscaler (upscaler-major), then each preset that can run here."""
     from hawkstereo.presets import PRESETS
@@ -66,6 +67,7 @@ def cases(hitnet_available: bool) -> list[Case]:
 
 # run
 
+
 def time_case(case: Case, left, right, calib, repeats: int) -> StageTimes:
     from hawkstereo.pipeline import run_pipeline
 
@@ -74,6 +76,7 @@ def time_case(case: Case, left, right, calib, repeats: int) -> StageTimes:
 
 
 # summary
+
 
 def median_ms(runs: list[dict], stage: str) -> float:
     """Median of one stage's time over the runs, in ms; a stage a run skipped counts 0."""
@@ -88,11 +91,13 @@ def summarise(times: list[StageTimes]) -> list[PipelineRow]:
 
 # report
 
+
 def markdown(rows: list[PipelineRow], repeats: int) -> str:
     from hawkstereo.report import markdown_table
 
-    return (f"Median of {repeats} runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n"
-            + markdown_table([asdict(r) for r in rows], COLUMNS))
+    return f"Median of {repeats} runs, 640x400 grey pair (Motorcycle resampled), this machine.\n\n" + markdown_table(
+        [asdict(r) for r in rows], COLUMNS
+    )
 
 
 def run_benchmark(repeats: int, out: Path) -> str:
@@ -109,8 +114,9 @@ def run_benchmark(repeats: int, out: Path) -> str:
 
 @click.command("pipeline")
 @click.option("--repeats", type=int, default=7, show_default=True, help="runs per configuration (median reported)")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_pipeline"),
-              show_default=True)
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_pipeline"), show_default=True
+)
 def bench_pipeline_command(repeats, out):
     """Per-stage time of the classical pipeline and the presets on a 640x400 pair, and ratios to SGBM."""
     click.echo(run_benchmark(repeats, out))

@@ -49,8 +49,14 @@ SAMPLE_STRIDE = 3  # every third valid pixel feeds the uncertainty fit
 LR_CHECK = {"lr_check": 1.0}  # the learned matcher with its left-right check (docs/matchers.md)
 # --smoke: a test of the benchmark on two pairs and a few candidates
 SMOKE_PAIRS = ("Motorcycle-skimage", "Teddy-2003")
-SMOKE_CANDIDATES = ("none/sgbm", "none/sgbm-3way", "hehdr/sgbm-3way", "hehdr/sgbm-3way/bicubic-fovea10",
-                    "none/hitnet", "hehdr/hitnet+sgbm-3way/bicubic-fovea10")
+SMOKE_CANDIDATES = (
+    "none/sgbm",
+    "none/sgbm-3way",
+    "hehdr/sgbm-3way",
+    "hehdr/sgbm-3way/bicubic-fovea10",
+    "none/hitnet",
+    "hehdr/hitnet+sgbm-3way/bicubic-fovea10",
+)
 
 
 @dataclass(frozen=True)
@@ -125,6 +131,7 @@ def row_dict(row: PairRow) -> dict:
 
 # cases
 
+
 def candidates() -> dict[str, dict]:
     c = {}
     for e in ("none", "hehdr"):
@@ -133,16 +140,24 @@ def candidates() -> dict[str, dict]:
     for e in ("none", "hehdr"):
         for u in ("bicubic", "hesr"):
             for f in (6.0, 10.0, 16.0):
-                c[f"{e}/sgbm-3way/{u}-fovea{f:g}"] = {"enhance": e, "matcher": "sgbm-3way", "upscale": u,
-                                                      "fovea_px": f}
+                c[f"{e}/sgbm-3way/{u}-fovea{f:g}"] = {"enhance": e, "matcher": "sgbm-3way", "upscale": u, "fovea_px": f}
     c["hehdr/sgbm/bicubic-fovea10"] = {"enhance": "hehdr", "matcher": "sgbm", "upscale": "bicubic", "fovea_px": 10.0}
     for e in ("none", "hehdr"):
         for m in ("hitnet", "hitnet-tiled"):
             c[f"{e}/{m}"] = {"enhance": e, "matcher": m, "upscale": "none"}
-            c[f"{e}/{m}+sgbm-3way/bicubic-fovea10"] = {"enhance": e, "matcher": m, "upscale": "bicubic",
-                                                       "fovea_px": 10.0, "fovea_matcher": "sgbm-3way"}
-    c["none/hitnet-tiled-lr1"] = {"enhance": "none", "matcher": "hitnet-tiled", "upscale": "none",
-                                  "matcher_params": LR_CHECK}
+            c[f"{e}/{m}+sgbm-3way/bicubic-fovea10"] = {
+                "enhance": e,
+                "matcher": m,
+                "upscale": "bicubic",
+                "fovea_px": 10.0,
+                "fovea_matcher": "sgbm-3way",
+            }
+    c["none/hitnet-tiled-lr1"] = {
+        "enhance": "none",
+        "matcher": "hitnet-tiled",
+        "upscale": "none",
+        "matcher_params": LR_CHECK,
+    }
     return c
 
 
@@ -162,9 +177,14 @@ def learned(cfg: dict) -> bool:
 
 def _norm(c: dict) -> tuple:
     fovea = c.get("fovea_px")
-    return (c.get("enhance") or "none", c["matcher"], c.get("upscale") if fovea else "none", fovea,
-            (c.get("fovea_matcher") or c["matcher"]) if fovea else None,
-            tuple(sorted((c.get("matcher_params") or {}).items())))
+    return (
+        c.get("enhance") or "none",
+        c["matcher"],
+        c.get("upscale") if fovea else "none",
+        fovea,
+        (c.get("fovea_matcher") or c["matcher"]) if fovea else None,
+        tuple(sorted((c.get("matcher_params") or {}).items())),
+    )
 
 
 def same_config(a: dict, b: dict) -> bool:
@@ -172,6 +192,7 @@ def same_config(a: dict, b: dict) -> bool:
 
 
 # run
+
 
 def samples_of(result, pair, calib, stride: int = SAMPLE_STRIDE) -> dict:
     """Calibration samples of one result: source -> (roughness bin, depth-equivalent error, |error|)."""
@@ -204,8 +225,18 @@ def run_pair(pair, cands: dict) -> tuple[list[PairRow], dict]:
         result = run_pipeline(pair.left, pair.right, calib, **cfg)
         d = result.disparity.values
         m = disparity_metrics(d, pair.gt)
-        rows.append(PairRow(pair.name, name, m["bad3"], m["bad3_valid"], m["density"], m["epe"],
-                            result.timings_s["total"], result.config.get("fovea_area_fraction")))
+        rows.append(
+            PairRow(
+                pair.name,
+                name,
+                m["bad3"],
+                m["bad3_valid"],
+                m["density"],
+                m["epe"],
+                result.timings_s["total"],
+                result.config.get("fovea_area_fraction"),
+            )
+        )
         samples[(name, pair.name)] = samples_of(result, pair, calib)
         if real:
             disps[name] = d
@@ -237,6 +268,7 @@ def time_candidates(cands: dict, repeats: int) -> tuple[dict[str, float], float,
 
 # summary
 
+
 def mean(values) -> float:
     """Mean of the finite values (None and NaN skipped); NaN when there are none."""
     values = [v for v in values if v is not None and np.isfinite(v)]
@@ -249,15 +281,22 @@ def set_mean(rows, field: str) -> float:
     return mean(mean(getattr(r, field) for r in rows if set_of(r.pair) == s) for s in sets)
 
 
-def summarise(rows: list[PairRow], names, pairs, times: dict, base_ms: float,
-              area: dict | None = None) -> dict[str, CandidateSummary]:
+def summarise(
+    rows: list[PairRow], names, pairs, times: dict, base_ms: float, area: dict | None = None
+) -> dict[str, CandidateSummary]:
     """Per candidate: means over ``pairs`` and its time per 640x400 frame (and the ratio to the base's)."""
     out = {}
     for n in names:
         r = [x for x in rows if x.candidate == n and x.pair in pairs]
-        out[n] = CandidateSummary(set_mean(r, "bad3"), set_mean(r, "density"), set_mean(r, "far_rel_err_common"),
-                                  set_mean(r, "far_rel_err_all"), times[n], times[n] / base_ms,
-                                  None if area is None else area.get(n))
+        out[n] = CandidateSummary(
+            set_mean(r, "bad3"),
+            set_mean(r, "density"),
+            set_mean(r, "far_rel_err_common"),
+            set_mean(r, "far_rel_err_all"),
+            times[n],
+            times[n] / base_ms,
+            None if area is None else area.get(n),
+        )
     return out
 
 
@@ -271,12 +310,14 @@ def choose(summary: dict[str, CandidateSummary], cands: dict, rules: Rules = RUL
 
     native_classic = [n for n, c in cands.items() if not learned(c) and c["upscale"] == "none"]
     best_native = min(s[n].bad3 for n in native_classic)
-    fast = min((n for n in native_classic if s[n].bad3 <= best_native + rules.fast_bad3_margin),
-               key=lambda n: s[n].time_ms)
+    fast = min(
+        (n for n in native_classic if s[n].bad3 <= best_native + rules.fast_bad3_margin), key=lambda n: s[n].time_ms
+    )
     classic = [n for n, c in cands.items() if not learned(c)]
     best_classic = min(s[n].bad3 for n in classic)
-    ok = [n for n in classic
-          if s[n].bad3 <= best_classic + rules.hawk_bad3_margin and s[n].ratio <= rules.hawk_max_ratio]
+    ok = [
+        n for n in classic if s[n].bad3 <= best_classic + rules.hawk_bad3_margin and s[n].ratio <= rules.hawk_max_ratio
+    ]
     low = min(far(n) for n in ok)
     hawk = min((n for n in ok if far(n) <= low + rules.hawk_far_tie), key=lambda n: s[n].time_ms)
     lowest = min(s[n].bad3 for n in s)
@@ -284,8 +325,7 @@ def choose(summary: dict[str, CandidateSummary], cands: dict, rules: Rules = RUL
     return Choice(fast, hawk, best)
 
 
-def leave_one_out(rows: list[PairRow], names, pairs: list[str], times: dict, base_ms: float,
-                  cands: dict) -> list[Fold]:
+def leave_one_out(rows: list[PairRow], names, pairs: list[str], times: dict, base_ms: float, cands: dict) -> list[Fold]:
     """The rules applied with each group (`group_of`: a real pair, or one rendered sequence) held out in turn."""
     folds = []
     for held in dict.fromkeys(group_of(p) for p in pairs):
@@ -337,6 +377,7 @@ def uncertainty_fit(samples: dict, chosen: Choice, pairs: list[str]) -> tuple[di
 
 # report
 
+
 def markdown(p: dict) -> str:
     return "\n".join(_md_presets(p) + _md_candidates(p) + _md_sets(p) + _md_pairs(p) + _md_uncertainty(p)) + "\n"
 
@@ -347,34 +388,51 @@ def _md_presets(p: dict) -> list[str]:
 
     chosen = p["chosen"]
     out = [
-        "# Presets: what `--preset fast|hawk|best` run, and how they were chosen", "",
+        "# Presets: what `--preset fast|hawk|best` run, and how they were chosen",
+        "",
         "Generated by `hawkstereo bench presets --write-table` on every GT pair of ../shared/data "
         f"({', '.join(sorted({r['pair'] for r in p['rows'] if set_of(r['pair']) == 'real'}))})"
-        + _synthetic_note(p) + f"; this 2-core shared machine, {p['environment'].get('date_utc', '')}.", "",
-        "| preset | enhance | matcher | deep fovea | needs |", "|---|---|---|---|---|",
+        + _synthetic_note(p)
+        + f"; this 2-core shared machine, {p['environment'].get('date_utc', '')}.",
+        "",
+        "| preset | enhance | matcher | deep fovea | needs |",
+        "|---|---|---|---|---|",
     ]
     for k, c in PRESETS.items():
-        fovea = "none" if not c["fovea_px"] else (f"{c['upscale']} x2 on far tiles, d <= {c['fovea_px']:g} px, "
-                                                  f"{c['fovea_matcher'] or c['matcher']}")
+        fovea = (
+            "none"
+            if not c["fovea_px"]
+            else (f"{c['upscale']} x2 on far tiles, d <= {c['fovea_px']:g} px, {c['fovea_matcher'] or c['matcher']}")
+        )
         needs = "the HITNet ONNX model (`HAWKSTEREO_HITNET`)" if "hitnet" in c["matcher"] else "nothing"
         out.append(f"| `{k}` | {c['enhance']} | {c['matcher']} | {fovea} | {needs} |")
     r = RULES
-    out += ["", "`hawkstereo depth L R --calib C` with no stage options runs `hawk`: the best classic pipeline, "
-            "which needs no model file.", "",
-            "## Rules (fixed before the run)", "",
-            f"- **fast**: the quickest native classic candidate (no upscaling, no model) within {r.fast_bad3_margin:g} "
-            "bad-3 point of the best of them.",
-            f"- **hawk**: no model file; within {r.hawk_bad3_margin:g} bad-3 points of the best classic mean bad-3 and "
-            f"at most {r.hawk_max_ratio:g}x native SGBM 3-way's time per 640x400 frame: the lowest mean far-field "
-            f"error at common coverage (ties within {r.hawk_far_tie:g} points: the quicker).",
-            f"- **best**: any candidate within {r.best_bad3_margin:g} bad-3 points of the lowest mean bad-3: the "
-            "lowest mean far-field error at common coverage.", "",
-            f"Chosen: fast = `{chosen['fast']}`, hawk = `{chosen['hawk']}`, best = `{chosen['best']}`. "
-            f"Shipped in `hawkstereo.presets.PRESETS`: {p['shipped_presets']}.", "",
-            "Leave-one-out (the rule applied with one real pair or one rendered sequence held out; folds that "
-            "pick the same candidate: "
-            + ", ".join(f"{k} {v}/{len(p['folds'])}" for k, v in p["fold_agreement"].items()) + "):", "",
-            markdown_table(p["folds"], ["held_out", "fast", "hawk", "best"]), ""]
+    out += [
+        "",
+        "`hawkstereo depth L R --calib C` with no stage options runs `hawk`: the best classic pipeline, "
+        "which needs no model file.",
+        "",
+        "## Rules (fixed before the run)",
+        "",
+        f"- **fast**: the quickest native classic candidate (no upscaling, no model) within {r.fast_bad3_margin:g} "
+        "bad-3 point of the best of them.",
+        f"- **hawk**: no model file; within {r.hawk_bad3_margin:g} bad-3 points of the best classic mean bad-3 and "
+        f"at most {r.hawk_max_ratio:g}x native SGBM 3-way's time per 640x400 frame: the lowest mean far-field "
+        f"error at common coverage (ties within {r.hawk_far_tie:g} points: the quicker).",
+        f"- **best**: any candidate within {r.best_bad3_margin:g} bad-3 points of the lowest mean bad-3: the "
+        "lowest mean far-field error at common coverage.",
+        "",
+        f"Chosen: fast = `{chosen['fast']}`, hawk = `{chosen['hawk']}`, best = `{chosen['best']}`. "
+        f"Shipped in `hawkstereo.presets.PRESETS`: {p['shipped_presets']}.",
+        "",
+        "Leave-one-out (the rule applied with one real pair or one rendered sequence held out; folds that "
+        "pick the same candidate: "
+        + ", ".join(f"{k} {v}/{len(p['folds'])}" for k, v in p["fold_agreement"].items())
+        + "):",
+        "",
+        markdown_table(p["folds"], ["held_out", "fast", "hawk", "best"]),
+        "",
+    ]
     return out
 
 
@@ -382,8 +440,10 @@ def _synthetic_note(p: dict) -> str:
     synth = sorted({r["pair"] for r in p["rows"] if set_of(r["pair"]) == "synthetic"})
     if not synth:
         return ""
-    return (f" and {len(synth)} rendered orchard pairs at 400p ({len({group_of(n) for n in synth})} poses, "
-            "`hawkstereo synth orchard`; the two sets weigh alike in every mean)")
+    return (
+        f" and {len(synth)} rendered orchard pairs at 400p ({len({group_of(n) for n in synth})} poses, "
+        "`hawkstereo synth orchard`; the two sets weigh alike in every mean)"
+    )
 
 
 def _md_sets(p: dict) -> list[str]:
@@ -393,27 +453,60 @@ def _md_sets(p: dict) -> list[str]:
     if not rows or len(rows[0]) <= 4:
         return []
     cols = list(rows[0])
-    return ["## Every candidate on each set", "",
-            "The means each combined score above is made of: the real GT pairs, and the rendered orchard frames.", "",
-            markdown_table(rows, cols), ""]
+    return [
+        "## Every candidate on each set",
+        "",
+        "The means each combined score above is made of: the real GT pairs, and the rendered orchard frames.",
+        "",
+        markdown_table(rows, cols),
+        "",
+    ]
 
 
 def _md_candidates(p: dict) -> list[str]:
     from hawkstereo.report import markdown_table
 
     role = {v: k for k, v in p["chosen"].items()}
-    srows = [{"candidate": n, "chosen as": role.get(n, ""), "bad3": v["bad3"], "density": v["density"],
-              "far_common": v["far_common"], "far_all": v["far_all"], "ms_640x400": v["time_ms"],
-              "x_sgbm3way": v["ratio"], "sr_area": v.get("fovea_area_640x400")} for n, v in p["summary"].items()]
-    return ["## Every candidate (means over the pairs)", "",
-            "bad3: % of GT pixels off by > 3 px, invalid counted as bad; density %; far_common: median relative "
-            f"depth error (%) on far pixels (GT disparity <= {p['far_threshold_px']:g} px) that every candidate "
-            "gave a depth to; far_all: the same over all far pixels with an invalid pixel counted as 100 % (far "
-            "pairs: Motorcycle, ETH3D); ms_640x400: median time per 640x400 frame; x_sgbm3way: ratio to native "
-            f"SGBM 3-way ({p['base_sgbm3way_ms']:.1f} ms) measured in the same run; sr_area: fraction of the 640x400 "
-            "frame the deep fovea super-resolved and matched (its far tiles).", "",
-            markdown_table(srows, ["candidate", "chosen as", "bad3", "density", "far_common", "far_all", "ms_640x400",
-                                   "x_sgbm3way", "sr_area"]), ""]
+    srows = [
+        {
+            "candidate": n,
+            "chosen as": role.get(n, ""),
+            "bad3": v["bad3"],
+            "density": v["density"],
+            "far_common": v["far_common"],
+            "far_all": v["far_all"],
+            "ms_640x400": v["time_ms"],
+            "x_sgbm3way": v["ratio"],
+            "sr_area": v.get("fovea_area_640x400"),
+        }
+        for n, v in p["summary"].items()
+    ]
+    return [
+        "## Every candidate (means over the pairs)",
+        "",
+        "bad3: % of GT pixels off by > 3 px, invalid counted as bad; density %; far_common: median relative "
+        f"depth error (%) on far pixels (GT disparity <= {p['far_threshold_px']:g} px) that every candidate "
+        "gave a depth to; far_all: the same over all far pixels with an invalid pixel counted as 100 % (far "
+        "pairs: Motorcycle, ETH3D); ms_640x400: median time per 640x400 frame; x_sgbm3way: ratio to native "
+        f"SGBM 3-way ({p['base_sgbm3way_ms']:.1f} ms) measured in the same run; sr_area: fraction of the 640x400 "
+        "frame the deep fovea super-resolved and matched (its far tiles).",
+        "",
+        markdown_table(
+            srows,
+            [
+                "candidate",
+                "chosen as",
+                "bad3",
+                "density",
+                "far_common",
+                "far_all",
+                "ms_640x400",
+                "x_sgbm3way",
+                "sr_area",
+            ],
+        ),
+        "",
+    ]
 
 
 def _md_pairs(p: dict) -> list[str]:
@@ -421,38 +514,73 @@ def _md_pairs(p: dict) -> list[str]:
 
     role = {v: k for k, v in p["chosen"].items()}
     keep = set(p["chosen"].values()) | {"none/sgbm", "none/sgbm-3way"}
-    prow = [{**r, "candidate": r["candidate"] + (f" ({role[r['candidate']]})" if r["candidate"] in role else "")}
-            for r in p["rows"] if r["candidate"] in keep]
+    prow = [
+        {**r, "candidate": r["candidate"] + (f" ({role[r['candidate']]})" if r["candidate"] in role else "")}
+        for r in p["rows"]
+        if r["candidate"] in keep
+    ]
     lrows = [r for r in p["rows"] if "hitnet" in r["candidate"] and r["candidate"].startswith("none/")]
-    return ["## Per pair (the chosen presets and native SGBM / SGBM 3-way)", "",
-            markdown_table(prow, ["pair", "candidate", "bad3", "bad3_valid", "density", "far_rel_err_common",
-                                  "far_rel_err_all", "far_common_coverage", "total_s", "fovea_area_fraction"]), "",
-            "## Learned near + deep fovea far, and tiles at the image's own resolution against squeezing", "",
-            "HITNet squeezed into its 240x320 input (`hitnet`), the same fused with the SGBM 3-way deep fovea "
-            "(`+sgbm-3way/bicubic-fovea10`: the deep value where both say far and agree within 2 px, weight ramped "
-            "over fovea +- 2 px), HITNet on overlapping 240x320 tiles at full resolution (`hitnet-tiled`), and the "
-            "tiles fused with the deep fovea.", "",
-            markdown_table(lrows, ["pair", "candidate", "bad3", "density", "far_rel_err_common", "far_rel_err_all",
-                                   "total_s"]), ""]
+    return [
+        "## Per pair (the chosen presets and native SGBM / SGBM 3-way)",
+        "",
+        markdown_table(
+            prow,
+            [
+                "pair",
+                "candidate",
+                "bad3",
+                "bad3_valid",
+                "density",
+                "far_rel_err_common",
+                "far_rel_err_all",
+                "far_common_coverage",
+                "total_s",
+                "fovea_area_fraction",
+            ],
+        ),
+        "",
+        "## Learned near + deep fovea far, and tiles at the image's own resolution against squeezing",
+        "",
+        "HITNet squeezed into its 240x320 input (`hitnet`), the same fused with the SGBM 3-way deep fovea "
+        "(`+sgbm-3way/bicubic-fovea10`: the deep value where both say far and agree within 2 px, weight ramped "
+        "over fovea +- 2 px), HITNet on overlapping 240x320 tiles at full resolution (`hitnet-tiled`), and the "
+        "tiles fused with the deep fovea.",
+        "",
+        markdown_table(
+            lrows, ["pair", "candidate", "bad3", "density", "far_rel_err_common", "far_rel_err_all", "total_s"]
+        ),
+        "",
+    ]
 
 
 def _md_uncertainty(p: dict) -> list[str]:
     from hawkstereo.report import markdown_table
 
-    out = ["## Uncertainty: is the true depth within 2 sigma?", "",
-           "`PipelineResult.depth_sigma_m` = Z^2 sigma_d / (f B), sigma_d from the pixel's source and the local "
-           "roughness of the disparity map (`hawkstereo.uncertainty`). Coverage = % of valid GT pixels with "
-           "|Z - Z_gt| <= 2 sigma_Z (exactly: |D - D_gt| D / D_gt <= 2 sigma_d), the table fitted on the other "
-           "five pairs (leave-one-out) and on all six (in-sample). Target 90-98 %.", "",
-           markdown_table(p["coverage"], ["preset", "pair", "coverage_loo", "coverage_in_sample", "pixels"]), ""]
+    out = [
+        "## Uncertainty: is the true depth within 2 sigma?",
+        "",
+        "`PipelineResult.depth_sigma_m` = Z^2 sigma_d / (f B), sigma_d from the pixel's source and the local "
+        "roughness of the disparity map (`hawkstereo.uncertainty`). Coverage = % of valid GT pixels with "
+        "|Z - Z_gt| <= 2 sigma_Z (exactly: |D - D_gt| D / D_gt <= 2 sigma_d), the table fitted on the other "
+        "five pairs (leave-one-out) and on all six (in-sample). Target 90-98 %.",
+        "",
+        markdown_table(p["coverage"], ["preset", "pair", "coverage_loo", "coverage_in_sample", "pixels"]),
+        "",
+    ]
     for preset in p["chosen"]:
         vals = [r["coverage_loo"] for r in p["coverage"] if r["preset"] == preset]
         out.append(f"- {preset}: leave-one-out coverage {min(vals):.1f}-{max(vals):.1f} %, mean {np.mean(vals):.1f} %")
     t = p["uncertainty_table"]["sources"]
     bins = len(next(iter(t.values()))["sigma_d_px"])
-    out += ["", "sigma_d (native px) per roughness bin (edges "
-            + ", ".join(str(e) for e in p["uncertainty_table"]["roughness_edges_px"]) + " px):", "",
-            "| source | " + " | ".join(f"b{i}" for i in range(bins)) + " |", "|---|" + "---|" * bins]
+    out += [
+        "",
+        "sigma_d (native px) per roughness bin (edges "
+        + ", ".join(str(e) for e in p["uncertainty_table"]["roughness_edges_px"])
+        + " px):",
+        "",
+        "| source | " + " | ".join(f"b{i}" for i in range(bins)) + " |",
+        "|---|" + "---|" * bins,
+    ]
     for name, v in t.items():
         out.append(f"| {name} | " + " | ".join(f"{x:.2f}" for x in v["sigma_d_px"]) + " |")
     return out
@@ -468,8 +596,10 @@ def load_pairs(data: Path, synthetic: Path | None, smoke: bool, progress=None) -
     if synthetic is not None and Path(synthetic).is_dir():
         pairs += synthetic_orchard_pairs(synthetic)
     if progress and not any(set_of(p.name) == "synthetic" for p in pairs):
-        progress(f"no rendered orchard pairs under {synthetic}: the presets are chosen on the real pairs only "
-                 "(`hawkstereo synth orchard --out DIR` renders them; docs/presets.md)")
+        progress(
+            f"no rendered orchard pairs under {synthetic}: the presets are chosen on the real pairs only "
+            "(`hawkstereo synth orchard --out DIR` renders them; docs/presets.md)"
+        )
     return pairs
 
 
@@ -480,14 +610,27 @@ def set_summaries(rows: list[PairRow], names) -> list[dict]:
         row = {"candidate": n}
         for st in sorted({set_of(r.pair) for r in rows}):
             r = [x for x in rows if x.candidate == n and set_of(x.pair) == st]
-            row.update({f"{st}_bad3": mean(x.bad3 for x in r), f"{st}_density": mean(x.density for x in r),
-                        f"{st}_far_common": mean(x.far_rel_err_common for x in r)})
+            row.update(
+                {
+                    f"{st}_bad3": mean(x.bad3 for x in r),
+                    f"{st}_density": mean(x.density for x in r),
+                    f"{st}_far_common": mean(x.far_rel_err_common for x in r),
+                }
+            )
         out.append(row)
     return out
 
 
-def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, write_table: bool = False,
-                  smoke: bool = False, progress=None, synthetic: Path | None = None) -> str:
+def run_benchmark(
+    data: Path,
+    out: Path,
+    docs: Path | None,
+    repeats: int = 3,
+    write_table: bool = False,
+    smoke: bool = False,
+    progress=None,
+    synthetic: Path | None = None,
+) -> str:
     from hawkstereo import uncertainty
     from hawkstereo.report import environment, write_results
 
@@ -518,13 +661,23 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, wr
         path.write_text(json.dumps(full_table, indent=1) + "\n")
         uncertainty.shipped_table.cache_clear()
 
-    payload = {"environment": environment(), "far_threshold_px": FAR_PX, "repeats": repeats,
-               "candidates": cands, "rows": [row_dict(r) for r in rows],
-               "summary": {n: asdict(s) for n, s in summary.items()}, "time_640x400_ms": times,
-               "base_sgbm3way_ms": base_ms, "chosen": asdict(chosen), "folds": [asdict(f) for f in folds],
-               "fold_agreement": fold_agreement(folds, chosen), "shipped_presets": shipped_presets(cands),
-               "set_summary": set_summaries(rows, names),
-               "coverage": [asdict(c) for c in cov_rows], "uncertainty_table": full_table}
+    payload = {
+        "environment": environment(),
+        "far_threshold_px": FAR_PX,
+        "repeats": repeats,
+        "candidates": cands,
+        "rows": [row_dict(r) for r in rows],
+        "summary": {n: asdict(s) for n, s in summary.items()},
+        "time_640x400_ms": times,
+        "base_sgbm3way_ms": base_ms,
+        "chosen": asdict(chosen),
+        "folds": [asdict(f) for f in folds],
+        "fold_agreement": fold_agreement(folds, chosen),
+        "shipped_presets": shipped_presets(cands),
+        "set_summary": set_summaries(rows, names),
+        "coverage": [asdict(c) for c in cov_rows],
+        "uncertainty_table": full_table,
+    }
     md = markdown(payload)
     write_results(out, "bench_presets", payload, md)
     if docs:
@@ -533,19 +686,44 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, repeats: int = 3, wr
 
 
 @click.command("presets")
-@click.option("--data", type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True,
-              help="shared data folder (its GT pairs)")
+@click.option(
+    "--data",
+    type=click.Path(path_type=Path),
+    default=Path("../shared/data"),
+    show_default=True,
+    help="shared data folder (its GT pairs)",
+)
 @click.option("--repeats", type=int, default=3, show_default=True, help="timing rounds per 640x400 frame (median)")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_presets"),
-              show_default=True)
-@click.option("--docs", type=click.Path(dir_okay=False, path_type=Path), default=Path("docs/presets.md"),
-              show_default=True, help="also write the markdown here")
+@click.option(
+    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_presets"), show_default=True
+)
+@click.option(
+    "--docs",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("docs/presets.md"),
+    show_default=True,
+    help="also write the markdown here",
+)
 @click.option("--write-table", is_flag=True, help="write src/hawkstereo/uncertainty_table.json")
 @click.option("--smoke", is_flag=True, help="two pairs, few candidates (a test of the benchmark)")
-@click.option("--synthetic", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("data/synth_orchard"), show_default=True,
-              help="datasets of `hawkstereo synth orchard` (searched recursively), the second set of pairs")
+@click.option(
+    "--synthetic",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("data/synth_orchard"),
+    show_default=True,
+    help="datasets of `hawkstereo synth orchard` (searched recursively), the second set of pairs",
+)
 def bench_presets_command(data, repeats, out, docs, write_table, smoke, synthetic):
     """Choose the presets by measurement on every GT pair; calibrate the depth uncertainty, leave-one-out."""
-    click.echo(run_benchmark(data, out, docs, repeats, write_table, smoke,
-                             progress=lambda line: click.echo(line, err=True), synthetic=synthetic))
+    click.echo(
+        run_benchmark(
+            data,
+            out,
+            docs,
+            repeats,
+            write_table,
+            smoke,
+            progress=lambda line: click.echo(line, err=True),
+            synthetic=synthetic,
+        )
+    )

@@ -146,16 +146,19 @@ def _target_pixels(crop_lr) -> tuple[np.ndarray, np.ndarray]:
 
 def _cropped(calib, window, max_disparity: float):
     x0, y0, w, h = window
-    return replace(calib, cx=calib.cx - x0, cy=calib.cy - y0, width=w, height=h, max_disparity=max_disparity,
-                   min_disparity=0.0)
+    return replace(
+        calib, cx=calib.cx - x0, cy=calib.cy - y0, width=w, height=h, max_disparity=max_disparity, min_disparity=0.0
+    )
 
 
 def _crop_calibrations(cfg: RangingConfig):
     """Calibrations of the window on the 640x400 and 1280x800 grids."""
     from hawkstereo.synth.camera import oakd_calibration
 
-    return (_cropped(oakd_calibration("400p"), crop_window(cfg.crop_lr), cfg.max_disparity_lr),
-            _cropped(oakd_calibration("800p"), crop_window_hr(cfg.crop_lr), HR_PER_LR * cfg.max_disparity_lr))
+    return (
+        _cropped(oakd_calibration("400p"), crop_window(cfg.crop_lr), cfg.max_disparity_lr),
+        _cropped(oakd_calibration("800p"), crop_window_hr(cfg.crop_lr), HR_PER_LR * cfg.max_disparity_lr),
+    )
 
 
 def target_depth(depth_lr: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> float:
@@ -169,7 +172,7 @@ def target_depth_hr(depth_hr: np.ndarray, rows: np.ndarray, cols: np.ndarray) ->
     s = HR_PER_LR
     vals = []
     for rr, cc in zip(rows, cols):
-        block = depth_hr[s * rr:s * rr + s, s * cc:s * cc + s]
+        block = depth_hr[s * rr : s * rr + s, s * cc : s * cc + s]
         if np.isfinite(block).any():
             vals.append(np.nanmean(block))
     return float(np.mean(vals)) if vals else float("nan")
@@ -179,9 +182,17 @@ def target_depth_hr(depth_hr: np.ndarray, rows: np.ndarray, cols: np.ndarray) ->
 
 
 # The render cache is keyed by the fields' names before they got units, so renamed fields keep the cached renders.
-_CACHE_KEY_NAMES = {"spp": "spp", "max_bounces": "max_depth", "crop_lr": "crop_lr", "seed": "seed",
-                    "planting": "planting", "board_y_m": "board_y", "camera_height_m": "camera_height",
-                    "jitter_xy_m": "jitter_xy_m", "jitter_deg": "jitter_deg"}
+_CACHE_KEY_NAMES = {
+    "spp": "spp",
+    "max_bounces": "max_depth",
+    "crop_lr": "crop_lr",
+    "seed": "seed",
+    "planting": "planting",
+    "board_y_m": "board_y",
+    "camera_height_m": "camera_height",
+    "jitter_xy_m": "jitter_xy_m",
+    "jitter_deg": "jitter_deg",
+}
 
 
 def _cache_key(cfg: RangingConfig, lighting: str, L: float, j: int) -> str:
@@ -208,8 +219,14 @@ def render_view(cfg: RangingConfig, scene_getter, lighting: str, L: float, j: in
     path = Path(cache_dir) / "ranging" / f"{lighting}_L{L:g}_j{j}_{_cache_key(cfg, lighting, L, j)}.npz"
     if path.is_file():
         data = np.load(path)
-        return View(data["left"], data["right"], data["depth"], json.loads(str(data["exposure"])),
-                    float(data["render_s"]), cached=True)
+        return View(
+            data["left"],
+            data["right"],
+            data["depth"],
+            json.loads(str(data["exposure"])),
+            float(data["render_s"]),
+            cached=True,
+        )
     start = time.perf_counter()
     scene = scene_getter(lighting)
     hr, lr = oakd_calibration("800p"), oakd_calibration("400p")
@@ -228,8 +245,7 @@ def render_view(cfg: RangingConfig, scene_getter, lighting: str, L: float, j: in
     from hawkstereo.imageio import atomic_write_bytes
 
     buffer = io.BytesIO()
-    np.savez_compressed(buffer, left=left, right=right, depth=depth, exposure=json.dumps(exposure),
-                        render_s=render_s)
+    np.savez_compressed(buffer, left=left, right=right, depth=depth, exposure=json.dumps(exposure), render_s=render_s)
     atomic_write_bytes(path, buffer.getvalue())
     return View(left, right, depth, exposure, render_s)
 
@@ -278,18 +294,30 @@ def run_method(method: Method, left: np.ndarray, right: np.ndarray, calib, match
     if method.preset is not None:
         res = run_pipeline(left, right, calib, preset=method.preset)
     else:
-        res = run_pipeline(left, right, calib, enhance=method.enhance, upscale=method.upscale, matcher=matcher,
-                           fovea_px=method.fovea_px)
+        res = run_pipeline(
+            left,
+            right,
+            calib,
+            enhance=method.enhance,
+            upscale=method.upscale,
+            matcher=matcher,
+            fovea_px=method.fovea_px,
+        )
     y0, x0 = offset
-    return res.depth_m[y0:y0 + h, x0:x0 + w]
+    return res.depth_m[y0 : y0 + h, x0 : x0 + w]
 
 
 def _stages(method: Method, matcher: str) -> dict:
     """The stage names ``run_method`` runs for ``method`` (a preset's own, else the explicit ones)."""
     from hawkstereo import presets
 
-    return presets.resolve(method.preset, enhance=method.enhance, upscale=method.upscale,
-                           matcher=None if method.preset else matcher, fovea_px=method.fovea_px)
+    return presets.resolve(
+        method.preset,
+        enhance=method.enhance,
+        upscale=method.upscale,
+        matcher=None if method.preset else matcher,
+        fovea_px=method.fovea_px,
+    )
 
 
 def _model_file(stage: str, name: str) -> tuple[str, Path] | None:
@@ -318,8 +346,11 @@ def unavailable_reason(method: Method, cfg: RangingConfig) -> str | None:
     if method.preset is not None and method.preset not in presets.PRESETS:
         return f"unknown preset '{method.preset}'; known: {', '.join(presets.PRESETS)}"
     stages = _stages(method, cfg.matcher)
-    checks = [("enhance", ENHANCERS, stages["enhance"]), ("upscale", UPSCALERS, stages["upscale"]),
-              ("matcher", MATCHERS, stages["matcher"])]
+    checks = [
+        ("enhance", ENHANCERS, stages["enhance"]),
+        ("upscale", UPSCALERS, stages["upscale"]),
+        ("matcher", MATCHERS, stages["matcher"]),
+    ]
     if stages["fovea_matcher"]:
         checks.append(("matcher", MATCHERS, stages["fovea_matcher"]))
     for stage, registry, name in checks:
@@ -341,15 +372,17 @@ def _tile_reason(method: Method, cfg: RangingConfig, stages: dict) -> str | None
     if stages["upscale"] != "none" and stages["fovea_px"] is None:  # the whole pair matched at x2
         w, h = HR_PER_LR * w, HR_PER_LR * h
     if w < tile[0] or h < tile[1]:
-        return (f"the {tile[0]}x{tile[1]} px tile of {stages['matcher']} is larger than the {w}x{h} px image it "
-                "would match; pad the crop (Method.pad_to)")
+        return (
+            f"the {tile[0]}x{tile[1]} px tile of {stages['matcher']} is larger than the {w}x{h} px image it "
+            "would match; pad the crop (Method.pad_to)"
+        )
     return None
 
 
 def available_methods(cfg: RangingConfig, methods=None) -> tuple[list, dict]:
     """Methods whose stages can run here; the others by name, with the reason (`unavailable_reason`)."""
     ok, skipped = [], {}
-    for method in (METHODS if methods is None else methods):
+    for method in METHODS if methods is None else methods:
         method = method if isinstance(method, Method) else Method(*method)
         reason = unavailable_reason(method, cfg)
         if reason is None:
@@ -390,8 +423,9 @@ class CaseRun:
     method_s: dict[str, float]
 
 
-def _perceive_repeat(cfg: RangingConfig, view: View, rng: np.random.Generator, methods: Sequence[Method],
-                     calibs) -> tuple[dict[str, float], dict[str, float], float]:
+def _perceive_repeat(
+    cfg: RangingConfig, view: View, rng: np.random.Generator, methods: Sequence[Method], calibs
+) -> tuple[dict[str, float], dict[str, float], float]:
     """One repeat: fresh sensor noise on the view, every method's perceived depth, their seconds, total seconds."""
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.synth.camera import Exposure, SensorModel
@@ -415,8 +449,14 @@ def _perceive_repeat(cfg: RangingConfig, view: View, rng: np.random.Generator, m
     return values, seconds, time.perf_counter() - t0
 
 
-def run_case(cfg: RangingConfig, case: RangingCase, methods: Sequence[Method], scene_getter, cache_dir: Path,
-             advance: Callable[[], None] | None = None) -> CaseRun:
+def run_case(
+    cfg: RangingConfig,
+    case: RangingCase,
+    methods: Sequence[Method],
+    scene_getter,
+    cache_dir: Path,
+    advance: Callable[[], None] | None = None,
+) -> CaseRun:
     L = case.distance_m
     views = [render_view(cfg, scene_getter, case.lighting, L, j, cache_dir) for j in range(cfg.jitters)]
     rows, cols = _target_pixels(cfg.crop_lr)
@@ -435,9 +475,17 @@ def run_case(cfg: RangingConfig, case: RangingCase, methods: Sequence[Method], s
         if advance:
             advance()
     fresh = [v for v in views if not v.cached]
-    return CaseRun(case, float(np.mean([v.depth_lr[rows, cols].mean() for v in views])), views[0].exposure,
-                   perceived, sum((v.render_s for v in fresh), 0.0), len(fresh), len(views) - len(fresh), match_s,
-                   method_s)
+    return CaseRun(
+        case,
+        float(np.mean([v.depth_lr[rows, cols].mean() for v in views])),
+        views[0].exposure,
+        perceived,
+        sum((v.render_s for v in fresh), 0.0),
+        len(fresh),
+        len(views) - len(fresh),
+        match_s,
+        method_s,
+    )
 
 
 def method_names(methods: Sequence[Method], cfg: RangingConfig) -> list[str]:
@@ -485,8 +533,11 @@ def method_stats(values: Sequence[float], L: float) -> dict:
 
 
 def case_entry(run: CaseRun, names: Sequence[str]) -> dict:
-    return {"gt_target_m": run.gt_target_m, "exposure": run.exposure,
-            "methods": {name: method_stats(run.perceived[name], run.case.distance_m) for name in names}}
+    return {
+        "gt_target_m": run.gt_target_m,
+        "exposure": run.exposure,
+        "methods": {name: method_stats(run.perceived[name], run.case.distance_m) for name in names},
+    }
 
 
 def timing(runs: Sequence[CaseRun], total_s: float) -> dict:
@@ -494,9 +545,14 @@ def timing(runs: Sequence[CaseRun], total_s: float) -> dict:
     for run in runs:
         for name, s in run.method_s.items():
             per_method[name] = per_method.get(name, 0.0) + s
-    return {"render": sum((r.render_s for r in runs), 0.0), "renders": sum(r.renders for r in runs),
-            "cached_views": sum(r.cached_views for r in runs), "match": sum((r.match_s for r in runs), 0.0),
-            "total": total_s, "per_method": per_method}
+    return {
+        "render": sum((r.render_s for r in runs), 0.0),
+        "renders": sum(r.renders for r in runs),
+        "cached_views": sum(r.cached_views for r in runs),
+        "match": sum((r.match_s for r in runs), 0.0),
+        "total": total_s,
+        "per_method": per_method,
+    }
 
 
 def summarise(cfg: RangingConfig, names: list[str], skipped: dict, runs: Sequence[CaseRun], total_s: float) -> dict:
@@ -504,8 +560,14 @@ def summarise(cfg: RangingConfig, names: list[str], skipped: dict, runs: Sequenc
     scenes: dict = {}
     for run in runs:
         scenes.setdefault(run.case.lighting, {})[f"{run.case.distance_m:g}"] = case_entry(run, names)
-    results = {"config": asdict(cfg), "methods": names, "skipped": skipped, "weights": _weights_provenance(),
-               "scenes": scenes, "timing_s": timing(runs, total_s)}
+    results = {
+        "config": asdict(cfg),
+        "methods": names,
+        "skipped": skipped,
+        "weights": _weights_provenance(),
+        "scenes": scenes,
+        "timing_s": timing(runs, total_s),
+    }
     results["goal"] = goal_check(results, max(cfg.distances))
     return results
 
@@ -517,8 +579,9 @@ def goal_check(results: dict, L_far: float, goal: Goal = GOAL) -> dict:
         entry = scene.get(f"{L_far:g}")
         if entry is None:
             continue
-        candidates = {n: s for n, s in entry["methods"].items()
-                      if n not in (RAW, NATIVE_800P) and np.isfinite(s["tau"])}
+        candidates = {
+            n: s for n, s in entry["methods"].items() if n not in (RAW, NATIVE_800P) and np.isfinite(s["tau"])
+        }
         if not candidates:
             continue
         best = min(candidates, key=lambda n: candidates[n]["tau"])
@@ -529,11 +592,18 @@ def goal_check(results: dict, L_far: float, goal: Goal = GOAL) -> dict:
             return bool(np.isfinite(raw_std) and std <= goal.std_ratio_max * raw_std)
 
         both = [n for n, st in candidates.items() if st["tau"] <= goal.tau_max_pct and std_met(st["std_m"])]
-        out[lighting] = {"L": L_far, "best": best, "tau": candidates[best]["tau"], "std_m": best_std,
-                         "tau_se": candidates[best].get("tau_se"), "meeting_both": both,
-                         "raw_tau": entry["methods"].get(RAW, {}).get("tau"), "raw_std_m": raw_std,
-                         "tau_goal_met": bool(candidates[best]["tau"] <= goal.tau_max_pct),
-                         "std_goal_met": std_met(best_std)}
+        out[lighting] = {
+            "L": L_far,
+            "best": best,
+            "tau": candidates[best]["tau"],
+            "std_m": best_std,
+            "tau_se": candidates[best].get("tau_se"),
+            "meeting_both": both,
+            "raw_tau": entry["methods"].get(RAW, {}).get("tau"),
+            "raw_std_m": raw_std,
+            "tau_goal_met": bool(candidates[best]["tau"] <= goal.tau_max_pct),
+            "std_goal_met": std_met(best_std),
+        }
     return out
 
 
@@ -560,40 +630,52 @@ def _yes(flag: bool) -> str:
 
 
 def goal_columns(goal: Goal = GOAL) -> list[tuple[str, Callable]]:
-    return [("scene", lambda g: g["scene"]), ("L", lambda g: f"{g['L']:g}"), ("lowest tau", lambda g: g["best"]),
-            ("tau % (+- s.e.)", lambda g: f"{g['tau']:.1f} +- {g['tau_se']:.1f}"),
-            ("STD m", lambda g: f"{g['std_m']:.2f}"), ("Raw tau %", lambda g: f"{g['raw_tau']:.1f}"),
-            ("Raw STD m", lambda g: f"{g['raw_std_m']:.2f}"),
-            (f"tau <= {goal.tau_max_pct:g} %", lambda g: _yes(g["tau_goal_met"])),
-            (f"STD <= {goal.std_ratio_max:g} Raw", lambda g: _yes(g["std_goal_met"])),
-            ("methods meeting both", lambda g: ", ".join(g["meeting_both"]) or "none")]
+    return [
+        ("scene", lambda g: g["scene"]),
+        ("L", lambda g: f"{g['L']:g}"),
+        ("lowest tau", lambda g: g["best"]),
+        ("tau % (+- s.e.)", lambda g: f"{g['tau']:.1f} +- {g['tau_se']:.1f}"),
+        ("STD m", lambda g: f"{g['std_m']:.2f}"),
+        ("Raw tau %", lambda g: f"{g['raw_tau']:.1f}"),
+        ("Raw STD m", lambda g: f"{g['raw_std_m']:.2f}"),
+        (f"tau <= {goal.tau_max_pct:g} %", lambda g: _yes(g["tau_goal_met"])),
+        (f"STD <= {goal.std_ratio_max:g} Raw", lambda g: _yes(g["std_goal_met"])),
+        ("methods meeting both", lambda g: ", ".join(g["meeting_both"]) or "none"),
+    ]
 
 
 def scene_columns(names: Sequence[str]) -> list[tuple[str, Callable]]:
-    return [("L (m)", lambda item: item[0]),
-            *[(n, lambda item, n=n: _fmt(item[1]["methods"][n])) for n in names]]
+    return [("L (m)", lambda item: item[0]), *[(n, lambda item, n=n: _fmt(item[1]["methods"][n])) for n in names]]
 
 
 def markdown_tables(results: dict, goal: Goal = GOAL) -> str:
     lines = []
     for lighting, scene in results["scenes"].items():
-        lines += [f"### Scene: {lighting}\n",
-                  "tau (%) / STD (m) over the repeats; `[k fail]` = repeats with no valid depth at the target "
-                  "(left out of tau and STD).\n", _table(scene_columns(results["methods"]), scene.items())]
+        lines += [
+            f"### Scene: {lighting}\n",
+            "tau (%) / STD (m) over the repeats; `[k fail]` = repeats with no valid depth at the target "
+            "(left out of tau and STD).\n",
+            _table(scene_columns(results["methods"]), scene.items()),
+        ]
     if results.get("skipped"):
-        lines.append("Skipped methods (stage not available): " +
-                     "; ".join(f"{k}: {v}" for k, v in results["skipped"].items()) + "\n")
+        lines.append(
+            "Skipped methods (stage not available): "
+            + "; ".join(f"{k}: {v}" for k, v in results["skipped"].items())
+            + "\n"
+        )
     if results.get("goal"):
         items = [{"scene": lighting, **g} for lighting, g in results["goal"].items()]
-        lines += ["### Goal at the farthest distance (best method other than Raw)\n",
-                  _table(goal_columns(goal), items)]
+        lines += ["### Goal at the farthest distance (best method other than Raw)\n", _table(goal_columns(goal), items)]
     if results.get("weights"):
-        lines.append("SR weights measured (md5): " + ", ".join(f"`{k}` {v[:8]}" for k, v in results["weights"].items())
-                     + "\n")
+        lines.append(
+            "SR weights measured (md5): " + ", ".join(f"`{k}` {v[:8]}" for k, v in results["weights"].items()) + "\n"
+        )
     t = results.get("timing_s", {})
     if t:
-        lines.append(f"Timing: {t['renders']} view renders in {t['render']:.0f} s ({t['cached_views']} from cache), "
-                     f"matching {t['match']:.0f} s, total {t['total']:.0f} s.\n")
+        lines.append(
+            f"Timing: {t['renders']} view renders in {t['render']:.0f} s ({t['cached_views']} from cache), "
+            f"matching {t['match']:.0f} s, total {t['total']:.0f} s.\n"
+        )
     return "\n".join(lines)
 
 
@@ -636,18 +718,40 @@ def write_outputs(results: dict, out_dir: Path) -> None:
 
 
 @click.command("ranging")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_ranging"),
-              show_default=True, help="folder for ranging.json, ranging.md and ranging_<scene>.png")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path(".hawkstereo_cache"), show_default=True, help="cache of rendered views and textures")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("out/bench_ranging"),
+    show_default=True,
+    help="folder for ranging.json, ranging.md and ranging_<scene>.png",
+)
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".hawkstereo_cache"),
+    show_default=True,
+    help="cache of rendered views and textures",
+)
 @click.option("--quick", is_flag=True, help="3 distances, 6 repeats, 3 jitter poses (about a minute)")
 @click.option("--repeats", type=int, default=None, help="repeats per (scene, L); default 20 (6 with --quick)")
-@click.option("--jitters", type=int, default=None,
-              help="rendered jitter poses per (scene, L); default 8 (3 with --quick)")
-@click.option("--spp", type=int, default=None,
-              help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 4")
-@click.option("--lighting", "lightings", multiple=True, type=click.Choice(["dusk", "noon", "mixed"]),
-              help="scenes to run (repeatable); default all three")
+@click.option(
+    "--jitters", type=int, default=None, help="rendered jitter poses per (scene, L); default 8 (3 with --quick)"
+)
+@click.option(
+    "--spp",
+    type=int,
+    default=None,
+    help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 4",
+)
+@click.option(
+    "--lighting",
+    "lightings",
+    multiple=True,
+    type=click.Choice(["dusk", "noon", "mixed"]),
+    help="scenes to run (repeatable); default all three",
+)
 @click.option("--matcher", default="sgbm", show_default=True, help="matcher name for run_pipeline")
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 def bench_ranging_command(out_dir, cache_dir, quick, repeats, jitters, spp, lightings, matcher, no_progress):

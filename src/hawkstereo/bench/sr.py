@@ -70,7 +70,7 @@ def _read_bgr(path: Path) -> np.ndarray:
 def _crop(image: np.ndarray, border: int) -> np.ndarray:
     """``image`` without ``border`` px on each side (border 0: the whole image)."""
     h, w = image.shape[:2]
-    return image[border:h - border, border:w - border]
+    return image[border : h - border, border : w - border]
 
 
 def psnr(pred: np.ndarray, ref: np.ndarray, border: int = BORDER) -> float:
@@ -86,8 +86,9 @@ def ssim(pred: np.ndarray, ref: np.ndarray, border: int = BORDER) -> float:
 
     a = _crop(pred, border).astype(np.float64)
     b = _crop(ref, border).astype(np.float64)
-    return float(structural_similarity(a, b, data_range=255.0, gaussian_weights=True, sigma=1.5,
-                                       use_sample_covariance=False))
+    return float(
+        structural_similarity(a, b, data_range=255.0, gaussian_weights=True, sigma=1.5, use_sample_covariance=False)
+    )
 
 
 # ---------------------------------------------------------------- methods
@@ -116,8 +117,9 @@ def _onnx_method(path: Path):
     return lambda grey: run_views(sess, [grey])[0]
 
 
-def build_methods(data: Path, hesr: Path | None = None, srresnet: Path | None = None,
-                  extra: dict[str, Path] | None = None) -> dict:
+def build_methods(
+    data: Path, hesr: Path | None = None, srresnet: Path | None = None, extra: dict[str, Path] | None = None
+) -> dict:
     from hawkstereo.sr.infer import HESR_ONNX, SRRESNET_ONNX
 
     models = data / "sr_models" / "opencv_dnn_superres"
@@ -158,7 +160,7 @@ def load_sets(data: Path) -> dict[str, list[tuple[str, np.ndarray, np.ndarray]]]
     hr = _read_bgr(data / "middeval3_H" / "Motorcycle" / "im0.png")
     h = min(q.shape[0], hr.shape[0] // 2)
     w = min(q.shape[1], hr.shape[1] // 2)
-    sets = {SET5_CUBIC: set5, MOTORCYCLE: [("Motorcycle", y_channel(q[:h, :w]), y_channel(hr[:2 * h, :2 * w]))]}
+    sets = {SET5_CUBIC: set5, MOTORCYCLE: [("Motorcycle", y_channel(q[:h, :w]), y_channel(hr[: 2 * h, : 2 * w]))]}
     if set5_provided:
         sets[SET5_PROVIDED] = set5_provided
     return sets
@@ -240,11 +242,23 @@ def target_check(methods: dict, target: Target = TARGET) -> dict:
     if target.method not in methods or target.rival not in methods:
         return {"available": False}
     mine, rival = methods[target.method], methods[target.rival]
-    psnr = {s: {target.method: mine["sets"][s]["mean_psnr"], target.rival: rival["sets"][s]["mean_psnr"],
-                "met": mine["sets"][s]["mean_psnr"] > rival["sets"][s]["mean_psnr"]} for s in mine["sets"]}
+    psnr = {
+        s: {
+            target.method: mine["sets"][s]["mean_psnr"],
+            target.rival: rival["sets"][s]["mean_psnr"],
+            "met": mine["sets"][s]["mean_psnr"] > rival["sets"][s]["mean_psnr"],
+        }
+        for s in mine["sets"]
+    }
     time_met = mine["time_640x400_s"] < rival["time_640x400_s"]
-    return {"available": True, "method": target.method, "rival": target.rival, "psnr": psnr,
-            "time_met": time_met, "met": time_met and all(v["met"] for v in psnr.values())}
+    return {
+        "available": True,
+        "method": target.method,
+        "rival": target.rival,
+        "psnr": psnr,
+        "time_met": time_met,
+        "met": time_met and all(v["met"] for v in psnr.values()),
+    }
 
 
 def _notes(sets: dict, reps: int) -> dict:
@@ -252,32 +266,51 @@ def _notes(sets: dict, reps: int) -> dict:
     if SET5_PROVIDED not in sets:
         notes["set5_provided_lr"] = (
             "the provided *_GT_scale_2.bmp files have the HR size (bicubic re-upsampled), "
-            "not true x2 LR images, so they were not used")
-    notes["protocol"] = ("PSNR/SSIM on OpenCV YCrCb Y (ITU-R 601), 2-px border cropped; "
-                         "SSIM Gaussian 11x11 sigma 1.5; time = median of "
-                         f"{reps} round-robin runs on one 640x400 grey image (after one warm-up)")
+            "not true x2 LR images, so they were not used"
+        )
+    notes["protocol"] = (
+        "PSNR/SSIM on OpenCV YCrCb Y (ITU-R 601), 2-px border cropped; "
+        "SSIM Gaussian 11x11 sigma 1.5; time = median of "
+        f"{reps} round-robin runs on one 640x400 grey image (after one warm-up)"
+    )
     return notes
 
 
 def _environment(hesr: Path | None, srresnet: Path | None) -> dict:
     import onnxruntime
 
-    return {**environment(), "opencv_threads": cv2.getNumThreads(), "onnxruntime": onnxruntime.__version__,
-            "onnxruntime_threads": "default (one per physical core)",
-            "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
-            "hesr_model": str(hesr) if hesr else "shipped", "srresnet_model": str(srresnet) if srresnet else "shipped"}
+    return {
+        **environment(),
+        "opencv_threads": cv2.getNumThreads(),
+        "onnxruntime": onnxruntime.__version__,
+        "onnxruntime_threads": "default (one per physical core)",
+        "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS"),
+        "hesr_model": str(hesr) if hesr else "shipped",
+        "srresnet_model": str(srresnet) if srresnet else "shipped",
+    }
 
 
-def run_benchmark(data: Path, out: Path, reps: int = 7, hesr: Path | None = None,
-                  srresnet: Path | None = None, extra: dict[str, Path] | None = None,
-                  plot: bool = True) -> dict:
+def run_benchmark(
+    data: Path,
+    out: Path,
+    reps: int = 7,
+    hesr: Path | None = None,
+    srresnet: Path | None = None,
+    extra: dict[str, Path] | None = None,
+    plot: bool = True,
+) -> dict:
     data, out = Path(data), Path(out)
     sets = load_sets(data)
     methods = build_methods(data, hesr, srresnet, extra)
     rows, outputs = run_methods(methods, sets)
     summary = summarise(rows, time_methods(methods, _timing_image(sets), reps))
-    results = {"methods": summary, "notes": _notes(sets, reps), "target": target_check(summary),
-               "rows": [asdict(r) for r in rows], "environment": _environment(hesr, srresnet)}
+    results = {
+        "methods": summary,
+        "notes": _notes(sets, reps),
+        "target": target_check(summary),
+        "rows": [asdict(r) for r in rows],
+        "environment": _environment(hesr, srresnet),
+    }
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out / "sr_bench.json", json.dumps(results, indent=2))
     atomic_write_text(out / "sr_bench.md", markdown_table(results))
@@ -293,17 +326,22 @@ def table_columns(set_names: Sequence[str]) -> list[tuple[str, Callable[[str, di
     """(header, cell from (method, its summary)): one list, so header and cells cannot drift apart."""
     columns: list[tuple[str, Callable[[str, dict], str]]] = [("method", lambda m, rec: m)]
     for s in set_names:
-        columns += [(f"{s} PSNR", lambda m, rec, s=s: f"{rec['sets'][s]['mean_psnr']:.2f}"),
-                    (f"{s} SSIM", lambda m, rec, s=s: f"{rec['sets'][s]['mean_ssim']:.4f}")]
-    columns += [(f"{i} PSNR", lambda m, rec, i=i: f"{rec['sets'][SET5_CUBIC]['images'][i]['psnr']:.2f}")
-                for i in TABLE_IMAGES]
+        columns += [
+            (f"{s} PSNR", lambda m, rec, s=s: f"{rec['sets'][s]['mean_psnr']:.2f}"),
+            (f"{s} SSIM", lambda m, rec, s=s: f"{rec['sets'][s]['mean_ssim']:.4f}"),
+        ]
+    columns += [
+        (f"{i} PSNR", lambda m, rec, i=i: f"{rec['sets'][SET5_CUBIC]['images'][i]['psnr']:.2f}") for i in TABLE_IMAGES
+    ]
     return columns + [("time 640x400 (s)", lambda m, rec: f"{rec['time_640x400_s']:.3f}")]
 
 
 def _target_line(t: dict) -> str:
     psnr = "; ".join(f"{s} {v[t['method']]:.2f} vs {v[t['rival']]:.2f}" for s, v in t["psnr"].items())
-    return (f"Target ({t['method']} beats {t['rival']} on mean PSNR in every set and on time): "
-            f"{'met' if t['met'] else 'not met'} (PSNR {psnr}; time {'met' if t['time_met'] else 'not met'})")
+    return (
+        f"Target ({t['method']} beats {t['rival']} on mean PSNR in every set and on time): "
+        f"{'met' if t['met'] else 'not met'} (PSNR {psnr}; time {'met' if t['time_met'] else 'not met'})"
+    )
 
 
 def markdown_table(results: dict) -> str:
@@ -323,8 +361,10 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    refs = {"butterfly": next(r for n, _, r in sets[SET5_CUBIC] if n == "butterfly"),
-            "Motorcycle": sets[MOTORCYCLE][0][2]}
+    refs = {
+        "butterfly": next(r for n, _, r in sets[SET5_CUBIC] if n == "butterfly"),
+        "Motorcycle": sets[MOTORCYCLE][0][2],
+    }
     boxes = {"butterfly": (60, 60, 120), "Motorcycle": (420, 700, 160)}  # y, x, size (HR pixels)
     rows = [r for r in SHOWN if r in outputs]
     cols = list(next(iter(outputs.values())).keys()) + ["HR reference"]
@@ -334,7 +374,7 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
         for j, c in enumerate(cols):
             img = refs[r] if c == "HR reference" else outputs[r][c]
             ax = axes[i][j]
-            ax.imshow(img[y:y + s, x:x + s], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+            ax.imshow(img[y : y + s, x : x + s], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
             ax.set_xticks([])
             ax.set_yticks([])
             if c != "HR reference":
@@ -348,13 +388,20 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
 
 
 @click.command("sr")
-@click.option("--data", "data", default="../shared/data", show_default=True, type=click.Path(),
-              help="shared data folder (relative to the current directory)")
+@click.option(
+    "--data",
+    "data",
+    default="../shared/data",
+    show_default=True,
+    type=click.Path(),
+    help="shared data folder (relative to the current directory)",
+)
 @click.option("--out", "out", default="out/bench_sr", show_default=True, type=click.Path())
 @click.option("--reps", default=7, show_default=True, help="timing repetitions (median reported)")
 @click.option("--hesr", "hesr", default=None, type=click.Path(), help="HESR ONNX model (default: shipped)")
-@click.option("--srresnet", "srresnet", default=None, type=click.Path(),
-              help="pixel-loss SR ONNX model (default: shipped)")
+@click.option(
+    "--srresnet", "srresnet", default=None, type=click.Path(), help="pixel-loss SR ONNX model (default: shipped)"
+)
 @click.option("--extra", "extra", multiple=True, help="more ONNX models to compare, NAME=PATH")
 def bench_sr_command(data, out, reps, hesr, srresnet, extra):
     """PSNR/SSIM and time of x2 SR on Set5 and the real MiddEval3 Motorcycle Q->H pair."""
@@ -364,7 +411,13 @@ def bench_sr_command(data, out, reps, hesr, srresnet, extra):
             raise HawkStereoError(f"--extra {e!r} must be NAME=PATH")
         k, v = e.split("=", 1)
         extras[k] = Path(v)
-    results = run_benchmark(Path(data), Path(out), reps=reps, hesr=Path(hesr) if hesr else None,
-                            srresnet=Path(srresnet) if srresnet else None, extra=extras)
+    results = run_benchmark(
+        Path(data),
+        Path(out),
+        reps=reps,
+        hesr=Path(hesr) if hesr else None,
+        srresnet=Path(srresnet) if srresnet else None,
+        extra=extras,
+    )
     click.echo(markdown_table(results))
     click.echo(f"wrote {Path(out) / 'sr_bench.json'}, sr_bench.md, sr_crops.png")

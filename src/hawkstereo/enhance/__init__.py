@@ -34,4 +34,3 @@ def per_view(fn: Callable[[np.ndarray], np.ndarray]):
     pair_fn.__name__ = fn.__name__
     pair_fn.__doc__ = fn.__doc__
     return pair_fn
-

@@ -150,6 +150,7 @@ def hehdr_paper(
 
 # ----------------------------------------------------------------------------- the improved form
 
+
 @functools.lru_cache(maxsize=8)
 def _log_lut(offset: float) -> np.ndarray:
     return np.log(np.arange(256, dtype=np.float64) + offset).astype(np.float32)
@@ -256,8 +257,9 @@ def _normal_knots(knots: int, tail: float) -> np.ndarray:
     return z
 
 
-def _tone_map(x: np.ndarray, tone: ToneTarget, knots: int, sd: float, tail: float, sample_step: int = 1,
-              bins: int = 16384) -> np.ndarray:
+def _tone_map(
+    x: np.ndarray, tone: ToneTarget, knots: int, sd: float, tail: float, sample_step: int = 1, bins: int = 16384
+) -> np.ndarray:
     """Robust per-view normalisation of ``x`` onto one fixed target, returned as uint8.
 
     ``x`` is quantised into ``bins`` levels over its range; its histogram gives the quantiles.
@@ -292,8 +294,9 @@ def _tone_map(x: np.ndarray, tone: ToneTarget, knots: int, sd: float, tail: floa
     return np.take(lut, idx)
 
 
-def match_clipping(left: np.ndarray, right: np.ndarray, high: int = 254, low: int = 1,
-                   min_frac: float = 0.005) -> tuple[np.ndarray, np.ndarray]:
+def match_clipping(
+    left: np.ndarray, right: np.ndarray, high: int = 254, low: int = 1, min_frac: float = 0.005
+) -> tuple[np.ndarray, np.ndarray]:
     """Make both views clip the same fraction of pixels at white (and at black).
 
     A view that saturates a fraction ``f`` of its pixels has lost the texture there; the other
@@ -363,8 +366,9 @@ def hehdr_view(view: np.ndarray, params: HehdrParams | None = None) -> np.ndarra
     return _tone_map(s, p.tone, int(p.knots), float(p.sd), float(p.tail), int(p.sample_step))
 
 
-def hehdr(left: np.ndarray, right: np.ndarray, params: HehdrParams | None = None,
-          **overrides) -> tuple[np.ndarray, np.ndarray]:
+def hehdr(
+    left: np.ndarray, right: np.ndarray, params: HehdrParams | None = None, **overrides
+) -> tuple[np.ndarray, np.ndarray]:
     """HEHDR, improved: each view adapts to its own illumination (design and numbers: docs/hehdr.md).
 
     1. ``clip_match``: both views clip the same fraction of pixels (`match_clipping`).

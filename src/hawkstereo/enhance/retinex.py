@@ -28,8 +28,14 @@ def _blur(image: np.ndarray, sigma: float) -> np.ndarray:
     return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
-def msr_view(view: np.ndarray, *, sigmas=(15.0, 80.0, 250.0), reference_width: float = 640.0,
-             low: float = 1.0, high: float = 99.0) -> np.ndarray:
+def msr_view(
+    view: np.ndarray,
+    *,
+    sigmas=(15.0, 80.0, 250.0),
+    reference_width: float = 640.0,
+    low: float = 1.0,
+    high: float = 99.0,
+) -> np.ndarray:
     if not isinstance(view, np.ndarray) or view.dtype != np.uint8 or view.ndim != 2:
         raise HawkStereoError(f"retinex takes grey uint8 HxW views, got {getattr(view, 'dtype', type(view))}")
     log_s = cv2.LUT(view, _LOG1P)
@@ -50,8 +56,15 @@ def msr_view(view: np.ndarray, *, sigmas=(15.0, 80.0, 250.0), reference_width: f
     return np.clip(out + 0.5, 0, 255).astype(np.uint8)
 
 
-def msr(left: np.ndarray, right: np.ndarray, *, sigmas=(15.0, 80.0, 250.0), reference_width: float = 640.0,
-        low: float = 1.0, high: float = 99.0):
+def msr(
+    left: np.ndarray,
+    right: np.ndarray,
+    *,
+    sigmas=(15.0, 80.0, 250.0),
+    reference_width: float = 640.0,
+    low: float = 1.0,
+    high: float = 99.0,
+):
     """Pair enhancer: MSR on each view on its own."""
     kw = dict(sigmas=sigmas, reference_width=reference_width, low=low, high=high)
     return msr_view(left, **kw), msr_view(right, **kw)

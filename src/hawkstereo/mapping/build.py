@@ -42,9 +42,15 @@ class MapConfig:
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
 
     def pipeline_kwargs(self) -> dict:
-        return {"preset": self.preset, "enhance": self.enhance, "upscale": self.upscale, "matcher": self.matcher,
-                "matcher_params": dict(self.matcher_params), "fovea_px": self.fovea_px,
-                "fovea_matcher": self.fovea_matcher}
+        return {
+            "preset": self.preset,
+            "enhance": self.enhance,
+            "upscale": self.upscale,
+            "matcher": self.matcher,
+            "matcher_params": dict(self.matcher_params),
+            "fovea_px": self.fovea_px,
+            "fovea_matcher": self.fovea_matcher,
+        }
 
 
 @dataclass
@@ -69,8 +75,10 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
     if requested == "icp":
         return "imu+icp" if has_imu else "gt+icp" if has_truth else "icp"
     if requested.startswith("gt") and not has_truth:
-        raise HawkStereoError(f"{seq.root}: --poses {requested} needs poses (poses.csv, INS or ground truth); "
-                              "this sequence has none: use --poses imu or icp")
+        raise HawkStereoError(
+            f"{seq.root}: --poses {requested} needs poses (poses.csv, INS or ground truth); "
+            "this sequence has none: use --poses imu or icp"
+        )
     if requested.startswith("imu") and not has_imu:
         raise HawkStereoError(f"{seq.root}: --poses {requested} needs IMU samples; this sequence has none")
     return requested
@@ -86,8 +94,9 @@ def prior_poses(seq: StereoSequence, source: str) -> tuple[np.ndarray | None, li
             covered = np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2)))
             anchor = (int(covered[0]), seq.truth_poses[covered[0]]) if len(covered) else None
         att = imu_attitude(seq, anchor=anchor)
-        where = (f"anchored at the true pose of frame {anchor[0]}" if anchor
-                 else "levelled by gravity, yaw 0 at the origin")
+        where = (
+            f"anchored at the true pose of frame {anchor[0]}" if anchor else "levelled by gravity, yaw 0 at the origin"
+        )
         return att.poses, [f"IMU attitude ({att.note}; {where}; position held)"]
     return None, ["ICP odometry against the map, constant-velocity prior"]
 
@@ -186,8 +195,13 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": f"no {source} pose at this time"})
                 _tick(progress)
                 continue
-            row = {"frame": k, "t_ns": int(seq.times_ns[k]), "points": len(cloud), "max_range_m": cloud.max_range_m,
-                   **info}
+            row = {
+                "frame": k,
+                "t_ns": int(seq.times_ns[k]),
+                "points": len(cloud),
+                "max_range_m": cloud.max_range_m,
+                **info,
+            }
             if (use_icp or config.consistency) and len(vmap):
                 world = transform_points(pose, cloud.xyz).astype(np.float64)
                 target = _map_target(vmap, world)
@@ -196,8 +210,12 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 if use_icp:
                     icp = refine_icp(cloud.xyz, target, pose, voxel_m=config.voxel_m, keep_rotation=prior is not None)
                     pose = icp.pose
-                    row["icp"] = {"accepted": icp.accepted, "fitness": icp.fitness, "inlier_rmse_m": icp.inlier_rmse_m,
-                                  "reason": icp.reason}
+                    row["icp"] = {
+                        "accepted": icp.accepted,
+                        "fitness": icp.fitness,
+                        "inlier_rmse_m": icp.inlier_rmse_m,
+                        "reason": icp.reason,
+                    }
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m)
             if first_cloud is None:
@@ -212,9 +230,16 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     min_frames = min(config.min_frames, len(frames))
     xyz, intensity, seen = vmap.points(min_frames)
     keep = remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)
-    stats = {"voxels_total": len(vmap), "voxels_consistent": int(len(xyz)), "points": int(keep.sum()),
-             "min_frames": min_frames, "map_bytes": vmap.nbytes, "notes": seq.notes + notes,
-             "config": {**asdict(config), "poses": source}, "time_s": time.perf_counter() - t0}
+    stats = {
+        "voxels_total": len(vmap),
+        "voxels_consistent": int(len(xyz)),
+        "points": int(keep.sum()),
+        "min_frames": min_frames,
+        "map_bytes": vmap.nbytes,
+        "notes": seq.notes + notes,
+        "config": {**asdict(config), "poses": source},
+        "time_s": time.perf_counter() - t0,
+    }
     return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud)
 
 

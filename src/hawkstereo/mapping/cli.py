@@ -27,37 +27,106 @@ def _positive(name):
         if value is not None and not value > 0:
             raise HawkStereoError(f"{name} must be positive, got {value}")
         return value
+
     return check
 
 
 @click.command("map")
 @click.argument("sequence", type=click.Path(path_type=Path))
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
-              help="output folder [default: out/map/<sequence name>]")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="output folder [default: out/map/<sequence name>]",
+)
 @_preset_stage_options
-@click.option("--poses", default="auto", show_default=True,
-              help="auto (truth/INS, else IMU, else ICP) | gt | imu | icp | gt+icp | imu+icp")
-@click.option("--voxel", "voxel_m", type=float, default=0.05, show_default=True, callback=_positive("--voxel"),
-              help="voxel size of the map (m)")
-@click.option("--min-frames", type=int, default=2, show_default=True,
-              help="a voxel enters the map when at least this many frames saw it")
-@click.option("--max-relative-sigma", type=float, default=0.05, show_default=True,
-              callback=_positive("--max-relative-sigma"), help="keep points whose depth std is at most this fraction")
-@click.option("--sigma-d", "sigma_d_px", type=float, default=0.25, show_default=True, callback=_positive("--sigma-d"),
-              help="disparity precision of the matcher at the native grid (px)")
-@click.option("--pixel-sigma", is_flag=True,
-              help="gate and weight points by the pipeline's per-pixel depth sigma instead of the range limit alone")
-@click.option("--max-depth", "max_depth_m", type=float, default=None, callback=_positive("--max-depth"),
-              help="drop points farther than this (m), on top of the precision limit")
+@click.option(
+    "--poses",
+    default="auto",
+    show_default=True,
+    help="auto (truth/INS, else IMU, else ICP) | gt | imu | icp | gt+icp | imu+icp",
+)
+@click.option(
+    "--voxel",
+    "voxel_m",
+    type=float,
+    default=0.05,
+    show_default=True,
+    callback=_positive("--voxel"),
+    help="voxel size of the map (m)",
+)
+@click.option(
+    "--min-frames",
+    type=int,
+    default=2,
+    show_default=True,
+    help="a voxel enters the map when at least this many frames saw it",
+)
+@click.option(
+    "--max-relative-sigma",
+    type=float,
+    default=0.05,
+    show_default=True,
+    callback=_positive("--max-relative-sigma"),
+    help="keep points whose depth std is at most this fraction",
+)
+@click.option(
+    "--sigma-d",
+    "sigma_d_px",
+    type=float,
+    default=0.25,
+    show_default=True,
+    callback=_positive("--sigma-d"),
+    help="disparity precision of the matcher at the native grid (px)",
+)
+@click.option(
+    "--pixel-sigma",
+    is_flag=True,
+    help="gate and weight points by the pipeline's per-pixel depth sigma instead of the range limit alone",
+)
+@click.option(
+    "--max-depth",
+    "max_depth_m",
+    type=float,
+    default=None,
+    callback=_positive("--max-depth"),
+    help="drop points farther than this (m), on top of the precision limit",
+)
 @click.option("--frames", "frames_spec", default=None, metavar="START:STOP[:STEP]", help="use a slice of the frames")
 @click.option("--trunks", is_flag=True, help="find tree trunks (trunks.csv) and score them against truth if any")
 @click.option("--consistency", is_flag=True, help="residual of each frame against the map before it (slower)")
-@click.option("--rerun", "rerun_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="also write a Rerun recording (.rrd)")
+@click.option(
+    "--rerun",
+    "rerun_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="also write a Rerun recording (.rrd)",
+)
 @click.option("--no-progress", is_flag=True)
-def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fovea_px, fovea_matcher, poses, voxel_m,
-                min_frames, max_relative_sigma, sigma_d_px, pixel_sigma, max_depth_m, frames_spec, trunks, consistency,
-                rerun_path, no_progress):
+def map_command(
+    sequence,
+    out_dir,
+    preset,
+    enhance,
+    upscale,
+    matcher,
+    params,
+    fovea_px,
+    fovea_matcher,
+    poses,
+    voxel_m,
+    min_frames,
+    max_relative_sigma,
+    sigma_d_px,
+    pixel_sigma,
+    max_depth_m,
+    frames_spec,
+    trunks,
+    consistency,
+    rerun_path,
+    no_progress,
+):
     """Fuse a stereo sequence (hawkstereo folder, Karlsruhe, EuRoC) into a 3D point-cloud map."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
@@ -72,17 +141,38 @@ def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fo
         raise HawkStereoError(f"--min-frames must be at least 1, got {min_frames}")
     seq = open_sequence(sequence)
     out_dir = out_dir or Path("out/map") / seq.name
-    gate = CloudGate(sigma_d_px=sigma_d_px, max_relative_sigma=max_relative_sigma, max_depth_m=max_depth_m,
-                     use_pixel_sigma=pixel_sigma)
+    gate = CloudGate(
+        sigma_d_px=sigma_d_px,
+        max_relative_sigma=max_relative_sigma,
+        max_depth_m=max_depth_m,
+        use_pixel_sigma=pixel_sigma,
+    )
     from hawkstereo.presets import DEFAULT_PRESET, resolve
 
     resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any frame is read
-    config = MapConfig(preset=preset or DEFAULT_PRESET, enhance=enhance, upscale=upscale, matcher=matcher,
-                       matcher_params=_parse_params(params), fovea_px=fovea_px, fovea_matcher=fovea_matcher,
-                       poses=poses, gate=gate, voxel_m=voxel_m, min_frames=min_frames,
-                       frames=_frames(frames_spec), consistency=consistency)
-    columns = (TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} frames"),
-               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    config = MapConfig(
+        preset=preset or DEFAULT_PRESET,
+        enhance=enhance,
+        upscale=upscale,
+        matcher=matcher,
+        matcher_params=_parse_params(params),
+        fovea_px=fovea_px,
+        fovea_matcher=fovea_matcher,
+        poses=poses,
+        gate=gate,
+        voxel_m=voxel_m,
+        min_frames=min_frames,
+        frames=_frames(frames_spec),
+        consistency=consistency,
+    )
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} frames"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
     total = len(range(len(seq))[slice(*config.frames)]) if config.frames else len(seq)
     with Progress(*columns, disable=no_progress, transient=True) as bar:
         task = bar.add_task(f"mapping {seq.name}", total=total)
@@ -93,13 +183,16 @@ def map_command(sequence, out_dir, preset, enhance, upscale, matcher, params, fo
         write_map_outputs(staging, seq, result, summary, found, rerun_path=rerun_path)
     for skip in result.skipped:
         click.echo(f"hawkstereo: skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", err=True)
-    line = (f"{out_dir}: {summary['points_in_map']:,} points from {summary['frames_used']} frames "
-            f"({result.pose_source} poses), horizontal view {summary['hfov_deg']['frame_measured']:.0f} -> "
-            f"{summary['hfov_deg']['map_measured']:.0f} deg, {summary['timings_s']['total']:.1f} s")
+    line = (
+        f"{out_dir}: {summary['points_in_map']:,} points from {summary['frames_used']} frames "
+        f"({result.pose_source} poses), horizontal view {summary['hfov_deg']['frame_measured']:.0f} -> "
+        f"{summary['hfov_deg']['map_measured']:.0f} deg, {summary['timings_s']['total']:.1f} s"
+    )
     if "surface_distance" in summary:
         line += f", distance to true surface median {100 * summary['surface_distance']['median_m']:.1f} cm"
     if "trunks" in summary:
         score = summary["trunks"].get("score")
         line += f", {summary['trunks']['found']} trunks" + (
-            f" ({score['matched']}/{score['truth_visible']} true trunks matched)" if score else "")
+            f" ({score['matched']}/{score['truth_visible']} true trunks matched)" if score else ""
+        )
     click.echo(line)

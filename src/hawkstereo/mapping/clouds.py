@@ -53,8 +53,14 @@ def max_range_m(calib: StereoCalibration, gate: CloudGate, eta: float = 1.0) -> 
     return min(limit, gate.max_depth_m) if gate.max_depth_m else limit
 
 
-def frame_cloud(depth_m: np.ndarray, calib: StereoCalibration, left: np.ndarray, gate: CloudGate = CloudGate(),
-                eta: float = 1.0, sigma_m: np.ndarray | None = None) -> FrameCloud:
+def frame_cloud(
+    depth_m: np.ndarray,
+    calib: StereoCalibration,
+    left: np.ndarray,
+    gate: CloudGate = CloudGate(),
+    eta: float = 1.0,
+    sigma_m: np.ndarray | None = None,
+) -> FrameCloud:
     """Back-project the gated pixels of a native-grid depth map; ``eta`` = the matching grid's scale;
     ``sigma_m``: the pipeline's per-pixel depth sigma, when it has one."""
     limit = max_range_m(calib, gate, eta)

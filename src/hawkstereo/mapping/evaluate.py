@@ -60,8 +60,12 @@ def surface_distance(map_xyz: np.ndarray, truth_xyz: np.ndarray) -> dict:
     from scipy.spatial import cKDTree
 
     d, _ = cKDTree(truth_xyz).query(map_xyz)
-    return {"median_m": float(np.median(d)), "p90_m": float(np.percentile(d, 90)),
-            "within_0.1m": float(np.mean(d <= 0.1)), "points": int(len(d))}
+    return {
+        "median_m": float(np.median(d)),
+        "p90_m": float(np.percentile(d, 90)),
+        "within_0.1m": float(np.mean(d <= 0.1)),
+        "points": int(len(d)),
+    }
 
 
 def within_range(points: np.ndarray, positions: np.ndarray, range_m: float) -> np.ndarray:

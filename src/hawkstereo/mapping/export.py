@@ -53,8 +53,7 @@ def write_trajectory(path: Path, times_ns: np.ndarray, poses: np.ndarray, extra:
     rows = []
     for i, (t, T) in enumerate(zip(times_ns, poses)):
         q = quaternion_wxyz(T[:3, :3])
-        rows.append([int(t), *(f"{v:.6f}" for v in T[:3, 3]), *(f"{v:.8f}" for v in q),
-                     *(extra[k][i] for k in extra)])
+        rows.append([int(t), *(f"{v:.6f}" for v in T[:3, 3]), *(f"{v:.8f}" for v in q), *(extra[k][i] for k in extra)])
     write_csv(path, ["t_ns", "px", "py", "pz", "qw", "qx", "qy", "qz", *extra], rows)
 
 
@@ -86,8 +85,9 @@ def render_views(out_dir: Path, xyz: np.ndarray, positions: np.ndarray, trunks=N
     ax.plot(positions[:, 0], positions[:, 1], "r-", lw=1.5, label="trajectory")
     ax.plot(positions[:1, 0], positions[:1, 1], "r^", ms=8)
     if trunks:
-        ax.scatter([t.x for t in trunks], [t.y for t in trunks], s=40, facecolors="none", edgecolors="k",
-                   label="trunks found")
+        ax.scatter(
+            [t.x for t in trunks], [t.y for t in trunks], s=40, facecolors="none", edgecolors="k", label="trunks found"
+        )
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")

@@ -23,8 +23,9 @@ def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
     if np.any((idx < 0) | (idx >= (1 << _BITS))):
         from hawkstereo.errors import HawkStereoError
 
-        raise HawkStereoError(f"points lie beyond the map's extent ({_OFFSET * voxel_m / 1000:.0f} km); "
-                              "check the poses' units")
+        raise HawkStereoError(
+            f"points lie beyond the map's extent ({_OFFSET * voxel_m / 1000:.0f} km); check the poses' units"
+        )
     return (idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2]
 
 
@@ -52,8 +53,9 @@ class VoxelMap:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.keys, self.weighted_xyz, self.weight, self.intensity, self.n_points,
-                                      self.n_frames))
+        return sum(
+            a.nbytes for a in (self.keys, self.weighted_xyz, self.weight, self.intensity, self.n_points, self.n_frames)
+        )
 
     def integrate(self, points_world: np.ndarray, intensity: np.ndarray, sigma_m: np.ndarray | None = None) -> None:
         """Add one frame's world-frame points (each frame counts once per voxel)."""

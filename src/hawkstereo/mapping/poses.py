@@ -46,8 +46,9 @@ def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
     return Rotation.concatenate(out)
 
 
-def imu_attitude(seq: StereoSequence, still_s: float = 0.25,
-                 anchor: tuple[int, np.ndarray] | None = None) -> ImuAttitude:
+def imu_attitude(
+    seq: StereoSequence, still_s: float = 0.25, anchor: tuple[int, np.ndarray] | None = None
+) -> ImuAttitude:
     """Attitude of every frame from the gyroscope, position held (a hovering UAV).
 
     Bias: the mean rate over the still start (the interval before the first frame when the IMU
@@ -64,18 +65,27 @@ def imu_attitude(seq: StereoSequence, still_s: float = 0.25,
         raise HawkStereoError(f"{seq.root}: --poses imu needs IMU samples (imu.csv / imu0/data.csv)")
     times = seq.times_ns
     if times[0] < imu.t_ns[0] or times[-1] > imu.t_ns[-1]:
-        raise HawkStereoError(f"{seq.root}: the IMU samples ({imu.t_ns[0]}..{imu.t_ns[-1]} ns) do not cover the "
-                              f"frames ({times[0]}..{times[-1]} ns)")
+        raise HawkStereoError(
+            f"{seq.root}: the IMU samples ({imu.t_ns[0]}..{imu.t_ns[-1]} ns) do not cover the "
+            f"frames ({times[0]}..{times[-1]} ns)"
+        )
     window = still_window(imu, int(times[0]), still_s)
     rates, forces = imu.gyro[window], imu.accel[window]
     # still = the mean specific force is g and the rates only shake: sensor noise, or the rotors'
     # vibration of a vehicle standing or hovering (EuRoC's MAV: 0.08 rad/s std). The mean rate is then
     # the bias, which is large on some IMUs (EuRoC's reads 0.08 rad/s about z at rest).
-    still = bool(len(rates) >= 10 and np.all(rates.std(0) < 0.1) and np.all(forces.std(0) < 1.5)
-                 and abs(np.linalg.norm(forces.mean(0)) / GRAVITY - 1) < 0.03)
+    still = bool(
+        len(rates) >= 10
+        and np.all(rates.std(0) < 0.1)
+        and np.all(forces.std(0) < 1.5)
+        and abs(np.linalg.norm(forces.mean(0)) / GRAVITY - 1) < 0.03
+    )
     bias = rates.mean(0) if still else np.zeros(3)
-    note = (f"gyro bias {np.round(bias, 5).tolist()} rad/s from {int(window.sum())} still samples" if still
-            else "no still start found: gyro bias not removed")
+    note = (
+        f"gyro bias {np.round(bias, 5).tolist()} rad/s from {int(window.sum())} still samples"
+        if still
+        else "no still start found: gyro bias not removed"
+    )
     R_imu = integrate_gyro(imu.t_ns, imu.gyro - bias)
     # attitude at the frame times: slerp between IMU samples
     from scipy.spatial.transform import Slerp
@@ -90,8 +100,9 @@ def imu_attitude(seq: StereoSequence, still_s: float = 0.25,
         g_body = forces.mean(0)  # the accelerometer reads +g along body up when still
         R_level, _ = Rotation.align_vectors([[0, 0, 1]], [g_body / np.linalg.norm(g_body)])
         T_wb0 = make_pose(R_level.as_matrix(), np.zeros(3))
-    poses = np.array([make_pose(T_wb0[:3, :3] @ (R_first.inv() * R).as_matrix(), T_wb0[:3, 3]) @ T_bc
-                      for R in R_frames])
+    poses = np.array(
+        [make_pose(T_wb0[:3, :3] @ (R_first.inv() * R).as_matrix(), T_wb0[:3, 3]) @ T_bc for R in R_frames]
+    )
     return ImuAttitude(poses, bias, still, note)
 
 
@@ -104,8 +115,17 @@ class IcpResult:
     reason: str
 
 
-def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max_correction_m: float = 1.0,
-               max_correction_deg: float = 10.0, min_fitness: float = 0.3, keep_rotation: bool = False) -> IcpResult:
+def refine_icp(
+    source_cam,
+    target_pcd,
+    prior: np.ndarray,
+    *,
+    voxel_m: float,
+    max_correction_m: float = 1.0,
+    max_correction_deg: float = 10.0,
+    min_fitness: float = 0.3,
+    keep_rotation: bool = False,
+) -> IcpResult:
     """Point-to-plane ICP (Open3D) of one frame's camera-frame points onto the map, coarse to fine.
 
     ``keep_rotation``: refine the translation only and keep the prior's attitude, for priors whose
@@ -133,8 +153,14 @@ def refine_icp(source_cam, target_pcd, prior: np.ndarray, *, voxel_m: float, max
                 return IcpResult(prior, False, 0.0, float("nan"), "geometry constrains the translation poorly")
             result = reg.evaluate_registration(src, target_pcd, distance, pose)
         else:
-            result = reg.registration_icp(src, target_pcd, distance, pose, reg.TransformationEstimationPointToPlane(),
-                                          reg.ICPConvergenceCriteria(max_iteration=30))
+            result = reg.registration_icp(
+                src,
+                target_pcd,
+                distance,
+                pose,
+                reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(max_iteration=30),
+            )
             pose = result.transformation
     delta = invert(prior) @ pose
     moved_m = float(np.linalg.norm(delta[:3, 3]))

@@ -27,8 +27,9 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None,
-                common_range_m: float | None = None) -> tuple[dict, list]:
+def map_summary(
+    seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None, common_range_m: float | None = None
+) -> tuple[dict, list]:
     """map.json's content; also the trunks found (when asked)."""
     used = [f["frame"] for f in result.frames]
     poses = result.poses[used]
@@ -39,16 +40,23 @@ def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False,
     summary = {
         "sequence": seq.describe(),
         "pose_source": result.pose_source,
-        "frames_used": len(used), "frames_skipped": result.skipped,
+        "frames_used": len(used),
+        "frames_skipped": result.skipped,
         "points_in_map": int(len(result.xyz)),
-        "points_per_frame": {"median": float(np.median([f["points"] for f in result.frames])),
-                             "per_frame": [f["points"] for f in result.frames]},
-        "hfov_deg": {"frame_nominal": nominal,
-                     "frame_measured": evaluate.horizontal_fov_deg(result.first_cloud_world, centre),
-                     "map_measured": evaluate.horizontal_fov_deg(result.xyz, centre)},
-        "timings_s": {"total": result.stats["time_s"],
-                      "pipeline_per_frame_median": float(np.median([f["pipeline_s"] for f in result.frames])),
-                      "fuse_per_frame_median": float(np.median([f["fuse_s"] for f in result.frames]))},
+        "points_per_frame": {
+            "median": float(np.median([f["points"] for f in result.frames])),
+            "per_frame": [f["points"] for f in result.frames],
+        },
+        "hfov_deg": {
+            "frame_nominal": nominal,
+            "frame_measured": evaluate.horizontal_fov_deg(result.first_cloud_world, centre),
+            "map_measured": evaluate.horizontal_fov_deg(result.xyz, centre),
+        },
+        "timings_s": {
+            "total": result.stats["time_s"],
+            "pipeline_per_frame_median": float(np.median([f["pipeline_s"] for f in result.frames])),
+            "fuse_per_frame_median": float(np.median([f["fuse_s"] for f in result.frames])),
+        },
         "peak_memory_mb": peak_memory_mb(),
         **{k: v for k, v in result.stats.items() if k != "time_s"},
         "frames": result.frames,
@@ -60,8 +68,10 @@ def map_summary(seq: StereoSequence, result: MapResult, *, trunks: bool = False,
         summary["surface_distance"] = evaluate.surface_distance(result.xyz, truth_xyz)
         if common_range_m:  # methods with a longer reach add far, noisier points: compare on a common range too
             near = evaluate.within_range(result.xyz, poses[:, :3, 3], common_range_m)
-            summary["surface_distance_common"] = {"range_m": common_range_m,
-                                                  **evaluate.surface_distance(result.xyz[near], truth_xyz)}
+            summary["surface_distance_common"] = {
+                "range_m": common_range_m,
+                **evaluate.surface_distance(result.xyz[near], truth_xyz),
+            }
     found = []
     if trunks:
         found, summary["trunks"] = find_and_score_trunks(seq, result, centre, truth_xyz)
@@ -83,8 +93,9 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     return found, info
 
 
-def write_map_outputs(out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *,
-                      rerun_path: Path | None = None) -> list[str]:
+def write_map_outputs(
+    out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *, rerun_path: Path | None = None
+) -> list[str]:
     """map.ply, map.pcd, map.las, trajectory.csv, trunks.csv, PNG views (and .rrd) into ``out``."""
     from hawkstereo.imageio import atomic_write_text
 
@@ -97,8 +108,10 @@ def write_map_outputs(out: Path, seq: StereoSequence, result: MapResult, summary
     used = [f["frame"] for f in result.frames]
     icp = {}
     if any("icp" in f for f in result.frames):
-        icp = {"icp_accepted": [int(f.get("icp", {}).get("accepted", False)) for f in result.frames],
-               "icp_fitness": [f"{f.get('icp', {}).get('fitness', float('nan')):.3f}" for f in result.frames]}
+        icp = {
+            "icp_accepted": [int(f.get("icp", {}).get("accepted", False)) for f in result.frames],
+            "icp_fitness": [f"{f.get('icp', {}).get('fitness', float('nan')):.3f}" for f in result.frames],
+        }
     write_trajectory(out / "trajectory.csv", seq.times_ns[used], result.poses[used], {"frame": used, **icp})
     files.append("trajectory.csv")
     if found:

@@ -55,8 +55,9 @@ def body_from_camera(pitch_down_deg: float = 0.0, offset_m=(0.0, 0.0, 0.0)) -> n
     return make_pose(np.stack([x_c, y_c, z_c], axis=1), offset_m)
 
 
-def interpolate_poses(times_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray,
-                      max_gap_ns: float = 0.2e9) -> np.ndarray:
+def interpolate_poses(
+    times_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndarray, max_gap_ns: float = 0.2e9
+) -> np.ndarray:
     """Poses at ``query_ns``: linear in position, slerp in rotation; NaN where the query lies outside
     the poses' span or in a gap longer than ``max_gap_ns`` (a pose there would be invented)."""
     from scipy.spatial.transform import Slerp
@@ -86,5 +87,12 @@ def interpolate_poses(times_ns: np.ndarray, poses: np.ndarray, query_ns: np.ndar
     return out
 
 
-__all__ = ["make_pose", "invert", "transform_points", "pose_from_quaternion", "quaternion_wxyz",
-           "body_from_camera", "interpolate_poses"]
+__all__ = [
+    "make_pose",
+    "invert",
+    "transform_points",
+    "pose_from_quaternion",
+    "quaternion_wxyz",
+    "body_from_camera",
+    "interpolate_poses",
+]

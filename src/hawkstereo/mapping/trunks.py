@@ -116,9 +116,16 @@ def _ray_fit(xy: np.ndarray, viewpoints: np.ndarray, max_radius: float) -> tuple
     return float(centre[0]), float(centre[1]), r
 
 
-def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.85), cluster_eps_m: float = 0.25,
-                  min_points: int = 30, max_radius_m: float = 0.35, ground: np.ndarray | None = None,
-                  viewpoints: np.ndarray | None = None) -> list[Trunk]:
+def detect_trunks(
+    points: np.ndarray,
+    *,
+    band_m: tuple[float, float] = (0.25, 0.85),
+    cluster_eps_m: float = 0.25,
+    min_points: int = 30,
+    max_radius_m: float = 0.35,
+    ground: np.ndarray | None = None,
+    viewpoints: np.ndarray | None = None,
+) -> list[Trunk]:
     """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y).
 
     ``viewpoints``: the camera positions (Nx2 or Nx3) the map was seen from; with them a trunk is
@@ -141,8 +148,9 @@ def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.
     cell = cluster_eps_m / 5
     occupied, inverse = np.unique(np.floor(p[:, :2] / cell), axis=0, return_inverse=True)
     centres = np.c_[(occupied + 0.5) * cell, np.zeros(len(occupied))]
-    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres)).cluster_dbscan(
-        cluster_eps_m, 3))[inverse.ravel()]
+    labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(centres)).cluster_dbscan(cluster_eps_m, 3))[
+        inverse.ravel()
+    ]
     trunks = []
     for label in range(labels.max() + 1):
         idx = labels == label
@@ -166,7 +174,8 @@ def detect_trunks(points: np.ndarray, *, band_m: tuple[float, float] = (0.25, 0.
 
 def write_trunks_csv(path, trunks: list[Trunk]) -> None:
     rows = ["x,y,z_base,radius,n_points"] + [
-        f"{t.x:.4f},{t.y:.4f},{t.z_base:.4f},{t.radius:.4f},{t.n_points}" for t in trunks]
+        f"{t.x:.4f},{t.y:.4f},{t.z_base:.4f},{t.radius:.4f},{t.n_points}" for t in trunks
+    ]
     atomic_write_text(Path(path), "\n".join(rows) + "\n")
 
 
@@ -195,8 +204,14 @@ def _stat(values, q: float):
     return float(np.percentile(values, q)) if len(values) else None
 
 
-def score_trunks(detected: list[Trunk], truth: np.ndarray, *, origin_xy: tuple[float, float],
-                 visible: np.ndarray | None = None, match_radius_m: float = 0.5) -> dict:
+def score_trunks(
+    detected: list[Trunk],
+    truth: np.ndarray,
+    *,
+    origin_xy: tuple[float, float],
+    visible: np.ndarray | None = None,
+    match_radius_m: float = 0.5,
+) -> dict:
     """One-to-one matching (Hungarian on x-y distance) and the distance-from-origin table.
 
     Detections are matched against all truth trunks; those matched to a trunk outside
@@ -227,24 +242,34 @@ def score_trunks(detected: list[Trunk], truth: np.ndarray, *, origin_xy: tuple[f
             row.update(measured_distance_m=meas, error_m=meas - true_d, error_pct=100 * abs(meas - true_d) / true_d)
         trees.append(row)
     n_vis = int(vis.sum())
-    return {"truth_visible": n_vis, "detected": len(d), "matched": len(pairs),
-            "detection_rate": len(pairs) / n_vis if n_vis else None,
-            "false_positives": int(len(d) - ok.sum()),
-            "position_error_m": {"median": _stat(pos_err, 50), "p90": _stat(pos_err, 90)},
-            "radius_error_m": {"median": _stat(rad_err, 50)},
-            "trees": trees}
+    return {
+        "truth_visible": n_vis,
+        "detected": len(d),
+        "matched": len(pairs),
+        "detection_rate": len(pairs) / n_vis if n_vis else None,
+        "false_positives": int(len(d) - ok.sum()),
+        "position_error_m": {"median": _stat(pos_err, 50), "p90": _stat(pos_err, 90)},
+        "radius_error_m": {"median": _stat(rad_err, 50)},
+        "trees": trees,
+    }
 
 
 def trunks_markdown(score: dict) -> str:
     from hawkstereo.report import markdown_table
 
     rows = [{k: ("missed" if v is None else v) for k, v in row.items()} for row in score["trees"]]
-    table = markdown_table(rows, ["id", "true_distance_m", "measured_distance_m", "error_m", "error_pct"],
-                           ["tree", "true distance (m)", "measured (m)", "error (m)", "error (%)"], digits=3)
+    table = markdown_table(
+        rows,
+        ["id", "true_distance_m", "measured_distance_m", "error_m", "error_pct"],
+        ["tree", "true distance (m)", "measured (m)", "error (m)", "error (%)"],
+        digits=3,
+    )
     fmt = lambda v, f: "n/a" if v is None else format(v, f)  # noqa: E731
     pos, rad = score["position_error_m"], score["radius_error_m"]
-    summary = (f"Matched {score['matched']} of {score['truth_visible']} visible trunks "
-               f"(rate {fmt(score['detection_rate'], '.1%')}), {score['detected']} detected, "
-               f"{score['false_positives']} false positives; position error median {fmt(pos['median'], '.3f')} m, "
-               f"p90 {fmt(pos['p90'], '.3f')} m; radius error median {fmt(rad['median'], '.3f')} m.")
+    summary = (
+        f"Matched {score['matched']} of {score['truth_visible']} visible trunks "
+        f"(rate {fmt(score['detection_rate'], '.1%')}), {score['detected']} detected, "
+        f"{score['false_positives']} false positives; position error median {fmt(pos['median'], '.3f')} m, "
+        f"p90 {fmt(pos['p90'], '.3f')} m; radius error median {fmt(rad['median'], '.3f')} m."
+    )
     return table + "\n" + summary + "\n"

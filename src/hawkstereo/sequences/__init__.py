@@ -13,7 +13,11 @@ from hawkstereo.sequences.base import ImuSamples, StereoSequence
 
 # (name, detector, reader) in the order they are tried; modules import only when used
 LAYOUTS = (
-    ("hawkstereo folder", "hawkstereo.sequences.folder:is_folder_sequence", "hawkstereo.sequences.folder:read_folder_sequence"),
+    (
+        "hawkstereo folder",
+        "hawkstereo.sequences.folder:is_folder_sequence",
+        "hawkstereo.sequences.folder:read_folder_sequence",
+    ),
     ("karlsruhe", "hawkstereo.sequences.karlsruhe:is_karlsruhe", "hawkstereo.sequences.karlsruhe:read_karlsruhe"),
     ("euroc", "hawkstereo.sequences.euroc:is_euroc", "hawkstereo.sequences.euroc:read_euroc"),
     ("rosbag", "hawkstereo.sequences.rosbag:is_bag", "hawkstereo.sequences.rosbag:read_bag"),
@@ -47,7 +51,8 @@ def open_sequence(path: str | Path, **options) -> StereoSequence:
     raise HawkStereoError(
         f"{root}: no known sequence layout; expected left/ + right/ + calib.txt (docs/map.md), "
         "a Karlsruhe folder (images/I1_*.png, calib.txt, insdata.txt), EuRoC (mav0/cam0, mav0/cam1), "
-        "a ROS bag (.bag, .mcap, a ROS 2 bag folder) or a side-by-side stereo video")
+        "a ROS bag (.bag, .mcap, a ROS 2 bag folder) or a side-by-side stereo video"
+    )
 
 
 __all__ = ["ImuSamples", "StereoSequence", "open_sequence", "LAYOUTS"]

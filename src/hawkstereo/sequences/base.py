@@ -7,9 +7,9 @@ a frame are read when `read(i)` asks for them, so a long recording never sits in
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -67,9 +67,16 @@ class StereoSequence:
         return np.load(self.depth_paths[index])
 
     def describe(self) -> dict:
-        return {"name": self.name, "root": str(self.root), "layout": self.layout, "frames": len(self),
-                "size": list(self.calib.size or ()), "truth_poses": self.truth_source,
-                "imu_samples": 0 if self.imu is None else len(self.imu), "notes": self.notes}
+        return {
+            "name": self.name,
+            "root": str(self.root),
+            "layout": self.layout,
+            "frames": len(self),
+            "size": list(self.calib.size or ()),
+            "truth_poses": self.truth_source,
+            "imu_samples": 0 if self.imu is None else len(self.imu),
+            "notes": self.notes,
+        }
 
 
 # ---------------------------------------------------------------- small table readers shared by the layouts
@@ -134,8 +141,10 @@ def frame_names(folder: Path) -> list[str]:
     from hawkstereo.imageio import natural_key
 
     suffixes = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm"}
-    return sorted((p.name for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith(".")),
-                  key=natural_key)
+    return sorted(
+        (p.name for p in folder.iterdir() if p.suffix.lower() in suffixes and not p.name.startswith(".")),
+        key=natural_key,
+    )
 
 
 def paired_paths(left_dir: Path, right_dir: Path) -> tuple[list[Path], list[Path]]:
@@ -145,8 +154,10 @@ def paired_paths(left_dir: Path, right_dir: Path) -> tuple[list[Path], list[Path
         raise HawkStereoError(f"{left_dir} holds no image frames (png, jpg, bmp, tif, pgm)")
     missing = [n for n in names if not (right_dir / n).is_file()]
     if missing:
-        raise HawkStereoError(f"right frame {right_dir / missing[0]} is missing ({len(missing)} of {len(names)} "
-                              f"left frames have no right frame of the same name)")
+        raise HawkStereoError(
+            f"right frame {right_dir / missing[0]} is missing ({len(missing)} of {len(names)} "
+            f"left frames have no right frame of the same name)"
+        )
     return [left_dir / n for n in names], [right_dir / n for n in names]
 
 

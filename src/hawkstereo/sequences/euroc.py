@@ -77,7 +77,17 @@ def read_euroc(root: Path) -> StereoSequence:
     imu_csv = mav / "imu0" / "data.csv"
     notes = [] if paired.all() else [f"{int((~paired).sum())} cam0 frames without a cam1 frame were left out"]
     return StereoSequence(
-        name=root.name, root=root, layout="euroc", calib=rectifier.calib, times_ns=t_left,
-        left_paths=lefts, right_paths=rights, T_body_camera=T_body_rect, truth_poses=truth, truth_source=source,
+        name=root.name,
+        root=root,
+        layout="euroc",
+        calib=rectifier.calib,
+        times_ns=t_left,
+        left_paths=lefts,
+        right_paths=rights,
+        T_body_camera=T_body_rect,
+        truth_poses=truth,
+        truth_source=source,
         imu=read_imu_csv(imu_csv) if imu_csv.is_file() else None,
-        transform=lambda left, right: rectify_pair(rectifier, left, right), notes=notes)
+        transform=lambda left, right: rectify_pair(rectifier, left, right),
+        notes=notes,
+    )

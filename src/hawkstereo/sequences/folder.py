@@ -79,15 +79,25 @@ def read_folder_sequence(root: Path) -> StereoSequence:
     truth = None
     if poses is not None:
         # poses may be sparser than frames (1 Hz GNSS): interpolate across gaps up to 1 s, not longer
-        truth = poses if np.array_equal(pose_times, times) else interpolate_poses(pose_times, poses, times,
-                                                                                   max_gap_ns=1e9)
+        truth = (
+            poses if np.array_equal(pose_times, times) else interpolate_poses(pose_times, poses, times, max_gap_ns=1e9)
+        )
     imu = read_imu_csv(root / "imu.csv") if (root / "imu.csv").is_file() else None
     depth_dir = root / "depth"
     depth_paths = [depth_dir / f"{p.stem}.npy" for p in lefts] if depth_dir.is_dir() else None
     synthetic = "trajectory" in info
     return StereoSequence(
-        name=root.name, root=root, layout="hawkstereo folder", calib=calib, times_ns=times,
-        left_paths=lefts, right_paths=rights, T_body_camera=T_bc, truth_poses=truth,
+        name=root.name,
+        root=root,
+        layout="hawkstereo folder",
+        calib=calib,
+        times_ns=times,
+        left_paths=lefts,
+        right_paths=rights,
+        T_body_camera=T_bc,
+        truth_poses=truth,
         truth_source=("synthetic truth" if synthetic else "poses.csv") if truth is not None else None,
-        imu=imu, trunks_path=root / "trunks.csv" if (root / "trunks.csv").is_file() else None,
-        depth_paths=depth_paths)
+        imu=imu,
+        trunks_path=root / "trunks.csv" if (root / "trunks.csv").is_file() else None,
+        depth_paths=depth_paths,
+    )

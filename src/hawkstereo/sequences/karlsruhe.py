@@ -25,10 +25,11 @@ def is_karlsruhe(root: Path) -> bool:
 
 
 def read_karlsruhe(root: Path) -> StereoSequence:
+    from scipy.spatial.transform import Rotation
+
     from hawkstereo.calib import load_karlsruhe_calib
     from hawkstereo.imageio import natural_key
     from hawkstereo.mapping.transforms import body_from_camera, make_pose
-    from scipy.spatial.transform import Rotation
 
     root = Path(root)
     lefts = sorted((root / "images").glob("I1_*.png"), key=lambda p: natural_key(p.name))
@@ -47,7 +48,15 @@ def read_karlsruhe(root: Path) -> StereoSequence:
     T_bc = body_from_camera()
     poses = np.array([make_pose(Rotation.from_euler("z", r[9]).as_matrix(), r[4:7] - origin) @ T_bc for r in rows])
     return StereoSequence(
-        name=root.name, root=root, layout="karlsruhe", calib=load_karlsruhe_calib(root / "calib.txt"),
-        times_ns=rows[:, 0].astype(np.int64), left_paths=lefts, right_paths=rights, T_body_camera=T_bc,
-        truth_poses=poses, truth_source="INS",
-        notes=["INS heading only (roll, pitch level); camera assumed forward-looking at the INS origin"])
+        name=root.name,
+        root=root,
+        layout="karlsruhe",
+        calib=load_karlsruhe_calib(root / "calib.txt"),
+        times_ns=rows[:, 0].astype(np.int64),
+        left_paths=lefts,
+        right_paths=rights,
+        T_body_camera=T_bc,
+        truth_poses=poses,
+        truth_source="INS",
+        notes=["INS heading only (roll, pitch level); camera assumed forward-looking at the INS origin"],
+    )

@@ -79,8 +79,9 @@ def pick_topics(topics: dict[str, str], left: str | None, right: str | None, sou
     listed = ", ".join(_clean(t) for t in images) or "none"
     for name, topic in (("left", left), ("right", right)):
         if topic is not None and topic not in images:
-            raise HawkStereoError(f"bag {source} has no image topic '{_clean(topic)}' for the {name} view; "
-                                  f"image topics: {listed}")
+            raise HawkStereoError(
+                f"bag {source} has no image topic '{_clean(topic)}' for the {name} view; image topics: {listed}"
+            )
     if left and right:
         return left, right
     for lw, rw in SIDE_WORDS:
@@ -91,8 +92,9 @@ def pick_topics(topics: dict[str, str], left: str | None, right: str | None, sou
         pairs.sort(key=lambda p: ("rect" not in p[0], topics[p[0]].endswith("CompressedImage"), p[0]))
         if pairs:
             return pairs[0]
-    raise HawkStereoError(f"bag {source}: cannot tell the left/right image topics among {listed}; "
-                          "pass --left-topic and --right-topic")
+    raise HawkStereoError(
+        f"bag {source}: cannot tell the left/right image topics among {listed}; pass --left-topic and --right-topic"
+    )
 
 
 def pair_by_time(t_left: np.ndarray, t_right: np.ndarray, tolerance_ns: int) -> list[tuple[int, int]]:
@@ -127,15 +129,18 @@ def decode_image(msg, msgtype: str, where: str) -> np.ndarray:
         return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if image.ndim == 3 else image
     encoding = str(msg.encoding).lower()
     if encoding not in ENCODINGS:
-        raise HawkStereoError(f"{where}: image encoding {_clean(msg.encoding)!r} is not supported "
-                              "(mono8, mono16, bgr8, rgb8); convert the topic first")
+        raise HawkStereoError(
+            f"{where}: image encoding {_clean(msg.encoding)!r} is not supported "
+            "(mono8, mono16, bgr8, rgb8); convert the topic first"
+        )
     wide = encoding in ("mono16", "16uc1")
     channels = {"bgr8": 3, "rgb8": 3, "bgra8": 4, "rgba8": 4}.get(encoding, 1)
     itemsize = 2 if wide else 1
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0 or step < width * channels * itemsize or data.size < step * height:
-        raise HawkStereoError(f"{where}: {width}x{height} {encoding!r} image with step {step} does not fit its "
-                              f"{data.size} bytes")
+        raise HawkStereoError(
+            f"{where}: {width}x{height} {encoding!r} image with step {step} does not fit its {data.size} bytes"
+        )
     rows = data[: step * height].reshape(height, step)[:, : width * channels * itemsize]
     if wide:
         rows = rows.copy().view(">u2" if msg.is_bigendian else "<u2").astype(np.uint16)
@@ -153,9 +158,13 @@ def _info(msg) -> dict:
         return getattr(msg, name.lower(), None) if hasattr(msg, name.lower()) else getattr(msg, name)
 
     where = "CameraInfo"
-    return {"size": (int(msg.width), int(msg.height)), "K": _matrix(get("K"), (3, 3), f"{where} K"),
-            "D": camera_distortion(msg.distortion_model, list(np.asarray(get("D"), float)), where),
-            "R": _matrix(get("R"), (3, 3), f"{where} R"), "P": _matrix(get("P"), (3, 4), f"{where} P")}
+    return {
+        "size": (int(msg.width), int(msg.height)),
+        "K": _matrix(get("K"), (3, 3), f"{where} K"),
+        "D": camera_distortion(msg.distortion_model, list(np.asarray(get("D"), float)), where),
+        "R": _matrix(get("R"), (3, 3), f"{where} R"),
+        "P": _matrix(get("P"), (3, 4), f"{where} P"),
+    }
 
 
 def _info_topic(topics: dict[str, str], image_topic: str) -> str | None:
@@ -199,9 +208,11 @@ class BagSequence(StereoSequence):
         out = []
         for topic, t, k in ((self.topics[0], t_l, k_l), (self.topics[1], t_r, k_r)):
             connections = [c for c in reader.connections if c.topic == topic]
-            found = _guarded(self.root, lambda: [raw for _, _, raw in reader.messages(connections, t, t + 1)])
+            found = _guarded(self.root, lambda c=connections, t=t: [raw for _, _, raw in reader.messages(c, t, t + 1)])
             if len(found) <= k:
-                raise HawkStereoError(f"bag {self.root}: message {_clean(topic)} at {t} ns is gone; was the bag rewritten?")
+                raise HawkStereoError(
+                    f"bag {self.root}: message {_clean(topic)} at {t} ns is gone; was the bag rewritten?"
+                )
             out.append(bytes(found[k]))
         return out[0], out[1]
 
@@ -286,7 +297,9 @@ def _calibration(reader, topics, pair, path: Path, calib):
             info_topic = _info_topic(topics, topic)
             msg = _first(reader, info_topic, path) if info_topic else None
             if msg is None:
-                raise HawkStereoError(f"bag {path}: image topic {_clean(topic)} has no CameraInfo beside it; pass --calib")
+                raise HawkStereoError(
+                    f"bag {path}: image topic {_clean(topic)} has no CameraInfo beside it; pass --calib"
+                )
             try:
                 infos.append(_info(msg))
             except HawkStereoError as exc:
@@ -302,8 +315,13 @@ def _calibration(reader, topics, pair, path: Path, calib):
     return calib, None, "rectified (given calibration)"
 
 
-def read_bag(root: Path, left_topic: str | None = None, right_topic: str | None = None,
-             tolerance_ns: int = DEFAULT_TOLERANCE_NS, calib=None) -> BagSequence:
+def read_bag(
+    root: Path,
+    left_topic: str | None = None,
+    right_topic: str | None = None,
+    tolerance_ns: int = DEFAULT_TOLERANCE_NS,
+    calib=None,
+) -> BagSequence:
     """A bag's stereo frames. ``calib``: a StereoCalibration (rectified images), a RawStereoCalibration
     (rectified as read) or None (from the CameraInfo topics)."""
     from hawkstereo.mapping.transforms import body_from_camera
@@ -328,18 +346,31 @@ def read_bag(root: Path, left_topic: str | None = None, right_topic: str | None 
     (tl, sl), (tr, sr) = tables[pair[0]], tables[pair[1]]
     matched = pair_by_time(sl, sr, int(tolerance_ns))
     if not matched:
-        raise HawkStereoError(f"bag {root}: no {_clean(pair[0])} frame has a {_clean(pair[1])} frame within "
-                              f"{tolerance_ns / 1e6:g} ms; check the topics or widen --tolerance-ms")
+        raise HawkStereoError(
+            f"bag {root}: no {_clean(pair[0])} frame has a {_clean(pair[1])} frame within "
+            f"{tolerance_ns / 1e6:g} ms; check the topics or widen --tolerance-ms"
+        )
     ol, orr = _ordinals(tl), _ordinals(tr)
     notes = [f"topics {_clean(pair[0])} + {_clean(pair[1])}, {how}"]
     unpaired_l, unpaired_r = len(tl) - len(matched), len(tr) - len(matched)
     if unpaired_l or unpaired_r:
-        notes.append(f"{unpaired_l} left and {unpaired_r} right frames have no partner within "
-                     f"{tolerance_ns / 1e6:g} ms and were left out")
+        notes.append(
+            f"{unpaired_l} left and {unpaired_r} right frames have no partner within "
+            f"{tolerance_ns / 1e6:g} ms and were left out"
+        )
     return BagSequence(
-        name=root.stem, root=root, layout="rosbag", calib=calibration, times_ns=sl[[i for i, _ in matched]],
+        name=root.stem,
+        root=root,
+        layout="rosbag",
+        calib=calibration,
+        times_ns=sl[[i for i, _ in matched]],
         left_paths=[Path(f"{root}#{pair[0]}@{sl[i]}") for i, _ in matched],
         right_paths=[Path(f"{root}#{pair[1]}@{sr[j]}") for _, j in matched],
-        T_body_camera=body_from_camera(), imu=imu, transform=transform, notes=notes,
-        topics=pair, msgtypes=(topics[pair[0]], topics[pair[1]]),
-        frames=[(int(tl[i]), int(ol[i]), int(tr[j]), int(orr[j])) for i, j in matched])
+        T_body_camera=body_from_camera(),
+        imu=imu,
+        transform=transform,
+        notes=notes,
+        topics=pair,
+        msgtypes=(topics[pair[0]], topics[pair[1]]),
+        frames=[(int(tl[i]), int(ol[i]), int(tr[j]), int(orr[j])) for i, j in matched],
+    )

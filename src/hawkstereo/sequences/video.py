@@ -80,8 +80,10 @@ class VideoSequence(StereoSequence):
 
         frame = self._frame(index)
         half = frame.shape[1] // 2
-        left, right = (to_grey(np.ascontiguousarray(v[:, :, ::-1] if v.ndim == 3 else v))
-                       for v in (frame[:, :half], frame[:, half: 2 * half]))
+        left, right = (
+            to_grey(np.ascontiguousarray(v[:, :, ::-1] if v.ndim == 3 else v))
+            for v in (frame[:, :half], frame[:, half : 2 * half])
+        )
         return self.transform(left, right) if self.transform is not None else (left, right)
 
 
@@ -105,8 +107,9 @@ def read_video(root: Path, calib=None) -> VideoSequence:
     if calib is None:
         found = beside_calibration(root)
         if found is None:
-            raise HawkStereoError(f"video {root} has no calibration: put {root.name}.calib.txt beside it "
-                                  "or pass --calib / --rectify")
+            raise HawkStereoError(
+                f"video {root} has no calibration: put {root.name}.calib.txt beside it or pass --calib / --rectify"
+            )
         calib = load_calibration(found)
     view = (width // 2, height)
     transform = None
@@ -116,8 +119,10 @@ def read_video(root: Path, calib=None) -> VideoSequence:
     if not isinstance(calib, StereoCalibration):
         raise HawkStereoError(f"video {root}: calibration must be a StereoCalibration, got {type(calib).__name__}")
     if calib.size is not None and calib.size != view:
-        raise HawkStereoError(f"video {root}: each view is {view[0]}x{view[1]} but the calibration is for "
-                              f"{calib.width}x{calib.height}; the video must be left | right side by side")
+        raise HawkStereoError(
+            f"video {root}: each view is {view[0]}x{view[1]} but the calibration is for "
+            f"{calib.width}x{calib.height}; the video must be left | right side by side"
+        )
     notes = [f"{count} frames at {fps:g} fps, views {view[0]}x{view[1]}"]
     if fps > 0:
         times = np.round(np.arange(count) * (1e9 / fps)).astype(np.int64)
@@ -125,6 +130,15 @@ def read_video(root: Path, calib=None) -> VideoSequence:
         times = np.arange(count, dtype=np.int64)
         notes.append("the video has no frame rate: frame times are frame numbers")
     names = [Path(f"{root}#{i}") for i in range(count)]
-    return VideoSequence(name=root.stem, root=root, layout="video", calib=calib, times_ns=times,
-                         left_paths=names, right_paths=list(names), T_body_camera=body_from_camera(),
-                         transform=transform, notes=notes)
+    return VideoSequence(
+        name=root.stem,
+        root=root,
+        layout="video",
+        calib=calib,
+        times_ns=times,
+        left_paths=names,
+        right_paths=list(names),
+        T_body_camera=body_from_camera(),
+        transform=transform,
+        notes=notes,
+    )

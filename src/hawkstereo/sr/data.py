@@ -26,9 +26,25 @@ RESERVED_DIRS = {"motorcycle", "motorcyclee", "playtable", "playtablep", "sr_eva
 RESERVED_FILE_PREFIXES = ("motorcycle",)
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm"}
 # scikit-image bundled natural / texture images usable for training (no Middlebury Motorcycle)
-SKIMAGE_FILES = ("astronaut.png", "brick.png", "camera.png", "chelsea.png", "coffee.png", "coins.png",
-                 "grass.png", "gravel.png", "horse.png", "moon.png", "page.png", "rocket.jpg",
-                 "text.png", "clock_motion.png", "hubble_deep_field.jpg", "retina.jpg", "color.png")
+SKIMAGE_FILES = (
+    "astronaut.png",
+    "brick.png",
+    "camera.png",
+    "chelsea.png",
+    "coffee.png",
+    "coins.png",
+    "grass.png",
+    "gravel.png",
+    "horse.png",
+    "moon.png",
+    "page.png",
+    "rocket.jpg",
+    "text.png",
+    "clock_motion.png",
+    "hubble_deep_field.jpg",
+    "retina.jpg",
+    "color.png",
+)
 MIN_SIDE = 128
 
 
@@ -105,8 +121,9 @@ def downsample(hr: np.ndarray, mode: str) -> np.ndarray:
         import torch.nn.functional as F
 
         t = torch.from_numpy(np.ascontiguousarray(hr))[None, None]
-        return F.interpolate(t, size=(h // 2, w // 2), mode="bicubic", antialias=True,
-                             align_corners=False)[0, 0].numpy()
+        return F.interpolate(t, size=(h // 2, w // 2), mode="bicubic", antialias=True, align_corners=False)[
+            0, 0
+        ].numpy()
     raise HawkStereoError(f"unknown degradation {mode!r}: use aa, cubic, area or mix")
 
 
@@ -116,8 +133,15 @@ MIX = (("aa", 0.45), ("cubic", 0.45), ("area", 0.10))
 class CropSampler:
     """Deterministic batches: batch ``step`` depends only on (seed, step), so resume is exact."""
 
-    def __init__(self, images: ImageSet, crop: int = 96, degrade: str = "mix", seed: int = 0,
-                 pairs: list[tuple[np.ndarray, np.ndarray]] | None = None, pair_fraction: float = 0.0):
+    def __init__(
+        self,
+        images: ImageSet,
+        crop: int = 96,
+        degrade: str = "mix",
+        seed: int = 0,
+        pairs: list[tuple[np.ndarray, np.ndarray]] | None = None,
+        pair_fraction: float = 0.0,
+    ):
         if crop % 2:
             raise HawkStereoError(f"crop size must be even, got {crop}")
         self.groups = [v for _, v in sorted(images.groups.items())]
@@ -158,8 +182,8 @@ class CropSampler:
             lc = c // 2
             y = int(rng.integers(0, lr_img.shape[0] - lc + 1))
             x = int(rng.integers(0, lr_img.shape[1] - lc + 1))
-            lr = lr_img[y:y + lc, x:x + lc].astype(np.float32) / 255.0
-            hr = hr_img[2 * y:2 * y + c, 2 * x:2 * x + c].astype(np.float32) / 255.0
+            lr = lr_img[y : y + lc, x : x + lc].astype(np.float32) / 255.0
+            hr = hr_img[2 * y : 2 * y + c, 2 * x : 2 * x + c].astype(np.float32) / 255.0
             lr, hr = self._augment(rng, lr, hr)
             return lr, hr
         group = self.groups[int(rng.integers(len(self.groups)))]
@@ -167,11 +191,11 @@ class CropSampler:
         big = c + 2 * m
         y = int(rng.integers(0, img.shape[0] - big + 1))
         x = int(rng.integers(0, img.shape[1] - big + 1))
-        hr_big = img[y:y + big, x:x + big].astype(np.float32) / 255.0
+        hr_big = img[y : y + big, x : x + big].astype(np.float32) / 255.0
         (hr_big,) = self._augment(rng, hr_big)
         lr_big = downsample(hr_big, self._mode(rng))
-        lr = np.clip(lr_big[m // 2:m // 2 + c // 2, m // 2:m // 2 + c // 2], 0.0, 1.0)
-        hr = hr_big[m:m + c, m:m + c]
+        lr = np.clip(lr_big[m // 2 : m // 2 + c // 2, m // 2 : m // 2 + c // 2], 0.0, 1.0)
+        hr = hr_big[m : m + c, m : m + c]
         return np.ascontiguousarray(lr), np.ascontiguousarray(hr)
 
     def batch(self, step: int, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -194,5 +218,5 @@ def load_pairs(specs: list[str]) -> list[tuple[np.ndarray, np.ndarray]]:
         if hr.shape[0] < 2 * h - 2 or hr.shape[1] < 2 * w - 2:
             raise HawkStereoError(f"real pair {spec!r}: HR {hr.shape} is not about 2x LR {lr.shape}")
         h, w = min(h, hr.shape[0] // 2), min(w, hr.shape[1] // 2)
-        pairs.append((lr[:h, :w], hr[:2 * h, :2 * w]))
+        pairs.append((lr[:h, :w], hr[: 2 * h, : 2 * w]))
     return pairs

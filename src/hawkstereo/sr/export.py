@@ -24,8 +24,10 @@ def load_generator(checkpoint: str | Path):
     ck = load_state_file(checkpoint, "checkpoint", weights_only=False)
     missing = [k for k in ("gen_config", "gen", "step") if not (isinstance(ck, dict) and k in ck)]
     if missing:
-        raise HawkStereoError(f"checkpoint {checkpoint} is not a HESR training checkpoint (lacks {missing}); "
-                              "pass a runs/*/latest.pt or best.pt written by `hawkstereo sr train`")
+        raise HawkStereoError(
+            f"checkpoint {checkpoint} is not a HESR training checkpoint (lacks {missing}); "
+            "pass a runs/*/latest.pt or best.pt written by `hawkstereo sr train`"
+        )
     try:
         gen = Generator(GeneratorConfig.from_dict(ck["gen_config"]))
         gen.load_state_dict(ck["gen"])
@@ -47,12 +49,24 @@ def export_onnx(gen, path: str | Path, metadata: dict | None = None, opset: int 
     dims = {0: torch.export.Dim("n", min=1), 2: torch.export.Dim("h", min=4), 3: torch.export.Dim("w", min=4)}
     tmp = path.with_name(f".{path.stem}.tmp.onnx")
     with torch.no_grad():
-        torch.onnx.export(g, (torch.zeros(1, 1, 32, 48),), str(tmp), input_names=["lr"],
-                          output_names=["hr"], dynamic_shapes={"x": dims}, dynamo=True,
-                          external_data=False, opset_version=opset, verbose=False)
+        torch.onnx.export(
+            g,
+            (torch.zeros(1, 1, 32, 48),),
+            str(tmp),
+            input_names=["lr"],
+            output_names=["hr"],
+            dynamic_shapes={"x": dims},
+            dynamo=True,
+            external_data=False,
+            opset_version=opset,
+            verbose=False,
+        )
     model = onnx.load(str(tmp))
-    meta = {"hawkstereo.scale": "2", "hawkstereo.generator": json.dumps(g.config.to_dict()),
-            **{f"hawkstereo.{k}": str(v) for k, v in (metadata or {}).items()}}
+    meta = {
+        "hawkstereo.scale": "2",
+        "hawkstereo.generator": json.dumps(g.config.to_dict()),
+        **{f"hawkstereo.{k}": str(v) for k, v in (metadata or {}).items()},
+    }
     for k, v in meta.items():
         entry = model.metadata_props.add()
         entry.key, entry.value = k, v
@@ -82,8 +96,7 @@ def sr_export_command(checkpoint, out):
     gen, ck = load_generator(checkpoint)
     path = export_onnx(gen, out, {"source": f"{Path(checkpoint).name} step {ck['step']}"})
     err = check_export(gen, path)
-    click.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), step {ck['step']}, "
-               f"max |torch - onnx| = {err:.2e}")
+    click.echo(f"wrote {path} ({path.stat().st_size / 1e6:.2f} MB), step {ck['step']}, max |torch - onnx| = {err:.2e}")
 
 
 if __name__ == "__main__":

@@ -24,8 +24,8 @@ from hawkstereo.onnxrt import onnx_session
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 HESR_ONNX = WEIGHTS_DIR / "hesr_x2_grey.onnx"
 SRRESNET_ONNX = WEIGHTS_DIR / "srresnet_x2_grey.onnx"
-TILE = 1024      # largest low-resolution tile side
-OVERLAP = 16     # context pixels around each tile (receptive-field radius of the default model: 12)
+TILE = 1024  # largest low-resolution tile side
+OVERLAP = 16  # context pixels around each tile (receptive-field radius of the default model: 12)
 SCALE = 2
 
 
@@ -36,8 +36,9 @@ def _session(path: str):
     sess = onnx_session(path, "SR model")
     inputs = sess.get_inputs()
     if len(inputs) != 1 or len(inputs[0].shape) != 4 or inputs[0].shape[1] not in (1, "1"):
-        raise HawkStereoError(f"SR model {p} must take one (N, 1, H, W) grey input, has "
-                              f"{[(i.name, i.shape) for i in inputs]}")
+        raise HawkStereoError(
+            f"SR model {p} must take one (N, 1, H, W) grey input, has {[(i.name, i.shape) for i in inputs]}"
+        )
     probe = np.zeros((1, 1, 8, 12), np.float32)
     try:
         out = sess.run(None, {inputs[0].name: probe})[0]
@@ -87,15 +88,16 @@ def run_views(sess, views: list[np.ndarray], tile: int = TILE, overlap: int = OV
             img = views[i].astype(np.float32) * (1.0 / 255.0)  # a copy: the input is untouched
             for ya, yb, ys0 in ys:
                 for xa, xb, xs0 in xs:
-                    batch.append(img[ys0:ys0 + wh, xs0:xs0 + ww])
+                    batch.append(img[ys0 : ys0 + wh, xs0 : xs0 + ww])
                     places.append((i, ya, yb, ys0, xa, xb, xs0))
         out = sess.run(None, {name: np.stack(batch)[:, None]})[0][:, 0]
         for i in idx:
             results[i] = np.empty((SCALE * h, SCALE * w), np.uint8)
         for k, (i, ya, yb, ys0, xa, xb, xs0) in enumerate(places):
-            part = out[k, SCALE * (ya - ys0):SCALE * (yb - ys0), SCALE * (xa - xs0):SCALE * (xb - xs0)]
-            results[i][SCALE * ya:SCALE * yb, SCALE * xa:SCALE * xb] = np.clip(
-                part * 255.0 + 0.5, 0, 255).astype(np.uint8)
+            part = out[k, SCALE * (ya - ys0) : SCALE * (yb - ys0), SCALE * (xa - xs0) : SCALE * (xb - xs0)]
+            results[i][SCALE * ya : SCALE * yb, SCALE * xa : SCALE * xb] = np.clip(part * 255.0 + 0.5, 0, 255).astype(
+                np.uint8
+            )
     return results
 
 

@@ -17,8 +17,7 @@ from torch import nn
 
 from hawkstereo.errors import HawkStereoError
 
-_VGG19_CFG = [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M",
-              512, 512, 512, 512, "M"]
+_VGG19_CFG = [64, 64, "M", 128, 128, "M", 256, 256, 256, 256, "M", 512, 512, 512, 512, "M", 512, 512, 512, 512, "M"]
 
 
 def vgg19_features(upto: int = 36) -> nn.Sequential:
@@ -39,12 +38,13 @@ class VGGContent(nn.Module):
         from hawkstereo.sr.model import load_state_file
 
         state = load_state_file(path, "VGG19 weights file")
-        feats = {k[len("features."):]: v for k, v in state.items() if k.startswith("features.")}
+        feats = {k[len("features.") :]: v for k, v in state.items() if k.startswith("features.")}
         if not feats:
             feats = dict(state)
         self.net = vgg19_features(upto)
-        missing = self.net.load_state_dict({k: v for k, v in feats.items()
-                                            if k in self.net.state_dict()}, strict=False).missing_keys
+        missing = self.net.load_state_dict(
+            {k: v for k, v in feats.items() if k in self.net.state_dict()}, strict=False
+        ).missing_keys
         if missing:
             raise HawkStereoError(f"{path} is not a VGG19 state_dict (missing {missing[:3]} ...)")
         for p in self.net.parameters():
@@ -57,7 +57,7 @@ class VGGContent(nn.Module):
         def f(x):
             return self.net((x.repeat(1, 3, 1, 1) - self.mean) / self.std)
 
-        return F.mse_loss(f(sr), f(hr)) / (12.75 ** 2)
+        return F.mse_loss(f(sr), f(hr)) / (12.75**2)
 
 
 def pixel_loss(kind: str):

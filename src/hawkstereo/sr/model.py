@@ -36,11 +36,11 @@ class GeneratorConfig:
     width: int = 24
     blocks: int = 4
     head_kernel: int = 3
-    body_conv: bool = False      # SRResNet's conv after the residual blocks (SN), before the long skip
-    tail: str = "shuffle"        # "shuffle" (conv width->4, PixelShuffle) or "srgan"
-    residual: bool = True        # add bicubic x2 of the input to the output
-    out_act: str = "none"        # "none" or "tanh01" ((tanh+1)/2, as SRGAN)
-    sn: bool = True              # spectral normalisation in the residual blocks
+    body_conv: bool = False  # SRResNet's conv after the residual blocks (SN), before the long skip
+    tail: str = "shuffle"  # "shuffle" (conv width->4, PixelShuffle) or "srgan"
+    residual: bool = True  # add bicubic x2 of the input to the output
+    out_act: str = "none"  # "none" or "tanh01" ((tanh+1)/2, as SRGAN)
+    sn: bool = True  # spectral normalisation in the residual blocks
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -68,9 +68,9 @@ class ResBlock(nn.Module):
 def _cubic(t: float, a: float = -0.75) -> float:
     t = abs(t)
     if t <= 1:
-        return (a + 2) * t ** 3 - (a + 3) * t ** 2 + 1
+        return (a + 2) * t**3 - (a + 3) * t**2 + 1
     if t < 2:
-        return a * t ** 3 - 5 * a * t ** 2 + 8 * a * t - 4 * a
+        return a * t**3 - 5 * a * t**2 + 8 * a * t - 4 * a
     return 0.0
 
 
@@ -194,10 +194,14 @@ def plain_copy(gen: Generator) -> Generator:
     was_training = gen.training
     gen.eval()  # no power iteration: the effective weights are the ones eval() uses
     with torch.no_grad():
-        state = {k.replace(".parametrizations.weight.original", ".weight"): v
-                 for k, v in gen.state_dict().items()
-                 if ".parametrizations.weight.original" not in k and "._u" not in k and "._v" not in k
-                 and not k.endswith(("_u", "_v"))}
+        state = {
+            k.replace(".parametrizations.weight.original", ".weight"): v
+            for k, v in gen.state_dict().items()
+            if ".parametrizations.weight.original" not in k
+            and "._u" not in k
+            and "._v" not in k
+            and not k.endswith(("_u", "_v"))
+        }
         for name, m in gen.named_modules():
             if hasattr(m, "parametrizations") and "weight" in m.parametrizations:
                 state[f"{name}.weight"] = m.weight.detach().clone()

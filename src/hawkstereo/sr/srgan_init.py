@@ -58,8 +58,16 @@ def generator_from_srgan(path: str | Path, sn: bool = True):
     up_key = f"block{last}.0.conv.weight"
     if up_key not in state or state[up_key].shape[0] != 4 * width:
         raise HawkStereoError(f"{path}: only x2 SRGAN generators (one PixelShuffle stage) are supported")
-    cfg = GeneratorConfig(width=width, blocks=len(blocks), head_kernel=state["block1.0.weight"].shape[-1],
-                          body_conv=True, tail="srgan", residual=False, out_act="tanh01", sn=sn)
+    cfg = GeneratorConfig(
+        width=width,
+        blocks=len(blocks),
+        head_kernel=state["block1.0.weight"].shape[-1],
+        body_conv=True,
+        tail="srgan",
+        residual=False,
+        out_act="tanh01",
+        sn=sn,
+    )
     gen = Generator(cfg)
     w, b = state["block1.0.weight"], state["block1.0.bias"]
     _set(gen.head, w.sum(dim=1, keepdim=True), b)

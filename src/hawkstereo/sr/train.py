@@ -39,8 +39,13 @@ def _f(default, help: str | None = None, **cli):
 class TrainConfig:
     """One training run; the CLI's options are made from these fields (`params.click_options`)."""
 
-    images: list[str] = _f([], "training image folders (searched recursively; evaluation images are refused). "
-                           "Repeat the option or pass several after one --images.", required=True, path=True)
+    images: list[str] = _f(
+        [],
+        "training image folders (searched recursively; evaluation images are refused). "
+        "Repeat the option or pass several after one --images.",
+        required=True,
+        path=True,
+    )
     out: str = _f("runs/hesr", "run folder (checkpoints, logs)", required=True, path=True)
     skimage: bool = _f(True, "also train on scikit-image's bundled images (never its Motorcycle pair)")
     pairs: list[str] = _f([], "real x2 pair LR_PATH:HR_PATH (repeatable)", flags=["--pair"])
@@ -49,17 +54,21 @@ class TrainConfig:
     pretrain_steps: int = _f(30_000, "phase 1 (pixel loss) steps")
     batch: int = _f(16, "crops per step")
     crop: int = _f(96, "HR crop size (even)")
-    learning_rate: float = _f(1e-4, "Adam learning rate (phase 2; phase 1 too unless --pretrain-learning-rate)",
-                              aliases=["--lr"])
-    pretrain_learning_rate: float | None = _f(None, "phase 1 learning rate (default: --learning-rate)",
-                                              aliases=["--pretrain-lr"])
-    decay_start: int = _f(10_000, "step from which the learning rate decays exponentially to --decay-final x "
-                          "the rate at the last step")
+    learning_rate: float = _f(
+        1e-4, "Adam learning rate (phase 2; phase 1 too unless --pretrain-learning-rate)", aliases=["--lr"]
+    )
+    pretrain_learning_rate: float | None = _f(
+        None, "phase 1 learning rate (default: --learning-rate)", aliases=["--pretrain-lr"]
+    )
+    decay_start: int = _f(
+        10_000, "step from which the learning rate decays exponentially to --decay-final x the rate at the last step"
+    )
     decay_final: float = _f(0.1, "learning-rate factor reached at the last step")
     adv_weight: float = _f(1e-3, "weight of the adversarial loss in phase 2")
     pixel_loss: Literal["l1", "mse"] = _f("l1", "phase 1 pixel loss")
-    content: str | None = _f(None, "phase 2 content loss: vgg19:PATH (local VGG19 state_dict), l1 or mse "
-                             "(default: the pixel loss)")
+    content: str | None = _f(
+        None, "phase 2 content loss: vgg19:PATH (local VGG19 state_dict), l1 or mse (default: the pixel loss)"
+    )
     d_width: int = _f(16, "discriminator base channels")
     degrade: Literal["mix", "aa", "cubic", "area"] = _f("mix", "how LR crops are made from HR (docs/hesr.md)")
     seed: int = _f(0, "seed of the batches, the validation crops and the initial weights")
@@ -67,8 +76,9 @@ class TrainConfig:
     checkpoint_every_s: float = _f(180.0, "seconds between checkpoints", aliases=["--checkpoint-every"])
     log_every: int = _f(100, "steps between log lines")
     val_crops: int = _f(64, "validation crops (fixed, from the training images)")
-    init: str | None = _f(None, "initialise from a pretrained SRGAN generator state_dict (64 ch, 5 blocks; "
-                          "RGB->grey)", path=True)
+    init: str | None = _f(
+        None, "initialise from a pretrained SRGAN generator state_dict (64 ch, 5 blocks; RGB->grey)", path=True
+    )
     width: int = _f(24, "generator channels")
     blocks: int = _f(4, "generator residual blocks")
     head_kernel: int = _f(3, "generator head convolution kernel (odd)")
@@ -83,15 +93,19 @@ class TrainConfig:
     def gen_config(self):
         from hawkstereo.sr.model import GeneratorConfig
 
-        return GeneratorConfig(width=self.width, blocks=self.blocks, head_kernel=self.head_kernel,
-                               sn=self.sn, residual=self.residual)
+        return GeneratorConfig(
+            width=self.width, blocks=self.blocks, head_kernel=self.head_kernel, sn=self.sn, residual=self.residual
+        )
 
     def learning_rate_at(self, step: int) -> float:
-        base = (self.pretrain_learning_rate if (self.pretrain_learning_rate and step < self.pretrain_steps)
-                else self.learning_rate)
+        base = (
+            self.pretrain_learning_rate
+            if (self.pretrain_learning_rate and step < self.pretrain_steps)
+            else self.learning_rate
+        )
         if step >= self.decay_start and self.steps > self.decay_start:
             frac = (step - self.decay_start) / (self.steps - self.decay_start)
-            base *= self.decay_final ** frac
+            base *= self.decay_final**frac
         return base
 
 
@@ -168,10 +182,12 @@ def _data(cfg: TrainConfig) -> _Data:
 
     images = load_images(cfg.images, use_skimage=cfg.skimage)
     pairs = load_pairs(cfg.pairs) if cfg.pairs else []
-    sampler = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade, seed=cfg.seed,
-                          pairs=pairs, pair_fraction=cfg.pair_fraction)
-    val_low_res, val_high_res = CropSampler(images, crop=cfg.crop, degrade=cfg.degrade,
-                                            seed=cfg.seed + 1_000_003).batch(0, cfg.val_crops)
+    sampler = CropSampler(
+        images, crop=cfg.crop, degrade=cfg.degrade, seed=cfg.seed, pairs=pairs, pair_fraction=cfg.pair_fraction
+    )
+    val_low_res, val_high_res = CropSampler(
+        images, crop=cfg.crop, degrade=cfg.degrade, seed=cfg.seed + 1_000_003
+    ).batch(0, cfg.val_crops)
     val_low_res = torch.from_numpy(val_low_res)
     bicubic = F.interpolate(val_low_res, scale_factor=2, mode="bicubic", align_corners=False).clamp(0, 1)
     return _Data(images, sampler, val_low_res, val_high_res, _psnr(bicubic.numpy(), val_high_res))
@@ -189,10 +205,17 @@ class _Models:
     def state(self, cfg: TrainConfig, step: int, elapsed_s: float) -> dict:
         import torch
 
-        return {"step": step, "elapsed_s": elapsed_s, "gen": self.gen.state_dict(), "disc": self.disc.state_dict(),
-                "opt_g": self.opt_g.state_dict(), "opt_d": self.opt_d.state_dict(),
-                "torch_rng": torch.get_rng_state(), "gen_config": self.gen.config.to_dict(),
-                "train_config": dataclasses.asdict(cfg)}
+        return {
+            "step": step,
+            "elapsed_s": elapsed_s,
+            "gen": self.gen.state_dict(),
+            "disc": self.disc.state_dict(),
+            "opt_g": self.opt_g.state_dict(),
+            "opt_d": self.opt_d.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "gen_config": self.gen.config.to_dict(),
+            "train_config": dataclasses.asdict(cfg),
+        }
 
     def load(self, ck: dict) -> tuple[int, float]:
         import torch
@@ -239,8 +262,9 @@ def _train_step(cfg: TrainConfig, m: _Models, low_res, high_res, phase: int) -> 
         return {"pix": float(loss.detach())}
     real = m.disc.logits(high_res)
     fake = m.disc.logits(sr.detach())
-    d_loss = (F.binary_cross_entropy_with_logits(real, torch.ones_like(real))
-              + F.binary_cross_entropy_with_logits(fake, torch.zeros_like(fake)))
+    d_loss = F.binary_cross_entropy_with_logits(real, torch.ones_like(real)) + F.binary_cross_entropy_with_logits(
+        fake, torch.zeros_like(fake)
+    )
     m.opt_d.zero_grad(set_to_none=True)
     d_loss.backward()
     m.opt_d.step()
@@ -251,8 +275,12 @@ def _train_step(cfg: TrainConfig, m: _Models, low_res, high_res, phase: int) -> 
     m.opt_g.zero_grad(set_to_none=True)
     g_loss.backward()
     m.opt_g.step()
-    return {"content": float(c.detach()), "adv": float(adv.detach()), "d": float(d_loss.detach()),
-            "pix": float(m.pix(sr.detach(), high_res))}
+    return {
+        "content": float(c.detach()),
+        "adv": float(adv.detach()),
+        "d": float(d_loss.detach()),
+        "pix": float(m.pix(sr.detach(), high_res)),
+    }
 
 
 class _Bar:
@@ -263,15 +291,24 @@ class _Bar:
         if enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-            self.bar = Progress(TextColumn("[bold]{task.fields[phase]}"), BarColumn(), MofNCompleteColumn(),
-                                TimeRemainingColumn(), TextColumn("{task.fields[losses]}"))
+            self.bar = Progress(
+                TextColumn("[bold]{task.fields[phase]}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TimeRemainingColumn(),
+                TextColumn("{task.fields[losses]}"),
+            )
             self.bar.start()
             self.task = self.bar.add_task("train", total=total, completed=completed, phase="", losses="")
 
     def update(self, step: int, phase: int, losses: dict) -> None:
         if self.bar is not None:
-            self.bar.update(self.task, completed=step, phase=f"phase {phase}",
-                            losses=" ".join(f"{k}={v:.4f}" for k, v in losses.items()))
+            self.bar.update(
+                self.task,
+                completed=step,
+                phase=f"phase {phase}",
+                losses=" ".join(f"{k}={v:.4f}" for k, v in losses.items()),
+            )
 
     def stop(self) -> None:
         if self.bar is not None:
@@ -337,9 +374,13 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
             now = time.perf_counter()
             end_of_phase1 = step == cfg.pretrain_steps
             if step % cfg.log_every == 0 or step == cfg.steps or end_of_phase1:
-                rec = {"step": step, "phase": phase, "learning_rate": rate,
-                       "elapsed_s": round(elapsed + now - t_start, 1),
-                       **{k: float(np.mean(v)) for k, v in acc.items()}}
+                rec = {
+                    "step": step,
+                    "phase": phase,
+                    "learning_rate": rate,
+                    "elapsed_s": round(elapsed + now - t_start, 1),
+                    **{k: float(np.mean(v)) for k, v in acc.items()},
+                }
                 acc = {}
                 if now - last_ck >= cfg.checkpoint_every_s or step == cfg.steps or end_of_phase1:
                     rec["val_psnr"] = round(m.validate(data), 3)
@@ -363,9 +404,13 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
 
 
 def _write_summary(out: Path, step: int, train_time_s: float, m: _Models, data: _Data) -> dict:
-    summary = {"steps": step, "train_time_s": round(train_time_s, 1),
-               "val_psnr": round(m.validate(data), 3), "val_psnr_bicubic": round(data.val_psnr_bicubic, 3),
-               "images_per_group": data.images.summary()}
+    summary = {
+        "steps": step,
+        "train_time_s": round(train_time_s, 1),
+        "val_psnr": round(m.validate(data), 3),
+        "val_psnr_bicubic": round(data.val_psnr_bicubic, 3),
+        "images_per_group": data.images.summary(),
+    }
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     return summary
 

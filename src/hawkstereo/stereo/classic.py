@@ -29,8 +29,14 @@ class ParamSpec:
 
 
 COMMON = [
-    ParamSpec("num_disparities", None, 1, 1024, "px",
-              "disparity search range; default: the calibration's max disparity, else width/8; rounded up to 16"),
+    ParamSpec(
+        "num_disparities",
+        None,
+        1,
+        1024,
+        "px",
+        "disparity search range; default: the calibration's max disparity, else width/8; rounded up to 16",
+    ),
     ParamSpec("min_disparity", 0, -512, 512, "px", "smallest disparity searched"),
     ParamSpec("speckle_window", 100, 0, 10000, "px2", "largest blob (pixels) removed as speckle; 0 disables"),
     ParamSpec("speckle_range", 2, 0, 64, "px", "disparity variation allowed inside one blob"),
@@ -81,10 +87,9 @@ def resolve_params(specs, params: dict | None, calib: StereoCalibration, eta: fl
                 raise HawkStereoError(
                     f"the disparity range {value:g} px ({derived}) is outside what the matcher searches "
                     f"[{spec.low:g}, {spec.high:g}] px; set the calibration's vmax/ndisp or pass "
-                    f"--param num_disparities=N")
-            raise HawkStereoError(
-                f"matcher parameter {spec.name}={value:g} is outside [{spec.low:g}, {spec.high:g}]"
-            )
+                    f"--param num_disparities=N"
+                )
+            raise HawkStereoError(f"matcher parameter {spec.name}={value:g} is outside [{spec.low:g}, {spec.high:g}]")
         out[spec.name] = value * (eta if spec.unit == "px" else eta**2 if spec.unit == "px2" else 1.0)
     out["num_disparities"] = int(16 * math.ceil(out["num_disparities"] / 16.0))
     out["min_disparity"] = int(math.floor(out["min_disparity"]))
@@ -102,8 +107,9 @@ _MEMORY_MODEL = {  # family -> (bytes per pixel, bytes per pixel-disparity, byte
 }
 
 
-def matcher_limits(family: str, shape: tuple[int, int], params: dict | None, calib: StereoCalibration,
-                   eta: float = 1.0) -> dict:
+def matcher_limits(
+    family: str, shape: tuple[int, int], params: dict | None, calib: StereoCalibration, eta: float = 1.0
+) -> dict:
     """What one classic match of a ``shape`` (H, W) grid needs: the smallest size and the memory.
 
     ``family``: "bm", "sgbm" (SGBM, 3WAY) or "hh" (HH, HH4). Returns ``min_width``, ``min_height``,
@@ -120,8 +126,13 @@ def matcher_limits(family: str, shape: tuple[int, int], params: dict | None, cal
     per_px, per_px_d, per_row_d = _MEMORY_MODEL[family]
     d = p["num_disparities"]
     nbytes = per_px * w * h + per_px_d * w * h * d + per_row_d * w * d
-    return {"min_width": min_width, "min_height": min_height, "bytes": nbytes,
-            "num_disparities": d, "block_size": block}
+    return {
+        "min_width": min_width,
+        "min_height": min_height,
+        "bytes": nbytes,
+        "num_disparities": d,
+        "block_size": block,
+    }
 
 
 def _check_limits(family: str, left: np.ndarray, params, calib, eta) -> None:
@@ -133,7 +144,8 @@ def _check_limits(family: str, left: np.ndarray, params, calib, eta) -> None:
             f"the images ({w}x{h} px on the matching grid) are too small for {family.upper()} with "
             f"{need['num_disparities']} disparities and a {need['block_size']} px window: they need at least "
             f"{need['min_width']}x{need['min_height']} px; use larger images or a smaller range "
-            "(--param num_disparities=N, the calibration's ndisp/vmax)")
+            "(--param num_disparities=N, the calibration's ndisp/vmax)"
+        )
 
 
 def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
@@ -148,8 +160,7 @@ def _to_float(raw: np.ndarray, min_disparity: int) -> np.ndarray:
     return disp
 
 
-def create_matcher(name: str, left: np.ndarray, calib: StereoCalibration, eta: float = 1.0,
-                   params: dict | None = None):
+def create_matcher(name: str, left: np.ndarray, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):
     """The OpenCV matcher object behind a classic matcher name (bm, sgbm, sgbm-3way, sgbm-hh, sgbm-hh4)
     for views like ``left``, and its minimum disparity; raises on bad parameters or views too small."""
     if name == "bm":
@@ -167,7 +178,9 @@ def create_matcher(name: str, left: np.ndarray, calib: StereoCalibration, eta: f
     if name not in SGBM_MODES:
         raise HawkStereoError(f"'{name}' is not a classic OpenCV matcher; known: bm, {', '.join(SGBM_MODES)}")
     mode = SGBM_MODES[name]
-    _check_limits("hh" if mode in (cv2.StereoSGBM_MODE_HH, cv2.StereoSGBM_MODE_HH4) else "sgbm", left, params, calib, eta)
+    _check_limits(
+        "hh" if mode in (cv2.StereoSGBM_MODE_HH, cv2.StereoSGBM_MODE_HH4) else "sgbm", left, params, calib, eta
+    )
     p = resolve_params(SGBM_PARAMS, params, calib, eta, left.shape[1])
     area = p["block_size"] ** 2
     sgbm = cv2.StereoSGBM_create(
@@ -186,8 +199,12 @@ def create_matcher(name: str, left: np.ndarray, calib: StereoCalibration, eta: f
     return sgbm, p["min_disparity"]
 
 
-SGBM_MODES = {"sgbm": cv2.StereoSGBM_MODE_SGBM, "sgbm-3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
-              "sgbm-hh": cv2.StereoSGBM_MODE_HH, "sgbm-hh4": cv2.StereoSGBM_MODE_HH4}
+SGBM_MODES = {
+    "sgbm": cv2.StereoSGBM_MODE_SGBM,
+    "sgbm-3way": cv2.StereoSGBM_MODE_SGBM_3WAY,
+    "sgbm-hh": cv2.StereoSGBM_MODE_HH,
+    "sgbm-hh4": cv2.StereoSGBM_MODE_HH4,
+}
 
 
 def match_bm(left, right, *, calib: StereoCalibration, eta: float = 1.0, params: dict | None = None):

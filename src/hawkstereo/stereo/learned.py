@@ -84,7 +84,9 @@ class OnnxStereoMatcher:
         """The network's left-view disparity on the input grid, NaN where it is not finite or negative."""
         for name, view in (("left", left), ("right", right)):
             if not isinstance(view, np.ndarray) or view.ndim != 2 or view.dtype != np.uint8:
-                raise HawkStereoError(f"ONNX matcher needs grey uint8 HxW views; {name} is {getattr(view, 'shape', view)}")
+                raise HawkStereoError(
+                    f"ONNX matcher needs grey uint8 HxW views; {name} is {getattr(view, 'shape', view)}"
+                )
         if left.shape != right.shape:
             raise HawkStereoError(f"ONNX matcher: views differ in size {left.shape} vs {right.shape}")
         h_in, w_in = left.shape
@@ -102,6 +104,7 @@ class OnnxStereoMatcher:
         if self.layout == "stacked-grey":
             feeds = {self.input_names[0]: np.stack([a, b])[None].astype(np.float32)}
         else:
+
             def tensor(v):
                 t = np.repeat(v[None], self.channels, axis=0) if self.channels > 1 else v[None]
                 return t[None].astype(np.float32)
@@ -111,7 +114,9 @@ class OnnxStereoMatcher:
             out = self.session.run(None, feeds)[0]
         disp = np.asarray(out, dtype=np.float32).squeeze()
         if disp.ndim != 2:
-            raise HawkStereoError(f"ONNX stereo model {self.path} returned shape {np.shape(out)}, not one disparity map")
+            raise HawkStereoError(
+                f"ONNX stereo model {self.path} returned shape {np.shape(out)}, not one disparity map"
+            )
         if fixed:
             disp = cv2.resize(disp, (w_in, h_in), interpolation=cv2.INTER_LINEAR) * (w_in / float(disp.shape[1]))
         else:
@@ -134,8 +139,11 @@ def default_hitnet_path() -> Path:
     if env:
         return Path(env).expanduser()
     project_root = Path(__file__).resolve().parents[3]
-    for base in (project_root.parent / "shared" / "data", Path.cwd().parent / "shared" / "data",
-                 Path.cwd() / "shared" / "data"):
+    for base in (
+        project_root.parent / "shared" / "data",
+        Path.cwd().parent / "shared" / "data",
+        Path.cwd() / "shared" / "data",
+    ):
         candidate = base / "stereo_models" / HITNET_FILE
         if candidate.is_file():
             return candidate
@@ -162,8 +170,10 @@ def lr_check_px(params: dict | None, who: str) -> float:
     params = dict(params or {})
     value = params.pop(LR_CHECK, 0.0)
     if params:
-        raise HawkStereoError(f"{who} takes only the parameter {LR_CHECK}=PX (left-right check tolerance, "
-                              f"native px; 0 = off), got {sorted(params)}; its range is fixed by the network")
+        raise HawkStereoError(
+            f"{who} takes only the parameter {LR_CHECK}=PX (left-right check tolerance, "
+            f"native px; 0 = off), got {sorted(params)}; its range is fixed by the network"
+        )
     value = float(value)
     if not np.isfinite(value) or value < 0:
         raise HawkStereoError(f"{LR_CHECK}={value:g} is not a tolerance in px; use a value >= 0 (0 = off), e.g. 1")
@@ -233,8 +243,9 @@ def _ramp(n: int, start: int, stop: int, fade_in: bool, fade_out: bool, width: i
     return w
 
 
-def tiled_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray, max_disparity: float,
-                overlap: int = TILE_OVERLAP) -> np.ndarray:
+def tiled_match(
+    matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray, max_disparity: float, overlap: int = TILE_OVERLAP
+) -> np.ndarray:
     """Run a fixed-size network on overlapping windows of the pair at its own resolution, and stitch.
 
     A left pixel at x matches the right view at x - d, so each window's output starts ``margin`` px
@@ -248,12 +259,14 @@ def tiled_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray,
     if h < th or w < tw:
         raise HawkStereoError(
             f"the tile {tw}x{th} px of the learned matcher is larger than the image {w}x{h} px; "
-            "use --matcher hitnet (the whole frame resized to the network) for images this small")
+            "use --matcher hitnet (the whole frame resized to the network) for images this small"
+        )
     margin = int(np.ceil(max_disparity)) + 4
     if margin + overlap >= tw - 16:
         raise HawkStereoError(
             f"the disparity range {max_disparity:g} px leaves no room in a {tw} px wide tile; "
-            "use --matcher hitnet (resized) or a narrower range (the calibration's vmax/ndisp)")
+            "use --matcher hitnet (resized) or a narrower range (the calibration's vmax/ndisp)"
+        )
     acc = np.zeros((h, w), np.float64)
     wsum = np.zeros((h, w), np.float64)
     ys = _starts(h, th, 0, overlap)
@@ -263,11 +276,11 @@ def tiled_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray,
         for x0 in xs:
             lead = margin if x0 > 0 else 0
             wx = _ramp(tw, lead, tw, x0 > 0, x0 + tw < w, overlap)
-            d = matcher(left[y0:y0 + th, x0:x0 + tw], right[y0:y0 + th, x0:x0 + tw])
+            d = matcher(left[y0 : y0 + th, x0 : x0 + tw], right[y0 : y0 + th, x0 : x0 + tw])
             weight = wy[:, None] * wx[None, :]
             ok = np.isfinite(d)
-            acc[y0:y0 + th, x0:x0 + tw] += np.where(ok, d, 0.0) * weight * ok
-            wsum[y0:y0 + th, x0:x0 + tw] += weight * ok
+            acc[y0 : y0 + th, x0 : x0 + tw] += np.where(ok, d, 0.0) * weight * ok
+            wsum[y0 : y0 + th, x0 : x0 + tw] += weight * ok
     with np.errstate(invalid="ignore", divide="ignore"):
         out = (acc / wsum).astype(np.float32)
     out[wsum <= 0] = np.nan
@@ -296,5 +309,6 @@ def require_hitnet() -> Path:
     if not path.is_file():
         raise HawkStereoError(
             f"HITNet model not found at {path}; set {ENV_HITNET}=/path/to/{HITNET_FILE} (or pass "
-            "--matcher onnx:PATH), or use --preset hawk, which needs no model")
+            "--matcher onnx:PATH), or use --preset hawk, which needs no model"
+        )
     return path

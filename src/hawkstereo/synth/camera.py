@@ -32,13 +32,15 @@ HR_SIZE = (1280, 800)  # (width, height), native
 LR_SIZE = (640, 400)  # 2x2 binned
 
 
-def oakd_calibration(resolution: str = "400p", baseline_m: float = OAKD_BASELINE_M,
-                     hfov_deg: float = OAKD_HFOV_DEG) -> StereoCalibration:
+def oakd_calibration(
+    resolution: str = "400p", baseline_m: float = OAKD_BASELINE_M, hfov_deg: float = OAKD_HFOV_DEG
+) -> StereoCalibration:
     """Calibration of the synthetic rig at '800p' (native) or '400p' (2x2 binned)."""
     w, h = HR_SIZE
     fx = (w / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    hr = StereoCalibration(fx=fx, fy=fx, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0, baseline_m=baseline_m,
-                           doffs=0.0, width=w, height=h)
+    hr = StereoCalibration(
+        fx=fx, fy=fx, cx=(w - 1) / 2.0, cy=(h - 1) / 2.0, baseline_m=baseline_m, doffs=0.0, width=w, height=h
+    )
     if resolution == "800p":
         return hr
     if resolution == "400p":
@@ -89,8 +91,9 @@ class SensorModel:
     def electrons(self, radiance: np.ndarray, exposure: Exposure) -> np.ndarray:
         return np.asarray(radiance, np.float64) * (self.quantum_scale * exposure.time_ms)
 
-    def capture(self, radiance_hr: np.ndarray, exposure: Exposure, rng: np.random.Generator | None,
-                binning: bool = False) -> np.ndarray:
+    def capture(
+        self, radiance_hr: np.ndarray, exposure: Exposure, rng: np.random.Generator | None, binning: bool = False
+    ) -> np.ndarray:
         """One 8-bit frame from noise-free native-grid radiance (HxW float).
 
         ``rng`` None gives the noise-free frame (still saturated and quantised).

@@ -10,56 +10,134 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 
 
 @click.command("orchard")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="dataset folder; pairs go to OUT/800p/<pair>/ and OUT/400p/<pair>/")
-@click.option("--lighting", "lightings", multiple=True, type=LIGHTING_CHOICES,
-              help="lighting(s) to render (repeatable); default dusk, noon and mixed")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="dataset folder; pairs go to OUT/800p/<pair>/ and OUT/400p/<pair>/",
+)
+@click.option(
+    "--lighting",
+    "lightings",
+    multiple=True,
+    type=LIGHTING_CHOICES,
+    help="lighting(s) to render (repeatable); default dusk, noon and mixed",
+)
 @click.option("--planting", type=click.Choice(["orderly", "disorderly"]), default="orderly", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True, help="layout, texture, pose and noise seed")
 @click.option("--pairs", type=int, default=2, show_default=True, help="camera poses per lighting")
-@click.option("--spp", type=int, default=9, show_default=True,
-              help="samples per pixel at 1280x800 (rounded up to a square)")
-@click.option("--max-bounces", type=click.IntRange(min=1), default=3, show_default=True,
-              help="longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path(".hawkstereo_cache"), show_default=True, help="textures and meshes cache")
+@click.option(
+    "--spp", type=int, default=9, show_default=True, help="samples per pixel at 1280x800 (rounded up to a square)"
+)
+@click.option(
+    "--max-bounces",
+    type=click.IntRange(min=1),
+    default=3,
+    show_default=True,
+    help="longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)",
+)
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".hawkstereo_cache"),
+    show_default=True,
+    help="textures and meshes cache",
+)
 @click.option("--no-progress", is_flag=True)
 def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bounces, cache_dir, no_progress):
     """Render synthetic orchard stereo pairs (OAK-D rig, 800p and binned 400p) with exact GT."""
     from hawkstereo.synth.orchard import generate_orchard
 
-    written = generate_orchard(out_dir, lightings=tuple(lightings) or ("dusk", "noon", "mixed"), planting=planting,
-                               seed=seed, pairs=pairs, spp=spp, max_bounces=max_bounces, cache_dir=cache_dir,
-                               progress=not no_progress)
+    written = generate_orchard(
+        out_dir,
+        lightings=tuple(lightings) or ("dusk", "noon", "mixed"),
+        planting=planting,
+        seed=seed,
+        pairs=pairs,
+        spp=spp,
+        max_bounces=max_bounces,
+        cache_dir=cache_dir,
+        progress=not no_progress,
+    )
     click.echo(f"wrote {len(written)} pairs (two resolutions each) under {out_dir}")
 
 
 @click.command("sequence")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
-              help="sequence folder (left/, right/, depth/, calib.txt, poses.csv, imu.csv, trunks.csv)")
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="sequence folder (left/, right/, depth/, calib.txt, poses.csv, imu.csv, trunks.csv)",
+)
 @click.option("--frames", type=int, default=36, show_default=True, help="stereo frames over the full turn")
 @click.option("--duration", "duration_s", type=float, default=12.0, show_default=True, help="seconds for the turn")
 @click.option("--lighting", type=LIGHTING_CHOICES, default="noon", show_default=True)
 @click.option("--planting", type=click.Choice(["orderly", "disorderly"]), default="orderly", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--height", "height_m", type=float, default=3.0, show_default=True, help="hover height (m)")
-@click.option("--move", "move_m", type=float, default=0.0, show_default=True,
-              help="metres travelled along the row during the turn")
+@click.option(
+    "--move",
+    "move_m",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="metres travelled along the row during the turn",
+)
 @click.option("--resolution", type=click.Choice(["400p", "800p"]), default="400p", show_default=True)
 @click.option("--spp", type=int, default=4, show_default=True, help="samples per pixel (rounded up to a square)")
-@click.option("--pitch", "camera_pitch_deg", type=float, default=10.0, show_default=True,
-              help="camera pitched down by this many degrees")
+@click.option(
+    "--pitch",
+    "camera_pitch_deg",
+    type=float,
+    default=10.0,
+    show_default=True,
+    help="camera pitched down by this many degrees",
+)
 @click.option("--no-depth", is_flag=True, help="do not write depth/NNNNNN.npy")
-@click.option("--cache", "cache_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path(".hawkstereo_cache"), show_default=True)
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".hawkstereo_cache"),
+    show_default=True,
+)
 @click.option("--no-progress", is_flag=True)
-def synth_sequence_command(out_dir, frames, duration_s, lighting, planting, seed, height_m, move_m, resolution, spp,
-                           camera_pitch_deg, no_depth, cache_dir, no_progress):
+def synth_sequence_command(
+    out_dir,
+    frames,
+    duration_s,
+    lighting,
+    planting,
+    seed,
+    height_m,
+    move_m,
+    resolution,
+    spp,
+    camera_pitch_deg,
+    no_depth,
+    cache_dir,
+    no_progress,
+):
     """Render a hovering UAV's stereo sequence through a full yaw turn, with poses, IMU and trunks."""
     from hawkstereo.synth.sequence import generate_sequence
 
-    info = generate_sequence(out_dir, frames=frames, duration_s=duration_s, lighting=lighting, planting=planting,
-                             seed=seed, height_m=height_m, move_m=move_m, resolution=resolution, spp=spp,
-                             camera_pitch_deg=camera_pitch_deg, write_depth=not no_depth, cache_dir=cache_dir,
-                             progress=not no_progress)
+    info = generate_sequence(
+        out_dir,
+        frames=frames,
+        duration_s=duration_s,
+        lighting=lighting,
+        planting=planting,
+        seed=seed,
+        height_m=height_m,
+        move_m=move_m,
+        resolution=resolution,
+        spp=spp,
+        camera_pitch_deg=camera_pitch_deg,
+        write_depth=not no_depth,
+        cache_dir=cache_dir,
+        progress=not no_progress,
+    )
     click.echo(f"wrote {info['frames']} stereo frames, poses, IMU ({info['imu_rate_hz']:g} Hz) and trunks to {out_dir}")

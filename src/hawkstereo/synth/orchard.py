@@ -43,8 +43,9 @@ class RenderedPair:
     pose: np.ndarray  # world-from-left-camera, OpenCV axes
 
 
-def render_pair(scene, T_world_left: np.ndarray, *, spp: int = 8, seed: int = 0,
-                calib_hr: StereoCalibration | None = None) -> RenderedPair:
+def render_pair(
+    scene, T_world_left: np.ndarray, *, spp: int = 8, seed: int = 0, calib_hr: StereoCalibration | None = None
+) -> RenderedPair:
     calib_hr = calib_hr or oakd_calibration("800p")
     calib_lr = calib_hr.scaled(0.5)
     T_right = right_pose(T_world_left, calib_hr.baseline_m)
@@ -53,12 +54,15 @@ def render_pair(scene, T_world_left: np.ndarray, *, spp: int = 8, seed: int = 0,
         radiance_right=render_radiance(scene, T_right, calib_hr, spp=spp, seed=2 * seed + 1),
         depth_hr=render_depth(scene, T_world_left, calib_hr),
         depth_lr=render_depth(scene, T_world_left, calib_lr),
-        calib_hr=calib_hr, calib_lr=calib_lr, pose=np.asarray(T_world_left, float),
+        calib_hr=calib_hr,
+        calib_lr=calib_lr,
+        pose=np.asarray(T_world_left, float),
     )
 
 
-def capture_pair(pair: RenderedPair, sensor: SensorModel, rng: np.random.Generator | None, *,
-                 binning: bool, exposure=None):
+def capture_pair(
+    pair: RenderedPair, sensor: SensorModel, rng: np.random.Generator | None, *, binning: bool, exposure=None
+):
     """8-bit (left, right) through the sensor model; one exposure (AE on the left view) for both."""
     exposure = exposure or sensor.auto_exposure(pair.radiance_left)
     left = sensor.capture(pair.radiance_left, exposure, rng, binning=binning)
@@ -72,14 +76,17 @@ def _with_range(calib: StereoCalibration, disparity: np.ndarray) -> StereoCalibr
     return replace(calib, max_disparity=math.ceil(vmax) + 1.0, min_disparity=0.0)
 
 
-def write_pair(out_dir: Path, name: str, pair: RenderedPair, sensor: SensorModel, rng: np.random.Generator,
-               meta: dict) -> dict:
+def write_pair(
+    out_dir: Path, name: str, pair: RenderedPair, sensor: SensorModel, rng: np.random.Generator, meta: dict
+) -> dict:
     """Write both resolutions of one pair; returns the folders written."""
     out_dir = Path(out_dir)
     folders = {}
     exposure = sensor.auto_exposure(pair.radiance_left)
-    for res, binning, depth, calib in (("800p", False, pair.depth_hr, pair.calib_hr),
-                                       ("400p", True, pair.depth_lr, pair.calib_lr)):
+    for res, binning, depth, calib in (
+        ("800p", False, pair.depth_hr, pair.calib_hr),
+        ("400p", True, pair.depth_lr, pair.calib_lr),
+    ):
         left, right, _ = capture_pair(pair, sensor, rng, binning=binning, exposure=exposure)
         disp = gt_disparity(depth, calib)
         folder = out_dir / res / name
@@ -88,9 +95,14 @@ def write_pair(out_dir: Path, name: str, pair: RenderedPair, sensor: SensorModel
         write_pfm(folder / "disp0GT.pfm", disp)
         write_npy(folder / "depth0.npy", depth.astype(np.float32))
         write_middlebury_calib(_with_range(calib, disp), folder / "calib.txt")
-        info = dict(meta, resolution=res, exposure=exposure.to_dict(), sensor=sensor.__dict__,
-                    pose_world_from_left=pair.pose.tolist(),
-                    notes="disp0GT +inf and depth0 +inf = sky (no surface); calib.scaled(0.5) maps 800p to 400p")
+        info = dict(
+            meta,
+            resolution=res,
+            exposure=exposure.to_dict(),
+            sensor=sensor.__dict__,
+            pose_world_from_left=pair.pose.tolist(),
+            notes="disp0GT +inf and depth0 +inf = sky (no surface); calib.scaled(0.5) maps 800p to 400p",
+        )
         atomic_write_text(folder / "meta.json", json.dumps(info, indent=1))
         folders[res] = str(folder)
     return folders
@@ -108,9 +120,18 @@ def random_aisle_pose(rng: np.random.Generator, row_spacing_m: float = 4.0, y_ra
     return look_pose([x, y, z], yaw, pitch_deg=rng.uniform(-8, 3), roll_deg=rng.normal(0, 1.0))
 
 
-def generate_orchard(out_dir: Path, *, lightings=("dusk", "noon", "mixed"), planting: str = "orderly",
-                     seed: int = 0, pairs: int = 2, spp: int = 9, max_bounces: int = 3,
-                     cache_dir: Path = Path(".hawkstereo_cache"), progress: bool = True) -> list[dict]:
+def generate_orchard(
+    out_dir: Path,
+    *,
+    lightings=("dusk", "noon", "mixed"),
+    planting: str = "orderly",
+    seed: int = 0,
+    pairs: int = 2,
+    spp: int = 9,
+    max_bounces: int = 3,
+    cache_dir: Path = Path(".hawkstereo_cache"),
+    progress: bool = True,
+) -> list[dict]:
     """Render ``pairs`` poses per lighting (same poses in every lighting) and write them; returns the
     folders of each pair (`write_pair`). ``max_bounces``: the longest light path (`scene.scene_dict`)."""
     from rich.progress import Progress
@@ -132,10 +153,16 @@ def generate_orchard(out_dir: Path, *, lightings=("dusk", "noon", "mixed"), plan
                 name = f"orchard_{planting}_s{seed}_{lighting_name}_{i:03d}"
                 pair = render_pair(scene, pose, spp=spp, seed=seed * 1000 + i)
                 rng = np.random.default_rng([seed, i, sum(map(ord, lighting_name))])
-                meta = {"lighting": lighting_name, "planting": planting, "seed": seed, "index": i, "spp": spp,
-                        "max_bounces": max_bounces, "generator": "hawkstereo.synth.orchard"}
+                meta = {
+                    "lighting": lighting_name,
+                    "planting": planting,
+                    "seed": seed,
+                    "index": i,
+                    "spp": spp,
+                    "max_bounces": max_bounces,
+                    "generator": "hawkstereo.synth.orchard",
+                }
                 written.append(write_pair(out_dir, name, pair, sensor, rng, meta))
                 bar.advance(task)
     atomic_write_text(Path(out_dir) / "layout.json", json.dumps(layout.to_dict(), indent=1))
     return written
-

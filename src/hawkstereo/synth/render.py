@@ -54,8 +54,15 @@ def right_pose(T_world_left: np.ndarray, baseline_m: float) -> np.ndarray:
     return T
 
 
-def sensor_dict(T_world_cam: np.ndarray, calib: StereoCalibration, *, spp: int = 8, jitter: bool = True,
-                sampler_seed: int = 0, crop: tuple | None = None) -> dict:
+def sensor_dict(
+    T_world_cam: np.ndarray,
+    calib: StereoCalibration,
+    *,
+    spp: int = 8,
+    jitter: bool = True,
+    sampler_seed: int = 0,
+    crop: tuple | None = None,
+) -> dict:
     """Mitsuba perspective sensor of ``calib`` (full frame); ``crop`` = (x0, y0, w, h) renders
     only that window of the film (same camera, same pixel grid). The stratified sampler rounds
     ``spp`` up to a square (2 -> 4, 8 -> 9)."""
@@ -65,21 +72,32 @@ def sensor_dict(T_world_cam: np.ndarray, calib: StereoCalibration, *, spp: int =
     width, height = calib.width, calib.height
     fov = math.degrees(2.0 * math.atan(width / (2.0 * calib.fx)))
     to_world = np.asarray(T_world_cam, float) @ np.diag([-1.0, -1.0, 1.0, 1.0])
-    film = {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"},
-            "pixel_format": "rgb", "component_format": "float32"}
+    film = {
+        "type": "hdrfilm",
+        "width": int(width),
+        "height": int(height),
+        "rfilter": {"type": "box"},
+        "pixel_format": "rgb",
+        "component_format": "float32",
+    }
     if crop is not None:
         x0, y0, cw, ch = (int(v) for v in crop)
         film.update(crop_offset_x=x0, crop_offset_y=y0, crop_width=cw, crop_height=ch)
     return {
-        "type": "perspective", "fov": fov, "fov_axis": "x", "near_clip": NEAR_CLIP_M, "far_clip": FAR_CLIP_M,
+        "type": "perspective",
+        "fov": fov,
+        "fov_axis": "x",
+        "near_clip": NEAR_CLIP_M,
+        "far_clip": FAR_CLIP_M,
         "to_world": mi.ScalarTransform4f(to_world.tolist()),
         "sampler": {"type": "stratified", "sample_count": int(spp), "jitter": bool(jitter), "seed": int(sampler_seed)},
         "film": film,
     }
 
 
-def render_radiance(scene, T_world_cam: np.ndarray, calib: StereoCalibration, *, spp: int = 8,
-                    seed: int = 0, crop: tuple | None = None) -> np.ndarray:
+def render_radiance(
+    scene, T_world_cam: np.ndarray, calib: StereoCalibration, *, spp: int = 8, seed: int = 0, crop: tuple | None = None
+) -> np.ndarray:
     """Noise-free (up to Monte Carlo noise) linear grey radiance, float32 HxW (or the crop)."""
     from hawkstereo.synth import require_mitsuba
 

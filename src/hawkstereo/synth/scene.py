@@ -45,13 +45,34 @@ class SunSky:
 
 
 SUN_SKIES: dict[str, SunSky] = {
-    "dusk": SunSky("dusk", 4.0, -120.0, (0.08, 0.045, 0.02), (0.006, 0.008, 0.014),
-                     (0.020, 0.014, 0.010), "low, dim sun from behind-left; dark, noisy frames at the AE caps"),
-    "noon": SunSky("noon", 65.0, -60.0, (4.0, 3.85, 3.6), (0.25, 0.40, 0.80), (0.55, 0.65, 0.80),
-                     "high bright sun from behind the camera, short hard shadows, bright sky"),
-    "mixed": SunSky("mixed", 35.0, -15.0, (5.0, 4.7, 4.2), (0.06, 0.09, 0.18), (0.14, 0.16, 0.20),
-                      "strong side sun with a dim sky: large, deep shadows across the aisle; the target "
-                      "board is shaded by the tree beside it"),
+    "dusk": SunSky(
+        "dusk",
+        4.0,
+        -120.0,
+        (0.08, 0.045, 0.02),
+        (0.006, 0.008, 0.014),
+        (0.020, 0.014, 0.010),
+        "low, dim sun from behind-left; dark, noisy frames at the AE caps",
+    ),
+    "noon": SunSky(
+        "noon",
+        65.0,
+        -60.0,
+        (4.0, 3.85, 3.6),
+        (0.25, 0.40, 0.80),
+        (0.55, 0.65, 0.80),
+        "high bright sun from behind the camera, short hard shadows, bright sky",
+    ),
+    "mixed": SunSky(
+        "mixed",
+        35.0,
+        -15.0,
+        (5.0, 4.7, 4.2),
+        (0.06, 0.09, 0.18),
+        (0.14, 0.16, 0.20),
+        "strong side sun with a dim sky: large, deep shadows across the aisle; the target "
+        "board is shaded by the tree beside it",
+    ),
 }
 
 
@@ -90,13 +111,25 @@ class OrchardLayout:
     board: Board | None = None
 
     def to_dict(self) -> dict:
-        return {"seed": self.seed, "planting": self.planting, "trees": [asdict(t) for t in self.trees],
-                "board": None if self.board is None else asdict(self.board)}
+        return {
+            "seed": self.seed,
+            "planting": self.planting,
+            "trees": [asdict(t) for t in self.trees],
+            "board": None if self.board is None else asdict(self.board),
+        }
 
 
-def make_layout(seed: int = 0, planting: str = "orderly", *, n_rows: int = 6, row_spacing_m: float = 4.0,
-                tree_spacing_m: float = 2.0, y_range_m: tuple = (-30.0, 60.0), board_y_m: float | None = None,
-                board_z_m: float = 1.5) -> OrchardLayout:
+def make_layout(
+    seed: int = 0,
+    planting: str = "orderly",
+    *,
+    n_rows: int = 6,
+    row_spacing_m: float = 4.0,
+    tree_spacing_m: float = 2.0,
+    y_range_m: tuple = (-30.0, 60.0),
+    board_y_m: float | None = None,
+    board_z_m: float = 1.5,
+) -> OrchardLayout:
     """A seeded orchard. ``board_y_m`` places the ranging board's centre at (0, board_y_m, board_z_m)."""
     if planting not in ("orderly", "disorderly"):
         raise HawkStereoError(f"planting must be 'orderly' or 'disorderly', got '{planting}'")
@@ -125,10 +158,19 @@ def make_layout(seed: int = 0, planting: str = "orderly", *, n_rows: int = 6, ro
         half = row_spacing_m / 2
         trees = [t for t in trees if not (abs(t.x) < 1.6 and t.y < board_y_m + 1.0)]
         trees = [t for t in trees if not (abs(t.x - half) < 1.0 and abs(t.y - board_y_m) < 2.5)]
-        trees.append(Tree(x=half + 0.3, y=board_y_m + 0.3, trunk_radius=0.14, trunk_height=2.2,
-                          crown=((half + 0.5, board_y_m + 0.3, 3.4, 1.5, 1.4, 1.0),
-                                 (half - 0.1, board_y_m - 0.3, 3.1, 1.1, 1.1, 0.8),
-                                 (half + 0.6, board_y_m + 0.9, 2.9, 1.0, 1.0, 0.8))))
+        trees.append(
+            Tree(
+                x=half + 0.3,
+                y=board_y_m + 0.3,
+                trunk_radius=0.14,
+                trunk_height=2.2,
+                crown=(
+                    (half + 0.5, board_y_m + 0.3, 3.4, 1.5, 1.4, 1.0),
+                    (half - 0.1, board_y_m - 0.3, 3.1, 1.1, 1.1, 0.8),
+                    (half + 0.6, board_y_m + 0.9, 2.9, 1.0, 1.0, 0.8),
+                ),
+            )
+        )
     return OrchardLayout(seed=seed, planting=planting, trees=trees, board=board)
 
 
@@ -153,8 +195,13 @@ def _bitmap(path: Path, scale_uv: tuple = (1.0, 1.0)):
     from hawkstereo.synth import require_mitsuba
 
     mi = require_mitsuba()
-    return {"type": "bitmap", "filename": str(path), "wrap_mode": "repeat", "filter_type": "bilinear",
-            "to_uv": mi.ScalarTransform4f().scale([scale_uv[0], scale_uv[1], 1.0])}
+    return {
+        "type": "bitmap",
+        "filename": str(path),
+        "wrap_mode": "repeat",
+        "filter_type": "bilinear",
+        "to_uv": mi.ScalarTransform4f().scale([scale_uv[0], scale_uv[1], 1.0]),
+    }
 
 
 def _write_ply(path: Path, vertices: np.ndarray, normals: np.ndarray, uv: np.ndarray, faces: np.ndarray) -> None:
@@ -226,8 +273,11 @@ def trunk_mesh(layout: OrchardLayout, bark_tile_m: float = 0.8, segments: int = 
         normal = np.column_stack([ring, np.zeros(len(ring))])
         N.append(np.concatenate([normal, normal]))
         u = ang / (2 * np.pi) * max(1.0, round(2 * np.pi * r / (bark_tile_m / 2)))
-        U.append(np.concatenate([np.column_stack([u, np.zeros_like(u)]),
-                                 np.column_stack([u, np.full_like(u, h / bark_tile_m)])]))
+        U.append(
+            np.concatenate(
+                [np.column_stack([u, np.zeros_like(u)]), np.column_stack([u, np.full_like(u, h / bark_tile_m)])]
+            )
+        )
         k = np.arange(segments)
         m = segments + 1
         F.append(base + np.concatenate([np.stack([k, k + 1, m + k], 1), np.stack([k + 1, m + k + 1, m + k], 1)]))
@@ -244,8 +294,10 @@ def layout_key(layout: OrchardLayout) -> str:
 
 def mesh_files(layout: OrchardLayout, cache_dir: Path) -> dict:
     key = layout_key(layout)
-    paths = {"crowns": Path(cache_dir) / "meshes" / f"crowns_{key}.ply",
-             "trunks": Path(cache_dir) / "meshes" / f"trunks_{key}.ply"}
+    paths = {
+        "crowns": Path(cache_dir) / "meshes" / f"crowns_{key}.ply",
+        "trunks": Path(cache_dir) / "meshes" / f"trunks_{key}.ply",
+    }
     if not any(t.crown for t in layout.trees):
         paths.pop("crowns")
     if not layout.trees and layout.board is None:
@@ -257,8 +309,14 @@ def mesh_files(layout: OrchardLayout, cache_dir: Path) -> dict:
     return paths
 
 
-def scene_dict(layout: OrchardLayout, illumination: SunSky, cache_dir: Path, *, texture_seed: int | None = None,
-               max_bounces: int = 3) -> dict:
+def scene_dict(
+    layout: OrchardLayout,
+    illumination: SunSky,
+    cache_dir: Path,
+    *,
+    texture_seed: int | None = None,
+    max_bounces: int = 3,
+) -> dict:
     """The Mitsuba scene (no sensor: sensors are passed to `mi.render`).
 
     ``max_bounces``: the longest light path, Mitsuba's ``max_depth`` (2 = direct light only, 3 = one
@@ -283,23 +341,39 @@ def scene_dict(layout: OrchardLayout, illumination: SunSky, cache_dir: Path, *, 
         "type": "scene",
         "integrator": {"type": "path", "max_depth": max_bounces},  # Mitsuba's name for the path length
         "sky": {"type": "envmap", "bitmap": mi.Bitmap(envmap), "to_world": T().rotate([1, 0, 0], 90)},
-        "sun": {"type": "directional", "direction": (-illumination.sun_direction).tolist(),
-                "irradiance": {"type": "rgb", "value": list(illumination.sun_irradiance)}},
-        "ground": {"type": "rectangle", "to_world": T().scale([400.0, 400.0, 1.0]),
-                   "bsdf": {"type": "diffuse", "reflectance": _bitmap(ground, (200.0, 200.0))}},
+        "sun": {
+            "type": "directional",
+            "direction": (-illumination.sun_direction).tolist(),
+            "irradiance": {"type": "rgb", "value": list(illumination.sun_irradiance)},
+        },
+        "ground": {
+            "type": "rectangle",
+            "to_world": T().scale([400.0, 400.0, 1.0]),
+            "bsdf": {"type": "diffuse", "reflectance": _bitmap(ground, (200.0, 200.0))},
+        },
     }
     if "trunks" in meshes:
-        d["trunks"] = {"type": "ply", "filename": str(meshes["trunks"]), "face_normals": False,
-                       "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(bark)}}}
+        d["trunks"] = {
+            "type": "ply",
+            "filename": str(meshes["trunks"]),
+            "face_normals": False,
+            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(bark)}},
+        }
     if "crowns" in meshes:
-        d["crowns"] = {"type": "ply", "filename": str(meshes["crowns"]), "face_normals": False,
-                       "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(leaves)}}}
+        d["crowns"] = {
+            "type": "ply",
+            "filename": str(meshes["crowns"]),
+            "face_normals": False,
+            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(leaves)}},
+        }
     if layout.board is not None:
         b = layout.board
         half = b.size / 2
-        d["board"] = {"type": "rectangle",
-                      "to_world": T().translate([b.x, b.y, b.z]).rotate([1, 0, 0], 90).scale([half, half, 1]),
-                      "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(board_tex)}}}
+        d["board"] = {
+            "type": "rectangle",
+            "to_world": T().translate([b.x, b.y, b.z]).rotate([1, 0, 0], 90).scale([half, half, 1]),
+            "bsdf": {"type": "twosided", "bsdf": {"type": "diffuse", "reflectance": _bitmap(board_tex)}},
+        }
     return d
 
 

@@ -57,18 +57,28 @@ class Trajectory:
     def position(self, t) -> np.ndarray:
         t = np.asarray(t, float)
         w = self.wobble_m
-        p = np.stack([self.start_m[0] + w * np.sin(1.3 * t),
-                      self.start_m[1] + self.move_m * self.s(t) + w * np.sin(0.9 * t + 1.0),
-                      self.start_m[2] + w * np.sin(1.7 * t + 2.0)], axis=-1)
+        p = np.stack(
+            [
+                self.start_m[0] + w * np.sin(1.3 * t),
+                self.start_m[1] + self.move_m * self.s(t) + w * np.sin(0.9 * t + 1.0),
+                self.start_m[2] + w * np.sin(1.7 * t + 2.0),
+            ],
+            axis=-1,
+        )
         return p
 
     def acceleration(self, t) -> np.ndarray:
         t = np.asarray(t, float)
         T, w = self.duration_s, self.wobble_m
         s_dd = (2 * np.pi / T) * np.sin(2 * np.pi * t / T) / T  # d2/dt2 of s(t)
-        return np.stack([-w * 1.3**2 * np.sin(1.3 * t),
-                         self.move_m * s_dd - w * 0.9**2 * np.sin(0.9 * t + 1.0),
-                         -w * 1.7**2 * np.sin(1.7 * t + 2.0)], axis=-1)
+        return np.stack(
+            [
+                -w * 1.3**2 * np.sin(1.3 * t),
+                self.move_m * s_dd - w * 0.9**2 * np.sin(0.9 * t + 1.0),
+                -w * 1.7**2 * np.sin(1.7 * t + 2.0),
+            ],
+            axis=-1,
+        )
 
     def angles(self, t):
         t = np.asarray(t, float)
@@ -88,8 +98,10 @@ class Trajectory:
         R = self.rotation(t)
         dR = (self.rotation(t + h) - self.rotation(t - h)) / (2 * h)
         W = np.swapaxes(R, -1, -2) @ dR
-        return np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]],
-                        axis=-1) / 2.0
+        return (
+            np.stack([W[..., 2, 1] - W[..., 1, 2], W[..., 0, 2] - W[..., 2, 0], W[..., 1, 0] - W[..., 0, 1]], axis=-1)
+            / 2.0
+        )
 
 
 @dataclass(frozen=True)
@@ -102,8 +114,12 @@ class ImuNoise:
     accel_walk: float = 2e-4
 
 
-def imu_samples(traj: Trajectory, rate_hz: float = 200.0, noise: ImuNoise | None = ImuNoise(),
-                rng: np.random.Generator | None = None) -> dict:
+def imu_samples(
+    traj: Trajectory,
+    rate_hz: float = 200.0,
+    noise: ImuNoise | None = ImuNoise(),
+    rng: np.random.Generator | None = None,
+) -> dict:
     """Gyro (rad/s) and accelerometer (specific force, m/s^2) in the body frame, true and measured."""
     n = int(round(traj.duration_s * rate_hz)) + 1
     t = np.arange(n) / rate_hz
@@ -147,11 +163,26 @@ def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None)
     return float(heading[-1] - heading[0])
 
 
-def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12.0, lighting: str = "noon",
-                      planting: str = "orderly", seed: int = 0, height_m: float = 3.0, move_m: float = 0.0,
-                      resolution: str = "400p", spp: int = 4, max_bounces: int = 2, camera_pitch_deg: float = 10.0,
-                      imu_rate_hz: float = 200.0, write_depth: bool = True, size_scale: float = 1.0,
-                      cache_dir: Path = Path(".hawkstereo_cache"), progress: bool = True) -> dict:
+def generate_sequence(
+    out_dir: Path,
+    *,
+    frames: int = 36,
+    duration_s: float = 12.0,
+    lighting: str = "noon",
+    planting: str = "orderly",
+    seed: int = 0,
+    height_m: float = 3.0,
+    move_m: float = 0.0,
+    resolution: str = "400p",
+    spp: int = 4,
+    max_bounces: int = 2,
+    camera_pitch_deg: float = 10.0,
+    imu_rate_hz: float = 200.0,
+    write_depth: bool = True,
+    size_scale: float = 1.0,
+    cache_dir: Path = Path(".hawkstereo_cache"),
+    progress: bool = True,
+) -> dict:
     """Render the sequence and write it in the format above; returns its sequence.json content.
 
     Frames are rendered directly on the output grid with a box pixel filter (for 400p: exactly
@@ -212,28 +243,48 @@ def generate_sequence(out_dir: Path, *, frames: int = 36, duration_s: float = 12
     for name, g, a in (("imu.csv", imu["gyro"], imu["accel"]), ("imu_truth.csv", imu["gyro_true"], imu["accel_true"])):
         rows = ["t_ns,gx,gy,gz,ax,ay,az"] + [
             f"{t_ns(t)},{gi[0]:.7f},{gi[1]:.7f},{gi[2]:.7f},{ai[0]:.6f},{ai[1]:.6f},{ai[2]:.6f}"
-            for t, gi, ai in zip(imu["t"], g, a)]
+            for t, gi, ai in zip(imu["t"], g, a)
+        ]
         atomic_write_text(out_dir / name, "\n".join(rows) + "\n")
     trunk_rows = ["id,x,y,z_base,radius,height"] + [
         f"{k},{tr.x:.4f},{tr.y:.4f},0.0,{tr.trunk_radius:.4f},{tr.trunk_height:.4f}"
-        for k, tr in enumerate(layout.trees)]
+        for k, tr in enumerate(layout.trees)
+    ]
     atomic_write_text(out_dir / "trunks.csv", "\n".join(trunk_rows) + "\n")
     info = {
         "format": "hawkstereo synthetic UAV sequence v1 (see hawkstereo.synth.sequence docstring / docs/synth.md)",
-        "frames": frames, "duration_s": duration_s, "frame_times_s": times.tolist(),
-        "resolution": resolution, "size": [calib.width, calib.height], "spp": spp, "max_bounces": max_bounces,
-        "lighting": lighting, "planting": planting, "seed": seed,
-        "trajectory": asdict(traj), "T_body_camera": T_bc.tolist(),
+        "frames": frames,
+        "duration_s": duration_s,
+        "frame_times_s": times.tolist(),
+        "resolution": resolution,
+        "size": [calib.width, calib.height],
+        "spp": spp,
+        "max_bounces": max_bounces,
+        "lighting": lighting,
+        "planting": planting,
+        "seed": seed,
+        "trajectory": asdict(traj),
+        "T_body_camera": T_bc.tolist(),
         "camera_frame": "OpenCV (x right, y down, z forward); poses.csv = world-from-left-camera",
         "body_frame": "x forward, y left, z up; imu.csv in this frame",
         "world_frame": "z up, rows along +y, metres",
-        "imu_rate_hz": imu_rate_hz, "imu_noise": asdict(noise),
-        "gyro_bias_initial": imu["gyro_bias"][0].tolist(), "accel_bias_initial": imu["accel_bias"][0].tolist(),
+        "imu_rate_hz": imu_rate_hz,
+        "imu_noise": asdict(noise),
+        "gyro_bias_initial": imu["gyro_bias"][0].tolist(),
+        "accel_bias_initial": imu["accel_bias"][0].tolist(),
         "calib": calib.to_dict(),
     }
     atomic_write_text(out_dir / "sequence.json", json.dumps(info, indent=1))
     return info
 
 
-__all__ = ["Trajectory", "ImuNoise", "imu_samples", "body_from_camera", "camera_poses", "generate_sequence",
-           "integrate_yaw", "quaternion_wxyz"]
+__all__ = [
+    "Trajectory",
+    "ImuNoise",
+    "imu_samples",
+    "body_from_camera",
+    "camera_poses",
+    "generate_sequence",
+    "integrate_yaw",
+    "quaternion_wxyz",
+]

@@ -20,8 +20,13 @@ import numpy as np
 from hawkstereo.imageio import to_uint8, write_image
 
 
-def fractal_noise(rng: np.random.Generator, shape: tuple[int, int], beta: float = 2.0,
-                  stretch: tuple[float, float] = (1.0, 1.0), low_cut: float = 1.0) -> np.ndarray:
+def fractal_noise(
+    rng: np.random.Generator,
+    shape: tuple[int, int],
+    beta: float = 2.0,
+    stretch: tuple[float, float] = (1.0, 1.0),
+    low_cut: float = 1.0,
+) -> np.ndarray:
     """Tileable 1/f^beta noise, zero mean, unit standard deviation.
 
     ``stretch`` = (sy, sx) makes features longer along an axis (bark furrows: sy > 1).
@@ -39,7 +44,6 @@ def fractal_noise(rng: np.random.Generator, shape: tuple[int, int], beta: float 
     return (noise / std if std > 0 else noise).astype(np.float32)
 
 
-
 def _colourise(value: np.ndarray, dark: tuple, light: tuple) -> np.ndarray:
     v = np.clip(value, 0.0, 1.0)[..., None]
     return np.asarray(dark, np.float32) * (1 - v) + np.asarray(light, np.float32) * v
@@ -55,7 +59,7 @@ def bark(rng: np.random.Generator, size: tuple[int, int] = (512, 256)) -> np.nda
     fine = fractal_noise(rng, (h, w), beta=1.4)
     cracks = np.abs(fractal_noise(rng, (h, w), beta=2.6, stretch=(4.0, 1.0)))
     value = 0.5 + 0.16 * furrows + 0.08 * fine
-    value -= 0.35 * np.exp(-(cracks / 0.15) ** 2)
+    value -= 0.35 * np.exp(-((cracks / 0.15) ** 2))
     rgb = _colourise(value, (0.14, 0.11, 0.08), (0.62, 0.54, 0.44))
     lichen = fractal_noise(rng, (h, w), beta=3.0) > 1.3
     rgb[lichen] = rgb[lichen] * 0.5 + np.array([0.35, 0.38, 0.28], np.float32) * 0.5
@@ -80,8 +84,17 @@ def leaves(rng: np.random.Generator, size: int = 512, n_leaves: int = 2600) -> n
         for dx in (-size, 0, size):  # draw wrapped copies so the tile stays seamless
             for dy in (-size, 0, size):
                 if -length <= cx + dx < size + length and -length <= cy + dy < size + length:
-                    cv2.ellipse(canvas, (int(cx + dx), int(cy + dy)), (length, width), angle, 0, 360, colour, -1,
-                                lineType=cv2.LINE_AA)
+                    cv2.ellipse(
+                        canvas,
+                        (int(cx + dx), int(cy + dy)),
+                        (length, width),
+                        angle,
+                        0,
+                        360,
+                        colour,
+                        -1,
+                        lineType=cv2.LINE_AA,
+                    )
     rgb = canvas[..., ::-1].astype(np.float32) / 255.0
     speckle = fractal_noise(rng, (size, size), beta=0.8)
     rgb *= np.clip(1.0 + 0.12 * speckle, 0.5, 1.5)[..., None]
