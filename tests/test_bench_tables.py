@@ -243,9 +243,9 @@ def test_presets_two_sigma_coverage_and_shipped_names():
     e = np.array([1.5, 2.5, 3.9, 4.1], np.float32)
     assert presets.coverage(table, {"sgbm": (np.array([0, 0, 1, 1]), e, e)}) == (50.0, 4)
     assert presets.shipped_presets(presets.candidates()) == {
-        "fast": "hehdr/sgbm-3way",
+        "fast": "none/sgbm-3way",
         "hawk": "hehdr/sgbm-3way/bicubic-fovea10",
-        "best": "none/hitnet-tiled",
+        "best": "none/hitnet-tiled+sgbm-3way/bicubic-fovea10",
     }
 
 

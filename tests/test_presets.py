@@ -188,7 +188,7 @@ def test_tiled_hitnet_beats_squeezing(motorcycle):
     from hawkstereo.metrics import disparity_metrics
 
     squeezed = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="hitnet")
-    tiled = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, preset="best")
+    tiled = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="hitnet-tiled")
     b_s = disparity_metrics(squeezed.disparity.values, motorcycle.gt)["bad3"]
     b_t = disparity_metrics(tiled.disparity.values, motorcycle.gt)["bad3"]
     assert b_t == measured(5.11) and b_s == measured(11.27)

@@ -12,13 +12,27 @@ from hawkstereo.errors import HawkStereoError
 STAGES = ("enhance", "upscale", "matcher", "fovea_px", "fovea_matcher")
 
 PRESETS: dict[str, dict] = {
-    # hehdr + native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best
-    "fast": {"enhance": "hehdr", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
+    # native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best of them
+    # (hehdr/sgbm, 16.70); hehdr/sgbm-3way (16.96) is 4 ms slower per 640x400 frame
+    "fast": {"enhance": "none", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
     # hehdr + native SGBM 3-way + bicubic deep fovea on far tiles only
-    "hawk": {"enhance": "hehdr", "upscale": "bicubic", "matcher": "sgbm-3way", "fovea_px": 10.0, "fovea_matcher": None},
-    # HITNet on overlapping 240x320 tiles at the image's own resolution; needs the HITNet model.
-    # Fusing it with the deep fovea was measured and lost on the far field (docs/presets.md).
-    "best": {"enhance": "none", "upscale": "none", "matcher": "hitnet-tiled", "fovea_px": None, "fovea_matcher": None},
+    "hawk": {
+        "enhance": "hehdr",
+        "upscale": "bicubic",
+        "matcher": "sgbm-3way",
+        "fovea_px": 10.0,
+        "fovea_matcher": None,
+    },
+    # HITNet on overlapping 240x320 tiles at the image's own resolution (needs the HITNet model), with the
+    # SGBM 3-way deep fovea on far tiles: better on the rendered orchards' far field, worse on the real pairs'
+    # (docs/presets.md)
+    "best": {
+        "enhance": "none",
+        "upscale": "bicubic",
+        "matcher": "hitnet-tiled",
+        "fovea_px": 10.0,
+        "fovea_matcher": "sgbm-3way",
+    },
 }
 DEFAULT_PRESET = "hawk"  # what `hawkstereo depth` runs with no stage options; needs no data files
 LEGACY = {"enhance": "none", "upscale": "none", "matcher": "sgbm", "fovea_px": None, "fovea_matcher": None}

@@ -425,7 +425,7 @@ def _md_presets(p: dict) -> list[str]:
         f"Chosen: fast = `{chosen['fast']}`, hawk = `{chosen['hawk']}`, best = `{chosen['best']}`. "
         f"Shipped in `hawkstereo.presets.PRESETS`: {p['shipped_presets']}.",
         "",
-        "Leave-one-out (the rule applied with one real pair or one rendered sequence held out; folds that "
+        "Leave-one-out (the rule applied with one real pair or one rendered pose held out; folds that "
         "pick the same candidate: "
         + ", ".join(f"{k} {v}/{len(p['folds'])}" for k, v in p["fold_agreement"].items())
         + "):",
