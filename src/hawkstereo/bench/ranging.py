@@ -8,7 +8,7 @@ board's centre); tau = |mean of repeats - L| / L, STD over the repeats.
 
 Cost (documented in docs/ranging.md): the scene is rendered once per (lighting, L, jitter
 pose), only in a window around the target (an HR film crop, 384x240 -> 192x120 binned), at
-4 spp; auto-exposure is metered on a small full-frame render so the exposure is that of
+32 spp; auto-exposure is metered on a small full-frame render so the exposure is that of
 the whole view. Each repeat draws fresh sensor noise (shot, read, quantisation) in numpy on
 the stored noise-free radiance and cycles through the jitter poses, so 20 repeats use
 ``jitters`` renders. Renders are cached on disk keyed by their parameters.
@@ -93,7 +93,11 @@ class RangingConfig:
     lightings: tuple = ("dusk", "noon", "mixed")
     repeats: int = 20
     jitters: int = 8  # rendered poses per (scene, L); repeat r uses pose r % jitters
-    spp: int = 4  # per 1280x800 pixel (2x2 stratified), i.e. 16 per binned 640x400 pixel
+    # Per 1280x800 pixel (stratified), i.e. 128 per binned 640x400 pixel. Render noise is frozen per render and
+    # differs between the two views, so it must stay well below the sensor's: at 4 spp it did not at dusk and in
+    # mixed (sky-lit board), where three poses' mean readings at 21 m spread over 18.6-25.9 m (hawk), against
+    # 21.5-21.8 m at 32 spp with the same sensor noise (docs/ranging.md).
+    spp: int = 32
     max_bounces: int = 2  # longest light path (2 = direct sun and sky light)
     crop_lr: tuple = (192, 120)  # window around the target on the 640x400 grid
     seed: int = 0
@@ -108,7 +112,7 @@ class RangingConfig:
 
     @classmethod
     def quick(cls) -> RangingConfig:
-        return cls(distances=(6.0, 12.0, 21.0), repeats=6, jitters=3, spp=4)
+        return cls(distances=(6.0, 12.0, 21.0), repeats=6, jitters=3)
 
 
 @dataclass(frozen=True)
@@ -743,7 +747,7 @@ def write_outputs(results: dict, out_dir: Path) -> None:
     "--spp",
     type=int,
     default=None,
-    help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 4",
+    help="samples per 1280x800 pixel (the stratified sampler rounds up to a square); default 32",
 )
 @click.option(
     "--lighting",
