@@ -105,3 +105,25 @@ def test_cli_postprocess(motorcycle, tmp_path, capsys):
     capsys.readouterr()
     assert code == 0
     assert json.loads((tmp_path / "out" / "summary.json").read_text())["config"]["postprocess"] == "median"
+
+
+def test_temporal_filter_exact():
+    from hawkstereo.postprocess import temporal_filter
+
+    first = np.array([[10.0, 10.0, np.nan, 5.0]], np.float32)
+    second = np.array([[11.0, 12.5, 4.0, np.nan]], np.float32)
+    assert np.array_equal(temporal_filter(None, first), first, equal_nan=True)
+    out = temporal_filter(first, second, alpha=0.4, delta_px=1.0)
+    # blended where both are valid within 1 px; a 2.5 px jump (an edge, motion) restarts; NaN stays NaN
+    np.testing.assert_allclose(out, [[0.4 * 11 + 0.6 * 10, 12.5, 4.0, np.nan]], rtol=1e-6)
+    assert np.array_equal(temporal_filter(first, second, alpha=1.0), second, equal_nan=True)
+    # a still scene's noise: the filtered value's spread falls as the frames add up
+    rng = np.random.default_rng(0)
+    state = None
+    for _ in range(30):
+        state = temporal_filter(state, (5.0 + rng.normal(0, 0.2, (200, 200))).astype(np.float32))
+    assert float(np.std(state)) == pytest.approx(0.1, rel=0.1)  # sqrt(alpha / (2 - alpha)) * 0.2 for alpha 0.4
+    with pytest.raises(HawkStereoError, match="alpha"):
+        temporal_filter(first, second, alpha=0.0)
+    with pytest.raises(HawkStereoError, match="one rig, one size"):
+        temporal_filter(first, second[:, :2])

@@ -153,3 +153,17 @@ def test_best_needs_the_pad_on_the_crop():
     assert z.shape == left.shape
     truth = lr.fx * lr.baseline_m / 3.0
     assert abs(np.nanmedian(z[20:100, 40:150]) - truth) < 0.05 * truth
+
+
+def test_a_burst_of_identical_frames_reads_as_one_frame():
+    from conftest import shifted_pair
+    from hawkstereo.bench.ranging import run_method_burst
+    from hawkstereo.calib import StereoCalibration
+
+    left, right = shifted_pair(6, shape=(120, 192))
+    calib = StereoCalibration(441.25, 441.25, 96.0, 60.0, 0.075, width=192, height=120, max_disparity=16)
+    method = Method("hawk temporal x3", preset="hawk", frames=3)
+    one = run_method(method, left, right, calib, "sgbm")
+    burst = run_method_burst(method, [(left, right)] * 3, calib, "sgbm")
+    np.testing.assert_allclose(burst, one, rtol=1e-6)
+    assert np.isfinite(one).mean() > 0.5

@@ -11,6 +11,9 @@ reliability checks, depth and uncertainty (`hawkstereo.pipeline.run_pipeline`):
 - ``median``: a 5x5 median over the valid pixels of each window; invalid pixels stay invalid;
 - ``fill``: row-wise hole filling as RealSense's "farthest from around": each invalid pixel takes the
   smaller disparity (the background) of the nearest valid pixels left and right of it in its row.
+
+And one across frames, for a still rig (a hovering UAV, a robot stopped at a tree): `temporal_filter`,
+RealSense's temporal filter without persistence, called frame after frame on the native disparity.
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ import numpy as np
 from hawkstereo.errors import HawkStereoError
 
 POSTPROCESSORS = ("none", "wls", "median", "fill")
+TEMPORAL_ALPHA = 0.4  # RealSense's default: the weight of the newest frame
+TEMPORAL_DELTA_PX = 1.0  # a larger change is an edge or motion: the newest frame's value is taken as it is
 CLASSIC_MATCHERS = ("bm", "sgbm", "sgbm-3way", "sgbm-hh", "sgbm-hh4")
 MEDIAN_KSIZE = 5
 WLS_LAMBDA = 8000.0  # OpenCV's sample defaults
@@ -129,3 +134,27 @@ def apply(
     if name == "fill":
         return fill_rows(disp)
     return wls(disp, left, right, matcher=matcher, calib=calib, params=params)
+
+
+def temporal_filter(
+    previous: np.ndarray | None, current: np.ndarray, alpha: float = TEMPORAL_ALPHA, delta_px: float = TEMPORAL_DELTA_PX
+) -> np.ndarray:
+    """One step of an exponential moving average over frames: ``alpha`` x current + (1 - alpha) x previous,
+    where both are valid and differ by at most ``delta_px``; elsewhere the current value (NaN stays NaN, so
+    no stale depth survives). Feed the result back as ``previous`` for the next frame; ``None`` starts.
+
+    For a still rig only: a moving camera's pixels do not see the same surface twice (the map fuses those
+    in 3D instead). Measured in the ranging benchmark (docs/ranging.md).
+    """
+    if not 0.0 < alpha <= 1.0:
+        raise HawkStereoError(f"temporal filter alpha must be in (0, 1], got {alpha:g}")
+    current = np.asarray(current, np.float32)
+    if previous is None:
+        return current.copy()
+    if previous.shape != current.shape:
+        raise HawkStereoError(f"temporal filter: frame of {current.shape} after {previous.shape}; one rig, one size")
+    with np.errstate(invalid="ignore"):
+        blend = np.isfinite(previous) & np.isfinite(current) & (np.abs(current - previous) <= delta_px)
+    out = current.copy()
+    out[blend] = alpha * current[blend] + (1.0 - alpha) * previous[blend]
+    return out

@@ -45,6 +45,9 @@ class Method:
     ``pad_to`` (w, h): pad the crop symmetrically to at least this size with a flat grey (the crop's mean)
     before matching, and read the target from the padded result; for matchers with a fixed input tile
     larger than the 192x120 crop (``hitnet-tiled``, 320x240). The target stays in the real content.
+    ``frames`` > 1: a still rig's burst: the method runs on that many captures of the repeat's pose (the
+    repeat's own pair first, then fresh sensor noise), its disparity through `postprocess.temporal_filter`
+    frame after frame, and the target is read from the last filtered frame.
     """
 
     name: str
@@ -53,6 +56,7 @@ class Method:
     fovea_px: float | None = None
     preset: str | None = None
     pad_to: tuple | None = None
+    frames: int = 1
 
     def __iter__(self):  # the legacy (name, enhance, upscale, fovea_px) unpacking
         return iter((self.name, self.enhance, self.upscale, self.fovea_px))
@@ -69,6 +73,8 @@ METHODS = [
     # presets (hawkstereo.presets.PRESETS): stages and matcher are the preset's, not --matcher
     Method("hawk", preset="hawk"),
     Method("best", preset="best", pad_to=HITNET_TILE),
+    # a still rig's 6 frames (0.2 s at 30 fps) through the temporal filter
+    Method("hawk temporal x6", preset="hawk", frames=6),
 ]
 RAW = "Raw"  # the baseline the goal's STD is compared with
 NATIVE_800P = "800P native"  # reference: the sensor's full-resolution mode, no SR
@@ -288,9 +294,24 @@ def _pad_pair(left: np.ndarray, right: np.ndarray, calib, pad_to):
 
 def run_method(method: Method, left: np.ndarray, right: np.ndarray, calib, matcher: str) -> np.ndarray:
     """Depth (m) of one method on the crop's grid (padding, if any, removed)."""
+    method = method if isinstance(method, Method) else Method(*method)
+    return calib.depth_from_disparity(_method_disparity(method, left, right, calib, matcher))
+
+
+def run_method_burst(method: Method, frames, calib, matcher: str) -> np.ndarray:
+    """Depth (m) of one method over a still rig's frames ``[(left, right), ...]``, temporally filtered."""
+    from hawkstereo.postprocess import temporal_filter
+
+    state = None
+    for left, right in frames:
+        state = temporal_filter(state, _method_disparity(method, left, right, calib, matcher))
+    return calib.depth_from_disparity(state)
+
+
+def _method_disparity(method: Method, left: np.ndarray, right: np.ndarray, calib, matcher: str) -> np.ndarray:
+    """Native disparity (px) of one method on the crop's grid (padding, if any, removed)."""
     from hawkstereo.pipeline import run_pipeline
 
-    method = method if isinstance(method, Method) else Method(*method)
     h, w = left.shape[:2]
     offset = (0, 0)
     if method.pad_to is not None:
@@ -308,7 +329,7 @@ def run_method(method: Method, left: np.ndarray, right: np.ndarray, calib, match
             fovea_px=method.fovea_px,
         )
     y0, x0 = offset
-    return res.depth_m[y0 : y0 + h, x0 : x0 + w]
+    return res.disparity.values[y0 : y0 + h, x0 : x0 + w]
 
 
 def _stages(method: Method, matcher: str) -> dict:
@@ -443,7 +464,20 @@ def _perceive_repeat(
     values, seconds = {}, {}
     for method in methods:
         t_m = time.perf_counter()
-        values[method.name] = target_depth(run_method(method, left, right, lr_crop, cfg.matcher), rows, cols)
+        if method.frames > 1:
+            # further frames from their own noise stream, so the other methods' draws stay as they were
+            burst = rng.spawn(1)[0]  # spawning leaves rng's own stream as it is
+            frames = [(left, right)] + [
+                (
+                    sensor.capture(view.radiance_left, exposure, burst, binning=True),
+                    sensor.capture(view.radiance_right, exposure, burst, binning=True),
+                )
+                for _ in range(method.frames - 1)
+            ]
+            depth = run_method_burst(method, frames, lr_crop, cfg.matcher)
+        else:
+            depth = run_method(method, left, right, lr_crop, cfg.matcher)
+        values[method.name] = target_depth(depth, rows, cols)
         seconds[method.name] = time.perf_counter() - t_m
     if cfg.native_800p:
         left_hr = sensor.capture(view.radiance_left, exposure, rng, binning=False)
