@@ -4,3 +4,14 @@ Each is laid out as cases -> run -> summary -> report: rows are frozen dataclass
 pure functions of them (tested on hand-written rows in tests/test_bench_tables.py), and the report
 writes JSON + markdown (and PNG plots where the benchmark has them) under ``--out``.
 """
+
+from pathlib import Path
+
+import click
+
+
+def data_option(what: str, dest: str = "data"):
+    """``--data``: the shared data folder (default ../shared/data, never copied into the repository)."""
+    return click.option(
+        "--data", dest, type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True, help=what
+    )

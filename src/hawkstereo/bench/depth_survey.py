@@ -15,6 +15,8 @@ from pathlib import Path
 
 import click
 
+from hawkstereo.bench import data_option
+
 KARLSRUHE_FRAMES = 3  # the first frames of the Karlsruhe drive: a street scene, not the whole drive
 EXIT_BAD_INPUT = 2  # `hawkstereo depth`'s exit code for a pair it refuses
 COLUMNS = ["pair", "exit", "points", "density", "median_depth_m", "p95_depth_m", "total_ms"]
@@ -154,13 +156,7 @@ def run_benchmark(
 
 
 @click.command("depth-survey")
-@click.option(
-    "--data",
-    type=click.Path(path_type=Path),
-    default=Path("../shared/data"),
-    show_default=True,
-    help="shared data folder (its calibrated real pairs)",
-)
+@data_option("shared data folder (its calibrated real pairs)")
 @click.option(
     "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/depth_survey"), show_default=True
 )

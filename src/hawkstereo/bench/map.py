@@ -23,6 +23,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hawkstereo.bench import data_option
 from hawkstereo.errors import HawkStereoError
 
 
@@ -404,14 +405,7 @@ def run_bench(
     show_default=True,
     help="rendered sequences are kept here",
 )
-@click.option(
-    "--data",
-    "data_root",
-    type=click.Path(path_type=Path),
-    default=Path("../shared/data"),
-    show_default=True,
-    help="folder holding the EuRoC and Karlsruhe sequences",
-)
+@data_option("folder holding the EuRoC and Karlsruhe sequences", "data_root")
 @click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
 @click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")
 def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):

@@ -24,6 +24,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hawkstereo.bench import data_option
+
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 BASES = {"sgbm": {"matcher": "sgbm"}, "fast": {"preset": "fast"}, "hawk": {"preset": "hawk"}}
 BASELINE = "none"  # the post-processor every other one is judged against
@@ -267,13 +269,7 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, progress=None) -> st
 
 
 @click.command("postprocess")
-@click.option(
-    "--data",
-    type=click.Path(path_type=Path),
-    default=Path("../shared/data"),
-    show_default=True,
-    help="shared data folder (its GT pairs)",
-)
+@data_option("shared data folder (its GT pairs)")
 @click.option(
     "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_postprocess"), show_default=True
 )

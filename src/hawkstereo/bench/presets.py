@@ -41,6 +41,8 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hawkstereo.bench import data_option
+
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 CLASSIC = ("bm", "sgbm", "sgbm-3way")
 BASE = {"enhance": "none", "matcher": "sgbm-3way", "upscale": "none"}  # times are ratios to this, same run
@@ -686,13 +688,7 @@ def run_benchmark(
 
 
 @click.command("presets")
-@click.option(
-    "--data",
-    type=click.Path(path_type=Path),
-    default=Path("../shared/data"),
-    show_default=True,
-    help="shared data folder (its GT pairs)",
-)
+@data_option("shared data folder (its GT pairs)")
 @click.option("--repeats", type=int, default=3, show_default=True, help="timing rounds per 640x400 frame (median)")
 @click.option(
     "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_presets"), show_default=True
