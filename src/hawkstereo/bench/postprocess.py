@@ -189,6 +189,40 @@ def _beats(s: SummaryRow, none: SummaryRow, rule: WinRule) -> bool:
 # report
 
 
+def reading(summary: list[dict]) -> str:
+    """The paragraph under the summary table, its numbers taken from the summary rows (sentences about a
+    post-processor the run did not have are left out)."""
+    by = {(r["base"], r["postprocess"]): r for r in summary}
+    bases = list(dict.fromkeys(r["base"] for r in summary))
+    posts = {r["postprocess"] for r in summary}
+    out = ["Reading the numbers:"]
+    if "fill" in posts:
+        valid = [by[(b, "none")]["bad3_valid"] for b in bases], [by[(b, "fill")]["bad3_valid"] for b in bases]
+        out.append(
+            "`fill` keeps every valid pixel's value, so its far_common equals `none`'s by construction (the common "
+            "set is `none`'s valid set); its bad-3 gain is density: every filled pixel is a guess (bad-3 on valid "
+            f"pixels rises from {min(valid[0]):.1f}-{max(valid[0]):.1f} % to {min(valid[1]):.1f}-{max(valid[1]):.1f} "
+            "%), and the uncertainty table was fitted on matched pixels, not filled ones."
+        )
+    presets = [b for b in bases if b in ("fast", "hawk")]
+    if "wls" in posts and presets:
+        drop = np.mean([by[(b, "none")]["bad3"] - by[(b, "wls")]["bad3"] for b in presets])
+        far = by[(presets[0], "none")]["far_common"], by[(presets[0], "wls")]["far_common"]
+        out.append(
+            f"`wls` lowers bad-3 on the presets by {drop:.2f} points on average but raises bad-3 on valid pixels "
+            f"and far_common ({far[0]:.2f} -> {far[1]:.2f} % for `{presets[0]}`), so it loses."
+        )
+    if "median" in posts:
+        move = max(abs(by[(b, "median")]["bad3"] - by[(b, "none")]["bad3"]) for b in bases)
+        out.append(f"`median` moves bad-3 by at most {move:.2f} points.")
+    out.append(
+        "The shipped default stays `none`: turning `fill` on would change every output of `depth` and `map` (and "
+        "the calibrated 2-sigma coverage), which is the lead's decision; `--postprocess fill` gives it to those "
+        "who want a dense map."
+    )
+    return " ".join(out)
+
+
 def markdown(p: dict) -> str:
     from hawkstereo.report import markdown_table
 
@@ -224,14 +258,7 @@ def markdown(p: dict) -> str:
         "",
         f"Winners under the rule: {', '.join(won) if won else 'none'}.",
         "",
-        "Reading the numbers: `fill` keeps every valid pixel's value, so its far_common equals `none`'s by "
-        "construction (the common set is `none`'s valid set); its bad-3 gain is density: every filled pixel is a "
-        "guess (bad-3 on valid pixels rises from about 4-5 % to 9-11 %), and the uncertainty table was fitted on "
-        "matched pixels, not filled ones. `wls` lowers bad-3 on the presets by about 1.9 points but raises "
-        "bad-3 on valid pixels and far_common (2.36 -> 2.86 % for `fast`), so it loses. `median` changes almost "
-        "nothing (within 0.03 bad-3 points). The shipped default stays `none`: turning `fill` on would change "
-        "every output of `depth` and `map` (and the calibrated 2-sigma coverage), which is the lead's decision; "
-        "`--postprocess fill` gives it to those who want a dense map.",
+        reading(p["summary"]),
         "",
         "## Per pair",
         "",
