@@ -36,10 +36,13 @@ class SequenceCase:
     move_m: float = 4.0
     seed: int = 1
     depth: bool = True
+    # 32, not the renderer's 4: at 4 spp the Monte Carlo noise (different in the two views) dominated the
+    # frames (Raw's median distance to the surface 6.5 cm against 2.6 cm at 32 spp; docs/map.md)
+    spp: int = 32
 
     @property
     def name(self) -> str:
-        return f"{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}"
+        return f"{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}_spp{self.spp}"
 
 
 SYNTHETIC = tuple(
@@ -78,6 +81,7 @@ def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
             seed=case.seed,
             height_m=case.height_m,
             move_m=case.move_m,
+            spp=case.spp,
             write_depth=case.depth,
             cache_dir=Path(cache),
             progress=False,
