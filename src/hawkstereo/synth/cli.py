@@ -87,7 +87,14 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
     help="metres travelled along the row during the turn",
 )
 @click.option("--resolution", type=click.Choice(["400p", "800p"]), default="400p", show_default=True)
-@click.option("--spp", type=int, default=4, show_default=True, help="samples per pixel (rounded up to a square)")
+@click.option(
+    "--spp",
+    type=int,
+    default=4,
+    show_default=True,
+    help="samples per pixel (rounded up to a square); 4 is quick, but its render noise dominates depth: "
+    "use 32 to measure depth (docs/synth.md)",
+)
 @click.option(
     "--pitch",
     "camera_pitch_deg",
