@@ -177,3 +177,23 @@ def test_hitnet_lr_check_drops_the_wrong_pixels(motorcycle):
     )
     assert 80.0 < checked["density"] < 90.0, checked["density"]
     assert dense["bad3_valid"] > 4.5 and checked["bad3_valid"] < 2.2, (dense, checked)
+
+
+def test_a_learned_matcher_gets_the_classic_deep_fovea_and_only_its_own_parameter(tmp_path):
+    from conftest import shifted_pair
+    from hawkstereo.calib import StereoCalibration
+    from hawkstereo.pipeline import run_pipeline
+
+    path = tmp_path / "tiny.onnx"
+    _tiny_model(path, "stacked", value=1.0)  # 1 px at 32 px wide: 6 px on the 192 px views, where the truth is
+    left, right = shifted_pair(6, shape=(120, 192))
+    calib = StereoCalibration(400.0, 400.0, 96.0, 60.0, 0.1, width=192, height=120, max_disparity=16)
+    kw = dict(matcher=f"onnx:{path}", upscale="bicubic", fovea_px=10.0, check_rectification=False)
+    res = run_pipeline(left, right, calib, matcher_params={"lr_check": 1.0, "block_size": 7}, **kw)
+    # the deep fovea defaults to SGBM 3-way (the fusion of docs/presets.md), which takes block_size;
+    # the network took lr_check: its constant answer passes the check where both views see the scene
+    assert res.config["disparity_sources"] == [f"onnx:{path}", "sgbm-3way@x2"]
+    assert res.config["fovea_matcher"] == "sgbm-3way"
+    assert 0.5 < res.disparity.density < 1.0
+    with pytest.raises(HawkStereoError, match="classic matcher"):
+        run_pipeline(left, right, calib, fovea_matcher=f"onnx:{path}", **kw)

@@ -127,7 +127,7 @@ def run_pipeline(
         preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px, fovea_matcher=fovea_matcher
     )
     enhance, upscale, matcher = stages["enhance"], stages["upscale"], stages["matcher"]
-    fovea_px, fovea_matcher = stages["fovea_px"], stages["fovea_matcher"] or stages["matcher"]
+    fovea_px = stages["fovea_px"]
     left, right = prepare_pair(left, right, calib)
     if calib.max_disparity is not None and calib.max_disparity > left.shape[1]:
         raise HawkStereoError(
@@ -148,24 +148,32 @@ def run_pipeline(
         return result
 
     enhance_fn, upscale_fn, match_fn = ENHANCERS.get(enhance), UPSCALERS.get(upscale), MATCHERS.get(matcher)
+    # the deep fovea's matcher when none is named: the matcher itself if classic, else SGBM 3-way
+    fovea_matcher = stages["fovea_matcher"] or (LEARNED_FOVEA_MATCHER if _learned(match_fn) else matcher)
     deep_fn = MATCHERS.get(fovea_matcher) if fovea_matcher != matcher else match_fn
     for name in {matcher, fovea_matcher}:
         if name in ("hitnet", "hitnet-tiled"):  # before the (slow) stages: one line naming the path
             from hawkstereo.stereo.learned import require_hitnet
 
             require_hitnet()
-    learned_coarse = getattr(match_fn, "limits_family", None) is None
-    checks.check_limits(
-        left.shape, calib, upscale, deep_fn if learned_coarse else match_fn, matcher_params, fovea_px, max_megapixels
+    learned_coarse = _learned(match_fn)
+    if fovea_px is not None and _learned(deep_fn):
+        raise HawkStereoError(
+            f"the deep fovea matches x2 tiles with a classic matcher, not '{fovea_matcher}'; pass --fovea-matcher "
+            "bm|sgbm|sgbm-3way|sgbm-hh|sgbm-hh4, or --upscale none for no fovea"
+        )
+    # a learned whole-frame matcher takes only its lr_check; the classic parameters are the deep fovea's
+    coarse_params, deep_params = _split_params(matcher_params, learned_coarse, deep_fn is match_fn)
+    limited_fn, limited_params = (
+        (deep_fn, deep_params) if learned_coarse and fovea_px is not None else (match_fn, matcher_params)
     )
+    checks.check_limits(left.shape, calib, upscale, limited_fn, limited_params, fovea_px, max_megapixels)
     if check_rectification:
         timed("check", check_rectified, left, right)
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
     source_names = [matcher]
     extra = {}
     if fovea_px is not None:
-        coarse_params = None if learned_coarse else matcher_params
-        deep_params = matcher_params if learned_coarse or deep_fn is match_fn else None
         fine, native, source, extra = _foveated_match(
             match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
         )
@@ -262,6 +270,24 @@ def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: boo
     if native.density == 0 and not any(w["check"] == "views-disagree" for w in warnings):
         warnings.append(checks.warning("no-disparity", "no pixel got a disparity: the result is empty"))
     return fine, native, warnings
+
+
+LEARNED_FOVEA_MATCHER = "sgbm-3way"  # a learned matcher's deep fovea: the fusion measured in docs/presets.md
+
+
+def _learned(fn) -> bool:
+    return getattr(fn, "limits_family", None) is None  # classic OpenCV matchers declare their limits
+
+
+def _split_params(params: dict | None, learned_coarse: bool, same_matcher: bool) -> tuple[dict | None, dict | None]:
+    """(whole-frame, deep fovea) matcher parameters: a learned whole-frame matcher gets only ``lr_check``."""
+    from hawkstereo.stereo.learned import LR_CHECK
+
+    if not learned_coarse:
+        return params, params if same_matcher else None
+    params = params or {}
+    learned = {k: v for k, v in params.items() if k == LR_CHECK}
+    return learned or None, {k: v for k, v in params.items() if k != LR_CHECK} or None
 
 
 FOVEA_TILE = 32  # native px: the deep fovea super-resolves and matches only tiles holding far-field pixels
