@@ -186,12 +186,15 @@ def output_set(out_dir: str | Path, legacy_names=()):
     except OSError as exc:
         raise HawkStereoError(f"cannot create output folder {parent}: {exc.strerror or exc}") from None
     _check_replaceable(out_dir, legacy_names)
-    _remove_stale(parent, name)
-    fd, lock_path = tempfile.mkstemp(dir=parent, prefix=f".{name}.staging-", suffix=".lock")
-    staging = Path(lock_path[: -len(".lock")])
-    try:
+    # Under the folder's lock, so another run's clean-up cannot take this run's new lock file for a dead
+    # run's between its creation and its flock (seen as EAGAIN with 8 concurrent runs).
+    with _folder_lock(parent):
+        _remove_stale(parent, name)
+        fd, lock_path = tempfile.mkstemp(dir=parent, prefix=f".{name}.staging-", suffix=".lock")
         if fcntl is not None:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)  # held while this run lives: not stale
+    staging = Path(lock_path[: -len(".lock")])
+    try:
         staging.mkdir()
         yield staging
         files = {str(p.relative_to(staging)): p.stat().st_size for p in sorted(staging.rglob("*")) if p.is_file()}
@@ -234,19 +237,26 @@ def _check_replaceable(out_dir: Path, legacy_names) -> None:
         )
 
 
-def _publish(staging: Path, out_dir: Path, legacy_names) -> None:
-    parent_fd = os.open(out_dir.parent, os.O_RDONLY)
-    trash = None
+@contextmanager
+def _folder_lock(folder: Path):
+    """An exclusive flock on the folder itself, for what must not interleave between runs writing there."""
+    fd = os.open(folder, os.O_RDONLY)
     try:
         if fcntl is not None:
-            fcntl.flock(parent_fd, fcntl.LOCK_EX)  # one swap at a time in this folder
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _publish(staging: Path, out_dir: Path, legacy_names) -> None:
+    trash = None
+    with _folder_lock(out_dir.parent):  # one swap at a time in this folder
         _check_replaceable(out_dir, legacy_names)  # again: another run may have written meanwhile
         if os.path.lexists(out_dir):
             trash = out_dir.with_name(f".{out_dir.name}.old-{uuid.uuid4().hex[:12]}")
             os.rename(out_dir, trash)
         os.rename(staging, out_dir)
-    finally:
-        os.close(parent_fd)  # releases the lock
     if trash is not None:
         shutil.rmtree(trash, ignore_errors=True)
 
