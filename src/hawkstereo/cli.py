@@ -103,6 +103,16 @@ def _parse_params(items: tuple[str, ...]) -> dict:
     return params
 
 
+PARAM_OPTION = click.option(
+    "--param",
+    "params",
+    multiple=True,
+    metavar="NAME=VALUE",
+    help="matcher parameter in native-grid pixels (see `hawkstereo params`), or lr_check=PX for a learned "
+    "matcher; repeatable",
+)
+
+
 def _split(values: tuple[str, ...]) -> list[str]:
     return [v.strip() for item in values for v in item.split(",") if v.strip()]
 
@@ -123,13 +133,7 @@ STAGE_OPTIONS = [
         show_default=True,
         help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | onnx:PATH",
     ),
-    click.option(
-        "--param",
-        "params",
-        multiple=True,
-        metavar="NAME=VALUE",
-        help="matcher parameter in native-grid pixels (see `hawkstereo params`); repeatable",
-    ),
+    PARAM_OPTION,
     click.option(
         "--fovea",
         "fovea_px",
@@ -170,13 +174,7 @@ def _preset_stage_options(fn):
             default=None,
             help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | hitnet-tiled | onnx:PATH [preset]",
         ),
-        click.option(
-            "--param",
-            "params",
-            multiple=True,
-            metavar="NAME=VALUE",
-            help="matcher parameter in native-grid pixels (see `hawkstereo params`); repeatable",
-        ),
+        PARAM_OPTION,
         click.option(
             "--fovea",
             "fovea_px",
