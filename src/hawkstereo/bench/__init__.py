@@ -15,3 +15,15 @@ def data_option(what: str, dest: str = "data"):
     return click.option(
         "--data", dest, type=click.Path(path_type=Path), default=Path("../shared/data"), show_default=True, help=what
     )
+
+
+def out_option(name: str, help: str | None = None, dest: str = "out"):
+    """``--out``: the benchmark's output folder, ``out/NAME`` by default (not committed)."""
+    return click.option(
+        "--out",
+        dest,
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path("out") / name,
+        show_default=True,
+        help=help,
+    )

@@ -19,6 +19,8 @@ from pathlib import Path
 
 import click
 
+from hawkstereo.bench import out_option
+
 
 @dataclass(frozen=True)
 class Setting:
@@ -193,9 +195,7 @@ def run_benchmark(frames: int, repeats: int, matcher: str, out: Path) -> str:
 @click.option("--frames", type=int, default=32, show_default=True, help="frames in the synthetic sequence")
 @click.option("--repeats", type=int, default=3, show_default=True, help="runs per setting (median reported)")
 @click.option("--matcher", default="sgbm", show_default=True)
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_batch"), show_default=True
-)
+@out_option("bench_batch")
 def bench_batch_command(frames, repeats, matcher, out):
     """hawkstereo batch throughput: in-process, and a Dask LocalCluster of 1 and 2 worker processes."""
     click.echo(run_benchmark(frames, repeats, matcher, out))

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.bench import data_option
+from hawkstereo.bench import data_option, out_option
 
 KARLSRUHE_FRAMES = 3  # the first frames of the Karlsruhe drive: a street scene, not the whole drive
 EXIT_BAD_INPUT = 2  # `hawkstereo depth`'s exit code for a pair it refuses
@@ -157,9 +157,7 @@ def run_benchmark(
 
 @click.command("depth-survey")
 @data_option("shared data folder (its calibrated real pairs)")
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/depth_survey"), show_default=True
-)
+@out_option("depth_survey")
 @click.option("--enhance", default="none", show_default=True)
 @click.option("--upscale", default="none", show_default=True)
 @click.option("--matcher", default="sgbm", show_default=True)

@@ -33,6 +33,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hawkstereo.bench import data_option, out_option
 from hawkstereo.bench.relight import CHANGES, DEFAULT_SEED, apply_change
 from hawkstereo.calib import StereoCalibration, load_calibration
 from hawkstereo.errors import HawkStereoError
@@ -801,15 +802,8 @@ def report(payload: dict, out: Path) -> None:
 
 
 @click.command("lighting")
-@click.option(
-    "--data",
-    "data",
-    default="../shared/data",
-    show_default=True,
-    type=click.Path(),
-    help="shared data folder (GT pairs, MiddEval3, stereo_models)",
-)
-@click.option("--out", "out", default="out/bench_lighting", show_default=True, type=click.Path())
+@data_option("shared data folder (GT pairs, MiddEval3, stereo_models)")
+@out_option("bench_lighting")
 @click.option("--quick", is_flag=True, help=f"conditions {', '.join(QUICK_CONDITIONS)} only, no ablations")
 @click.option("--matchers", default=",".join(MATCHERS_RUN), show_default=True, help="comma list")
 @click.option("--conditions", default=None, help=f"comma list of lighting changes (default all: {', '.join(CHANGES)})")

@@ -23,7 +23,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option
+from hawkstereo.bench import data_option, out_option
 from hawkstereo.errors import HawkStereoError
 
 
@@ -394,13 +394,7 @@ def run_bench(
 
 
 @click.command("map")
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("out/bench_map"),
-    show_default=True,
-)
+@out_option("bench_map", dest="out_dir")
 @click.option(
     "--cache",
     "cache_dir",

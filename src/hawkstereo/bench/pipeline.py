@@ -15,6 +15,8 @@ from pathlib import Path
 
 import click
 
+from hawkstereo.bench import out_option
+
 MATCHERS = ("bm", "sgbm", "sgbm-3way", "sgbm-hh4")
 UPSCALERS = ("none", "bicubic", "lanczos")
 STAGES = ("upscale", "match", "total")  # timed stages reported, in ms
@@ -114,9 +116,7 @@ def run_benchmark(repeats: int, out: Path) -> str:
 
 @click.command("pipeline")
 @click.option("--repeats", type=int, default=7, show_default=True, help="runs per configuration (median reported)")
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_pipeline"), show_default=True
-)
+@out_option("bench_pipeline")
 def bench_pipeline_command(repeats, out):
     """Per-stage time of the classical pipeline and the presets on a 640x400 pair, and ratios to SGBM."""
     click.echo(run_benchmark(repeats, out))

@@ -24,7 +24,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option
+from hawkstereo.bench import data_option, out_option
 
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 BASES = {"sgbm": {"matcher": "sgbm"}, "fast": {"preset": "fast"}, "hawk": {"preset": "hawk"}}
@@ -297,9 +297,7 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, progress=None) -> st
 
 @click.command("postprocess")
 @data_option("shared data folder (its GT pairs)")
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_postprocess"), show_default=True
-)
+@out_option("bench_postprocess")
 @click.option(
     "--docs",
     type=click.Path(dir_okay=False, path_type=Path),

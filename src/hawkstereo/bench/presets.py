@@ -41,7 +41,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option
+from hawkstereo.bench import data_option, out_option
 
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 CLASSIC = ("bm", "sgbm", "sgbm-3way")
@@ -690,9 +690,7 @@ def run_benchmark(
 @click.command("presets")
 @data_option("shared data folder (its GT pairs)")
 @click.option("--repeats", type=int, default=3, show_default=True, help="timing rounds per 640x400 frame (median)")
-@click.option(
-    "--out", type=click.Path(file_okay=False, path_type=Path), default=Path("out/bench_presets"), show_default=True
-)
+@out_option("bench_presets")
 @click.option(
     "--docs",
     type=click.Path(dir_okay=False, path_type=Path),

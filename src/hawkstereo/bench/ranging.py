@@ -30,6 +30,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hawkstereo.bench import out_option
 from hawkstereo.errors import HawkStereoError
 
 FOVEA_PX = 8.0  # deep fovea: x2 matching only where the native disparity is <= 8 px (beyond ~4 m on an OAK-D)
@@ -756,14 +757,7 @@ def write_outputs(results: dict, out_dir: Path) -> None:
 
 
 @click.command("ranging")
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("out/bench_ranging"),
-    show_default=True,
-    help="folder for ranging.json, ranging.md and ranging_<scene>.png",
-)
+@out_option("bench_ranging", "folder for ranging.json, ranging.md and ranging_<scene>.png", dest="out_dir")
 @click.option(
     "--cache",
     "cache_dir",
@@ -772,7 +766,11 @@ def write_outputs(results: dict, out_dir: Path) -> None:
     show_default=True,
     help="cache of rendered views and textures",
 )
-@click.option("--quick", is_flag=True, help="3 distances, 6 repeats, 3 jitter poses (about a minute)")
+@click.option(
+    "--quick",
+    is_flag=True,
+    help="3 distances, 6 repeats, 3 jitter poses (2 min with cached renders at load 4; cold adds 27 renders of 5-21 s)",
+)
 @click.option("--repeats", type=int, default=None, help="repeats per (scene, L); default 20 (6 with --quick)")
 @click.option(
     "--jitters", type=int, default=None, help="rendered jitter poses per (scene, L); default 8 (3 with --quick)"

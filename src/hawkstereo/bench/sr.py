@@ -30,6 +30,7 @@ import click
 import cv2
 import numpy as np
 
+from hawkstereo.bench import data_option, out_option
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import atomic_write_text
 from hawkstereo.report import environment, save_figure
@@ -388,15 +389,8 @@ def _plot_crops(outputs: dict, sets: dict, path: Path) -> None:
 
 
 @click.command("sr")
-@click.option(
-    "--data",
-    "data",
-    default="../shared/data",
-    show_default=True,
-    type=click.Path(),
-    help="shared data folder (relative to the current directory)",
-)
-@click.option("--out", "out", default="out/bench_sr", show_default=True, type=click.Path())
+@data_option("shared data folder (relative to the current directory)")
+@out_option("bench_sr")
 @click.option("--reps", default=7, show_default=True, help="timing repetitions (median reported)")
 @click.option("--hesr", "hesr", default=None, type=click.Path(), help="HESR ONNX model (default: shipped)")
 @click.option(
