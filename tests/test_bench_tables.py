@@ -309,3 +309,20 @@ def test_depth_survey_cases_and_table(tmp_path):
         "| pair | exit | points | density | median_depth_m | p95_depth_m | total_ms |\n"
     )
     assert "| T | 0 | 100 | 81.50 | 1.50 | 2.25 | 120.00 |\n| X | 2 |  |  |  |  |  |\n" in md
+
+
+def test_presets_docs_are_the_report_of_the_committed_rows():
+    """docs/presets.md's generated part is `markdown` of the run's rows (docs/bench_presets.json), unchanged."""
+    import json
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    payload = json.loads((docs / "bench_presets.json").read_text())
+    assert presets.markdown(payload) in (docs / "presets.md").read_text()
+    rows = [presets.PairRow(**{k: r.get(k) for k in presets.PairRow.__dataclass_fields__}) for r in payload["rows"]]
+    names = list(payload["candidates"])
+    summary = presets.summarise(
+        rows, names, [r.pair for r in rows], payload["time_640x400_ms"], payload["base_sgbm3way_ms"]
+    )
+    assert presets.choose(summary, payload["candidates"]) == presets.Choice(**payload["chosen"])
+    assert presets.set_summaries(rows, names) == payload["set_summary"]
