@@ -14,7 +14,7 @@ from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
 from hawkstereo.mapping.fusion import VoxelMap
-from hawkstereo.mapping.transforms import (
+from hawkstereo.transforms import (
     body_from_camera,
     interpolate_poses,
     invert,

@@ -18,7 +18,7 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
-from hawkstereo.mapping.transforms import invert, transform_points
+from hawkstereo.transforms import invert, transform_points
 from hawkstereo.presets import DEFAULT_PRESET
 from hawkstereo.sequences.base import StereoSequence
 

@@ -37,7 +37,7 @@ def truth_cloud(seq: StereoSequence, max_depth_m: float, step: int = 2, voxel_m:
     import open3d as o3d
 
     from hawkstereo.geometry import backproject
-    from hawkstereo.mapping.transforms import transform_points
+    from hawkstereo.transforms import transform_points
 
     if not seq.depth_paths or seq.truth_poses is None:
         return None

@@ -12,7 +12,7 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_atomically
-from hawkstereo.mapping.transforms import quaternion_wxyz
+from hawkstereo.transforms import quaternion_wxyz
 
 
 def write_open3d_cloud(path: Path, xyz: np.ndarray, intensity: np.ndarray) -> None:

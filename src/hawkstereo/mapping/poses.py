@@ -11,10 +11,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.mapping.transforms import invert, make_pose
+from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 from hawkstereo.sequences.base import ImuSamples, StereoSequence
 
-GRAVITY = 9.81
 POSE_SOURCES = ("auto", "gt", "imu", "icp", "imu+icp")
 
 
@@ -34,16 +33,6 @@ def still_window(imu: ImuSamples, start_ns: int, window_s: float) -> np.ndarray:
     if before.sum() >= 20:
         return before
     return imu.t_ns <= imu.t_ns[0] + window_s * 1e9
-
-
-def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
-    """R_k = R_{k-1} exp([w dt]x), midpoint rates; R_0 = identity."""
-    dt = np.diff(t_ns.astype(np.float64)) * 1e-9
-    steps = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * dt[:, None])
-    out = [Rotation.identity()]
-    for step in steps:
-        out.append(out[-1] * step)
-    return Rotation.concatenate(out)
 
 
 def imu_attitude(

@@ -117,7 +117,7 @@ def read_numeric_csv(path: Path, min_columns: int) -> np.ndarray:
 
 def read_poses_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """``t_ns,px,py,pz,qw,qx,qy,qz`` rows (EuRoC ground truth and the project's poses.csv): times, Nx4x4."""
-    from hawkstereo.mapping.transforms import pose_from_quaternion
+    from hawkstereo.transforms import pose_from_quaternion
 
     table = read_numeric_csv(path, 8)
     quats = table[:, 4:8]

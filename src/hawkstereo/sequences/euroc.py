@@ -34,7 +34,7 @@ def _frames(cam: Path) -> tuple[np.ndarray, list[Path]]:
 
 
 def _truth(mav: Path, times: np.ndarray, T_cam_rect: np.ndarray, T_body_cam0: np.ndarray | None):
-    from hawkstereo.mapping.transforms import interpolate_poses
+    from hawkstereo.transforms import interpolate_poses
 
     for folder, frame in (("state_groundtruth_left_cam", "camera"), ("state_groundtruth_estimate0", "body")):
         files = sorted((mav / folder).glob("*.txt")) + sorted((mav / folder).glob("*.csv"))
@@ -51,7 +51,7 @@ def _truth(mav: Path, times: np.ndarray, T_cam_rect: np.ndarray, T_body_cam0: np
 
 
 def read_euroc(root: Path) -> StereoSequence:
-    from hawkstereo.mapping.transforms import make_pose
+    from hawkstereo.transforms import make_pose
     from hawkstereo.rectify import load_kalibr_pair, make_rectifier, rectify_pair
 
     root = Path(root)

@@ -29,7 +29,7 @@ def read_karlsruhe(root: Path) -> StereoSequence:
 
     from hawkstereo.calib import load_karlsruhe_calib
     from hawkstereo.imageio import natural_key
-    from hawkstereo.mapping.transforms import body_from_camera, make_pose
+    from hawkstereo.transforms import body_from_camera, make_pose
 
     root = Path(root)
     lefts = sorted((root / "images").glob("I1_*.png"), key=lambda p: natural_key(p.name))

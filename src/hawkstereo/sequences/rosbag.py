@@ -324,7 +324,7 @@ def read_bag(
 ) -> BagSequence:
     """A bag's stereo frames. ``calib``: a StereoCalibration (rectified images), a RawStereoCalibration
     (rectified as read) or None (from the CameraInfo topics)."""
-    from hawkstereo.mapping.transforms import body_from_camera
+    from hawkstereo.transforms import body_from_camera
 
     root = Path(root)
     if not root.exists():

@@ -91,7 +91,7 @@ def read_video(root: Path, calib=None) -> VideoSequence:
     import cv2
 
     from hawkstereo.calib import StereoCalibration, load_calibration
-    from hawkstereo.mapping.transforms import body_from_camera
+    from hawkstereo.transforms import body_from_camera
     from hawkstereo.rectify import RawStereoCalibration, make_rectifier, rectify_pair
 
     root = Path(root)

@@ -36,9 +36,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.mapping.transforms import body_from_camera, quaternion_wxyz
+from hawkstereo.transforms import GRAVITY, body_from_camera, integrate_gyro, quaternion_wxyz
 
-GRAVITY = 9.81
 
 
 @dataclass(frozen=True)
@@ -153,8 +152,6 @@ def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) ->
 
 def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> float:
     """Total (unwrapped) heading change from the gyro alone, radians (``t`` in seconds)."""
-    from hawkstereo.mapping.poses import integrate_gyro
-
     R = integrate_gyro(np.round(np.asarray(t, float) * 1e9).astype(np.int64), np.asarray(gyro, float))
     if R0 is not None:
         R = Rotation.from_matrix(R0) * R

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+GRAVITY = 9.81  # m/s^2, standard gravity as the IMU models use it
+
 
 def make_pose(rotation: np.ndarray, translation) -> np.ndarray:
     T = np.eye(4)
@@ -96,3 +98,13 @@ __all__ = [
     "body_from_camera",
     "interpolate_poses",
 ]
+
+
+def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
+    """R_k = R_{k-1} exp([w dt]x), midpoint rates; R_0 = identity."""
+    dt = np.diff(t_ns.astype(np.float64)) * 1e-9
+    steps = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * dt[:, None])
+    out = [Rotation.identity()]
+    for step in steps:
+        out.append(out[-1] * step)
+    return Rotation.concatenate(out)
