@@ -11,17 +11,10 @@ from hawkstereo.batch import read_manifest, run_batch
 from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.cli import main
 from hawkstereo.imageio import write_image
+from hawkstereo.settings import PipelineSettings
 
 PLAIN = ["--enhance", "none", "--upscale", "none"]  # quick stages; the default preset (hawk) is tested once
-SETTINGS = {
-    "enhance": "none",
-    "upscale": "none",
-    "matcher": "bm",
-    "matcher_params": {},
-    "fovea_px": None,
-    "max_depth_m": None,
-    "check_rectified": False,
-}
+SETTINGS = PipelineSettings(preset=None, matcher="bm", check_rectification=False)
 
 
 def folder_sequence(root, n=4, disparity=8, shape=(96, 160)):

@@ -7,13 +7,13 @@ from hypothesis import strategies as st
 from conftest import shared
 from hawkstereo.calib import (
     StereoCalibration,
-    load_calibration,
     load_depthai_json,
     load_karlsruhe_calib,
     load_kitti_calib,
     load_middlebury_calib,
     write_middlebury_calib,
 )
+from hawkstereo.calib_formats import load_calibration
 from hawkstereo.errors import HawkStereoError
 
 OAKD = StereoCalibration(fx=441.25, fy=441.25, cx=319.5, cy=199.5, baseline_m=0.075, doffs=0.0, width=640, height=400)

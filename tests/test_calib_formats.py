@@ -6,10 +6,15 @@ import cv2
 import numpy as np
 import pytest
 
-from hawkstereo.calib import load_calibration
-from hawkstereo.calib_formats import load_oakd_calibration, load_ros_camera_yaml, scale_intrinsics
+from hawkstereo.calib_formats import (
+    load_calibration,
+    load_oakd_calibration,
+    load_raw_calibration,
+    load_ros_camera_yaml,
+    scale_intrinsics,
+)
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.rectify import load_raw_calibration, make_rectifier
+from hawkstereo.rectify import make_rectifier
 
 R_LR = cv2.Rodrigues(np.array([0.002, 0.01, -0.003]))[0]  # right-from-left rotation of the test rig
 T_LR_CM = [-7.5, 0.05, 0.02]

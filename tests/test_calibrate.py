@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from conftest import shared, textured
-from hawkstereo.calib import load_calibration
+from hawkstereo.calib_formats import load_calibration
 from hawkstereo.calibrate import find_charuco, make_charuco_board
 from hawkstereo.cli import main
 from hawkstereo.imageio import write_image

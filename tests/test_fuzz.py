@@ -88,7 +88,7 @@ def _rows(draw_list):
 @FUZZ
 @given(fields=st.dictionaries(st.sampled_from(KEYS), _rows(None), max_size=9), base=st.booleans())
 def test_middlebury_calib_text(tmp_path_factory, fields, base):
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
 
     lines = ["cam0=[1000 0 300; 0 1000 200; 0 0 1]", "baseline=100", "width=640", "height=480"] if base else []
     lines += [f"{k}=[{v}]" if k.startswith("cam") else f"{k}={v}" for k, v in fields.items()]
@@ -108,7 +108,7 @@ def test_middlebury_calib_text(tmp_path_factory, fields, base):
     keys=st.sampled_from([("P0", "P1"), ("P1_roi", "P2_roi"), ("P2", "P3")]),
 )
 def test_kitti_and_karlsruhe_calib_text(tmp_path_factory, p0, p1, keys):
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
 
     path = tmp_path_factory.mktemp("kitti") / "calib.txt"
     path.write_text(f"{keys[0]}: {' '.join(p0)}\n{keys[1]}: {' '.join(p1)}\n")
@@ -132,7 +132,7 @@ JSON_VALUES = st.recursive(
     top=st.one_of(st.none(), JSON_VALUES),
 )
 def test_depthai_json(tmp_path_factory, fields, top):
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
 
     folder = tmp_path_factory.mktemp("json")
     (folder / "a.json").write_text(json.dumps(fields))
@@ -144,7 +144,7 @@ def test_depthai_json(tmp_path_factory, fields, top):
 @FUZZ
 @given(data=st.binary(max_size=400))
 def test_any_bytes_as_calibration(tmp_path_factory, data):
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
 
     folder = tmp_path_factory.mktemp("bytes")
     for name in ("calib.txt", "calib.json"):

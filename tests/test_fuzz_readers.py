@@ -11,10 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bagtools import stereo_frames, write_bag
-from hawkstereo.calib import load_calibration
-from hawkstereo.calib_formats import load_ros_camera_yaml
+from hawkstereo.calib_formats import load_calibration, load_raw_calibration, load_ros_camera_yaml
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.rectify import load_raw_calibration
 from hawkstereo.sequences import open_sequence
 from hawkstereo.sequences.rosbag import decode_image
 

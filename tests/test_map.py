@@ -14,6 +14,7 @@ from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
 from hawkstereo.mapping.fusion import VoxelMap
+from hawkstereo.sequences import open_sequence
 from hawkstereo.transforms import (
     body_from_camera,
     interpolate_poses,
@@ -23,7 +24,6 @@ from hawkstereo.transforms import (
     quaternion_wxyz,
     transform_points,
 )
-from hawkstereo.sequences import open_sequence
 
 
 def random_pose(rng) -> np.ndarray:

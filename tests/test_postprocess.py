@@ -104,7 +104,7 @@ def test_cli_postprocess(motorcycle, tmp_path, capsys):
     code = main([*args, "--out", str(tmp_path / "out"), "--preset", "fast", "--postprocess", "median"])
     capsys.readouterr()
     assert code == 0
-    assert json.loads((tmp_path / "out" / "summary.json").read_text())["config"]["postprocess"] == "median"
+    assert json.loads((tmp_path / "out" / "summary.json").read_text())["settings"]["postprocess"] == "median"
 
 
 def test_temporal_filter_exact():

@@ -135,7 +135,8 @@ def test_cli_default_preset_writes_uncertainty(tmp_path, motorcycle, capsys):
     code, text, err = run([*base, "--out", tmp_path / "a"], capsys)
     assert code == 0, err
     summary = json.loads((tmp_path / "a" / "summary.json").read_text())
-    assert summary["config"]["preset"] == "hawk" and summary["config"]["enhance"] == PRESETS["hawk"]["enhance"]
+    assert summary["settings"]["preset"] == "hawk" and summary["settings"]["enhance"] == PRESETS["hawk"]["enhance"]
+    assert summary["pipeline"]["enhance"] == PRESETS["hawk"]["enhance"]  # what ran, as the settings say
     sigma = np.load(tmp_path / "a" / "uncertainty_m.npy")
     depth = np.load(tmp_path / "a" / "depth.npy")
     assert sigma.shape == depth.shape and np.array_equal(np.isfinite(sigma), np.isfinite(depth))

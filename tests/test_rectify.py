@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 
 from conftest import shared
+from hawkstereo.calib_formats import load_raw_calibration
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.rectify import (
     RawStereoCalibration,
     load_kalibr_pair,
     load_opencv_stereo_yaml,
-    load_raw_calibration,
     make_rectifier,
     rectify_pair,
 )
@@ -183,7 +183,7 @@ def test_cli_depth_with_rectify(tmp_path, capsys):
     for file in ("disparity.pfm", "depth.npy", "cloud.ply", "summary.json"):
         assert (out / file).is_file(), file
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["calib"]["baseline_m"] == pytest.approx(0.110, abs=0.002)
+    assert summary["calibration"]["baseline_m"] == pytest.approx(0.110, abs=0.002)
     assert 0.5 < summary["median_depth_m"] < 10  # a room a few metres deep
     capsys.readouterr()
     assert (

@@ -15,7 +15,8 @@ import pytest
 
 from conftest import shifted_pair
 from hawkstereo import checks
-from hawkstereo.calib import StereoCalibration, load_calibration, write_middlebury_calib
+from hawkstereo.calib import StereoCalibration, write_middlebury_calib
+from hawkstereo.calib_formats import load_calibration
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import read_pfm, write_image

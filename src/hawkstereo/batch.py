@@ -23,16 +23,17 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.cli import PositiveFloat, _parse_params, _preset_stage_options  # batch is loaded lazily by the cli
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, progress_option
+from hawkstereo.settings import PipelineSettings, run_record
 
 MANIFEST = "manifest.jsonl"
 _WORKER: dict = {}  # per process: opened sequences keyed by (source, options)
 
 
-def settings_hash(settings: dict) -> str:
-    kept = {k: v for k, v in settings.items() if k != "run_id"}  # the run id is no setting
-    return hashlib.sha256(json.dumps(kept, sort_keys=True, default=str).encode()).hexdigest()[:16]
+def settings_hash(record: dict) -> str:
+    """Hash of what a frame's result depends on: the run record (settings, calibration) and the layout."""
+    return hashlib.sha256(json.dumps(record, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def frame_digest(seq, index: int) -> str:
@@ -68,14 +69,15 @@ def frame_dir(out_dir: Path, index: int) -> Path:
     return Path(out_dir) / "frames" / f"{index:06d}"
 
 
-def process_frame(source: str, options: dict, index: int, out_dir: str, settings: dict, expected: dict | None):
+def process_frame(source: str, options: dict, index: int, out_dir: str, job: dict, expected: dict | None):
     """Run one frame (on whichever worker): a record for the manifest. Never raises: a bad frame is a
     'failed' record, so the batch goes on. Any exception is caught here, not only HawkStereoError,
-    because one frame's unexpected failure (a decoder, a matcher) must not end a whole flight."""
+    because one frame's unexpected failure (a decoder, a matcher) must not end a whole flight.
+    ``job``: {"settings": PipelineSettings, "record": the run record, "hash": its hash, "run_id"}."""
     start = time.perf_counter()
-    record = {"index": index, "settings_hash": settings_hash(settings)}
+    record = {"index": index, "settings_hash": job["hash"]}
     try:
-        seq = _worker_sequence(source, options, settings["run_id"])
+        seq = _worker_sequence(source, options, job["run_id"])
         record["input_hash"] = frame_digest(seq, index)
         record["input"] = [str(seq.left_paths[index]), str(seq.right_paths[index])]
         folder = frame_dir(Path(out_dir), index)
@@ -87,7 +89,7 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, settings
             and (folder / "manifest.json").is_file()
         ):
             return {**expected, "status": "skipped"}
-        record.update(_run(seq, index, folder, settings), status="done")
+        record.update(_run(seq, index, folder, job), status="done")
     except HawkStereoError as exc:
         record.update(status="failed", error=" ".join(str(exc).splitlines()))  # one line in the summary
     except Exception as exc:  # noqa: BLE001 - see the docstring
@@ -96,34 +98,19 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, settings
     return record
 
 
-def _run(seq, index: int, folder: Path, settings: dict) -> dict:
+def _run(seq, index: int, folder: Path, job: dict) -> dict:
     from hawkstereo.imageio import atomic_write_text
-    from hawkstereo.outputs import output_set, write_depth_outputs
+    from hawkstereo.outputs import depth_summary, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
+    settings: PipelineSettings = job["settings"]
     left, right = seq.read(index)
-    result = run_pipeline(
-        left,
-        right,
-        seq.calib,
-        enhance=settings["enhance"],
-        upscale=settings["upscale"],
-        matcher=settings["matcher"],
-        matcher_params=settings["matcher_params"],
-        fovea_px=settings["fovea_px"],
-        fovea_matcher=settings.get("fovea_matcher"),
-        check_rectification=settings["check_rectified"],
-    )
+    # the rectification was checked once for the recording (`run_batch`), not per frame
+    result = run_pipeline(left, right, seq.calib, **settings.pipeline_kwargs(check_rectification=False))
     with output_set(folder) as staging:
-        written = write_depth_outputs(staging, result, left, settings["max_depth_m"])
-        frame = {
-            "index": index,
-            "t_ns": int(seq.times_ns[index]),
-            "timings_s": result.timings_s,
-            "points": written["points"],
-            "density": written["density"],
-            "warnings": written["warnings"],
-        }
+        written = write_depth_outputs(staging, result, left, **settings.output_limits())
+        frame = {"index": index, "t_ns": int(seq.times_ns[index])}
+        frame.update(depth_summary(result, written, settings, job["record"]["calibration"]["file"]))
         atomic_write_text(staging / "frame.json", json.dumps(frame, indent=2) + "\n")
     return {
         "points": written["points"],
@@ -202,7 +189,7 @@ def _executor(scheduler: str, workers: int | None):
 def run_batch(
     source,
     out_dir,
-    settings: dict,
+    settings: PipelineSettings,
     options: dict | None = None,
     scheduler: str = "local",
     workers: int | None = None,
@@ -210,14 +197,19 @@ def run_batch(
     progress: bool = True,
     calibration_file: str | None = None,
 ) -> dict:
-    """Process every frame; returns the summary (also written as summary.json and summary.md)."""
+    """Process every frame; returns the summary (also written as summary.json and summary.md).
+    ``calibration_file``: the spec the frames' calibration came from when it is not the recording's own."""
     from hawkstereo import __version__
 
     source, out_dir, options = str(source), Path(out_dir), dict(options or {})
     run_id = uuid.uuid4().hex
     seq = _worker_sequence(source, options, run_id)  # in-process runs use this one for every frame
     indices = list(range(len(seq)))[frames or slice(None)]
-    settings = {**settings, "calib": seq.calib.to_dict(), "layout": seq.layout}
+    if not indices:
+        raise HawkStereoError(f"{source}: no frames selected (the recording has {len(seq)})")
+    if settings.check_rectification:  # one calibration for every frame: check it once, on the first
+        seq.check_rectified(indices[0])
+    record = {**run_record(settings, seq.calib, calibration_file), "layout": seq.layout}
     try:
         (out_dir / "frames").mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -225,7 +217,8 @@ def run_batch(
     previous = read_manifest(out_dir)
     setup = time.perf_counter()
     client, how = _executor(scheduler, workers)
-    journal, records, job = _Journal(out_dir), {}, {**settings, "run_id": run_id}
+    job = {"settings": settings, "record": record, "hash": settings_hash(record), "run_id": run_id}
+    journal, records = _Journal(out_dir), {}
     try:
         if client is not None:  # every worker opens the recording and loads the stages once, now
             local_workers = len(client.scheduler_info().get("workers", {})) if scheduler == "processes" else 0
@@ -249,9 +242,8 @@ def run_batch(
             if cluster is not None and scheduler == "processes":
                 cluster.close()
     wall = time.perf_counter() - start
-    summary = _summary(seq, source, out_dir, settings, options, records, wall, how, __version__)
+    summary = _summary(seq, source, out_dir, job, options, records, wall, how, __version__)
     summary["startup_s"] = round(setup, 3)
-    summary["calibration_file"] = calibration_file  # a spec: PATH, PATH@400P or LEFT,RIGHT
     _write_summary(out_dir, summary)
     return summary
 
@@ -272,7 +264,7 @@ def _dask_results(client, args):
             }
 
 
-def _prepare_worker(source: str, options: dict, settings: dict, cv_threads: int | None = None):
+def _prepare_worker(source: str, options: dict, job: dict, cv_threads: int | None = None):
     """Open the recording and load the stages' code and models before the first frame, so the
     frames are not slowed by start-up (open3d's import alone takes about a second)."""
     import cv2
@@ -284,10 +276,11 @@ def _prepare_worker(source: str, options: dict, settings: dict, cv_threads: int 
 
     if cv_threads:  # the machine's cores shared out among its worker processes, not each taking all
         cv2.setNumThreads(cv_threads)
-    _worker_sequence(source, options, settings["run_id"])
+    _worker_sequence(source, options, job["run_id"])
+    stages = job["settings"].stages
     for registry, name in ((ENHANCERS, "enhance"), (UPSCALERS, "upscale"), (MATCHERS, "matcher")):
         try:
-            registry.get(settings[name])
+            registry.get(stages[name])
         except Exception:  # noqa: BLE001 - a bad name is reported per frame, with the frame
             pass
 
@@ -327,7 +320,7 @@ class _progress:
             self.bar.__exit__(*exc)
 
 
-def _summary(seq, source, out_dir, settings, options, records, wall, how, version) -> dict:
+def _summary(seq, source, out_dir, job, options, records, wall, how, version) -> dict:
     rows = [records[i] for i in sorted(records)]
     counts = {s: sum(r["status"] == s for r in rows) for s in ("done", "skipped", "failed")}
     return {
@@ -336,8 +329,8 @@ def _summary(seq, source, out_dir, settings, options, records, wall, how, versio
         "layout": seq.layout,
         "out": str(out_dir.resolve()),
         "options": {k: repr(v) if not isinstance(v, (str, int, float)) else v for k, v in options.items()},
-        "settings": settings,
-        "settings_hash": settings_hash(settings),
+        **job["record"],
+        "settings_hash": job["hash"],
         "scheduler": how,
         "frames": len(rows),
         **counts,
@@ -357,13 +350,14 @@ def _write_summary(out_dir: Path, summary: dict) -> None:
     from hawkstereo.imageio import atomic_write_text
 
     atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    calibration = summary["calibration"]
     lines = [
         f"# hawkstereo batch: {Path(summary['source']).name}",
         "",
         f"- hawkstereo {summary['hawkstereo_version']}, {summary['scheduler']}",
-        f"- source: `{summary['source']}` ({summary['layout']})"
-        + (f", calibration `{summary['calibration_file']}`" if summary.get("calibration_file") else ""),
-        f"- settings: `{json.dumps({k: v for k, v in summary['settings'].items() if k != 'calib'})}`",
+        f"- source: `{summary['source']}` ({summary['layout']}), calibration `{calibration['file']}` "
+        f"({calibration['format']})",
+        f"- settings: `{json.dumps(summary['settings'])}`",
         f"- frames: {summary['frames']} ({summary['done']} done, {summary['skipped']} skipped as already "
         f"done, {summary['failed']} failed) in {summary['wall_s']:.1f} s"
         + (f", {summary['frames_per_s']:.2f} frames/s" if summary["frames_per_s"] else ""),
@@ -375,59 +369,34 @@ def _write_summary(out_dir: Path, summary: dict) -> None:
     atomic_write_text(out_dir / "summary.md", "\n".join(lines) + "\n")
 
 
-def _frames_option(text: str | None) -> slice | None:
-    if not text:
-        return None
-    try:
-        parts = [int(p) if p.strip() else None for p in text.split(":")]
-        if len(parts) > 3:
-            raise ValueError
-        return slice(*parts) if len(parts) > 1 else slice(parts[0], parts[0] + 1)
-    except (TypeError, ValueError):
-        raise HawkStereoError(f"--frames '{text}': expected START:STOP[:STEP] or one index") from None
-
-
 @click.command("batch")
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
-@_preset_stage_options
+@pipeline_options
 @click.option("--calib", "calib_spec", default=None, help="calibration of rectified frames (overrides the source's)")
 @click.option("--rectify", "rectify_spec", default=None, help="raw frames: rectify with this calibration first")
 @click.option("--left-topic", default=None, help="bags: the left image topic (default: found by name)")
 @click.option("--right-topic", default=None, help="bags: the right image topic")
 @click.option("--tolerance-ms", type=PositiveFloat(), default=None, help="bags: pairing tolerance of the stamps [5 ms]")
-@click.option("--max-depth", type=PositiveFloat(), default=None, help="drop points farther than this (metres)")
-@click.option(
-    "--check-rectified/--no-check-rectified",
-    default=False,
-    show_default=True,
-    help="refuse frames whose features are vertically offset (costs an ORB match per frame)",
-)
-@click.option("--frames", "frames_spec", default=None, metavar="START:STOP", help="only these frame indices")
+@frames_option
 @click.option("--scheduler", default="local", show_default=True, help="local | processes | dask://HOST:PORT")
 @click.option(
     "--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]"
 )
+@progress_option
 def batch_command(
     source,
     out_dir,
-    preset,
-    enhance,
-    upscale,
-    matcher,
-    params,
-    fovea_px,
-    fovea_matcher,
+    settings,
     calib_spec,
     rectify_spec,
     left_topic,
     right_topic,
     tolerance_ms,
-    max_depth,
-    check_rectified,
-    frames_spec,
+    frames,
     scheduler,
     workers,
+    no_progress,
 ):
     """Every stereo frame of a folder, bag, video, EuRoC or Karlsruhe sequence; resumable (docs/batch.md).
     Stage options as `depth` (default --preset hawk)."""
@@ -435,36 +404,18 @@ def batch_command(
         raise HawkStereoError("give one of --calib (rectified frames) or --rectify (raw frames), not both")
     calib = None
     if calib_spec:
-        from hawkstereo.calib import load_calibration
+        from hawkstereo.calib_formats import load_calibration
 
         calib = load_calibration(calib_spec)
     elif rectify_spec:
-        from hawkstereo.rectify import load_raw_calibration
+        from hawkstereo.calib_formats import load_raw_calibration
 
-        calib = load_raw_calibration(rectify_spec)
+        calib = load_raw_calibration(rectify_spec)  # the readers rectify with it
     options = {
         "calib": calib,
         "left_topic": left_topic,
         "right_topic": right_topic,
         "tolerance_ns": None if tolerance_ms is None else int(tolerance_ms * 1e6),
-    }
-    from hawkstereo.presets import DEFAULT_PRESET, resolve
-
-    # The preset resolved here, so the manifest's settings hash covers the stages actually run.
-    stages = resolve(
-        preset or DEFAULT_PRESET,
-        enhance=enhance,
-        upscale=upscale,
-        matcher=matcher,
-        fovea_px=fovea_px,
-        fovea_matcher=fovea_matcher,
-    )
-    settings = {
-        "preset": preset or DEFAULT_PRESET,
-        **stages,
-        "matcher_params": _parse_params(params),
-        "max_depth_m": max_depth,
-        "check_rectified": check_rectified,
     }
     summary = run_batch(
         source,
@@ -473,7 +424,8 @@ def batch_command(
         {k: v for k, v in options.items() if v is not None},
         scheduler,
         workers,
-        _frames_option(frames_spec),
+        frames,
+        progress=not no_progress,
         calibration_file=calib_spec or rectify_spec,
     )
     click.echo(

@@ -11,7 +11,7 @@ import json
 import math
 import numbers
 import re
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +32,9 @@ class StereoCalibration:
     # Disparity range hint on this grid (Middlebury ndisp / vmin / vmax), when known.
     max_disparity: float | None = None
     min_disparity: float | None = None
+    # Where it was read from, for the run records (summary.json, frame.json, map.json); not geometry.
+    source_file: str | None = field(default=None, compare=False)
+    source_format: str | None = field(default=None, compare=False)
 
     def __post_init__(self):
         """The one validation every loader goes through: finite numbers in range, stored as floats/ints."""
@@ -113,6 +116,8 @@ class StereoCalibration:
             height=None if self.height is None else int(round(self.height * eta)),
             max_disparity=None if self.max_disparity is None else self.max_disparity * eta,
             min_disparity=None if self.min_disparity is None else self.min_disparity * eta,
+            source_file=self.source_file,
+            source_format=self.source_format,
         )
 
     @property
@@ -120,7 +125,7 @@ class StereoCalibration:
         """OpenCV reprojection matrix for float disparities in pixels (not x16), metres out.
 
         ``cv2.reprojectImageTo3D(disp, Q)`` then gives Z = fx B / (d + doffs). It assumes
-        fx == fy; `geometry.points_from_disparity` handles fx != fy exactly.
+        fx == fy; `geometry.point_cloud` handles fx != fy exactly.
         """
         b = self.baseline_m
         return np.array(
@@ -168,13 +173,21 @@ class StereoCalibration:
         return np.stack([x, y, z], axis=1)
 
     def to_dict(self) -> dict:
-        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+        """The geometry (what a depth depends on), JSON-safe."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.compare}
+
+    def provenance(self) -> dict:
+        """{'file', 'format'}: where this calibration was read from (None for one built in code)."""
+        return {"file": self.source_file, "format": self.source_format}
+
+    def read_from(self, file, format: str) -> StereoCalibration:
+        return replace(self, source_file=None if file is None else str(file), source_format=format)
 
 
 # ---------------------------------------------------------------- loaders
 
 
-def _read_text(path: Path) -> str:
+def read_calibration_text(path: Path) -> str:
     try:
         return Path(path).read_text()
     except FileNotFoundError:
@@ -224,7 +237,7 @@ def _require(values: dict, key: str, path: Path, hint: str):
     return values[key]
 
 
-def _calibration(path: Path, **fields) -> StereoCalibration:
+def build_calibration(path, **fields) -> StereoCalibration:
     """Every loader builds through here, so each format gets the same validation, naming the file."""
     try:
         return StereoCalibration(**fields)
@@ -243,7 +256,7 @@ def _whole(value: float, key: str, path: Path) -> int:
 def load_middlebury_calib(path: str | Path) -> StereoCalibration:
     """Middlebury 2014 / ETH3D ``calib.txt`` (cam0, cam1, doffs, baseline in mm, width, height...)."""
     path = Path(path)
-    values = _key_values(_read_text(path), "=")
+    values = _key_values(read_calibration_text(path), "=")
     cam0 = _numbers(_require(values, "cam0", path, "left intrinsics [f 0 cx; 0 f cy; 0 0 1]"), "cam0", path, 9)
     baseline = _numbers(_require(values, "baseline", path, "baseline in mm"), "baseline", path, 1)
     if "doffs" in values:
@@ -262,7 +275,7 @@ def load_middlebury_calib(path: str | Path) -> StereoCalibration:
         raise HawkStereoError(f"calibration {path}: ndisp={ndisp} exceeds the image width {width}; fix the file")
     # ETH3D writes ndisp = image width, which is no useful range; Middlebury's vmax is tighter.
     max_disp = vmax if vmax is not None else (ndisp if ndisp and width and ndisp < width / 2 else None)
-    return _calibration(
+    return build_calibration(
         path,
         fx=cam0[0],
         fy=cam0[4],
@@ -303,7 +316,7 @@ def calibration_from_projections(
             "are the left and right matrices swapped?"
         )
     width, height = size if size else (None, None)
-    return _calibration(
+    return build_calibration(
         source,
         fx=fx,
         fy=float(p_left[1, 1]),
@@ -319,7 +332,7 @@ def calibration_from_projections(
 def load_kitti_calib(path: str | Path, left: str = "P0", right: str = "P1") -> StereoCalibration:
     """KITTI ``calib.txt`` / ``calib_cam_to_cam`` style: rows ``P0: 12 numbers``."""
     path = Path(path)
-    values = _key_values(_read_text(path), ":")
+    values = _key_values(read_calibration_text(path), ":")
     return calibration_from_projections(
         _projection(values, left, path), _projection(values, right, path), source=f"{path} ({left}/{right})"
     )
@@ -348,7 +361,7 @@ def load_depthai_json(path: str | Path) -> StereoCalibration:
     """DepthAI / stereodemo JSON: fx, fy, cx0, cx1, cy, baseline_meters, width, height."""
     path = Path(path)
     try:
-        values = json.loads(_read_text(path))
+        values = json.loads(read_calibration_text(path))
     except (json.JSONDecodeError, RecursionError) as exc:
         raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
     if not isinstance(values, dict):
@@ -360,7 +373,7 @@ def load_depthai_json(path: str | Path) -> StereoCalibration:
         _require(values, key, path, "DepthAI stereo calibration")
     fx, cx0 = _json_number(values, "fx", path), _json_number(values, "cx0", path)
     size = {k: None if values.get(k) is None else _json_number(values, k, path) for k in ("width", "height")}
-    return _calibration(
+    return build_calibration(
         path,
         fx=fx,
         fy=_json_number(values, "fy", path, fx),
@@ -390,29 +403,3 @@ def write_middlebury_calib(calib: StereoCalibration, path: str | Path) -> None:
     from hawkstereo.imageio import atomic_write_text
 
     atomic_write_text(Path(path), "\n".join(lines) + "\n")
-
-
-def load_calibration(path: str | Path) -> StereoCalibration:
-    """Pick the loader from the file's content: JSON, Middlebury (cam0=), Karlsruhe (P1_roi), KITTI (P0);
-    the OAK-D dump, ROS CameraInfo pairs and OpenCV stereo YAML through `calib_formats`."""
-    from hawkstereo.calib_formats import load_rectified_spec
-
-    found = load_rectified_spec(path)
-    if found is not None:
-        return found
-    path = Path(path)
-    text = _read_text(path)
-    if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):
-        return load_depthai_json(path)
-    if re.search(r"^\s*cam0\s*=", text, re.M):
-        return load_middlebury_calib(path)
-    if re.search(r"^\s*P1_roi\s*:", text, re.M):
-        return load_karlsruhe_calib(path)
-    if re.search(r"^\s*P0\s*:", text, re.M):
-        return load_kitti_calib(path)
-    if re.search(r"^\s*P2\s*:", text, re.M):
-        return load_kitti_calib(path, "P2", "P3")
-    raise HawkStereoError(
-        f"calibration {path}: format not recognised; expected Middlebury/ETH3D calib.txt (cam0=...), "
-        "KITTI (P0:/P1:), Karlsruhe (P1_roi:/P2_roi:) or DepthAI JSON"
-    )

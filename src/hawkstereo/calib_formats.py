@@ -1,6 +1,12 @@
-"""Calibration files of the robot ecosystem: the OAK-D device dump and ROS ``CameraInfo`` YAML.
+"""Every calibration format, and the two loaders that pick one: the top of the calibration room.
 
-Both describe *unrectified* cameras, so the loaders return a `RawStereoCalibration` for the
+`load_calibration` (rectified frames -> `StereoCalibration`) and `load_raw_calibration` (an unrectified rig ->
+`RawStereoCalibration` for the rectify stage) choose the reader from the file's content. The plain-text
+formats (Middlebury/ETH3D, KITTI, Karlsruhe, DepthAI JSON) live with `StereoCalibration` in `calib.py`,
+the raw rig and its Kalibr/OpenCV readers in `rectify.py`; both sit below this module, which adds the
+robot ecosystem's files: the OAK-D device dump and ROS ``CameraInfo`` YAML.
+
+The ecosystem's files describe *unrectified* cameras, so the loaders return a `RawStereoCalibration` for the
 rectify stage; ``*_rectified`` variants give the `StereoCalibration` of frames that were already
 rectified the way that ecosystem does it (OAK-D's rectified streams, ROS ``image_rect`` topics).
 
@@ -12,11 +18,23 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
 
+from hawkstereo.calib import (
+    StereoCalibration,
+    build_calibration,
+    calibration_from_projections,
+    load_depthai_json,
+    load_karlsruhe_calib,
+    load_kitti_calib,
+    load_middlebury_calib,
+    read_calibration_text,
+)
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.rectify import RawStereoCalibration, build_raw_calibration, load_kalibr_pair, load_opencv_stereo_yaml
 
 # OAK-D camera sockets: CAM_A = the colour camera, CAM_B / CAM_C = the left / right mono pair.
 SOCKETS = {"cam_a": 0, "rgb": 0, "cam_b": 1, "left": 1, "cam_c": 2, "right": 2, "cam_d": 3}
@@ -29,15 +47,6 @@ RESOLUTIONS = {
     "1080p": (1920, 1080),
     "4k": (3840, 2160),
 }
-
-
-def _read(path: Path) -> str:
-    try:
-        return Path(path).read_text()
-    except FileNotFoundError:
-        raise HawkStereoError(f"calibration file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise HawkStereoError(f"cannot read calibration file {path}: {exc}") from None
 
 
 def _matrix(value, shape, where: str) -> np.ndarray:
@@ -105,7 +114,7 @@ def is_oakd_dump(text: str) -> bool:
 
 def _oakd_json(path: Path) -> dict:
     try:
-        values = json.loads(_read(path))
+        values = json.loads(read_calibration_text(path))
     except (json.JSONDecodeError, RecursionError) as exc:
         raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
     if not isinstance(values, dict) or not isinstance(values.get("cameraData"), list):
@@ -179,8 +188,6 @@ def _oakd_camera(cameras: dict, socket: int, path: Path, resolution):
 def load_oakd_calibration(path: str | Path, left="CAM_B", right="CAM_C", resolution=None):
     """The raw rig of an OAK-D EEPROM dump (what depthai's ``CalibrationHandler`` writes), with the
     intrinsics for ``resolution`` ('400P', '800P', 'WxH'; default: the calibrated size)."""
-    from hawkstereo.rectify import _build
-
     path = Path(path)
     values = _oakd_json(path)
     cameras = _oakd_cameras(values, path)
@@ -191,18 +198,18 @@ def load_oakd_calibration(path: str | Path, left="CAM_B", right="CAM_C", resolut
     if root_l != root_r:
         raise HawkStereoError(f"calibration {path}: sockets {ls} and {rs} are not linked by extrinsics")
     T_rl = np.linalg.inv(T_root_r) @ T_root_l  # right-from-left: x_right = R x_left + T
-    return _build(path, K_left=K1, dist_left=d1, K_right=K2, dist_right=d2, R=T_rl[:3, :3], T=T_rl[:3, 3], size=size)
+    return build_raw_calibration(
+        path, K_left=K1, dist_left=d1, K_right=K2, dist_right=d2, R=T_rl[:3, :3], T=T_rl[:3, 3], size=size
+    )
 
 
 def load_oakd_rectified(path: str | Path, left="CAM_B", right="CAM_C", resolution=None):
     """The calibration of the device's *rectified* streams: depthai remaps both views with the stored
     rectification rotations onto the right camera's intrinsics, so fx/cx/cy are the right camera's,
     the baseline the extrinsics' length and doffs 0."""
-    from hawkstereo.calib import _calibration
-
     raw = load_oakd_calibration(path, left, right, resolution)
     K = raw.K_right
-    return _calibration(
+    return build_calibration(
         Path(path),
         fx=K[0, 0],
         fy=K[1, 1],
@@ -249,7 +256,7 @@ def load_ros_camera_yaml(path: str | Path) -> dict:
 
     path = Path(path)
     try:
-        values = yaml.safe_load(_read(path))
+        values = yaml.safe_load(read_calibration_text(path))
     except (yaml.YAMLError, RecursionError) as exc:
         raise HawkStereoError(f"calibration {path} is not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(values, dict):
@@ -278,8 +285,6 @@ def raw_from_camera_infos(left: dict, right: dict, source: str):
     """RawStereoCalibration from two CameraInfos (K, D, R, P): ROS's stereo convention puts both
     rectified cameras on one plane, x_rect_right = x_rect_left + [P_r[0,3] / P_r[0,0], 0, 0], and
     x_rect = R x_raw, so x_right = R_r^T (R_l x_left + t)."""
-    from hawkstereo.rectify import _build
-
     if left["size"] != right["size"]:
         raise HawkStereoError(f"calibration {source}: left {left['size']} and right {right['size']} differ in size")
     R_l, R_r, P_r = left["R"], right["R"], right["P"]
@@ -288,7 +293,7 @@ def raw_from_camera_infos(left: dict, right: dict, source: str):
     if not left["P"][0, 0] > 0:
         raise HawkStereoError(f"calibration {source}: the left projection matrix needs fx > 0 at [0,0]")
     t = np.array([P_r[0, 3] / P_r[0, 0] - left["P"][0, 3] / left["P"][0, 0], 0.0, 0.0])
-    return _build(
+    return build_raw_calibration(
         source,
         K_left=left["K"],
         dist_left=left["D"],
@@ -301,8 +306,6 @@ def raw_from_camera_infos(left: dict, right: dict, source: str):
 
 
 def rectified_from_camera_infos(left: dict, right: dict, source: str):
-    from hawkstereo.calib import calibration_from_projections
-
     return calibration_from_projections(left["P"], right["P"], left["size"], source=source)
 
 
@@ -332,38 +335,27 @@ def calibration_spec(spec) -> tuple[str, dict]:
 def load_raw_spec(spec) -> object | None:
     """A RawStereoCalibration for the formats of this module, or None when the spec is none of them."""
     path, options = calibration_spec(spec)
-    if "," in path and not Path(path).exists():
-        parts = [p.strip() for p in path.split(",")]
-        if len(parts) == 2 and all(Path(p).is_file() for p in parts) and is_ros_camera_yaml(_read(Path(parts[0]))):
-            return raw_from_camera_infos(*(load_ros_camera_yaml(p) for p in parts), source=path)
-        return None
-    if Path(path).is_file() and Path(path).suffix.lower() == ".json" and is_oakd_dump(_read(Path(path))):
-        return load_oakd_calibration(path, **options)
+    pair = _ros_pair(path)
+    if pair:
+        return raw_from_camera_infos(*(load_ros_camera_yaml(p) for p in pair), source=path)
+    if "," not in path and Path(path).is_file() and Path(path).suffix.lower() == ".json":
+        if is_oakd_dump(read_calibration_text(Path(path))):
+            return load_oakd_calibration(path, **options)
     return None
 
 
-def load_rectified_spec(spec) -> object | None:
-    """A StereoCalibration (of rectified frames) for the formats of this module, or None."""
-    path, options = calibration_spec(spec)
-    if "," in path and not Path(path).exists():
-        parts = [p.strip() for p in path.split(",")]
-        if len(parts) == 2 and all(Path(p).is_file() for p in parts) and is_ros_camera_yaml(_read(Path(parts[0]))):
-            return rectified_from_camera_infos(*(load_ros_camera_yaml(p) for p in parts), source=path)
+def _ros_pair(text: str) -> list[str] | None:
+    """'left.yaml,right.yaml' naming two ROS camera_calibration files, as a list; else None."""
+    if "," not in text or Path(text).exists():
         return None
-    if not Path(path).is_file():
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != 2 or not all(Path(p).is_file() for p in parts):
         return None
-    text = _read(Path(path))
-    if is_oakd_dump(text):
-        return load_oakd_rectified(path, **options)
-    if is_opencv_stereo(text):
-        return opencv_rectified(Path(path))
-    return None
+    return parts if is_ros_camera_yaml(read_calibration_text(parts[0])) else None
 
 
 def is_opencv_stereo(text: str) -> bool:
     """An OpenCV FileStorage of stereoCalibrate (K1/M1 ...), not a Kalibr sensor.yaml (also '%YAML:1.0')."""
-    import re
-
     storage = text.lstrip().startswith("%YAML") or "<opencv_storage>" in text  # KITTI-style text has K1: too
     return storage and bool(re.search(r"^\s*(K1|M1|cameraMatrix1)\s*:|<(K1|M1|cameraMatrix1)>", text, re.M))
 
@@ -372,9 +364,6 @@ def opencv_rectified(path: Path):
     """The rectified pair's calibration from stereoRectify's P1/P2 in an OpenCV stereo file (as
     `hawkstereo calibrate` writes); a file without them describes raw images only."""
     import cv2
-
-    from hawkstereo.calib import calibration_from_projections
-    from hawkstereo.rectify import load_opencv_stereo_yaml
 
     raw = load_opencv_stereo_yaml(path)  # validates the file and gives the image size
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
@@ -390,3 +379,63 @@ def opencv_rectified(path: Path):
     return calibration_from_projections(
         _matrix(P1, (3, 4), f"{path} 'P1'"), _matrix(P2, (3, 4), f"{path} 'P2'"), raw.size, source=str(path)
     )
+
+
+def load_calibration(path: str | Path) -> StereoCalibration:
+    """Pick the loader from the file's content: JSON, Middlebury (cam0=), Karlsruhe (P1_roi), KITTI (P0);
+    the OAK-D dump, ROS CameraInfo pairs and OpenCV stereo YAML of this module. The result records the
+    file and the format it was read as (`StereoCalibration.provenance`)."""
+    calib, format = _load_rectified(path)
+    return calib.read_from(path, format)
+
+
+def _load_rectified(spec) -> tuple[StereoCalibration, str]:
+    path_text, options = calibration_spec(spec)
+    pair = _ros_pair(path_text)
+    if pair:
+        infos = [load_ros_camera_yaml(p) for p in pair]
+        return rectified_from_camera_infos(*infos, source=path_text), "ros-camera-info"
+    path = Path(path_text)
+    text = read_calibration_text(path)
+    if is_oakd_dump(text):
+        return load_oakd_rectified(path, **options), "oakd-dump"
+    if is_opencv_stereo(text):
+        return opencv_rectified(path), "opencv-yaml"
+    if path.suffix.lower() == ".json" or text.lstrip().startswith("{"):
+        return load_depthai_json(path), "depthai-json"
+    for pattern, loader, format in (
+        (r"^\s*cam0\s*=", load_middlebury_calib, "middlebury"),
+        (r"^\s*P1_roi\s*:", load_karlsruhe_calib, "karlsruhe"),
+        (r"^\s*P0\s*:", load_kitti_calib, "kitti"),
+        (r"^\s*P2\s*:", lambda p: load_kitti_calib(p, "P2", "P3"), "kitti"),
+    ):
+        if re.search(pattern, text, re.M):
+            return loader(path), format
+    raise HawkStereoError(
+        f"calibration {path}: format not recognised; expected Middlebury/ETH3D calib.txt (cam0=...), "
+        "KITTI (P0:/P1:), Karlsruhe (P1_roi:/P2_roi:) or DepthAI JSON"
+    )
+
+
+def load_raw_calibration(spec: str | Path) -> RawStereoCalibration:
+    """What ``--rectify`` accepts: an OpenCV YAML/XML file, a EuRoC ``mav0`` folder (or the folder
+    holding it), or ``LEFT.yaml,RIGHT.yaml`` (two Kalibr sensor.yaml files); the OAK-D dump and ROS
+    CameraInfo YAML pairs of this module."""
+    found = load_raw_spec(spec)
+    if found is not None:
+        return found
+    text = str(spec)
+    path = Path(text)
+    if "," in text and not path.exists():
+        parts = [p.strip() for p in text.split(",")]
+        if len(parts) != 2 or not all(parts):
+            raise HawkStereoError(f"calibration '{text}': expected LEFT.yaml,RIGHT.yaml (two files, one comma)")
+        return load_kalibr_pair(*parts)
+    if path.is_dir():
+        for mav0 in (path, path / "mav0"):
+            if (mav0 / "cam0" / "sensor.yaml").is_file():
+                return load_kalibr_pair(mav0 / "cam0" / "sensor.yaml", mav0 / "cam1" / "sensor.yaml")
+        raise HawkStereoError(f"calibration folder {path} holds no cam0/sensor.yaml; pass a EuRoC mav0 folder")
+    if not path.exists():
+        raise HawkStereoError(f"calibration file not found: {path}")
+    return load_opencv_stereo_yaml(path)

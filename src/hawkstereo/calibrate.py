@@ -5,7 +5,7 @@ calibrateCamera per view -> stereoCalibrate with the intrinsics fixed (the per-v
 conditioned than a joint one on few pairs) -> stereoRectify. A ChArUco board may be partly hidden:
 each view's fit uses every corner it saw, the stereo fit only the corner ids both views of a pair saw.
 The YAML it writes is what `rectify.load_opencv_stereo_yaml` (raw images, --rectify)
-and `calib.load_calibration` (rectified images, via P1/P2) read.
+and `calib_formats.load_calibration` (rectified images, via P1/P2) read.
 """
 
 from __future__ import annotations

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import importlib
 import json
-import math
 import os
 import sys
 from pathlib import Path
@@ -13,6 +12,15 @@ from pathlib import Path
 import click
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.options import (
+    ENHANCE_HELP,
+    MATCHER_HELP,
+    PARAM_HELP,
+    UPSCALE_HELP,
+    PositiveFloat,
+    parse_params,
+    pipeline_options,
+)
 
 DEFAULT_DATA = "../shared/data"
 
@@ -53,21 +61,6 @@ def _set_debug(ctx, param, value):
     return value
 
 
-class PositiveFloat(click.ParamType):
-    """A finite number > 0 (click's FloatRange lets NaN and inf through)."""
-
-    name = "NUMBER"
-
-    def convert(self, value, param, ctx):
-        try:
-            number = float(value)
-        except (TypeError, ValueError):
-            number = float("nan")
-        if not (math.isfinite(number) and number > 0):
-            self.fail(f"'{value}' is not a positive number", param, ctx)
-        return number
-
-
 @click.group(
     cls=LazyGroup,
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -90,109 +83,8 @@ def cli():
     """Longer-range, lighting-robust stereo depth and point clouds (the hawk-eye method)."""
 
 
-def _parse_params(items: tuple[str, ...]) -> dict:
-    params = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise HawkStereoError(f"--param expects NAME=VALUE, got '{item}'")
-        try:
-            params[key.strip()] = float(value)
-        except ValueError:
-            raise HawkStereoError(f"--param {key}: '{value}' is not a number") from None
-    return params
-
-
-PARAM_OPTION = click.option(
-    "--param",
-    "params",
-    multiple=True,
-    metavar="NAME=VALUE",
-    help="matcher parameter in native-grid pixels (see `hawkstereo params`), or lr_check=PX for a learned "
-    "matcher; repeatable",
-)
-
-
 def _split(values: tuple[str, ...]) -> list[str]:
     return [v.strip() for item in values for v in item.split(",") if v.strip()]
-
-
-STAGE_OPTIONS = [
-    click.option(
-        "--enhance", default="none", show_default=True, help="none | he | clahe | retinex | hehdr-paper | hehdr"
-    ),
-    click.option(
-        "--upscale",
-        default="none",
-        show_default=True,
-        help="none | bicubic | lanczos | hesr | srresnet | onnx:PATH (x2 grey model)",
-    ),
-    click.option(
-        "--matcher",
-        default="sgbm",
-        show_default=True,
-        help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | onnx:PATH",
-    ),
-    PARAM_OPTION,
-    click.option(
-        "--fovea",
-        "fovea_px",
-        type=float,
-        default=None,
-        metavar="PX",
-        help="with --upscale: match the fine grid only where native disparity <= PX (far field)",
-    ),
-]
-
-
-def stage_options(fn):
-    for option in reversed(STAGE_OPTIONS):
-        fn = option(fn)
-    return fn
-
-
-def _preset_stage_options(fn):
-    """The stage options of `depth`: unset (None) unless given, so --preset (default hawk) fills the rest."""
-    from hawkstereo.presets import DEFAULT_PRESET, PRESETS
-
-    options = [
-        click.option(
-            "--preset",
-            default=None,
-            metavar="|".join(PRESETS),
-            help=f"named stage settings chosen by measurement (docs/presets.md); default {DEFAULT_PRESET}; "
-            "stage options given explicitly override it",
-        ),
-        click.option("--enhance", default=None, help="none | he | clahe | retinex | hehdr-paper | hehdr [preset]"),
-        click.option(
-            "--upscale",
-            default=None,
-            help="none | bicubic | lanczos | hesr | srresnet | onnx:PATH (x2 grey model) [preset]",
-        ),
-        click.option(
-            "--matcher",
-            default=None,
-            help="bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | hitnet-tiled | onnx:PATH [preset]",
-        ),
-        PARAM_OPTION,
-        click.option(
-            "--fovea",
-            "fovea_px",
-            type=float,
-            default=None,
-            metavar="PX",
-            help="with --upscale: match the fine grid only on tiles where native disparity <= PX [preset]",
-        ),
-        click.option(
-            "--fovea-matcher",
-            default=None,
-            help="the deep fovea's matcher (default: --matcher); a classic one with a learned --matcher "
-            "fuses learned near with deep-fovea far [preset]",
-        ),
-    ]
-    for option in reversed(options):
-        fn = option(fn)
-    return fn
 
 
 @cli.command()
@@ -213,130 +105,42 @@ def _preset_stage_options(fn):
     "folder, or LEFT.yaml,RIGHT.yaml Kalibr files); --calib is then optional",
 )
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
-@_preset_stage_options
-@click.option(
-    "--max-depth",
-    type=PositiveFloat(),
-    default=None,
-    help="depth farther than this (metres) is invalid in every output",
-)
-@click.option(
-    "--min-depth", type=PositiveFloat(), default=None, help="depth nearer than this (metres) is invalid in every output"
-)
-@click.option(
-    "--max-sigma",
-    default=None,
-    metavar="M|P%",
-    help="cloud: keep points whose depth standard deviation is at most M metres (0.5) or P %% of the "
-    "depth (5%%); uncertainty_m.npy holds it for every pixel",
-)
-@click.option(
-    "--check-rectified/--no-check-rectified",
-    default=True,
-    show_default=True,
-    help="refuse pairs whose features are vertically offset",
-)
-@click.option(
-    "--max-megapixels",
-    type=PositiveFloat(),
-    default=40.0,
-    show_default=True,
-    help="refuse pairs with more pixels per view than this (after --upscale); see docs/reliability.md",
-)
+@pipeline_options
 @click.option(
     "--strict",
     is_flag=True,
     help="exit 2 (writing nothing) on a warning: swapped, identical or "
     "textureless views, views that disagree, an empty result",
 )
-@click.option(
-    "--postprocess",
-    default="none",
-    show_default=True,
-    metavar="none|wls|median|fill",
-    help="disparity post-processing: WLS filter (classic matchers), 5x5 median on valid pixels, or "
-    "row-wise hole filling; off by default, measured in docs/postprocess.md",
-)
-def depth(
-    left,
-    right,
-    calib_path,
-    rectify_spec,
-    out_dir,
-    preset,
-    enhance,
-    upscale,
-    matcher,
-    params,
-    fovea_px,
-    fovea_matcher,
-    max_depth,
-    min_depth,
-    max_sigma,
-    check_rectified,
-    max_megapixels,
-    strict,
-    postprocess,
-):
+def depth(left, right, calib_path, rectify_spec, out_dir, settings, strict):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
-    from hawkstereo.calib import load_calibration
-    from hawkstereo.evaluation import finite_median
+    from hawkstereo.calib_formats import load_calibration
     from hawkstereo.imageio import atomic_write_text, read_grey
-    from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
+    from hawkstereo.outputs import DEPTH_FILES, depth_summary, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
-    from hawkstereo.presets import DEFAULT_PRESET, resolve
 
-    resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any file is read
-    from hawkstereo.postprocess import check_name
-
-    check_name(postprocess)
-    sigma_limit = None
-    if max_sigma is not None:
-        from hawkstereo.uncertainty import parse_max_sigma
-
-        sigma_limit = parse_max_sigma(max_sigma)
-    if min_depth is not None and max_depth is not None and min_depth >= max_depth:
-        raise HawkStereoError(f"--min-depth {min_depth:g} must be below --max-depth {max_depth:g}")
     if calib_path is not None and rectify_spec is not None:
         raise HawkStereoError("give one of --calib (rectified pair) or --rectify (unrectified pair), not both")
     if calib_path is None and rectify_spec is None:
         raise HawkStereoError("no calibration: give --calib for a rectified pair or --rectify for a raw one")
     left_img, right_img = read_grey(left), read_grey(right)
     if rectify_spec is not None:
-        from hawkstereo.rectify import load_raw_calibration, make_rectifier, rectify_pair
+        from hawkstereo.calib_formats import load_raw_calibration
+        from hawkstereo.rectify import make_rectifier, rectify_pair
 
         # Everything downstream (matching, depth, the cloud's colours) works on the rectified grid.
         rectifier = make_rectifier(load_raw_calibration(rectify_spec))
         left_img, right_img = rectify_pair(rectifier, left_img, right_img)
-        calib = rectifier.calib
+        calib = rectifier.calib.read_from(rectify_spec, "raw, rectified here")
     else:
         calib = load_calibration(calib_path)
-    result = run_pipeline(
-        left_img,
-        right_img,
-        calib,
-        preset=preset or DEFAULT_PRESET,
-        enhance=enhance,
-        upscale=upscale,
-        matcher=matcher,
-        matcher_params=_parse_params(params),
-        check_rectification=check_rectified,
-        fovea_px=fovea_px,
-        fovea_matcher=fovea_matcher,
-        max_megapixels=max_megapixels,
-        postprocess=postprocess,
-    )
+    result = run_pipeline(left_img, right_img, calib, settings)
     # One output set: the files appear together (with manifest.json) or not at all.
     with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
-        summary = write_depth_outputs(staging, result, left_img, max_depth, min_depth, sigma_limit)
-        if strict and summary["warnings"]:
-            raise HawkStereoError(f"{summary['warnings'][0]['message']} (--strict: nothing written)")
-        summary.update(
-            config=result.config,
-            timings_s=result.timings_s,
-            calib=result.calib.to_dict(),
-            median_depth_m=finite_median(result.depth_m),
-        )
+        written = write_depth_outputs(staging, result, left_img, **settings.output_limits())
+        if strict and written["warnings"]:
+            raise HawkStereoError(f"{written['warnings'][0]['message']} (--strict: nothing written)")
+        summary = depth_summary(result, written, settings)
         atomic_write_text(staging / "summary.json", json.dumps(summary, indent=2) + "\n")
     _echo_warnings(summary["warnings"])
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
@@ -387,10 +191,10 @@ def _evaluate(
 
 @cli.command("eval")
 @click.argument("dataset", type=click.Path(path_type=Path))
-@click.option("--enhance", multiple=True, default=["none"], show_default=True, help="comma list or repeated")
-@click.option("--upscale", multiple=True, default=["none"], show_default=True, help="comma list or repeated")
-@click.option("--matcher", multiple=True, default=["sgbm"], show_default=True, help="comma list or repeated")
-@click.option("--param", "params", multiple=True, metavar="NAME=VALUE", help="matcher parameter (native px)")
+@click.option("--enhance", multiple=True, default=["none"], show_default=True, help=f"{ENHANCE_HELP}; comma list")
+@click.option("--upscale", multiple=True, default=["none"], show_default=True, help=f"{UPSCALE_HELP}; comma list")
+@click.option("--matcher", multiple=True, default=["sgbm"], show_default=True, help=f"{MATCHER_HELP}; comma list")
+@click.option("--param", "params", multiple=True, metavar="NAME=VALUE", help=PARAM_HELP)
 @click.option(
     "--fovea",
     multiple=True,
@@ -421,7 +225,7 @@ def eval_command(dataset, enhance, upscale, matcher, params, fovea, presets, out
     if not config_list:
         raise HawkStereoError("no configuration to evaluate: a --fovea needs an --upscale other than none")
     with output_set(out_dir, legacy_names=("eval.json", "eval.md", "images")) as staging:
-        rows, md = _evaluate(pairs, config_list, staging, far_threshold, _parse_params(params), images, errors=errors)
+        rows, md = _evaluate(pairs, config_list, staging, far_threshold, parse_params(params), images, errors=errors)
     click.echo(md)
     click.echo(f"wrote {out_dir / 'eval.json'} and {out_dir / 'eval.md'}")
     if not rows:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hawkstereo.calib import StereoCalibration, load_calibration
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.calib_formats import load_calibration
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import natural_key, read_disparity, read_grey, to_grey
 

@@ -151,6 +151,24 @@ def write_depth_outputs(
     }
 
 
+def depth_summary(result, written: dict, settings, calibration_file=None) -> dict:
+    """The one layout of a pair's summary: `depth`'s summary.json and each `batch` frame's frame.json.
+
+    What was written (points, density, warnings, files), the depth's median, per-stage timings, what the
+    pipeline ran (``pipeline``: its stages, disparity and uncertainty sources) and the run record
+    (`settings.run_record`: the settings and the calibration's file, format and geometry)."""
+    from hawkstereo.settings import run_record
+
+    finite = result.depth_m[np.isfinite(result.depth_m)]
+    return {
+        **written,
+        "median_depth_m": float(np.median(finite)) if finite.size else None,
+        "timings_s": result.timings_s,
+        "pipeline": result.config,
+        **run_record(settings, result.calib, calibration_file),
+    }
+
+
 # ---------------------------------------------------------------- output sets
 
 

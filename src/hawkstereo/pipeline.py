@@ -13,6 +13,7 @@ from hawkstereo.calib import StereoCalibration
 from hawkstereo.enhance import ENHANCERS
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import to_grey, to_uint8
+from hawkstereo.settings import PipelineSettings
 from hawkstereo.stereo import MATCHERS
 from hawkstereo.types import Disparity
 from hawkstereo.upscale import UPSCALERS
@@ -85,24 +86,19 @@ def run_pipeline(
     left: np.ndarray,
     right: np.ndarray,
     calib: StereoCalibration,
+    settings: PipelineSettings | None = None,
     *,
-    preset: str | None = None,
-    enhance: str | None = None,
-    upscale: str | None = None,
-    matcher: str | None = None,
-    matcher_params: dict | None = None,
     enhance_params: dict | None = None,
-    check_rectification: bool = False,
-    fovea_px: float | None = None,
-    fovea_matcher: str | None = None,
     verify: bool = True,
-    max_megapixels: float | None = checks.DEFAULT_MAX_MEGAPIXELS,
-    postprocess: str = "none",
+    **keywords,
 ) -> PipelineResult:
     """Run one rectified pair through the named stages; every stage is timed.
 
-    ``preset`` (`hawkstereo.presets.PRESETS`: fast, hawk, best) fills the stage settings left as None;
-    without a preset they default to enhance none, upscale none, matcher sgbm.
+    ``settings`` (`hawkstereo.settings.PipelineSettings`) says what runs; the older keyword form
+    (``preset=..., enhance=..., matcher=..., matcher_params=..., fovea_px=..., check_rectification=...``)
+    is turned into one, with no preset and no rectification check unless given. ``preset``
+    (`hawkstereo.presets.PRESETS`: fast, hawk, best) fills the stage settings left as None; without a
+    preset they default to enhance none, upscale none, matcher sgbm.
 
     ``fovea_px``: with an upscaler, match at the fine grid only where the whole-frame match finds
     disparities at most this large (the far field, where resolution pays), and only on the tiles that
@@ -120,14 +116,20 @@ def run_pipeline(
     disparity after matching, before the checks, depth and uncertainty (the fine grid is left as matched
     when it differs from the native one); off by default, measured in docs/postprocess.md.
     """
-    from hawkstereo import postprocess as post
-    from hawkstereo import presets, uncertainty
+    if settings is None:
+        settings = PipelineSettings(**{"preset": None, "check_rectification": False, **keywords})
+    elif keywords:
+        raise TypeError(f"run_pipeline: give settings or keywords, not both (got {sorted(keywords)})")
+    return _run(left, right, calib, settings, enhance_params, verify)
 
-    stages = presets.resolve(
-        preset, enhance=enhance, upscale=upscale, matcher=matcher, fovea_px=fovea_px, fovea_matcher=fovea_matcher
-    )
+
+def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enhance_params, verify) -> PipelineResult:
+    from hawkstereo import postprocess as post
+    from hawkstereo import uncertainty
+
+    stages = settings.stages
     enhance, upscale, matcher = stages["enhance"], stages["upscale"], stages["matcher"]
-    fovea_px = stages["fovea_px"]
+    fovea_px, matcher_params, postprocess = stages["fovea_px"], settings.matcher_params, settings.postprocess
     left, right = prepare_pair(left, right, calib)
     if calib.max_disparity is not None and calib.max_disparity > left.shape[1]:
         raise HawkStereoError(
@@ -167,8 +169,8 @@ def run_pipeline(
     limited_fn, limited_params = (
         (deep_fn, deep_params) if learned_coarse and fovea_px is not None else (match_fn, matcher_params)
     )
-    checks.check_limits(left.shape, calib, upscale, limited_fn, limited_params, fovea_px, max_megapixels)
-    if check_rectification:
+    checks.check_limits(left.shape, calib, upscale, limited_fn, limited_params, fovea_px, settings.max_megapixels)
+    if settings.check_rectification:
         timed("check", check_rectified, left, right)
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
     source_names = [matcher]
@@ -216,7 +218,7 @@ def run_pipeline(
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
     config = {
-        "preset": preset,
+        "preset": settings.preset,
         "enhance": enhance,
         "upscale": upscale,
         "matcher": matcher,

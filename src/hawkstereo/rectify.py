@@ -92,7 +92,7 @@ class RawStereoCalibration:
             put("T_body_left", tb)
 
 
-def _build(source, **fields) -> RawStereoCalibration:
+def build_raw_calibration(source, **fields) -> RawStereoCalibration:
     """RawStereoCalibration whose validation messages name the file they came from."""
     try:
         return RawStereoCalibration(**fields)
@@ -173,7 +173,7 @@ def load_kalibr_pair(left_yaml: str | Path, right_yaml: str | Path) -> RawStereo
             "differ in resolution; both views must share one image size"
         )
     t_rl = np.linalg.inv(tb2) @ tb1
-    return _build(
+    return build_raw_calibration(
         f"{left_yaml},{right_yaml}",
         K_left=k1,
         dist_left=d1,
@@ -264,7 +264,7 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     rotation = values["R"]
     if rotation.size == 3:  # a Rodrigues vector, as solvePnP-style tools write
         rotation = cv2.Rodrigues(_finite_array(rotation, (3,), f"{path} field 'R'"))[0]
-    return _build(
+    return build_raw_calibration(
         path,
         K_left=values["K1"],
         dist_left=values["D1"],
@@ -274,32 +274,6 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
         T=values["T"],
         size=size,
     )
-
-
-def load_raw_calibration(spec: str | Path) -> RawStereoCalibration:
-    """What ``--rectify`` accepts: an OpenCV YAML/XML file, a EuRoC ``mav0`` folder (or the folder
-    holding it), or ``LEFT.yaml,RIGHT.yaml`` (two Kalibr sensor.yaml files); the OAK-D dump and ROS
-    CameraInfo YAML pairs through `calib_formats`."""
-    from hawkstereo.calib_formats import load_raw_spec
-
-    found = load_raw_spec(spec)
-    if found is not None:
-        return found
-    text = str(spec)
-    path = Path(text)
-    if "," in text and not path.exists():
-        parts = [p.strip() for p in text.split(",")]
-        if len(parts) != 2 or not all(parts):
-            raise HawkStereoError(f"calibration '{text}': expected LEFT.yaml,RIGHT.yaml (two files, one comma)")
-        return load_kalibr_pair(*parts)
-    if path.is_dir():
-        for mav0 in (path, path / "mav0"):
-            if (mav0 / "cam0" / "sensor.yaml").is_file():
-                return load_kalibr_pair(mav0 / "cam0" / "sensor.yaml", mav0 / "cam1" / "sensor.yaml")
-        raise HawkStereoError(f"calibration folder {path} holds no cam0/sensor.yaml; pass a EuRoC mav0 folder")
-    if not path.exists():
-        raise HawkStereoError(f"calibration file not found: {path}")
-    return load_opencv_stereo_yaml(path)
 
 
 # ---------------------------------------------------------------- rectification

@@ -112,17 +112,11 @@ def make_sequence(root: Path, frames: int, spec: Sequence = SEQUENCE) -> Path:
     return root
 
 
-def stage_settings(matcher: str) -> dict:
+def stage_settings(matcher: str):
     """`run_batch`'s settings: only the matcher, no enhancement, upscaling or rectification check."""
-    return {
-        "enhance": "none",
-        "upscale": "none",
-        "matcher": matcher,
-        "matcher_params": {},
-        "fovea_px": None,
-        "max_depth_m": None,
-        "check_rectified": False,
-    }
+    from hawkstereo.settings import PipelineSettings
+
+    return PipelineSettings(preset=None, matcher=matcher, check_rectification=False)
 
 
 # run

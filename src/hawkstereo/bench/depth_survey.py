@@ -76,7 +76,7 @@ def survey_pair(case: Case, out_dir: Path, enhance: str, upscale: str, matcher: 
     """One pair through `hawkstereo depth`'s library calls, its outputs in ``out_dir``; a refused pair is a row."""
     import numpy as np
 
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
     from hawkstereo.errors import HawkStereoError
     from hawkstereo.evaluation import finite_median
     from hawkstereo.imageio import read_grey

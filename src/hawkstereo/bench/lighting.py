@@ -35,7 +35,8 @@ import numpy as np
 
 from hawkstereo.bench import data_option, out_option
 from hawkstereo.bench.relight import CHANGES, DEFAULT_SEED, apply_change
-from hawkstereo.calib import StereoCalibration, load_calibration
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.calib_formats import load_calibration
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import read_grey
 

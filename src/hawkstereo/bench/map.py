@@ -93,11 +93,11 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.clouds import max_range_m
     from hawkstereo.mapping.report import map_summary
+    from hawkstereo.settings import PipelineSettings
 
     name, preset, enhance, upscale, fovea = method
-    config = MapConfig(
-        preset=preset, enhance=enhance, upscale=upscale, fovea_px=fovea, poses=poses, consistency=consistency
-    )
+    stages = PipelineSettings(preset=preset, enhance=enhance, upscale=upscale, fovea_px=fovea)
+    config = MapConfig(pipeline=stages, poses=poses, consistency=consistency)
     result = build_map(seq, config)
     native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
     summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 
@@ -18,38 +18,40 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
-from hawkstereo.transforms import invert, transform_points
-from hawkstereo.presets import DEFAULT_PRESET
 from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.settings import PipelineSettings, run_record
+from hawkstereo.transforms import invert, transform_points
 
 
 @dataclass(frozen=True)
 class MapConfig:
-    preset: str | None = DEFAULT_PRESET  # fills the stage settings left None (docs/presets.md)
-    enhance: str | None = None
-    upscale: str | None = None
-    matcher: str | None = None
-    matcher_params: dict = field(default_factory=dict)
-    fovea_px: float | None = None
-    fovea_matcher: str | None = None
+    pipeline: PipelineSettings = PipelineSettings()  # what each frame goes through (its depth limits gate the clouds)
     poses: str = "auto"  # auto | gt | imu | icp | gt+icp | imu+icp
     gate: CloudGate = CloudGate()
     voxel_m: float = 0.05
     min_frames: int = 2  # a voxel enters the map when this many frames saw it
     outlier_neighbours: int = 20
     outlier_std_ratio: float = 2.0
-    frames: tuple | None = None  # (start, stop, step) over the sequence's frames
+    frames: slice | None = None  # which of the sequence's frames (`options.parse_frames`)
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
 
-    def pipeline_kwargs(self) -> dict:
+    def cloud_gate(self) -> CloudGate:
+        """The gate with the pipeline settings' depth limits (--min-depth, --max-depth, --max-sigma) on it."""
+        p = self.pipeline
+        return replace(
+            self.gate,
+            min_depth_m=p.min_depth_m if p.min_depth_m is not None else self.gate.min_depth_m,
+            max_depth_m=p.max_depth_m if p.max_depth_m is not None else self.gate.max_depth_m,
+            max_sigma=p.sigma_limit if p.sigma_limit is not None else self.gate.max_sigma,
+        )
+
+    def record(self, seq: StereoSequence, pose_source: str) -> dict:
+        """map.json's ``config``: the run record every command writes, and the map's own settings."""
+        frames = None if self.frames is None else [self.frames.start, self.frames.stop, self.frames.step]
+        own = {k: v for k, v in asdict(self).items() if k not in ("pipeline", "frames", "gate")}
         return {
-            "preset": self.preset,
-            "enhance": self.enhance,
-            "upscale": self.upscale,
-            "matcher": self.matcher,
-            "matcher_params": dict(self.matcher_params),
-            "fovea_px": self.fovea_px,
-            "fovea_matcher": self.fovea_matcher,
+            **run_record(self.pipeline, seq.calib),
+            "map": {**own, "poses": pose_source, "frames": frames, "gate": asdict(self.cloud_gate())},
         }
 
 
@@ -143,30 +145,32 @@ def point_to_plane_residual(points_world: np.ndarray, target_pcd, max_distance_m
     return {"median_m": float(np.median(r)), "p90_m": float(np.percentile(r, 90)), "overlap": float(ok.mean())}
 
 
-def _process(seq: StereoSequence, k: int, config: MapConfig):
+def _process(seq: StereoSequence, k: int, config: MapConfig, gate: CloudGate):
     """Read and match frame k (runs in a worker thread)."""
     from hawkstereo.pipeline import run_pipeline
 
     start = time.perf_counter()
     left, right = seq.read(k)
-    result = run_pipeline(left, right, seq.calib, **config.pipeline_kwargs())
+    # the rectification was checked once for the recording (`build_map`), not per frame
+    result = run_pipeline(left, right, seq.calib, **config.pipeline.pipeline_kwargs(check_rectification=False))
     eta = result.disparity_fine.eta
-    sigma = result.depth_sigma_m if config.gate.use_pixel_sigma else None
-    cloud = frame_cloud(result.depth_m, result.calib, left, config.gate, eta, sigma_m=sigma)
+    sigma = result.depth_sigma_m if gate.use_pixel_sigma or gate.max_sigma else None
+    cloud = frame_cloud(result.depth_m, result.calib, left, gate, eta, sigma_m=sigma)
     return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
 
 
 def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=None) -> MapResult:
-    """Fuse the sequence's frames into one voxel map. ``progress(k)`` is called after each frame."""
+    """Fuse the sequence's frames into one voxel map. ``progress()`` is called after each frame."""
     t0 = time.perf_counter()
     source = resolve_pose_source(seq, config.poses)
+    indices = list(range(len(seq)))[config.frames or slice(None)]
+    if not indices:
+        raise HawkStereoError(f"{seq.root}: no frames selected (the sequence has {len(seq)})")
+    if config.pipeline.check_rectification:  # one calibration for every frame: check it once
+        seq.check_rectified(indices[0])
     prior, notes = prior_poses(seq, source)
     use_icp = source.endswith("icp")
-    indices = list(range(len(seq)))
-    if config.frames:
-        indices = indices[slice(*config.frames)]
-    if not indices:
-        raise HawkStereoError(f"{seq.root}: no frames selected")
+    gate = config.cloud_gate()
     vmap = VoxelMap(config.voxel_m)
     used = np.full((len(seq), 4, 4), np.nan)
     frames, skipped = [], []
@@ -177,7 +181,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
 
         def submit(pos):
             if pos < len(indices) and pos not in pending:
-                pending[pos] = pool.submit(_process, seq, indices[pos], config)
+                pending[pos] = pool.submit(_process, seq, indices[pos], config, gate)
 
         submit(0)
         for pos, k in enumerate(indices):
@@ -237,7 +241,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "min_frames": min_frames,
         "map_bytes": vmap.nbytes,
         "notes": seq.notes + notes,
-        "config": {**asdict(config), "poses": source},
+        "config": config.record(seq, source),
         "time_s": time.perf_counter() - t0,
     }
     return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud)

@@ -6,29 +6,7 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.cli import _parse_params, _preset_stage_options
-from hawkstereo.errors import HawkStereoError
-
-
-def _frames(spec: str | None):
-    if not spec:
-        return None
-    try:
-        parts = [int(p) if p else None for p in spec.split(":")]
-    except ValueError:
-        raise HawkStereoError(f"--frames '{spec}': expected START:STOP[:STEP] with integers, e.g. 0:100:2") from None
-    if len(parts) > 3 or (len(parts) == 3 and parts[2] is not None and parts[2] <= 0):
-        raise HawkStereoError(f"--frames '{spec}': expected START:STOP[:STEP] with a positive STEP")
-    return tuple(parts)
-
-
-def _positive(name):
-    def check(ctx, param, value):
-        if value is not None and not value > 0:
-            raise HawkStereoError(f"{name} must be positive, got {value}")
-        return value
-
-    return check
+from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, progress_option
 
 
 @click.command("map")
@@ -40,7 +18,7 @@ def _positive(name):
     default=None,
     help="output folder [default: out/map/<sequence name>]",
 )
-@_preset_stage_options
+@pipeline_options
 @click.option(
     "--poses",
     default="auto",
@@ -50,34 +28,31 @@ def _positive(name):
 @click.option(
     "--voxel",
     "voxel_m",
-    type=float,
+    type=PositiveFloat(),
     default=0.05,
     show_default=True,
-    callback=_positive("--voxel"),
     help="voxel size of the map (m)",
 )
 @click.option(
     "--min-frames",
-    type=int,
+    type=click.IntRange(min=1),
     default=2,
     show_default=True,
     help="a voxel enters the map when at least this many frames saw it",
 )
 @click.option(
     "--max-relative-sigma",
-    type=float,
+    type=PositiveFloat(),
     default=0.05,
     show_default=True,
-    callback=_positive("--max-relative-sigma"),
     help="keep points whose depth std is at most this fraction",
 )
 @click.option(
     "--sigma-d",
     "sigma_d_px",
-    type=float,
+    type=PositiveFloat(),
     default=0.25,
     show_default=True,
-    callback=_positive("--sigma-d"),
     help="disparity precision of the matcher at the native grid (px)",
 )
 @click.option(
@@ -85,15 +60,7 @@ def _positive(name):
     is_flag=True,
     help="gate and weight points by the pipeline's per-pixel depth sigma instead of the range limit alone",
 )
-@click.option(
-    "--max-depth",
-    "max_depth_m",
-    type=float,
-    default=None,
-    callback=_positive("--max-depth"),
-    help="drop points farther than this (m), on top of the precision limit",
-)
-@click.option("--frames", "frames_spec", default=None, metavar="START:STOP[:STEP]", help="use a slice of the frames")
+@frames_option
 @click.option("--trunks", is_flag=True, help="find tree trunks (trunks.csv) and score them against truth if any")
 @click.option("--consistency", is_flag=True, help="residual of each frame against the map before it (slower)")
 @click.option(
@@ -103,25 +70,18 @@ def _positive(name):
     default=None,
     help="also write a Rerun recording (.rrd)",
 )
-@click.option("--no-progress", is_flag=True)
+@progress_option
 def map_command(
     sequence,
     out_dir,
-    preset,
-    enhance,
-    upscale,
-    matcher,
-    params,
-    fovea_px,
-    fovea_matcher,
+    settings,
     poses,
     voxel_m,
     min_frames,
     max_relative_sigma,
     sigma_d_px,
     pixel_sigma,
-    max_depth_m,
-    frames_spec,
+    frames,
     trunks,
     consistency,
     rerun_path,
@@ -137,32 +97,16 @@ def map_command(
     from hawkstereo.outputs import output_set
     from hawkstereo.sequences import open_sequence
 
-    if min_frames < 1:
-        raise HawkStereoError(f"--min-frames must be at least 1, got {min_frames}")
     seq = open_sequence(sequence)
     out_dir = out_dir or Path("out/map") / seq.name
-    gate = CloudGate(
-        sigma_d_px=sigma_d_px,
-        max_relative_sigma=max_relative_sigma,
-        max_depth_m=max_depth_m,
-        use_pixel_sigma=pixel_sigma,
-    )
-    from hawkstereo.presets import DEFAULT_PRESET, resolve
-
-    resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any frame is read
+    gate = CloudGate(sigma_d_px=sigma_d_px, max_relative_sigma=max_relative_sigma, use_pixel_sigma=pixel_sigma)
     config = MapConfig(
-        preset=preset or DEFAULT_PRESET,
-        enhance=enhance,
-        upscale=upscale,
-        matcher=matcher,
-        matcher_params=_parse_params(params),
-        fovea_px=fovea_px,
-        fovea_matcher=fovea_matcher,
+        pipeline=settings,
         poses=poses,
         gate=gate,
         voxel_m=voxel_m,
         min_frames=min_frames,
-        frames=_frames(frames_spec),
+        frames=frames,
         consistency=consistency,
     )
     columns = (
@@ -173,7 +117,7 @@ def map_command(
         TextColumn("ETA"),
         TimeRemainingColumn(),
     )
-    total = len(range(len(seq))[slice(*config.frames)]) if config.frames else len(seq)
+    total = len(range(len(seq))[frames or slice(None)])
     with Progress(*columns, disable=no_progress, transient=True) as bar:
         task = bar.add_task(f"mapping {seq.name}", total=total)
         result = build_map(seq, config, progress=lambda: bar.advance(task))

@@ -25,6 +25,7 @@ import numpy as np
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.checks import local_std
 from hawkstereo.geometry import backproject
+from hawkstereo.uncertainty import sigma_gate
 
 
 @dataclass(frozen=True)
@@ -35,6 +36,7 @@ class CloudGate:
     max_depth_m: float | None = None  # a user's cap on top of the precision limit
     min_texture: float = 2.0  # grey-level std over 7x7: below it a match is a guess (sky, glare, black)
     use_pixel_sigma: bool = False  # gate and weight by the pipeline's per-pixel sigma (see above)
+    max_sigma: tuple[float, bool] | None = None  # --max-sigma (value, relative) on the pipeline's per-pixel sigma
 
 
 @dataclass(frozen=True)
@@ -66,15 +68,16 @@ def frame_cloud(
     limit = max_range_m(calib, gate, eta)
     z = depth_m
     keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= limit)
-    if sigma_m is not None:
-        with np.errstate(invalid="ignore"):
-            keep &= np.isfinite(sigma_m) & (sigma_m <= gate.max_relative_sigma * z)
+    if sigma_m is not None and gate.use_pixel_sigma:
+        keep &= sigma_gate(z, sigma_m, gate.max_relative_sigma, relative=True)
+    if sigma_m is not None and gate.max_sigma is not None:
+        keep &= sigma_gate(z, sigma_m, *gate.max_sigma)
     if gate.min_texture > 0:
         keep &= local_std(left, 7) >= gate.min_texture
     rows, cols = np.nonzero(keep)
     zs = z[rows, cols].astype(np.float64)
     xyz = backproject(rows, cols, zs, calib)
-    if sigma_m is not None:
+    if sigma_m is not None and gate.use_pixel_sigma:
         sigma = sigma_m[rows, cols].astype(np.float64)
     else:
         sigma = zs * zs * (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)

@@ -11,8 +11,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 from hawkstereo.sequences.base import ImuSamples, StereoSequence
+from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 
 POSE_SOURCES = ("auto", "gt", "imu", "icp", "imu+icp")
 

@@ -61,6 +61,17 @@ class StereoSequence:
             left, right = self.transform(left, right)
         return left, right
 
+    def check_rectified(self, index: int = 0) -> None:
+        """Refuse a recording whose frame ``index`` is not rectified: every frame shares the calibration, so
+        `batch` and `map` check one frame, not each (the check costs several times the matching)."""
+        from hawkstereo.pipeline import check_rectified
+
+        left, right = self.read(index)
+        try:
+            check_rectified(left, right)
+        except HawkStereoError as exc:
+            raise HawkStereoError(f"{self.root} (frame {index}): {exc}") from None
+
     def true_depth(self, index: int) -> np.ndarray | None:
         if not self.depth_paths or not self.depth_paths[index].is_file():
             return None

@@ -51,8 +51,8 @@ def _truth(mav: Path, times: np.ndarray, T_cam_rect: np.ndarray, T_body_cam0: np
 
 
 def read_euroc(root: Path) -> StereoSequence:
-    from hawkstereo.transforms import make_pose
     from hawkstereo.rectify import load_kalibr_pair, make_rectifier, rectify_pair
+    from hawkstereo.transforms import make_pose
 
     root = Path(root)
     mav = _mav0(root)

@@ -57,7 +57,7 @@ def _frame_times(root: Path, lefts: list[Path], info: dict, pose_times: np.ndarr
 
 
 def read_folder_sequence(root: Path) -> StereoSequence:
-    from hawkstereo.calib import load_calibration
+    from hawkstereo.calib_formats import load_calibration
     from hawkstereo.transforms import body_from_camera, interpolate_poses
 
     root = Path(root)

@@ -90,9 +90,10 @@ class VideoSequence(StereoSequence):
 def read_video(root: Path, calib=None) -> VideoSequence:
     import cv2
 
-    from hawkstereo.calib import StereoCalibration, load_calibration
-    from hawkstereo.transforms import body_from_camera
+    from hawkstereo.calib import StereoCalibration
+    from hawkstereo.calib_formats import load_calibration
     from hawkstereo.rectify import RawStereoCalibration, make_rectifier, rectify_pair
+    from hawkstereo.transforms import body_from_camera
 
     root = Path(root)
     capture = _open(root)

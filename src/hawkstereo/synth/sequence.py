@@ -39,7 +39,6 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.transforms import GRAVITY, body_from_camera, integrate_gyro, quaternion_wxyz
 
 
-
 @dataclass(frozen=True)
 class Trajectory:
     duration_s: float = 12.0
