@@ -69,8 +69,8 @@ class MapResult:
 
 
 def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
-    if requested not in POSE_SOURCES + ("gt+icp",):
-        raise HawkStereoError(f"--poses '{requested}' is unknown; use one of {', '.join(POSE_SOURCES + ('gt+icp',))}")
+    if requested not in POSE_SOURCES:
+        raise HawkStereoError(f"--poses '{requested}' is unknown; use one of {', '.join(POSE_SOURCES)}")
     has_truth, has_imu = seq.truth_poses is not None, seq.imu is not None
     if requested == "auto":
         return "gt" if has_truth else "imu" if has_imu else "icp"
@@ -159,6 +159,27 @@ def _process(seq: StereoSequence, k: int, config: MapConfig, gate: CloudGate):
     return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
 
 
+def _align(vmap, cloud, pose, row: dict, config: MapConfig, use_icp: bool, has_prior: bool):
+    """The frame's consistency with the map and its ICP refinement (into ``row``); (pose, '' or why the frame
+    has no pose: ICP refused and no other source gives one, so fusing it would smear the map)."""
+    world = transform_points(pose, cloud.xyz).astype(np.float64)
+    target = _map_target(vmap, world)
+    if config.consistency:
+        row["consistency"] = point_to_plane_residual(world, target, 4 * config.voxel_m)
+    if not use_icp:
+        return pose, ""
+    icp = refine_icp(cloud.xyz, target, pose, voxel_m=config.voxel_m, keep_rotation=has_prior)
+    row["icp"] = {
+        "accepted": icp.accepted,
+        "fitness": icp.fitness,
+        "inlier_rmse_m": icp.inlier_rmse_m,
+        "reason": icp.reason,
+    }
+    if not icp.accepted and not has_prior:
+        return pose, f"no pose: ICP refused ({icp.reason}) and the sequence has no other pose source"
+    return icp.pose, ""
+
+
 def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=None) -> MapResult:
     """Fuse the sequence's frames into one voxel map. ``progress()`` is called after each frame."""
     t0 = time.perf_counter()
@@ -207,19 +228,11 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 **info,
             }
             if (use_icp or config.consistency) and len(vmap):
-                world = transform_points(pose, cloud.xyz).astype(np.float64)
-                target = _map_target(vmap, world)
-                if config.consistency:
-                    row["consistency"] = point_to_plane_residual(world, target, 4 * config.voxel_m)
-                if use_icp:
-                    icp = refine_icp(cloud.xyz, target, pose, voxel_m=config.voxel_m, keep_rotation=prior is not None)
-                    pose = icp.pose
-                    row["icp"] = {
-                        "accepted": icp.accepted,
-                        "fitness": icp.fitness,
-                        "inlier_rmse_m": icp.inlier_rmse_m,
-                        "reason": icp.reason,
-                    }
+                pose, refused = _align(vmap, cloud, pose, row, config, use_icp, has_prior=prior is not None)
+                if refused:
+                    skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": refused})
+                    _tick(progress)
+                    continue
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m)
             if first_cloud is None:

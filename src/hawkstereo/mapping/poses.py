@@ -14,7 +14,7 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.sequences.base import ImuSamples, StereoSequence
 from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 
-POSE_SOURCES = ("auto", "gt", "imu", "icp", "imu+icp")
+POSE_SOURCES = ("auto", "gt", "imu", "icp", "gt+icp", "imu+icp")
 
 
 @dataclass(frozen=True)
@@ -121,7 +121,12 @@ def refine_icp(
     attitude is better than ICP's (the IMU's: on foliage, 6-DoF ICP turned a 1.4 deg attitude
     error into 23 deg on the synthetic orchard, docs/map.md).
 
-    Gate: the fine stage's fitness (share of frame points with a map point within the
+    6-DoF ICP minimises a Tukey-weighted point-to-plane cost (a robust kernel: points of another
+    surface within the correspondence distance, foliage that moved, do not pull the pose).
+
+    Gate: the geometry must constrain every direction of the motion solved for (a lone plane
+    leaves two translations and a rotation free: ICP then reports fitness 1.0 for any slide along
+    it), the fine stage's fitness (share of frame points with a map point within the
     correspondence distance) at least ``min_fitness``, its inlier RMSE under half that distance,
     and a correction no larger than the prior can be wrong by; otherwise the prior is kept and
     the reason reported.
@@ -147,10 +152,14 @@ def refine_icp(
                 target_pcd,
                 distance,
                 pose,
-                reg.TransformationEstimationPointToPlane(),
+                reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=distance / 2)),
                 reg.ICPConvergenceCriteria(max_iteration=30),
             )
             pose = result.transformation
+    if not keep_rotation:
+        weak = unconstrained(src, target_pcd, pose, 4 * voxel_m)
+        if weak:
+            return IcpResult(prior, False, float(result.fitness), float(result.inlier_rmse), weak)
     delta = invert(prior) @ pose
     moved_m = float(np.linalg.norm(delta[:3, 3]))
     turned_deg = float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude()))
@@ -183,10 +192,36 @@ def _translation_icp(src, target, pose: np.ndarray, distance: float, iterations:
         n = normals[corr[:, 1]]
         r = np.einsum("ij,ij->i", p - tgt_xyz[corr[:, 1]], n)
         A = n.T @ n
-        if np.linalg.eigvalsh(A)[0] < 0.02 * len(corr):
+        if np.linalg.eigvalsh(A)[0] < MIN_CONSTRAINT * len(corr):
             return None
         step = np.linalg.solve(A, -(n * r[:, None]).sum(axis=0))
         pose[:3, 3] += step
         if np.linalg.norm(step) < 1e-4:
             break
     return pose
+
+
+# Smallest share of the correspondences' point-to-plane information a direction of motion must have
+# (an eigenvalue of sum n n^T over their count: 1/3 for normals spread evenly, 0 for one plane).
+MIN_CONSTRAINT = 0.02
+
+
+def unconstrained(src, target, pose: np.ndarray, distance: float) -> str:
+    """Why the correspondences of ``src`` (at ``pose``) on ``target`` leave a direction of 6-DoF motion
+    free ('' when none): the eigenvalues of the point-to-plane information, translation block
+    sum n n^T and rotation block sum (p x n)(p x n)^T about the points' centroid (scaled by their spread)."""
+    import open3d as o3d
+
+    corr = np.asarray(o3d.pipelines.registration.evaluate_registration(src, target, distance, pose).correspondence_set)
+    if len(corr) < 50:
+        return "too few correspondences to judge the geometry"
+    p = np.asarray(src.points)[corr[:, 0]] @ pose[:3, :3].T + pose[:3, 3]
+    n = np.asarray(target.normals)[corr[:, 1]]
+    if np.linalg.eigvalsh(n.T @ n)[0] < MIN_CONSTRAINT * len(corr):
+        return "geometry constrains the translation poorly (one plane?)"
+    centred = p - p.mean(axis=0)
+    spread = np.sqrt((centred**2).sum(axis=1).mean())
+    lever = np.cross(centred / spread, n)
+    if np.linalg.eigvalsh(lever.T @ lever)[0] < MIN_CONSTRAINT * len(corr):
+        return "geometry constrains the rotation poorly (one plane or a line?)"
+    return ""
