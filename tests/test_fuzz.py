@@ -273,6 +273,8 @@ def test_registry_names(spec):
 
     for registry in (ENHANCERS, UPSCALERS, MATCHERS):
         fn = answers_or_refuses(registry.get, spec)
+        # a registered name builds a stage; anything else (a factory with a missing file included) is refused
+        assert (fn is not None) == (spec.strip() in registry.names() and spec.strip() != "onnx"), (registry.kind, spec)
         assert fn is None or callable(fn)
 
 
@@ -293,15 +295,29 @@ def test_registry_names(spec):
 )
 def test_matcher_parameters(items, matcher):
     from hawkstereo.calib import StereoCalibration
-    from hawkstereo.cli import _parse_params
+    from hawkstereo.options import parse_params
     from hawkstereo.stereo.classic import BM_PARAMS, SGBM_PARAMS, resolve_params
 
-    params = answers_or_refuses(_parse_params, tuple(items))
+    params = answers_or_refuses(parse_params, tuple(items))
+
+    def number(text):
+        try:
+            float(text)
+            return True
+        except ValueError:
+            return False
+
+    # NAME=NUMBER items are parsed (a parser that refused everything would fail here), anything else refused
+    well_formed = all("=" in item and number(item.partition("=")[2]) for item in items)
+    assert (params is not None) == well_formed, items
     if params is None:
         return
     calib = StereoCalibration(fx=100, fy=100, cx=50, cy=50, baseline_m=0.1, width=640, height=480)
     specs = BM_PARAMS if matcher == "bm" else SGBM_PARAMS
-    answers_or_refuses(resolve_params, specs, params, calib, 1.0, 640)
+    resolved = answers_or_refuses(resolve_params, specs, params, calib, 1.0, 640)
+    if resolved is not None:  # what the matcher gets is finite and within each parameter's range
+        assert all(np.isfinite(v) for v in resolved.values())
+        assert resolved["num_disparities"] % 16 == 0 and resolved["num_disparities"] > 0
 
 
 @FUZZ
@@ -314,8 +330,8 @@ def test_fovea_and_thresholds(value, upscale, fovea):
     import click
 
     from hawkstereo.checks import check_fovea
-    from hawkstereo.cli import PositiveFloat
     from hawkstereo.evaluation import configs
+    from hawkstereo.options import PositiveFloat
 
     answers_or_refuses(check_fovea, value, upscale)
     answers_or_refuses(configs, ["none"], [upscale], ["sgbm"], fovea)

@@ -220,14 +220,23 @@ def test_frames_without_pose_are_skipped_and_reported(tmp_path):
         assert (out / name).is_file(), name
 
 
-def test_bad_pose_requests_exit_2(tmp_path):
+def test_bad_pose_requests_exit_2(tmp_path, capsys):
+    """Each bad request is one line naming what is missing, exit 2, and no output folder."""
     from hawkstereo.cli import main
 
     plane_sequence(tmp_path / "seq", poses=False)
-    assert main(["map", str(tmp_path / "seq"), "--out", str(tmp_path / "a"), "--poses", "gt", "--no-progress"]) == 2
-    assert main(["map", str(tmp_path / "seq"), "--out", str(tmp_path / "b"), "--poses", "imu", "--no-progress"]) == 2
+    for out, extra, needle in (
+        ("a", ["--poses", "gt"], "--poses gt needs poses"),
+        ("b", ["--poses", "imu"], "--poses imu needs IMU samples"),
+        ("c", ["--frames", "a:b"], "--frames 'a:b'"),
+        ("d", ["--poses", "slam"], "--poses 'slam' is unknown"),
+    ):
+        assert main(["map", str(tmp_path / "seq"), "--out", str(tmp_path / out), "--no-progress", *extra]) == 2
+        err = capsys.readouterr().err
+        assert needle in err and len(err.strip().splitlines()) == 1, err
+        assert not (tmp_path / out).exists()
     assert main(["map", str(tmp_path / "nowhere"), "--no-progress"]) == 2
-    assert main(["map", str(tmp_path / "seq"), "--out", str(tmp_path / "c"), "--frames", "a:b"]) == 2
+    assert "nowhere" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------- outputs re-read by their own libraries

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import measured
+from hawkstereo.calib import StereoCalibration
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.metrics import disparity_metrics
@@ -13,8 +14,23 @@ from hawkstereo.pipeline import run_pipeline
 from hawkstereo.postprocess import POSTPROCESSORS, apply, check_supported, fill_rows, median_valid
 
 
-def test_names():
-    assert POSTPROCESSORS == ("none", "wls", "median", "fill")
+def test_every_named_postprocessor_runs_and_none_is_the_identity():
+    """Each name `--postprocess` offers has an implementation that keeps the grid and the valid values'
+    range; an unknown name is refused in one line."""
+    from hawkstereo.postprocess import check_name
+
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 255, (48, 64), dtype=np.uint8)
+    right = np.roll(left, -4, axis=1)
+    disp = np.full(left.shape, 4.0, np.float32)
+    disp[10:14, 20:30] = np.nan
+    calib = StereoCalibration(100, 100, 32, 24, 0.1, width=64, height=48)
+    for name in POSTPROCESSORS:
+        out = apply(name, disp, left, right, matcher="sgbm", calib=calib, params={})
+        assert out.shape == disp.shape and np.nanmin(out) >= 0 and np.nanmax(out) <= 8, name
+    np.testing.assert_array_equal(apply("none", disp, left, right, matcher="sgbm", calib=calib, params={}), disp)
+    with pytest.raises(HawkStereoError, match="blur"):
+        check_name("blur")
 
 
 def test_median_keeps_nan_and_removes_an_isolated_spike():

@@ -26,8 +26,16 @@ def run(args, capsys):
 
 
 def test_preset_table_and_resolution():
-    assert set(PRESETS) == {"fast", "hawk", "best"} and DEFAULT_PRESET == "hawk"
-    assert "hitnet" not in PRESETS["hawk"]["matcher"]  # the default needs no model file
+    from hawkstereo.enhance import ENHANCERS
+    from hawkstereo.stereo import MATCHERS
+    from hawkstereo.upscale import UPSCALERS
+
+    # every stage a preset names is one the registries can build, so `--preset X` never fails on a name
+    for name, stages in PRESETS.items():
+        assert stages["enhance"] in ENHANCERS.names() and stages["upscale"] in UPSCALERS.names(), name
+        assert {stages["matcher"], stages["fovea_matcher"] or stages["matcher"]} <= set(MATCHERS.names()), name
+        assert stages["fovea_px"] is None or stages["upscale"] != "none", name  # a fovea needs an upscaler
+    assert DEFAULT_PRESET in PRESETS and "hitnet" not in PRESETS[DEFAULT_PRESET]["matcher"]  # needs no model file
     assert resolve(None)["matcher"] == "sgbm"  # the API without a preset: unchanged defaults
     hawk = resolve("hawk", matcher="sgbm")
     assert hawk["matcher"] == "sgbm" and hawk["enhance"] == PRESETS["hawk"]["enhance"]
@@ -192,7 +200,8 @@ def test_tiled_hitnet_beats_squeezing(motorcycle):
     tiled = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, matcher="hitnet-tiled")
     b_s = disparity_metrics(squeezed.disparity.values, motorcycle.gt)["bad3"]
     b_t = disparity_metrics(tiled.disparity.values, motorcycle.gt)["bad3"]
-    assert b_t == measured(5.11) and b_s == measured(11.27)
+    # the squeezed run's own bad-3 is pinned once, in test_learned; here the claim: tiles halve it
+    assert b_t == measured(5.11) and b_t < 0.5 * b_s
     fair = far_field_common(
         {"s": squeezed.disparity.values, "t": tiled.disparity.values}, motorcycle.gt, motorcycle.calib, 10.0
     )
