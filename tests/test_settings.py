@@ -18,6 +18,15 @@ from test_batch import folder_sequence
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 
+def strict_json(path):
+    """The file as a strict JSON parser (JavaScript's, jq) reads it: NaN or Infinity is an error."""
+
+    def refuse(constant):
+        raise ValueError(f"{path} holds {constant}, which strict JSON parsers reject")
+
+    return json.loads(Path(path).read_text(), parse_constant=refuse)
+
+
 def test_settings_resolve_the_preset_and_refuse_bad_values_at_once():
     record = PipelineSettings(matcher="bm").record()
     assert record["preset"] == "hawk" and record["matcher"] == "bm"
@@ -78,10 +87,10 @@ def test_depth_and_batch_write_one_summary_layout(tmp_path):
     src = folder_sequence(tmp_path / "seq", n=1)
     stages = ["--enhance", "none", "--upscale", "none", "--matcher", "bm", "--postprocess", "median"]
     assert main(["batch", str(src), "--out", str(tmp_path / "b"), *stages, "--min-depth", "0.5"]) == 0
-    frame = json.loads((tmp_path / "b" / "frames" / "000000" / "frame.json").read_text())
+    frame = strict_json(tmp_path / "b" / "frames" / "000000" / "frame.json")
     left, right = sorted((src / "left").iterdir())[0], sorted((src / "right").iterdir())[0]
     assert main(["depth", str(left), str(right), "--calib", str(src / "calib.txt"), "--out", str(tmp_path / "d")]) == 0
-    summary = json.loads((tmp_path / "d" / "summary.json").read_text())
+    summary = strict_json(tmp_path / "d" / "summary.json")
     assert set(frame) - {"index", "t_ns"} == set(summary)
     assert frame["settings"]["postprocess"] == "median" and frame["settings"]["min_depth_m"] == 0.5
     assert frame["pipeline"]["postprocess"] == "median"  # what ran is what was asked
@@ -99,7 +108,7 @@ def test_map_json_records_what_ran(tmp_path):
     seq_dir = tmp_path / "seq"
     plane_sequence(seq_dir)
     assert main(["map", str(seq_dir), "--out", str(tmp_path / "m"), "--preset", "fast", "--no-progress"]) == 0
-    config = json.loads((tmp_path / "m" / "map.json").read_text())["config"]
+    config = strict_json(tmp_path / "m" / "map.json")["config"]
     assert config["settings"]["matcher"] == PRESETS["fast"]["matcher"]  # stages resolved, not null
     assert config["calibration"]["format"] == "middlebury" and config["map"]["poses"] in ("gt", "imu", "icp")
 
@@ -205,3 +214,12 @@ def test_no_module_imports_a_room_above_its_own():
         if _room(dep) < _room(module) and dep != "hawkstereo"
     ]
     assert upward == []
+
+
+def test_json_outputs_are_strict(tmp_path):
+    import numpy as np
+
+    from hawkstereo.imageio import write_json
+
+    write_json(tmp_path / "a.json", {"nan": float("nan"), "inf": [np.float32("inf"), np.int64(3)], "ok": 1.5})
+    assert strict_json(tmp_path / "a.json") == {"nan": None, "inf": [None, 3], "ok": 1.5}

@@ -99,7 +99,7 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, job: dic
 
 
 def _run(seq, index: int, folder: Path, job: dict) -> dict:
-    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.imageio import write_json
     from hawkstereo.outputs import depth_summary, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
@@ -111,7 +111,7 @@ def _run(seq, index: int, folder: Path, job: dict) -> dict:
         written = write_depth_outputs(staging, result, left, **settings.output_limits())
         frame = {"index": index, "t_ns": int(seq.times_ns[index])}
         frame.update(depth_summary(result, written, settings, job["record"]["calibration"]["file"]))
-        atomic_write_text(staging / "frame.json", json.dumps(frame, indent=2) + "\n")
+        write_json(staging / "frame.json", frame)
     return {
         "points": written["points"],
         "density": round(float(written["density"]), 4),
@@ -347,9 +347,9 @@ def _summary(seq, source, out_dir, job, options, records, wall, how, version) ->
 
 
 def _write_summary(out_dir: Path, summary: dict) -> None:
-    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.imageio import atomic_write_text, write_json
 
-    atomic_write_text(out_dir / "summary.json", json.dumps(summary, indent=2, default=str) + "\n")
+    write_json(out_dir / "summary.json", summary)
     calibration = summary["calibration"]
     lines = [
         f"# hawkstereo batch: {Path(summary['source']).name}",

@@ -4,7 +4,6 @@ internal error in one line and exit code 1, its traceback in a log file (on stde
 from __future__ import annotations
 
 import importlib
-import json
 import os
 import sys
 from pathlib import Path
@@ -115,7 +114,7 @@ def _split(values: tuple[str, ...]) -> list[str]:
 def depth(left, right, calib_path, rectify_spec, out_dir, settings, strict):
     """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
     from hawkstereo.calib_formats import load_calibration
-    from hawkstereo.imageio import atomic_write_text, read_grey
+    from hawkstereo.imageio import read_grey, write_json
     from hawkstereo.outputs import DEPTH_FILES, depth_summary, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
@@ -141,7 +140,7 @@ def depth(left, right, calib_path, rectify_spec, out_dir, settings, strict):
         if strict and written["warnings"]:
             raise HawkStereoError(f"{written['warnings'][0]['message']} (--strict: nothing written)")
         summary = depth_summary(result, written, settings)
-        atomic_write_text(staging / "summary.json", json.dumps(summary, indent=2) + "\n")
+        write_json(staging / "summary.json", summary)
     _echo_warnings(summary["warnings"])
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
     median = "n/a" if summary["median_depth_m"] is None else f"{summary['median_depth_m']:.2f} m"

@@ -97,12 +97,6 @@ def matching_calibration(pair: GTPair) -> tuple[StereoCalibration, bool]:
     return stand_in, False
 
 
-def evaluate_pair(
-    pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None, image_dir: Path | None = None
-) -> dict:
-    return _evaluate_pair(pair, config, far_threshold_px, matcher_params, image_dir)[0]
-
-
 def _evaluate_pair(
     pair: GTPair, config: dict, far_threshold_px: float = 10.0, matcher_params=None, image_dir: Path | None = None
 ):

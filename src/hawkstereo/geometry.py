@@ -58,10 +58,6 @@ def point_cloud(
     return PointCloud(xyz, colors.astype(np.float32), np.stack([rows, cols], axis=1).astype(np.int32))
 
 
-def to_open3d(cloud: PointCloud):
-    return _open3d_cloud(cloud.xyz, cloud.colors)
-
-
 def _open3d_cloud(xyz: np.ndarray, colors: np.ndarray):
     import open3d as o3d
 

@@ -6,6 +6,7 @@ as float32 pixels with NaN for unknown, whatever the file's encoding.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -61,6 +62,29 @@ def write_atomically(path: Path, write) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def json_safe(value):
+    """``value`` with NaN and infinities as None and numpy scalars/arrays as Python numbers/lists, so that
+    strict JSON parsers (JavaScript's, jq, Go's) read what the tool writes."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if value is None or isinstance(value, (str, int, float, bool)):
+        return value
+    return str(value)
+
+
+def write_json(path: Path, value, indent: int = 2) -> None:
+    """Strict JSON (no NaN), written atomically."""
+    atomic_write_text(Path(path), json.dumps(json_safe(value), indent=indent, allow_nan=False) + "\n")
 
 
 def write_image(path: Path, image: np.ndarray) -> None:

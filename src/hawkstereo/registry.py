@@ -26,12 +26,6 @@ class Registry:
     def names(self) -> list[str]:
         return sorted(self._entries)
 
-    def register(self, name: str, target: str, argument: str | None = None) -> None:
-        """``argument``: what the name's argument is (e.g. "PATH") when the target is a factory."""
-        self._entries[name] = target
-        if argument:
-            self._factories[name] = argument
-
     def get(self, spec: str) -> Callable[..., Any]:
         """Return the callable for ``spec`` ("name" or "name:argument")."""
         if not isinstance(spec, str):

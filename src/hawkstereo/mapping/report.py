@@ -2,13 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import math
 import resource
 from pathlib import Path
 
 import numpy as np
 
+from hawkstereo.imageio import write_json
 from hawkstereo.mapping import evaluate
 from hawkstereo.mapping.build import MapResult
 from hawkstereo.mapping.export import render_views, write_las, write_open3d_cloud, write_rerun, write_trajectory
@@ -97,7 +97,6 @@ def write_map_outputs(
     out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *, rerun_path: Path | None = None
 ) -> list[str]:
     """map.ply, map.pcd, map.las, trajectory.csv, trunks.csv, PNG views (and .rrd) into ``out``."""
-    from hawkstereo.imageio import atomic_write_text
 
     files = []
     if len(result.xyz):
@@ -123,13 +122,6 @@ def write_map_outputs(
     if rerun_path is not None:
         write_rerun(rerun_path, result.xyz, result.intensity, result.poses[used, :3, 3], result.frames)
     summary["files"] = files + ["map.json"]
-    atomic_write_text(out / "map.json", json.dumps(summary, indent=1, default=_json_default) + "\n")
+    write_json(out / "map.json", summary, indent=1)
     return summary["files"]
 
-
-def _json_default(value):
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)

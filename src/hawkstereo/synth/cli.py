@@ -45,7 +45,7 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
     show_default=True,
     help="textures and meshes cache",
 )
-@click.option("--no-progress", is_flag=True)
+@click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
 def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bounces, cache_dir, no_progress):
     """Render synthetic orchard stereo pairs (OAK-D rig, 800p and binned 400p) with exact GT."""
     from hawkstereo.synth.orchard import generate_orchard
@@ -111,7 +111,7 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
     default=Path(".hawkstereo_cache"),
     show_default=True,
 )
-@click.option("--no-progress", is_flag=True)
+@click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
 def synth_sequence_command(
     out_dir,
     frames,
