@@ -38,6 +38,20 @@ def run(args, capsys):
     return code, out, err
 
 
+def depth_args(pair_dir, *extra):
+    """`hawkstereo depth` on the test pair into pair_dir/o."""
+    return [
+        "depth",
+        pair_dir / "im0.png",
+        pair_dir / "im1.png",
+        "--calib",
+        pair_dir / "calib.txt",
+        "--out",
+        pair_dir / "o",
+        *extra,
+    ]
+
+
 def one_line(err: str, prefix: str = "hawkstereo: error:") -> bool:
     return err.count("\n") == 1 and err.startswith(prefix) and "Traceback" not in err
 
@@ -124,19 +138,7 @@ def test_bad_calibration_values_name_the_file(tmp_path, name, text, needle):
     ],
 )
 def test_bad_stage_options_are_one_line(pair_dir, capsys, option):
-    code, _, err = run(
-        [
-            "depth",
-            pair_dir / "im0.png",
-            pair_dir / "im1.png",
-            "--calib",
-            pair_dir / "calib.txt",
-            "--out",
-            pair_dir / "o",
-            *option,
-        ],
-        capsys,
-    )
+    code, _, err = run(depth_args(pair_dir, *option), capsys)
     assert code == 2 and one_line(err), err
     assert not (pair_dir / "o").exists()
 
@@ -397,15 +399,7 @@ def test_internal_error_is_one_line_exit_1_with_a_log(pair_dir, capsys, monkeypa
         return 1 / 0
 
     monkeypatch.setattr(hawkstereo.pipeline, "run_pipeline", broken)
-    args = [
-        "depth",
-        pair_dir / "im0.png",
-        pair_dir / "im1.png",
-        "--calib",
-        pair_dir / "calib.txt",
-        "--out",
-        pair_dir / "o",
-    ]
+    args = depth_args(pair_dir)
     code, _, err = run(args, capsys)
     assert code == 1 and one_line(err, "hawkstereo: internal error: ZeroDivisionError")
     log = Path(err.split("the traceback is in ")[1].split(" ")[0])

@@ -105,19 +105,26 @@ class StereoCalibration:
         """
         if eta <= 0:
             raise HawkStereoError(f"scale factor eta must be positive, got {eta}")
-        return StereoCalibration(
-            fx=self.fx * eta,
-            fy=self.fy * eta,
-            cx=eta * (self.cx + 0.5) - 0.5,
-            cy=eta * (self.cy + 0.5) - 0.5,
-            baseline_m=self.baseline_m,
-            doffs=self.doffs * eta,
-            width=None if self.width is None else int(round(self.width * eta)),
-            height=None if self.height is None else int(round(self.height * eta)),
-            max_disparity=None if self.max_disparity is None else self.max_disparity * eta,
-            min_disparity=None if self.min_disparity is None else self.min_disparity * eta,
-            source_file=self.source_file,
-            source_format=self.source_format,
+        return self.resampled(eta, eta)
+
+    def resampled(self, sx: float, sy: float) -> StereoCalibration:
+        """The same rig after resampling both views by ``sx`` across and ``sy`` down (pixel centres as in
+        `scaled`); disparities scale with ``sx``."""
+
+        def times(value, s):
+            return None if value is None else value * s
+
+        return replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=sx * (self.cx + 0.5) - 0.5,
+            cy=sy * (self.cy + 0.5) - 0.5,
+            doffs=self.doffs * sx,
+            width=None if self.width is None else int(round(self.width * sx)),
+            height=None if self.height is None else int(round(self.height * sy)),
+            max_disparity=times(self.max_disparity, sx),
+            min_disparity=times(self.min_disparity, sx),
         )
 
     @property
@@ -194,6 +201,32 @@ def read_calibration_text(path: Path) -> str:
         raise HawkStereoError(f"calibration file not found: {path}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise HawkStereoError(f"cannot read calibration file {path}: {exc}") from None
+
+
+def read_calibration_mapping(path, syntax: str, what: str) -> dict:
+    """A calibration file holding one JSON or YAML (``syntax``) mapping, parsed; ``what`` names the format
+    in the refusal when the file holds something else."""
+    text = read_calibration_text(path)
+    if syntax == "json":
+        try:
+            values = json.loads(text)
+        except (ValueError, RecursionError) as exc:  # JSONDecodeError is a ValueError
+            raise HawkStereoError(f"calibration {path} is not valid JSON ({exc}); fix the file") from None
+    else:
+        import yaml
+
+        # EuRoC/Kalibr files start with OpenCV's '%YAML:1.0', which PyYAML rejects as a directive: drop it.
+        text = "\n".join(line for line in text.splitlines() if not line.startswith("%YAML"))
+        try:
+            values = yaml.safe_load(text)
+        except (yaml.YAMLError, RecursionError) as exc:
+            reason = str(exc).splitlines()[0]
+            raise HawkStereoError(f"calibration {path} is not valid YAML ({reason}); fix the file") from None
+    if not isinstance(values, dict):
+        raise HawkStereoError(
+            f"calibration {path} must hold {what} (key: value pairs); it holds a {type(values).__name__}"
+        )
+    return values
 
 
 def _numbers(text: str, key: str, path: Path, count: int | None = None) -> list[float]:
@@ -360,15 +393,7 @@ def _json_number(values: dict, key: str, path: Path, default=None):
 def load_depthai_json(path: str | Path) -> StereoCalibration:
     """DepthAI / stereodemo JSON: fx, fy, cx0, cx1, cy, baseline_meters, width, height."""
     path = Path(path)
-    try:
-        values = json.loads(read_calibration_text(path))
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
-    if not isinstance(values, dict):
-        raise HawkStereoError(
-            f"calibration {path} must hold a JSON object with fx, cx0, cy, baseline_meters; it holds a "
-            f"{type(values).__name__}"
-        )
+    values = read_calibration_mapping(path, "json", "a JSON object with fx, cx0, cy, baseline_meters")
     for key in ("fx", "cx0", "cy", "baseline_meters"):
         _require(values, key, path, "DepthAI stereo calibration")
     fx, cx0 = _json_number(values, "fx", path), _json_number(values, "cx0", path)

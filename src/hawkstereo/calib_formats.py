@@ -16,7 +16,6 @@ resolution, ``dump.json@400P@CAM_B,CAM_C`` also the sockets; ``left.yaml,right.y
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from pathlib import Path
@@ -31,6 +30,7 @@ from hawkstereo.calib import (
     load_karlsruhe_calib,
     load_kitti_calib,
     load_middlebury_calib,
+    read_calibration_mapping,
     read_calibration_text,
 )
 from hawkstereo.errors import HawkStereoError
@@ -113,11 +113,8 @@ def is_oakd_dump(text: str) -> bool:
 
 
 def _oakd_json(path: Path) -> dict:
-    try:
-        values = json.loads(read_calibration_text(path))
-    except (json.JSONDecodeError, RecursionError) as exc:
-        raise HawkStereoError(f"calibration {path} is not valid JSON: {exc}") from None
-    if not isinstance(values, dict) or not isinstance(values.get("cameraData"), list):
+    values = read_calibration_mapping(path, "json", "an OAK-D device calibration")
+    if not isinstance(values.get("cameraData"), list):
         raise HawkStereoError(f"calibration {path} is no OAK-D device calibration (no 'cameraData' list)")
     return values
 
@@ -252,15 +249,8 @@ def camera_distortion(model, coeffs, where: str) -> np.ndarray:
 
 def load_ros_camera_yaml(path: str | Path) -> dict:
     """One camera of camera_calibration's YAML: {'size', 'K', 'D', 'R', 'P'} (float64 arrays)."""
-    import yaml
-
     path = Path(path)
-    try:
-        values = yaml.safe_load(read_calibration_text(path))
-    except (yaml.YAMLError, RecursionError) as exc:
-        raise HawkStereoError(f"calibration {path} is not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(values, dict):
-        raise HawkStereoError(f"calibration {path} is no ROS CameraInfo YAML (no key: value mapping)")
+    values = read_calibration_mapping(path, "yaml", "a ROS CameraInfo YAML")
     try:
         size = (int(values["image_width"]), int(values["image_height"]))
     except (KeyError, TypeError, ValueError, OverflowError):

@@ -112,19 +112,7 @@ def motorcycle_640x400():
 
     pair = motorcycle_skimage()
     left, right = (cv2.resize(v, (640, 400), interpolation=cv2.INTER_AREA) for v in (pair.left, pair.right))
-    sx, sy = 640 / pair.left.shape[1], 400 / pair.left.shape[0]
-    c = pair.calib
-    calib = StereoCalibration(
-        fx=c.fx * sx,
-        fy=c.fy * sy,
-        cx=sx * (c.cx + 0.5) - 0.5,
-        cy=sy * (c.cy + 0.5) - 0.5,
-        baseline_m=c.baseline_m,
-        doffs=c.doffs * sx,
-        width=640,
-        height=400,
-        max_disparity=c.max_disparity * sx,
-    )
+    calib = pair.calib.resampled(640 / pair.left.shape[1], 400 / pair.left.shape[0])
     return left, right, calib
 
 

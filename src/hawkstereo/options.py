@@ -179,3 +179,26 @@ frames_option = click.option(
     help="only these frames (a Python slice, e.g. 0:100:2, or one index)",
 )
 progress_option = click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
+
+
+def cache_option(help: str):
+    """``--cache``: where renders, textures and meshes are kept between runs (.hawkstereo_cache)."""
+    from pathlib import Path
+
+    kind = click.Path(file_okay=False, path_type=Path)
+    return click.option(
+        "--cache", "cache_dir", type=kind, default=Path(".hawkstereo_cache"), show_default=True, help=help
+    )
+
+
+def folder_option(name: str, dest: str, help: str, required: bool = False):
+    """A folder to write (a file there is refused by click)."""
+    from pathlib import Path
+
+    kind = click.Path(file_okay=False, path_type=Path)
+    return click.option(name, dest, type=kind, required=required, default=None, help=help)
+
+
+def positive_option(name: str, dest: str, default: float, help: str):
+    """A finite number > 0 with a default shown in --help."""
+    return click.option(name, dest, type=PositiveFloat(), default=default, show_default=True, help=help)

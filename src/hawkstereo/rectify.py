@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from hawkstereo.calib import StereoCalibration, calibration_from_projections
+from hawkstereo.calib import StereoCalibration, calibration_from_projections, read_calibration_mapping
 from hawkstereo.errors import HawkStereoError
 
 # Lengths cv2 accepts for a distortion vector (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
@@ -104,24 +104,7 @@ def build_raw_calibration(source, **fields) -> RawStereoCalibration:
 
 
 def _read_kalibr(path: Path) -> dict:
-    import yaml
-
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise HawkStereoError(f"calibration file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise HawkStereoError(f"cannot read calibration file {path}: {exc}") from None
-    # EuRoC files start with OpenCV's '%YAML:1.0', which PyYAML rejects as a directive: drop it.
-    text = "\n".join(line for line in text.splitlines() if not line.startswith("%YAML"))
-    try:
-        values = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        reason = str(exc).splitlines()[0]
-        raise HawkStereoError(f"calibration {path} is not valid YAML ({reason}); fix the file") from None
-    if not isinstance(values, dict):
-        raise HawkStereoError(f"calibration {path} is not a Kalibr sensor.yaml (no key: value mapping)")
-    return values
+    return read_calibration_mapping(path, "yaml", "a Kalibr sensor.yaml")
 
 
 def _field(values: dict, key: str, path: Path, hint: str):

@@ -25,6 +25,7 @@ import numpy as np
 
 from hawkstereo.bench import data_option, out_option
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.options import cache_option
 
 
 @dataclass(frozen=True)
@@ -395,14 +396,7 @@ def run_bench(
 
 @click.command("map")
 @out_option("bench_map", dest="out_dir")
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path(".hawkstereo_cache"),
-    show_default=True,
-    help="rendered sequences are kept here",
-)
+@cache_option("rendered sequences are kept here")
 @data_option("folder holding the EuRoC and Karlsruhe sequences", "data_root")
 @click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
 @click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")

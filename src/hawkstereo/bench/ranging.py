@@ -32,6 +32,7 @@ import numpy as np
 
 from hawkstereo.bench import out_option
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.options import cache_option
 
 FOVEA_PX = 8.0  # deep fovea: x2 matching only where the native disparity is <= 8 px (beyond ~4 m on an OAK-D)
 HITNET_TILE = (320, 240)  # (w, h) of the shipped HITNet model's input (hitnet_1x240x320)
@@ -758,14 +759,7 @@ def write_outputs(results: dict, out_dir: Path) -> None:
 
 @click.command("ranging")
 @out_option("bench_ranging", "folder for ranging.json, ranging.md and ranging_<scene>.png", dest="out_dir")
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path(".hawkstereo_cache"),
-    show_default=True,
-    help="cache of rendered views and textures",
-)
+@cache_option("cache of rendered views and textures")
 @click.option(
     "--quick",
     is_flag=True,

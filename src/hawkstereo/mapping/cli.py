@@ -6,18 +6,12 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, progress_option
+from hawkstereo.options import folder_option, frames_option, pipeline_options, positive_option, progress_option
 
 
 @click.command("map")
 @click.argument("sequence", type=click.Path(path_type=Path))
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=None,
-    help="output folder [default: out/map/<sequence name>]",
-)
+@folder_option("--out", "out_dir", "output folder [default: out/map/<sequence name>]")
 @pipeline_options
 @click.option(
     "--poses",
@@ -25,14 +19,7 @@ from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, p
     show_default=True,
     help="auto (truth/INS, else IMU, else ICP) | gt | imu | icp | gt+icp | imu+icp",
 )
-@click.option(
-    "--voxel",
-    "voxel_m",
-    type=PositiveFloat(),
-    default=0.05,
-    show_default=True,
-    help="voxel size of the map (m)",
-)
+@positive_option("--voxel", "voxel_m", 0.05, "voxel size of the map (m)")
 @click.option(
     "--min-frames",
     type=click.IntRange(min=1),
@@ -40,21 +27,10 @@ from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, p
     show_default=True,
     help="a voxel enters the map when at least this many frames saw it",
 )
-@click.option(
-    "--max-relative-sigma",
-    type=PositiveFloat(),
-    default=0.05,
-    show_default=True,
-    help="keep points whose depth std is at most this fraction",
+@positive_option(
+    "--max-relative-sigma", "max_relative_sigma", 0.05, "keep points whose depth std is at most this fraction"
 )
-@click.option(
-    "--sigma-d",
-    "sigma_d_px",
-    type=PositiveFloat(),
-    default=0.25,
-    show_default=True,
-    help="disparity precision of the matcher at the native grid (px)",
-)
+@positive_option("--sigma-d", "sigma_d_px", 0.25, "disparity precision of the matcher at the native grid (px)")
 @click.option(
     "--pixel-sigma",
     is_flag=True,

@@ -124,4 +124,3 @@ def write_map_outputs(
     summary["files"] = files + ["map.json"]
     write_json(out / "map.json", summary, indent=1)
     return summary["files"]
-

@@ -2,21 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
+
+from hawkstereo.options import cache_option, folder_option, progress_option
 
 LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 
 
 @click.command("orchard")
-@click.option(
-    "--out",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    required=True,
-    help="dataset folder; pairs go to OUT/800p/<pair>/ and OUT/400p/<pair>/",
-)
+@folder_option("--out", "out_dir", "dataset folder; pairs go to OUT/800p/<pair>/ and OUT/400p/<pair>/", required=True)
 @click.option(
     "--lighting",
     "lightings",
@@ -37,15 +31,8 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
     show_default=True,
     help="longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)",
 )
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path(".hawkstereo_cache"),
-    show_default=True,
-    help="textures and meshes cache",
-)
-@click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
+@cache_option("textures and meshes cache")
+@progress_option
 def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bounces, cache_dir, no_progress):
     """Render synthetic orchard stereo pairs (OAK-D rig, 800p and binned 400p) with exact GT."""
     from hawkstereo.synth.orchard import generate_orchard
@@ -65,12 +52,11 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
 
 
 @click.command("sequence")
-@click.option(
+@folder_option(
     "--out",
     "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
+    "sequence folder (left/, right/, depth/, calib.txt, poses.csv, imu.csv, trunks.csv)",
     required=True,
-    help="sequence folder (left/, right/, depth/, calib.txt, poses.csv, imu.csv, trunks.csv)",
 )
 @click.option("--frames", type=int, default=36, show_default=True, help="stereo frames over the full turn")
 @click.option("--duration", "duration_s", type=float, default=12.0, show_default=True, help="seconds for the turn")
@@ -104,14 +90,8 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
     help="camera pitched down by this many degrees",
 )
 @click.option("--no-depth", is_flag=True, help="do not write depth/NNNNNN.npy")
-@click.option(
-    "--cache",
-    "cache_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path(".hawkstereo_cache"),
-    show_default=True,
-)
-@click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
+@cache_option("rendered textures and meshes")
+@progress_option
 def synth_sequence_command(
     out_dir,
     frames,
