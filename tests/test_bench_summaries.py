@@ -243,6 +243,18 @@ def test_readme_lighting_headline():
     assert t["fine_delta_vs_raw"]["hehdr"] == -0.49 and round(s["hehdr-paper"]["fine_delta_vs_raw"], 1) == 1.5
     readme = (ROOT / "README.md").read_text()
     assert "bad-3 21.4 %" in readme and "(histogram equalisation 25.4, CLAHE 29.2, raw 31.8)" in readme
+    assert f"{t['time_ms_640x400']['hehdr']:.1f} ms per 640x400 image" in readme
+
+
+def test_readme_sr_timings_are_the_sr_tables():
+    """README's HESR and FSRCNN seconds per 640x400 image are docs/hesr.md's table, rounded."""
+    rows = {}
+    for line in (ROOT / "docs" / "hesr.md").read_text().splitlines():
+        cells = [c.strip().replace("*", "") for c in line.strip("|").split("|")]
+        if len(cells) == 4 and cells[0] in ("FSRCNN_x2", "HESR (`hesr`)"):
+            rows[cells[0]] = float(cells[3])
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert f"in {rows['HESR (`hesr`)']:.3f} s per 640x400 image (FSRCNN {rows['FSRCNN_x2']:.3f} s" in readme
 
 
 # ---------------------------------------------------------------- ranging
