@@ -95,6 +95,8 @@ def test_middlebury_calib_text(tmp_path_factory, fields, base):
     path = tmp_path_factory.mktemp("mb") / "calib.txt"
     path.write_text("\n".join(lines) + "\n")
     calib = answers_or_refuses(load_calibration, path)
+    if base and not fields:  # the well-formed file loads (a loader refusing everything would fail here)
+        assert calib is not None and calib.fx == 1000 and calib.baseline_m == 0.1
     if calib is not None:  # whatever loads is finite and in range
         assert all(np.isfinite(v) for v in (calib.fx, calib.fy, calib.cx, calib.cy, calib.baseline_m, calib.doffs))
         assert calib.fx > 0 and calib.baseline_m > 0
