@@ -17,22 +17,8 @@ from hawkstereo.rectify import load_opencv_stereo_yaml, make_rectifier
 def test_calibrate_reproduces_the_chessboard_rig(tmp_path, capsys):
     data = shared("opencv_chessboard_stereo")
     out = tmp_path / "calib.yaml"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(data / "left*.jpg"),
-                str(data / "right*.jpg"),
-                "--board",
-                "9x6",
-                "--square",
-                "0.025",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    board = ["--board", "9x6", "--square", "0.025"]
+    assert main(["calibrate", str(data / "left*.jpg"), str(data / "right*.jpg"), *board, "--out", str(out)]) == 0
     report = json.loads(out.with_suffix(".report.json").read_text())
     assert report["pairs_used"] == 13
     assert report["rms_stereo_px"] < 0.6  # OpenCV's stereo_calib sample gets about 0.45 on these pairs
@@ -127,26 +113,8 @@ POSES = [
 def test_calibrate_charuco_recovers_a_synthetic_rig(tmp_path, capsys):
     _render_charuco_rig(tmp_path, POSES)
     out = tmp_path / "rig.yaml"
-    assert (
-        main(
-            [
-                "calibrate",
-                str(tmp_path / "l*.png"),
-                str(tmp_path / "r*.png"),
-                "--charuco",
-                "7x5",
-                "--square",
-                "0.04",
-                "--marker",
-                "0.03",
-                "--dictionary",
-                "DICT_5X5_100",
-                "--out",
-                str(out),
-            ]
-        )
-        == 0
-    )
+    board = ["--charuco", "7x5", "--square", "0.04", "--marker", "0.03", "--dictionary", "DICT_5X5_100"]
+    assert main(["calibrate", str(tmp_path / "l*.png"), str(tmp_path / "r*.png"), *board, "--out", str(out)]) == 0
     assert "baseline 0.0" in capsys.readouterr().out
     report = json.loads(out.with_suffix(".report.json").read_text())
     assert report["pairs_used"] == len(POSES)

@@ -142,19 +142,8 @@ def test_short_training_lowers_the_loss(tmp_path):
     pytest.importorskip("torch")
     from hawkstereo.sr.train import train
 
-    cfg = _tiny_cfg(
-        tmp_path,
-        steps=300,
-        pretrain_steps=300,
-        batch=8,
-        crop=48,
-        width=8,
-        blocks=1,
-        pretrain_learning_rate=3e-3,
-        val_crops=16,
-        log_every=100,
-        checkpoint_every_s=1e9,
-    )
+    longer = {"steps": 300, "pretrain_steps": 300, "batch": 8, "crop": 48, "val_crops": 16, "log_every": 100}
+    cfg = _tiny_cfg(tmp_path, **longer, pretrain_learning_rate=3e-3, checkpoint_every_s=1e9)
     summary = train(cfg, progress=False)
     # a fresh generator is exactly bicubic (zero-initialised tail), so the validation loss starts
     # at bicubic's: training (seeded, deterministic) must lower it
