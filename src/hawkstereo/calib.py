@@ -227,9 +227,12 @@ def _require(values: dict, key: str, path: Path, hint: str):
 def _calibration(path: Path, **fields) -> StereoCalibration:
     """Every loader builds through here, so each format gets the same validation, naming the file."""
     try:
-        return StereoCalibration(**fields)
+        calib = StereoCalibration(**fields)
     except HawkStereoError as exc:
         raise HawkStereoError(f"calibration {path}: {str(exc).removeprefix('calibration ')}; fix the file") from None
+    from hawkstereo.calib_checks import checked
+
+    return checked(calib, path)  # units and typos: a warning naming the value (issue 20)
 
 
 def _whole(value: float, key: str, path: Path) -> int:

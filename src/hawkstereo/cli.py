@@ -301,6 +301,10 @@ def depth(
         raise HawkStereoError("give one of --calib (rectified pair) or --rectify (unrectified pair), not both")
     if calib_path is None and rectify_spec is None:
         raise HawkStereoError("no calibration: give --calib for a rectified pair or --rectify for a raw one")
+    if strict:
+        from hawkstereo.calib_checks import refuse_warnings
+
+        refuse_warnings()  # an implausible calibration (units, typos) is exit 2 too
     left_img, right_img = read_grey(left), read_grey(right)
     if rectify_spec is not None:
         from hawkstereo.rectify import load_raw_calibration, make_rectifier, rectify_pair
@@ -348,8 +352,9 @@ def depth(
 
 
 def _echo_warnings(warnings) -> None:
-    for w in warnings:
-        click.echo(f"hawkstereo: warning: {w['message']}", err=True)
+    from hawkstereo.warnlog import note
+
+    note(warnings)  # on stderr, and counted in the command's last line
 
 
 def _evaluate(
@@ -507,8 +512,13 @@ def main(argv=None) -> int:
     stderr with ``--debug``; 130: interrupted.
     """
     _DEBUG["on"] = os.environ.get("HAWKSTEREO_DEBUG", "") not in ("", "0")
+    from hawkstereo import warnlog
+
     try:
-        cli.main(args=argv, prog_name="hawkstereo", standalone_mode=False)
+        with warnlog.capture() as found:  # each warning once on stderr, their count by kind last
+            cli.main(args=argv, prog_name="hawkstereo", standalone_mode=False)
+        if warnlog.count_line(found):
+            click.echo(f"hawkstereo: {warnlog.count_line(found)}", err=True)
     except HawkStereoError as exc:
         return _fail(f"error: {exc}", 2)
     except (click.exceptions.Abort, KeyboardInterrupt):

@@ -1,0 +1,68 @@
+"""The warnings of one command: each shown once on stderr, all counted by kind in its last line.
+
+A warning is ``{"check": kind, "message": text}`` (the pipeline's, `checks.warning`) or a Python
+warning of category `calib_checks.CalibrationWarning` (a calibration read). ``cli.main`` opens a log for
+the command (`capture`), the command `note`s what its results carry, and at its end ``cli.main`` prints
+`count_line` (issue 20, class 3: warnings used to stay in ``frame.json`` / ``summary.json``).
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from collections import Counter
+from contextlib import contextmanager
+
+_LOG: list[dict] | None = None  # the open log of this process's command; None outside the CLI
+
+
+def count_line(found) -> str | None:
+    """'N warnings: 3 textureless, 1 calibration-baseline' (most frequent first), or None for none."""
+    counts = Counter(w["check"] for w in found)
+    if not counts:
+        return None
+    total = sum(counts.values())
+    kinds = ", ".join(f"{n} {check}" for check, n in sorted(counts.items(), key=lambda kv: (-kv[1], kv[0])))
+    return f"{total} warning{'s' if total > 1 else ''}: {kinds}"
+
+
+def note(found, echo: bool = True) -> list[dict]:
+    """Add warnings to the command's log (printing each new one when ``echo``); the dicts noted."""
+    found = [dict(w) for w in found]
+    for w in found:
+        if _LOG is not None:
+            _LOG.append(w)
+        if echo:
+            print(f"hawkstereo: warning: {' '.join(str(w['message']).split())}", file=sys.stderr)
+    return found
+
+
+def logged() -> list[dict]:
+    return list(_LOG or [])
+
+
+@contextmanager
+def capture():
+    """The command's log: calibration warnings are shown once each (a file read twice warns once)."""
+    from hawkstereo.calib_checks import CalibrationWarning
+
+    global _LOG
+    previous, _LOG = _LOG, []
+    seen = set()
+    shown = warnings.showwarning
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, CalibrationWarning):
+            return shown(message, category, filename, lineno, file, line)
+        key = (message.check, message.detail)
+        if key not in seen:
+            seen.add(key)
+            note([{"check": message.check, "message": str(message)}])
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("always", CalibrationWarning)  # deduplicated above, by value not by line
+        warnings.showwarning = show
+        try:
+            yield _LOG
+        finally:
+            _LOG = previous
