@@ -134,16 +134,16 @@ def _run(seq, index: int, folder: Path, settings: dict) -> dict:
 
 def read_manifest(out_dir: Path) -> dict[int, dict]:
     """Last record per frame; a line cut short by a kill is ignored (that frame is simply redone)."""
+    from hawkstereo.fields import json_line
+
     records = {}
     path = Path(out_dir) / MANIFEST
     if not path.is_file():
         return records
     for line in path.read_text(errors="replace").splitlines():
-        try:
-            record = json.loads(line)
-            records[int(record["index"])] = record
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            continue
+        record = json_line(line)  # None for a cut line, NaN / Infinity (that frame is redone)
+        if record is not None and isinstance(record.get("index"), int) and not isinstance(record["index"], bool):
+            records[record["index"]] = record
     return records
 
 
@@ -218,10 +218,9 @@ def run_batch(
     seq = _worker_sequence(source, options, run_id)  # in-process runs use this one for every frame
     indices = list(range(len(seq)))[frames or slice(None)]
     settings = {**settings, "calib": seq.calib.to_dict(), "layout": seq.layout}
-    try:
-        (out_dir / "frames").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise HawkStereoError(f"cannot create output folder {out_dir}: {exc.strerror or exc}") from None
+    from hawkstereo.outputs import claim_batch_folder
+
+    claim_batch_folder(out_dir, source)  # absent, empty or this source's batch: else one line (issue 20)
     previous = read_manifest(out_dir)
     setup = time.perf_counter()
     client, how = _executor(scheduler, workers)
@@ -376,15 +375,9 @@ def _write_summary(out_dir: Path, summary: dict) -> None:
 
 
 def _frames_option(text: str | None) -> slice | None:
-    if not text:
-        return None
-    try:
-        parts = [int(p) if p.strip() else None for p in text.split(":")]
-        if len(parts) > 3:
-            raise ValueError
-        return slice(*parts) if len(parts) > 1 else slice(parts[0], parts[0] + 1)
-    except (TypeError, ValueError):
-        raise HawkStereoError(f"--frames '{text}': expected START:STOP[:STEP] or one index") from None
+    from hawkstereo.fields import frame_slice
+
+    return frame_slice(text)  # a STEP of 0 is one line, not a ValueError
 
 
 @click.command("batch")

@@ -374,12 +374,12 @@ def opencv_rectified(path: Path):
     import cv2
 
     from hawkstereo.calib import calibration_from_projections
-    from hawkstereo.rectify import load_opencv_stereo_yaml
+    from hawkstereo.rectify import _node_values, load_opencv_stereo_yaml
 
     raw = load_opencv_stereo_yaml(path)  # validates the file and gives the image size
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
-        P1, P2 = (fs.getNode(k).mat() for k in ("P1", "P2"))
+        P1, P2 = (_node_values(fs.getNode(k), f"calibration {path} '{k}'") for k in ("P1", "P2"))
     finally:
         fs.release()
     if P1 is None or P2 is None:

@@ -95,9 +95,12 @@ class RawStereoCalibration:
 def _build(source, **fields) -> RawStereoCalibration:
     """RawStereoCalibration whose validation messages name the file they came from."""
     try:
-        return RawStereoCalibration(**fields)
+        raw = RawStereoCalibration(**fields)
     except HawkStereoError as exc:
         raise HawkStereoError(f"calibration {source}: {exc}") from None
+    from hawkstereo.calib_checks import checked
+
+    return checked(raw, source)  # units and typos: a warning naming the value (issue 20)
 
 
 # ---------------------------------------------------------------- Kalibr / EuRoC sensor.yaml
@@ -199,10 +202,12 @@ _CV_KEYS = {
 }
 
 
-def _node_values(node) -> np.ndarray | None:
+def _node_values(node, where: str = "a field") -> np.ndarray | None:
     """Numbers of a FileStorage node: an opencv-matrix, a sequence or a scalar."""
     if node.empty() or node.isNone():
         return None
+    if node.isString() or (node.isMap() and node.getNode("data").empty()):  # node.mat() asserts on these
+        raise HawkStereoError(f"{where} must be numbers (an opencv-matrix, a list or a number), not text or a map")
     if node.isSeq():
         return np.array([node.at(i).real() for i in range(node.size())], dtype=np.float64)
     if node.isInt() or node.isReal():
@@ -213,7 +218,7 @@ def _node_values(node) -> np.ndarray | None:
 
 def _cv_get(fs, name: str, path: Path) -> np.ndarray:
     for key in _CV_KEYS[name]:
-        values = _node_values(fs.getNode(key))
+        values = _node_values(fs.getNode(key), f"calibration {path} '{key}'")
         if values is not None:
             return values
     raise HawkStereoError(
@@ -222,13 +227,17 @@ def _cv_get(fs, name: str, path: Path) -> np.ndarray:
 
 
 def _cv_size(fs, path: Path) -> tuple[int, int]:
-    width, height = _node_values(fs.getNode("image_width")), _node_values(fs.getNode("image_height"))
+    from hawkstereo.fields import whole_number
+
+    width, height = (_node_values(fs.getNode(k), f"calibration {path} '{k}'") for k in ("image_width", "image_height"))
     if width is not None and height is not None:
-        return int(width.ravel()[0]), int(height.ravel()[0])
+        return whole_number(float(width.ravel()[0]), f"{path} 'image_width'"), whole_number(
+            float(height.ravel()[0]), f"{path} 'image_height'"
+        )
     for key in ("size", "image_size", "imageSize"):
-        values = _node_values(fs.getNode(key))
-        if values is not None and values.size == 2 and np.all(np.isfinite(values)):
-            return int(values.ravel()[0]), int(values.ravel()[1])
+        values = _node_values(fs.getNode(key), f"calibration {path} '{key}'")
+        if values is not None and values.size == 2:
+            return tuple(whole_number(float(v), f"{path} '{key}'") for v in values.ravel())
     raise HawkStereoError(
         f"calibration {path} lacks the image size; add image_width and image_height (or size: [width, height])"
     )

@@ -15,6 +15,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import times_ns
 
 
 @dataclass(frozen=True)
@@ -64,7 +65,10 @@ class StereoSequence:
     def true_depth(self, index: int) -> np.ndarray | None:
         if not self.depth_paths or not self.depth_paths[index].is_file():
             return None
-        return np.load(self.depth_paths[index])
+        from hawkstereo.fields import load_array
+
+        shape = None if self.calib.size is None else (self.calib.height, self.calib.width)
+        return load_array(self.depth_paths[index], "true depth", shape)  # never unpickled, 2-D numbers
 
     def describe(self) -> dict:
         return {
@@ -125,13 +129,13 @@ def read_poses_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if np.any(np.abs(norms - 1) > 1e-3):
         raise HawkStereoError(f"{path}: quaternions (columns qw,qx,qy,qz) must have unit norm")
     poses = np.array([pose_from_quaternion(row[1:4], row[4:8] / n) for row, n in zip(table, norms)])
-    return table[:, 0].astype(np.int64), poses
+    return times_ns(table[:, 0], f"{path} column t_ns"), poses
 
 
 def read_imu_csv(path: Path) -> ImuSamples:
     """``t_ns,gx,gy,gz,ax,ay,az`` rows (EuRoC imu0/data.csv and the project's imu.csv)."""
     table = read_numeric_csv(path, 7)
-    t = table[:, 0].astype(np.int64)
+    t = times_ns(table[:, 0], f"{path} column t_ns")
     if np.any(np.diff(t) <= 0):
         raise HawkStereoError(f"{path}: timestamps must increase")
     return ImuSamples(t, table[:, 1:4], table[:, 4:7])

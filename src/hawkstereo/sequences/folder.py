@@ -16,12 +16,12 @@ Frame times, first found: times.csv; poses.csv when it has one row per frame; se
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import numbers_array, read_json, times_ns
 from hawkstereo.sequences.base import StereoSequence, paired_paths, read_imu_csv, read_numeric_csv, read_poses_csv
 
 CALIB_NAMES = ("calib.txt", "calib.json", "calibration.json", "calib.yaml")
@@ -45,7 +45,7 @@ def _frame_times(root: Path, lefts: list[Path], info: dict, pose_times: np.ndarr
     if pose_times is not None and len(pose_times) == n:
         return pose_times
     if "frame_times_s" in info:
-        times = np.round(np.asarray(info["frame_times_s"], float) * 1e9).astype(np.int64)
+        times = times_ns(info["frame_times_s"], f"{root / 'sequence.json'} field 'frame_times_s'", scale=1e9)
         if len(times) == n:
             return times
     stems = [p.stem for p in lefts]
@@ -63,15 +63,10 @@ def read_folder_sequence(root: Path) -> StereoSequence:
     root = Path(root)
     lefts, rights = paired_paths(root / "left", root / "right")
     calib = load_calibration(_calib_path(root))
-    info = {}
-    if (root / "sequence.json").is_file():
-        try:
-            info = json.loads((root / "sequence.json").read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise HawkStereoError(f"{root / 'sequence.json'} is not valid JSON: {exc}") from None
-    T_bc = np.asarray(info.get("T_body_camera", body_from_camera()), float)
-    if T_bc.shape != (4, 4) or not np.isfinite(T_bc).all():
-        raise HawkStereoError(f"{root / 'sequence.json'}: T_body_camera must be a 4x4 matrix of numbers")
+    info = read_json(root / "sequence.json") if (root / "sequence.json").is_file() else {}
+    T_bc = numbers_array(
+        info.get("T_body_camera", body_from_camera()), f"{root / 'sequence.json'} field 'T_body_camera'", (4, 4)
+    )
     pose_times = poses = None
     if (root / "poses.csv").is_file():
         pose_times, poses = read_poses_csv(root / "poses.csv")

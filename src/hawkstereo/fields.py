@@ -1,0 +1,133 @@
+"""Fields of the files the tool reads, validated with the file and the field named (issue 20, class 4).
+
+A reader that hands a file's value straight to numpy ends in an internal error on a bad value
+(``np.asarray("abc", float)``: ValueError; ``int(float("inf"))``: OverflowError; a list where an object
+was expected: AttributeError). These helpers turn each such value into one `HawkStereoError` naming the
+file, the field and what was expected: exit 2, one line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import numbers
+from pathlib import Path
+
+import numpy as np
+
+from hawkstereo.errors import HawkStereoError
+
+
+def _show(value) -> str:
+    text = json.dumps(value, default=repr) if not isinstance(value, np.ndarray) else repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _strict_constant(name: str):
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json(path: Path, kind: type | None = dict):
+    """A JSON file whose top level is ``kind`` (an object by default); NaN / Infinity are refused."""
+    path = Path(path)
+    try:
+        value = json.loads(path.read_text(), parse_constant=_strict_constant)
+    except FileNotFoundError:
+        raise HawkStereoError(f"file not found: {path}") from None
+    except (json.JSONDecodeError, ValueError, RecursionError, UnicodeDecodeError) as exc:
+        raise HawkStereoError(f"{path} is not valid JSON ({exc}); fix or remove it") from None
+    except OSError as exc:
+        raise HawkStereoError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if kind is not None and not isinstance(value, kind):
+        expected = {dict: "an object ({...})", list: "a list ([...])"}.get(kind, kind.__name__)
+        raise HawkStereoError(f"{path} must hold {expected}, it holds a {type(value).__name__}; fix or remove it")
+    return value
+
+
+def json_line(line: str) -> dict | None:
+    """One JSON-lines record (an object), or None for a line that is not one (cut short, NaN, Infinity)."""
+    try:
+        value = json.loads(line, parse_constant=_strict_constant)
+    except (ValueError, RecursionError):
+        return None
+    return value if isinstance(value, dict) else None
+
+
+def numbers_array(value, where: str, shape: tuple | None = None) -> np.ndarray:
+    """Finite float64 numbers of a nested list (a matrix, a vector) of ``shape``; strings are refused."""
+
+    def numeric(item) -> bool:
+        if isinstance(item, (list, tuple)):
+            return all(numeric(i) for i in item)
+        return isinstance(item, numbers.Real) and not isinstance(item, bool)
+
+    if isinstance(value, np.ndarray) and value.dtype.kind in "iuf":
+        array = value.astype(np.float64)
+    elif numeric(value):
+        try:
+            array = np.asarray(value, dtype=np.float64)
+        except (ValueError, OverflowError):  # ragged rows
+            raise HawkStereoError(f"{where} must be rows of equal length, got {_show(value)}") from None
+    else:
+        raise HawkStereoError(f"{where} must be numbers, got {_show(value)}")
+    if shape is not None and array.shape != tuple(shape):
+        raise HawkStereoError(f"{where} must have shape {tuple(shape)}, got {array.shape} ({_show(value)})")
+    if not np.isfinite(array).all():
+        raise HawkStereoError(f"{where} holds a non-finite value (NaN or infinity)")
+    return array
+
+
+def whole_number(value, where: str, minimum: int = 1) -> int:
+    """A whole number >= ``minimum`` (an image size, an index); NaN, infinity, 2.5 and '3' are refused."""
+    ok = isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or value != int(value) or value < minimum:
+        raise HawkStereoError(f"{where} must be a whole number >= {minimum}, got {_show(value)}")
+    return int(value)
+
+
+def times_ns(seconds_or_ns, where: str, scale: float = 1.0) -> np.ndarray:
+    """Frame times as int64 nanoseconds (``scale`` 1e9 for seconds), finite and within int64."""
+    values = numbers_array(seconds_or_ns, where) * scale
+    if values.ndim != 1:
+        raise HawkStereoError(f"{where} must be a list of times, got shape {values.shape}")
+    if np.abs(values).max(initial=0) >= 2**63:
+        raise HawkStereoError(f"{where} holds a time beyond the int64 nanosecond range (year 2262)")
+    return np.round(values).astype(np.int64)
+
+
+def load_array(path: Path, what: str, shape: tuple | None = None) -> np.ndarray:
+    """A real-number 2-D array of an .npy file (never unpickled), of ``shape`` when given, as float32."""
+    path = Path(path)
+    try:
+        array = np.load(path, allow_pickle=False)  # a data file must never run code
+    except FileNotFoundError:
+        raise HawkStereoError(f"{what} {path} not found") from None
+    except (ValueError, OSError, EOFError) as exc:  # object arrays, garbage, a cut file
+        raise HawkStereoError(f"{what} {path} is not a numeric .npy array ({exc}); regenerate it") from None
+    if not isinstance(array, np.ndarray) or array.dtype.kind not in "iuf" or array.ndim != 2:
+        raise HawkStereoError(
+            f"{what} {path} must be a 2-D array of numbers, got {getattr(array, 'dtype', '?')} "
+            f"{getattr(array, 'shape', '?')}; regenerate it"
+        )
+    if shape is not None and array.shape != tuple(shape):
+        raise HawkStereoError(f"{what} {path} is {array.shape}, the images {tuple(shape)}; regenerate it")
+    return array.astype(np.float32)
+
+
+def frame_slice(spec: str | None, option: str = "--frames") -> slice | None:
+    """'START:STOP[:STEP]' or one index -> a slice; a STEP of 0 or below is refused (not a ValueError)."""
+    if not spec:
+        return None
+    try:
+        parts = [int(p) if p.strip() else None for p in str(spec).split(":")]
+    except ValueError:
+        parts = []
+    if not 1 <= len(parts) <= 3 or (len(parts) == 1 and parts[0] is None):
+        raise HawkStereoError(
+            f"{option} '{spec}': expected START:STOP[:STEP] with integers, e.g. 0:100:2, or one index"
+        )
+    if len(parts) == 3 and parts[2] is not None and parts[2] <= 0:
+        raise HawkStereoError(f"{option} '{spec}': STEP must be a positive whole number")
+    if len(parts) == 1:
+        return slice(parts[0], parts[0] + 1 if parts[0] != -1 else None)
+    return slice(*parts)
