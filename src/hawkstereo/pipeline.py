@@ -65,12 +65,24 @@ def vertical_offset_px(left: np.ndarray, right: np.ndarray, max_features: int | 
     return check.offset_px, check.inliers if check.judged else 0
 
 
-def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | None = None) -> None:
-    """Refuse a pair whose matched features are not on the same rows (shifted or rolled right view)."""
+def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | None = None) -> list[dict]:
+    """Refuse a pair whose matched features are not on the same rows (shifted or rolled right view).
+
+    A pair the check cannot judge (too few or too poorly spread matches: a vineyard's foliage, a
+    flat wall) is no pass: the returned warnings hold ``rectification-unverified`` (`--strict`: exit 2).
+    """
     from hawkstereo.rectcheck import MAX_ROTATION_DEG, default_tolerance, refuses, row_check
 
     tolerance = tolerance_px if tolerance_px is not None else default_tolerance(left.shape[0])
     check = row_check(left, right)
+    if not check.judged:
+        return [
+            checks.warning(
+                "rectification-unverified",
+                f"cannot verify rectification: {check.why_not_judged}; check the calibration (depth may be "
+                "wrong and patchy if the views are not rectified) or pass --no-check-rectified",
+            )
+        ]
     if refuses(check, tolerance):
         raise HawkStereoError(
             f"the pair does not look rectified: matched features are {check.offset_px:.1f} px apart vertically and "
@@ -79,6 +91,7 @@ def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | N
             f"tolerance {tolerance:.1f} px, {MAX_ROTATION_DEG:g} deg); rectify it first (cv2.stereoRectify, "
             "--rectify) or pass --no-check-rectified"
         )
+    return []
 
 
 def run_pipeline(
@@ -134,7 +147,11 @@ def run_pipeline(
             f"the calibration's largest disparity (vmax/ndisp) {calib.max_disparity:g} px exceeds the image width "
             f"{left.shape[1]} px; fix the calibration's disparity range or use the images it belongs to"
         )
-    if calib.size is None:
+    size_warnings = []
+    if calib.size is None:  # the loader could not check the principal point against the image: here
+        from hawkstereo.calib_checks import image_warnings
+
+        size_warnings = image_warnings(calib, left.shape[1], left.shape[0])
         calib = calib.with_image_size(left.shape[1], left.shape[0])
     fovea_px = checks.check_fovea(fovea_px, upscale)
     postprocess = post.check_name(postprocess)
@@ -168,8 +185,7 @@ def run_pipeline(
         (deep_fn, deep_params) if learned_coarse and fovea_px is not None else (match_fn, matcher_params)
     )
     checks.check_limits(left.shape, calib, upscale, limited_fn, limited_params, fovea_px, max_megapixels)
-    if check_rectification:
-        timed("check", check_rectified, left, right)
+    early_warnings = size_warnings + (timed("check", check_rectified, left, right) if check_rectification else [])
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
     source_names = [matcher]
     extra = {}
@@ -209,6 +225,7 @@ def run_pipeline(
             fine = native
     start = time.perf_counter()
     fine, native, warnings = _checked(left, right, calib, fine, native, verify)
+    warnings = early_warnings + warnings
     timings["verify"] = time.perf_counter() - start
     depth = calib.depth_from_disparity(native.values)
     start = time.perf_counter()

@@ -8,7 +8,9 @@ A rectified pair puts corresponding points on the same row. The test:
    (a vertical shift is ``a``, a roll of the right view by theta gives ``b = -theta``, a vertical scale
    ``c``) with a 1 px inlier threshold, so the wrong matches of repeated texture or of a shadow edge
    are outvoted instead of averaged;
-3. no verdict unless at least `MIN_INLIERS` matches and `MIN_INLIER_FRACTION` of them agree;
+3. no verdict unless at least `MIN_INLIERS` matches and `MIN_INLIER_FRACTION` of them agree, spread over
+   at least `MIN_SPREAD` of the width and of the height (10th-90th percentile): matches on one strip
+   cannot show a roll or a vertical scale. No verdict is "cannot verify", never a pass (issue 20);
 4. the offset is the median of the model's |dy| at the agreeing matches: refuse when it is above
    the tolerance (default 1 px, or 0.1 % of the height on images over 1000 rows), or when the
    model's roll is above `MAX_ROTATION_DEG` (features near the centre column hide a roll from the median).
@@ -30,6 +32,9 @@ INLIER_PX = 1.0
 MIN_INLIERS = 20
 MAX_ROTATION_DEG = 0.5  # a roll this large puts the image edges ~3 px off at 640 px wide
 MIN_INLIER_FRACTION = 0.25
+# Agreeing matches must span this share of the width and of the height (10th-90th percentile); the
+# 71 rectified views of docs/reliability.md span at least 0.20 of the width and 0.43 of the height.
+MIN_SPREAD = 0.15
 RANSAC_ITERATIONS = 400
 MAX_FEATURES = 1000
 MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled back to full resolution)
@@ -42,7 +47,23 @@ class RowCheck:
     rotation_deg: float  # roll of the right view implied by the model's x slope
     inliers: int
     matches: int
-    judged: bool  # enough agreeing matches to judge
+    judged: bool  # enough agreeing, well spread matches to judge
+    spread: tuple[float, float] = (float("nan"), float("nan"))  # 10-90 % span of the agreeing matches / (w, h)
+
+    @property
+    def why_not_judged(self) -> str:
+        """Why there is no verdict, in words (empty when judged)."""
+        if self.judged:
+            return ""
+        if self.inliers < MIN_INLIERS or self.inliers < MIN_INLIER_FRACTION * self.matches:
+            return (
+                f"only {self.inliers} of {self.matches} feature matches agree on one row model "
+                f"(at least {MIN_INLIERS} and {100 * MIN_INLIER_FRACTION:.0f} % are needed)"
+            )
+        return (
+            f"the {self.inliers} agreeing matches span only {100 * self.spread[0]:.0f} % of the width and "
+            f"{100 * self.spread[1]:.0f} % of the height (at least {100 * MIN_SPREAD:.0f} % of each is needed)"
+        )
 
 
 def _features(view: np.ndarray, sift):
@@ -115,14 +136,22 @@ def row_check(left: np.ndarray, right: np.ndarray) -> RowCheck:
         return RowCheck(float("nan"), float("nan"), float("nan"), 0, len(p1), False)
     coef, inl = fit_rows(p1, p2)
     k = int(inl.sum())
-    judged = k >= MIN_INLIERS and k >= MIN_INLIER_FRACTION * len(p1)
+    spread = _spread(p2[inl], w, h)
+    judged = k >= MIN_INLIERS and k >= MIN_INLIER_FRACTION * len(p1) and min(spread) >= MIN_SPREAD
     # the model's |dy| where the scene has features (median): a shift gives |a|, a roll about
     # |theta| x the mean distance of the features from the centre column
     A = np.column_stack([np.ones(len(p2)), p2[:, 0], p2[:, 1]])
     offset = float(np.median(np.abs(A[inl] @ coef)))
     centre = float(coef[0] + coef[1] * (w - 1) / 2 + coef[2] * (h - 1) / 2)
     rotation = float(np.degrees(np.arctan(-coef[1])))
-    return RowCheck(offset if judged else float("nan"), centre, rotation, k, len(p1), judged)
+    return RowCheck(offset if judged else float("nan"), centre, rotation, k, len(p1), judged, spread)
+
+
+def _spread(points: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    if len(points) < 2:
+        return (0.0, 0.0)
+    lo, hi = np.percentile(points, [10, 90], axis=0)
+    return (float((hi[0] - lo[0]) / width), float((hi[1] - lo[1]) / height))
 
 
 def refuses(check: RowCheck, tolerance_px: float) -> bool:
