@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import glob
 import json
 import os
+import re
 import shutil
 import tempfile
 import uuid
@@ -221,20 +223,120 @@ def output_set(out_dir: str | Path, legacy_names=()):
             pass
 
 
+# mkstemp's names: 8 characters of this alphabet (tempfile._RandomNameSequence)
+_RANDOM = "[a-z0-9_]{8}"
+
+
+def _own_temporary(entry: str, legacy_names) -> bool:
+    """A temporary file the tool's own writers leave when killed, of one of ``legacy_names``:
+    ``.NAME.XXXXXXXX.tmp`` (`atomic_write_text`), ``.STEM.XXXXXXXX.tmp.SUFFIX`` (`atomic_write_via`) and the
+    fixed ``.cloud.tmp.ply`` of old `write_ply`. A user's ``.notes.tmp`` is none of them (issue 20)."""
+    for name in legacy_names:
+        stem, suffix = os.path.splitext(name)
+        patterns = (rf"\.{re.escape(name)}\.{_RANDOM}\.tmp", rf"\.{re.escape(stem)}\.{_RANDOM}\.tmp{re.escape(suffix)}")
+        if any(re.fullmatch(p, entry) for p in patterns) or (name == "cloud.ply" and entry == ".cloud.tmp.ply"):
+            return True
+    return False
+
+
+def _unrecorded(out_dir: Path) -> list[str]:
+    """Files of an output set that its manifest.json does not list (a user's, added later): they would be
+    deleted with the set, so the set is not replaced. An unreadable manifest lists nothing."""
+    try:
+        recorded = set(json.loads((out_dir / MANIFEST).read_text()).get("files", {}))
+    except (OSError, ValueError, AttributeError, TypeError):
+        recorded = set()
+    found = (str(p.relative_to(out_dir)) for p in out_dir.rglob("*") if not p.is_dir() or p.is_symlink())
+    return sorted(f for f in found if f != MANIFEST and f not in recorded)
+
+
 def _check_replaceable(out_dir: Path, legacy_names) -> None:
+    """Replace only what the tool wrote: a folder that is empty, a set whose manifest.json lists every
+    file in it, or one of only ``legacy_names`` (and their temporary files) from before manifests."""
     if not os.path.lexists(out_dir):
         return
     if not out_dir.is_dir() or out_dir.is_symlink():
         raise HawkStereoError(f"output folder {out_dir} exists and is not a folder; choose another output path")
     entries = [p.name for p in out_dir.iterdir()]
-    if not entries or MANIFEST in entries:
+    if not entries:
         return
-    foreign = [e for e in entries if e not in legacy_names and not (e.startswith(".") and ".tmp" in e)]
+    if MANIFEST in entries:
+        extra = _unrecorded(out_dir)
+        if extra:
+            raise HawkStereoError(
+                f"output folder {out_dir} holds files its manifest.json does not list (e.g. {extra[0]!r}), which "
+                "replacing it would delete; move them out or choose another output folder"
+            )
+        return
+    foreign = [e for e in entries if e not in legacy_names and not _own_temporary(e, legacy_names)]
     if foreign:
         raise HawkStereoError(
             f"output folder {out_dir} already holds files hawkstereo did not write (e.g. {sorted(foreign)[0]!r}); "
             "choose a new or empty folder"
         )
+
+
+BATCH_HEADER = "hawkstereo_batch"  # the first line of a batch folder's manifest.jsonl: whose folder it is
+
+
+def claim_batch_folder(out_dir: str | Path, source: str, journal: str = "manifest.jsonl") -> Path:
+    """Make ``out_dir`` a batch folder of ``source``, or refuse in one line (issue 20).
+
+    A batch writes into a folder that is absent or empty (it then writes the journal's header line, naming
+    the source), or that holds a journal of a batch of the same source. A folder with other files (a user's
+    ``summary.json``) or the batch of another recording (whose extra frames would stay, unnoted) is refused.
+    Journals written before the header existed are accepted when every line is a batch record; their source
+    is then the one in ``summary.json``, if any.
+    """
+    out_dir, source = Path(os.path.abspath(out_dir)), str(Path(source).resolve())
+    if os.path.lexists(out_dir) and not out_dir.is_dir():
+        raise HawkStereoError(f"output folder {out_dir} exists and is not a folder; choose another output path")
+    entries = sorted(p.name for p in out_dir.iterdir()) if out_dir.is_dir() else []
+    if entries and journal not in entries:
+        raise HawkStereoError(
+            f"output folder {out_dir} already holds files hawkstereo batch did not write (e.g. {entries[0]!r}); "
+            "choose a new or empty folder"
+        )
+    if entries:
+        recorded = _batch_source(out_dir, journal)
+        if recorded != source and recorded is not None:
+            raise HawkStereoError(
+                f"output folder {out_dir} holds the batch of {recorded}, not of {source}; a batch folder holds "
+                "one recording: choose another --out"
+            )
+    else:
+        try:
+            out_dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise HawkStereoError(f"cannot create output folder {out_dir}: {exc.strerror or exc}") from None
+        atomic_write_text(out_dir / journal, json.dumps({BATCH_HEADER: 1, "source": source}) + "\n")
+    try:
+        (out_dir / "frames").mkdir(exist_ok=True)
+    except OSError as exc:
+        raise HawkStereoError(f"cannot create output folder {out_dir / 'frames'}: {exc.strerror or exc}") from None
+    return out_dir
+
+
+def _batch_source(out_dir: Path, journal: str) -> str | None:
+    """The source a batch folder's journal names (None: a journal from before the header, source unknown);
+    a file of that name that is no batch journal is refused."""
+    from hawkstereo.fields import json_line
+
+    try:
+        lines = (out_dir / journal).read_text(errors="replace").splitlines()
+    except OSError as exc:
+        raise HawkStereoError(f"cannot read {out_dir / journal}: {exc.strerror or exc}") from None
+    records = [json_line(line) for line in lines if line.strip()]
+    if records and records[0] is not None and BATCH_HEADER in records[0]:
+        return str(records[0].get("source"))
+    if any(r is not None and not ("index" in r and "settings_hash" in r) for r in records):
+        raise HawkStereoError(
+            f"{out_dir / journal} is no hawkstereo batch journal; choose a new or empty output folder"
+        )
+    try:
+        return str(json.loads((out_dir / "summary.json").read_text())["source"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 @contextmanager
@@ -262,12 +364,16 @@ def _publish(staging: Path, out_dir: Path, legacy_names) -> None:
 
 
 def _remove_stale(parent: Path, name: str) -> None:
-    """Staging folders of dead runs (their lock is free) and previous sets left by a killed swap."""
-    for old in parent.glob(f".{name}.old-*"):
-        shutil.rmtree(old, ignore_errors=True)
+    """Staging folders of dead runs (their lock is free) and previous sets left by a killed swap; only
+    names of exactly the form this module makes (uuid hex, mkstemp), never a user's look-alike."""
+    for old in parent.glob(f".{glob.escape(name)}.old-*"):
+        if re.fullmatch(rf"\.{re.escape(name)}\.old-[0-9a-f]{{12}}", old.name):
+            shutil.rmtree(old, ignore_errors=True)
     if fcntl is None:
         return
-    for lock in parent.glob(f".{name}.staging-*.lock"):
+    for lock in parent.glob(f".{glob.escape(name)}.staging-*.lock"):
+        if not re.fullmatch(rf"\.{re.escape(name)}\.staging-{_RANDOM}\.lock", lock.name):
+            continue
         try:
             fd = os.open(lock, os.O_RDWR)
         except OSError:

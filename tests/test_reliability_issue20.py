@@ -1,0 +1,400 @@
+"""Regression tests for issue 20, one section per failure class of the second bad-input probe
+(docs/reliability.md): never a silent wrong unit, never an internal error for a bad value in a file,
+never a rectification check that passes what it could not verify, never a file touched that is not ours,
+warnings counted in each command's last line."""
+
+import json
+import re
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from conftest import shared, textured
+from hawkstereo.calib import StereoCalibration, load_calibration, write_middlebury_calib
+from hawkstereo.calib_checks import CalibrationWarning, check_calibration
+from hawkstereo.cli import main
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.imageio import read_grey, write_image
+
+MIDDLEBURY = "cam0=[999.4 0 294.2; 0 999.4 252.9; 0 0 1]\ndoffs=32.8\nbaseline={b}\nwidth=741\nheight=497\n"
+K = np.array([[400.0, 0, 159.5], [0, 400.0, 119.5], [0, 0, 1]])
+
+
+def run(args, capsys):
+    code = main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def one_line(err: str, prefix: str = "hawkstereo: error:") -> bool:
+    return err.count("\n") == 1 and err.startswith(prefix) and "Traceback" not in err
+
+
+def opencv_yaml(path: Path, T=(-0.1, 0.0, 0.0), K1=K, width=320, height=240, **extra) -> Path:
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    for key, value in dict(K1=K1, D1=np.zeros(5), K2=K, D2=np.zeros(5), R=np.eye(3), T=np.array(T), **extra).items():
+        fs.write(key, value)
+    fs.write("image_width", width)
+    fs.write("image_height", height)
+    fs.release()
+    return path
+
+
+def calibration_warnings(load, *args) -> list[CalibrationWarning]:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        load(*args)
+    return [w.message for w in caught if isinstance(w.message, CalibrationWarning)]
+
+
+# ---------------------------------------------------------------- class 2: silent wrong units and scales
+
+
+def test_baseline_unit_mistakes_warn_in_every_format(tmp_path):
+    """Each format's own unit mistake, each with the value and the likely unit (rectify._build and
+    calib._calibration, the loaders' exit points, so no format can skip it)."""
+    from hawkstereo.rectify import load_raw_calibration
+
+    (tmp_path / "mb.txt").write_text(MIDDLEBURY.format(b=0.193))  # metres where Middlebury wants mm
+    (tmp_path / "demo.json").write_text(json.dumps({"fx": 450, "cx0": 320, "cy": 240, "baseline_meters": 75}))
+    (tmp_path / "kitti.txt").write_text(
+        "P0: 718 0 607 0 0 718 185 0 0 0 1 0\nP1: 718 0 607 -387000 0 718 185 0 0 0 1 0\n"  # fx * B in mm
+    )
+    cases = [
+        (load_calibration, tmp_path / "mb.txt", "baseline 0.193 mm .*metres given as millimetres.*19.3 cm"),
+        (load_calibration, tmp_path / "demo.json", "baseline 75 m .*millimetres given as metres.*7.5 cm"),
+        (load_calibration, tmp_path / "kitti.txt", "baseline 539 m .*millimetres given as metres.*53.9 cm"),
+        (load_raw_calibration, opencv_yaml(tmp_path / "cv.yaml", T=(-120.0, 0, 0)), "baseline 120 m .*millimetres"),
+    ]
+    for load, path, words in cases:
+        found = calibration_warnings(load, path)
+        assert [w.check for w in found] == ["calibration-baseline"], (path, found)
+        assert str(path) in str(found[0])
+        assert re.search(words, str(found[0])), str(found[0])
+
+
+def test_oakd_dump_in_metres_where_centimetres_are_expected(tmp_path):
+    from hawkstereo.calib_formats import load_oakd_calibration
+    from test_calib_formats import oakd_dump
+
+    good = oakd_dump(tmp_path)
+    assert calibration_warnings(load_oakd_calibration, good) == []
+    values = json.loads(good.read_text())
+    values["cameraData"][1][1]["extrinsics"]["translation"] = {"x": -0.075, "y": 0.0005, "z": 0.0002}
+    good.write_text(json.dumps(values))
+    found = calibration_warnings(load_oakd_calibration, good)
+    assert len(found) == 1 and "metres given as centimetres? (that would be 7.5 cm)" in str(found[0])
+
+
+def test_focal_lengths_and_principal_point():
+    found = check_calibration(StereoCalibration(fx=1e300, fy=225, cx=160, cy=120, baseline_m=0.1), "x")
+    assert [w.check for w in found] == ["calibration-focal"] and "fx 1e+300 and fy 225" in str(found[0])
+    outside = StereoCalibration(fx=400, fy=400, cx=640, cy=400, baseline_m=0.1, width=640, height=400)
+    found = check_calibration(outside, "x")
+    assert [w.check for w in found] == ["calibration-principal-point"] and "larger images" in str(found[0])
+    fine = StereoCalibration(fx=400, fy=401, cx=319.5, cy=199.5, baseline_m=0.075, width=640, height=400)
+    assert check_calibration(fine, "x") == []
+
+
+def test_real_calibrations_give_no_warning():
+    """Every calibration of ../shared/data (Middlebury, ETH3D, Karlsruhe, stereodemo, EuRoC): no false alarm."""
+    from hawkstereo.rectify import load_raw_calibration, make_rectifier
+
+    root = shared()
+    paths = sorted(root.glob("*/calib.txt")) + sorted(root.glob("*/*/calib.txt"))
+    paths += sorted(root.glob("oakd_stereodemo/*.json"))
+    assert len(paths) >= 15
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)
+        for path in paths:
+            load_calibration(path)
+        if (root / "euroc_V1_01_easy_micro").is_dir():
+            make_rectifier(load_raw_calibration(root / "euroc_V1_01_easy_micro"))
+
+
+def test_cli_warns_once_with_the_unit_and_strict_refuses(tmp_path, capsys, motorcycle):
+    write_image(tmp_path / "l.png", motorcycle.left)
+    write_image(tmp_path / "r.png", motorcycle.right)
+    h, w = motorcycle.left.shape
+    (tmp_path / "calib.txt").write_text(
+        f"cam0=[{motorcycle.calib.fx} 0 {motorcycle.calib.cx}; 0 {motorcycle.calib.fy} {motorcycle.calib.cy}; 0 0 1]\n"
+        f"doffs={motorcycle.calib.doffs}\nbaseline={motorcycle.calib.baseline_m}\nwidth={w}\nheight={h}\n"
+    )
+    args = ["depth", tmp_path / "l.png", tmp_path / "r.png", "--calib", tmp_path / "calib.txt", "--preset", "fast"]
+    code, out, err = run([*args, "--out", tmp_path / "o"], capsys)
+    assert code == 0, err
+    lines = err.splitlines()
+    assert sum("metres given as millimetres" in line for line in lines) == 1, err
+    assert lines[-1].startswith("hawkstereo: ") and "1 calibration-baseline" in lines[-1], err
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["median_depth_m"] < 0.1  # the wrong unit, 1000x too near: what the warning is for
+    code, _, err = run([*args, "--out", tmp_path / "s", "--strict"], capsys)
+    assert code == 2 and one_line(err) and "millimetres" in err and not (tmp_path / "s").exists(), err
+
+
+def test_principal_point_outside_the_image_when_the_calibration_has_no_size(motorcycle):
+    from hawkstereo.pipeline import run_pipeline
+
+    left, right = motorcycle.left[:, :300], motorcycle.right[:, :300]
+    calib = StereoCalibration(fx=1000, fy=1000, cx=600, cy=250, baseline_m=0.19)  # of the 741 px wide view
+    result = run_pipeline(left, right, calib, matcher="bm", verify=False)
+    assert [w["check"] for w in result.warnings][:1] == ["calibration-principal-point"], result.warnings
+
+
+# ---------------------------------------------------------------- class 4: bad values in the files read
+
+
+def folder_sequence(root: Path, frames=3) -> Path:
+    (root / "left").mkdir(parents=True)
+    (root / "right").mkdir()
+    image = textured((60, 120))
+    for i in range(frames):
+        write_image(root / "left" / f"{i:03d}.png", image)
+        write_image(root / "right" / f"{i:03d}.png", np.roll(image, -4, axis=1))
+    write_middlebury_calib(
+        StereoCalibration(fx=100, fy=100, cx=59.5, cy=29.5, baseline_m=0.1, width=120, height=60, max_disparity=16),
+        root / "calib.txt",
+    )
+    return root
+
+
+POSES = "t_ns,px,py,pz,qw,qx,qy,qz\n0,0,0,0,1,0,0,0\n1,0,0,0.1,1,0,0,0\n2,0,0,0.2,1,0,0,0\n"
+
+
+def _depth_files(arrays):
+    def write(root):
+        (root / "poses.csv").write_text(POSES)
+        (root / "depth").mkdir()
+        for i in range(3):
+            np.save(root / "depth" / f"{i:03d}.npy", arrays, allow_pickle=True)
+
+    return write
+
+
+BAD_FILES = {
+    "sequence.json is a list": (lambda r: (r / "sequence.json").write_text("[1, 2]"), "must hold an object"),
+    "T_body_camera a string": (
+        lambda r: (r / "sequence.json").write_text('{"T_body_camera": "abc"}'),
+        "field 'T_body_camera' must be numbers",
+    ),
+    "T_body_camera rows of text": (
+        lambda r: (r / "sequence.json").write_text('{"T_body_camera": ["abcd", "efgh", "ijkl", "mnop"]}'),
+        "field 'T_body_camera' must be numbers",
+    ),
+    "T_body_camera 3x3": (
+        lambda r: (r / "sequence.json").write_text(json.dumps({"T_body_camera": np.eye(3).tolist()})),
+        r"must have shape \(4, 4\)",
+    ),
+    "frame times with text": (
+        lambda r: (r / "sequence.json").write_text('{"frame_times_s": [0, "x", 2]}'),
+        "field 'frame_times_s' must be numbers",
+    ),
+    "NaN in sequence.json": (
+        lambda r: (r / "sequence.json").write_text('{"frame_times_s": [NaN, 1, 2]}'),
+        "NaN is not a number JSON allows",
+    ),
+    "poses.csv time beyond int64": (
+        lambda r: (r / "poses.csv").write_text(POSES.replace("\n1,", "\n1e30,")),
+        "beyond the int64",
+    ),
+    "depth/*.npy object arrays": (_depth_files(np.array([{"a": 1}], dtype=object)), "not a numeric .npy"),
+    "depth/*.npy 3-D": (_depth_files(np.ones((3, 3, 3))), "must be a 2-D array of numbers"),
+    "depth/*.npy of another size": (_depth_files(np.ones((10, 10))), r"is \(10, 10\), the images \(60, 120\)"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_FILES))
+def test_bad_sequence_files_are_one_line_naming_file_and_field(tmp_path, capsys, case):
+    make, words = BAD_FILES[case]
+    root = folder_sequence(tmp_path / "seq")
+    make(root)
+    code, _, err = run(["map", root, "--out", tmp_path / "out", "--no-progress", "--preset", "fast"], capsys)
+    assert code == 2 and one_line(err), err
+    assert str(root) in err and re.search(words, err), err
+
+
+def test_manifest_line_with_infinity_and_a_zero_step(tmp_path, capsys):
+    from hawkstereo.batch import read_manifest
+
+    (tmp_path / "manifest.jsonl").write_text(
+        '{"index": Infinity, "status": "done"}\n{"index": 1, "input_hash": NaN}\n{"index": 2, "status": "done"}\n'
+        '{"index": true}\n[3]\n{"index": 4, "sta'
+    )
+    assert list(read_manifest(tmp_path)) == [2]  # every other line is redone, none is an error
+    root = folder_sequence(tmp_path / "seq")
+    code, _, err = run(["batch", root, "--out", tmp_path / "b", "--frames", "0:4:0"], capsys)
+    assert code == 2 and one_line(err) and "STEP must be a positive" in err, err
+
+
+OPENCV_BAD = {
+    "K1 a string": ("K1", 'K1: "abc"\n', "'K1' must be numbers"),
+    "K1 a word": ("K1", "K1: abc\n", "'K1' must be numbers"),
+    "image_width a word": ("image_width", "image_width: abc\n", "'image_width' must be numbers"),
+    "image_width NaN": ("image_width", "image_width: .nan\n", "'image_width' must be a whole number >= 1, got NaN"),
+    "image_height inf": ("image_height", "image_height: .inf\n", "'image_height' must be a whole number"),
+    "cut in half": (None, None, "is not an OpenCV YAML/XML file"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(OPENCV_BAD))
+def test_bad_opencv_yaml_is_one_line(tmp_path, capsys, case):
+    key, line, words = OPENCV_BAD[case]
+    text = opencv_yaml(tmp_path / "good.yaml").read_text()
+    if key is None:
+        text = text[: len(text) // 2]
+    else:
+        start = text.index(f"{key}:")
+        end = text.index("\n", start) + 1 if not text[start:].split("\n", 1)[0].endswith("opencv-matrix") else None
+        end = end or text.index("D1:", start)
+        text = text[:start] + line + text[end:]
+    (tmp_path / "bad.yaml").write_text(text)
+    image = tmp_path / "l.png"
+    write_image(image, textured((240, 320)))
+    for option in ("--rectify", "--calib"):  # raw, and the rectified OpenCV reader
+        args = ["depth", image, image, option, tmp_path / "bad.yaml", "--out", tmp_path / "o"]
+        code, _, err = run(args, capsys)
+        assert code == 2 and one_line(err) and words in err, (option, err)
+
+
+# ---------------------------------------------------------------- class 6: a check that passes what it could not verify
+
+
+def test_unverifiable_rectification_is_a_warning_never_a_pass(tmp_path, capsys):
+    from hawkstereo.pipeline import check_rectified
+    from hawkstereo.rectcheck import row_check
+
+    flat = np.full((200, 300), 128, np.uint8)
+    found = check_rectified(flat, np.roll(flat, 5, axis=0))
+    assert [w["check"] for w in found] == ["rectification-unverified"]
+    assert "cannot verify rectification" in found[0]["message"]
+    # texture on one strip only: enough matches, but they cannot show a roll or a vertical scale
+    strip = flat.copy()
+    strip[90:110] = textured((20, 300), seed=3)
+    check = row_check(strip, np.roll(strip, -3, axis=1))
+    assert check.inliers >= 20 and not check.judged and check.spread[1] < 0.15, check
+    assert "span only" in check_rectified(strip, np.roll(strip, -3, axis=1))[0]["message"]
+    # a well textured rectified pair: judged, no warning
+    good = textured((200, 300), seed=4)
+    assert check_rectified(good, np.roll(good, -3, axis=1)) == []
+
+
+def test_vineyard_pairs_with_a_made_up_calibration_are_never_passed_silently(tmp_path, capsys):
+    """../shared/data/ardvo_vineyard_olive_examples: every pair is refused or 'cannot verify', and
+    `depth` says so on stderr (exit 0) or exits 2 under --strict."""
+    from hawkstereo.pipeline import check_rectified
+
+    folder = shared("ardvo_vineyard_olive_examples")
+    lefts = sorted(folder.glob("*_left.jpg"))
+    assert len(lefts) == 6
+    unverified = []
+    for left in lefts:
+        right = left.with_name(left.name.replace("_left", "_right"))
+        try:
+            found = check_rectified(read_grey(left), read_grey(right))
+        except HawkStereoError as exc:
+            assert "does not look rectified" in str(exc)
+            continue
+        assert [w["check"] for w in found] == ["rectification-unverified"], left.name
+        unverified.append(left)
+    assert unverified
+    left = unverified[0]
+    right = left.with_name(left.name.replace("_left", "_right"))
+    h, w = read_grey(left).shape
+    (tmp_path / "calib.json").write_text(
+        json.dumps({"fx": 600, "cx0": (w - 1) / 2, "cy": (h - 1) / 2, "baseline_meters": 0.12, "width": w, "height": h})
+    )
+    args = ["depth", left, right, "--calib", tmp_path / "calib.json", "--preset", "fast"]
+    code, _, err = run([*args, "--out", tmp_path / "o"], capsys)
+    assert code == 0 and "warning: cannot verify rectification" in err, err
+    assert "rectification-unverified" in err.splitlines()[-1]
+    code, _, err = run([*args, "--out", tmp_path / "s", "--strict"], capsys)
+    assert code == 2 and one_line(err) and "cannot verify rectification" in err, err
+
+
+# ---------------------------------------------------------------- class 1: never write into or delete what is not ours
+
+FAST = ["--preset", "fast", "--matcher", "bm"]
+
+
+def test_batch_refuses_a_folder_of_the_users_and_another_recordings_batch(tmp_path, capsys):
+    a, b = folder_sequence(tmp_path / "a", frames=3), folder_sequence(tmp_path / "b", frames=2)
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "summary.json").write_text("my own numbers\n")
+    code, _, err = run(["batch", a, "--out", mine, *FAST], capsys)
+    assert code == 2 and one_line(err) and "did not write (e.g. 'summary.json')" in err, err
+    assert sorted(p.name for p in mine.iterdir()) == ["summary.json"]
+    assert (mine / "summary.json").read_text() == "my own numbers\n"
+    out = tmp_path / "out"
+    assert run(["batch", a, "--out", out, *FAST], capsys)[0] == 0
+    assert json.loads((out / "manifest.jsonl").read_text().splitlines()[0])["source"] == str(a.resolve())
+    assert run(["batch", a, "--out", out, *FAST], capsys)[0] == 0  # the same recording again: resumed
+    code, _, err = run(["batch", b, "--out", out, *FAST], capsys)
+    assert code == 2 and one_line(err) and f"holds the batch of {a.resolve()}, not of {b.resolve()}" in err, err
+    assert len(list((out / "frames").iterdir())) == 3
+
+
+def test_batch_folder_from_before_the_header_is_still_resumed(tmp_path, capsys):
+    from hawkstereo.outputs import claim_batch_folder
+
+    a, b = folder_sequence(tmp_path / "a", frames=2), folder_sequence(tmp_path / "b", frames=2)
+    out = tmp_path / "out"
+    assert run(["batch", a, "--out", out, *FAST], capsys)[0] == 0
+    journal = out / "manifest.jsonl"
+    journal.write_text("\n".join(journal.read_text().splitlines()[1:]) + "\n")  # as written before issue 20
+    claim_batch_folder(out, a)
+    with pytest.raises(HawkStereoError, match="holds the batch of"):
+        claim_batch_folder(out, b)  # summary.json names the source
+    journal.write_text('{"some": "other tool"}\n')
+    with pytest.raises(HawkStereoError, match="no hawkstereo batch journal"):
+        claim_batch_folder(out, a)
+
+
+def test_output_sets_delete_only_what_the_tool_recorded(tmp_path, capsys):
+    from hawkstereo.outputs import DEPTH_FILES, output_set
+
+    out = tmp_path / "map"
+    out.mkdir()
+    (out / ".notes.tmp").write_text("a user's hidden file")  # looked like a temporary name before issue 20
+    with pytest.raises(HawkStereoError, match="did not write"):
+        with output_set(out) as staging:
+            (staging / "map.json").write_text("{}")
+    assert (out / ".notes.tmp").read_text() == "a user's hidden file"
+    # a folder of the tool's own files from before manifests, with a killed writer's temporary file: replaced
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "depth.npy").write_bytes(b"old")
+    (legacy / ".summary.json.k3j_a9z2.tmp").write_text("{")
+    (legacy / ".cloud.abcd1234.tmp.ply").write_text("ply")
+    with output_set(legacy, legacy_names=DEPTH_FILES) as staging:
+        (staging / "depth.npy").write_bytes(b"new")
+    assert sorted(p.name for p in legacy.iterdir()) == ["depth.npy", "manifest.json"]
+    # a set with a file its manifest does not list (added by the user): not replaced, the file kept
+    (legacy / "my_notes.txt").write_text("keep me")
+    with pytest.raises(HawkStereoError, match="does not list .*'my_notes.txt'"):
+        with output_set(legacy) as staging:
+            (staging / "depth.npy").write_bytes(b"newer")
+    assert (legacy / "my_notes.txt").read_text() == "keep me" and (legacy / "depth.npy").read_bytes() == b"new"
+    # beside the folder: a dead run's leftovers are removed, a user's look-alike names are not
+    (tmp_path / ".legacy.old-0123456789ab").mkdir()
+    (tmp_path / ".legacy.old-mine").write_text("mine")
+    (tmp_path / ".legacy.staging-my-notes.lock").write_text("mine")
+    (legacy / "my_notes.txt").unlink()
+    with output_set(legacy) as staging:
+        (staging / "depth.npy").write_bytes(b"newer")
+    assert not (tmp_path / ".legacy.old-0123456789ab").exists()
+    assert (tmp_path / ".legacy.old-mine").read_text() == "mine"
+    assert (tmp_path / ".legacy.staging-my-notes.lock").read_text() == "mine"
+
+
+def test_map_refuses_a_folder_with_a_users_file(tmp_path, capsys):
+    root = folder_sequence(tmp_path / "seq")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / ".map.json.tmp").write_text("mine")
+    code, _, err = run(["map", root, "--out", out, "--no-progress", *FAST], capsys)
+    assert code == 2 and one_line(err) and "did not write" in err, err
+    assert (out / ".map.json.tmp").read_text() == "mine"
