@@ -175,6 +175,9 @@ class StereoCalibration:
 
 
 def _read_text(path: Path) -> str:
+    from hawkstereo.fields import check_file_size
+
+    check_file_size(path)  # before reading: a 1 GB "calibration" (issue 20)
     try:
         return Path(path).read_text()
     except FileNotFoundError:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import check_file_size, load_yaml
 
 # OAK-D camera sockets: CAM_A = the colour camera, CAM_B / CAM_C = the left / right mono pair.
 SOCKETS = {"cam_a": 0, "rgb": 0, "cam_b": 1, "left": 1, "cam_c": 2, "right": 2, "cam_d": 3}
@@ -32,6 +33,7 @@ RESOLUTIONS = {
 
 
 def _read(path: Path) -> str:
+    check_file_size(path)  # before reading: a 1 GB "calibration" (issue 20)
     try:
         return Path(path).read_text()
     except FileNotFoundError:
@@ -249,7 +251,7 @@ def load_ros_camera_yaml(path: str | Path) -> dict:
 
     path = Path(path)
     try:
-        values = yaml.safe_load(_read(path))
+        values = load_yaml(_read(path), path)  # no aliases: a bomb is one line (issue 20)
     except (yaml.YAMLError, RecursionError) as exc:
         raise HawkStereoError(f"calibration {path} is not valid YAML ({str(exc).splitlines()[0]})") from None
     if not isinstance(values, dict):

@@ -131,3 +131,38 @@ def frame_slice(spec: str | None, option: str = "--frames") -> slice | None:
     if len(parts) == 1:
         return slice(parts[0], parts[0] + 1 if parts[0] != -1 else None)
     return slice(*parts)
+
+
+# A calibration is a few kB (Kalibr 1 kB, OpenCV stereo 3 kB, OAK-D dump 20 kB); larger is no calibration.
+MAX_CALIBRATION_BYTES = 1 << 20
+
+
+def check_file_size(path: Path, limit: int = MAX_CALIBRATION_BYTES, what: str = "calibration") -> None:
+    """Refuse a file over ``limit`` bytes before anything parses it (a YAML or JSON bomb, a wrong file)."""
+    try:
+        size = Path(path).stat().st_size
+    except OSError:
+        return  # the reader names the missing or unreadable file
+    if size > limit:
+        raise HawkStereoError(
+            f"{what} {path} is {size / 1e6:.1f} MB, more than a {what} file holds ({limit / 1e6:.1f} MB at most); "
+            "pass the right file"
+        )
+
+
+def load_yaml(text: str, path: Path):
+    """``yaml.safe_load`` without aliases: an alias bomb (a billion laughs) expands a kB file into GB and
+    ran 40 s into 'out of memory'; calibration files never need anchors, so any alias is refused."""
+    import yaml
+
+    class NoAliases(yaml.SafeLoader):
+        def compose_node(self, parent, index):
+            if self.check_event(yaml.AliasEvent):
+                event = self.peek_event()
+                raise HawkStereoError(
+                    f"calibration {path} uses a YAML alias (*{event.anchor}, line {event.start_mark.line + 1}); "
+                    "calibration files need none and aliases can expand without bound: write the values out"
+                )
+            return super().compose_node(parent, index)
+
+    return yaml.load(text, Loader=NoAliases)  # noqa: S506 - a SafeLoader subclass

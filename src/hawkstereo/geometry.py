@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,12 +84,63 @@ def write_cloud(path: str | Path, xyz: np.ndarray, colors: np.ndarray) -> None:
     pcd = _open3d_cloud(xyz, colors)
 
     def write(tmp):
-        if not o3d.io.write_point_cloud(tmp, pcd, write_ascii=False):
-            raise HawkStereoError(
-                f"Open3D could not write point cloud {path}; check the folder is writable and has space"
-            )
+        with native_stderr_counted() as noise:  # a full disk: one RPly line per failed write (4,073 seen)
+            ok = o3d.io.write_point_cloud(tmp, pcd, write_ascii=False)
+        # Open3D returns True after RPly failed to write (a full disk): its lines say so
+        ok = ok and not any("Failed writing" in line for line in noise["text"])
+        if ok and noise["text"]:  # a few lines on success are Open3D's own notes: pass them on
+            os.write(2, ("\n".join(noise["text"]) + "\n").encode())
+        if not ok:
+            free = _free_bytes(Path(path).parent)
+            reason = "the disk is full" if free is not None and free < 1 << 20 else "check the folder is writable"
+            first = f" (Open3D: {noise['first']}, {noise['lines']} such lines)" if noise["lines"] else ""
+            raise HawkStereoError(f"cannot write point cloud {path}: {reason}{first}; free space and rerun")
 
     write_atomically(Path(path), write)
+
+
+def _free_bytes(folder: Path) -> int | None:
+    import shutil
+
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return None
+
+
+@contextmanager
+def native_stderr_counted():
+    """Hold what C code (Open3D's RPly) writes to file descriptor 2 during the block; yield a dict with the
+    number of lines, the first one and the first 10 (``text``), for the caller to pass on or to sum up in
+    one error line instead of thousands (issue 20). The lines go into an anonymous pipe read by a thread,
+    not a file: on a full disk no file could take them. Process-wide while it lasts (one write)."""
+    import threading
+
+    sys.stderr.flush()
+    found = {"lines": 0, "first": "", "text": []}
+    read_fd, write_fd = os.pipe()
+    saved = os.dup(2)
+
+    def drain():
+        with os.fdopen(read_fd, "rb") as pipe:
+            for raw in pipe:
+                line = raw.decode(errors="replace").strip()
+                if line:
+                    found["lines"] += 1
+                    found["first"] = found["first"] or line
+                    if len(found["text"]) < 10:
+                        found["text"].append(line)
+
+    reader = threading.Thread(target=drain, daemon=True)
+    reader.start()
+    os.dup2(write_fd, 2)
+    os.close(write_fd)
+    try:
+        yield found
+    finally:
+        os.dup2(saved, 2)  # closes the pipe's last write end: the reader sees its end
+        os.close(saved)
+        reader.join(timeout=5)
 
 
 # Open3D's binary layout, written by hand for a cloud with no points (Open3D refuses to write one).

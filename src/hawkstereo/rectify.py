@@ -109,6 +109,9 @@ def _build(source, **fields) -> RawStereoCalibration:
 def _read_kalibr(path: Path) -> dict:
     import yaml
 
+    from hawkstereo.fields import check_file_size, load_yaml
+
+    check_file_size(path)
     try:
         text = path.read_text()
     except FileNotFoundError:
@@ -118,7 +121,7 @@ def _read_kalibr(path: Path) -> dict:
     # EuRoC files start with OpenCV's '%YAML:1.0', which PyYAML rejects as a directive: drop it.
     text = "\n".join(line for line in text.splitlines() if not line.startswith("%YAML"))
     try:
-        values = yaml.safe_load(text)
+        values = load_yaml(text, path)  # no aliases: a bomb is one line (issue 20)
     except yaml.YAMLError as exc:
         reason = str(exc).splitlines()[0]
         raise HawkStereoError(f"calibration {path} is not valid YAML ({reason}); fix the file") from None
@@ -254,6 +257,9 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     path = Path(path)
     if not path.is_file():
         raise HawkStereoError(f"calibration file not found: {path}")
+    from hawkstereo.fields import check_file_size
+
+    check_file_size(path)  # OpenCV parses all of it into memory
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     except (cv2.error, SystemError) as exc:  # the Python binding wraps a parse error in SystemError

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
 
 from hawkstereo.cli import _parse_params, _preset_stage_options
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.mapping.fusion import VOXEL_RANGE_M, check_voxel
 
 
 def _frames(spec: str | None):
@@ -24,8 +26,8 @@ def _frames(spec: str | None):
 
 def _positive(name):
     def check(ctx, param, value):
-        if value is not None and not value > 0:
-            raise HawkStereoError(f"{name} must be positive, got {value}")
+        if value is not None and not (math.isfinite(value) and value > 0):  # inf passed 'value > 0'
+            raise HawkStereoError(f"{name} must be a finite positive number, got {value}")
         return value
 
     return check
@@ -53,8 +55,8 @@ def _positive(name):
     type=float,
     default=0.05,
     show_default=True,
-    callback=_positive("--voxel"),
-    help="voxel size of the map (m)",
+    callback=lambda ctx, param, value: check_voxel(value, "--voxel"),  # the allowed range, before any frame
+    help=f"voxel size of the map (m), {VOXEL_RANGE_M[0]:g} .. {VOXEL_RANGE_M[1]:g}",
 )
 @click.option(
     "--min-frames",
@@ -183,6 +185,9 @@ def map_command(
         write_map_outputs(staging, seq, result, summary, found, rerun_path=rerun_path)
     for skip in result.skipped:
         click.echo(f"hawkstereo: skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", err=True)
+    from hawkstereo.warnlog import note
+
+    note(summary["warnings"], echo="first")  # each kind once here, all counted in the last line (issue 20)
     line = (
         f"{out_dir}: {summary['points_in_map']:,} points from {summary['frames_used']} frames "
         f"({result.pose_source} poses), horizontal view {summary['hfov_deg']['frame_measured']:.0f} -> "

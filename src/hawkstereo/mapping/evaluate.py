@@ -76,12 +76,33 @@ def within_range(points: np.ndarray, positions: np.ndarray, range_m: float) -> n
     return d <= range_m
 
 
-def horizontal_fov_deg(points_world: np.ndarray, centre_xy, bin_deg: float = 1.0, min_points: int = 5) -> float:
-    """Degrees of azimuth around ``centre_xy`` that hold at least ``min_points`` points (1-degree bins)."""
+def world_up(seq, pose_source: str) -> np.ndarray:
+    """The up direction of the world frame the map's poses are in. Truth and IMU poses are gravity-aligned
+    (z up); ICP alone starts at the identity, so its world is the first camera's frame (OpenCV: y down),
+    where up is the body's z seen from the camera: R_body_camera^T [0, 0, 1] (issue 20: the view of a
+    17 deg camera read 360 deg when its azimuth was taken about the optical axis)."""
+    if pose_source in ("gt", "imu", "gt+icp", "imu+icp"):
+        return np.array([0.0, 0.0, 1.0])
+    return np.asarray(seq.T_body_camera, np.float64)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
+def horizontal_fov_deg(
+    points_world: np.ndarray, centre_xy, bin_deg: float = 1.0, min_points: int = 5, up=(0.0, 0.0, 1.0)
+) -> float:
+    """Degrees of azimuth about ``up`` through ``centre_xy`` (a point; only its position across ``up``
+    counts) that hold at least ``min_points`` points (1-degree bins)."""
     if points_world is None or len(points_world) == 0:
         return 0.0
-    d = np.asarray(points_world)[:, :2] - np.asarray(centre_xy)[:2]
-    az = np.degrees(np.arctan2(d[:, 1], d[:, 0])) % 360.0
+    up = np.asarray(up, np.float64) / np.linalg.norm(up)
+    e1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up, e1)
+    centre = np.zeros(3)
+    centre[: len(centre_xy)] = np.asarray(centre_xy, np.float64)[:3]
+    d = np.asarray(points_world, np.float64) - centre
+    if up[2] == 1.0:  # the z-up world: x and y as before (e1, e2 would rotate the bins, not the span)
+        e1, e2 = np.array([1.0, 0, 0]), np.array([0.0, 1, 0])
+    az = np.degrees(np.arctan2(d @ e2, d @ e1)) % 360.0
     counts = np.bincount((az / bin_deg).astype(int), minlength=int(360 / bin_deg))
     return float((counts >= min_points).sum() * bin_deg)
 

@@ -16,6 +16,19 @@ import numpy as np
 
 _BITS = 21  # per axis: +-2^20 voxels, +-52 km at 5 cm
 _OFFSET = 1 << (_BITS - 1)
+# The voxel sizes a map may have (metres): 1 mm still spans +-1 km; above 10 m a voxel holds whole trees.
+# Outside, 1e-30 overflows the keys and inf puts every point in one voxel (issue 20).
+VOXEL_RANGE_M = (0.001, 10.0)
+
+
+def check_voxel(voxel_m, name: str = "voxel size") -> float:
+    """A voxel size within `VOXEL_RANGE_M`, or one line naming the allowed range."""
+    from hawkstereo.errors import HawkStereoError
+
+    low, high = VOXEL_RANGE_M
+    if not (isinstance(voxel_m, (int, float)) and low <= voxel_m <= high):  # NaN and inf fail too
+        raise HawkStereoError(f"{name} {voxel_m!r} m is outside the allowed range {low:g} .. {high:g} m")
+    return float(voxel_m)
 
 
 def voxel_keys(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -40,6 +53,7 @@ class VoxelMap:
     n_frames: np.ndarray = None  # int32
 
     def __post_init__(self):
+        self.voxel_m = check_voxel(self.voxel_m)
         if self.keys is None:
             self.keys = np.zeros(0, np.int64)
             self.weighted_xyz = np.zeros((0, 3))
