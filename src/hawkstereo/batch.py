@@ -129,6 +129,7 @@ def _run(seq, index: int, folder: Path, settings: dict) -> dict:
         "points": written["points"],
         "density": round(float(written["density"]), 4),
         "warnings": [w["message"] for w in written["warnings"]],
+        "warning_checks": [w["check"] for w in written["warnings"]],  # their kinds, for the count (issue 20)
     }
 
 
@@ -475,6 +476,9 @@ def batch_command(
     )
     for note in summary["sequence_notes"]:
         click.echo(f"hawkstereo: note: {note}", err=True)
+    from hawkstereo.warnlog import frame_warnings, note
+
+    note(frame_warnings(summary["per_frame"]), echo="first")  # counted in the last line (issue 20)
     if summary["failed"]:
         first = summary["failures"][0]
         raise HawkStereoError(

@@ -26,14 +26,30 @@ def count_line(found) -> str | None:
     return f"{total} warning{'s' if total > 1 else ''}: {kinds}"
 
 
-def note(found, echo: bool = True) -> list[dict]:
-    """Add warnings to the command's log (printing each new one when ``echo``); the dicts noted."""
+def note(found, echo: bool | str = True) -> list[dict]:
+    """Add warnings to the command's log; the dicts noted. ``echo``: True prints each, "first" only the
+    first of each kind (a batch of 1000 dark frames: one line, and the count at the end), False none."""
     found = [dict(w) for w in found]
+    shown = {w["check"] for w in (_LOG or [])}
     for w in found:
         if _LOG is not None:
             _LOG.append(w)
-        if echo:
+        if echo is True or (echo == "first" and w["check"] not in shown):
             print(f"hawkstereo: warning: {' '.join(str(w['message']).split())}", file=sys.stderr)
+        shown.add(w["check"])
+    return found
+
+
+def frame_warnings(rows, key: str = "index") -> list[dict]:
+    """The warnings of per-frame records (batch manifest rows, map.json frames), each message naming its frame.
+    Rows hold ``warnings`` as dicts, or as messages with their kinds in ``warning_checks``."""
+    found = []
+    for row in rows:
+        items = row.get("warnings") or []
+        checks = row.get("warning_checks") or ["warning"] * len(items)
+        for item, check in zip(items, checks):
+            w = item if isinstance(item, dict) else {"check": check, "message": item}
+            found.append({"check": w["check"], "message": f"frame {row.get(key)}: {w['message']}"})
     return found
 
 

@@ -153,7 +153,8 @@ def _process(seq: StereoSequence, k: int, config: MapConfig):
     eta = result.disparity_fine.eta
     sigma = result.depth_sigma_m if config.gate.use_pixel_sigma else None
     cloud = frame_cloud(result.depth_m, result.calib, left, config.gate, eta, sigma_m=sigma)
-    return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    return cloud, {**info, "warnings": result.warnings}  # map.json carries them per frame (issue 20)
 
 
 def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=None) -> MapResult:

@@ -27,6 +27,32 @@ def peak_memory_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
+def map_warnings(result: MapResult) -> list[dict]:
+    """The pipeline's warnings of every frame (named by frame), and why a map is empty when it is: a
+    map of 0 points used to say nothing (issue 20, class 3)."""
+    from hawkstereo.warnlog import frame_warnings
+
+    found = frame_warnings(result.frames, key="frame")
+    if len(result.xyz):
+        return found
+    frames = result.frames
+    gate = result.stats.get("config", {}).get("gate", {})
+    if all(f["density"] == 0 for f in frames):
+        reason = "no frame got a disparity (the frames' warnings say why)"
+    elif all(f["points"] == 0 for f in frames):
+        reason = (
+            f"every point was dropped by the depth-precision gate: --max-relative-sigma "
+            f"{gate.get('max_relative_sigma', '?')} at --sigma-d {gate.get('sigma_d_px', '?')} px keeps depths up to "
+            f"{frames[0]['max_range_m']:.3g} m for this rig (or --max-depth); raise --max-relative-sigma"
+        )
+    else:
+        reason = (
+            f"no voxel was seen by --min-frames {result.stats.get('min_frames')} frames, or every one was an "
+            "outlier; lower --min-frames or check the poses"
+        )
+    return found + [{"check": "empty-map", "message": f"the map has 0 points: {reason}"}]
+
+
 def map_summary(
     seq: StereoSequence, result: MapResult, *, trunks: bool = False, truth_xyz=None, common_range_m: float | None = None
 ) -> tuple[dict, list]:
@@ -37,6 +63,7 @@ def map_summary(
     width = c.width or 0
     nominal = math.degrees(2 * math.atan((width / 2) / c.fx)) if width else float("nan")
     centre = poses[0, :3, 3]
+    up = evaluate.world_up(seq, result.pose_source)  # the world of the poses used (ICP alone: camera 0's)
     summary = {
         "sequence": seq.describe(),
         "pose_source": result.pose_source,
@@ -49,8 +76,8 @@ def map_summary(
         },
         "hfov_deg": {
             "frame_nominal": nominal,
-            "frame_measured": evaluate.horizontal_fov_deg(result.first_cloud_world, centre),
-            "map_measured": evaluate.horizontal_fov_deg(result.xyz, centre),
+            "frame_measured": evaluate.horizontal_fov_deg(result.first_cloud_world, centre, up=up),
+            "map_measured": evaluate.horizontal_fov_deg(result.xyz, centre, up=up),
         },
         "timings_s": {
             "total": result.stats["time_s"],
@@ -62,6 +89,7 @@ def map_summary(
         "frames": result.frames,
     }
     summary["hfov_deg"]["gain"] = summary["hfov_deg"]["map_measured"] - summary["hfov_deg"]["frame_measured"]
+    summary["warnings"] = map_warnings(result)
     if seq.truth_poses is not None and not result.pose_source == "gt":
         summary["pose_error"] = evaluate.pose_errors(seq.times_ns[used], seq.truth_poses[used], poses)
     if truth_xyz is not None and len(result.xyz):
