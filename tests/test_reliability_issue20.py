@@ -147,13 +147,13 @@ def test_principal_point_outside_the_image_when_the_calibration_has_no_size(moto
 # ---------------------------------------------------------------- class 4: bad values in the files read
 
 
-def folder_sequence(root: Path, frames=3) -> Path:
+def folder_sequence(root: Path, frames=3, disparity=4) -> Path:
     (root / "left").mkdir(parents=True)
     (root / "right").mkdir()
     image = textured((60, 120))
     for i in range(frames):
         write_image(root / "left" / f"{i:03d}.png", image)
-        write_image(root / "right" / f"{i:03d}.png", np.roll(image, -4, axis=1))
+        write_image(root / "right" / f"{i:03d}.png", np.roll(image, -disparity, axis=1))
     write_middlebury_calib(
         StereoCalibration(fx=100, fy=100, cx=59.5, cy=29.5, baseline_m=0.1, width=120, height=60, max_disparity=16),
         root / "calib.txt",
@@ -398,3 +398,171 @@ def test_map_refuses_a_folder_with_a_users_file(tmp_path, capsys):
     code, _, err = run(["map", root, "--out", out, "--no-progress", *FAST], capsys)
     assert code == 2 and one_line(err) and "did not write" in err, err
     assert (out / ".map.json.tmp").read_text() == "mine"
+
+
+# ---------------------------------------------------------------- class 5: resource attacks and noise
+
+BOMB = "a: &a [x, x, x, x, x, x, x, x, x]\n" + "".join(
+    f"{chr(98 + i)}: &{chr(98 + i)} [{', '.join(['*' + chr(97 + i)] * 9)}]\n" for i in range(8)
+)
+
+
+def test_yaml_alias_bomb_and_oversized_files_are_refused_before_parsing(tmp_path, capsys):
+    import time
+
+    from hawkstereo.calib_formats import load_ros_camera_yaml
+    from hawkstereo.rectify import load_kalibr_pair
+
+    ros = tmp_path / "left.yaml"
+    ros.write_text("image_width: 640\nimage_height: 480\ncamera_matrix: {data: [1]}\nprojection_matrix: []\n" + BOMB)
+    start = time.perf_counter()
+    with pytest.raises(HawkStereoError, match=r"uses a YAML alias \(\*a, line"):
+        load_ros_camera_yaml(ros)
+    kalibr = tmp_path / "sensor.yaml"
+    kalibr.write_text(BOMB)
+    with pytest.raises(HawkStereoError, match="uses a YAML alias"):
+        load_kalibr_pair(kalibr, kalibr)
+    write_image(tmp_path / "l.png", textured((480, 640)))
+    image = tmp_path / "l.png"
+    code, _, err = run(["depth", image, image, "--calib", f"{ros},{ros}", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and one_line(err) and "YAML alias" in err, err
+    assert time.perf_counter() - start < 10  # 9^9 expanded items took 40 s and ended in 'out of memory'
+    big = tmp_path / "calib.txt"
+    big.write_text("cam0=[100 0 50; 0 100 50; 0 0 1]\nbaseline=100\n" + "#" * (2 << 20))
+    with pytest.raises(HawkStereoError, match=r"is 2.1 MB, more than a calibration file holds \(1.0 MB at most\)"):
+        load_calibration(big)
+
+
+@pytest.mark.parametrize("value", ["inf", "1e-30", "nan", "-1", "20"])
+def test_voxel_outside_its_range_is_refused_up_front(tmp_path, capsys, value):
+    root = folder_sequence(tmp_path / "seq")
+    code, _, err = run(["map", root, "--out", tmp_path / "o", "--voxel", value, "--no-progress"], capsys)
+    assert code == 2 and one_line(err) and "outside the allowed range 0.001 .. 10 m" in err, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_map_number_options_refuse_infinity(tmp_path, capsys):
+    root = folder_sequence(tmp_path / "seq")
+    for option in ("--max-relative-sigma", "--sigma-d", "--max-depth"):
+        code, _, err = run(["map", root, "--out", tmp_path / "o", option, "inf", "--no-progress"], capsys)
+        assert code == 2 and one_line(err) and f"{option} must be a finite positive number" in err, err
+
+
+def test_a_full_disk_is_one_line_not_thousands(tmp_path, monkeypatch, capfd):
+    """/dev/full fails every write with ENOSPC, as a full disk does: Open3D printed one 'RPly: Failed
+    writing' line per failed write (4,073 in the probe) and returned True, publishing a cut PLY."""
+    import hawkstereo.imageio
+    from hawkstereo.geometry import write_cloud
+
+    if not Path("/dev/full").exists():
+        pytest.skip("needs /dev/full (Linux)")
+    link = tmp_path / "full.ply"
+    link.symlink_to("/dev/full")
+    monkeypatch.setattr(hawkstereo.imageio, "write_atomically", lambda path, write: write(str(link)))
+    xyz = np.random.default_rng(0).random((50_000, 3))
+    with pytest.raises(HawkStereoError) as caught:
+        write_cloud(tmp_path / "cloud.ply", xyz, xyz)
+    message = str(caught.value)
+    assert "\n" not in message and "cannot write point cloud" in message and "RPly: Failed writing" in message
+    _, err = capfd.readouterr()
+    assert "RPly" not in err, err[:300]
+    monkeypatch.undo()
+    write_cloud(tmp_path / "fine.ply", xyz[:10], xyz[:10])  # a normal write: silent, and still written
+    assert (tmp_path / "fine.ply").stat().st_size > 0 and "RPly" not in capfd.readouterr()[1]
+
+
+def test_field_of_view_is_measured_in_the_world_of_the_poses_used():
+    from hawkstereo.mapping.evaluate import horizontal_fov_deg, world_up
+    from hawkstereo.sequences.base import StereoSequence
+    from hawkstereo.transforms import body_from_camera
+
+    # a 17 deg wide view 10 m ahead, in the camera frame (x right, y down, z forward): ICP's world
+    rng = np.random.default_rng(0)
+    azimuth = np.radians(rng.uniform(-8.5, 8.5, 5000))
+    height = rng.uniform(-1, 1, 5000)
+    camera = np.stack([10 * np.sin(azimuth), height, 10 * np.cos(azimuth)], axis=1)
+    seq = StereoSequence.__new__(StereoSequence)
+    object.__setattr__(seq, "T_body_camera", body_from_camera())
+    up = world_up(seq, "icp")
+    assert np.allclose(up, [0, -1, 0])
+    assert horizontal_fov_deg(camera, np.zeros(3), up=up) == pytest.approx(17, abs=1)
+    assert horizontal_fov_deg(camera, np.zeros(3)) > 300  # about the optical axis: what map.json said
+    # truth / IMU worlds are z up: the same view turned into that frame gives the same 17 deg
+    world = camera @ body_from_camera()[:3, :3].T
+    assert np.allclose(world_up(seq, "gt"), [0, 0, 1])
+    assert horizontal_fov_deg(world, np.zeros(3), up=world_up(seq, "gt")) == pytest.approx(17, abs=1)
+
+
+def test_map_json_field_of_view_under_icp_poses(tmp_path, capsys):
+    root = folder_sequence(tmp_path / "seq", frames=4, disparity=12)
+    out = tmp_path / "o"
+    code, _, err = run(["map", root, "--out", out, "--no-progress", *FAST, "--poses", "icp"], capsys)
+    assert code == 0, err
+    fov = json.loads((out / "map.json").read_text())["hfov_deg"]
+    assert 0 < fov["frame_measured"] <= fov["frame_nominal"] + 2, fov  # was 308 deg for this 62 deg view
+
+
+# ---------------------------------------------------------------- class 3: warnings that stayed in JSON
+
+
+def test_count_line_in_one_function():
+    from hawkstereo.warnlog import count_line
+
+    found = [{"check": c, "message": "m"} for c in ("textureless", "swapped-views", "textureless")]
+    assert count_line(found) == "3 warnings: 2 textureless, 1 swapped-views"
+    assert count_line([]) is None
+
+
+def test_batch_and_map_count_their_warnings_and_map_json_carries_them(tmp_path, capsys):
+    root = folder_sequence(tmp_path / "seq", frames=3, disparity=12)
+    black = np.zeros((60, 120), np.uint8)
+    for i in range(3):
+        write_image(root / "left" / f"{i:03d}.png", black)
+        write_image(root / "right" / f"{i:03d}.png", black)
+    code, _, err = run(["batch", root, "--out", tmp_path / "b", *FAST], capsys)
+    assert code == 0, err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith("hawkstereo: ") and "3 textureless" in last, err
+    assert sum("no texture" in line and "warning: frame 0" in line for line in err.splitlines()) == 1, err
+    assert not any("warning: frame 1" in line for line in err.splitlines()), err  # the first of each kind only
+    code, _, err = run(["map", root, "--out", tmp_path / "m", "--no-progress", *FAST, "--poses", "icp"], capsys)
+    assert code == 0, err
+    summary = json.loads((tmp_path / "m" / "map.json").read_text())
+    assert all(any(w["check"] == "textureless" for w in f["warnings"]) for f in summary["frames"])
+    assert summary["warnings"][-1]["check"] == "empty-map" and "0 points" in summary["warnings"][-1]["message"]
+    assert "1 empty-map" in err.strip().splitlines()[-1] and "textureless" in err.strip().splitlines()[-1], err
+
+
+def test_depth_warnings_are_counted_last(tmp_path, capsys):
+    image = textured((96, 160))
+    write_image(tmp_path / "l.png", image)
+    write_image(tmp_path / "r.png", image)  # identical views
+    (tmp_path / "c.txt").write_text("cam0=[200 0 79.5; 0 200 47.5; 0 0 1]\nbaseline=100\nwidth=160\nheight=96\n")
+    args = ["depth", tmp_path / "l.png", tmp_path / "r.png", "--calib", tmp_path / "c.txt", "--out", tmp_path / "o"]
+    code, _, err = run([*args, *FAST, "--no-check-rectified"], capsys)
+    assert code == 0 and "identical-views" in err.strip().splitlines()[-1], err
+
+
+# ---------------------------------------------------------------- class 7: checkpoints never run pickled code
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.write_text, (Path(self.marker), "ran"))
+
+
+def test_checkpoints_are_loaded_weights_only(tmp_path):
+    torch = pytest.importorskip("torch")
+    from hawkstereo.sr.export import load_generator
+    from hawkstereo.sr.srgan_init import generator_from_srgan
+
+    marker = tmp_path / "marker"
+    bad = tmp_path / "latest.pt"
+    torch.save({"gen_config": {}, "gen": {}, "step": 1, "x": _Payload(str(marker))}, bad)
+    for load in (load_generator, generator_from_srgan):
+        with pytest.raises(HawkStereoError, match="cannot load"):
+            load(bad)
+        assert not marker.exists(), load.__name__

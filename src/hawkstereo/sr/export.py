@@ -21,7 +21,8 @@ def load_generator(checkpoint: str | Path):
     from hawkstereo.sr.model import Generator, GeneratorConfig, load_state_file
 
     checkpoint = Path(checkpoint)
-    ck = load_state_file(checkpoint, "checkpoint", weights_only=False)
+    # the project's own checkpoint (tensors, numbers, strings, dicts): no pickled code can run (issue 20)
+    ck = load_state_file(checkpoint, "checkpoint")
     missing = [k for k in ("gen_config", "gen", "step") if not (isinstance(ck, dict) and k in ck)]
     if missing:
         raise HawkStereoError(

@@ -220,7 +220,12 @@ def effective_weights(module: nn.Module) -> list[tuple[str, torch.Tensor]]:
 
 
 def load_state_file(path: str | Path, what: str, weights_only: bool = True) -> dict:
-    """A torch state_dict (or a pickled module's) from a local file, with a one-line error naming it."""
+    """A torch state_dict from a local file, with a one-line error naming it.
+
+    ``weights_only=True`` (torch's restricted unpickler: tensors, numbers, strings, containers) for every
+    file of the project's own format and the SRGAN state_dicts; a file that pickles code or a whole module
+    is then refused, not run. ``weights_only=False`` only for a trusted file that pickles a module (its
+    state_dict is taken); no caller in the project needs it since issue 20."""
     path = Path(path)
     if not path.is_file():
         raise HawkStereoError(f"{what} not found: {path}")

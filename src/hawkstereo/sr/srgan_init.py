@@ -48,8 +48,9 @@ def _set(conv, w: torch.Tensor, b: torch.Tensor) -> None:
 def generator_from_srgan(path: str | Path, sn: bool = True):
     from hawkstereo.sr.model import Generator, GeneratorConfig, load_state_file
 
-    # a legacy pickled state_dict: weights_only=False (the file is the user's own, local)
-    state = load_state_file(path, "pretrained SRGAN generator", weights_only=False)
+    # leftthomas' netG_*.pth are plain state_dicts (an OrderedDict of tensors): weights_only loads them
+    # (both files of ../shared/data/sr_models/pytorch), and a file that pickles code is refused (issue 20)
+    state = load_state_file(path, "pretrained SRGAN generator")
     blocks = sorted({int(k.split(".")[0][5:]) for k in state if k.startswith("block") and ".conv1." in k})
     if "block1.0.weight" not in state or not blocks:
         raise HawkStereoError(f"{path} is not a leftthomas SRGAN generator state_dict")

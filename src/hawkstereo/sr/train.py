@@ -345,7 +345,8 @@ def train(cfg: TrainConfig, progress: bool = True, resume: bool = True, echo=pri
     step, elapsed = 0, 0.0
     latest = out / "latest.pt"
     if resume and latest.is_file():
-        step, elapsed = m.load(load_state_file(latest, "training checkpoint", weights_only=False))
+        # our own format (state_dicts, the RNG's ByteTensor, numbers and str configs): weights_only suffices
+        step, elapsed = m.load(load_state_file(latest, "training checkpoint"))
         echo(f"resumed {latest} at step {step}")
     _write_config(out, cfg, m, data)
 
