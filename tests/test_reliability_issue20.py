@@ -17,7 +17,7 @@ from hawkstereo.calib import StereoCalibration, load_calibration, write_middlebu
 from hawkstereo.calib_checks import CalibrationWarning, check_calibration
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.imageio import read_grey, write_image
+from hawkstereo.imageio import read_grey, write_image, write_pfm
 
 MIDDLEBURY = "cam0=[999.4 0 294.2; 0 999.4 252.9; 0 0 1]\ndoffs=32.8\nbaseline={b}\nwidth=741\nheight=497\n"
 K = np.array([[400.0, 0, 159.5], [0, 400.0, 119.5], [0, 0, 1]])
@@ -566,3 +566,22 @@ def test_checkpoints_are_loaded_weights_only(tmp_path):
         with pytest.raises(HawkStereoError, match="cannot load"):
             load(bad)
         assert not marker.exists(), load.__name__
+
+
+def test_eval_counts_its_warnings_and_depth_summary_keeps_the_calibrations(tmp_path, capsys):
+    image = textured((96, 160))
+    pair = tmp_path / "set" / "flat"
+    pair.mkdir(parents=True)
+    write_image(pair / "im0.png", image)
+    write_image(pair / "im1.png", image)  # identical views
+    write_pfm(pair / "disp0.pfm", np.full((96, 160), 5.0, np.float32))
+    (pair / "calib.txt").write_text("cam0=[200 0 79.5; 0 200 47.5; 0 0 1]\nbaseline=0.1\nwidth=160\nheight=96\n")
+    code, _, err = run(["eval", pair, "--out", tmp_path / "e", "--matcher", "bm", "--no-images"], capsys)
+    assert code == 0, err
+    last = err.strip().splitlines()[-1]
+    assert "identical-views" in last and "1 calibration-baseline" in last, err
+    args = ["depth", pair / "im0.png", pair / "im1.png", "--calib", pair / "calib.txt", "--out", tmp_path / "d"]
+    assert run([*args, *FAST, "--no-check-rectified"], capsys)[0] == 0
+    kept = json.loads((tmp_path / "d" / "summary.json").read_text())["calibration_warnings"]
+    assert [w["check"] for w in kept] == ["calibration-baseline"]
+    assert "metres given as millimetres" in kept[0]["message"]

@@ -285,6 +285,7 @@ def depth(
     from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.presets import DEFAULT_PRESET, resolve
+    from hawkstereo.warnlog import logged
 
     resolve(preset or DEFAULT_PRESET)  # an unknown preset: one line before any file is read
     from hawkstereo.postprocess import check_name
@@ -336,6 +337,7 @@ def depth(
         if strict and summary["warnings"]:
             raise HawkStereoError(f"{summary['warnings'][0]['message']} (--strict: nothing written)")
         summary.update(
+            calibration_warnings=[w for w in logged() if w["check"].startswith("calibration")],
             config=result.config,
             timings_s=result.timings_s,
             calib=result.calib.to_dict(),
@@ -387,6 +389,9 @@ def _evaluate(
         )
     for e in run.errors:
         click.echo(f"hawkstereo: skipped: {e}", err=True)
+    from hawkstereo.warnlog import frame_warnings, note
+
+    note(frame_warnings(run.rows, key="pair"), echo="first")  # counted in the last line (issue 20)
     return run.rows, run.markdown
 
 

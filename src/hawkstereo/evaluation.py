@@ -118,6 +118,7 @@ def _evaluate_pair(
     row = {"pair": pair.name, **{k: result.config.get(k) for k in stages}, **disparity_metrics(disp, pair.gt)}
     if result.warnings:
         row["warnings"] = [w["message"] for w in result.warnings]
+        row["warning_checks"] = [w["check"] for w in result.warnings]  # their kinds, counted by the CLI
     if pair.mask is not None:
         row["bad3_nonocc"] = disparity_metrics(disp, pair.gt, pair.mask)["bad3"]
     if real_calib:

@@ -49,7 +49,8 @@ def frame_warnings(rows, key: str = "index") -> list[dict]:
         checks = row.get("warning_checks") or ["warning"] * len(items)
         for item, check in zip(items, checks):
             w = item if isinstance(item, dict) else {"check": check, "message": item}
-            found.append({"check": w["check"], "message": f"frame {row.get(key)}: {w['message']}"})
+            label = f"frame {row.get(key)}" if key in ("index", "frame") else str(row.get(key))
+            found.append({"check": w["check"], "message": f"{label}: {w['message']}"})
     return found
 
 
