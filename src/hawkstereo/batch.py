@@ -116,21 +116,22 @@ def _run(seq, index: int, folder: Path, job: dict) -> dict:
         "points": written["points"],
         "density": round(float(written["density"]), 4),
         "warnings": [w["message"] for w in written["warnings"]],
+        "warning_checks": [w["check"] for w in written["warnings"]],  # their kinds, for the count (issue 20)
     }
 
 
 def read_manifest(out_dir: Path) -> dict[int, dict]:
     """Last record per frame; a line cut short by a kill is ignored (that frame is simply redone)."""
+    from hawkstereo.fields import json_line
+
     records = {}
     path = Path(out_dir) / MANIFEST
     if not path.is_file():
         return records
     for line in path.read_text(errors="replace").splitlines():
-        try:
-            record = json.loads(line)
-            records[int(record["index"])] = record
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-            continue
+        record = json_line(line)  # None for a cut line, NaN / Infinity (that frame is redone)
+        if record is not None and isinstance(record.get("index"), int) and not isinstance(record["index"], bool):
+            records[record["index"]] = record
     return records
 
 
@@ -207,13 +208,13 @@ def run_batch(
     indices = list(range(len(seq)))[frames or slice(None)]
     if not indices:
         raise HawkStereoError(f"{source}: no frames selected (the recording has {len(seq)})")
+    rectification = []
     if settings.check_rectification:  # one calibration for every frame: check it once, on the first
-        seq.check_rectified(indices[0])
+        rectification = seq.check_rectified(indices[0])
     record = {**run_record(settings, seq.calib, calibration_file), "layout": seq.layout}
-    try:
-        (out_dir / "frames").mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise HawkStereoError(f"cannot create output folder {out_dir}: {exc.strerror or exc}") from None
+    from hawkstereo.outputs import claim_batch_folder
+
+    claim_batch_folder(out_dir, source)  # absent, empty or this source's batch: else one line (issue 20)
     previous = read_manifest(out_dir)
     setup = time.perf_counter()
     client, how = _executor(scheduler, workers)
@@ -244,6 +245,7 @@ def run_batch(
     wall = time.perf_counter() - start
     summary = _summary(seq, source, out_dir, job, options, records, wall, how, __version__)
     summary["startup_s"] = round(setup, 3)
+    summary["rectification_warnings"] = rectification  # the once-per-recording check could not judge
     _write_summary(out_dir, summary)
     return summary
 
@@ -434,6 +436,9 @@ def batch_command(
     )
     for note in summary["sequence_notes"]:
         click.echo(f"hawkstereo: note: {note}", err=True)
+    from hawkstereo.warnlog import frame_warnings, note
+
+    note(summary["rectification_warnings"] + frame_warnings(summary["per_frame"]), echo="first")  # counted last
     if summary["failed"]:
         first = summary["failures"][0]
         raise HawkStereoError(

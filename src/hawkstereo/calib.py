@@ -195,6 +195,9 @@ class StereoCalibration:
 
 
 def read_calibration_text(path: Path) -> str:
+    from hawkstereo.fields import check_file_size
+
+    check_file_size(path)  # before reading: a 1 GB "calibration" (issue 20)
     try:
         return Path(path).read_text()
     except FileNotFoundError:
@@ -217,8 +220,10 @@ def read_calibration_mapping(path, syntax: str, what: str) -> dict:
 
         # EuRoC/Kalibr files start with OpenCV's '%YAML:1.0', which PyYAML rejects as a directive: drop it.
         text = "\n".join(line for line in text.splitlines() if not line.startswith("%YAML"))
+        from hawkstereo.fields import load_yaml
+
         try:
-            values = yaml.safe_load(text)
+            values = load_yaml(text, path)  # no aliases: an alias bomb is one line (issue 20)
         except (yaml.YAMLError, RecursionError) as exc:
             reason = str(exc).splitlines()[0]
             raise HawkStereoError(f"calibration {path} is not valid YAML ({reason}); fix the file") from None
@@ -273,9 +278,12 @@ def _require(values: dict, key: str, path: Path, hint: str):
 def build_calibration(path, **fields) -> StereoCalibration:
     """Every loader builds through here, so each format gets the same validation, naming the file."""
     try:
-        return StereoCalibration(**fields)
+        calib = StereoCalibration(**fields)
     except HawkStereoError as exc:
         raise HawkStereoError(f"calibration {path}: {str(exc).removeprefix('calibration ')}; fix the file") from None
+    from hawkstereo.calib_checks import checked
+
+    return checked(calib, path)  # units and typos: a warning naming the value (issue 20)
 
 
 def _whole(value: float, key: str, path: Path) -> int:

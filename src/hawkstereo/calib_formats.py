@@ -34,7 +34,13 @@ from hawkstereo.calib import (
     read_calibration_text,
 )
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.rectify import RawStereoCalibration, build_raw_calibration, load_kalibr_pair, load_opencv_stereo_yaml
+from hawkstereo.rectify import (
+    RawStereoCalibration,
+    build_raw_calibration,
+    load_kalibr_pair,
+    load_opencv_stereo_yaml,
+    opencv_node_values,
+)
 
 # OAK-D camera sockets: CAM_A = the colour camera, CAM_B / CAM_C = the left / right mono pair.
 SOCKETS = {"cam_a": 0, "rgb": 0, "cam_b": 1, "left": 1, "cam_c": 2, "right": 2, "cam_d": 3}
@@ -358,7 +364,7 @@ def opencv_rectified(path: Path):
     raw = load_opencv_stereo_yaml(path)  # validates the file and gives the image size
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
     try:
-        P1, P2 = (fs.getNode(k).mat() for k in ("P1", "P2"))
+        P1, P2 = (opencv_node_values(fs.getNode(k), f"calibration {path} '{k}'") for k in ("P1", "P2"))
     finally:
         fs.release()
     if P1 is None or P2 is None:

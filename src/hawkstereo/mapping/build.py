@@ -156,7 +156,8 @@ def _process(seq: StereoSequence, k: int, config: MapConfig, gate: CloudGate):
     eta = result.disparity_fine.eta
     sigma = result.depth_sigma_m if gate.use_pixel_sigma or gate.max_sigma else None
     cloud = frame_cloud(result.depth_m, result.calib, left, gate, eta, sigma_m=sigma)
-    return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    return cloud, {**info, "warnings": result.warnings}  # map.json carries them per frame (issue 20)
 
 
 def _align(vmap, cloud, pose, row: dict, config: MapConfig, use_icp: bool, has_prior: bool):
@@ -187,8 +188,9 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     indices = list(range(len(seq)))[config.frames or slice(None)]
     if not indices:
         raise HawkStereoError(f"{seq.root}: no frames selected (the sequence has {len(seq)})")
+    rectification = []  # the once-per-recording check's warnings (a frame it could not judge)
     if config.pipeline.check_rectification:  # one calibration for every frame: check it once
-        seq.check_rectified(indices[0])
+        rectification = seq.check_rectified(indices[0])
     prior, notes = prior_poses(seq, source)
     use_icp = source.endswith("icp")
     gate = config.cloud_gate()
@@ -255,6 +257,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "map_bytes": vmap.nbytes,
         "notes": seq.notes + notes,
         "config": config.record(seq, source),
+        "rectification_warnings": rectification,
         "time_s": time.perf_counter() - t0,
     }
     return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud)

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from hawkstereo.mapping.fusion import VOXEL_RANGE_M, check_voxel
 from hawkstereo.options import folder_option, frames_option, pipeline_options, positive_option, progress_option
 
 
@@ -19,7 +20,15 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     show_default=True,
     help="auto (truth/INS, else IMU, else ICP) | gt | imu | icp | gt+icp | imu+icp",
 )
-@positive_option("--voxel", "voxel_m", 0.05, "voxel size of the map (m)")
+@click.option(
+    "--voxel",
+    "voxel_m",
+    type=float,
+    default=0.05,
+    show_default=True,
+    callback=lambda ctx, param, value: check_voxel(value, "--voxel"),  # the allowed range, before any frame
+    help=f"voxel size of the map (m), {VOXEL_RANGE_M[0]:g} .. {VOXEL_RANGE_M[1]:g}",
+)
 @click.option(
     "--min-frames",
     type=click.IntRange(min=1),
@@ -103,6 +112,9 @@ def map_command(
         write_map_outputs(staging, seq, result, summary, found, rerun_path=rerun_path)
     for skip in result.skipped:
         click.echo(f"hawkstereo: skipped frame {skip['frame']} ({skip['file']}): {skip['reason']}", err=True)
+    from hawkstereo.warnlog import note
+
+    note(summary["warnings"], echo="first")  # each kind once here, all counted in the last line (issue 20)
     line = (
         f"{out_dir}: {summary['points_in_map']:,} points from {summary['frames_used']} frames "
         f"({result.pose_source} poses), horizontal view {summary['hfov_deg']['frame_measured']:.0f} -> "

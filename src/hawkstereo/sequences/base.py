@@ -15,6 +15,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import times_ns
 
 
 @dataclass(frozen=True)
@@ -61,21 +62,26 @@ class StereoSequence:
             left, right = self.transform(left, right)
         return left, right
 
-    def check_rectified(self, index: int = 0) -> None:
+    def check_rectified(self, index: int = 0) -> list[dict]:
         """Refuse a recording whose frame ``index`` is not rectified: every frame shares the calibration, so
-        `batch` and `map` check one frame, not each (the check costs several times the matching)."""
+        `batch` and `map` check one frame, not each (the check costs several times the matching). The
+        warnings of a frame the check cannot judge (too few matches), each naming the frame."""
         from hawkstereo.pipeline import check_rectified
 
         left, right = self.read(index)
         try:
-            check_rectified(left, right)
+            found = check_rectified(left, right)
         except HawkStereoError as exc:
             raise HawkStereoError(f"{self.root} (frame {index}): {exc}") from None
+        return [{**w, "message": f"frame {index}: {w['message']}"} for w in found]
 
     def true_depth(self, index: int) -> np.ndarray | None:
         if not self.depth_paths or not self.depth_paths[index].is_file():
             return None
-        return np.load(self.depth_paths[index])
+        from hawkstereo.fields import load_array
+
+        shape = None if self.calib.size is None else (self.calib.height, self.calib.width)
+        return load_array(self.depth_paths[index], "true depth", shape)  # never unpickled, 2-D numbers
 
     def describe(self) -> dict:
         return {
@@ -136,13 +142,13 @@ def read_poses_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if np.any(np.abs(norms - 1) > 1e-3):
         raise HawkStereoError(f"{path}: quaternions (columns qw,qx,qy,qz) must have unit norm")
     poses = np.array([pose_from_quaternion(row[1:4], row[4:8] / n) for row, n in zip(table, norms)])
-    return table[:, 0].astype(np.int64), poses
+    return times_ns(table[:, 0], f"{path} column t_ns"), poses
 
 
 def read_imu_csv(path: Path) -> ImuSamples:
     """``t_ns,gx,gy,gz,ax,ay,az`` rows (EuRoC imu0/data.csv and the project's imu.csv)."""
     table = read_numeric_csv(path, 7)
-    t = table[:, 0].astype(np.int64)
+    t = times_ns(table[:, 0], f"{path} column t_ns")
     if np.any(np.diff(t) <= 0):
         raise HawkStereoError(f"{path}: timestamps must increase")
     return ImuSamples(t, table[:, 1:4], table[:, 4:7])
