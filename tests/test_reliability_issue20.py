@@ -585,3 +585,19 @@ def test_eval_counts_its_warnings_and_depth_summary_keeps_the_calibrations(tmp_p
     kept = json.loads((tmp_path / "d" / "summary.json").read_text())["calibration_warnings"]
     assert [w["check"] for w in kept] == ["calibration-baseline"]
     assert "metres given as millimetres" in kept[0]["message"]
+
+
+def test_output_files_replace_only_their_own(tmp_path, capsys):
+    """calibrate --out and map --rerun name a file: a user's file there is refused before any work."""
+    mine = tmp_path / "notes.yaml"
+    mine.write_text("my notes\n")
+    left = shared("opencv_chessboard_stereo")
+    args = ["calibrate", str(left / "left*.jpg"), str(left / "right*.jpg"), "--board", "9x6", "--out"]
+    code, _, err = run([*args, mine], capsys)
+    assert code == 2 and one_line(err) and "not one hawkstereo wrote" in err and mine.read_text() == "my notes\n", err
+    root = folder_sequence(tmp_path / "seq")
+    video = tmp_path / "holiday.rrd"
+    video.write_bytes(b"not a recording")
+    code, _, err = run(["map", root, "--out", tmp_path / "m", "--rerun", video, "--no-progress"], capsys)
+    assert code == 2 and one_line(err) and "--rerun" in err and video.read_bytes() == b"not a recording", err
+    assert not (tmp_path / "m").exists()

@@ -309,7 +309,11 @@ def calibrate_command(ctx, left_glob, right_glob, board, charuco, square_m, mark
     import json
 
     from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.outputs import check_replaceable_file
 
+    # before the work: replace only a calibration (and report) this command wrote (issue 20)
+    check_replaceable_file(out_path, b"rms_stereo_px", "--out")
+    check_replaceable_file(out_path.with_suffix(".report.json"), b'"rms_stereo_px"', "the report")
     explicit = {
         name
         for name in ("board", "marker_m", "dictionary")

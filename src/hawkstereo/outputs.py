@@ -276,6 +276,26 @@ def _check_replaceable(out_dir: Path, legacy_names) -> None:
         )
 
 
+def check_replaceable_file(path: str | Path, marker: bytes, what: str) -> None:
+    """An output *file* is replaced only when absent or written by the tool (its first 64 kB hold
+    ``marker``: ``rms_stereo_px`` of `hawkstereo calibrate`'s YAML, ``RRF`` of a Rerun recording), so a
+    mistyped ``--out``/``--rerun`` never overwrites a user's file (issue 20). Call it before the work."""
+    path = Path(path)
+    if not os.path.lexists(path):
+        return
+    if not path.is_file() or path.is_symlink():
+        raise HawkStereoError(f"{what} {path} exists and is not a plain file; choose another path")
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16)
+    except OSError as exc:
+        raise HawkStereoError(f"cannot read {path}: {exc.strerror or exc}") from None
+    if marker not in head:
+        raise HawkStereoError(
+            f"{what} {path} already exists and is not one hawkstereo wrote; choose another path or move it away"
+        )
+
+
 BATCH_HEADER = "hawkstereo_batch"  # the first line of a batch folder's manifest.jsonl: whose folder it is
 
 

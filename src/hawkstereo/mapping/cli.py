@@ -136,11 +136,13 @@ def map_command(
     from hawkstereo.mapping.clouds import CloudGate
     from hawkstereo.mapping.evaluate import truth_cloud
     from hawkstereo.mapping.report import map_summary, write_map_outputs
-    from hawkstereo.outputs import output_set
+    from hawkstereo.outputs import check_replaceable_file, output_set
     from hawkstereo.sequences import open_sequence
 
     if min_frames < 1:
         raise HawkStereoError(f"--min-frames must be at least 1, got {min_frames}")
+    if rerun_path is not None:
+        check_replaceable_file(rerun_path, b"RRF", "--rerun")  # a user's file is never overwritten (issue 20)
     seq = open_sequence(sequence)
     out_dir = out_dir or Path("out/map") / seq.name
     gate = CloudGate(
