@@ -406,8 +406,23 @@ def run_bench(
 @data_option("folder holding the EuRoC and Karlsruhe sequences", "data_root")
 @click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
 @click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):
+@click.option(
+    "--fuse-cost",
+    "fuse_cost_voxels",
+    type=float,
+    default=None,
+    metavar="VOXELS",
+    help="only the per-frame fusion cost curve up to this many voxels (e.g. 1e7): map_fuse_cost.json/.md/.png",
+)
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
+    if fuse_cost_voxels:
+        from hawkstereo.bench.fuse_cost import run_fuse_cost, write_fuse_cost
+
+        payload = run_fuse_cost(target_voxels=int(fuse_cost_voxels), log=lambda m: click.echo(m, err=True))
+        write_fuse_cost(out_dir, payload, f"hawkstereo bench map --fuse-cost {fuse_cost_voxels:g} --out {out_dir}")
+        click.echo(f"wrote {out_dir}/map_fuse_cost.json, .md and .png")
+        return
     cases = SYNTHETIC[4:5] if quick else SYNTHETIC
     methods = (METHODS[0], METHODS[-1]) if quick else METHODS
     payload = run_bench(

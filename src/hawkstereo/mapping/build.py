@@ -16,11 +16,13 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
+from hawkstereo.mapping.freespace import carve
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
+from hawkstereo.mapping.occupancy import FreeRays
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
-from hawkstereo.transforms import invert, transform_points
 from hawkstereo.presets import DEFAULT_PRESET
 from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.transforms import invert, transform_points
 
 
 @dataclass(frozen=True)
@@ -40,6 +42,8 @@ class MapConfig:
     outlier_std_ratio: float = 2.0
     frames: tuple | None = None  # (start, stop, step) over the sequence's frames
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
+    carve_range_m: float = 8.0  # free space: rays carve the map's voxels up to this range (0 = off; freespace.py)
+    occupancy_cell_m: float = 0.1  # cells of the 2D occupancy grid (map.pgm; occupancy.py)
 
     def pipeline_kwargs(self) -> dict:
         return {
@@ -64,6 +68,7 @@ class MapResult:
     skipped: list[dict]  # frames that could not be used, and why
     stats: dict
     first_cloud_world: np.ndarray | None = None  # one frame's gated cloud, for the FOV comparison
+    free_rays: object = None  # occupancy.FreeRays: the 2D cells the frames' rays crossed
 
 
 def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
@@ -112,16 +117,14 @@ def _chain_prior(k: int, used: np.ndarray, prior: np.ndarray | None, last: int |
     return used[last] @ invert(used[before]) @ used[last]  # constant velocity
 
 
-def _map_target(vmap: VoxelMap, frame_world: np.ndarray, reach_m: float = 0.5):
-    """The map near the frame's points (voxels within about ``reach_m`` of one), thinned to 2 voxels,
-    with normals, as an Open3D cloud for ICP and the consistency residual."""
+def _map_target(vmap: VoxelMap, frame_world: np.ndarray):
+    """The map near the frame's points (the voxels of their blocks and the blocks beside them, a hash
+    lookup: never the whole map), thinned to 2 voxels, with normals, as an Open3D cloud for ICP and the
+    consistency residual."""
     import open3d as o3d
 
-    from hawkstereo.mapping.fusion import voxel_keys
-
-    xyz, _, _ = vmap.points(1)
-    near = np.isin(voxel_keys(xyz, reach_m), np.unique(voxel_keys(frame_world, reach_m)))
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz[near])).voxel_down_sample(2 * vmap.voxel_m)
+    xyz, _, _ = vmap.blocks_near(frame_world)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(xyz)).voxel_down_sample(2 * vmap.voxel_m)
     if len(pcd.points) >= 50:
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=6 * vmap.voxel_m, max_nn=20))
     return pcd
@@ -168,6 +171,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     if not indices:
         raise HawkStereoError(f"{seq.root}: no frames selected")
     vmap = VoxelMap(config.voxel_m)
+    rays = FreeRays(config.occupancy_cell_m)
     used = np.full((len(seq), 4, 4), np.nan)
     frames, skipped = [], []
     last = before = None
@@ -218,6 +222,9 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                     }
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m)
+            if config.carve_range_m > 0:
+                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, seq.calib, config.carve_range_m)
+            rays.add(pose[:3, 3], world)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose
@@ -233,6 +240,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     stats = {
         "voxels_total": len(vmap),
         "voxels_consistent": int(len(xyz)),
+        "voxels_carved": vmap.carved(),
         "points": int(keep.sum()),
         "min_frames": min_frames,
         "map_bytes": vmap.nbytes,
@@ -240,7 +248,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "config": {**asdict(config), "poses": source},
         "time_s": time.perf_counter() - t0,
     }
-    return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud)
+    return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud, rays)
 
 
 def _tick(progress):

@@ -120,6 +120,10 @@ def write_map_outputs(
         write_trunks_csv(out / "trunks.csv", found)
         files.append("trunks.csv")
     files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
+    from hawkstereo.mapping.occupancy import occupancy_outputs
+
+    written, summary["occupancy"] = occupancy_outputs(out, seq, result)
+    files += written
     if rerun_path is not None:
         write_rerun(rerun_path, result.xyz, result.intensity, result.poses[used, :3, 3], result.frames)
     summary["files"] = files + ["map.json"]

@@ -1,0 +1,229 @@
+"""`hawkstereo bench map --fuse-cost`: per-frame fusion cost and memory against the map's size (docs/map.md).
+
+One 640x400 depth image of a ray-cast orchard row (`synth/raycast.py`: trunks, crowns, ground; the camera
+1 m up, looking across the row, 10 deg down) is replayed with fresh stereo noise (sigma_d 0.25 px) while
+the pose moves along the row by half a frame's width each frame, so every frame overlaps the map before
+it by half and adds new surface: the map grows to ``target_voxels``. Per frame (what `build_map` does
+with a frame): the ICP target (`VoxelMap.blocks_near`, thinned to 2 voxels, normals), the integration,
+the free-space pass (`freespace.carve`); wall and CPU time (all of the process's threads), the map's voxels,
+blocks and bytes, and the process's resident memory. Open3D's ``VoxelBlockGrid`` (TSDF, 5 cm, the
+issue's reference) integrates the same depth images in the same run as a yardstick of the machine.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+BINS = 10  # the curve is reported as medians over this many equal stretches of frames
+
+
+def _rss_mb() -> float:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def _timed(fn, *args):
+    wall, cpu = time.perf_counter(), time.process_time()
+    out = fn(*args)
+    return out, 1e3 * (time.perf_counter() - wall), 1e3 * (time.process_time() - cpu)
+
+
+def _tsdf(voxel_m: float):
+    import open3d as o3d
+
+    c = o3d.core
+    return o3d.t.geometry.VoxelBlockGrid(
+        ("tsdf", "weight"), (c.float32, c.float32), (1, 1), voxel_m, 8, 10000, c.Device("CPU:0")
+    )
+
+
+def _integrate_tsdf(tsdf, depth, K, ext, reach):
+    blocks = tsdf.compute_unique_block_coordinates(depth, K, ext, 1.0, reach, 4.0)
+    tsdf.integrate(blocks, depth, K, ext, 1.0, reach, 4.0)
+
+
+def run_fuse_cost(
+    *, voxel_m: float = 0.05, target_voxels: int = 10_000_000, max_frames: int = 2000, reference: bool = True, log=print
+) -> dict:
+    import open3d as o3d
+
+    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.build import _map_target
+    from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.freespace import carve
+    from hawkstereo.mapping.fusion import VoxelMap
+    from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
+    from hawkstereo.transforms import transform_points
+
+    calib = camera()
+    gate = CloudGate()
+    reach = max_range_m(calib, gate)
+    scene = orchard_row(40.0).scene()
+    start_pose = looking((10.0, 0.0, 1.0), 90.0, 10.0)
+    truth = depth_image(scene, calib, start_pose)
+    width_m = 2 * reach * calib.width / 2 / calib.fx  # the frame's footprint across at its reach
+    step = np.array([width_m / 2, 0.0, 0.0])
+    rng = np.random.default_rng(0)
+    vmap = VoxelMap(voxel_m)
+    tsdf = _tsdf(voxel_m) if reference else None
+    K = o3d.core.Tensor(np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1]]))
+    rows = []
+    k = 0
+    while len(vmap) < target_voxels and k < max_frames:
+        pose = start_pose.copy()
+        pose[:3, 3] += k * step
+        z = stereo_noise(truth, calib, gate.sigma_d_px, rng)
+        keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach)
+        r, c = np.nonzero(keep)
+        zs = z[r, c].astype(np.float64)
+        world = transform_points(pose, backproject(r, c, zs, calib))
+        sigma = zs * zs * gate.sigma_d_px / (calib.fx * calib.baseline_m)
+        row = {"frame": k, "points": int(len(world))}
+        if len(vmap):
+            _, row["target_ms"], row["target_cpu_ms"] = _timed(_map_target, vmap, world)
+        _, row["integrate_ms"], row["integrate_cpu_ms"] = _timed(
+            vmap.integrate, world, np.full(len(world), 128.0), sigma
+        )
+        cam = backproject(r, c, zs, calib)
+        _, row["carve_ms"], row["carve_cpu_ms"] = _timed(carve, vmap, pose, cam, sigma, calib)
+        if tsdf is not None:
+            depth = o3d.t.geometry.Image(o3d.core.Tensor(np.where(keep, z, 0).astype(np.float32)))
+            ext = o3d.core.Tensor(np.linalg.inv(pose))
+
+            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(_integrate_tsdf, tsdf, depth, K, ext, reach)
+        row.update(voxels=len(vmap), blocks=vmap.blocks, map_mb=vmap.nbytes / 2**20, rss_mb=_rss_mb())
+        rows.append(row)
+        if k % 25 == 0:
+            log(f"fuse cost: frame {k}, {len(vmap):,} voxels, {row}")
+        k += 1
+    return {
+        "voxel_m": voxel_m,
+        "image": [calib.width, calib.height],
+        "step_m": float(step[0]),
+        "reach_m": reach,
+        "rows": rows,
+        "curve": fuse_cost_curve(rows),
+        "flatness": flatness(rows),
+    }
+
+
+COST_KEYS = (
+    "integrate_ms",
+    "integrate_cpu_ms",
+    "target_ms",
+    "target_cpu_ms",
+    "carve_ms",
+    "carve_cpu_ms",
+    "tsdf_ms",
+    "tsdf_cpu_ms",
+)
+
+
+def fuse_cost_curve(rows: list[dict], bins: int = BINS) -> list[dict]:
+    """Medians over ``bins`` equal stretches of frames (the first frame, with no map to look up, left out)."""
+    rows = rows[1:]
+    out = []
+    for part in np.array_split(np.arange(len(rows)), bins):
+        if not len(part):
+            continue
+        chunk = [rows[i] for i in part]
+        entry = {"frames": f"{chunk[0]['frame']}-{chunk[-1]['frame']}", "voxels_m": chunk[-1]["voxels"] / 1e6}
+        for key in COST_KEYS:
+            vals = [r[key] for r in chunk if key in r]
+            if vals:
+                entry[key] = float(np.median(vals))
+        entry.update(map_mb=chunk[-1]["map_mb"], rss_mb=chunk[-1]["rss_mb"])
+        out.append(entry)
+    return out
+
+
+def flatness(rows: list[dict]) -> dict:
+    """Per cost: the last tenth's median over the first tenth's (1.0 = flat; the target is within 25 %)."""
+    curve = fuse_cost_curve(rows)
+    if len(curve) < 2:
+        return {}
+    return {k: curve[-1][k] / curve[0][k] for k in COST_KEYS if k in curve[0] and k in curve[-1] and curve[0][k] > 0}
+
+
+CURVE_COLUMNS = (
+    ("frames", "frames"),
+    ("voxels_m", "voxels (M) at the end"),
+    ("integrate_ms", "integrate ms"),
+    ("integrate_cpu_ms", "integrate CPU ms"),
+    ("target_ms", "ICP target ms"),
+    ("target_cpu_ms", "ICP target CPU ms"),
+    ("carve_ms", "free space ms"),
+    ("carve_cpu_ms", "free space CPU ms"),
+    ("tsdf_ms", "VoxelBlockGrid TSDF ms"),
+    ("tsdf_cpu_ms", "TSDF CPU ms"),
+    ("map_mb", "map MB"),
+    ("rss_mb", "process RSS MB"),
+)
+
+
+def fuse_cost_markdown(payload: dict, command: str) -> str:
+    from hawkstereo.report import markdown_table
+
+    flat = ", ".join(f"{k} {v:.2f}" for k, v in payload["flatness"].items())
+    return "\n".join(
+        [
+            "# Map fusion: per-frame cost against the map's size\n",
+            f"`{command}`; {payload['image'][0]}x{payload['image'][1]} frames, {100 * payload['voxel_m']:g} cm "
+            f"voxels, the pose moved {payload['step_m']:.2f} m a frame (half the frame's width at its "
+            f"{payload['reach_m']:.1f} m reach). Medians over each tenth of the frames:\n",
+            markdown_table(payload["curve"], [k for k, _ in CURVE_COLUMNS], [h for _, h in CURVE_COLUMNS], digits=2),
+            f"\nLast tenth over first tenth (1.00 = flat): {flat}.\n",
+        ]
+    )
+
+
+def fuse_cost_plot(payload: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hawkstereo.report import save_figure
+
+    rows = payload["rows"][1:]
+    v = np.array([r["voxels"] for r in rows]) / 1e6
+    fig, (ax, mem) = plt.subplots(1, 2, figsize=(11, 4))
+    labels = (
+        ("integrate_cpu_ms", "VoxelMap integrate"),
+        ("target_cpu_ms", "ICP target lookup"),
+        ("carve_cpu_ms", "free space (carve)"),
+        ("tsdf_cpu_ms", "VoxelBlockGrid TSDF (reference)"),
+    )
+    for key, label in labels:
+        if all(key in r for r in rows):
+            ax.plot(v, [r[key] for r in rows], ".", ms=2, alpha=0.4)
+            curve = payload["curve"]
+            ax.plot([c["voxels_m"] for c in curve], [c[key] for c in curve], "-", lw=2, label=label)
+    ax.set_xlabel("voxels in the map (millions)")
+    ax.set_ylabel("CPU ms per frame (all threads)")
+    ax.set_ylim(bottom=0)
+    ax.legend(fontsize=8)
+    ax.set_title("per-frame cost")
+    mem.plot(v, [r["map_mb"] for r in rows], label="VoxelMap hash map")
+    mem.plot(v, [r["rss_mb"] for r in rows], label="process RSS")
+    mem.set_xlabel("voxels in the map (millions)")
+    mem.set_ylabel("MB")
+    mem.legend(fontsize=8)
+    mem.set_title("memory")
+    fig.tight_layout()
+    save_figure(fig, path)
+
+
+def write_fuse_cost(out: Path, payload: dict, command: str) -> None:
+    from hawkstereo.report import write_results
+
+    write_results(out, "map_fuse_cost", payload, fuse_cost_markdown(payload, command))
+    fuse_cost_plot(payload, Path(out) / "map_fuse_cost.png")

@@ -1,0 +1,95 @@
+"""Free space along each frame's rays: a map voxel that other frames see *through* is not a surface.
+
+Per frame (after it is integrated), the map's voxels inside the frame's view (the blocks of the frustum
+up to ``carve_range_m``, found by hash lookup: the cost is the frustum's, not the map's) are projected
+into the frame's depth image; a voxel that lies in front of the depth measured at its pixel by more than
+``margin`` (3 depth sigmas there, at least 2 voxels) was passed through by that frame's ray, and its
+``free`` count grows. `VoxelMap.points` drops voxels that more frames saw through than saw (floaters:
+wrong matches hanging in the air, moving things).
+
+What this cannot remove: a wrong match *behind* a surface (e.g. beyond a wall seen from a still camera):
+no ray of another frame passes through it; only a viewpoint that sees past the surface would.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.mapping.fusion import BLOCK, VoxelMap
+from hawkstereo.transforms import invert, transform_points
+
+
+def depth_images(xyz_camera: np.ndarray, values: list[np.ndarray], calib: StereoCalibration) -> list[np.ndarray]:
+    """Images (H x W, NaN elsewhere) of per-point ``values`` at the pixels the camera-frame points project to:
+    the inverse of `geometry.backproject` for a frame's gated cloud (pixel centres, exact)."""
+    images = [np.full(calib.height * calib.width, np.nan, np.float32) for _ in values]
+    if len(xyz_camera):
+        z = xyz_camera[:, 2]
+        u = np.rint(calib.fx * xyz_camera[:, 0] / z + calib.cx).astype(np.int32)
+        v = np.rint(calib.fy * xyz_camera[:, 1] / z + calib.cy).astype(np.int32)
+        ok = (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
+        flat = v[ok] * calib.width + u[ok]
+        for image, value in zip(images, values):
+            image[flat] = np.asarray(value)[ok]
+    return [image.reshape(calib.height, calib.width) for image in images]
+
+
+def frustum_blocks(pose: np.ndarray, calib: StereoCalibration, range_m: float, voxel_m: float) -> np.ndarray:
+    """Block coordinates (int32 Nx3) of the blocks that may overlap the camera's view up to ``range_m``."""
+    b = BLOCK * voxel_m
+    tx, ty = (calib.width / 2) / calib.fx, (calib.height / 2) / calib.fy
+    corners = np.array(
+        [[0, 0, 0]] + [[sx * tx * range_m, sy * ty * range_m, range_m] for sx in (-1, 1) for sy in (-1, 1)]
+    )
+    world = transform_points(pose, corners)
+    lo, hi = np.floor(world.min(axis=0) / b).astype(int) - 1, np.floor(world.max(axis=0) / b).astype(int) + 1
+    axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    cam = transform_points(invert(pose), (grid + 0.5) * b)
+    r = b * np.sqrt(3) / 2  # the block's half-diagonal: keep blocks that reach into the view
+    x, y, z = cam.T
+    inside = (z > -r) & (z < range_m + r)
+    inside &= np.abs(x) <= tx * np.maximum(z, 0) + r * np.hypot(1, tx)
+    inside &= np.abs(y) <= ty * np.maximum(z, 0) + r * np.hypot(1, ty)
+    return grid[inside].astype(np.int32)
+
+
+def carve(
+    vmap: VoxelMap,
+    pose: np.ndarray,
+    xyz_camera: np.ndarray,
+    sigma_m: np.ndarray,
+    calib: StereoCalibration,
+    carve_range_m: float = 8.0,
+    sigmas: float = 3.0,
+) -> int:
+    """Count this frame's rays through the map's voxels in its view; returns how many voxels it saw through."""
+    if len(xyz_camera) == 0 or not vmap.blocks or not calib.width or not calib.height:
+        return 0
+    reach = min(carve_range_m, float(np.max(xyz_camera[:, 2])))
+    import cv2
+
+    depth, sigma = depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m], calib)
+    # the nearest depth of the 3x3 around each pixel: a voxel beside a silhouette is not seen through
+    valid = np.isfinite(depth)
+    depth[~valid] = np.inf
+    depth = np.where(valid, cv2.erode(depth, np.ones((3, 3), np.uint8)), np.nan)
+    slots, centres = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m))
+    if not len(slots):
+        return 0
+    cam = transform_points(invert(pose), centres)
+    z = cam[:, 2]
+    front = z > 1e-3
+    u = np.full(len(z), -1, np.int64)
+    v = np.full(len(z), -1, np.int64)
+    u[front] = np.rint(calib.fx * cam[front, 0] / z[front] + calib.cx)
+    v[front] = np.rint(calib.fy * cam[front, 1] / z[front] + calib.cy)
+    ok = front & (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
+    measured = np.full(len(z), np.nan, np.float32)
+    margin = np.full(len(z), np.nan, np.float32)
+    measured[ok], margin[ok] = depth[v[ok], u[ok]], sigma[v[ok], u[ok]]
+    with np.errstate(invalid="ignore"):
+        passed = z < measured - np.maximum(sigmas * margin, 2 * vmap.voxel_m)
+    vmap.add_free(slots[passed])
+    return int(passed.sum())

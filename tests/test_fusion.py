@@ -1,0 +1,135 @@
+"""The hashed voxel map (mapping/fusion.py) and free space (mapping/freespace.py): exact answers on made-up frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hawkstereo.geometry import backproject
+from hawkstereo.mapping.freespace import carve, depth_images, frustum_blocks
+from hawkstereo.mapping.fusion import BLOCK, VoxelMap
+from hawkstereo.synth.raycast import camera, looking
+from hawkstereo.transforms import invert, transform_points
+
+
+def test_map_matches_a_plain_groupby_across_blocks_and_negative_coordinates():
+    """Random points on both sides of zero, four frames: centroids, grey and frame counts equal a per-voxel
+    reference computed with numpy (the block layout, int32 coordinates and float32 offsets lose nothing)."""
+    rng = np.random.default_rng(0)
+    voxel = 0.1
+    vmap = VoxelMap(voxel)
+    frames = [rng.uniform(-3, 3, (4000, 3)) + [1000.0, -2000.0, 50.0] for _ in range(4)]
+    greys = [rng.uniform(0, 255, 4000) for _ in frames]
+    sigmas = [rng.uniform(0.01, 0.2, 4000) for _ in frames]
+    for p, g, s in zip(frames, greys, sigmas):
+        vmap.integrate(p, g, s)
+    pts, grey, sig = (np.concatenate(a) for a in (frames, greys, sigmas))
+    frame_id = np.repeat(np.arange(4), 4000)
+    keys, inverse = np.unique(np.floor(pts / voxel).astype(np.int64), axis=0, return_inverse=True)
+    inverse = inverse.ravel()
+    w = 1 / sig**2
+    ref_xyz = np.stack([np.bincount(inverse, w * pts[:, a]) for a in range(3)], 1) / np.bincount(inverse, w)[:, None]
+    ref_grey = np.bincount(inverse, w * grey) / np.bincount(inverse, w)
+    ref_frames = np.array(
+        [
+            len(set(f))
+            for f in np.split(frame_id[np.argsort(inverse, kind="stable")], np.cumsum(np.bincount(inverse))[:-1])
+        ]
+    )
+    assert len(vmap) == len(keys)
+    xyz, g, n = vmap.points(1)
+    order = np.lexsort(np.floor(xyz / voxel).T[::-1])
+    ref_order = np.lexsort(keys.T[::-1])
+    np.testing.assert_allclose(xyz[order], ref_xyz[ref_order], atol=2e-5)
+    np.testing.assert_allclose(g[order], ref_grey[ref_order], rtol=1e-4)
+    np.testing.assert_array_equal(n[order], ref_frames[ref_order])
+    assert len(vmap.points(3)[0]) == int((ref_frames >= 3).sum())
+
+
+def test_blocks_near_is_the_neighbourhood_only():
+    """Voxels 1 m apart on a line: the lookup around one point returns its block and the next ones (a block
+    is BLOCK voxels), never the far ones."""
+    voxel = 0.05
+    vmap = VoxelMap(voxel)
+    line = np.c_[np.arange(0, 20, 1.0) + 0.025, np.full(20, 0.025), np.full(20, 0.025)]
+    vmap.integrate(line, np.zeros(20))
+    assert len(vmap) == 20 and vmap.blocks == 20
+    xyz, _, _ = vmap.blocks_near(np.array([[5.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(xyz, line[5:6])  # 1 m is beyond one neighbouring block (0.2 m)
+    xyz, _, _ = vmap.blocks_near(np.array([[5.0 + 2.5 * BLOCK * voxel, 0.0, 0.0]]))
+    assert len(xyz) == 0
+    assert vmap.nbytes >= vmap.blocks * BLOCK**3 * 4
+
+
+def test_depth_images_invert_backprojection():
+    calib = camera(64, 40, 50.0)
+    rows, cols = np.mgrid[0:40, 0:64]
+    z = 2.0 + (rows + cols) / 100.0
+    xyz = backproject(rows.ravel(), cols.ravel(), z.ravel(), calib)
+    depth, other = depth_images(xyz, [xyz[:, 2], np.arange(len(xyz))], calib)
+    np.testing.assert_allclose(depth, z, rtol=1e-6)
+    np.testing.assert_array_equal(other.ravel(), np.arange(len(xyz)))
+
+
+def _wall_frame(calib, pose, depth_m, floater=None):
+    """Camera-frame points of a wall at depth_m filling the view; ``floater`` = (depth, half-size px) patch."""
+    rows, cols = (a.ravel() for a in np.mgrid[0 : calib.height, 0 : calib.width])
+    z = np.full(rows.size, depth_m)
+    if floater is not None:
+        near = (np.abs(rows - calib.height // 2) <= floater[1]) & (np.abs(cols - calib.width // 2) <= floater[1])
+        z[near] = floater[0]
+    return backproject(rows, cols, z, calib)
+
+
+def test_rays_of_other_frames_carve_a_floater_and_keep_the_wall():
+    """A still camera sees a wall at 4 m; two frames also see a patch hanging at 2 m (a wrong match or a
+    passer-by). Three later frames see the wall through it: the patch's voxels are carved, exactly, and the
+    wall keeps every voxel."""
+    calib = camera(160, 100, 110.0)
+    pose = looking((0.0, 0.0, 1.0), 90.0)
+    vmap = VoxelMap(0.05)
+    for k in range(5):
+        cam = _wall_frame(calib, pose, 4.0, floater=(2.0, 4) if k < 2 else None)
+        vmap.integrate(transform_points(pose, cam), np.zeros(len(cam)), np.full(len(cam), 0.01))
+        carve(vmap, pose, cam, np.full(len(cam), 0.01), calib)
+    xyz, _, seen = vmap.points(2, carve=False)
+    floater = transform_points(invert(pose), xyz)[:, 2] < 3
+    assert floater.sum() > 0 and seen[floater].max() == 2
+    assert vmap.carved() == floater.sum()  # 3 frames saw through each, 2 saw it
+    kept, _, _ = vmap.points(2)
+    assert len(kept) == len(xyz) - floater.sum()
+    np.testing.assert_allclose(transform_points(invert(pose), kept)[:, 2], 4.0, atol=0.03)
+
+
+def test_a_surface_seen_from_the_side_is_not_carved():
+    """A wall seen from five positions along it (parallax): no voxel of it is carved by the others' rays."""
+    calib = camera(160, 100, 110.0)
+    vmap = VoxelMap(0.05)
+    rng = np.random.default_rng(1)
+    for k in range(5):
+        pose = looking((0.3 * k, 0.0, 1.0), 90.0)
+        cam = _wall_frame(calib, pose, 4.0)
+        cam *= (1 + rng.normal(0, 0.002, len(cam)))[:, None]  # depth noise along the ray, sigma 8 mm at 4 m
+        vmap.integrate(transform_points(pose, cam), np.zeros(len(cam)), np.full(len(cam), 0.008))
+        carve(vmap, pose, cam, np.full(len(cam), 0.008), calib)
+    assert vmap.carved() == 0
+
+
+def test_frustum_blocks_cover_the_view():
+    calib = camera(160, 100, 110.0)
+    pose = looking((1.0, 2.0, 1.0), 30.0, 10.0)
+    blocks = frustum_blocks(pose, calib, 5.0, 0.05)
+    cam = _wall_frame(calib, pose, 5.0)[::7] * np.linspace(0.05, 1, 5)[:, None, None]
+    world = transform_points(pose, cam.reshape(-1, 3))
+    inside = {tuple(b) for b in np.floor(world / (BLOCK * 0.05)).astype(int)}
+    assert inside <= {tuple(b) for b in blocks}
+    assert len(blocks) < 3 * 5.0**3 * (160 / 110) * (100 / 110) / 3 / (BLOCK * 0.05) ** 3  # about the frustum
+
+
+def test_bad_voxel_and_far_points_refused():
+    from hawkstereo.errors import HawkStereoError
+
+    with pytest.raises(HawkStereoError, match="voxel size"):
+        VoxelMap(0.0)
+    with pytest.raises(HawkStereoError, match="extent"):
+        VoxelMap(0.05).integrate(np.array([[1e6, 0, 0]]), np.zeros(1))
