@@ -90,13 +90,13 @@ def test_ros_map_files_read_back(tmp_path, box_grid):
     header = (tmp_path / "map.pgm").read_bytes()[:20].split(b"\n")
     assert header[0] == b"P5" and header[1] == f"{cells.shape[1]} {cells.shape[0]}".encode()
     write_height_raster(tmp_path, box_grid)
-    from hawkstereo.imageio import read_grey  # noqa: F401 (the PNG is 16-bit: read it with OpenCV)
-    import cv2
+    import cv2  # the PNG is 16-bit
 
     mm = cv2.imread(str(tmp_path / "map_height.png"), cv2.IMREAD_UNCHANGED)[::-1]
     assert mm.dtype == np.uint16 and mm[30 - box_grid.origin[1], 12 - box_grid.origin[0]] == pytest.approx(800, abs=10)
     meta = json.loads((tmp_path / "map_height.json").read_text())
-    assert meta["cells"]["occupied"] == int((box_grid.cells == OCCUPIED).sum()) and meta["rig_height_m"] == pytest.approx(1.0, abs=1e-3)
+    assert meta["cells"]["occupied"] == int((box_grid.cells == OCCUPIED).sum())
+    assert meta["rig_height_m"] == pytest.approx(1.0, abs=1e-3)
 
 
 def test_score_against_truth(box_grid):
