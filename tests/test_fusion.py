@@ -133,3 +133,30 @@ def test_bad_voxel_and_far_points_refused():
         VoxelMap(0.0)
     with pytest.raises(HawkStereoError, match="extent"):
         VoxelMap(0.05).integrate(np.array([[1e6, 0, 0]]), np.zeros(1))
+
+
+def test_a_match_behind_the_wall_from_a_hovering_camera_is_contradicted():
+    """A hovering camera (it does not move) sees a wall at 3 m; in two frames a patch of pixels matches wrongly
+    at 9 m, behind the wall. Three later frames, from the same place, see the wall at those pixels: no camera
+    there could have seen the patch, so its voxels go; the wall keeps every voxel."""
+    calib = camera(160, 100, 110.0)
+    pose = looking((0.0, 0.0, 1.0), 90.0)
+    vmap = VoxelMap(0.05)
+    for k in range(5):
+        cam = _wall_frame(calib, pose, 3.0, floater=(9.0, 6) if k < 2 else None)
+        vmap.integrate(transform_points(pose, cam), np.zeros(len(cam)), np.full(len(cam), 0.01), pose[:3, 3])
+        carve(vmap, pose, cam, np.full(len(cam), 0.01), calib, carve_range_m=10.0)
+    xyz, _, _ = vmap.points(2, carve=False)
+    behind = transform_points(invert(pose), xyz)[:, 2] > 5
+    assert behind.sum() > 0 and vmap.carved() == behind.sum()
+    kept, _, _ = vmap.points(2)
+    np.testing.assert_allclose(transform_points(invert(pose), kept)[:, 2], 3.0, atol=0.03)
+    # seen from 1 m aside (parallax), the same patch is not judged: a camera there might see past an edge
+    moved = VoxelMap(0.05)
+    for k in range(5):
+        p = looking((0.0 if k < 2 else 1.0, 0.0, 1.0), 90.0)
+        cam = _wall_frame(calib, p, 3.0, floater=(9.0, 6) if k < 2 else None)
+        moved.integrate(transform_points(p, cam), np.zeros(len(cam)), np.full(len(cam), 0.01), p[:3, 3])
+        carve(moved, p, cam, np.full(len(cam), 0.01), calib, carve_range_m=10.0)
+    far = transform_points(invert(pose), moved.points(2, carve=False)[0])[:, 2] > 5
+    assert far.sum() > 0 and moved.carved() == 0

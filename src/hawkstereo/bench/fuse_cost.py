@@ -3,11 +3,12 @@
 One 640x400 depth image of a ray-cast orchard row (`synth/raycast.py`: trunks, crowns, ground; the camera
 1 m up, looking across the row, 10 deg down) is replayed with fresh stereo noise (sigma_d 0.25 px) while
 the pose moves along the row by half a frame's width each frame, so every frame overlaps the map before
-it by half and adds new surface: the map grows to ``target_voxels``. Per frame (what `build_map` does
-with a frame): the ICP target (`VoxelMap.blocks_near`, thinned to 2 voxels, normals), the integration,
-the free-space pass (`freespace.carve`); wall and CPU time (all of the process's threads), the map's voxels,
-blocks and bytes, and the process's resident memory. Open3D's ``VoxelBlockGrid`` (TSDF, 5 cm, the
-issue's reference) integrates the same depth images in the same run as a yardstick of the machine.
+it by half and adds new surface: the map grows to ``target_voxels``. Per frame, each step `build_map` takes
+with a frame: the ICP target (`_map_target`: `VoxelMap.blocks_near`, thinned to 2 voxels, normals; paid only
+with ICP), the integration, free space (`freespace.carve`), the occupancy rays (`occupancy.FreeRays.add`)
+and the mesh's TSDF (`mesh.TsdfMesh`, Open3D's ``VoxelBlockGrid``, the issue's reference engine); wall and
+CPU time (all of the process's threads), the map's voxels, blocks and bytes, and the resident memory.
+``engine_accuracy`` compares the engines' points with the true surface.
 """
 
 from __future__ import annotations
@@ -36,30 +37,16 @@ def _timed(fn, *args):
     return out, 1e3 * (time.perf_counter() - wall), 1e3 * (time.process_time() - cpu)
 
 
-def _tsdf(voxel_m: float):
-    import open3d as o3d
-
-    c = o3d.core
-    return o3d.t.geometry.VoxelBlockGrid(
-        ("tsdf", "weight"), (c.float32, c.float32), (1, 1), voxel_m, 8, 10000, c.Device("CPU:0")
-    )
-
-
-def _integrate_tsdf(tsdf, depth, K, ext, reach):
-    blocks = tsdf.compute_unique_block_coordinates(depth, K, ext, 1.0, reach, 4.0)
-    tsdf.integrate(blocks, depth, K, ext, 1.0, reach, 4.0)
-
-
 def run_fuse_cost(
-    *, voxel_m: float = 0.05, target_voxels: int = 10_000_000, max_frames: int = 2000, reference: bool = True, log=print
+    *, voxel_m: float = 0.05, target_voxels: int = 10_000_000, max_frames: int = 2000, mesh: bool = True, log=print
 ) -> dict:
-    import open3d as o3d
-
     from hawkstereo.geometry import backproject
     from hawkstereo.mapping.build import _map_target
     from hawkstereo.mapping.clouds import CloudGate, max_range_m
     from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap
+    from hawkstereo.mapping.mesh import TsdfMesh
+    from hawkstereo.mapping.occupancy import FreeRays
     from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
     from hawkstereo.transforms import transform_points
 
@@ -73,8 +60,8 @@ def run_fuse_cost(
     step = np.array([width_m / 2, 0.0, 0.0])
     rng = np.random.default_rng(0)
     vmap = VoxelMap(voxel_m)
-    tsdf = _tsdf(voxel_m) if reference else None
-    K = o3d.core.Tensor(np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1]]))
+    tsdf = TsdfMesh(voxel_m) if mesh else None
+    rays = FreeRays(0.1)
     rows = []
     k = 0
     while len(vmap) < target_voxels and k < max_frames:
@@ -94,11 +81,12 @@ def run_fuse_cost(
         )
         cam = backproject(r, c, zs, calib)
         _, row["carve_ms"], row["carve_cpu_ms"] = _timed(carve, vmap, pose, cam, sigma, calib)
+        _, row["rays_ms"], row["rays_cpu_ms"] = _timed(rays.add, pose[:3, 3], world)
         if tsdf is not None:
-            depth = o3d.t.geometry.Image(o3d.core.Tensor(np.where(keep, z, 0).astype(np.float32)))
-            ext = o3d.core.Tensor(np.linalg.inv(pose))
-
-            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(_integrate_tsdf, tsdf, depth, K, ext, reach)
+            grey = np.full(len(cam), 128.0)
+            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(tsdf.integrate, cam, grey, pose, calib)
+        for unit in ("ms", "cpu_ms"):  # what build_map pays a frame with known poses (no ICP target)
+            row[f"fuse_{unit}"] = sum(row.get(f"{k}_{unit}", 0.0) for k in ("integrate", "carve", "rays", "tsdf"))
         row.update(voxels=len(vmap), blocks=vmap.blocks, map_mb=vmap.nbytes / 2**20, rss_mb=_rss_mb())
         rows.append(row)
         if k % 25 == 0:
@@ -112,16 +100,21 @@ def run_fuse_cost(
         "rows": rows,
         "curve": fuse_cost_curve(rows),
         "flatness": flatness(rows),
+        "accuracy": engine_accuracy(voxel_m=voxel_m),
     }
 
 
 COST_KEYS = (
+    "fuse_ms",
+    "fuse_cpu_ms",
     "integrate_ms",
     "integrate_cpu_ms",
     "target_ms",
     "target_cpu_ms",
     "carve_ms",
     "carve_cpu_ms",
+    "rays_ms",
+    "rays_cpu_ms",
     "tsdf_ms",
     "tsdf_cpu_ms",
 )
@@ -156,13 +149,17 @@ def flatness(rows: list[dict]) -> dict:
 CURVE_COLUMNS = (
     ("frames", "frames"),
     ("voxels_m", "voxels (M) at the end"),
+    ("fuse_ms", "fuse ms (all below but ICP)"),
+    ("fuse_cpu_ms", "fuse CPU ms"),
     ("integrate_ms", "integrate ms"),
     ("integrate_cpu_ms", "integrate CPU ms"),
     ("target_ms", "ICP target ms"),
     ("target_cpu_ms", "ICP target CPU ms"),
     ("carve_ms", "free space ms"),
     ("carve_cpu_ms", "free space CPU ms"),
-    ("tsdf_ms", "VoxelBlockGrid TSDF ms"),
+    ("rays_ms", "2D rays ms"),
+    ("rays_cpu_ms", "2D rays CPU ms"),
+    ("tsdf_ms", "TSDF (mesh) ms"),
     ("tsdf_cpu_ms", "TSDF CPU ms"),
     ("map_mb", "map MB"),
     ("rss_mb", "process RSS MB"),
@@ -181,6 +178,14 @@ def fuse_cost_markdown(payload: dict, command: str) -> str:
             f"{payload['reach_m']:.1f} m reach). Medians over each tenth of the frames:\n",
             markdown_table(payload["curve"], [k for k, _ in CURVE_COLUMNS], [h for _, h in CURVE_COLUMNS], digits=2),
             f"\nLast tenth over first tenth (1.00 = flat): {flat}.\n",
+            "\nWhich engine lies nearer the true surface (24 ray-cast frames 0.2 m apart, statistical outlier "
+            "removal on each, distances to the noise-free surface):\n",
+            markdown_table(
+                payload["accuracy"],
+                ["engine", "median_m", "p90_m", "within_0.1m", "points"],
+                ["engine", "median (m)", "p90 (m)", "share within 10 cm", "points"],
+                digits=3,
+            ),
         ]
     )
 
@@ -197,10 +202,12 @@ def fuse_cost_plot(payload: dict, path: Path) -> None:
     v = np.array([r["voxels"] for r in rows]) / 1e6
     fig, (ax, mem) = plt.subplots(1, 2, figsize=(11, 4))
     labels = (
+        ("fuse_cpu_ms", "fuse, all steps (no ICP)"),
         ("integrate_cpu_ms", "VoxelMap integrate"),
         ("target_cpu_ms", "ICP target lookup"),
         ("carve_cpu_ms", "free space (carve)"),
-        ("tsdf_cpu_ms", "VoxelBlockGrid TSDF (reference)"),
+        ("rays_cpu_ms", "2D rays (occupancy)"),
+        ("tsdf_cpu_ms", "VoxelBlockGrid TSDF (mesh)"),
     )
     for key, label in labels:
         if all(key in r for r in rows):
@@ -227,3 +234,46 @@ def write_fuse_cost(out: Path, payload: dict, command: str) -> None:
 
     write_results(out, "map_fuse_cost", payload, fuse_cost_markdown(payload, command))
     fuse_cost_plot(payload, Path(out) / "map_fuse_cost.png")
+
+
+def engine_accuracy(*, frames: int = 24, step_m: float = 0.2, voxel_m: float = 0.05, seed: int = 0) -> list[dict]:
+    """Which engine's points lie nearer the true surface: the voxel centroids (two-frame rule, with and without
+    free space) or the TSDF's zero crossings (weight >= 2), on a ray-cast pass along the row (1 m up, looking
+    across it, ``step_m`` a frame, stereo noise sigma_d 0.25 px). Truth: the noise-free depth, back-projected."""
+    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.evaluate import surface_distance
+    from hawkstereo.mapping.freespace import carve
+    from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
+    from hawkstereo.mapping.mesh import TsdfMesh
+    from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
+    from hawkstereo.transforms import transform_points
+
+    calib, gate = camera(), CloudGate()
+    reach = max_range_m(calib, gate)
+    scene = orchard_row(20.0, seed=seed).scene()
+    rng = np.random.default_rng(seed)
+    vmap, tsdf, truth = VoxelMap(voxel_m), TsdfMesh(voxel_m), []
+    for k in range(frames):
+        pose = looking((5.0 + k * step_m, 0.0, 1.0), 90.0, 10.0)
+        exact = depth_image(scene, calib, pose)
+        z = stereo_noise(exact, calib, gate.sigma_d_px, rng)
+        keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach)
+        r, c = np.nonzero(keep)
+        cam = backproject(r, c, z[r, c], calib)
+        sigma = z[r, c].astype(np.float64) ** 2 * gate.sigma_d_px / (calib.fx * calib.baseline_m)
+        vmap.integrate(transform_points(pose, cam), np.full(len(cam), 128.0), sigma, pose[:3, 3])
+        carve(vmap, pose, cam, sigma, calib)
+        tsdf.integrate(cam, np.full(len(cam), 128.0), pose, calib)
+        r, c = np.nonzero(np.isfinite(exact) & (exact <= reach))
+        truth.append(transform_points(pose, backproject(r, c, exact[r, c], calib))[::4])
+    truth = np.concatenate(truth)
+    rows = []
+    for name, xyz in (
+        ("VoxelMap centroids, 2 frames, free space", vmap.points(2)[0]),
+        ("VoxelMap centroids, 2 frames, no free space", vmap.points(2, carve=False)[0]),
+        ("VoxelBlockGrid TSDF zero crossings, weight >= 2", tsdf.surface_points(2.0)),
+    ):
+        keep = remove_outliers(xyz)
+        rows.append({"engine": name, **surface_distance(xyz[keep], truth)})
+    return rows

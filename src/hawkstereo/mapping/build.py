@@ -18,6 +18,7 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.freespace import carve
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
+from hawkstereo.mapping.mesh import TsdfMesh
 from hawkstereo.mapping.occupancy import FreeRays
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
 from hawkstereo.presets import DEFAULT_PRESET
@@ -44,6 +45,7 @@ class MapConfig:
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
     carve_range_m: float = 8.0  # free space: rays carve the map's voxels up to this range (0 = off; freespace.py)
     occupancy_cell_m: float = 0.1  # cells of the 2D occupancy grid (map.pgm; occupancy.py)
+    mesh: bool = True  # a TSDF of the frames' depth, meshed into map_mesh.ply (mesh.py)
 
     def pipeline_kwargs(self) -> dict:
         return {
@@ -69,6 +71,7 @@ class MapResult:
     stats: dict
     first_cloud_world: np.ndarray | None = None  # one frame's gated cloud, for the FOV comparison
     free_rays: object = None  # occupancy.FreeRays: the 2D cells the frames' rays crossed
+    tsdf: object = None  # mesh.TsdfMesh, when config.mesh
 
 
 def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
@@ -172,6 +175,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         raise HawkStereoError(f"{seq.root}: no frames selected")
     vmap = VoxelMap(config.voxel_m)
     rays = FreeRays(config.occupancy_cell_m)
+    tsdf = TsdfMesh(config.voxel_m) if config.mesh else None
     used = np.full((len(seq), 4, 4), np.nan)
     frames, skipped = [], []
     last = before = None
@@ -221,10 +225,12 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                         "reason": icp.reason,
                     }
             world = transform_points(pose, cloud.xyz)
-            vmap.integrate(world, cloud.intensity, cloud.sigma_m)
+            vmap.integrate(world, cloud.intensity, cloud.sigma_m, pose[:3, 3])
             if config.carve_range_m > 0:
                 row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, seq.calib, config.carve_range_m)
             rays.add(pose[:3, 3], world)
+            if tsdf is not None:
+                tsdf.integrate(cloud.xyz, cloud.intensity, pose, seq.calib)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose
@@ -248,7 +254,9 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "config": {**asdict(config), "poses": source},
         "time_s": time.perf_counter() - t0,
     }
-    return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud, rays)
+    return MapResult(
+        xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud, rays, tsdf
+    )
 
 
 def _tick(progress):

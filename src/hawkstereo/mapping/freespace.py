@@ -7,8 +7,10 @@ into the frame's depth image; a voxel that lies in front of the depth measured a
 ``free`` count grows. `VoxelMap.points` drops voxels that more frames saw through than saw (floaters:
 wrong matches hanging in the air, moving things).
 
-What this cannot remove: a wrong match *behind* a surface (e.g. beyond a wall seen from a still camera):
-no ray of another frame passes through it; only a viewpoint that sees past the surface would.
+A wrong match *behind* a surface (beyond a wall, from a hovering camera) is passed by no ray; it is
+contradicted instead when a frame taken from where the voxel was seen (its mean viewpoint within
+``same_view_m``, 2 voxels) measures a surface in front of it at its own pixel: no camera there could have
+seen it. Under parallax (the camera moved) such a voxel is not judged: the others may see past the edge.
 """
 
 from __future__ import annotations
@@ -63,19 +65,21 @@ def carve(
     calib: StereoCalibration,
     carve_range_m: float = 8.0,
     sigmas: float = 3.0,
+    same_view_m: float | None = None,
 ) -> int:
-    """Count this frame's rays through the map's voxels in its view; returns how many voxels it saw through."""
+    """Count this frame's contradictions of the map's voxels in its view; returns how many it contradicted."""
     if len(xyz_camera) == 0 or not vmap.blocks or not calib.width or not calib.height:
         return 0
-    reach = min(carve_range_m, float(np.max(xyz_camera[:, 2])))
+    reach = carve_range_m  # beyond the frame's own depths too: a voxel hidden behind them is judged
     import cv2
 
     depth, sigma = depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m], calib)
     # the nearest depth of the 3x3 around each pixel: a voxel beside a silhouette is not seen through
     valid = np.isfinite(depth)
+    own = depth.copy()
     depth[~valid] = np.inf
     depth = np.where(valid, cv2.erode(depth, np.ones((3, 3), np.uint8)), np.nan)
-    slots, centres = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m))
+    slots, centres, views = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m))
     if not len(slots):
         return 0
     cam = transform_points(invert(pose), centres)
@@ -88,8 +92,15 @@ def carve(
     ok = front & (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
     measured = np.full(len(z), np.nan, np.float32)
     margin = np.full(len(z), np.nan, np.float32)
-    measured[ok], margin[ok] = depth[v[ok], u[ok]], sigma[v[ok], u[ok]]
+    nearest = measured.copy()
+    nearest[ok], margin[ok] = depth[v[ok], u[ok]], sigma[v[ok], u[ok]]
+    measured[ok] = own[v[ok], u[ok]]
     with np.errstate(invalid="ignore"):
-        passed = z < measured - np.maximum(sigmas * margin, 2 * vmap.voxel_m)
-    vmap.add_free(slots[passed])
-    return int(passed.sum())
+        gap = np.maximum(sigmas * margin, 2 * vmap.voxel_m)
+        passed = z < nearest - gap
+        # hidden behind what this frame measures at the voxel's own pixel, from where the voxel was seen:
+        # no camera there could have seen it (a wrong match behind a wall, from a hovering camera)
+        same_view = np.linalg.norm(views - pose[:3, 3], axis=1) <= (same_view_m or 2 * vmap.voxel_m)
+        hidden = (z > measured + gap) & same_view
+    vmap.add_free(slots[passed | hidden])
+    return int((passed | hidden).sum())

@@ -26,7 +26,8 @@ _OFFSET = 1 << (_BITS - 1)
 # anywhere on Earth) and int32 [frames that saw it, frames whose rays passed through it (mapping/freespace.py),
 # the last frame that saw it]
 _F, _I = 5, 3
-_VOXEL_BYTES = 4 * (_F + _I)
+_V = 3  # float32 sum over the frames that saw the voxel of (camera position - voxel corner): its mean viewpoint
+_VOXEL_BYTES = 4 * (_F + _I + _V)
 
 
 def voxel_coords(points: np.ndarray, voxel_m: float) -> np.ndarray:
@@ -84,7 +85,12 @@ class VoxelMap:
         c = o3d.core
         n = BLOCK**3
         self._hash = c.HashMap(
-            capacity_blocks, c.int32, (3,), [c.float32, c.int32], [(n, _F), (n, _I)], c.Device("CPU:0")
+            capacity_blocks,
+            c.int32,
+            (3,),
+            [c.float32, c.int32, c.float32],
+            [(n, _F), (n, _I), (n, _V)],
+            c.Device("CPU:0"),
         )
         self._voxels = 0
         self.frames = 0  # frames integrated
@@ -104,6 +110,9 @@ class VoxelMap:
     def _values(self):
         return self._hash.value_tensor(0).numpy(), self._hash.value_tensor(1).numpy()
 
+    def _viewpoints(self):
+        return self._hash.value_tensor(2).numpy()
+
     def _lookup(self, blocks: np.ndarray, create: bool) -> tuple[np.ndarray, np.ndarray]:
         """Buffer index of each block (int64 Nx3), and which exist; with ``create``, new blocks start empty."""
         import open3d as o3d
@@ -116,11 +125,19 @@ class VoxelMap:
                 acc, cnt = self._values()
                 acc[buf.numpy()[fresh]] = 0
                 cnt[buf.numpy()[fresh]] = 0
+                self._viewpoints()[buf.numpy()[fresh]] = 0
         buf, found = self._hash.find(keys)
         return buf.numpy().astype(np.int64), found.numpy()
 
-    def integrate(self, points_world: np.ndarray, intensity: np.ndarray, sigma_m: np.ndarray | None = None) -> None:
-        """Add one frame's world-frame points (each frame counts once per voxel)."""
+    def integrate(
+        self,
+        points_world: np.ndarray,
+        intensity: np.ndarray,
+        sigma_m: np.ndarray | None = None,
+        camera_world: np.ndarray | None = None,
+    ) -> None:
+        """Add one frame's world-frame points (each frame counts once per voxel); ``camera_world``, the camera's
+        position, joins the mean viewpoint of the voxels it saw (free space uses it: `freespace.carve`)."""
         if len(points_world) == 0:
             return
         pts = np.asarray(points_world, np.float64)
@@ -147,6 +164,16 @@ class VoxelMap:
         cnt[buf, :, 0] = seen + hit
         self.frames += 1
         cnt[buf, :, 2] = np.where(hit, self.frames, cnt[buf, :, 2])
+        if camera_world is not None:
+            corners = self._corners(_unpack(blocks).astype(np.int64))  # blocks x 64 x 3
+            view = (np.asarray(camera_world, np.float64)[None, None] - corners) * hit[..., None]
+            self._viewpoints()[buf] += view.astype(np.float32)
+
+    def _corners(self, blocks: np.ndarray) -> np.ndarray:
+        """World corners (blocks x BLOCK^3 x 3) of every voxel of the given blocks, in slot order."""
+        r = np.arange(BLOCK)
+        local = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
+        return (blocks[:, None, :] * BLOCK + local[None]) * self.voxel_m
 
     def _voxels_of(self, buf: np.ndarray, blocks: np.ndarray, min_frames: int, carve: bool = True):
         acc, cnt = self._values()
@@ -174,9 +201,9 @@ class VoxelMap:
         c = cnt[self._hash.active_buf_indices().numpy().astype(np.int64)].reshape(-1, _I)
         return int(np.count_nonzero((c[:, 0] > 0) & (c[:, 1] >= c[:, 0])))
 
-    def voxels_in_blocks(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Slots (for ``add_free``) and centroids of the voxels in the given blocks (int Nx3) seen by an earlier frame
-        than the last integrated."""
+    def voxels_in_blocks(self, blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Slots (for ``add_free``), centroids and mean viewpoints (NaN where no viewpoint was given) of the
+        voxels in the given blocks (int Nx3) seen by an earlier frame than the last integrated."""
         buf, found = self._lookup(blocks, create=False)
         buf, blocks = buf[found], np.asarray(blocks, np.int64)[found]
         acc, cnt = self._values()
@@ -188,10 +215,14 @@ class VoxelMap:
         local = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
         corner = (blocks[:, None, :] * BLOCK + local[None]).reshape(-1, 3)[keep] * self.voxel_m
         a = a[keep].astype(np.float64)
-        return slots, corner + a[:, :3] / a[:, 3:4]
+        view = self._viewpoints()[buf].reshape(-1, _V)[keep].astype(np.float64)
+        frames = cnt[buf, :, 0].ravel()[keep][:, None]
+        view = np.where(np.any(view != 0, axis=1, keepdims=True), corner + view / frames, np.nan)
+        return slots, corner + a[:, :3] / a[:, 3:4], view
 
     def add_free(self, slots: np.ndarray) -> None:
-        """One more frame's ray passed through each of these voxels (slots from ``voxels_in_blocks``)."""
+        """One more frame contradicts each of these voxels (slots from ``voxels_in_blocks``): its ray passed
+        through, or it hid the voxel from the voxel's own viewpoint."""
         _, cnt = self._values()
         cnt.reshape(-1, _I)[np.asarray(slots, np.int64), 1] += 1
 

@@ -51,7 +51,7 @@ class FreeRays:
             return 0
         c = self.cell_m
         cam = np.asarray(camera_xyz, np.float64)
-        p = np.asarray(points_world, np.float64)
+        p = np.asarray(points_world, np.float64)[::3]  # a frame puts many points in each cell: a third will do
         cells = np.floor(p[:, :2] / c).astype(np.int64)
         key = (cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF)
         order = np.lexsort((p[:, 2], key))  # one ray per end cell: to its lowest point

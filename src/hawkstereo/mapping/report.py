@@ -124,6 +124,9 @@ def write_map_outputs(
 
     written, summary["occupancy"] = occupancy_outputs(out, seq, result)
     files += written
+    if result.tsdf is not None:
+        summary["mesh_triangles"] = result.tsdf.write(out / "map_mesh.ply")
+        files += ["map_mesh.ply"] if summary["mesh_triangles"] else []
     if rerun_path is not None:
         write_rerun(rerun_path, result.xyz, result.intensity, result.poses[used, :3, 3], result.frames)
     summary["files"] = files + ["map.json"]
