@@ -150,7 +150,9 @@ def test_score_exact():
 def test_csv_round_trip(tmp_path):
     trunks = [Trunk(1.25, 2.5, 0.1, 0.12, 40), Trunk(-3.0, 4.0, 0.0, 0.08, 7)]
     write_trunks_csv(tmp_path / "det.csv", trunks)
-    assert (tmp_path / "det.csv").read_text().splitlines()[0] == "x,y,z_base,radius,n_points"
+    assert (tmp_path / "det.csv").read_text().splitlines()[
+        0
+    ] == "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence"
     got = read_trunks_csv(tmp_path / "det.csv")
     assert got.x.tolist() == [1.25, -3.0] and got["radius"].tolist() == [0.12, 0.08]
     (tmp_path / "trunks.csv").write_text("id,x,y,z_base,radius,height\n0,1.0,2.0,0.0,0.1,1.1\n1,5.0,2.0,0.0,0.15,1.0\n")
@@ -179,3 +181,44 @@ def test_ray_fit_handles_depth_smear_along_the_viewing_ray():
     assert abs(r - radius) < 0.02
     cx, cy, cr = _circle(xy, 0.35)
     assert abs(cr - radius) > 0.05  # what the circle fit makes of the smear
+
+
+def test_empty_csv_is_the_header_alone(tmp_path):
+    write_trunks_csv(tmp_path / "none.csv", [])
+    assert (tmp_path / "none.csv").read_text() == "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence\n"
+    assert len(read_trunks_csv(tmp_path / "none.csv")) == 0
+
+
+def test_trunks_on_a_terraced_field_use_the_local_ground():
+    """The orchard with its far row on a terrace 1 m higher: one plane cannot hold both rows (the band above
+    it misses the high row), the ground of each neighbourhood does: all 8 trunks, bases on their terrace."""
+    from hawkstereo.mapping.occupancy import LocalGround
+
+    points, truth = orchard(0.02)
+    step = points[:, 0] > 4.0
+    points[step, 2] += 1.0
+    truth[truth[:, 0] > 4.0, 2] += 1.0
+    frames = np.full(len(points), 3)
+    trunks = detect_trunks(points, local_ground=LocalGround(points), frames=frames)
+    assert len(trunks) == len(truth)
+    nearest, centre, _ = errors(trunks, truth)
+    assert sorted(nearest) == list(range(len(truth))) and centre.max() < 0.05
+    for j, tr in zip(nearest, truth):
+        assert abs(trunks[j].z_base - tr[2]) < 0.05
+        assert (
+            trunks[j].n_frames == 3 and trunks[j].confidence == 1.0 and trunks[j].lean_deg < 5
+        )  # upright; half-seen: +-3 deg
+    high_row = sum(t.x > 4 for t in detect_trunks(points, ground=fit_ground_plane(points[~step])))
+    assert high_row == 0  # what the one plane of the low field makes of the terrace
+
+
+def test_lean_of_a_leaning_trunk():
+    """A trunk leaning 10 deg (its axis moves 0.1 m per 0.57 m of height) is measured leaning 10 deg."""
+    from hawkstereo.mapping.trunks import _lean_and_cover
+
+    rng = np.random.default_rng(3)
+    h = rng.uniform(0.25, 0.85, 4000)
+    a = rng.uniform(0, 2 * np.pi, 4000)
+    xy = np.c_[0.1 * np.cos(a) + np.tan(np.radians(10)) * h, 0.1 * np.sin(a)]
+    lean, cover = _lean_and_cover(xy, h, (0.25, 0.85))
+    assert lean == pytest.approx(10.0, abs=0.5) and cover == 1.0

@@ -18,11 +18,15 @@ from hawkstereo.mapping.freespace import depth_images
 
 
 class TsdfMesh:
-    def __init__(self, voxel_m: float = 0.05, trunc_voxels: float = 4.0, block_resolution: int = 8):
+    def __init__(
+        self, voxel_m: float = 0.05, trunc_voxels: float = 4.0, block_resolution: int = 8, max_depth_m: float = 20.0
+    ):
         import open3d as o3d
 
         c = o3d.core
         self.voxel_m, self.trunc = float(voxel_m), float(trunc_voxels)
+        # beyond this a stereo depth is known to decimetres (74 m on Karlsruhe): no surface to draw, only memory
+        self.max_depth_m = float(max_depth_m)
         self.grid = o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"),
             (c.float32, c.float32, c.float32),
@@ -41,7 +45,9 @@ class TsdfMesh:
         if len(xyz_camera) == 0 or not calib.width or not calib.height:
             return
         depth, grey = depth_images(xyz_camera, [xyz_camera[:, 2], np.asarray(intensity, np.float32)], calib)
-        depth = np.nan_to_num(depth, nan=0.0).astype(np.float32)
+        depth = np.where(depth <= self.max_depth_m, depth, 0.0).astype(np.float32)
+        if not depth.any():
+            return
         colour = np.repeat(np.nan_to_num(grey, nan=0.0)[..., None] / 255.0, 3, axis=2).astype(np.float32)
         c = o3d.core
         d = o3d.t.geometry.Image(c.Tensor(depth))

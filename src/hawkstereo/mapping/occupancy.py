@@ -123,6 +123,29 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
     return ground
 
 
+class LocalGround:
+    """The ground's height per ``tile_m`` tile of a map (`_tile_ground`): slopes and uneven rows, not one plane."""
+
+    def __init__(self, xyz: np.ndarray, tile_m: float = 1.0):
+        from hawkstereo.errors import HawkStereoError
+
+        xyz = np.asarray(xyz, np.float64)
+        xyz = xyz[np.isfinite(xyz).all(axis=1)]
+        if len(xyz) < 50:
+            raise HawkStereoError(f"the local ground needs at least 50 map points, got {len(xyz)}")
+        self.tile_m = float(tile_m)
+        t = np.floor(xyz[:, :2] / tile_m).astype(np.int64)
+        self.lo = t.min(axis=0)
+        shape = tuple(int(v) for v in t.max(axis=0) - self.lo + 1)
+        self.tiles = _tile_ground(xyz, tile_m, self.lo, shape)
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """Ground height under each x-y (beyond the map: the nearest tile)."""
+        t = np.floor(np.asarray(xy, np.float64).reshape(-1, 2) / self.tile_m).astype(np.int64) - self.lo
+        t = np.clip(t, 0, np.array(self.tiles.shape) - 1)
+        return self.tiles[t[:, 0], t[:, 1]]
+
+
 def occupancy_grid(
     map_xyz: np.ndarray,
     rays: FreeRays | None,

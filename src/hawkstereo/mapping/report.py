@@ -62,6 +62,15 @@ def map_summary(
         "frames": result.frames,
     }
     summary["hfov_deg"]["gain"] = summary["hfov_deg"]["map_measured"] - summary["hfov_deg"]["frame_measured"]
+    if len(result.xyz):  # how far the map reaches from the path (floaters show here)
+        from scipy.spatial import cKDTree
+
+        reach, _ = cKDTree(poses[:, :3, 3]).query(result.xyz)
+        summary["distance_to_path_m"] = {
+            "median": float(np.median(reach)),
+            "max": float(reach.max()),
+            "points_beyond_10m": int((reach > 10).sum()),
+        }
     if seq.truth_poses is not None and not result.pose_source == "gt":
         summary["pose_error"] = evaluate.pose_errors(seq.times_ns[used], seq.truth_poses[used], poses)
     if truth_xyz is not None and len(result.xyz):
@@ -79,12 +88,21 @@ def map_summary(
 
 
 def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
-    from hawkstereo.mapping.trunks import detect_trunks, fit_ground_plane, read_trunks_csv, score_trunks
+    """Trunks over the ground of each neighbourhood (`occupancy.LocalGround`), scored against truth if any. A
+    detection that fails costs only the trunks: the map is written and ``error`` says why."""
+    from hawkstereo.errors import HawkStereoError
+    from hawkstereo.mapping.occupancy import LocalGround
+    from hawkstereo.mapping.trunks import detect_trunks, read_trunks_csv, score_trunks
 
-    ground = fit_ground_plane(result.xyz)
     used = [f["frame"] for f in result.frames]
-    found = detect_trunks(result.xyz, ground=ground, viewpoints=result.poses[used, :3, 3])
-    info = {"found": len(found), "ground_plane": [float(v) for v in ground]}
+    try:
+        ground = LocalGround(result.xyz)
+        found = detect_trunks(
+            result.xyz, viewpoints=result.poses[used, :3, 3], local_ground=ground, frames=result.n_frames
+        )
+    except HawkStereoError as exc:
+        return [], {"found": 0, "error": f"trunk detection failed, the map is written without trunks: {exc}"}
+    info = {"found": len(found), "ground": "per 1 m tile (5th height percentile, 3x3 median)"}
     if seq.trunks_path is not None:
         truth = read_trunks_csv(seq.trunks_path)
         table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius]) if hasattr(truth, "x") else truth
@@ -114,7 +132,7 @@ def write_map_outputs(
         }
     write_trajectory(out / "trajectory.csv", seq.times_ns[used], result.poses[used], {"frame": used, **icp})
     files.append("trajectory.csv")
-    if found:
+    if "trunks" in summary:  # asked for: written even when none were found (the header alone)
         from hawkstereo.mapping.trunks import write_trunks_csv
 
         write_trunks_csv(out / "trunks.csv", found)

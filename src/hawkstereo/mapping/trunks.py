@@ -13,7 +13,7 @@ Truth tables (``read_trunks_csv``) are numpy record arrays with fields ``x, y, z
 from __future__ import annotations
 
 import csv
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +24,9 @@ from hawkstereo.imageio import atomic_write_text
 FIELDS = ("x", "y", "z_base", "radius")
 
 
+CSV_HEADER = "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence"
+
+
 @dataclass(frozen=True)
 class Trunk:
     x: float
@@ -31,6 +34,9 @@ class Trunk:
     z_base: float
     radius: float
     n_points: int
+    lean_deg: float = 0.0  # the axis through the band's lower and upper halves, from vertical
+    n_frames: int = 0  # frames that saw its best-seen voxel (a lower bound of the frames that saw it)
+    confidence: float = 0.0  # share of the band's 5 cm height slices that hold its points
 
 
 def _points(points) -> np.ndarray:
@@ -125,22 +131,36 @@ def detect_trunks(
     max_radius_m: float = 0.35,
     ground: np.ndarray | None = None,
     viewpoints: np.ndarray | None = None,
+    local_ground=None,
+    frames: np.ndarray | None = None,
 ) -> list[Trunk]:
     """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y).
 
     ``viewpoints``: the camera positions (Nx2 or Nx3) the map was seen from; with them a trunk is
     fitted across and along the viewing ray (`_ray_fit`), which stereo's range-dependent depth
-    noise needs; without them (a cloud of unknown origin), by a robust circle fit."""
+    noise needs; without them (a cloud of unknown origin), by a robust circle fit.
+
+    ``local_ground`` (an `occupancy.LocalGround`): heights are taken above the ground of each
+    neighbourhood instead of one plane (slopes, uneven rows); ``frames``: per point, the frames that saw it."""
     import open3d as o3d
 
+    raw = np.asarray(points, dtype=np.float64)
     p = _points(points)
-    plane = fit_ground_plane(p) if ground is None else np.asarray(ground, dtype=np.float64)
-    if plane.shape != (4,) or not plane[2] > 0:
-        raise HawkStereoError(f"ground must be a plane (a, b, c, d) with c > 0 (fit_ground_plane), got {plane}")
+    seen = None
+    if frames is not None and raw.ndim == 2 and len(frames) == len(raw):
+        seen = np.asarray(frames)[np.isfinite(raw).all(axis=1)]
+    if local_ground is not None:
+        base = local_ground.at
+    else:
+        plane = fit_ground_plane(p) if ground is None else np.asarray(ground, dtype=np.float64)
+        if plane.shape != (4,) or not plane[2] > 0:
+            raise HawkStereoError(f"ground must be a plane (a, b, c, d) with c > 0 (fit_ground_plane), got {plane}")
+        base = lambda xy: -(plane[0] * xy[:, 0] + plane[1] * xy[:, 1] + plane[3]) / plane[2]  # noqa: E731
     views = None if viewpoints is None else np.asarray(viewpoints, np.float64)[:, :2]
-    h = p @ plane[:3] + plane[3]
+    h = p[:, 2] - base(p[:, :2]) if local_ground is not None else p @ plane[:3] + plane[3]
     keep = (h >= band_m[0]) & (h <= band_m[1])
     p, h = p[keep], h[keep]
+    seen = seen[keep] if seen is not None else None
     if len(p) < min_points:
         return []
     # DBSCAN on raw map points is quadratic in their density (minutes for 1e5 band points), so
@@ -167,20 +187,40 @@ def detect_trunks(
         if ext[0] > 2 * max_radius_m or ext[1] > 4 * max_radius_m:
             continue
         x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m)
-        z_base = -(plane[0] * x + plane[1] * y + plane[3]) / plane[2]
-        trunks.append(Trunk(x, y, float(z_base), r, int(idx.sum())))
+        z_base = float(base(np.array([[x, y]]))[0])
+        lean, cover = _lean_and_cover(xy, hk, band_m)
+        trunks.append(Trunk(x, y, z_base, r, int(idx.sum()), lean, 0, cover))
+        if seen is not None:
+            trunks[-1] = replace(trunks[-1], n_frames=int(seen[idx].max()))
     return sorted(trunks, key=lambda t: (t.x, t.y))
 
 
+def _lean_and_cover(xy: np.ndarray, h: np.ndarray, band_m) -> tuple[float, float]:
+    """Lean (deg): the line through the centroids of the band's lower and upper halves; cover: share of the
+    band's 5 cm slices holding points. Returned as (lean_deg, confidence)."""
+    mid = (band_m[0] + band_m[1]) / 2
+    low, high = h < mid, h >= mid
+    lean = 0.0
+    if low.sum() >= 5 and high.sum() >= 5:
+        shift = np.hypot(*(np.median(xy[high], axis=0) - np.median(xy[low], axis=0)))
+        lean = float(np.degrees(np.arctan2(shift, np.median(h[high]) - np.median(h[low]))))
+    slices = max(int(round((band_m[1] - band_m[0]) / 0.05)), 1)
+    held = np.unique(np.clip(((h - band_m[0]) / 0.05).astype(int), 0, slices - 1))
+    return lean, float(len(held) / slices)
+
+
 def write_trunks_csv(path, trunks: list[Trunk]) -> None:
-    rows = ["x,y,z_base,radius,n_points"] + [
-        f"{t.x:.4f},{t.y:.4f},{t.z_base:.4f},{t.radius:.4f},{t.n_points}" for t in trunks
+    """``trunks.csv`` (CSV_HEADER), the header alone when there are none."""
+    rows = [CSV_HEADER] + [
+        f"{t.x:.4f},{t.y:.4f},{t.z_base:.4f},{t.radius:.4f},{t.lean_deg:.2f},{t.n_points},{t.n_frames},"
+        f"{t.confidence:.3f}"
+        for t in trunks
     ]
     atomic_write_text(Path(path), "\n".join(rows) + "\n")
 
 
 def read_trunks_csv(path) -> np.recarray:
-    """Detections (x,y,z_base,radius,n_points) or synthetic truth (id,x,y,z_base,radius,height)."""
+    """Detections (CSV_HEADER) or synthetic truth (id,x,y,z_base,radius,height); an empty table has 0 rows."""
     path = Path(path)
     try:
         with path.open(newline="") as handle:
