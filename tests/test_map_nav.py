@@ -55,3 +55,43 @@ def test_karlsruhe_with_trunks_writes_the_map(tmp_path):
     assert summary["points_in_map"] > 10000 and "trunks" in summary
     assert (out / "trunks.csv").read_text().splitlines()[0] == HEADER
     assert summary["occupancy"]["occupied"] > 0 and (out / "map.pgm").is_file()
+
+
+def test_ros2_bag_reads_back(tmp_path):
+    """The MCAP bag `hawkstereo map` writes, read back with rosbags: each topic, its type, and the map in it."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from hawkstereo.cli import main
+    from hawkstereo.mapping.occupancy import read_ros_map
+
+    plane_sequence(tmp_path / "seq")
+    out = tmp_path / "map"
+    assert main(["map", str(tmp_path / "seq"), "--out", str(out), "--no-progress"]) == 0
+    summary = json.loads((out / "map.json").read_text())
+    mcap = out / next(f for f in summary["files"] if f.endswith(".mcap"))
+    assert mcap.read_bytes()[:8] == b"\x89MCAP0\r\n"  # the MCAP magic Foxglove looks for
+    with AnyReader([out / "map_ros2"], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as bag:
+        topics = {c.topic: c.msgtype for c in bag.connections}
+        msgs = {}
+        for conn, _, raw in bag.messages():
+            msgs.setdefault(conn.topic, []).append(bag.deserialize(raw, conn.msgtype))
+    assert topics == {
+        "/tf": "tf2_msgs/msg/TFMessage",
+        "/tf_static": "tf2_msgs/msg/TFMessage",
+        "/path": "nav_msgs/msg/Path",
+        "/map_points": "sensor_msgs/msg/PointCloud2",
+        "/map": "nav_msgs/msg/OccupancyGrid",
+    }
+    assert len(msgs["/tf"]) == summary["frames_used"] and len(msgs["/path"][0].poses) == summary["frames_used"]
+    assert [t.child_frame_id for t in msgs["/tf"][0].transforms] == ["odom", "base_link"]
+    cloud = msgs["/map_points"][0]
+    xyz = np.frombuffer(cloud.data.tobytes(), "<f4").reshape(-1, 4)[:, :3]
+    assert cloud.width == summary["points_in_map"] and np.median(np.abs(xyz[:, 2] - 4.0)) < 0.05  # the wall at 4 m
+    grid = msgs["/map"][0]
+    cells, meta = read_ros_map(out / "map.yaml")
+    assert (grid.info.width, grid.info.height) == (cells.shape[1], cells.shape[0])
+    assert grid.info.origin.position.x == pytest.approx(meta["origin"][0])
+    data = grid.data.reshape(cells.shape)
+    assert ((data == 100) == (cells == 1)).all() and ((data == 0) == (cells == 0)).all()

@@ -140,8 +140,14 @@ def write_map_outputs(
     files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
     from hawkstereo.mapping.occupancy import occupancy_outputs
 
-    written, summary["occupancy"] = occupancy_outputs(out, seq, result)
+    written, summary["occupancy"], grid = occupancy_outputs(out, seq, result)
     files += written
+    from hawkstereo.mapping.ros_export import write_ros2_bag
+
+    bag = write_ros2_bag(
+        out / "map_ros2", seq.times_ns[used], result.poses[used], seq.T_body_camera, result.xyz, result.intensity, grid
+    )
+    files.append(str(bag.relative_to(out)))
     if result.tsdf is not None:
         summary["mesh_triangles"] = result.tsdf.write(out / "map_mesh.ply")
         files += ["map_mesh.ply"] if summary["mesh_triangles"] else []
