@@ -414,8 +414,16 @@ def run_bench(
     metavar="VOXELS",
     help="only the per-frame fusion cost curve up to this many voxels (e.g. 1e7): map_fuse_cost.json/.md/.png",
 )
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels):
+@click.option("--nav", is_flag=True, help="only the engines, occupancy and real-recording checks: map_nav.json/.md")
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
+    if nav:
+        from hawkstereo.bench.map_nav import run_nav, write_nav
+
+        payload = run_nav(data_root, log=lambda m: click.echo(m, err=True))
+        write_nav(out_dir, payload, f"hawkstereo bench map --nav --data {data_root} --out {out_dir}")
+        click.echo(f"wrote {out_dir}/map_nav.json and .md")
+        return
     if fuse_cost_voxels:
         from hawkstereo.bench.fuse_cost import run_fuse_cost, write_fuse_cost
 

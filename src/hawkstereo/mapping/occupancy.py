@@ -295,11 +295,22 @@ def score_occupancy(grid: OccupancyGrid, truth: OccupancyGrid, trunks: np.ndarra
         "occupied_called_free": share(t == OCCUPIED, FREE),
     }
     if trunks is not None and len(trunks):
-        tx = np.floor(np.asarray(trunks)[:, 0] / grid.cell_m).astype(np.int64)
-        ty = np.floor(np.asarray(trunks)[:, 1] / grid.cell_m).astype(np.int64)
-        seen = at(truth, tx, ty) != UNKNOWN
-        out["trunks_in_view"] = int(seen.sum())
-        out["trunks_called_occupied"] = float(np.mean(at(grid, tx[seen], ty[seen]) == OCCUPIED)) if seen.any() else None
+        # a trunk's cells: those within its radius (and half a cell's diagonal) of its centre; the centre cell
+        # itself lies inside the wood, where no ray reaches
+        c = grid.cell_m
+        seen, hit = [], []
+        for x, y, _, r in np.asarray(trunks, np.float64)[:, :4]:
+            span = np.arange(np.floor((x - r - c) / c), np.floor((x + r + c) / c) + 1).astype(np.int64)
+            gx, gy = np.meshgrid(
+                span, np.arange(np.floor((y - r - c) / c), np.floor((y + r + c) / c) + 1).astype(np.int64)
+            )
+            near = np.hypot((gx + 0.5) * c - x, (gy + 0.5) * c - y) <= r + c * 0.71
+            gx, gy = gx[near], gy[near]
+            seen.append(bool((at(truth, gx, gy) == OCCUPIED).any()))
+            hit.append(bool((at(grid, gx, gy) == OCCUPIED).any()))
+        seen, hit = np.array(seen), np.array(hit)
+        out["trunks_in_view"] = int(seen.sum())  # the exact depth's grid holds the trunk
+        out["trunks_called_occupied"] = float(hit[seen].mean()) if seen.any() else None
     return out
 
 

@@ -1,0 +1,178 @@
+"""`hawkstereo bench map --nav`: what a robot navigates by (docs/map.md), measured.
+
+- the engines' accuracy on a ray-cast pass with stereo noise (`fuse_cost.engine_accuracy`);
+- the occupancy grid of that pass against the grid of its exact depth, and its trunks' cells;
+- the shared recordings (EuRoC, Karlsruhe; truth/INS poses, default preset, ``--trunks``): how far the map
+  reaches from the camera path (floaters), voxels carved by free space, the grid's cells, the trunks (or why
+  none), the fusion time per frame.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REAL = (
+    ("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro"),
+    ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023"),
+)
+
+
+def raycast_occupancy(*, frames: int = 24, step_m: float = 0.2, seed: int = 0) -> dict:
+    """The grid of a noisy ray-cast pass (the map's points after the two-frame rule and free space) scored
+    against the grid of the same pass's exact depth."""
+    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.freespace import carve
+    from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
+    from hawkstereo.mapping.occupancy import FreeRays, occupancy_grid, score_occupancy
+    from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
+    from hawkstereo.transforms import transform_points
+
+    calib, gate = camera(), CloudGate()
+    reach = max_range_m(calib, gate)
+    orchard = orchard_row(20.0, seed=seed)
+    scene = orchard.scene()
+    rng = np.random.default_rng(seed)
+    vmap, rays, true_rays, truth, cams = VoxelMap(0.05), FreeRays(0.1), FreeRays(0.1), [], []
+    for k in range(frames):
+        pose = looking((5.0 + k * step_m, 0.0, 1.0), 90.0, 10.0)
+        exact = depth_image(scene, calib, pose)
+        z = stereo_noise(exact, calib, gate.sigma_d_px, rng)
+        keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach)
+        r, c = np.nonzero(keep)
+        cam = backproject(r, c, z[r, c], calib)
+        world = transform_points(pose, cam)
+        sigma = z[r, c].astype(np.float64) ** 2 * gate.sigma_d_px / (calib.fx * calib.baseline_m)
+        vmap.integrate(world, np.full(len(cam), 128.0), sigma, pose[:3, 3])
+        carve(vmap, pose, cam, sigma, calib)
+        rays.add(pose[:3, 3], world)
+        r, c = np.nonzero(np.isfinite(exact) & (exact <= reach))
+        exact_world = transform_points(pose, backproject(r, c, exact[r, c], calib))
+        true_rays.add(pose[:3, 3], exact_world)
+        truth.append(exact_world)
+        cams.append(pose[:3, 3])
+    xyz = vmap.points(2)[0]
+    xyz = xyz[remove_outliers(xyz)]
+    cams = np.array(cams)
+    true_grid = occupancy_grid(np.concatenate(truth), true_rays, cams)
+    grid = occupancy_grid(xyz, rays, cams, rig_height_m=true_grid.rig_height_m)
+    return {
+        "frames": frames,
+        "step_m": step_m,
+        "cells": grid.counts(),
+        "truth_cells": true_grid.counts(),
+        **score_occupancy(grid, true_grid, orchard.trunk_table()),
+    }
+
+
+def real_row(title: str, path: Path) -> dict:
+    import tempfile
+
+    from hawkstereo.mapping.build import MapConfig, build_map
+    from hawkstereo.mapping.report import map_summary, write_map_outputs
+    from hawkstereo.sequences import open_sequence
+
+    seq = open_sequence(path)
+    result = build_map(seq, MapConfig(poses="gt"))
+    summary, found = map_summary(seq, result, trunks=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        write_map_outputs(Path(tmp), seq, result, summary, found)
+    trunks = summary["trunks"]
+    return {
+        "sequence": title,
+        "frames": summary["frames_used"],
+        "points": summary["points_in_map"],
+        "to_path_median_m": summary["distance_to_path_m"]["median"],
+        "to_path_max_m": summary["distance_to_path_m"]["max"],
+        "points_beyond_10m": summary["distance_to_path_m"]["points_beyond_10m"],
+        "voxels_carved": summary["voxels_carved"],
+        "free_cells": summary["occupancy"].get("free"),
+        "occupied_cells": summary["occupancy"].get("occupied"),
+        "unknown_cells": summary["occupancy"].get("unknown"),
+        "rig_height_m": summary["occupancy"].get("rig_height_m"),
+        "trunks": trunks.get("found"),
+        "trunk_error": trunks.get("error", ""),
+        "mesh_triangles": summary.get("mesh_triangles"),
+        "fuse_per_frame_s": summary["timings_s"]["fuse_per_frame_median"],
+        "pipeline_per_frame_s": summary["timings_s"]["pipeline_per_frame_median"],
+    }
+
+
+REAL_KEYS = (
+    "sequence",
+    "frames",
+    "points",
+    "to_path_median_m",
+    "to_path_max_m",
+    "points_beyond_10m",
+    "voxels_carved",
+    "free_cells",
+    "occupied_cells",
+    "unknown_cells",
+    "rig_height_m",
+    "trunks",
+    "mesh_triangles",
+    "fuse_per_frame_s",
+    "pipeline_per_frame_s",
+)
+
+
+def run_nav(data_root: Path, log=print) -> dict:
+    from hawkstereo.bench.fuse_cost import engine_accuracy
+
+    payload = {"accuracy": engine_accuracy(), "occupancy": raycast_occupancy(), "real": []}
+    log(f"accuracy {payload['accuracy']}\noccupancy {payload['occupancy']}")
+    for title, folder in REAL:
+        if (Path(data_root) / folder).is_dir():
+            payload["real"].append(real_row(title, Path(data_root) / folder))
+            log(f"{title}: {payload['real'][-1]}")
+        else:
+            log(f"skipped {title}: {Path(data_root) / folder} is absent")
+    return payload
+
+
+def nav_markdown(payload: dict, command: str) -> str:
+    from hawkstereo.report import markdown_table
+
+    occ = payload["occupancy"]
+    md = [
+        "# Map for navigation: engines, occupancy, real recordings\n",
+        f"`{command}`\n",
+        "## Engines against the true surface (24 ray-cast frames 0.2 m apart, sigma_d 0.25 px)\n",
+        markdown_table(
+            payload["accuracy"],
+            ["engine", "median_m", "p90_m", "within_0.1m", "points"],
+            ["engine", "median (m)", "p90 (m)", "share within 10 cm", "points"],
+            digits=3,
+        ),
+        "\n## Occupancy grid of the same pass against the grid of its exact depth (10 cm cells)\n",
+        markdown_table(
+            [occ],
+            [
+                "free_called_free",
+                "free_called_occupied",
+                "occupied_called_occupied",
+                "occupied_called_free",
+                "trunks_in_view",
+                "trunks_called_occupied",
+                "cells_truly_free",
+                "cells_truly_occupied",
+            ],
+            digits=3,
+        ),
+    ]
+    if payload["real"]:
+        md += ["\n## Real recordings (truth / INS poses, `hawk` preset, `--trunks`)\n"]
+        md.append(markdown_table(payload["real"], list(REAL_KEYS), digits=3))
+        for row in payload["real"]:
+            if row["trunk_error"]:
+                md.append(f"- {row['sequence']}: {row['trunk_error']}")
+    return "\n".join(md) + "\n"
+
+
+def write_nav(out: Path, payload: dict, command: str) -> None:
+    from hawkstereo.report import write_results
+
+    write_results(out, "map_nav", payload, nav_markdown(payload, command))
