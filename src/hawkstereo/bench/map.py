@@ -101,6 +101,9 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
     result = build_map(seq, config)
     native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
     summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)
+    from hawkstereo.mapping.occupancy import occupancy_summary
+
+    summary["occupancy"], _ = occupancy_summary(seq, result)
     return result, summary, found
 
 
@@ -137,6 +140,13 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
             trunk_false_positives=score["false_positives"],
             trunk_error_median_m=score["position_error_m"]["median"],
             trunk_error_p90_m=score["position_error_m"]["p90"],
+        )
+    occupancy = summary.get("occupancy", {}).get("score")
+    if occupancy:  # the grid against the grid of the sequence's exact depth (mapping/occupancy.py)
+        row.update(
+            free_called_free=occupancy["free_called_free"],
+            occupied_called_occupied=occupancy["occupied_called_occupied"],
+            trunks_called_occupied=occupancy.get("trunks_called_occupied"),
         )
     pose = summary.get("pose_error")
     if pose:
@@ -223,6 +233,8 @@ METHOD_COLUMNS = (  # (row key, table header): one list, so header and cells can
     ("trunk_error_median_m", "trunk error median (m)"),
     ("trunk_error_p90_m", "p90 (m)"),
     ("trunk_false_positives", "false trunks"),
+    ("free_called_free", "free cells called free"),
+    ("occupied_called_occupied", "occupied called occupied"),
     ("time_s", "time (s)"),
 )
 MEAN_KEYS = (
@@ -234,6 +246,8 @@ MEAN_KEYS = (
     "hfov_map_deg",
     "trunk_detection_rate",
     "trunk_error_median_m",
+    "free_called_free",
+    "occupied_called_occupied",
     "time_s",
 )
 POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surface_median_m", "surface_p90_m")

@@ -338,15 +338,14 @@ def truth_occupancy(seq, cell_m: float, max_depth_m: float, step: int = 2, **kwa
     return occupancy_grid(np.concatenate(clouds), rays, np.array(cams), **kwargs)
 
 
-def occupancy_outputs(out: Path, seq, result) -> tuple[list[str], dict, OccupancyGrid | None]:
-    """map.pgm/.yaml and map_height.png/.json for a built map, map.json's ``occupancy`` (with the score
-    against the truth where the sequence has exact depth), and the grid."""
+def occupancy_summary(seq, result) -> tuple[dict, OccupancyGrid | None]:
+    """map.json's ``occupancy`` for a built map (with the score against the truth where the sequence has exact
+    depth), and the grid."""
     used = [f["frame"] for f in result.frames]
     cams = result.poses[used, :3, 3]
     if result.free_rays is None or not len(result.xyz):
-        return [], {"written": False, "reason": "no map points"}, None
+        return {"written": False, "reason": "no map points"}, None
     grid = occupancy_grid(result.xyz, result.free_rays, cams)
-    files = write_ros_map(out, grid) + write_height_raster(out, grid)
     info = {"cell_m": grid.cell_m, "rig_height_m": grid.rig_height_m, "band_m": grid.band_m, **grid.counts()}
     truth = truth_occupancy(seq, grid.cell_m, result.frames[0]["max_range_m"], rig_height_m=grid.rig_height_m)
     if truth is not None:
@@ -357,4 +356,12 @@ def occupancy_outputs(out: Path, seq, result) -> tuple[list[str], dict, Occupanc
             t = read_trunks_csv(seq.trunks_path)
             trunks = np.column_stack([t.x, t.y, t.z_base, t.radius])
         info["score"] = score_occupancy(grid, truth, trunks)
-    return files, info, grid
+    return info, grid
+
+
+def occupancy_outputs(out: Path, seq, result) -> tuple[list[str], dict, OccupancyGrid | None]:
+    """map.pgm/.yaml and map_height.png/.json for a built map, ``occupancy_summary``'s dict, and the grid."""
+    info, grid = occupancy_summary(seq, result)
+    if grid is None:
+        return [], info, None
+    return write_ros_map(out, grid) + write_height_raster(out, grid), info, grid
