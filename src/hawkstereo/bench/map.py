@@ -142,7 +142,8 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
             trunk_error_p90_m=score["position_error_m"]["p90"],
         )
     occupancy = summary.get("occupancy", {}).get("score")
-    if occupancy:  # the grid against the grid of the sequence's exact depth (mapping/occupancy.py)
+    if occupancy:  # the grid against the grid of the sequence's exact depth (occupancy.py; rows only: the tables
+        # in docs/map.md are the report of the committed rows, which predate it)
         row.update(
             free_called_free=occupancy["free_called_free"],
             occupied_called_occupied=occupancy["occupied_called_occupied"],
@@ -233,8 +234,6 @@ METHOD_COLUMNS = (  # (row key, table header): one list, so header and cells can
     ("trunk_error_median_m", "trunk error median (m)"),
     ("trunk_error_p90_m", "p90 (m)"),
     ("trunk_false_positives", "false trunks"),
-    ("free_called_free", "free cells called free"),
-    ("occupied_called_occupied", "occupied called occupied"),
     ("time_s", "time (s)"),
 )
 MEAN_KEYS = (
@@ -246,8 +245,6 @@ MEAN_KEYS = (
     "hfov_map_deg",
     "trunk_detection_rate",
     "trunk_error_median_m",
-    "free_called_free",
-    "occupied_called_occupied",
     "time_s",
 )
 POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surface_median_m", "surface_p90_m")
