@@ -102,6 +102,9 @@ def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consiste
     result = build_map(seq, config)
     native_reach = max_range_m(seq.calib, config.gate)  # Raw's reach: the common range of every method
     summary, found = map_summary(seq, result, trunks=trunks, truth_xyz=truth_xyz, common_range_m=native_reach)
+    from hawkstereo.mapping.occupancy import occupancy_summary
+
+    summary["occupancy"], _ = occupancy_summary(seq, result)
     return result, summary, found
 
 
@@ -138,6 +141,14 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
             trunk_false_positives=score["false_positives"],
             trunk_error_median_m=score["position_error_m"]["median"],
             trunk_error_p90_m=score["position_error_m"]["p90"],
+        )
+    occupancy = summary.get("occupancy", {}).get("score")
+    if occupancy:  # the grid against the grid of the sequence's exact depth (occupancy.py; rows only: the tables
+        # in docs/map.md are the report of the committed rows, which predate it)
+        row.update(
+            free_called_free=occupancy["free_called_free"],
+            occupied_called_occupied=occupancy["occupied_called_occupied"],
+            trunks_called_occupied=occupancy.get("trunks_called_occupied"),
         )
     pose = summary.get("pose_error")
     if pose:
@@ -400,8 +411,31 @@ def run_bench(
 @data_option("folder holding the EuRoC and Karlsruhe sequences", "data_root")
 @click.option("--quick", is_flag=True, help="one synthetic sequence, Raw and the fovea only, no scale runs")
 @click.option("--no-scale", is_flag=True, help="skip the 10/30/100-frame runs")
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale):
+@click.option(
+    "--fuse-cost",
+    "fuse_cost_voxels",
+    type=float,
+    default=None,
+    metavar="VOXELS",
+    help="only the per-frame fusion cost curve up to this many voxels (e.g. 1e7): map_fuse_cost.json/.md/.png",
+)
+@click.option("--nav", is_flag=True, help="only the engines, occupancy and real-recording checks: map_nav.json/.md")
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
+    if nav:
+        from hawkstereo.bench.map_nav import run_nav, write_nav
+
+        payload = run_nav(data_root, log=lambda m: click.echo(m, err=True))
+        write_nav(out_dir, payload, f"hawkstereo bench map --nav --data {data_root} --out {out_dir}")
+        click.echo(f"wrote {out_dir}/map_nav.json and .md")
+        return
+    if fuse_cost_voxels:
+        from hawkstereo.bench.fuse_cost import run_fuse_cost, write_fuse_cost
+
+        payload = run_fuse_cost(target_voxels=int(fuse_cost_voxels), log=lambda m: click.echo(m, err=True))
+        write_fuse_cost(out_dir, payload, f"hawkstereo bench map --fuse-cost {fuse_cost_voxels:g} --out {out_dir}")
+        click.echo(f"wrote {out_dir}/map_fuse_cost.json, .md and .png")
+        return
     cases = SYNTHETIC[4:5] if quick else SYNTHETIC
     methods = (METHODS[0], METHODS[-1]) if quick else METHODS
     payload = run_bench(
