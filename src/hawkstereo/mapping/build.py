@@ -18,9 +18,9 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.poses import POSE_SOURCES, imu_attitude, refine_icp
-from hawkstereo.transforms import invert, transform_points
 from hawkstereo.presets import DEFAULT_PRESET
 from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.transforms import invert, transform_points
 
 
 @dataclass(frozen=True)
@@ -70,8 +70,8 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
     if requested not in POSE_SOURCES + ("gt+icp",):
         raise HawkStereoError(f"--poses '{requested}' is unknown; use one of {', '.join(POSE_SOURCES + ('gt+icp',))}")
     has_truth, has_imu = seq.truth_poses is not None, seq.imu is not None
-    if requested == "auto":
-        return "gt" if has_truth else "imu" if has_imu else "icp"
+    if requested == "auto":  # the cameras' own odometry where there is no truth (vio is not built yet)
+        return "gt" if has_truth else "vo"
     if requested == "icp":
         return "imu+icp" if has_imu else "gt+icp" if has_truth else "icp"
     if requested.startswith("gt") and not has_truth:
@@ -84,21 +84,27 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
     return requested
 
 
-def prior_poses(seq: StereoSequence, source: str) -> tuple[np.ndarray | None, list[str]]:
-    """Poses before any ICP: the truth, the IMU attitude (anchored at the first true pose if any), or none."""
+def prior_poses(seq: StereoSequence, source: str, indices=None) -> tuple[np.ndarray | None, list[str], dict | None]:
+    """Poses before any ICP: the truth, the IMU attitude or the visual odometry over ``indices`` (anchored at
+    the first true pose if any), or none; and the odometry's report (None for the other sources)."""
     if source.startswith("gt"):
-        return seq.truth_poses, [f"poses from {seq.truth_source}"]
+        return seq.truth_poses, [f"poses from {seq.truth_source}"], None
+    anchor = None
+    if seq.truth_poses is not None:
+        covered = np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2)))
+        anchor = (int(covered[0]), seq.truth_poses[covered[0]]) if len(covered) else None
+    if source == "vo":
+        from hawkstereo.mapping.odometry import estimate_trajectory
+
+        vo = estimate_trajectory(seq, indices, imu=seq.imu is not None, anchor=anchor)
+        return vo.poses, [f"stereo visual odometry ({vo.report['world']})", *vo.report["warnings"]], vo.report
     if source.startswith("imu"):
-        anchor = None
-        if seq.truth_poses is not None:
-            covered = np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2)))
-            anchor = (int(covered[0]), seq.truth_poses[covered[0]]) if len(covered) else None
         att = imu_attitude(seq, anchor=anchor)
         where = (
             f"anchored at the true pose of frame {anchor[0]}" if anchor else "levelled by gravity, yaw 0 at the origin"
         )
-        return att.poses, [f"IMU attitude ({att.note}; {where}; position held)"]
-    return None, ["ICP odometry against the map, constant-velocity prior"]
+        return att.poses, [f"IMU attitude ({att.note}; {where}; position held)"], None
+    return None, ["ICP odometry against the map, constant-velocity prior"], None
 
 
 def _chain_prior(k: int, used: np.ndarray, prior: np.ndarray | None, last: int | None, before: int | None):
@@ -160,13 +166,13 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     """Fuse the sequence's frames into one voxel map. ``progress(k)`` is called after each frame."""
     t0 = time.perf_counter()
     source = resolve_pose_source(seq, config.poses)
-    prior, notes = prior_poses(seq, source)
     use_icp = source.endswith("icp")
     indices = list(range(len(seq)))
     if config.frames:
         indices = indices[slice(*config.frames)]
     if not indices:
         raise HawkStereoError(f"{seq.root}: no frames selected")
+    prior, notes, odometry = prior_poses(seq, source, indices)
     vmap = VoxelMap(config.voxel_m)
     used = np.full((len(seq), 4, 4), np.nan)
     frames, skipped = [], []
@@ -240,6 +246,8 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "config": {**asdict(config), "poses": source},
         "time_s": time.perf_counter() - t0,
     }
+    if odometry is not None:
+        stats["odometry"] = odometry
     return MapResult(xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud)
 
 

@@ -1,4 +1,5 @@
-"""Where each frame was: poses from the truth/INS, from the IMU, and ICP refinement against the map.
+"""Where each frame was: poses from the truth/INS, from the IMU, and ICP refinement against the map
+(the cameras' own visual odometry, `vo`, is in mapping/odometry.py).
 
 Every source returns world-from-camera 4x4 poses, one per frame, NaN where it has none.
 """
@@ -11,10 +12,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 from hawkstereo.sequences.base import ImuSamples, StereoSequence
+from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 
-POSE_SOURCES = ("auto", "gt", "imu", "icp", "imu+icp")
+POSE_SOURCES = ("auto", "gt", "vo", "imu", "icp", "imu+icp")  # vo: mapping/odometry.py
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,526 @@
+"""Poses from the cameras themselves: stereo visual odometry with a windowed bundle adjustment.
+
+Per frame: GFTT corners on the left image, spread by a grid, tracked by pyramidal KLT with a
+forward-backward check; each new landmark's depth from a KLT search into the right image (same row
+within ``max_row_error_px``, positive disparity, forward-backward again); the frame's pose by
+``cv2.solvePnPRansac`` against the landmarks of the keyframes (world points, refined by LM on the
+inliers). A keyframe is made when the tracks thin out or the image has moved (parallax); each keyframe
+runs a windowed bundle adjustment over the last ``window`` keyframes in GTSAM (``GenericStereoFactor3D``,
+Huber, Levenberg-Marquardt, the oldest keyframe held). Frames between keyframes keep their pose
+relative to their keyframe, so later corrections (the window, the loop closures of ``mapping/loops.py``)
+carry to them. When tracking is lost the frame takes a constant-velocity guess, becomes a new keyframe
+and tracking starts again; the loss is reported, never hidden.
+
+GTSAM is the field's reference for these factor graphs (docs/odometry.md); it is imported here only.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hawkstereo.calib import StereoCalibration
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.transforms import invert, make_pose
+
+
+@dataclass(frozen=True)
+class OdometryConfig:
+    max_features: int = 500  # corners kept per keyframe, over the whole image
+    grid: tuple[int, int] = (8, 5)  # columns x rows of cells the corners are spread over
+    quality: float = 0.005  # GFTT quality level (share of the strongest corner's response)
+    min_distance_px: int = 8
+    klt_window: int = 15
+    klt_levels: int = 3
+    stereo_levels: int = 4  # the right-image search reaches about 2^levels x window/2 px of disparity
+    fb_max_px: float = 1.0  # forward-backward KLT disagreement allowed
+    max_row_error_px: float = 1.0  # a stereo match must lie on the same rectified row
+    min_disparity_px: float = 0.5
+    ransac_px: float = 2.0
+    min_inliers: int = 15  # fewer PnP inliers than this: tracking is lost
+    min_stereo_features: int = 20  # a keyframe needs this many landmarks with depth
+    keyframe_parallax_px: float = 25.0  # median image motion since the keyframe that makes a new one
+    keyframe_track_ratio: float = 0.6  # or: fewer than this share of its landmarks still tracked
+    window: int = 6  # keyframes in the bundle adjustment
+    ba_iterations: int = 5
+    pixel_sigma: float = 1.0
+    still_px: float = 0.2  # median image motion below this: the camera is at rest
+
+
+@dataclass
+class OdometryResult:
+    poses: np.ndarray  # len(seq) x 4x4 world-from-camera, NaN for frames not estimated
+    report: dict  # JSON-safe: keyframes, tracking losses, per-frame counts, loops, timing, warnings
+    keyframes: list[int] = field(default_factory=list)
+
+
+# ---------------------------------------------------------------- features and stereo depth
+
+
+def detect_corners(image: np.ndarray, config: OdometryConfig, existing: np.ndarray | None = None) -> np.ndarray:
+    """GFTT corners spread over a grid (each cell gets its share), away from ``existing`` points. Nx2 float32."""
+    import cv2
+
+    h, w = image.shape
+    cols, rows = config.grid
+    per_cell = max(1, config.max_features // (cols * rows))
+    mask = np.full((h, w), 255, np.uint8)
+    if existing is not None and len(existing):
+        for x, y in np.round(existing).astype(int):
+            cv2.circle(mask, (int(x), int(y)), config.min_distance_px, 0, -1)
+    found = []
+    for r in range(rows):
+        for c in range(cols):
+            y0, y1, x0, x1 = r * h // rows, (r + 1) * h // rows, c * w // cols, (c + 1) * w // cols
+            have = 0 if existing is None else int(np.sum(_inside(existing, x0, y0, x1, y1)))
+            want = per_cell - have
+            if want <= 0:
+                continue
+            pts = cv2.goodFeaturesToTrack(
+                image[y0:y1, x0:x1],
+                want,
+                config.quality,
+                config.min_distance_px,
+                mask=mask[y0:y1, x0:x1],
+                blockSize=7,
+            )
+            if pts is not None:
+                found.append(pts.reshape(-1, 2) + [x0, y0])
+    return np.concatenate(found).astype(np.float32) if found else np.zeros((0, 2), np.float32)
+
+
+def _inside(pts: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
+    return (pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)
+
+
+def track(prev, cur, pts: np.ndarray, config: OdometryConfig, guess=None, levels=None):
+    """KLT from ``prev`` to ``cur`` with a forward-backward check: (points Nx2, ok N)."""
+    import cv2
+
+    if len(pts) == 0:
+        return pts.copy(), np.zeros(0, bool)
+    win = (config.klt_window, config.klt_window)
+    lv = config.klt_levels if levels is None else levels
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+    p0 = pts.reshape(-1, 1, 2).astype(np.float32)
+    flags = 0
+    p1 = None
+    if guess is not None:
+        p1 = guess.reshape(-1, 1, 2).astype(np.float32).copy()
+        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
+    p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, p1, winSize=win, maxLevel=lv, criteria=crit, flags=flags)
+    back, st2, _ = cv2.calcOpticalFlowPyrLK(
+        cur,
+        prev,
+        p1,
+        p0.copy(),
+        winSize=win,
+        maxLevel=lv,
+        criteria=crit,
+        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
+    )
+    p1, back = p1.reshape(-1, 2), back.reshape(-1, 2)
+    h, w = cur.shape
+    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < config.fb_max_px)
+    ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
+    return p1, ok
+
+
+def stereo_match(left, right, pts: np.ndarray, calib: StereoCalibration, config: OdometryConfig, guess_d=None):
+    """Right-image x of each left point by KLT along the rectified row: (u_right N, ok N).
+
+    Kept: forward-backward agreement, the match on the same row (within ``max_row_error_px``) and a
+    positive disparity of at least ``min_disparity_px`` (after ``doffs``)."""
+    if len(pts) == 0:
+        return np.zeros(0), np.zeros(0, bool)
+    guess = None
+    if guess_d is not None:  # a predicted disparity (NaN: none) starts the search there
+        shift = np.nan_to_num(np.asarray(guess_d, float) - calib.doffs, nan=0.0)
+        guess = pts - np.stack([shift, np.zeros_like(shift)], axis=1)
+    p_r, ok = track(left, right, pts, config, guess=guess, levels=config.stereo_levels)
+    ok &= np.abs(p_r[:, 1] - pts[:, 1]) <= config.max_row_error_px
+    disparity = pts[:, 0] - p_r[:, 0] + calib.doffs
+    ok &= disparity >= config.min_disparity_px
+    return p_r[:, 0], ok
+
+
+def stereo_points(pts: np.ndarray, u_right: np.ndarray, calib: StereoCalibration) -> np.ndarray:
+    """Camera-frame 3D points of left pixels and their right-image x (OpenCV axes)."""
+    d = pts[:, 0] - u_right + calib.doffs
+    z = calib.fx * calib.baseline_m / d
+    x = (pts[:, 0] - calib.cx) * z / calib.fx
+    y = (pts[:, 1] - calib.cy) * z / calib.fy
+    return np.stack([x, y, z], axis=1)
+
+
+def camera_matrix(calib: StereoCalibration) -> np.ndarray:
+    return np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1.0]])
+
+
+def solve_pnp(world: np.ndarray, pixels: np.ndarray, K: np.ndarray, guess: np.ndarray | None, ransac_px: float):
+    """World-from-camera pose of the view that sees ``world`` points at ``pixels``: (pose | None, inlier mask)."""
+    import cv2
+
+    n = len(world)
+    if n < 6:
+        return None, np.zeros(n, bool)
+    kwargs = {}
+    if guess is not None and np.isfinite(guess).all():
+        T_cw = invert(guess)
+        kwargs = {
+            "rvec": cv2.Rodrigues(T_cw[:3, :3])[0],
+            "tvec": T_cw[:3, 3].reshape(3, 1).copy(),
+            "useExtrinsicGuess": True,
+        }
+    ok, rvec, tvec, inl = cv2.solvePnPRansac(
+        world.astype(np.float64),
+        pixels.astype(np.float64),
+        K,
+        None,
+        iterationsCount=200,
+        reprojectionError=ransac_px,
+        confidence=0.999,
+        flags=cv2.SOLVEPNP_ITERATIVE,
+        **kwargs,
+    )
+    mask = np.zeros(n, bool)
+    if not ok or inl is None or len(inl) < 6:
+        return None, mask
+    mask[inl.ravel()] = True
+    rvec, tvec = cv2.solvePnPRefineLM(
+        world[mask].astype(np.float64), pixels[mask].astype(np.float64), K, None, rvec, tvec
+    )
+    R = cv2.Rodrigues(rvec)[0]
+    # inliers again under the refined pose
+    proj = (world @ R.T + tvec.ravel()).astype(np.float64)
+    front = proj[:, 2] > 1e-6
+    uv = (proj[:, :2] / np.where(front, proj[:, 2], 1.0)[:, None]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
+    mask = front & (np.linalg.norm(uv - pixels, axis=1) <= ransac_px)
+    return invert(make_pose(R, tvec.ravel())), mask
+
+
+# ---------------------------------------------------------------- the windowed bundle adjustment
+
+
+def bundle_adjust(
+    kf_poses: dict[int, np.ndarray],
+    landmarks: dict[int, np.ndarray],
+    observations: list[tuple[int, int, float, float, float]],
+    calib: StereoCalibration,
+    fixed: int,
+    config: OdometryConfig,
+) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict]:
+    """GTSAM Levenberg-Marquardt over keyframe poses and landmarks, stereo factors with a Huber loss.
+
+    ``observations``: (keyframe, landmark, u_left, u_right, v); keyframe ``fixed`` is held (the gauge).
+    Returns the refined poses, landmarks and {initial_error, final_error, factors}."""
+    import gtsam
+    from gtsam.symbol_shorthand import L, X
+
+    K = gtsam.Cal3_S2Stereo(calib.fx, calib.fy, 0.0, calib.cx, calib.cy, calib.baseline_m)
+    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.345)
+    noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, config.pixel_sigma))
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    for kf, T in kf_poses.items():
+        values.insert(X(kf), gtsam.Pose3(T))
+    graph.add(gtsam.PriorFactorPose3(X(fixed), gtsam.Pose3(kf_poses[fixed]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+    used = set()
+    for kf, lid, ul, ur, v in observations:
+        # GTSAM's stereo model shares cx between the views: the right x is taken back by doffs
+        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(ul, ur - calib.doffs, v), noise, X(kf), L(lid), K))
+        used.add(lid)
+    for lid in used:
+        values.insert(L(lid), gtsam.Point3(landmarks[lid]))
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(config.ba_iterations)
+    optimiser = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
+    initial = graph.error(values)
+    result = optimiser.optimize()
+    poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
+    points = {lid: np.asarray(result.atPoint3(L(lid))) for lid in used}
+    info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
+    return poses, points, info
+
+
+# ---------------------------------------------------------------- the world frame
+
+
+def initial_pose(seq: StereoSequence, first: int, imu: bool):
+    """World-from-camera pose of the first estimated frame, and a line saying how it was chosen.
+
+    With an IMU the body is levelled by the accelerometer's gravity over the still start (yaw 0, at the
+    origin), else the camera's own axes are turned into the world's z-up convention through
+    ``T_body_camera`` (the first body frame is the world)."""
+    from scipy.spatial.transform import Rotation
+
+    T_bc = seq.T_body_camera
+    if imu and seq.imu is not None and len(seq.imu) >= 10:
+        from hawkstereo.mapping.poses import still_window
+
+        window = still_window(seq.imu, int(seq.times_ns[first]), 0.25)
+        g_body = seq.imu.accel[window].mean(0)
+        if np.linalg.norm(g_body) > 1.0:
+            R_level, _ = Rotation.align_vectors([[0, 0, 1]], [g_body / np.linalg.norm(g_body)])
+            return make_pose(R_level.as_matrix(), np.zeros(3)) @ T_bc, "levelled by the accelerometer's gravity, yaw 0"
+    return T_bc.copy(), "the first body frame as the world (camera axes through T_body_camera), at the origin"
+
+
+# ---------------------------------------------------------------- the tracker
+
+
+class _Tracker:
+    """State of one run: landmarks, tracks, keyframes, and the per-frame record."""
+
+    def __init__(self, calib: StereoCalibration, config: OdometryConfig):
+        self.calib, self.config = calib, config
+        self.K = camera_matrix(calib)
+        self.landmarks: dict[int, np.ndarray] = {}  # id -> world xyz
+        self.obs: dict[int, list] = {}  # keyframe number -> [(landmark, ul, ur, v)]
+        self.kf_pose: dict[int, np.ndarray] = {}  # keyframe number -> world-from-camera
+        self.kf_frame: list[int] = []  # keyframe number -> frame index
+        self.next_id = 0
+        self.pts = np.zeros((0, 2), np.float32)  # tracks on the previous frame
+        self.ids = np.zeros(0, int)
+        self.kf_pts: dict[int, np.ndarray] = {}  # landmark -> its pixel in the current keyframe
+        self.prev_left = None
+        self.ba = []
+
+    def make_keyframe(self, frame: int, left, right, pose: np.ndarray) -> int:
+        """Stereo measurements of the tracked landmarks, new corners in the empty cells, a BA over the window.
+        Returns the number of landmarks with a stereo measurement in this keyframe."""
+        cfg = self.config
+        kf = len(self.kf_frame)
+        self.kf_frame.append(frame)
+        self.kf_pose[kf] = pose
+        new = detect_corners(left, cfg, existing=self.pts)
+        pts = np.concatenate([self.pts, new]).astype(np.float32)
+        ids = np.concatenate([self.ids, np.full(len(new), -1)]).astype(int)
+        guess_d = np.full(len(pts), np.nan)
+        if len(self.ids):  # tracked landmarks: their predicted disparity guides the search
+            cam = (np.array([self.landmarks[i] for i in self.ids]) - pose[:3, 3]) @ pose[:3, :3]
+            guess_d[: len(self.ids)] = self.calib.fx * self.calib.baseline_m / np.maximum(cam[:, 2], 1e-3)
+        u_r, ok = stereo_match(left, right, pts, self.calib, cfg, guess_d=guess_d)
+        # keep tracked landmarks even without a stereo match this time; new corners need one
+        keep = ok | (ids >= 0)
+        fresh = (ids < 0) & ok
+        xyz = stereo_points(pts[fresh], u_r[fresh], self.calib) @ pose[:3, :3].T + pose[:3, 3]
+        new_ids = np.arange(self.next_id, self.next_id + int(fresh.sum()))
+        self.next_id += len(new_ids)
+        for lid, p in zip(new_ids, xyz):
+            self.landmarks[int(lid)] = p
+        ids[fresh] = new_ids
+        self.obs[kf] = [(int(i), float(p[0]), float(r), float(p[1])) for i, p, r, o in zip(ids, pts, u_r, ok) if o]
+        self.pts, self.ids = pts[keep], ids[keep]
+        self.kf_pts = {int(i): p.copy() for i, p in zip(self.ids, self.pts)}
+        if kf > 0:
+            self._window_ba()
+        return int(ok.sum())
+
+    def _window_ba(self):
+        cfg = self.config
+        kfs = list(range(max(0, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
+        counts: dict[int, int] = {}
+        for kf in kfs:
+            for lid, *_ in self.obs[kf]:
+                counts[lid] = counts.get(lid, 0) + 1
+        observations = [(kf, lid, ul, ur, v) for kf in kfs for lid, ul, ur, v in self.obs[kf] if counts[lid] >= 2]
+        if len(observations) < 2 * cfg.min_stereo_features:
+            return
+        poses, points, info = bundle_adjust(
+            {kf: self.kf_pose[kf] for kf in kfs}, self.landmarks, observations, self.calib, kfs[0], cfg
+        )
+        self.kf_pose.update(poses)
+        self.landmarks.update(points)
+        self.ba.append({"keyframe": self.kf_frame[kfs[-1]], "keyframes": len(kfs), **info})
+
+
+def estimate_trajectory(
+    seq: StereoSequence,
+    indices=None,
+    *,
+    imu: bool = False,
+    loops: bool = True,
+    progress=None,
+    config: OdometryConfig = OdometryConfig(),
+    anchor: tuple[int, np.ndarray] | None = None,
+) -> OdometryResult:
+    """Stereo visual odometry over ``indices`` (default every frame) of ``seq``; loop closure when ``loops``.
+
+    ``imu``: level the start by the accelerometer's gravity (the visual-inertial fusion is not built:
+    the IMU is used for nothing else). ``anchor`` (frame, world-from-camera): the whole trajectory is
+    moved rigidly so that frame has that pose (the first true pose, to score maps in the truth's frame).
+    ``progress()`` is called after each frame. Raises HawkStereoError when no frame has texture enough
+    to track; every other failure is a reported tracking loss."""
+    idx = list(range(len(seq))) if indices is None else [int(i) for i in indices]
+    if not idx:
+        raise HawkStereoError(f"{seq.root}: no frames selected for visual odometry")
+    t0 = time.perf_counter()
+    run = _Run(seq, config, imu, loops)
+    for k in idx:
+        left, right = seq.read(k)
+        run.step(k, left, right)
+        _tick(progress)
+    tr, cfg = run.tr, config
+    if not tr.kf_frame:
+        raise HawkStereoError(
+            f"{seq.root}: too little texture to track: at most {run.max_stereo} corners with a stereo match in any "
+            f"frame (need {cfg.min_stereo_features}); use --poses imu or icp, or a recording with more texture"
+        )
+    loop_report = {"accepted": [], "rejected": []}
+    if run.detector is not None:
+        corrected, loop_report = run.detector.close(tr.kf_pose, tr.kf_frame)
+        tr.kf_pose.update(corrected)
+    poses = np.full((len(seq), 4, 4), np.nan)
+    for k, (kf, T) in run.rel.items():
+        poses[k] = T if kf < 0 else tr.kf_pose[kf] @ T
+    if anchor is not None and np.isfinite(poses[anchor[0]]).all():  # the truth's frame, so maps can be scored
+        poses = np.asarray(anchor[1], float) @ invert(poses[anchor[0]]) @ poses
+        run.world_note = f"anchored at the true pose of frame {anchor[0]}"
+    warnings = []
+    if run.losses:
+        warnings.append(
+            f"tracking lost at {len(run.losses)} frame(s) ({', '.join(str(x['frame']) for x in run.losses[:10])}): "
+            "their poses are constant-velocity guesses and the trajectory after them may be offset"
+        )
+    moving = [r for r in run.frames if "parallax_px" in r]
+    if moving and run.still == len(moving):
+        warnings.append(
+            f"the camera is at rest: image motion under {cfg.still_px} px over all {len(moving)} tracked frames"
+        )
+    missing = [k for k in idx if k not in run.rel]
+    if missing:
+        warnings.append(f"{len(missing)} frame(s) have no pose (no texture before tracking started): {missing[:10]}")
+    elapsed = time.perf_counter() - t0
+    report = {
+        "method": "stereo VO: GFTT+KLT, PnP-RANSAC to keyframe landmarks, GTSAM windowed stereo BA"
+        + (", loop closure (GTSAM pose graph)" if loops else ""),
+        "world": run.world_note,
+        "frames": len(idx),
+        "frames_estimated": int(len(run.rel)),
+        "keyframes": [int(f) for f in tr.kf_frame],
+        "tracking_losses": run.losses,
+        "per_frame": run.frames,
+        "still_frames": int(run.still),
+        "bundle_adjustments": len(tr.ba),
+        "ba_error": _ba_summary(tr.ba),
+        "loops": loop_report,
+        "warnings": warnings,
+        "time_s": round(elapsed, 3),
+        "seconds_per_frame": round(elapsed / len(idx), 4),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+    }
+    return OdometryResult(poses, report, list(tr.kf_frame))
+
+
+class _Run:
+    """One pass over the frames: start, track, make keyframes, restart after a loss."""
+
+    def __init__(self, seq, config, imu, loops):
+        self.seq, self.cfg, self.imu = seq, config, imu
+        self.tr = _Tracker(seq.calib, config)
+        self.rel: dict[int, tuple[int, np.ndarray]] = {}  # frame -> (keyframe, keyframe-from-camera); -1: absolute
+        self.frames, self.losses = [], []
+        self.last = self.before = None
+        self.world_note = None
+        self.max_stereo = 0
+        self.still = 0
+        self.detector = None
+        if loops:
+            from hawkstereo.mapping.loops import LoopDetector
+
+            self.detector = LoopDetector(seq.calib)
+
+    def step(self, k: int, left, right):
+        row = {"frame": k, "tracked": 0, "inliers": 0, "keyframe": False}
+        if self.tr.prev_left is None:
+            self._restart(k, left, right, row)
+        else:
+            self._track(k, left, right, row)
+        self.frames.append(row)
+
+    def _keyframe(self, k, left, right, pose) -> int:
+        n = self.tr.make_keyframe(k, left, right, pose)
+        kf = len(self.tr.kf_frame) - 1
+        if self.detector is not None:
+            self.detector.add(kf, k, left, right)
+        self.rel[k] = (kf, np.eye(4))
+        self.before, self.last = self.last, self.tr.kf_pose[kf]
+        self.tr.prev_left = left
+        return n
+
+    def _restart(self, k, left, right, row, reason: str | None = None):
+        """A new keyframe from scratch: the start, or after tracking was lost (pose: constant velocity)."""
+        cfg, tr = self.cfg, self.tr
+        if self.last is None:
+            pose, self.world_note = initial_pose(self.seq, k, self.imu)
+        else:
+            pose = _constant_velocity(self.last, self.before)
+        tr.pts, tr.ids = np.zeros((0, 2), np.float32), np.zeros(0, int)
+        corners = detect_corners(left, cfg)
+        u_r, ok = stereo_match(left, right, corners, self.seq.calib, cfg)
+        n = int(ok.sum())
+        self.max_stereo = max(self.max_stereo, n)
+        row["stereo"] = n
+        if self.last is not None and (reason or n < cfg.min_stereo_features):
+            self.losses.append({"frame": k, "reason": reason or f"{n} stereo corners (need {cfg.min_stereo_features})"})
+        if n < cfg.min_stereo_features:
+            row["status"] = "no texture"
+            tr.prev_left = None
+            if self.last is not None:  # keep the guess, flagged, so the map is not left with a hole
+                self.rel[k] = (-1, pose)
+                self.before, self.last = self.last, pose
+                row["status"] = "no texture: constant-velocity guess"
+            return
+        self._keyframe(k, left, right, pose)
+        row.update(keyframe=True, status="start" if reason is None and not self.losses else "restart")
+
+    def _track(self, k, left, right, row):
+        cfg, tr = self.cfg, self.tr
+        guess = _constant_velocity(self.last, self.before)
+        p1, ok = track(tr.prev_left, left, tr.pts, cfg)
+        pts, ids = p1[ok], tr.ids[ok]
+        world = np.array([tr.landmarks[i] for i in ids]) if len(ids) else np.zeros((0, 3))
+        pose, inl = solve_pnp(world, pts, tr.K, guess, cfg.ransac_px)
+        row.update(tracked=int(len(ids)), inliers=int(inl.sum()))
+        if pose is None or inl.sum() < cfg.min_inliers:
+            reason = f"{int(inl.sum())} PnP inliers of {len(ids)} tracks (need {cfg.min_inliers})"
+            self._restart(k, left, right, row, reason)
+            return
+        tr.pts, tr.ids = pts[inl], ids[inl]
+        motion = [np.linalg.norm(p - tr.kf_pts[i]) for p, i in zip(tr.pts, tr.ids) if i in tr.kf_pts]
+        parallax = float(np.median(motion)) if motion else 0.0
+        row["parallax_px"] = round(parallax, 2)
+        if parallax < cfg.still_px:
+            self.still += 1
+        kf_now = len(tr.kf_frame) - 1
+        if parallax > cfg.keyframe_parallax_px or len(tr.ids) < cfg.keyframe_track_ratio * max(1, len(tr.obs[kf_now])):
+            row.update(keyframe=True, stereo=self._keyframe(k, left, right, pose))
+            return
+        self.rel[k] = (kf_now, invert(tr.kf_pose[kf_now]) @ pose)
+        self.before, self.last = self.last, pose
+        tr.prev_left = left
+
+
+def _constant_velocity(last: np.ndarray | None, before: np.ndarray | None) -> np.ndarray | None:
+    if last is None:
+        return None
+    if before is None:
+        return last
+    return last @ invert(before) @ last
+
+
+def _ba_summary(ba: list[dict]) -> dict:
+    if not ba:
+        return {}
+    initial = np.array([b["initial_error"] for b in ba])
+    final = np.array([b["final_error"] for b in ba])
+    return {"median_initial": float(np.median(initial)), "median_final": float(np.median(final))}
+
+
+def _tick(progress):
+    if progress is not None:
+        progress()

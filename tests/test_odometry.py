@@ -1,0 +1,249 @@
+"""Stereo visual odometry and loop closure on exactly rendered rigs (tests/room.py), and through build_map."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.transforms import body_from_camera, invert, make_pose
+from room import render_pair, rig_pose, room_calib, texture
+
+
+class Rendered(StereoSequence):
+    """A sequence held in memory (read() hands out the rendered pairs)."""
+
+    pairs: list = []
+
+    def read(self, index):
+        return self.pairs[index]
+
+
+def rendered_sequence(poses, pairs=None, calib=None) -> Rendered:
+    calib = calib or room_calib()
+    n = len(poses)
+    seq = Rendered(
+        name="room",
+        root=Path("room"),
+        layout="test",
+        calib=calib,
+        times_ns=np.arange(n, dtype=np.int64) * 100_000_000,
+        left_paths=[Path(f"{k}.png") for k in range(n)],
+        right_paths=[Path(f"{k}.png") for k in range(n)],
+        T_body_camera=body_from_camera(),
+        truth_poses=np.array(poses),
+        truth_source="synthetic truth",
+    )
+    tex = texture()
+    seq.pairs = pairs if pairs is not None else [render_pair(p, calib, tex) for p in poses]
+    return seq
+
+
+def errors(est: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Largest position error (m) and largest attitude error (deg) over the frames."""
+    pos = np.linalg.norm(est[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    rot = max(np.degrees(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude()) for a, b in zip(est, truth))
+    return float(pos), float(rot)
+
+
+def test_a_known_path_is_recovered():
+    """2 m forward, a 0.4 m sideways wave and a 20 deg turn in 25 frames: within 2.5 cm and 0.3 deg
+    everywhere (measured 1.2 cm, 0.12 deg), with keyframes and per-frame counts reported."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 25
+    truth = [rig_pose(-2 + 2 * k / (n - 1), 0.5 * np.sin(k / 8), 20 * k / (n - 1)) for k in range(n)]
+    seq = rendered_sequence(truth)
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.025 and rot < 0.3
+    report = result.report
+    assert report["keyframes"][0] == 0 and len(report["keyframes"]) >= 2 and not report["tracking_losses"]
+    assert all(f["inliers"] >= 100 for f in report["per_frame"][1:])
+    json.dumps(report)  # JSON-safe: it goes into map.json
+
+
+def test_without_anchor_the_world_is_the_first_body_frame():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    truth = [rig_pose(0.05 * k, 0, 0) for k in range(4)]
+    result = estimate_trajectory(rendered_sequence(truth), loops=False)
+    np.testing.assert_allclose(result.poses[0], body_from_camera(), atol=1e-9)  # camera axes into z-up
+    # the rig drove 15 cm along body x (forward), which is world x here
+    np.testing.assert_allclose(result.poses[3][:3, 3], [0.15, 0, 0], atol=0.01)
+
+
+def test_pure_rotation():
+    """A 72 deg turn on the spot: the position stays within 2 cm, the attitude within 0.3 deg."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 17
+    seq = rendered_sequence([rig_pose(0, 0, 72 * k / (n - 1)) for k in range(n)])
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+
+
+def test_loop_closure_removes_an_injected_drift():
+    """Keyframes round a 1.5 m circle back past the start; their poses carry an injected drift (yaw and
+    position growing to 5 deg and 0.36 m). The detector must find the revisit (and no other), verify it, and
+    the pose graph must take the last keyframe to within a fifth of its drift."""
+    from hawkstereo.mapping.loops import LoopConfig, LoopDetector
+
+    calib, tex = room_calib(), texture()
+    angles = np.radians(np.append(np.arange(0, 360, 16), 368))  # 24 keyframes, the last 8 deg past the start
+    truth = [rig_pose(1.5 * np.cos(a) - 1.5, 1.5 * np.sin(a), np.degrees(a) + 90) for a in angles]
+    share = np.linspace(0, 1, len(truth))
+    drift = [
+        make_pose(Rotation.from_euler("z", 5 * s, degrees=True).as_matrix(), [0.3 * s, -0.2 * s, 0]) for s in share
+    ]
+    drifted = {k: drift[k] @ T for k, T in enumerate(truth)}
+    detector = LoopDetector(calib, LoopConfig(exclude_recent=8))
+    for k, T in enumerate(truth):
+        detector.add(k, k, *render_pair(T, calib, tex))
+    corrected, report = detector.close(drifted, list(range(len(truth))))
+    last = len(truth) - 1
+    # measured: keyframes 22 and 23 (8 deg either side of the start) close on keyframe 0, 375 and 408 inliers
+    assert report["accepted"] and all(x["frame"] >= 21 and x["match_frame"] <= 1 for x in report["accepted"])
+    assert min(x["inliers"] for x in report["accepted"]) >= 100 and not report["pose_graph"]["loops_dropped"]
+    before = np.linalg.norm(drifted[last][:3, 3] - truth[last][:3, 3])
+    after = np.linalg.norm(corrected[last][:3, 3] - truth[last][:3, 3])
+    assert after < before / 5  # measured 0.35 m -> 0.03 m
+
+
+def test_a_false_loop_is_rejected_by_pnp_and_a_wrong_one_by_the_graph():
+    from hawkstereo.mapping.loops import LoopDetector, optimise_pose_graph
+
+    calib = room_calib()
+    detector = LoopDetector(calib)
+    here = detector.describe(0, 0, *render_pair(rig_pose(0, 0, 0), calib, texture(seed=0)))
+    elsewhere = detector.describe(1, 9, *render_pair(rig_pose(0, 0, 0), calib, texture(seed=5)))
+    T, inliers, reason = detector.verify(elsewhere, here)
+    assert T is None and "need" in reason
+    poses = {k: rig_pose(0.5 * k, 0, 3 * k) for k in range(6)}
+    good = invert(poses[0]) @ poses[5]
+    wrong = good @ make_pose(np.eye(3), [2.0, 0, 0])  # a loop 2 m off: what a false match would claim
+    corrected, info = optimise_pose_graph(poses, [(0, 5, good), (1, 5, wrong)])
+    assert info["loops"] == 1 and info["loops_dropped"][0]["loop"] == 1
+    np.testing.assert_allclose(corrected[5], poses[5], atol=1e-6)
+
+
+def test_pose_graph_of_a_consistent_chain_changes_nothing():
+    from hawkstereo.mapping.loops import optimise_pose_graph
+
+    poses = {k: rig_pose(0.5 * k, 0, 3 * k) for k in range(6)}
+    loop = invert(poses[0]) @ poses[5]  # an exact loop measurement
+    corrected, info = optimise_pose_graph(poses, [(0, 5, loop)])
+    for k in poses:
+        np.testing.assert_allclose(corrected[k], poses[k], atol=1e-6)
+    assert info["final_error"] < 1e-9
+
+
+def test_bundle_adjustment_pulls_a_perturbed_keyframe_back():
+    """Exact stereo observations of 200 points from two keyframes, the second moved by 5 cm: GTSAM's LM
+    with the first held puts it back to 1 mm."""
+    from hawkstereo.mapping.odometry import OdometryConfig, bundle_adjust
+
+    calib = room_calib()
+    rng = np.random.default_rng(3)
+    cam = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1, 1, 200), rng.uniform(2, 6, 200)])
+    poses = {0: np.eye(4), 1: make_pose(Rotation.from_euler("y", 3, degrees=True).as_matrix(), [0.3, 0, 0.2])}
+    observations = []
+    for kf, T in poses.items():
+        p = (cam - T[:3, 3]) @ T[:3, :3]  # camera-frame points of that keyframe
+        ul = calib.fx * p[:, 0] / p[:, 2] + calib.cx
+        v = calib.fy * p[:, 1] / p[:, 2] + calib.cy
+        ur = ul - calib.fx * calib.baseline_m / p[:, 2]
+        observations += [(kf, i, ul[i], ur[i], v[i]) for i in range(len(cam))]
+    start = {0: poses[0], 1: poses[1] @ make_pose(np.eye(3), [0.05, 0, 0])}
+    points = {i: cam[i] + rng.normal(0, 0.02, 3) for i in range(len(cam))}
+    refined, _, info = bundle_adjust(start, points, observations, calib, 0, OdometryConfig(ba_iterations=20))
+    assert np.linalg.norm(refined[1][:3, 3] - poses[1][:3, 3]) < 1e-3
+    assert info["final_error"] < info["initial_error"] / 100
+
+
+def test_a_textureless_wall_is_refused():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    flat = np.full((200, 320), 128, np.uint8)
+    seq = rendered_sequence([rig_pose(0.1 * k, 0, 0) for k in range(3)], pairs=[(flat, flat)] * 3)
+    with pytest.raises(HawkStereoError, match="too little texture to track"):
+        estimate_trajectory(seq)
+
+
+def test_a_camera_at_rest_is_reported_and_held():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    pair = render_pair(rig_pose(0, 0, 10), room_calib(), texture())
+    seq = rendered_sequence([rig_pose(0, 0, 10)] * 6, pairs=[pair] * 6)
+    result = estimate_trajectory(seq, loops=False)
+    np.testing.assert_allclose(result.poses, np.broadcast_to(result.poses[0], result.poses.shape), atol=1e-4)
+    assert result.report["still_frames"] == 5 and result.report["keyframes"] == [0]
+    assert any("at rest" in w for w in result.report["warnings"])
+
+
+def test_a_tracking_loss_is_reported_and_tracking_restarts():
+    """Two blank frames in the middle: both are reported as losses (constant-velocity guesses), tracking
+    starts again on the next textured frame, and every frame has a pose."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    calib, tex = room_calib(), texture()
+    truth = [rig_pose(0.06 * k, 0, 0) for k in range(10)]
+    pairs = [render_pair(T, calib, tex) for T in truth]
+    flat = np.full((200, 320), 90, np.uint8)
+    pairs[4] = pairs[5] = (flat, flat)
+    seq = rendered_sequence(truth, pairs=pairs)
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    assert [x["frame"] for x in result.report["tracking_losses"]] == [4, 5]
+    assert np.isfinite(result.poses).all()
+    assert 6 in result.report["keyframes"]
+    assert any("tracking lost" in w for w in result.report["warnings"])
+    # the guesses keep the constant velocity of the frames before: the restart is near the truth
+    assert np.linalg.norm(result.poses[9][:3, 3] - truth[9][:3, 3]) < 0.03
+
+
+def write_room_sequence(root: Path, truth, poses_csv: bool = True):
+    from hawkstereo.calib import write_middlebury_calib
+    from hawkstereo.imageio import write_image
+    from hawkstereo.transforms import quaternion_wxyz
+
+    calib, tex = room_calib(), texture()
+    lines = ["t_ns,px,py,pz,qw,qx,qy,qz"]
+    for k, T in enumerate(truth):
+        left, right = render_pair(T, calib, tex)
+        write_image(root / "left" / f"{k:04d}.png", left)
+        write_image(root / "right" / f"{k:04d}.png", right)
+        lines.append(f"{k * 100_000_000}," + ",".join(f"{x:.9f}" for x in (*T[:3, 3], *quaternion_wxyz(T[:3, :3]))))
+    write_middlebury_calib(calib, root / "calib.txt")
+    if poses_csv:
+        (root / "poses.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_build_map_with_vo_poses(tmp_path):
+    """`--poses vo` through build_map: the odometry's poses (anchored at the first true pose) are the map's,
+    within 2 cm of the truth, and its report lands in the map's stats; `auto` picks vo without truth."""
+    from hawkstereo.mapping.build import MapConfig, build_map, resolve_pose_source
+    from hawkstereo.sequences import open_sequence
+
+    truth = [rig_pose(-1 + 0.08 * k, 0, 2 * k) for k in range(6)]
+    write_room_sequence(tmp_path / "seq", truth)
+    seq = open_sequence(tmp_path / "seq")
+    result = build_map(seq, MapConfig(preset="fast", poses="vo", min_frames=2, voxel_m=0.05))
+    assert result.pose_source == "vo" and not result.skipped
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+    odometry = result.stats["odometry"]
+    assert odometry["keyframes"][0] == 0 and odometry["frames_estimated"] == 6
+    json.dumps(odometry)
+    # the map's points lie on the room's walls/floor (within 10 cm of a face)
+    from room import ROOM
+
+    to_face = np.min(np.abs(result.xyz[:, :, None] - ROOM[None]), axis=(2,)).min(axis=1)
+    assert np.median(to_face) < 0.1
+    write_room_sequence(tmp_path / "bare", truth[:2], poses_csv=False)
+    assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vo"
