@@ -474,6 +474,7 @@ cli.add_command(
             "pipeline": "hawkstereo.bench.pipeline:bench_pipeline_command",
             "postprocess": "hawkstereo.bench.postprocess:bench_postprocess_command",
             "presets": "hawkstereo.bench.presets:bench_presets_command",
+            "odometry": "hawkstereo.bench.odometry:bench_odometry_command",
         },
     )
 )

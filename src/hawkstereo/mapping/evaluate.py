@@ -7,11 +7,12 @@ import numpy as np
 from hawkstereo.sequences.base import StereoSequence
 
 
-def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray) -> dict:
+def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray, align: bool = False) -> dict:
     """ATE (translation m, rotation deg) and frame-to-frame RPE of world-from-camera poses, with evo.
 
-    No alignment: every pose source starts in the truth's frame (the IMU anchored at the first
-    true pose), so the error is what the map inherits."""
+    No alignment by default: every pose source starts in the truth's frame (the IMU anchored at the
+    first true pose), so the error is what the map inherits. ``align``: the estimate is first moved by
+    the SE(3) transform that fits it best to the truth (Umeyama, no scale), the usual odometry ATE."""
     from evo import main_ape, main_rpe
     from evo.core.metrics import PoseRelation, Unit
     from evo.core.trajectory import PoseTrajectory3D
@@ -22,6 +23,8 @@ def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray) -
     t = times_ns[ok].astype(np.float64) * 1e-9
     ref = PoseTrajectory3D(poses_se3=list(truth[ok]), timestamps=t)
     est = PoseTrajectory3D(poses_se3=list(estimate[ok]), timestamps=t)
+    if align:
+        est.align(ref)
     out = {"frames": int(ok.sum())}
     relations = (("translation_m", PoseRelation.translation_part), ("rotation_deg", PoseRelation.rotation_angle_deg))
     for name, relation in relations:

@@ -1,9 +1,9 @@
 """Loop closure for the visual odometry: place recognition over keyframes, PnP verification, a pose graph.
 
-Each keyframe keeps ORB features with stereo depth (camera frame) and a coarse global descriptor: the
-image shrunk to 40x24 (a "tiny image"); the best normalised correlation over horizontal shifts of up to
-a fifth of the view picks candidates, which suits a rig that revisits a place along the same path,
-turned a little. Candidates are keyframes older than the last
+Each keyframe keeps ORB descriptors (upright) at the odometry's corners with stereo depth (camera frame)
+and a coarse global descriptor: the image shrunk to 40x24 (a "tiny image"); the best normalised
+correlation over horizontal shifts of up to a fifth of the view picks candidates, which suits a rig that
+revisits a place along the same path, turned a little. Candidates are keyframes older than the last
 ``exclude_recent``, most similar first; each is verified by matching ORB descriptors (ratio test) and
 ``cv2.solvePnPRansac`` of the candidate's 3D points in the current image, accepted with at least
 ``min_inliers`` inliers. Accepted loops become relative-pose factors (GTSAM ``BetweenFactorPose3``)
@@ -24,7 +24,6 @@ from hawkstereo.transforms import invert
 
 @dataclass(frozen=True)
 class LoopConfig:
-    orb_features: int = 1000
     exclude_recent: int = 8  # keyframes just before the current one are not loop candidates
     candidates: int = 3  # most similar keyframes verified per keyframe
     min_similarity: float = 0.5  # tiny-image cosine similarity a candidate needs
@@ -83,28 +82,35 @@ class LoopDetector:
 
         self.calib, self.config = calib, config
         self.odo = OdometryConfig()
-        self.orb = cv2.ORB_create(config.orb_features)
+        self.orb = cv2.ORB_create()
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.keyframes: list[_Keyframe] = []
         self.loops: list[dict] = []  # accepted: {"kf", "match_kf", "T" (match-from-current), ...}
         self.rejected: list[dict] = []
         self.unlike = 0  # keyframes whose best older keyframe was under min_similarity
 
-    def describe(self, kf: int, frame: int, left: np.ndarray, right: np.ndarray) -> _Keyframe:
-        from hawkstereo.mapping.odometry import stereo_match, stereo_points
+    def describe(self, kf: int, frame: int, left: np.ndarray, right=None, pixels=None, points=None) -> _Keyframe:
+        """A keyframe's place: ORB descriptors at its corners with depth (``pixels``, camera-frame ``points``,
+        the odometry's stereo measurements; found here from ``right`` when not given) and its tiny image.
+        Upright ORB (no orientation): the rig does not roll, and the odometry's corners are reused."""
+        import cv2
 
-        keypoints, descriptors = self.orb.detectAndCompute(left, None)
-        pixels = np.array([kp.pt for kp in keypoints], np.float32).reshape(-1, 2)
-        if descriptors is None:
-            descriptors = np.zeros((0, 32), np.uint8)
-        u_r, ok = stereo_match(left, right, pixels, self.calib, self.odo)
-        return _Keyframe(
-            kf, frame, tiny_image(left), pixels[ok], stereo_points(pixels[ok], u_r[ok], self.calib), descriptors[ok]
-        )
+        from hawkstereo.mapping.odometry import detect_corners, stereo_match, stereo_points
 
-    def add(self, kf: int, frame: int, left: np.ndarray, right: np.ndarray) -> None:
+        if pixels is None:
+            pixels = detect_corners(left, self.odo)
+            u_r, ok = stereo_match(left, right, pixels, self.calib, self.odo)
+            pixels, points = pixels[ok], stereo_points(pixels[ok], u_r[ok], self.calib)
+        keypoints = [cv2.KeyPoint(float(x), float(y), 31.0, -1, 0, 0, i) for i, (x, y) in enumerate(pixels)]
+        keypoints, descriptors = self.orb.compute(left, keypoints)
+        kept = np.array([kp.class_id for kp in keypoints], int)  # ORB drops corners near the border
+        if descriptors is None or not len(kept):
+            kept, descriptors = np.zeros(0, int), np.zeros((0, 32), np.uint8)
+        return _Keyframe(kf, frame, tiny_image(left), np.asarray(pixels)[kept], np.asarray(points)[kept], descriptors)
+
+    def add(self, kf: int, frame: int, left: np.ndarray, right=None, pixels=None, points=None) -> None:
         """Describe keyframe ``kf`` and look for a loop to an older keyframe."""
-        cur = self.describe(kf, frame, left, right)
+        cur = self.describe(kf, frame, left, right, pixels, points)
         cfg = self.config
         older = [k for k in self.keyframes if k.kf < kf - cfg.exclude_recent]
         self.keyframes.append(cur)

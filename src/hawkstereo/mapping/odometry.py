@@ -445,8 +445,11 @@ class _Run:
     def _keyframe(self, k, left, right, pose) -> int:
         n = self.tr.make_keyframe(k, left, right, pose)
         kf = len(self.tr.kf_frame) - 1
-        if self.detector is not None:
-            self.detector.add(kf, k, left, right)
+        if self.detector is not None:  # the keyframe's own stereo corners describe its place
+            obs = self.tr.obs[kf]
+            pixels = np.array([(ul, v) for _, ul, _, v in obs], np.float32).reshape(-1, 2)
+            u_r = np.array([ur for _, _, ur, _ in obs])
+            self.detector.add(kf, k, left, pixels=pixels, points=stereo_points(pixels, u_r, self.seq.calib))
         self.rel[k] = (kf, np.eye(4))
         self.before, self.last = self.last, self.tr.kf_pose[kf]
         self.tr.prev_left = left

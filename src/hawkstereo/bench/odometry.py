@@ -1,0 +1,352 @@
+"""`hawkstereo bench odometry`: how good each pose source is, against truth or INS (docs/odometry.md).
+
+Cases -> runs -> summary -> report:
+- sequences: KIT Karlsruhe 2010_03_09_0023 (against its INS), EuRoC V1_01 micro (against its ground truth),
+  and every rendered sequence found in ``--cache`` (``map_sequences/*`` with truth poses);
+- sources: ``vo`` (loops on), ``vo`` without loops, ``imu`` (attitude, position held) and ``imu+icp`` where
+  there is an IMU, and a frame-to-frame ORB + PnP-RANSAC odometry with no BA and no loops (the baseline the
+  issue names, written here so it is measured on the same frames and metric);
+- figures: ATE (translation RMSE after an SE(3) Umeyama alignment, evo; also as % of the true path), RPE
+  frame to frame, time per frame, keyframes, tracking losses and loops.
+The anchors' EuRoC figures are quoted as published, in their own rows, never as measured here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from hawkstereo.bench import data_option, out_option
+
+REAL = (
+    ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023"),
+    ("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro"),
+)
+# published, full EuRoC sequences (the issue's figures): not measured here
+ANCHORS = (
+    ("ORB-SLAM3 stereo-inertial (published)", 0.036),
+    ("Basalt VIO (published)", 0.063),
+)
+BASELINE_QUOTED = {"sequence": "Karlsruhe 2010_03_09_0023", "ate_m": 0.067, "path_m": 17.0}  # the issue's figure
+
+
+@dataclass(frozen=True)
+class Row:
+    sequence: str
+    source: str
+    frames: int
+    size: str
+    path_m: float
+    ate_m: float | None  # translation RMSE after SE(3) alignment
+    ate_pct: float | None  # of the true path
+    ate_anchored_m: float | None  # translation RMSE with the first pose put on the truth's
+    ate_anchored_deg: float | None
+    rpe_m: float | None  # frame to frame, translation RMSE
+    rpe_rot_deg: float | None
+    s_per_frame: float
+    keyframes: int | None = None
+    losses: int | None = None
+    loops_accepted: int | None = None
+    loops_rejected: int | None = None
+    note: str = ""
+
+
+def frame_to_frame_baseline(seq, indices) -> tuple[np.ndarray, float]:
+    """ORB on the left image, depth by the odometry's row search, ORB matches to the next frame, PnP-RANSAC,
+    chained: no keyframes, no BA, no loops (about the 60-line odometry the issue measured). Poses, s/frame."""
+    import cv2
+
+    from hawkstereo.mapping.odometry import OdometryConfig, camera_matrix, solve_pnp, stereo_match, stereo_points
+
+    cfg, K = OdometryConfig(), camera_matrix(seq.calib)
+    orb, bf = cv2.ORB_create(1500), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
+    poses = np.full((len(seq), 4, 4), np.nan)
+    t0 = time.perf_counter()
+    prev = None
+    for k in indices:
+        left, right = seq.read(k)
+        kps, des = orb.detectAndCompute(left, None)
+        pix = np.array([p.pt for p in kps], np.float32).reshape(-1, 2)
+        if prev is None:
+            poses[k] = seq.T_body_camera
+        else:
+            p_pix, p_xyz, p_des, p_pose = prev
+            matches = bf.match(p_des, des) if des is not None and len(p_des) else []
+            world = np.array([p_xyz[m.queryIdx] for m in matches]).reshape(-1, 3)
+            T, inl = solve_pnp(world, pix[[m.trainIdx for m in matches]], K, None, cfg.ransac_px)
+            poses[k] = p_pose @ T if T is not None and inl.sum() >= cfg.min_inliers else p_pose
+        u_r, ok = stereo_match(left, right, pix, seq.calib, cfg)
+        if des is not None:
+            prev = (pix[ok], stereo_points(pix[ok], u_r[ok], seq.calib), des[ok], poses[k])
+    return poses, (time.perf_counter() - t0) / len(indices)
+
+
+def _errors(seq, indices, poses) -> dict:
+    """Translation ATE after the best SE(3) alignment (Umeyama; alone it leaves the roll about a straight path
+    or any rotation of a rig at rest free, so no rotation ATE from it) and translation and rotation ATE with
+    the start anchored (the estimate moved so its first pose is the truth's, as `hawkstereo map` anchors)."""
+    from hawkstereo.mapping.evaluate import pose_errors
+    from hawkstereo.transforms import invert
+
+    idx = np.asarray(indices)
+    truth, est, times = seq.truth_poses[idx], poses[idx], seq.times_ns[idx]
+    ok = np.flatnonzero(np.isfinite(truth).all(axis=(1, 2)) & np.isfinite(est).all(axis=(1, 2)))
+    if len(ok) < 2:
+        return {}
+    aligned = pose_errors(times, truth, est, align=True)
+    first = ok[0]
+    anchored = pose_errors(times, truth, truth[first] @ invert(est[first]) @ est)
+    return {
+        "ate_m": aligned["ate_translation_m"]["rmse"],
+        "ate_anchored_m": anchored["ate_translation_m"]["rmse"],
+        "ate_anchored_deg": anchored["ate_rotation_deg"]["rmse"],
+        "rpe_m": aligned["rpe_translation_m"]["rmse"],
+        "rpe_deg": aligned["rpe_rotation_deg"]["rmse"],
+    }
+
+
+def _path_m(seq, indices) -> float:
+    t = seq.truth_poses[np.asarray(indices)]
+    t = t[np.isfinite(t).all(axis=(1, 2))][:, :3, 3]
+    return float(np.linalg.norm(np.diff(t, axis=0), axis=1).sum()) if len(t) > 1 else 0.0
+
+
+def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="") -> Row:
+    err = _errors(seq, indices, poses)
+    path = _path_m(seq, indices)
+    ate = err.get("ate_m")
+    extra = {}
+    if report is not None:
+        extra = {
+            "keyframes": len(report["keyframes"]),
+            "losses": len(report["tracking_losses"]),
+            "loops_accepted": len(report["loops"]["accepted"]),
+            "loops_rejected": len(report["loops"]["rejected"]),
+        }
+        note = "; ".join([note, *report["warnings"]]).strip("; ")
+    w, h = seq.calib.width, seq.calib.height
+    if w is None:
+        h, w = seq.read(indices[0])[0].shape
+    return Row(
+        sequence=name,
+        source=source,
+        frames=len(indices),
+        size=f"{w}x{h}",
+        path_m=round(path, 3),
+        ate_m=ate,
+        ate_pct=100 * ate / path if ate is not None and path > 0.05 else None,
+        ate_anchored_m=err.get("ate_anchored_m"),
+        ate_anchored_deg=err.get("ate_anchored_deg"),
+        rpe_m=err.get("rpe_m"),
+        rpe_rot_deg=err.get("rpe_deg"),
+        s_per_frame=round(s_per_frame, 4),
+        note=note,
+        **extra,
+    )
+
+
+def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
+    """Every pose source that this sequence has what it needs for, scored against its truth."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    indices = [int(k) for k in range(len(seq))]
+    has_imu = seq.imu is not None
+    rows = []
+    for source, loops in (("vo", True), ("vo (no loops)", False)):
+        t0 = time.perf_counter()
+        vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops)
+        rows.append(_row(name, seq, indices, source, vo.poses, (time.perf_counter() - t0) / len(indices), vo.report))
+        log(f"{name} {source}: {rows[-1]}")
+    poses, spf = frame_to_frame_baseline(seq, indices)
+    rows.append(_row(name, seq, indices, "frame-to-frame ORB+PnP (baseline)", poses, spf))
+    log(f"{name} baseline: {rows[-1]}")
+    if has_imu:
+        from hawkstereo.mapping.build import MapConfig, build_map, prior_poses
+
+        t0 = time.perf_counter()
+        poses, _, _ = prior_poses(seq, "imu", indices)
+        rows.append(_row(name, seq, indices, "imu", poses, (time.perf_counter() - t0) / len(indices)))
+        if icp:  # the map's own ICP needs the depth of every frame: the fast preset keeps it cheap
+            t0 = time.perf_counter()
+            result = build_map(seq, MapConfig(preset="fast", poses="imu+icp"))
+            spf = (time.perf_counter() - t0) / len(indices)
+            rows.append(_row(name, seq, indices, "imu+icp", result.poses, spf, note="includes depth (fast preset)"))
+        log(f"{name} imu: {rows[-2:]}")
+    return rows
+
+
+def rendered_sequences(cache: Path) -> list[Path]:
+    root = Path(cache) / "map_sequences"
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if (p / "poses.csv").is_file() and (p / "left").is_dir())
+
+
+def run_bench(out: Path, data_root: Path, cache: Path, docs: Path | None, *, icp: bool = True, log=print) -> dict:
+    from hawkstereo.report import environment, write_results
+    from hawkstereo.sequences import open_sequence
+
+    rows, missing = [], []
+    for name, folder in REAL:
+        path = Path(data_root) / folder
+        if not path.exists():
+            missing.append(str(path))
+            continue
+        rows += run_sequence(name, open_sequence(path), log, icp=icp)
+    for path in rendered_sequences(cache):
+        rows += run_sequence(f"rendered {path.name}", open_sequence(path), log, icp=icp)
+    payload = {
+        "environment": environment(),
+        "rows": [asdict(r) for r in rows],
+        "missing": missing,
+        "anchors": [list(a) for a in ANCHORS],
+    }
+    md = markdown(payload)
+    write_results(out, "bench_odometry", payload, md)
+    if docs is not None:  # the committed copy: docs/odometry.md is markdown(docs/bench_odometry.json)
+        write_results(docs, "bench_odometry", payload, md)
+        (Path(docs) / "bench_odometry.md").replace(Path(docs) / "odometry.md")
+    return payload
+
+
+# ---------------------------------------------------------------- report (a pure function of the payload)
+
+COLUMNS = [
+    ("sequence", "sequence"),
+    ("source", "pose source"),
+    ("frames", "frames"),
+    ("size", "size"),
+    ("path_m", "path m"),
+    ("ate_m", "ATE m (SE3)"),
+    ("ate_pct", "ATE % path"),
+    ("ate_anchored_m", "ATE m (start)"),
+    ("ate_anchored_deg", "ATE deg (start)"),
+    ("rpe_m", "RPE m/frame"),
+    ("rpe_rot_deg", "RPE deg/frame"),
+    ("s_per_frame", "s/frame"),
+    ("keyframes", "keyframes"),
+    ("losses", "losses"),
+    ("loops_accepted", "loops acc."),
+    ("loops_rejected", "loops rej."),
+]
+
+
+def markdown(payload: dict) -> str:
+    from hawkstereo.report import markdown_table
+
+    rows = payload["rows"]
+    env = payload.get("environment", {})
+    table = markdown_table(rows, [c for c, _ in COLUMNS], [h for _, h in COLUMNS], digits=3)
+    anchors = markdown_table(
+        [{"system": n, "ate": a} for n, a in payload["anchors"]],
+        ["system", "ate"],
+        ["system (published figure, full EuRoC sequences, NOT measured here)", "mean ATE m"],
+        digits=3,
+    )
+    notes = "\n".join(f"- {r['sequence']}, {r['source']}: {r['note']}" for r in rows if r.get("note"))
+    verdict = _verdicts(rows)
+    return f"""# Visual odometry: poses from the cameras themselves
+
+Written by `hawkstereo bench odometry` from docs/bench_odometry.json (do not edit the tables by hand).
+Machine: {env.get("processor", "?")}, {env.get("cpu_count", "?")} cores, shared with other jobs while measured
+(times are upper bounds); measured {env.get("date_utc", "?")}.
+
+## What `--poses vo` does
+
+`mapping/odometry.py`: GFTT corners on the left image spread over an 8x5 grid, tracked frame to frame by
+pyramidal KLT with a forward-backward check (1 px); each new landmark's depth from a KLT search into the
+right image on the same rectified row (within 1 px, positive disparity, forward-backward again); each frame's
+pose by `cv2.solvePnPRansac` (2 px) against the landmarks' world points, refined by LM on the inliers;
+a keyframe when the median image motion since the last one passes 25 px or fewer than 60 % of its landmarks
+are still tracked; at each keyframe a bundle adjustment over the last 6 keyframes in GTSAM
+(`GenericStereoFactor3D`, Huber, Levenberg-Marquardt, the oldest keyframe held). Frames between keyframes
+keep their pose relative to their keyframe, so later corrections carry to them. Lost tracking (fewer than
+15 PnP inliers) gives the frame a constant-velocity guess and a fresh keyframe, reported in
+`map.json` (`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
+`mapping/loops.py`: per keyframe ORB features with stereo depth and a 40x24 "tiny image"; candidates are
+older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up to a fifth of the
+view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40 inliers; accepted loops
+enter a GTSAM pose graph (`BetweenFactorPose3`), and a loop the solution cannot agree with (chi-square 99.9 %,
+6 dof) is dropped and reported. The world: the first true pose when the sequence has one (`hawkstereo map`,
+so maps are scored in the truth's frame); else levelled by the accelerometer's gravity where there is an IMU;
+else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so the start does not count.
+
+## Measured
+
+{table}
+ATE (SE3): translation RMSE after the best SE(3) alignment (Umeyama, evo), the usual odometry figure; "% path"
+of the true path length over the same frames. ATE (start): translation and rotation RMSE with the estimate's
+first pose put on the truth's (what a map anchored at the start inherits; the SE(3) fit alone leaves the roll
+about a straight drive, or every rotation of a rig at rest, free, so it gives no rotation figure).
+RPE: frame to frame. `imu`: gyro attitude with position held (mapping/poses.py); `imu+icp`: the map's
+translation-only ICP on that attitude, its time includes the depth of every frame (fast preset).
+The baseline row is a frame-to-frame ORB + PnP-RANSAC odometry written in the benchmark (no keyframes, no BA,
+no loops), measured on the same frames and metric; the issue quotes {BASELINE_QUOTED["ate_m"]} m for such an
+odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
+
+{notes}
+
+{verdict}
+
+## Anchors (quoted, not measured)
+
+{anchors}
+These are the systems' published figures over the full EuRoC sequences (minutes of flight); the micro cut
+here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
+{_missing(payload)}"""
+
+
+def _verdicts(rows: list[dict]) -> str:
+    lines = ["## Against the issue's targets", ""]
+    for r in rows:
+        if r["source"] != "vo (no loops)" or r["ate_pct"] is None:
+            continue
+        lines.append(
+            f"- {r['sequence']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
+            f"(target without loops: 1 %{', Karlsruhe: 0.5 %' if 'Karlsruhe' in r['sequence'] else ''}); "
+            f"{1 / r['s_per_frame']:.1f} frames/s at {r['size']} (target 10 frames/s at 640x400)"
+        )
+    base = {r["sequence"]: r for r in rows if r["source"].startswith("frame-to-frame")}
+    for r in rows:
+        b = base.get(r["sequence"])
+        if r["source"] == "vo" and b is not None and r["ate_m"] is not None and b["ate_m"] is not None:
+            better = "beats" if r["ate_m"] < b["ate_m"] else "does not beat"
+            lines.append(
+                f"- {r['sequence']}: vo {r['ate_m']:.3f} m {better} the frame-to-frame baseline {b['ate_m']:.3f} m"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def _missing(payload: dict) -> str:
+    if not payload.get("missing"):
+        return ""
+    return "\nNot found (rows left out): " + ", ".join(payload["missing"]) + "\n"
+
+
+@click.command("odometry")
+@data_option("folder holding the Karlsruhe and EuRoC sequences", "data_root")
+@click.option(
+    "--cache",
+    "cache_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path(".hawkstereo_cache"),
+    show_default=True,
+    help="rendered sequences in CACHE/map_sequences/* (with truth poses) are measured too",
+)
+@out_option("bench_odometry")
+@click.option(
+    "--docs",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("docs"),
+    show_default=True,
+    help="also write bench_odometry.json and odometry.md here",
+)
+@click.option("--no-icp", is_flag=True, help="skip imu+icp (it needs the depth of every frame)")
+def bench_odometry_command(data_root, cache_dir, out, docs, no_icp):
+    """ATE/RPE of vo, vo without loops, imu, imu+icp and a frame-to-frame baseline (docs/odometry.md)."""
+    payload = run_bench(out, data_root, cache_dir, docs, icp=not no_icp, log=lambda m: click.echo(m, err=True))
+    click.echo(markdown(payload))
