@@ -1,11 +1,13 @@
 """A cheap exact renderer for odometry tests: a stereo rig inside a textured box room (ray cast per pixel).
 
-Every wall, the floor and the ceiling carry a random blob texture (planar, so the depth of each pixel is
+Every wall, the floor and the ceiling carry a random blob texture of their own (planar, so the depth of each pixel is
 exact); the right view is the left camera moved by the baseline along its x axis. World z up, poses
 world-from-camera (OpenCV camera axes), as ``hawkstereo.transforms`` has them.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -22,16 +24,21 @@ def room_calib(size=(200, 320), fx=220.0, baseline_m=0.2) -> StereoCalibration:
     return StereoCalibration(fx, fx, (w - 1) / 2, (h - 1) / 2, baseline_m, width=w, height=h)
 
 
+@functools.lru_cache(maxsize=2)
 def texture(seed=0, size=1024) -> np.ndarray:
-    from scipy.ndimage import gaussian_filter
+    """Six random blob textures (6 x size x size float32), one per face: one shared texture would repeat
+    across the walls, and a repeated pattern is a false loop closure waiting to happen."""
+    import cv2
 
     rng = np.random.default_rng(seed)
-    out = np.zeros((size, size), np.float32)
-    for sigma, weight in ((1.5, 1.0), (4.0, 1.5), (12.0, 1.0)):
-        noise = gaussian_filter(rng.random((size, size)).astype(np.float32), sigma, mode="wrap")  # tiles seamlessly
-        out += weight * (noise - noise.mean()) / noise.std()
-    out = (out - out.min()) / (out.max() - out.min())
-    return (out * 255).astype(np.float32)
+    faces = []
+    for _ in range(6):
+        out = np.zeros((size, size), np.float32)
+        for sigma, weight in ((1.5, 1.0), (4.0, 1.5), (12.0, 1.0)):
+            noise = cv2.GaussianBlur(rng.random((size, size)).astype(np.float32), (0, 0), sigma)
+            out += weight * (noise - noise.mean()) / noise.std()
+        faces.append((out - out.min()) / (out.max() - out.min()) * 255)
+    return np.stack(faces).astype(np.float32)
 
 
 def render(pose: np.ndarray, calib: StereoCalibration, tex: np.ndarray) -> np.ndarray:
@@ -57,10 +64,13 @@ def render(pose: np.ndarray, calib: StereoCalibration, tex: np.ndarray) -> np.nd
     a = np.take_along_axis(p, other[..., :1], -1)[..., 0]
     b = np.take_along_axis(p, other[..., 1:], -1)[..., 0]
     side = np.where(rays[np.arange(h)[:, None], np.arange(w)[None], face] > 0, 1, 0)
-    offset = (face * 2 + side) * 131.0
-    mapx = (a * PX_PER_M + offset).astype(np.float32)
-    mapy = (b * PX_PER_M + 2 * offset).astype(np.float32)
-    img = cv2.remap(tex, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    index = face * 2 + side  # which of the six faces
+    centre = tex.shape[-1] / 2  # the room's faces (at most 10 m = 800 px) fit inside one texture: no repeat
+    mapx, mapy = (a * PX_PER_M + centre).astype(np.float32), (b * PX_PER_M + centre).astype(np.float32)
+    img = np.zeros((h, w), np.float32)
+    for f in np.unique(index):
+        sampled = cv2.remap(tex[f], mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+        img[index == f] = sampled[index == f]
     return np.clip(img, 0, 255).astype(np.uint8)
 
 

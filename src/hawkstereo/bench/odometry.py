@@ -45,6 +45,7 @@ class Row:
     ate_pct: float | None  # of the true path
     ate_anchored_m: float | None  # translation RMSE with the first pose put on the truth's
     ate_anchored_deg: float | None
+    start_offset_deg: float | None  # rotation between the start-anchored estimate and its best SE(3) fit
     rpe_m: float | None  # frame to frame, translation RMSE
     rpe_rot_deg: float | None
     s_per_frame: float
@@ -97,10 +98,17 @@ def _errors(seq, indices, poses) -> dict:
     ok = np.flatnonzero(np.isfinite(truth).all(axis=(1, 2)) & np.isfinite(est).all(axis=(1, 2)))
     if len(ok) < 2:
         return {}
+    from evo.core.geometry import umeyama_alignment
+    from scipy.spatial.transform import Rotation
+
     aligned = pose_errors(times, truth, est, align=True)
     first = ok[0]
-    anchored = pose_errors(times, truth, truth[first] @ invert(est[first]) @ est)
+    start = truth[first] @ invert(est[first]) @ est
+    anchored = pose_errors(times, truth, start)
+    # how far the start's attitude is from the best fit: on Karlsruhe, the camera's unknown mounting on the INS
+    r, _, _ = umeyama_alignment(start[ok][:, :3, 3].T, truth[ok][:, :3, 3].T, False)
     return {
+        "start_offset_deg": float(np.degrees(Rotation.from_matrix(r).magnitude())),
         "ate_m": aligned["ate_translation_m"]["rmse"],
         "ate_anchored_m": anchored["ate_translation_m"]["rmse"],
         "ate_anchored_deg": anchored["ate_rotation_deg"]["rmse"],
@@ -141,6 +149,7 @@ def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="") -
         ate_pct=100 * ate / path if ate is not None and path > 0.05 else None,
         ate_anchored_m=err.get("ate_anchored_m"),
         ate_anchored_deg=err.get("ate_anchored_deg"),
+        start_offset_deg=err.get("start_offset_deg"),
         rpe_m=err.get("rpe_m"),
         rpe_rot_deg=err.get("rpe_deg"),
         s_per_frame=round(s_per_frame, 4),
@@ -225,6 +234,7 @@ COLUMNS = [
     ("ate_pct", "ATE % path"),
     ("ate_anchored_m", "ATE m (start)"),
     ("ate_anchored_deg", "ATE deg (start)"),
+    ("start_offset_deg", "start offset deg"),
     ("rpe_m", "RPE m/frame"),
     ("rpe_rot_deg", "RPE deg/frame"),
     ("s_per_frame", "s/frame"),
@@ -281,7 +291,10 @@ else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo
 ATE (SE3): translation RMSE after the best SE(3) alignment (Umeyama, evo), the usual odometry figure; "% path"
 of the true path length over the same frames. ATE (start): translation and rotation RMSE with the estimate's
 first pose put on the truth's (what a map anchored at the start inherits; the SE(3) fit alone leaves the roll
-about a straight drive, or every rotation of a rig at rest, free, so it gives no rotation figure).
+about a straight drive, or every rotation of a rig at rest, free, so it gives no rotation figure). "start offset":
+the rotation between the start-anchored estimate and its best fit; on Karlsruhe it is the camera's mounting on
+the INS, which is not published (the reader assumes the camera looks along the INS heading), so there the
+start-anchored figures and the RPE measure that assumption as much as the odometry.
 RPE: frame to frame. `imu`: gyro attitude with position held (mapping/poses.py); `imu+icp`: the map's
 translation-only ICP on that attitude, its time includes the depth of every frame (fast preset).
 The baseline row is a frame-to-frame ORB + PnP-RANSAC odometry written in the benchmark (no keyframes, no BA,

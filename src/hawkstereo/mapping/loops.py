@@ -6,10 +6,11 @@ correlation over horizontal shifts of up to a fifth of the view picks candidates
 revisits a place along the same path, turned a little. Candidates are keyframes older than the last
 ``exclude_recent``, most similar first; each is verified by matching ORB descriptors (ratio test) and
 ``cv2.solvePnPRansac`` of the candidate's 3D points in the current image, accepted with at least
-``min_inliers`` inliers. Accepted loops become relative-pose factors (GTSAM ``BetweenFactorPose3``)
-beside the odometry's keyframe-to-keyframe factors, Levenberg-Marquardt gives the corrected poses, and a loop the
-solution cannot agree with (chi-square gate) is dropped.
-Every candidate checked is reported, accepted or rejected with its reason.
+``min_inliers`` inliers, its pose then refined by a two-keyframe stereo BA on those inliers. Accepted
+loops become relative-pose factors (GTSAM ``BetweenFactorPose3``) beside the odometry's
+keyframe-to-keyframe factors; Levenberg-Marquardt gives the corrected poses, and a loop the solution
+cannot agree with (chi-square gate) is dropped. Every candidate checked is reported, accepted or
+rejected with its reason.
 """
 
 from __future__ import annotations
@@ -30,8 +31,9 @@ class LoopConfig:
     ratio: float = 0.8  # Lowe's ratio test on ORB Hamming distances
     min_inliers: int = 40  # PnP-RANSAC inliers that accept a loop
     ransac_px: float = 2.0
-    loop_sigma_m: float = 0.02  # a PnP pose from hundreds of inliers
-    loop_sigma_rad: float = 0.005
+    loop_sigma_m: float = 0.005  # floor of a loop's uncertainty, added to its two-view BA covariance
+    loop_sigma_rad: float = 0.001
+    loop_covariance_scale: float = 4.0  # the BA's marginal, inflated (2x in sigma)
     odometry_sigma_rad: float = 0.003  # per keyframe step, plus a share of the step's turn
     odometry_sigma_per_rad: float = 0.01
     odometry_sigma_rel: float = 0.02  # of the step's length, metres per metre
@@ -123,53 +125,74 @@ class LoopDetector:
             if sims[j] < cfg.min_similarity:  # the rest are less similar still: not candidates
                 self.unlike += 1
                 break
-            T, inliers, reason = self.verify(cand, cur)
+            T, cov, inliers, reason = self.verify(cand, cur)
             entry["inliers"] = inliers
             if T is None:
                 self.rejected.append({**entry, "reason": reason})
                 continue
-            self.loops.append({**entry, "kf": kf, "match_kf": cand.kf, "T": T})
+            self.loops.append({**entry, "kf": kf, "match_kf": cand.kf, "T": T, "cov": cov})
             break  # one verified loop per keyframe is enough for the graph
 
     def verify(self, cand: _Keyframe, cur: _Keyframe):
-        """Candidate-from-current pose by PnP of the candidate's 3D points in the current image."""
+        """Candidate-from-current pose by PnP of the candidate's 3D points in the current image, refined by
+        both views' stereo: (pose | None, its 6x6 covariance | None, inliers, reason when rejected)."""
         from hawkstereo.mapping.odometry import camera_matrix, solve_pnp
 
         cfg = self.config
         if len(cand.descriptors) < cfg.min_inliers or len(cur.descriptors) < 2:
-            return None, 0, "too few ORB features with depth"
+            return None, None, 0, "too few ORB features with depth"
         pairs = self.matcher.knnMatch(cur.descriptors, cand.descriptors, k=2)
         good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
         if len(good) < cfg.min_inliers:
-            return None, len(good), f"{len(good)} ratio-tested ORB matches (need {cfg.min_inliers})"
+            return None, None, len(good), f"{len(good)} ratio-tested ORB matches (need {cfg.min_inliers})"
         world = cand.points[[m.trainIdx for m in good]]
         pixels = cur.pixels[[m.queryIdx for m in good]]
         T, mask = solve_pnp(world, pixels, camera_matrix(self.calib), None, cfg.ransac_px)
         n = int(mask.sum())
         if T is None or n < cfg.min_inliers:
-            return None, n, f"{n} PnP-RANSAC inliers (need {cfg.min_inliers})"
-        return T, n, ""
+            return None, None, n, f"{n} PnP-RANSAC inliers (need {cfg.min_inliers})"
+        inliers = [m for m, ok in zip(good, mask) if ok]
+        return (*self._two_view(cand, cur, inliers, T), n, "")
+
+    def _two_view(self, cand: _Keyframe, cur: _Keyframe, matches, T: np.ndarray) -> np.ndarray:
+        """The loop's pose refined by a two-keyframe stereo BA over the PnP inliers: PnP alone uses the
+        candidate's depth only and can trade a vertical shift for a pitch (measured: 10 cm on a 10 deg
+        turned revisit); both views' stereo measurements pin it."""
+        from hawkstereo.mapping.odometry import OdometryConfig, bundle_adjust
+
+        c = self.calib
+        obs, points = [], {}
+        for i, m in enumerate(matches):
+            for view, kf, j in ((0, cand, m.trainIdx), (1, cur, m.queryIdx)):
+                (ul, v), z = kf.pixels[j], kf.points[j][2]
+                obs.append((view, i, float(ul), float(ul + c.doffs - c.fx * c.baseline_m / z), float(v)))
+            points[i] = cand.points[m.trainIdx]
+        poses, _, info = bundle_adjust(
+            {0: np.eye(4), 1: T}, points, obs, c, 0, OdometryConfig(ba_iterations=10), covariance_of=1
+        )
+        return poses[1], info["covariance"]
 
     def close(self, kf_pose: dict[int, np.ndarray], kf_frame: list[int]) -> tuple[dict[int, np.ndarray], dict]:
         """Corrected keyframe poses from the pose graph (unchanged when no loop was accepted), and the report."""
         report = {
-            "accepted": [{k: v for k, v in loop.items() if k not in ("T", "kf", "match_kf")} for loop in self.loops],
+            "accepted": [{k: v for k, v in x.items() if k not in ("T", "cov", "kf", "match_kf")} for x in self.loops],
             "rejected": self.rejected,
             "keyframes_without_candidate": self.unlike,
         }
         if not self.loops:
             return dict(kf_pose), report
         corrected, info = optimise_pose_graph(
-            kf_pose, [(x["match_kf"], x["kf"], x["T"]) for x in self.loops], self.config
+            kf_pose, [(x["match_kf"], x["kf"], x["T"], x["cov"]) for x in self.loops], self.config
         )
         report["pose_graph"] = info
         return corrected, report
 
 
 def optimise_pose_graph(
-    kf_pose: dict[int, np.ndarray], loops: list[tuple[int, int, np.ndarray]], config: LoopConfig = LoopConfig()
+    kf_pose: dict[int, np.ndarray], loops: list[tuple], config: LoopConfig = LoopConfig()
 ) -> tuple[dict[int, np.ndarray], dict]:
-    """GTSAM pose graph: the odometry's steps between consecutive keyframes, the loops (a, b, T_a_b).
+    """GTSAM pose graph: the odometry's steps between consecutive keyframes, the loops (a, b, T_a_b[, 6x6
+    covariance in GTSAM's Pose3 tangent]).
 
     Robust by a consistency gate rather than a kernel: a Huber kernel treats a true loop after a large
     drift as an outlier and barely moves the chain, so the loops enter as Gaussian factors, and any loop
@@ -218,10 +241,14 @@ def _solve(kf_pose, loops, config: LoopConfig):
         sigma_t = config.odometry_sigma_min_m + config.odometry_sigma_rel * moved
         sigmas = np.array([sigma_r] * 3 + [sigma_t] * 3)  # GTSAM's Pose3 tangent: rotation first
         graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(step), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
-    loop_noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([config.loop_sigma_rad] * 3 + [config.loop_sigma_m] * 3))
+    floor = np.diag(np.array([config.loop_sigma_rad] * 3 + [config.loop_sigma_m] * 3) ** 2)
     first_loop = graph.size()
-    for a, b, T in loops:
-        graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T), loop_noise))
+    for a, b, T, *cov in loops:
+        # the two-view BA's marginal, inflated (its model knows no mismatched corners or rendering), never
+        # tighter than the floor: a loop seen from a turned view is less certain than an exact revisit
+        given = cov[0] if cov and cov[0] is not None else np.zeros((6, 6))
+        noise = gtsam.noiseModel.Gaussian.Covariance(config.loop_covariance_scale * given + floor)
+        graph.add(gtsam.BetweenFactorPose3(a, b, gtsam.Pose3(T), noise))
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(50)
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()

@@ -129,7 +129,9 @@ def track(prev, cur, pts: np.ndarray, config: OdometryConfig, guess=None, levels
     return p1, ok
 
 
-def stereo_match(left, right, pts: np.ndarray, calib: StereoCalibration, config: OdometryConfig, guess_d=None):
+def stereo_match(
+    left, right, pts: np.ndarray, calib: StereoCalibration, config: OdometryConfig, guess_d=None, levels=None
+):
     """Right-image x of each left point by KLT along the rectified row: (u_right N, ok N).
 
     Kept: forward-backward agreement, the match on the same row (within ``max_row_error_px``) and a
@@ -140,7 +142,7 @@ def stereo_match(left, right, pts: np.ndarray, calib: StereoCalibration, config:
     if guess_d is not None:  # a predicted disparity (NaN: none) starts the search there
         shift = np.nan_to_num(np.asarray(guess_d, float) - calib.doffs, nan=0.0)
         guess = pts - np.stack([shift, np.zeros_like(shift)], axis=1)
-    p_r, ok = track(left, right, pts, config, guess=guess, levels=config.stereo_levels)
+    p_r, ok = track(left, right, pts, config, guess=guess, levels=config.stereo_levels if levels is None else levels)
     ok &= np.abs(p_r[:, 1] - pts[:, 1]) <= config.max_row_error_px
     disparity = pts[:, 0] - p_r[:, 0] + calib.doffs
     ok &= disparity >= config.min_disparity_px
@@ -212,11 +214,13 @@ def bundle_adjust(
     calib: StereoCalibration,
     fixed: int,
     config: OdometryConfig,
+    covariance_of: int | None = None,
 ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict]:
     """GTSAM Levenberg-Marquardt over keyframe poses and landmarks, stereo factors with a Huber loss.
 
     ``observations``: (keyframe, landmark, u_left, u_right, v); keyframe ``fixed`` is held (the gauge).
-    Returns the refined poses, landmarks and {initial_error, final_error, factors}."""
+    Returns the refined poses, landmarks and {initial_error, final_error, factors}, with ``covariance``
+    (6x6, the marginal of keyframe ``covariance_of``) when asked."""
     import gtsam
     from gtsam.symbol_shorthand import L, X
 
@@ -243,6 +247,8 @@ def bundle_adjust(
     poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
     points = {lid: np.asarray(result.atPoint3(L(lid))) for lid in used}
     info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
+    if covariance_of is not None:  # the pose's marginal covariance (GTSAM Pose3 tangent: rotation, translation)
+        info["covariance"] = gtsam.Marginals(graph, result).marginalCovariance(X(covariance_of))
     return poses, points, info
 
 
@@ -303,7 +309,14 @@ class _Tracker:
         if len(self.ids):  # tracked landmarks: their predicted disparity guides the search
             cam = (np.array([self.landmarks[i] for i in self.ids]) - pose[:3, 3]) @ pose[:3, :3]
             guess_d[: len(self.ids)] = self.calib.fx * self.calib.baseline_m / np.maximum(cam[:, 2], 1e-3)
-        u_r, ok = stereo_match(left, right, pts, self.calib, cfg, guess_d=guess_d)
+        # tracked landmarks: a predicted disparity, so a short search (one pyramid level); new corners: the full one
+        known = np.isfinite(guess_d)
+        u_r, ok = np.zeros(len(pts)), np.zeros(len(pts), bool)
+        for sel, levels in ((known, 1), (~known, None)):
+            if sel.any():
+                u_r[sel], ok[sel] = stereo_match(
+                    left, right, pts[sel], self.calib, cfg, guess_d=guess_d[sel] if levels else None, levels=levels
+                )
         # keep tracked landmarks even without a stereo match this time; new corners need one
         keep = ok | (ids >= 0)
         fresh = (ids < 0) & ok
