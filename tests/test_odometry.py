@@ -272,3 +272,20 @@ def test_the_full_odometry_closes_a_loop_round_a_circle():
     after = np.linalg.norm(closed.poses[end][:3, 3] - seq.truth_poses[end][:3, 3])
     assert after < drift / 2  # measured 0.041 m -> 0.006 m (max over the frames 0.054 -> 0.031 m)
     assert errors(closed.poses, seq.truth_poses)[0] < errors(open_loop.poses, seq.truth_poses)[0]
+
+
+def test_an_unreadable_frame_has_no_pose_and_is_reported():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    class Broken(Rendered):
+        def read(self, index):
+            if index == 2:
+                raise HawkStereoError("frame 2 is not a png")
+            return self.pairs[index]
+
+    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(5)])
+    seq.__class__ = Broken
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    assert [x["frame"] for x in result.report["unreadable"]] == [2]
+    assert np.isnan(result.poses[2]).all() and np.isfinite(result.poses[[0, 1, 3, 4]]).all()
+    assert np.linalg.norm(result.poses[4][:3, 3] - seq.truth_poses[4][:3, 3]) < 0.01

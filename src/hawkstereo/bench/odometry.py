@@ -45,7 +45,7 @@ class Row:
     ate_pct: float | None  # of the true path
     ate_anchored_m: float | None  # translation RMSE with the first pose put on the truth's
     ate_anchored_deg: float | None
-    start_offset_deg: float | None  # rotation between the start-anchored estimate and its best SE(3) fit
+    start_offset_deg: float | None  # angle between the start-anchored estimate's travel and the truth's
     rpe_m: float | None  # frame to frame, translation RMSE
     rpe_rot_deg: float | None
     s_per_frame: float
@@ -98,17 +98,17 @@ def _errors(seq, indices, poses) -> dict:
     ok = np.flatnonzero(np.isfinite(truth).all(axis=(1, 2)) & np.isfinite(est).all(axis=(1, 2)))
     if len(ok) < 2:
         return {}
-    from evo.core.geometry import umeyama_alignment
-    from scipy.spatial.transform import Rotation
-
     aligned = pose_errors(times, truth, est, align=True)
     first = ok[0]
     start = truth[first] @ invert(est[first]) @ est
     anchored = pose_errors(times, truth, start)
-    # how far the start's attitude is from the best fit: on Karlsruhe, the camera's unknown mounting on the INS
-    r, _, _ = umeyama_alignment(start[ok][:, :3, 3].T, truth[ok][:, :3, 3].T, False)
+    # the start's heading against the truth's: the angle between the two travel vectors (first to last frame),
+    # on Karlsruhe the camera's unknown mounting on the INS; none for a rig that barely moves
+    a, b = start[ok[-1], :3, 3] - start[first, :3, 3], truth[ok[-1], :3, 3] - truth[first, :3, 3]
+    cos = float(a @ b / (np.linalg.norm(a) * np.linalg.norm(b) + 1e-12))
+    offset = float(np.degrees(np.arccos(np.clip(cos, -1, 1)))) if np.linalg.norm(b) > 1.0 else None
     return {
-        "start_offset_deg": float(np.degrees(Rotation.from_matrix(r).magnitude())),
+        "start_offset_deg": offset,
         "ate_m": aligned["ate_translation_m"]["rmse"],
         "ate_anchored_m": anchored["ate_translation_m"]["rmse"],
         "ate_anchored_deg": anchored["ate_rotation_deg"]["rmse"],
@@ -291,9 +291,10 @@ else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo
 ATE (SE3): translation RMSE after the best SE(3) alignment (Umeyama, evo), the usual odometry figure; "% path"
 of the true path length over the same frames. ATE (start): translation and rotation RMSE with the estimate's
 first pose put on the truth's (what a map anchored at the start inherits; the SE(3) fit alone leaves the roll
-about a straight drive, or every rotation of a rig at rest, free, so it gives no rotation figure). "start offset":
-the rotation between the start-anchored estimate and its best fit; on Karlsruhe it is the camera's mounting on
-the INS, which is not published (the reader assumes the camera looks along the INS heading), so there the
+about a straight drive, or every rotation of a rig at rest, free, so it gives no rotation figure).
+"start offset": the angle between the start-anchored estimate's travel (first to last frame) and the
+truth's, given when the rig moved over 1 m; on Karlsruhe it is mostly the camera's mounting on the INS,
+which is not published (the reader assumes the camera looks along the INS heading), so there the
 start-anchored figures and the RPE measure that assumption as much as the odometry.
 RPE: frame to frame. `imu`: gyro attitude with position held (mapping/poses.py); `imu+icp`: the map's
 translation-only ICP on that attitude, its time includes the depth of every frame (fast preset).

@@ -17,6 +17,7 @@ GTSAM is the field's reference for these factor graphs (docs/odometry.md); it is
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -309,14 +310,9 @@ class _Tracker:
         if len(self.ids):  # tracked landmarks: their predicted disparity guides the search
             cam = (np.array([self.landmarks[i] for i in self.ids]) - pose[:3, 3]) @ pose[:3, :3]
             guess_d[: len(self.ids)] = self.calib.fx * self.calib.baseline_m / np.maximum(cam[:, 2], 1e-3)
-        # tracked landmarks: a predicted disparity, so a short search (one pyramid level); new corners: the full one
-        known = np.isfinite(guess_d)
-        u_r, ok = np.zeros(len(pts)), np.zeros(len(pts), bool)
-        for sel, levels in ((known, 1), (~known, None)):
-            if sel.any():
-                u_r[sel], ok[sel] = stereo_match(
-                    left, right, pts[sel], self.calib, cfg, guess_d=guess_d[sel] if levels else None, levels=levels
-                )
+        # tracked landmarks start at their predicted disparity (a search on fewer pyramid levels from there
+        # lost accuracy on Karlsruhe: 0.037 -> 0.060 m ATE), new corners at zero
+        u_r, ok = stereo_match(left, right, pts, self.calib, cfg, guess_d=guess_d)
         # keep tracked landmarks even without a stereo match this time; new corners need one
         keep = ok | (ids >= 0)
         fresh = (ids < 0) & ok
@@ -373,10 +369,20 @@ def estimate_trajectory(
         raise HawkStereoError(f"{seq.root}: no frames selected for visual odometry")
     t0 = time.perf_counter()
     run = _Run(seq, config, imu, loops)
-    for k in idx:
-        left, right = seq.read(k)
-        run.step(k, left, right)
-        _tick(progress)
+    unreadable = []
+    with ThreadPoolExecutor(max_workers=1) as pool:  # the next pair is read (and rectified) while this one is tracked
+        pending = pool.submit(seq.read, idx[0])
+        for pos, k in enumerate(idx):
+            try:
+                left, right = pending.result()
+            except Exception as exc:  # noqa: BLE001 - an unreadable frame gets no pose, the rest go on
+                left = None
+                unreadable.append({"frame": k, "reason": f"{type(exc).__name__}: {exc}"})
+            if pos + 1 < len(idx):
+                pending = pool.submit(seq.read, idx[pos + 1])
+            if left is not None:
+                run.step(k, left, right)
+            _tick(progress)
     tr, cfg = run.tr, config
     if not tr.kf_frame:
         raise HawkStereoError(
@@ -404,6 +410,8 @@ def estimate_trajectory(
         warnings.append(
             f"the camera is at rest: image motion under {cfg.still_px} px over all {len(moving)} tracked frames"
         )
+    if unreadable:
+        warnings.append(f"{len(unreadable)} frame(s) could not be read and have no pose: {unreadable[0]}")
     missing = [k for k in idx if k not in run.rel]
     if missing:
         warnings.append(f"{len(missing)} frame(s) have no pose (no texture before tracking started): {missing[:10]}")
@@ -416,6 +424,7 @@ def estimate_trajectory(
         "frames_estimated": int(len(run.rel)),
         "keyframes": [int(f) for f in tr.kf_frame],
         "tracking_losses": run.losses,
+        "unreadable": unreadable,
         "per_frame": run.frames,
         "still_frames": int(run.still),
         "bundle_adjustments": len(tr.ba),
