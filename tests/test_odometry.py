@@ -171,6 +171,28 @@ def test_bundle_adjustment_pulls_a_perturbed_keyframe_back():
     assert info["final_error"] < info["initial_error"] / 100
 
 
+def test_a_fast_turn_is_tracked_with_the_gyro_and_lost_without():
+    """15 deg per frame on the spot (58 px of image motion here): without the IMU the KLT pyramid does not reach
+    and the losses are reported; with the gyro predicting each turn every frame is tracked (within 2 cm and
+    0.3 deg; measured 1.0 cm, 0.09 deg)."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.sequences.base import ImuSamples
+
+    n, step = 10, 15
+    seq = rendered_sequence([rig_pose(0, 0, step * k) for k in range(n)])
+    t = np.arange(-50, 20 * n + 1) * 5_000_000  # 200 Hz from 0.25 s before the first frame, which is still
+    gyro = np.zeros((len(t), 3))
+    gyro[t >= 0, 2] = np.radians(step) / 0.1  # body z is up: a yaw at 150 deg/s
+    seq.imu = ImuSamples(t.astype(np.int64), gyro, np.tile([0, 0, 9.81], (len(t), 1)))
+    anchor = (0, seq.truth_poses[0])
+    blind = estimate_trajectory(seq, loops=False, anchor=anchor)
+    assert blind.report["tracking_losses"] and any("tracking lost" in w for w in blind.report["warnings"])
+    aided = estimate_trajectory(seq, loops=False, imu=True, anchor=anchor)
+    assert not aided.report["tracking_losses"]
+    pos, rot = errors(aided.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+
+
 def test_a_textureless_wall_is_refused():
     from hawkstereo.mapping.odometry import estimate_trajectory
 
@@ -289,3 +311,16 @@ def test_an_unreadable_frame_has_no_pose_and_is_reported():
     assert [x["frame"] for x in result.report["unreadable"]] == [2]
     assert np.isnan(result.poses[2]).all() and np.isfinite(result.poses[[0, 1, 3, 4]]).all()
     assert np.linalg.norm(result.poses[4][:3, 3] - seq.truth_poses[4][:3, 3]) < 0.01
+
+
+def test_odometry_docs_are_the_report_of_the_committed_rows():
+    """docs/odometry.md is `markdown` of docs/bench_odometry.json, unchanged (regenerate with
+    `hawkstereo bench odometry`), and its verdict lines follow from the rows."""
+    from hawkstereo.bench import odometry
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    payload = json.loads((docs / "bench_odometry.json").read_text())
+    assert odometry.markdown(payload) == (docs / "odometry.md").read_text()
+    for row in payload["rows"]:
+        if row["ate_m"] is not None and row["path_m"] > 0.05:
+            assert row["ate_pct"] == pytest.approx(100 * row["ate_m"] / row["path_m"], rel=1e-3)

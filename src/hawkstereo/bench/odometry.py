@@ -48,7 +48,8 @@ class Row:
     start_offset_deg: float | None  # angle between the start-anchored estimate's travel and the truth's
     rpe_m: float | None  # frame to frame, translation RMSE
     rpe_rot_deg: float | None
-    s_per_frame: float
+    s_per_frame: float  # wall clock
+    cpu_s_per_frame: float | None = None  # CPU time of the process (all its threads) per frame
     keyframes: int | None = None
     losses: int | None = None
     loops_accepted: int | None = None
@@ -123,7 +124,7 @@ def _path_m(seq, indices) -> float:
     return float(np.linalg.norm(np.diff(t, axis=0), axis=1).sum()) if len(t) > 1 else 0.0
 
 
-def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="") -> Row:
+def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="", cpu=None) -> Row:
     err = _errors(seq, indices, poses)
     path = _path_m(seq, indices)
     ate = err.get("ate_m")
@@ -153,6 +154,7 @@ def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="") -
         rpe_m=err.get("rpe_m"),
         rpe_rot_deg=err.get("rpe_deg"),
         s_per_frame=round(s_per_frame, 4),
+        cpu_s_per_frame=None if cpu is None else round(cpu, 4),
         note=note,
         **extra,
     )
@@ -166,9 +168,10 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
     has_imu = seq.imu is not None
     rows = []
     for source, loops in (("vo", True), ("vo (no loops)", False)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops)
-        rows.append(_row(name, seq, indices, source, vo.poses, (time.perf_counter() - t0) / len(indices), vo.report))
+        wall, cpu = (time.perf_counter() - t0) / len(indices), (time.process_time() - c0) / len(indices)
+        rows.append(_row(name, seq, indices, source, vo.poses, wall, vo.report, cpu=cpu))
         log(f"{name} {source}: {rows[-1]}")
     poses, spf = frame_to_frame_baseline(seq, indices)
     rows.append(_row(name, seq, indices, "frame-to-frame ORB+PnP (baseline)", poses, spf))
@@ -238,6 +241,7 @@ COLUMNS = [
     ("rpe_m", "RPE m/frame"),
     ("rpe_rot_deg", "RPE deg/frame"),
     ("s_per_frame", "s/frame"),
+    ("cpu_s_per_frame", "CPU s/frame"),
     ("keyframes", "keyframes"),
     ("losses", "losses"),
     ("loops_accepted", "loops acc."),
@@ -322,7 +326,8 @@ def _verdicts(rows: list[dict]) -> str:
         lines.append(
             f"- {r['sequence']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
             f"(target without loops: 1 %{', Karlsruhe: 0.5 %' if 'Karlsruhe' in r['sequence'] else ''}); "
-            f"{1 / r['s_per_frame']:.1f} frames/s at {r['size']} (target 10 frames/s at 640x400)"
+            f"{1 / r['s_per_frame']:.1f} frames/s at {r['size']} on this shared machine, "
+            f"{1 / r['cpu_s_per_frame']:.1f} per CPU-second (target 10 frames/s at 640x400)"
         )
     base = {r["sequence"]: r for r in rows if r["source"].startswith("frame-to-frame")}
     for r in rows:

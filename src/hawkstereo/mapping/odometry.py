@@ -359,9 +359,10 @@ def estimate_trajectory(
 ) -> OdometryResult:
     """Stereo visual odometry over ``indices`` (default every frame) of ``seq``; loop closure when ``loops``.
 
-    ``imu``: level the start by the accelerometer's gravity (the visual-inertial fusion is not built:
-    the IMU is used for nothing else). ``anchor`` (frame, world-from-camera): the whole trajectory is
-    moved rigidly so that frame has that pose (the first true pose, to score maps in the truth's frame).
+    ``imu``: level the start by the accelerometer's gravity and predict each frame's turn by the gyroscope
+    (the visual-inertial fusion, IMU factors in the BA, is not built). ``anchor`` (frame,
+    world-from-camera): the whole trajectory is moved rigidly so that frame has that pose (the first
+    true pose, to score maps in the truth's frame).
     ``progress()`` is called after each frame. Raises HawkStereoError when no frame has texture enough
     to track; every other failure is a reported tracking loss."""
     idx = list(range(len(seq))) if indices is None else [int(i) for i in indices]
@@ -399,7 +400,7 @@ def estimate_trajectory(
     if anchor is not None and np.isfinite(poses[anchor[0]]).all():  # the truth's frame, so maps can be scored
         poses = np.asarray(anchor[1], float) @ invert(poses[anchor[0]]) @ poses
         run.world_note = f"anchored at the true pose of frame {anchor[0]}"
-    warnings = []
+    warnings = list(run.notes)
     if run.losses:
         warnings.append(
             f"tracking lost at {len(run.losses)} frame(s) ({', '.join(str(x['frame']) for x in run.losses[:10])}): "
@@ -445,12 +446,21 @@ class _Run:
         self.seq, self.cfg, self.imu = seq, config, imu
         self.tr = _Tracker(seq.calib, config)
         self.rel: dict[int, tuple[int, np.ndarray]] = {}  # frame -> (keyframe, keyframe-from-camera); -1: absolute
-        self.frames, self.losses = [], []
+        self.frames, self.losses, self.notes = [], [], []
         self.last = self.before = None
         self.world_note = None
         self.max_stereo = 0
         self.still = 0
         self.detector = None
+        self.prev_frame = None
+        self.gyro = None  # camera attitude per frame from the gyroscope (imu), to predict the turn
+        if imu and seq.imu is not None:
+            from hawkstereo.mapping.poses import imu_attitude
+
+            try:
+                self.gyro = imu_attitude(seq).poses
+            except HawkStereoError as exc:
+                self.notes.append(f"gyro not used to predict the motion: {exc}")
         if loops:
             from hawkstereo.mapping.loops import LoopDetector
 
@@ -463,6 +473,7 @@ class _Run:
         else:
             self._track(k, left, right, row)
         self.frames.append(row)
+        self.prev_frame = k if k in self.rel else None
 
     def _keyframe(self, k, left, right, pose) -> int:
         n = self.tr.make_keyframe(k, left, right, pose)
@@ -505,19 +516,31 @@ class _Run:
 
     def _track(self, k, left, right, row):
         cfg, tr = self.cfg, self.tr
-        guess = _constant_velocity(self.last, self.before)
-        p1, ok = track(tr.prev_left, left, tr.pts, cfg)
-        pts, ids = p1[ok], tr.ids[ok]
-        world = np.array([tr.landmarks[i] for i in ids]) if len(ids) else np.zeros((0, 3))
-        pose, inl = solve_pnp(world, pts, tr.K, guess, cfg.ransac_px)
-        row.update(tracked=int(len(ids)), inliers=int(inl.sum()))
+        guess = self._guess(k)
+        world = np.array([tr.landmarks[i] for i in tr.ids]).reshape(-1, 3)
+        # first KLT from where the guessed pose puts each landmark (a fast turn moves the image farther than
+        # the pyramid reaches from zero motion); when under half the tracks agree, also a wider search from
+        # zero motion, and the better of the two is kept
+        best = None
+        for start, levels in ((self._predict(world, guess), None), (None, cfg.stereo_levels + 1)):
+            p1, ok = track(tr.prev_left, left, tr.pts, cfg, guess=start, levels=levels)
+            pose, inl = solve_pnp(world[ok], p1[ok], tr.K, guess, cfg.ransac_px)
+            if best is None or inl.sum() > best[3].sum():
+                best = (p1[ok], tr.ids[ok], pose, inl, levels is not None)
+            if pose is not None and inl.sum() >= max(cfg.min_inliers, len(tr.ids) // 2):
+                break
+        pts, ids, pose, inl, wide = best
+        row.update(tracked=int(len(ids)), inliers=int(inl.sum()), **({"wide_search": True} if wide else {}))
         if pose is None or inl.sum() < cfg.min_inliers:
             reason = f"{int(inl.sum())} PnP inliers of {len(ids)} tracks (need {cfg.min_inliers})"
             self._restart(k, left, right, row, reason)
             return
         tr.pts, tr.ids = pts[inl], ids[inl]
-        motion = [np.linalg.norm(p - tr.kf_pts[i]) for p, i in zip(tr.pts, tr.ids) if i in tr.kf_pts]
-        parallax = float(np.median(motion)) if motion else 0.0
+        nan = np.full(2, np.nan, np.float32)
+        ref = np.array([tr.kf_pts.get(int(i), nan) for i in tr.ids]).reshape(-1, 2)
+        motion = np.linalg.norm(tr.pts - ref, axis=1)
+        motion = motion[np.isfinite(motion)]
+        parallax = float(np.median(motion)) if len(motion) else 0.0
         row["parallax_px"] = round(parallax, 2)
         if parallax < cfg.still_px:
             self.still += 1
@@ -528,6 +551,27 @@ class _Run:
         self.rel[k] = (kf_now, invert(tr.kf_pose[kf_now]) @ pose)
         self.before, self.last = self.last, pose
         tr.prev_left = left
+
+    def _guess(self, k: int) -> np.ndarray | None:
+        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead."""
+        guess = _constant_velocity(self.last, self.before)
+        if guess is not None and self.gyro is not None and self.prev_frame is not None:
+            turn = invert(self.gyro[self.prev_frame]) @ self.gyro[k]  # camera rotation between the frames
+            guess = make_pose(self.last[:3, :3] @ turn[:3, :3], guess[:3, 3])
+        return guess
+
+    def _predict(self, world: np.ndarray, pose: np.ndarray | None) -> np.ndarray | None:
+        """Pixels of the landmarks under a pose (the tracks' own positions where one falls outside)."""
+        if pose is None or not len(world):
+            return None
+        cam = (world - pose[:3, 3]) @ pose[:3, :3]
+        z = np.maximum(cam[:, 2], 1e-6)
+        uv = np.stack(
+            [self.tr.K[0, 0] * cam[:, 0] / z + self.tr.K[0, 2], self.tr.K[1, 1] * cam[:, 1] / z + self.tr.K[1, 2]], 1
+        )
+        h, w = self.tr.prev_left.shape
+        good = (cam[:, 2] > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        return np.where(good[:, None], uv, self.tr.pts).astype(np.float32)
 
 
 def _constant_velocity(last: np.ndarray | None, before: np.ndarray | None) -> np.ndarray | None:
