@@ -198,7 +198,9 @@ def rendered_sequences(cache: Path) -> list[Path]:
     return sorted(p for p in root.iterdir() if (p / "poses.csv").is_file() and (p / "left").is_dir())
 
 
-def run_bench(out: Path, data_root: Path, cache: Path, docs: Path | None, *, icp: bool = True, log=print) -> dict:
+def run_bench(
+    out: Path, data_root: Path, cache: Path, docs: Path | None, *, icp: bool = True, extra=(), log=print
+) -> dict:
     from hawkstereo.report import environment, write_results
     from hawkstereo.sequences import open_sequence
 
@@ -209,7 +211,7 @@ def run_bench(out: Path, data_root: Path, cache: Path, docs: Path | None, *, icp
             missing.append(str(path))
             continue
         rows += run_sequence(name, open_sequence(path), log, icp=icp)
-    for path in rendered_sequences(cache):
+    for path in [*rendered_sequences(cache), *map(Path, extra)]:
         rows += run_sequence(f"rendered {path.name}", open_sequence(path), log, icp=icp)
     payload = {
         "environment": environment(),
@@ -315,7 +317,17 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 {anchors}
 These are the systems' published figures over the full EuRoC sequences (minutes of flight); the micro cut
 here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
-{_missing(payload)}"""
+{_missing(payload)}
+## Not built yet
+
+- `vio`: IMU preintegration factors (GTSAM `CombinedImuFactor`, biases estimated) in the window. The IMU is
+  used today only to level the start by gravity and to predict each frame's turn by the gyroscope (which is
+  what keeps a 15 deg/frame turn tracked; tests/test_odometry.py), not to constrain the poses.
+- `--poses auto` does not fall back to `imu`/`icp` when the odometry finds no texture: it stops with the
+  one-line error, and `--poses imu` or `icp` must be asked for.
+- Place recognition is a tiny image (no vocabulary): on a road every older keyframe looks alike (similarity
+  0.8-0.9 on Karlsruhe), so candidates are many and PnP rejects them; a bag of words would choose better.
+"""
 
 
 def _verdicts(rows: list[dict]) -> str:
@@ -365,7 +377,16 @@ def _missing(payload: dict) -> str:
     help="also write bench_odometry.json and odometry.md here",
 )
 @click.option("--no-icp", is_flag=True, help="skip imu+icp (it needs the depth of every frame)")
-def bench_odometry_command(data_root, cache_dir, out, docs, no_icp):
+@click.option(
+    "--sequence",
+    "extra",
+    multiple=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="another sequence with truth poses (repeatable), e.g. one of `hawkstereo synth sequence`",
+)
+def bench_odometry_command(data_root, cache_dir, out, docs, no_icp, extra):
     """ATE/RPE of vo, vo without loops, imu, imu+icp and a frame-to-frame baseline (docs/odometry.md)."""
-    payload = run_bench(out, data_root, cache_dir, docs, icp=not no_icp, log=lambda m: click.echo(m, err=True))
+    payload = run_bench(
+        out, data_root, cache_dir, docs, icp=not no_icp, extra=extra, log=lambda m: click.echo(m, err=True)
+    )
     click.echo(markdown(payload))
