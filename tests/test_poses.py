@@ -28,8 +28,8 @@ class _Seq:
     "truth, imu, requested, expected",
     [
         (True, True, "auto", "gt"),
-        (False, True, "auto", "imu"),
-        (False, False, "auto", "icp"),
+        (False, True, "auto", "vo"),  # the cameras' own odometry where there is no truth
+        (False, False, "auto", "vo"),
         (True, False, "icp", "gt+icp"),  # ICP refines the best prior there is
         (False, True, "icp", "imu+icp"),
         (False, False, "icp", "icp"),

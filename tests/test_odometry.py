@@ -1,0 +1,329 @@
+"""Stereo visual odometry and loop closure on exactly rendered rigs (tests/room.py), and through build_map."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from hawkstereo.errors import HawkStereoError
+from hawkstereo.sequences.base import StereoSequence
+from hawkstereo.transforms import body_from_camera, invert, make_pose
+from room import render_pair, rig_pose, room_calib, texture
+
+
+class Rendered(StereoSequence):
+    """A sequence held in memory (read() hands out the rendered pairs)."""
+
+    pairs: list = []
+
+    def read(self, index):
+        return self.pairs[index]
+
+
+def rendered_sequence(poses, pairs=None, calib=None) -> Rendered:
+    calib = calib or room_calib()
+    n = len(poses)
+    seq = Rendered(
+        name="room",
+        root=Path("room"),
+        layout="test",
+        calib=calib,
+        times_ns=np.arange(n, dtype=np.int64) * 100_000_000,
+        left_paths=[Path(f"{k}.png") for k in range(n)],
+        right_paths=[Path(f"{k}.png") for k in range(n)],
+        T_body_camera=body_from_camera(),
+        truth_poses=np.array(poses),
+        truth_source="synthetic truth",
+    )
+    tex = texture()
+    seq.pairs = pairs if pairs is not None else [render_pair(p, calib, tex) for p in poses]
+    return seq
+
+
+def errors(est: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Largest position error (m) and largest attitude error (deg) over the frames."""
+    pos = np.linalg.norm(est[:, :3, 3] - truth[:, :3, 3], axis=1).max()
+    rot = max(np.degrees(Rotation.from_matrix(a[:3, :3].T @ b[:3, :3]).magnitude()) for a, b in zip(est, truth))
+    return float(pos), float(rot)
+
+
+def test_a_known_path_is_recovered():
+    """2 m forward, a sideways wave and a 20 deg turn in 16 frames: within 2.5 cm and 0.3 deg everywhere,
+    with keyframes and per-frame counts reported."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 16
+    truth = [rig_pose(-2 + 2 * k / (n - 1), 0.4 * np.sin(k / 5), 20 * k / (n - 1)) for k in range(n)]
+    seq = rendered_sequence(truth)
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.025 and rot < 0.3
+    report = result.report
+    assert report["keyframes"][0] == 0 and len(report["keyframes"]) >= 2 and not report["tracking_losses"]
+    assert all(f["inliers"] >= 100 for f in report["per_frame"][1:])
+    json.dumps(report)  # JSON-safe: it goes into map.json
+
+
+def test_without_anchor_the_world_is_the_first_body_frame():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    truth = [rig_pose(0.05 * k, 0, 0) for k in range(4)]
+    result = estimate_trajectory(rendered_sequence(truth), loops=False)
+    np.testing.assert_allclose(result.poses[0], body_from_camera(), atol=1e-9)  # camera axes into z-up
+    # the rig drove 15 cm along body x (forward), which is world x here
+    np.testing.assert_allclose(result.poses[3][:3, 3], [0.15, 0, 0], atol=0.01)
+
+
+def test_pure_rotation():
+    """A 72 deg turn on the spot: the position stays within 2 cm, the attitude within 0.3 deg."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 13
+    seq = rendered_sequence([rig_pose(0, 0, 72 * k / (n - 1)) for k in range(n)])
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+
+
+def test_loop_closure_removes_an_injected_drift():
+    """Keyframes round a 1.5 m circle back past the start; their poses carry an injected drift (yaw and
+    position growing to 2 deg and 0.14 m, an odometry drifting by 1.5 % of the 9.4 m path). The detector must
+    find the revisit (and no other) and verify it, and the pose graph must take every keyframe to under half
+    its drift (the loops are seen 8 deg turned, so their two-view covariance lets the chain keep a part)."""
+    from hawkstereo.mapping.loops import LoopConfig, LoopDetector
+
+    calib, tex = room_calib(), texture()
+    angles = np.radians(np.append(np.arange(0, 360, 16), 368))  # 24 keyframes, the last 8 deg past the start
+    truth = [rig_pose(1.5 * np.cos(a) - 1.5, 1.5 * np.sin(a), np.degrees(a) + 90) for a in angles]
+    share = np.linspace(0, 1, len(truth))
+    drift = [
+        make_pose(Rotation.from_euler("z", 2 * s, degrees=True).as_matrix(), [0.12 * s, -0.08 * s, 0]) for s in share
+    ]
+    drifted = {k: drift[k] @ T for k, T in enumerate(truth)}
+    detector = LoopDetector(calib, LoopConfig(exclude_recent=8))
+    for k, T in enumerate(truth):
+        detector.add(k, k, *render_pair(T, calib, tex))
+    corrected, report = detector.close(drifted, list(range(len(truth))))
+    last = len(truth) - 1
+    # measured: keyframes 22 and 23 (8 deg before and past the start) close on keyframe 0, 97 and 89 inliers
+    assert report["accepted"] and all(x["frame"] >= 21 and x["match_frame"] <= 1 for x in report["accepted"])
+    assert min(x["inliers"] for x in report["accepted"]) >= 60 and not report["pose_graph"]["loops_dropped"]
+    before = np.linalg.norm(drifted[last][:3, 3] - truth[last][:3, 3])
+    after = np.linalg.norm(corrected[last][:3, 3] - truth[last][:3, 3])
+    assert after < before / 2  # measured 0.139 m -> 0.054 m
+    worst_before = max(np.linalg.norm(drifted[k][:3, 3] - truth[k][:3, 3]) for k in drifted)
+    worst_after = max(np.linalg.norm(corrected[k][:3, 3] - truth[k][:3, 3]) for k in corrected)
+    assert worst_after < worst_before / 2  # measured 0.161 m -> 0.059 m
+
+
+def test_a_false_loop_is_rejected_by_pnp_and_a_wrong_one_by_the_graph():
+    from hawkstereo.mapping.loops import LoopDetector, optimise_pose_graph
+
+    calib = room_calib()
+    detector = LoopDetector(calib)
+    here = detector.describe(0, 0, *render_pair(rig_pose(0, 0, 0), calib, texture()))
+    elsewhere = detector.describe(1, 9, *render_pair(rig_pose(0, 0, 180), calib, texture()))  # the far wall
+    T, _, inliers, reason = detector.verify(elsewhere, here)
+    assert T is None and "need" in reason
+    poses = {k: rig_pose(0.5 * k, 0, 3 * k) for k in range(6)}
+    good = invert(poses[0]) @ poses[5]
+    wrong = good @ make_pose(np.eye(3), [2.0, 0, 0])  # a loop 2 m off: what a false match would claim
+    corrected, info = optimise_pose_graph(poses, [(0, 5, good), (1, 5, wrong)])
+    assert info["loops"] == 1 and info["loops_dropped"][0]["loop"] == 1
+    np.testing.assert_allclose(corrected[5], poses[5], atol=1e-6)
+
+
+def test_pose_graph_of_a_consistent_chain_changes_nothing():
+    from hawkstereo.mapping.loops import optimise_pose_graph
+
+    poses = {k: rig_pose(0.5 * k, 0, 3 * k) for k in range(6)}
+    loop = invert(poses[0]) @ poses[5]  # an exact loop measurement
+    corrected, info = optimise_pose_graph(poses, [(0, 5, loop)])
+    for k in poses:
+        np.testing.assert_allclose(corrected[k], poses[k], atol=1e-6)
+    assert info["final_error"] < 1e-9
+
+
+def test_bundle_adjustment_pulls_a_perturbed_keyframe_back():
+    """Exact stereo observations of 200 points from two keyframes, the second moved by 5 cm: GTSAM's LM
+    with the first held puts it back to 1 mm."""
+    from hawkstereo.mapping.odometry import OdometryConfig, bundle_adjust
+
+    calib = room_calib()
+    rng = np.random.default_rng(3)
+    cam = np.column_stack([rng.uniform(-2, 2, 200), rng.uniform(-1, 1, 200), rng.uniform(2, 6, 200)])
+    poses = {0: np.eye(4), 1: make_pose(Rotation.from_euler("y", 3, degrees=True).as_matrix(), [0.3, 0, 0.2])}
+    observations = []
+    for kf, T in poses.items():
+        p = (cam - T[:3, 3]) @ T[:3, :3]  # camera-frame points of that keyframe
+        ul = calib.fx * p[:, 0] / p[:, 2] + calib.cx
+        v = calib.fy * p[:, 1] / p[:, 2] + calib.cy
+        ur = ul - calib.fx * calib.baseline_m / p[:, 2]
+        observations += [(kf, i, ul[i], ur[i], v[i]) for i in range(len(cam))]
+    start = {0: poses[0], 1: poses[1] @ make_pose(np.eye(3), [0.05, 0, 0])}
+    points = {i: cam[i] + rng.normal(0, 0.02, 3) for i in range(len(cam))}
+    refined, _, info = bundle_adjust(start, points, observations, calib, 0, OdometryConfig(ba_iterations=20))
+    assert np.linalg.norm(refined[1][:3, 3] - poses[1][:3, 3]) < 1e-3
+    assert info["final_error"] < info["initial_error"] / 100
+
+
+def test_a_fast_turn_is_tracked_with_the_gyro_and_lost_without():
+    """15 deg per frame on the spot (58 px of image motion here): without the IMU the KLT pyramid does not reach
+    and the losses are reported; with the gyro predicting each turn every frame is tracked (within 2 cm and
+    0.3 deg; measured 1.0 cm, 0.09 deg)."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.sequences.base import ImuSamples
+
+    n, step = 10, 15
+    seq = rendered_sequence([rig_pose(0, 0, step * k) for k in range(n)])
+    t = np.arange(-50, 20 * n + 1) * 5_000_000  # 200 Hz from 0.25 s before the first frame, which is still
+    gyro = np.zeros((len(t), 3))
+    gyro[t >= 0, 2] = np.radians(step) / 0.1  # body z is up: a yaw at 150 deg/s
+    seq.imu = ImuSamples(t.astype(np.int64), gyro, np.tile([0, 0, 9.81], (len(t), 1)))
+    anchor = (0, seq.truth_poses[0])
+    blind = estimate_trajectory(seq, loops=False, anchor=anchor)
+    assert blind.report["tracking_losses"] and any("tracking lost" in w for w in blind.report["warnings"])
+    aided = estimate_trajectory(seq, loops=False, imu=True, anchor=anchor)
+    assert not aided.report["tracking_losses"]
+    pos, rot = errors(aided.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+
+
+def test_a_textureless_wall_is_refused():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    flat = np.full((200, 320), 128, np.uint8)
+    seq = rendered_sequence([rig_pose(0.1 * k, 0, 0) for k in range(3)], pairs=[(flat, flat)] * 3)
+    with pytest.raises(HawkStereoError, match="too little texture to track"):
+        estimate_trajectory(seq)
+
+
+def test_a_camera_at_rest_is_reported_and_held():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    pair = render_pair(rig_pose(0, 0, 10), room_calib(), texture())
+    seq = rendered_sequence([rig_pose(0, 0, 10)] * 6, pairs=[pair] * 6)
+    result = estimate_trajectory(seq, loops=False)
+    np.testing.assert_allclose(result.poses, np.broadcast_to(result.poses[0], result.poses.shape), atol=1e-4)
+    assert result.report["still_frames"] == 5 and result.report["keyframes"] == [0]
+    assert any("at rest" in w for w in result.report["warnings"])
+
+
+def test_a_tracking_loss_is_reported_and_tracking_restarts():
+    """Two blank frames in the middle: both are reported as losses (constant-velocity guesses), tracking
+    starts again on the next textured frame, and every frame has a pose."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    calib, tex = room_calib(), texture()
+    truth = [rig_pose(0.06 * k, 0, 0) for k in range(10)]
+    pairs = [render_pair(T, calib, tex) for T in truth]
+    flat = np.full((200, 320), 90, np.uint8)
+    pairs[4] = pairs[5] = (flat, flat)
+    seq = rendered_sequence(truth, pairs=pairs)
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    assert [x["frame"] for x in result.report["tracking_losses"]] == [4, 5]
+    assert np.isfinite(result.poses).all()
+    assert 6 in result.report["keyframes"]
+    assert any("tracking lost" in w for w in result.report["warnings"])
+    # the guesses keep the constant velocity of the frames before: the restart is near the truth
+    assert np.linalg.norm(result.poses[9][:3, 3] - truth[9][:3, 3]) < 0.03
+
+
+def write_room_sequence(root: Path, truth, poses_csv: bool = True):
+    from hawkstereo.calib import write_middlebury_calib
+    from hawkstereo.imageio import write_image
+    from hawkstereo.transforms import quaternion_wxyz
+
+    calib, tex = room_calib(), texture()
+    lines = ["t_ns,px,py,pz,qw,qx,qy,qz"]
+    for k, T in enumerate(truth):
+        left, right = render_pair(T, calib, tex)
+        write_image(root / "left" / f"{k:04d}.png", left)
+        write_image(root / "right" / f"{k:04d}.png", right)
+        lines.append(f"{k * 100_000_000}," + ",".join(f"{x:.9f}" for x in (*T[:3, 3], *quaternion_wxyz(T[:3, :3]))))
+    write_middlebury_calib(calib, root / "calib.txt")
+    if poses_csv:
+        (root / "poses.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_build_map_with_vo_poses(tmp_path):
+    """`--poses vo` through build_map: the odometry's poses (anchored at the first true pose) are the map's,
+    within 2 cm of the truth, and its report lands in the map's stats; `auto` picks vo without truth."""
+    from hawkstereo.mapping.build import MapConfig, build_map, resolve_pose_source
+    from hawkstereo.sequences import open_sequence
+
+    truth = [rig_pose(-1 + 0.08 * k, 0, 2 * k) for k in range(6)]
+    write_room_sequence(tmp_path / "seq", truth)
+    seq = open_sequence(tmp_path / "seq")
+    from hawkstereo.settings import PipelineSettings
+
+    config = MapConfig(pipeline=PipelineSettings(preset="fast"), poses="vo", min_frames=2, voxel_m=0.05)
+    result = build_map(seq, config)
+    assert result.pose_source == "vo" and not result.skipped
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.02 and rot < 0.3
+    odometry = result.stats["odometry"]
+    assert odometry["keyframes"][0] == 0 and odometry["frames_estimated"] == 6
+    json.dumps(odometry)
+    # the map's points lie on the room's walls/floor (within 10 cm of a face)
+    from room import ROOM
+
+    to_face = np.min(np.abs(result.xyz[:, :, None] - ROOM[None]), axis=(2,)).min(axis=1)
+    assert np.median(to_face) < 0.1
+    write_room_sequence(tmp_path / "bare", truth[:2], poses_csv=False)
+    assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vo"
+
+
+@pytest.mark.slow
+def test_the_full_odometry_closes_a_loop_round_a_circle():
+    """37 frames round a 1.5 m circle back to the start through estimate_trajectory: the revisit is found,
+    the pose graph takes the last frame nearer the truth than the odometry alone left it, and no frame ends
+    farther from the truth than the odometry's worst."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    angles = np.radians(np.arange(0, 370, 10))
+    seq = rendered_sequence([rig_pose(1.5 * np.cos(a) - 1.5, 1.5 * np.sin(a), np.degrees(a) + 90) for a in angles])
+    anchor = (0, seq.truth_poses[0])
+    open_loop = estimate_trajectory(seq, loops=False, anchor=anchor)
+    closed = estimate_trajectory(seq, loops=True, anchor=anchor)
+    loops = closed.report["loops"]
+    assert loops["accepted"] and all(x["match_frame"] <= 2 for x in loops["accepted"])
+    end = len(seq) - 1
+    drift = np.linalg.norm(open_loop.poses[end][:3, 3] - seq.truth_poses[end][:3, 3])
+    after = np.linalg.norm(closed.poses[end][:3, 3] - seq.truth_poses[end][:3, 3])
+    assert after < drift / 2  # measured 0.041 m -> 0.006 m (max over the frames 0.054 -> 0.031 m)
+    assert errors(closed.poses, seq.truth_poses)[0] < errors(open_loop.poses, seq.truth_poses)[0]
+
+
+def test_an_unreadable_frame_has_no_pose_and_is_reported():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    class Broken(Rendered):
+        def read(self, index):
+            if index == 2:
+                raise HawkStereoError("frame 2 is not a png")
+            return self.pairs[index]
+
+    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(5)])
+    seq.__class__ = Broken
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    assert [x["frame"] for x in result.report["unreadable"]] == [2]
+    assert np.isnan(result.poses[2]).all() and np.isfinite(result.poses[[0, 1, 3, 4]]).all()
+    assert np.linalg.norm(result.poses[4][:3, 3] - seq.truth_poses[4][:3, 3]) < 0.01
+
+
+def test_odometry_docs_are_the_report_of_the_committed_rows():
+    """docs/odometry.md is `markdown` of docs/bench_odometry.json, unchanged (regenerate with
+    `hawkstereo bench odometry`), and its verdict lines follow from the rows."""
+    from hawkstereo.bench import odometry
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    payload = json.loads((docs / "bench_odometry.json").read_text())
+    assert odometry.markdown(payload) == (docs / "odometry.md").read_text()
+    for row in payload["rows"]:
+        if row["ate_m"] is not None and row["path_m"] > 0.05:
+            assert row["ate_pct"] == pytest.approx(100 * row["ate_m"] / row["path_m"], rel=1e-3)
