@@ -277,13 +277,9 @@ def _require(values: dict, key: str, path: Path, hint: str):
 
 def build_calibration(path, **fields) -> StereoCalibration:
     """Every loader builds through here, so each format gets the same validation, naming the file."""
-    try:
-        calib = StereoCalibration(**fields)
-    except HawkStereoError as exc:
-        raise HawkStereoError(f"calibration {path}: {str(exc).removeprefix('calibration ')}; fix the file") from None
-    from hawkstereo.calib_checks import checked
+    from hawkstereo.calib_checks import built
 
-    return checked(calib, path)  # units and typos: a warning naming the value (issue 20)
+    return built(StereoCalibration, path, fields)
 
 
 def _whole(value: float, key: str, path: Path) -> int:

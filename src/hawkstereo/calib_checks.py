@@ -118,12 +118,22 @@ def check_raw(raw, source) -> list[CalibrationWarning]:
     ]
 
 
-def checked(calibration, source):
+def built(kind, source, fields: dict):
+    """``kind(**fields)`` (a StereoCalibration or RawStereoCalibration) with its validation naming the file,
+    then `checked`: the one exit point of every calibration reader."""
+    try:
+        calibration = kind(**fields)
+    except HawkStereoError as exc:
+        raise HawkStereoError(f"calibration {source}: {str(exc).removeprefix('calibration ')}; fix the file") from None
+    return checked(calibration, source, stacklevel=4)
+
+
+def checked(calibration, source, stacklevel: int = 3):
     """``calibration`` unchanged, after warning about each implausible value (the loaders' exit point)."""
     raw = hasattr(calibration, "K_left")  # a RawStereoCalibration (no import: calib and rectify import this)
     found = (check_raw if raw else check_calibration)(calibration, source)
     for warning in found:
-        warnings.warn(warning, stacklevel=3)
+        warnings.warn(warning, stacklevel=stacklevel)
     return calibration
 
 

@@ -94,13 +94,9 @@ class RawStereoCalibration:
 
 def build_raw_calibration(source, **fields) -> RawStereoCalibration:
     """RawStereoCalibration whose validation messages name the file they came from."""
-    try:
-        raw = RawStereoCalibration(**fields)
-    except HawkStereoError as exc:
-        raise HawkStereoError(f"calibration {source}: {exc}") from None
-    from hawkstereo.calib_checks import checked
+    from hawkstereo.calib_checks import built
 
-    return checked(raw, source)  # units and typos: a warning naming the value (issue 20)
+    return built(RawStereoCalibration, source, fields)
 
 
 # ---------------------------------------------------------------- Kalibr / EuRoC sensor.yaml
