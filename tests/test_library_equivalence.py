@@ -1,8 +1,9 @@
 """Library calls that replaced (or check) hand-written code give the old results.
 
-Each test keeps the old formula as the reference: normal quantiles (statistics.NormalDist ->
-scipy), the PFM writer (numpy bytes -> cv2.imencode), the PFM reader against cv2.imread on standard
-files, and the fast guided filter against cv2.ximgproc.guidedFilter.
+Each test keeps the other formula as the reference: normal quantiles (statistics.NormalDist, which
+spares HEHDR's first call scipy.special's 0.25 s import, against scipy's ndtri), the PFM writer
+(numpy bytes -> cv2.imencode), the PFM reader against cv2.imread on standard files, and the fast
+guided filter against cv2.ximgproc.guidedFilter.
 """
 
 from __future__ import annotations
@@ -32,14 +33,16 @@ def test_normal_knots_are_scipy_norm_ppf_and_the_old_quantiles(knots, tail):
 
     p = np.linspace(tail, 100.0 - tail, knots)
     new = hh._normal_knots(knots, tail)
-    assert np.array_equal(new, norm.ppf(p / 100.0))  # ndtri is what norm.ppf evaluates
-    np.testing.assert_allclose(new, _old_normal_quantiles(p / 100.0), rtol=0, atol=2e-15)  # measured 8.9e-16
+    assert np.array_equal(new, _old_normal_quantiles(p / 100.0))  # the standard library's AS241
+    np.testing.assert_allclose(new, norm.ppf(p / 100.0), rtol=0, atol=2e-15)  # scipy's ndtri: measured 1.3e-15
 
 
 def test_hehdr_output_unchanged_by_the_quantile_function(motorcycle, monkeypatch):
+    from scipy.special import ndtri
+
     left, right = motorcycle.left, motorcycle.right
     new = hh.hehdr(left, right)
-    monkeypatch.setattr(hh, "_normal_knots", lambda k, t: _old_normal_quantiles(np.linspace(t, 100.0 - t, k) / 100.0))
+    monkeypatch.setattr(hh, "_normal_knots", lambda k, t: ndtri(np.linspace(t, 100.0 - t, k) / 100.0))
     old = hh.hehdr(left, right)
     assert np.array_equal(new[0], old[0]) and np.array_equal(new[1], old[1])
 

@@ -248,11 +248,11 @@ def _knot_percents(knots: int, tail: float) -> np.ndarray:
 @functools.lru_cache(maxsize=16)
 def _normal_knots(knots: int, tail: float) -> np.ndarray:
     """Standard normal quantiles at the knot percentages (``scipy.stats.norm.ppf``)."""
-    # norm.ppf evaluates scipy.special.ndtri; calling it directly spares a cold CLI run the 0.7 s
-    # import of scipy.stats (tests/test_library_equivalence.py checks the two agree exactly).
-    from scipy.special import ndtri
+    # The standard library's NormalDist.inv_cdf (Wichura's AS241) agrees with scipy's ndtri within 1.4e-15
+    # (tests/test_library_equivalence.py); scipy.special's import was the first call's 0.25 s stall.
+    from statistics import NormalDist
 
-    z = ndtri(_knot_percents(knots, tail) / 100.0)
+    z = np.array([NormalDist().inv_cdf(float(q)) for q in _knot_percents(knots, tail) / 100.0])
     z.flags.writeable = False
     return z
 

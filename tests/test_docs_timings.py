@@ -1,0 +1,36 @@
+"""The timings quoted in README.md and docs/ are the committed benchmark JSON's numbers (re-derived here)."""
+
+import json
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _payload(name: str) -> dict:
+    return json.loads((ROOT / "docs" / f"{name}.json").read_text())
+
+
+def test_batch_throughput_table_is_the_committed_run():
+    from hawkstereo.bench.batch import COLUMNS
+    from hawkstereo.report import markdown_table
+
+    payload = _payload("bench_batch")
+    table = markdown_table(payload["rows"], list(COLUMNS), list(COLUMNS.values()))
+    doc = (ROOT / "docs" / "batch.md").read_text()
+    assert table in doc
+    load = payload["load_average"]
+    assert f"1-min load average {load['before']} before / {load['after']} after" in doc
+
+
+def test_pipeline_table_and_the_x2_cost_are_the_committed_run():
+    from hawkstereo.bench.pipeline import COLUMNS
+    from hawkstereo.report import markdown_table
+
+    payload = _payload("bench_pipeline")
+    rows = payload["rows"]
+    assert markdown_table(rows, COLUMNS) in (ROOT / "docs" / "foundation.md").read_text()
+    match = {(r["matcher"], r["upscale"]): r["match_ms"] for r in rows}
+    x2 = match[("sgbm-3way", "bicubic")] / match[("sgbm-3way", "none")]
+    phrase = f"costs {x2:.1f}x the matching time"
+    for doc in ("README.md", "docs/foundation.md"):
+        assert phrase in " ".join((ROOT / doc).read_text().split()), doc
