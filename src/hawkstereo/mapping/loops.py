@@ -30,6 +30,7 @@ class LoopConfig:
     min_similarity: float = 0.5  # tiny-image cosine similarity a candidate needs
     ratio: float = 0.8  # Lowe's ratio test on ORB Hamming distances
     min_inliers: int = 40  # PnP-RANSAC inliers that accept a loop
+    min_relocalise_inliers: int = 25  # ... and a relocalisation against a recent keyframe after a loss
     ransac_px: float = 2.0
     loop_sigma_m: float = 0.005  # floor of a loop's uncertainty, added to its two-view BA covariance
     loop_sigma_rad: float = 0.001
@@ -77,12 +78,12 @@ def similarity(a: np.ndarray, b: np.ndarray, max_shift: int = MAX_SHIFT) -> floa
 
 
 class LoopDetector:
-    def __init__(self, calib: StereoCalibration, config: LoopConfig = LoopConfig()):
+    def __init__(self, calib: StereoCalibration, config: LoopConfig = LoopConfig(), search: bool = True):
         import cv2
 
         from hawkstereo.mapping.odometry import OdometryConfig
 
-        self.calib, self.config = calib, config
+        self.calib, self.config, self.search = calib, config, search  # search: look for loops (else describe only)
         self.odo = OdometryConfig()
         self.orb = cv2.ORB_create()
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
@@ -116,7 +117,7 @@ class LoopDetector:
         cfg = self.config
         older = [k for k in self.keyframes if k.kf < kf - cfg.exclude_recent]
         self.keyframes.append(cur)
-        if not older or len(cur.descriptors) < 2:
+        if not self.search or not older or len(cur.descriptors) < 2:
             return
         sims = np.array([similarity(k.tiny, cur.tiny) for k in older])
         for j in np.argsort(-sims)[: cfg.candidates]:
@@ -133,24 +134,34 @@ class LoopDetector:
             self.loops.append({**entry, "kf": kf, "match_kf": cand.kf, "T": T, "cov": cov})
             break  # one verified loop per keyframe is enough for the graph
 
-    def verify(self, cand: _Keyframe, cur: _Keyframe):
+    def relocalise(self, cur: _Keyframe, recent: int = 3):
+        """After a tracking loss: the pose of ``cur`` against the last ``recent`` keyframes, newest first, by the
+        same verification as a loop: (keyframe, keyframe-from-current, inliers) or None."""
+        for cand in reversed(self.keyframes[-recent:]):
+            T, _, inliers, _ = self.verify(cand, cur, min_inliers=self.config.min_relocalise_inliers)
+            if T is not None:
+                return cand.kf, T, inliers
+        return None
+
+    def verify(self, cand: _Keyframe, cur: _Keyframe, min_inliers: int | None = None):
         """Candidate-from-current pose by PnP of the candidate's 3D points in the current image, refined by
         both views' stereo: (pose | None, its 6x6 covariance | None, inliers, reason when rejected)."""
         from hawkstereo.mapping.odometry import camera_matrix, solve_pnp
 
         cfg = self.config
-        if len(cand.descriptors) < cfg.min_inliers or len(cur.descriptors) < 2:
+        need = cfg.min_inliers if min_inliers is None else min_inliers
+        if len(cand.descriptors) < need or len(cur.descriptors) < 2:
             return None, None, 0, "too few ORB features with depth"
         pairs = self.matcher.knnMatch(cur.descriptors, cand.descriptors, k=2)
         good = [m[0] for m in pairs if len(m) == 2 and m[0].distance < cfg.ratio * m[1].distance]
-        if len(good) < cfg.min_inliers:
-            return None, None, len(good), f"{len(good)} ratio-tested ORB matches (need {cfg.min_inliers})"
+        if len(good) < need:
+            return None, None, len(good), f"{len(good)} ratio-tested ORB matches (need {need})"
         world = cand.points[[m.trainIdx for m in good]]
         pixels = cur.pixels[[m.queryIdx for m in good]]
         T, mask = solve_pnp(world, pixels, camera_matrix(self.calib), None, cfg.ransac_px)
         n = int(mask.sum())
-        if T is None or n < cfg.min_inliers:
-            return None, None, n, f"{n} PnP-RANSAC inliers (need {cfg.min_inliers})"
+        if T is None or n < need:
+            return None, None, n, f"{n} PnP-RANSAC inliers (need {need})"
         inliers = [m for m, ok in zip(good, mask) if ok]
         return (*self._two_view(cand, cur, inliers, T), n, "")
 

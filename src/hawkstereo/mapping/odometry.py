@@ -90,7 +90,13 @@ def detect_corners(image: np.ndarray, config: OdometryConfig, existing: np.ndarr
             )
             if pts is not None:
                 found.append(pts.reshape(-1, 2) + [x0, y0])
-    return np.concatenate(found).astype(np.float32) if found else np.zeros((0, 2), np.float32)
+    if not found:
+        return np.zeros((0, 2), np.float32)
+    corners = np.concatenate(found).astype(np.float32).reshape(-1, 1, 2)
+    # GFTT gives whole pixels; the same corner seen from two keyframes (a loop, a relocalisation) must agree
+    # to a fraction of one, or the two-view pose takes the quantisation as motion
+    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
+    return cv2.cornerSubPix(image, corners, (3, 3), (-1, -1), crit).reshape(-1, 2)
 
 
 def _inside(pts: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
@@ -295,6 +301,7 @@ class _Tracker:
         self.kf_pts: dict[int, np.ndarray] = {}  # landmark -> its pixel in the current keyframe
         self.prev_left = None
         self.ba = []
+        self.segment_start = 0  # the keyframe tracking last (re)started at
 
     def make_keyframe(self, frame: int, left, right, pose: np.ndarray) -> int:
         """Stereo measurements of the tracked landmarks, new corners in the empty cells, a BA over the window.
@@ -331,7 +338,8 @@ class _Tracker:
 
     def _window_ba(self):
         cfg = self.config
-        kfs = list(range(max(0, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
+        # a restart shares no landmark with the keyframes before it: the window starts there
+        kfs = list(range(max(self.segment_start, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
         counts: dict[int, int] = {}
         for kf in kfs:
             for lid, *_ in self.obs[kf]:
@@ -401,9 +409,10 @@ def estimate_trajectory(
         poses = np.asarray(anchor[1], float) @ invert(poses[anchor[0]]) @ poses
         run.world_note = f"anchored at the true pose of frame {anchor[0]}"
     warnings = list(run.notes)
-    if run.losses:
+    guessed = [x["frame"] for x in run.losses if "relocalised_to" not in x]
+    if guessed:
         warnings.append(
-            f"tracking lost at {len(run.losses)} frame(s) ({', '.join(str(x['frame']) for x in run.losses[:10])}): "
+            f"tracking lost at {len(guessed)} frame(s) ({', '.join(map(str, guessed[:10]))}) and not relocalised: "
             "their poses are constant-velocity guesses and the trajectory after them may be offset"
         )
     moving = [r for r in run.frames if "parallax_px" in r]
@@ -424,7 +433,7 @@ def estimate_trajectory(
         "frames": len(idx),
         "frames_estimated": int(len(run.rel)),
         "keyframes": [int(f) for f in tr.kf_frame],
-        "tracking_losses": run.losses,
+        "tracking_losses": run.losses,  # with relocalised_to (a keyframe's frame) where ORB + PnP found the pose
         "unreadable": unreadable,
         "per_frame": run.frames,
         "still_frames": int(run.still),
@@ -461,10 +470,10 @@ class _Run:
                 self.gyro = imu_attitude(seq).poses
             except HawkStereoError as exc:
                 self.notes.append(f"gyro not used to predict the motion: {exc}")
-        if loops:
-            from hawkstereo.mapping.loops import LoopDetector
+        from hawkstereo.mapping.loops import LoopDetector
 
-            self.detector = LoopDetector(seq.calib)
+        # keyframe descriptors serve relocalisation after a loss, and loop closure when asked
+        self.detector = LoopDetector(seq.calib, search=loops)
 
     def step(self, k: int, left, right):
         row = {"frame": k, "tracked": 0, "inliers": 0, "keyframe": False}
@@ -494,7 +503,7 @@ class _Run:
         if self.last is None:
             pose, self.world_note = initial_pose(self.seq, k, self.imu)
         else:
-            pose = _constant_velocity(self.last, self.before)
+            pose = self._guess(k)
         tr.pts, tr.ids = np.zeros((0, 2), np.float32), np.zeros(0, int)
         corners = detect_corners(left, cfg)
         u_r, ok = stereo_match(left, right, corners, self.seq.calib, cfg)
@@ -502,7 +511,11 @@ class _Run:
         self.max_stereo = max(self.max_stereo, n)
         row["stereo"] = n
         if self.last is not None and (reason or n < cfg.min_stereo_features):
-            self.losses.append({"frame": k, "reason": reason or f"{n} stereo corners (need {cfg.min_stereo_features})"})
+            loss = {"frame": k, "reason": reason or f"{n} stereo corners (need {cfg.min_stereo_features})"}
+            found = self._relocalise(k, left, corners[ok], u_r[ok]) if n >= cfg.min_stereo_features else None
+            if found is not None:  # ORB matches to a recent keyframe span what KLT could not
+                pose, loss["relocalised_to"], loss["inliers"] = found
+            self.losses.append(loss)
         if n < cfg.min_stereo_features:
             row["status"] = "no texture"
             tr.prev_left = None
@@ -511,6 +524,7 @@ class _Run:
                 self.before, self.last = self.last, pose
                 row["status"] = "no texture: constant-velocity guess"
             return
+        tr.segment_start = len(tr.kf_frame)
         self._keyframe(k, left, right, pose)
         row.update(keyframe=True, status="start" if reason is None and not self.losses else "restart")
 
@@ -551,6 +565,15 @@ class _Run:
         self.rel[k] = (kf_now, invert(tr.kf_pose[kf_now]) @ pose)
         self.before, self.last = self.last, pose
         tr.prev_left = left
+
+    def _relocalise(self, k, left, pixels, u_r):
+        """This frame's pose from ORB + PnP against the last few keyframes: (pose, keyframe's frame, inliers)."""
+        cur = self.detector.describe(-1, k, left, pixels=pixels, points=stereo_points(pixels, u_r, self.seq.calib))
+        found = self.detector.relocalise(cur)
+        if found is None:
+            return None
+        kf, T, inliers = found
+        return self.tr.kf_pose[kf] @ T, self.tr.kf_frame[kf], inliers
 
     def _guess(self, k: int) -> np.ndarray | None:
         """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead."""
