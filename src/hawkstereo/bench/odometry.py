@@ -211,13 +211,16 @@ def run_bench(
             missing.append(str(path))
             continue
         rows += run_sequence(name, open_sequence(path), log, icp=icp)
+    rendered = {}
     for path in [*rendered_sequences(cache), *map(Path, extra)]:
         rows += run_sequence(f"rendered {path.name}", open_sequence(path), log, icp=icp)
+        rendered[f"rendered {path.name}"] = _render_settings(path)
     payload = {
         "environment": environment(),
         "rows": [asdict(r) for r in rows],
         "missing": missing,
         "anchors": [list(a) for a in ANCHORS],
+        "rendered": rendered,
     }
     md = markdown(payload)
     write_results(out, "bench_odometry", payload, md)
@@ -225,6 +228,18 @@ def run_bench(
         write_results(docs, "bench_odometry", payload, md)
         (Path(docs) / "bench_odometry.md").replace(Path(docs) / "odometry.md")
     return payload
+
+
+def _render_settings(path: Path) -> dict:
+    """What a rendered sequence is (from its sequence.json), for the report."""
+    import json
+
+    info_path = Path(path) / "sequence.json"
+    if not info_path.is_file():
+        return {}
+    info = json.loads(info_path.read_text())
+    keep = ("frames", "duration_s", "size", "spp", "lighting", "planting", "seed")
+    return {**{k: info[k] for k in keep if k in info}, "trajectory": info.get("trajectory", {})}
 
 
 # ---------------------------------------------------------------- report (a pure function of the payload)
@@ -264,6 +279,12 @@ def markdown(payload: dict) -> str:
         digits=3,
     )
     notes = "\n".join(f"- {r['sequence']}, {r['source']}: {r['note']}" for r in rows if r.get("note"))
+    renders = "\n".join(
+        f"- {name}: {info.get('frames')} frames over {info.get('duration_s')} s, {info.get('size')} px, "
+        f"{info.get('spp')} spp, {info.get('planting')} planting, {info.get('lighting')}, seed {info.get('seed')}, "
+        f"path {info.get('trajectory', {})}"
+        for name, info in payload.get("rendered", {}).items()
+    )
     verdict = _verdicts(rows)
     return f"""# Visual odometry: poses from the cameras themselves
 
@@ -310,6 +331,9 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 
 {notes}
 
+Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving):
+{renders or "- none found"}
+
 {verdict}
 
 ## Anchors (quoted, not measured)
@@ -344,7 +368,13 @@ def _verdicts(rows: list[dict]) -> str:
     base = {r["sequence"]: r for r in rows if r["source"].startswith("frame-to-frame")}
     for r in rows:
         b = base.get(r["sequence"])
-        if r["source"] == "vo" and b is not None and r["ate_m"] is not None and b["ate_m"] is not None:
+        if r["source"] == "vo" and "Karlsruhe" in r["sequence"] and r["ate_m"] is not None:
+            quoted = BASELINE_QUOTED["ate_m"]
+            lines.append(
+                f"- {r['sequence']}: vo {r['ate_m']:.3f} m is {'under' if r['ate_m'] < quoted else 'over'} the "
+                f"issue's quoted {quoted} m of a frame-to-frame ORB + PnP odometry (its own metric, not re-measured)"
+            )
+        if r["source"] == "vo" and r["ate_pct"] is not None and b is not None and b["ate_m"] is not None:
             better = "beats" if r["ate_m"] < b["ate_m"] else "does not beat"
             lines.append(
                 f"- {r['sequence']}: vo {r['ate_m']:.3f} m {better} the frame-to-frame baseline {b['ate_m']:.3f} m"
