@@ -329,3 +329,78 @@ def test_odometry_docs_are_the_report_of_the_committed_rows():
     for row in payload["rows"]:
         if row["ate_m"] is not None and row["path_m"] > 0.05:
             assert row["ate_pct"] == pytest.approx(100 * row["ate_m"] / row["path_m"], rel=1e-3)
+
+
+# ---------------------------------------------------------------- visual-inertial: an analytic motion
+
+ACC, ALPHA = np.array([0.5, 0.2, 0.0]), np.radians(30.0)  # m/s^2 (world), rad/s^2 about world z, from rest at t=0
+
+
+def analytic_body(t: float) -> np.ndarray:
+    """World-from-body at t (s): from rest at (-1, 0, 0), constant acceleration, constant yaw acceleration."""
+    from hawkstereo.transforms import make_pose
+
+    yaw = 0.5 * ALPHA * t**2
+    return make_pose(Rotation.from_euler("z", yaw).as_matrix(), np.array([-1.0, 0, 0]) + 0.5 * ACC * t**2)
+
+
+def analytic_imu(t_end: float, rate_hz: float = 200.0):
+    """Gyroscope and accelerometer (specific force, body frame) of that motion, still for 0.25 s before t=0."""
+    from hawkstereo.sequences.base import ImuSamples
+    from hawkstereo.transforms import GRAVITY
+
+    t = np.arange(-0.25, t_end + 0.01, 1 / rate_hz)
+    moving = t >= 0
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 2] = np.where(moving, ALPHA * t, 0.0)
+    accel = np.zeros((len(t), 3))
+    for i, ti in enumerate(t):
+        R = Rotation.from_euler("z", 0.5 * ALPHA * max(ti, 0) ** 2).as_matrix()
+        accel[i] = R.T @ ((ACC if ti >= 0 else 0) + np.array([0, 0, GRAVITY]))
+    return ImuSamples(np.round(t * 1e9).astype(np.int64), gyro, accel)
+
+
+def test_imu_preintegration_against_the_analytic_motion():
+    """GTSAM preintegration of the analytic IMU over 1 s predicts the true pose and velocity (to 5 mm, 0.1 deg,
+    1 cm/s). The samples are held between 200 Hz instants: that alone lags the yaw by alpha T dt / 2 = 0.075 deg."""
+    import gtsam
+
+    from hawkstereo.mapping.inertial import imu_params, preintegrate
+
+    imu = analytic_imu(1.2)
+    T_bc = body_from_camera()
+    pim = preintegrate(imu, 0, 1_000_000_000, imu_params(T_bc))
+    start = gtsam.NavState(gtsam.Pose3(analytic_body(0.0) @ T_bc), np.zeros(3))  # the camera's state
+    end = pim.predict(start, gtsam.imuBias.ConstantBias())
+    truth = analytic_body(1.0) @ T_bc
+    assert np.linalg.norm(end.pose().translation() - truth[:3, 3]) < 0.005
+    turn = Rotation.from_matrix(end.pose().rotation().matrix().T @ truth[:3, :3]).magnitude()
+    assert np.degrees(turn) == pytest.approx(np.degrees(ALPHA * 1.0 * 0.005 / 2), abs=0.01)
+    assert np.linalg.norm(end.velocity() - ACC * 1.0) < 0.01
+
+
+def test_vio_follows_the_analytic_motion_through_a_blackout():
+    """The rig accelerates and turns (from rest) in the room; frames 6-8 are blank. Both odometries report the
+    loss and guess across it; after it the visual one keeps its guess's error, the visual-inertial one is pulled
+    back onto the motion by the IMU factors between the keyframes before and after the gap."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 14
+    times = np.arange(n) * 0.1
+    truth = [analytic_body(t) @ body_from_camera() for t in times]
+    calib, tex = room_calib(), texture()
+    pairs = [render_pair(T, calib, tex) for T in truth]
+    flat = np.full((200, 320), 100, np.uint8)
+    for k in (6, 7, 8):
+        pairs[k] = (flat, flat)
+    seq = rendered_sequence(truth, pairs=pairs)
+    seq.imu = analytic_imu(times[-1] + 0.05)
+    anchor = (0, seq.truth_poses[0])
+    vo = estimate_trajectory(seq, loops=False, imu=True, anchor=anchor)
+    vio = estimate_trajectory(seq, loops=False, vio=True, anchor=anchor)
+    assert [x["frame"] for x in vio.report["tracking_losses"]] == [6, 7, 8]
+    after = slice(9, n)  # once tracking restarts, the IMU factors pull the new keyframes onto the motion
+    err_vo, _ = errors(vo.poses[after], seq.truth_poses[after])
+    err_vio, rot_vio = errors(vio.poses[after], seq.truth_poses[after])
+    assert err_vio < 0.025 and rot_vio < 0.5 and err_vio < err_vo / 2  # measured 1.9 cm against 5.0 cm
+    assert "IMU preintegration" in vio.report["method"]

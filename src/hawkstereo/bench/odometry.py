@@ -3,9 +3,10 @@
 Cases -> runs -> summary -> report:
 - sequences: KIT Karlsruhe 2010_03_09_0023 (against its INS), EuRoC V1_01 micro (against its ground truth),
   and every rendered sequence found in ``--cache`` (``map_sequences/*`` with truth poses);
-- sources: ``vo`` (loops on), ``vo`` without loops, ``imu`` (attitude, position held) and ``imu+icp`` where
-  there is an IMU, and a frame-to-frame ORB + PnP-RANSAC odometry with no BA and no loops (the baseline the
-  issue names, written here so it is measured on the same frames and metric);
+- sources: ``vo`` (loops on), ``vo`` without loops, and where there is an IMU ``vio`` with and without
+  loops, ``imu`` (attitude, position held) and ``imu+icp``; and a frame-to-frame ORB + PnP-RANSAC odometry
+  with no BA and no loops (the baseline the issue names, written here so it is measured on the same frames
+  and metric);
 - figures: ATE (translation RMSE after an SE(3) Umeyama alignment, evo; also as % of the true path), RPE
   frame to frame, time per frame, keyframes, tracking losses and loops.
 The anchors' EuRoC figures are quoted as published, in their own rows, never as measured here.
@@ -167,9 +168,14 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
     indices = [int(k) for k in range(len(seq))]
     has_imu = seq.imu is not None
     rows = []
-    for source, loops in (("vo", True), ("vo (no loops)", False)):
+    from hawkstereo.mapping.inertial import covers
+
+    runs = [("vo", True, False), ("vo (no loops)", False, False)]
+    if covers(seq.imu, seq.times_ns):
+        runs += [("vio", True, True), ("vio (no loops)", False, True)]
+    for source, loops, vio in runs:
         t0, c0 = time.perf_counter(), time.process_time()
-        vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops)
+        vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops, vio=vio)
         wall, cpu = (time.perf_counter() - t0) / len(indices), (time.process_time() - c0) / len(indices)
         rows.append(_row(name, seq, indices, source, vo.poses, wall, vo.report, cpu=cpu))
         log(f"{name} {source}: {rows[-1]}")
@@ -311,6 +317,12 @@ enter a GTSAM pose graph (`BetweenFactorPose3`), and a loop the solution cannot 
 6 dof) is dropped and reported. The world: the first true pose when the sequence has one (`hawkstereo map`,
 so maps are scored in the truth's frame); else levelled by the accelerometer's gravity where there is an IMU;
 else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so the start does not count.
+With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers the frames) the window also
+holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`: preintegration, the
+camera as the navigation frame through `T_body_camera`, velocities and biases estimated, priors on the held
+keyframe), the IMU predicts every frame's pose for KLT, and its factors span a tracking loss (the window is not
+cut there). `vo` with an IMU uses it only to level the start and to predict the turn from the gyroscope.
+After a loss both first try to relocalise by ORB + PnP against the last three keyframes.
 
 ## Measured
 
@@ -344,9 +356,10 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 {_missing(payload)}
 ## Not built yet
 
-- `vio`: IMU preintegration factors (GTSAM `CombinedImuFactor`, biases estimated) in the window. The IMU is
-  used today only to level the start by gravity and to predict each frame's turn by the gyroscope (which is
-  what keeps a 15 deg/frame turn tracked; tests/test_odometry.py), not to constrain the poses.
+- `vio` starts from a gravity-levelled first pose and the keyframe velocities of its first steps; there is
+  no separate visual-inertial initialisation (scale and gravity are known from stereo and the still start),
+  no camera-IMU time offset is estimated or applied, and the frames of a blackout before the second keyframe
+  keep constant-velocity guesses.
 - `--poses auto` does not fall back to `imu`/`icp` when the odometry finds no texture: it stops with the
   one-line error, and `--poses imu` or `icp` must be asked for.
 - Place recognition is a tiny image (no vocabulary): on a road every older keyframe looks alike (similarity
@@ -357,10 +370,10 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 def _verdicts(rows: list[dict]) -> str:
     lines = ["## Against the issue's targets", ""]
     for r in rows:
-        if r["source"] != "vo (no loops)" or r["ate_pct"] is None:
+        if r["source"] not in ("vo (no loops)", "vio (no loops)") or r["ate_pct"] is None:
             continue
         lines.append(
-            f"- {r['sequence']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
+            f"- {r['sequence']}, {r['source']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
             f"(target without loops: 1 %{', Karlsruhe: 0.5 %' if 'Karlsruhe' in r['sequence'] else ''}); "
             f"{1 / r['s_per_frame']:.1f} frames/s at {r['size']} on this shared machine, "
             f"{1 / r['cpu_s_per_frame']:.1f} per CPU-second (target 10 frames/s at 640x400)"
@@ -374,10 +387,11 @@ def _verdicts(rows: list[dict]) -> str:
                 f"- {r['sequence']}: vo {r['ate_m']:.3f} m is {'under' if r['ate_m'] < quoted else 'over'} the "
                 f"issue's quoted {quoted} m of a frame-to-frame ORB + PnP odometry (its own metric, not re-measured)"
             )
-        if r["source"] == "vo" and r["ate_pct"] is not None and b is not None and b["ate_m"] is not None:
+        if r["source"] in ("vo", "vio") and r["ate_pct"] is not None and b is not None and b["ate_m"] is not None:
             better = "beats" if r["ate_m"] < b["ate_m"] else "does not beat"
             lines.append(
-                f"- {r['sequence']}: vo {r['ate_m']:.3f} m {better} the frame-to-frame baseline {b['ate_m']:.3f} m"
+                f"- {r['sequence']}: {r['source']} {r['ate_m']:.3f} m {better} the frame-to-frame baseline "
+                f"{b['ate_m']:.3f} m"
             )
     return "\n".join(lines) + "\n"
 

@@ -70,8 +70,10 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
     if requested not in POSE_SOURCES + ("gt+icp",):
         raise HawkStereoError(f"--poses '{requested}' is unknown; use one of {', '.join(POSE_SOURCES + ('gt+icp',))}")
     has_truth, has_imu = seq.truth_poses is not None, seq.imu is not None
-    if requested == "auto":  # the cameras' own odometry where there is no truth (vio is not built yet)
-        return "gt" if has_truth else "vo"
+    if requested == "auto":  # the cameras' own odometry where there is no truth, with the IMU when it covers the frames
+        from hawkstereo.mapping.inertial import covers
+
+        return "gt" if has_truth else "vio" if covers(seq.imu, seq.times_ns) else "vo"
     if requested == "icp":
         return "imu+icp" if has_imu else "gt+icp" if has_truth else "icp"
     if requested.startswith("gt") and not has_truth:
@@ -79,6 +81,8 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
             f"{seq.root}: --poses {requested} needs poses (poses.csv, INS or ground truth); "
             "this sequence has none: use --poses imu or icp"
         )
+    if requested == "vio" and not has_imu:
+        raise HawkStereoError(f"{seq.root}: --poses vio needs IMU samples; this sequence has none: use --poses vo")
     if requested.startswith("imu") and not has_imu:
         raise HawkStereoError(f"{seq.root}: --poses {requested} needs IMU samples; this sequence has none")
     return requested
@@ -93,11 +97,12 @@ def prior_poses(seq: StereoSequence, source: str, indices=None) -> tuple[np.ndar
     if seq.truth_poses is not None:
         covered = np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2)))
         anchor = (int(covered[0]), seq.truth_poses[covered[0]]) if len(covered) else None
-    if source == "vo":
+    if source in ("vo", "vio"):
         from hawkstereo.mapping.odometry import estimate_trajectory
 
-        vo = estimate_trajectory(seq, indices, imu=seq.imu is not None, anchor=anchor)
-        return vo.poses, [f"stereo visual odometry ({vo.report['world']})", *vo.report["warnings"]], vo.report
+        vo = estimate_trajectory(seq, indices, imu=seq.imu is not None, vio=source == "vio", anchor=anchor)
+        what = "visual-inertial" if source == "vio" else "visual"
+        return vo.poses, [f"stereo {what} odometry ({vo.report['world']})", *vo.report["warnings"]], vo.report
     if source.startswith("imu"):
         att = imu_attitude(seq, anchor=anchor)
         where = (

@@ -222,12 +222,16 @@ def bundle_adjust(
     fixed: int,
     config: OdometryConfig,
     covariance_of: int | None = None,
+    inertial: dict | None = None,
 ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict]:
     """GTSAM Levenberg-Marquardt over keyframe poses and landmarks, stereo factors with a Huber loss.
 
     ``observations``: (keyframe, landmark, u_left, u_right, v); keyframe ``fixed`` is held (the gauge).
     Returns the refined poses, landmarks and {initial_error, final_error, factors}, with ``covariance``
-    (6x6, the marginal of keyframe ``covariance_of``) when asked."""
+    (6x6, the marginal of keyframe ``covariance_of``) when asked. ``inertial`` (visual-inertial):
+    {"factors": [(kf_a, kf_b, PreintegratedCombinedMeasurements)], "velocity": {kf: 3}, "bias": {kf: ConstantBias}}
+    adds GTSAM CombinedImuFactors between those keyframes, priors on the held keyframe's velocity and bias,
+    and returns the refined velocities and biases in info["velocity"], info["bias"]."""
     import gtsam
     from gtsam.symbol_shorthand import L, X
 
@@ -246,6 +250,8 @@ def bundle_adjust(
         used.add(lid)
     for lid in used:
         values.insert(L(lid), gtsam.Point3(landmarks[lid]))
+    if inertial is not None:
+        _add_inertial(graph, values, inertial, fixed)
     params = gtsam.LevenbergMarquardtParams()
     params.setMaxIterations(config.ba_iterations)
     optimiser = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
@@ -254,9 +260,35 @@ def bundle_adjust(
     poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
     points = {lid: np.asarray(result.atPoint3(L(lid))) for lid in used}
     info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
+    if inertial is not None:
+        from gtsam.symbol_shorthand import B, V
+
+        info["velocity"] = {kf: np.asarray(result.atVector(V(kf))) for kf in inertial["velocity"]}
+        info["bias"] = {kf: result.atConstantBias(B(kf)) for kf in inertial["bias"]}
     if covariance_of is not None:  # the pose's marginal covariance (GTSAM Pose3 tangent: rotation, translation)
         info["covariance"] = gtsam.Marginals(graph, result).marginalCovariance(X(covariance_of))
     return poses, points, info
+
+
+def _add_inertial(graph, values, inertial: dict, fixed: int) -> None:
+    import gtsam
+    from gtsam.symbol_shorthand import B, V, X
+
+    for kf, v in inertial["velocity"].items():
+        values.insert(V(kf), np.asarray(v, float))
+        values.insert(B(kf), inertial["bias"][kf])
+    # the held keyframe's velocity and bias: the last window's estimate, loosely (its own factors are gone)
+    graph.add(
+        gtsam.PriorFactorVector(
+            V(fixed), np.asarray(inertial["velocity"][fixed], float), gtsam.noiseModel.Isotropic.Sigma(3, 0.2)
+        )
+    )
+    bias_sigmas = np.array([0.1] * 3 + [0.01] * 3)  # accelerometer m/s^2, gyroscope rad/s
+    graph.add(
+        gtsam.PriorFactorConstantBias(B(fixed), inertial["bias"][fixed], gtsam.noiseModel.Diagonal.Sigmas(bias_sigmas))
+    )
+    for a, b, pim in inertial["factors"]:
+        graph.add(gtsam.CombinedImuFactor(X(a), V(a), X(b), V(b), B(a), B(b), pim))
 
 
 # ---------------------------------------------------------------- the world frame
@@ -302,6 +334,9 @@ class _Tracker:
         self.prev_left = None
         self.ba = []
         self.segment_start = 0  # the keyframe tracking last (re)started at
+        self.inertial = None  # visual-inertial: {"imu", "params", "times"}, and per keyframe velocity and bias
+        self.kf_vel: dict[int, np.ndarray] = {}
+        self.kf_bias: dict = {}
 
     def make_keyframe(self, frame: int, left, right, pose: np.ndarray) -> int:
         """Stereo measurements of the tracked landmarks, new corners in the empty cells, a BA over the window.
@@ -347,12 +382,51 @@ class _Tracker:
         observations = [(kf, lid, ul, ur, v) for kf in kfs for lid, ul, ur, v in self.obs[kf] if counts[lid] >= 2]
         if len(observations) < 2 * cfg.min_stereo_features:
             return
+        inertial = self._inertial_factors(kfs) if self.inertial is not None else None
         poses, points, info = bundle_adjust(
-            {kf: self.kf_pose[kf] for kf in kfs}, self.landmarks, observations, self.calib, kfs[0], cfg
+            {kf: self.kf_pose[kf] for kf in kfs},
+            self.landmarks,
+            observations,
+            self.calib,
+            kfs[0],
+            cfg,
+            inertial=inertial,
         )
         self.kf_pose.update(poses)
         self.landmarks.update(points)
+        if inertial is not None:
+            self.kf_vel.update(info.pop("velocity"))
+            self.kf_bias.update(info.pop("bias"))
         self.ba.append({"keyframe": self.kf_frame[kfs[-1]], "keyframes": len(kfs), **info})
+
+    def _inertial_factors(self, kfs: list[int]) -> dict:
+        """IMU preintegration between the window's consecutive keyframes; a keyframe new to the inertial state
+        starts with the velocity of its step from the one before and that one's bias."""
+        import gtsam
+
+        from hawkstereo.mapping.inertial import preintegrate
+
+        imu, params, times = self.inertial["imu"], self.inertial["params"], self.inertial["times"]
+        for a, b in zip(kfs[:-1], kfs[1:]):
+            if b not in self.kf_vel:
+                dt = max((times[self.kf_frame[b]] - times[self.kf_frame[a]]) * 1e-9, 1e-3)
+                self.kf_vel[b] = (self.kf_pose[b][:3, 3] - self.kf_pose[a][:3, 3]) / dt
+                self.kf_vel.setdefault(a, self.kf_vel[b].copy())
+                self.kf_bias[b] = self.kf_bias.get(a, gtsam.imuBias.ConstantBias())
+                self.kf_bias.setdefault(a, self.kf_bias[b])
+        factors = [
+            (
+                a,
+                b,
+                preintegrate(imu, int(times[self.kf_frame[a]]), int(times[self.kf_frame[b]]), params, self.kf_bias[a]),
+            )
+            for a, b in zip(kfs[:-1], kfs[1:])
+        ]
+        return {
+            "factors": factors,
+            "velocity": {k: self.kf_vel[k] for k in kfs},
+            "bias": {k: self.kf_bias[k] for k in kfs},
+        }
 
 
 def estimate_trajectory(
@@ -364,11 +438,12 @@ def estimate_trajectory(
     progress=None,
     config: OdometryConfig = OdometryConfig(),
     anchor: tuple[int, np.ndarray] | None = None,
+    vio: bool = False,
 ) -> OdometryResult:
     """Stereo visual odometry over ``indices`` (default every frame) of ``seq``; loop closure when ``loops``.
 
     ``imu``: level the start by the accelerometer's gravity and predict each frame's turn by the gyroscope
-    (the visual-inertial fusion, IMU factors in the BA, is not built). ``anchor`` (frame,
+    (``vio`` adds IMU preintegration factors between keyframes to the BA, biases estimated). ``anchor`` (frame,
     world-from-camera): the whole trajectory is moved rigidly so that frame has that pose (the first
     true pose, to score maps in the truth's frame).
     ``progress()`` is called after each frame. Raises HawkStereoError when no frame has texture enough
@@ -377,7 +452,9 @@ def estimate_trajectory(
     if not idx:
         raise HawkStereoError(f"{seq.root}: no frames selected for visual odometry")
     t0 = time.perf_counter()
-    run = _Run(seq, config, imu, loops)
+    run = _Run(seq, config, imu or vio, loops)
+    if vio:
+        run.tr.inertial = _inertial_setup(seq, idx)
     unreadable = []
     with ThreadPoolExecutor(max_workers=1) as pool:  # the next pair is read (and rectified) while this one is tracked
         pending = pool.submit(seq.read, idx[0])
@@ -428,6 +505,7 @@ def estimate_trajectory(
     elapsed = time.perf_counter() - t0
     report = {
         "method": "stereo VO: GFTT+KLT, PnP-RANSAC to keyframe landmarks, GTSAM windowed stereo BA"
+        + (" with IMU preintegration (CombinedImuFactor)" if vio else "")
         + (", loop closure (GTSAM pose graph)" if loops else ""),
         "world": run.world_note,
         "frames": len(idx),
@@ -446,6 +524,17 @@ def estimate_trajectory(
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
     }
     return OdometryResult(poses, report, list(tr.kf_frame))
+
+
+def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
+    from hawkstereo.mapping.inertial import covers, imu_params
+
+    if not covers(seq.imu, seq.times_ns[idx]):
+        raise HawkStereoError(
+            f"{seq.root}: visual-inertial odometry needs IMU samples covering the frames; "
+            "this sequence has none there (use --poses vo)"
+        )
+    return {"imu": seq.imu, "params": imu_params(seq.T_body_camera), "times": seq.times_ns}
 
 
 class _Run:
@@ -524,7 +613,8 @@ class _Run:
                 self.before, self.last = self.last, pose
                 row["status"] = "no texture: constant-velocity guess"
             return
-        tr.segment_start = len(tr.kf_frame)
+        if tr.inertial is None:  # with the IMU the window's inertial factors span the restart
+            tr.segment_start = len(tr.kf_frame)
         self._keyframe(k, left, right, pose)
         row.update(keyframe=True, status="start" if reason is None and not self.losses else "restart")
 
@@ -576,12 +666,30 @@ class _Run:
         return self.tr.kf_pose[kf] @ T, self.tr.kf_frame[kf], inliers
 
     def _guess(self, k: int) -> np.ndarray | None:
-        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead."""
+        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead; with
+        ``vio``, the IMU's prediction from the last keyframe's pose, velocity and bias."""
+        predicted = self._imu_prediction(k)
+        if predicted is not None:
+            return predicted
         guess = _constant_velocity(self.last, self.before)
         if guess is not None and self.gyro is not None and self.prev_frame is not None:
             turn = invert(self.gyro[self.prev_frame]) @ self.gyro[k]  # camera rotation between the frames
             guess = make_pose(self.last[:3, :3] @ turn[:3, :3], guess[:3, 3])
         return guess
+
+    def _imu_prediction(self, k: int) -> np.ndarray | None:
+        tr = self.tr
+        if tr.inertial is None or not tr.kf_frame or (len(tr.kf_frame) - 1) not in tr.kf_vel:
+            return None
+        import gtsam
+
+        from hawkstereo.mapping.inertial import preintegrate
+
+        kf = len(tr.kf_frame) - 1
+        times = tr.inertial["times"]
+        pim = preintegrate(tr.inertial["imu"], int(times[tr.kf_frame[kf]]), int(times[k]), tr.inertial["params"])
+        state = gtsam.NavState(gtsam.Pose3(tr.kf_pose[kf]), np.asarray(tr.kf_vel[kf], float))
+        return pim.predict(state, tr.kf_bias[kf]).pose().matrix()
 
     def _predict(self, world: np.ndarray, pose: np.ndarray | None) -> np.ndarray | None:
         """Pixels of the landmarks under a pose (the tracks' own positions where one falls outside)."""

@@ -1,5 +1,5 @@
 """Where each frame was: poses from the truth/INS, from the IMU, and ICP refinement against the map
-(the cameras' own visual odometry, `vo`, is in mapping/odometry.py).
+(the cameras' own visual(-inertial) odometry, `vo` and `vio`, is in mapping/odometry.py).
 
 Every source returns world-from-camera 4x4 poses, one per frame, NaN where it has none.
 """
@@ -15,7 +15,7 @@ from hawkstereo.errors import HawkStereoError
 from hawkstereo.sequences.base import ImuSamples, StereoSequence
 from hawkstereo.transforms import GRAVITY, integrate_gyro, invert, make_pose
 
-POSE_SOURCES = ("auto", "gt", "vo", "imu", "icp", "imu+icp")  # vo: mapping/odometry.py
+POSE_SOURCES = ("auto", "gt", "vio", "vo", "imu", "icp", "imu+icp")  # vo, vio: mapping/odometry.py
 
 
 @dataclass(frozen=True)
