@@ -273,6 +273,17 @@ def test_build_map_with_vo_poses(tmp_path):
     assert np.median(to_face) < 0.1
     write_room_sequence(tmp_path / "bare", truth[:2], poses_csv=False)
     assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vo"
+    with pytest.raises(HawkStereoError, match="--poses vio needs IMU samples"):
+        resolve_pose_source(open_sequence(tmp_path / "bare"), "vio")
+    # with an IMU that covers the frames, auto is the visual-inertial odometry
+    (tmp_path / "bare" / "times.csv").write_text("0\n100000000\n")
+    imu = analytic_imu(0.2)
+    rows = "".join(
+        f"{t},{g[0]},{g[1]},{g[2]},{a[0]},{a[1]},{a[2]}\n"
+        for t, g, a in zip(imu.t_ns + 250_000_000, imu.gyro, imu.accel)
+    )
+    (tmp_path / "bare" / "imu.csv").write_text("t_ns,gx,gy,gz,ax,ay,az\n" + rows)
+    assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vio"
 
 
 @pytest.mark.slow
