@@ -490,7 +490,8 @@ def estimate_trajectory(
     if guessed:
         warnings.append(
             f"tracking lost at {len(guessed)} frame(s) ({', '.join(map(str, guessed[:10]))}) and not relocalised: "
-            "their poses are constant-velocity guesses and the trajectory after them may be offset"
+            f"their poses are {'the IMU' if run.tr.inertial else 'constant-velocity'} predictions and the "
+            "trajectory after them may be offset"
         )
     moving = [r for r in run.frames if "parallax_px" in r]
     if moving and run.still == len(moving):
