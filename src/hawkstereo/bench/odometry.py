@@ -197,6 +197,41 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
     return rows
 
 
+def map_rows(name: str, seq, log=print) -> list[dict]:
+    """The map with each pose source on a sequence with true depth and trunks: median distance to the true
+    surface and trunks matched (the fast preset's depth, the same for every source)."""
+    from hawkstereo.bench.map import run_map
+    from hawkstereo.mapping.evaluate import truth_cloud
+    from hawkstereo.mapping.inertial import covers
+
+    if not seq.depth_paths or seq.truth_poses is None:
+        return []
+    truth = truth_cloud(seq, max_depth_m=15.0)
+    sources = (
+        ["gt", "vo"] + (["vio"] if covers(seq.imu, seq.times_ns) else []) + (["imu", "imu+icp"] if seq.imu else [])
+    )
+    rows = []
+    for poses in sources:
+        _, summary, _ = run_map(
+            seq, ("fast", "fast", None, None, None), poses, trunks=bool(seq.trunks_path), truth_xyz=truth
+        )
+        score = summary.get("trunks", {}).get("score") or {}
+        surface = summary.get("surface_distance", {})
+        rows.append(
+            {
+                "sequence": name,
+                "poses": poses,
+                "surface_median_m": surface.get("median_m"),
+                "surface_p90_m": surface.get("p90_m"),
+                "trunks_matched": score.get("matched"),
+                "trunks_visible": score.get("truth_visible"),
+                "ate_m": summary.get("pose_error", {}).get("ate_translation_m", {}).get("rmse"),
+            }
+        )
+        log(f"{name} map with {poses}: {rows[-1]}")
+    return rows
+
+
 def rendered_sequences(cache: Path) -> list[Path]:
     root = Path(cache) / "map_sequences"
     if not root.is_dir():
@@ -217,16 +252,19 @@ def run_bench(
             missing.append(str(path))
             continue
         rows += run_sequence(name, open_sequence(path), log, icp=icp)
-    rendered = {}
+    rendered, maps = {}, []
     for path in [*rendered_sequences(cache), *map(Path, extra)]:
-        rows += run_sequence(f"rendered {path.name}", open_sequence(path), log, icp=icp)
+        seq = open_sequence(path)
+        rows += run_sequence(f"rendered {path.name}", seq, log, icp=icp)
         rendered[f"rendered {path.name}"] = _render_settings(path)
+        maps += map_rows(f"rendered {path.name}", seq, log)
     payload = {
         "environment": environment(),
         "rows": [asdict(r) for r in rows],
         "missing": missing,
         "anchors": [list(a) for a in ANCHORS],
         "rendered": rendered,
+        "maps": maps,
     }
     md = markdown(payload)
     write_results(out, "bench_odometry", payload, md)
@@ -292,6 +330,20 @@ def markdown(payload: dict) -> str:
         for name, info in payload.get("rendered", {}).items()
     )
     verdict = _verdicts(rows)
+    maps = markdown_table(
+        payload.get("maps", []),
+        ["sequence", "poses", "ate_m", "surface_median_m", "surface_p90_m", "trunks_matched", "trunks_visible"],
+        [
+            "sequence",
+            "poses",
+            "ATE m (start)",
+            "map to true surface, median m",
+            "p90 m",
+            "trunks matched",
+            "of visible",
+        ],
+        digits=3,
+    )
     return f"""# Visual odometry: poses from the cameras themselves
 
 Written by `hawkstereo bench odometry` from docs/bench_odometry.json (do not edit the tables by hand).
@@ -346,8 +398,12 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving):
 {renders or "- none found"}
 
-{verdict}
+The map with each pose source (`hawkstereo map`'s pipeline, fast preset for every source; the ATE here is the
+map's own, start-anchored, as `map.json` reports it; "visible": true trunks with true surface seen within 15 m,
+as `hawkstereo bench map` counts them):
 
+{maps}
+{verdict}
 ## Anchors (quoted, not measured)
 
 {anchors}
