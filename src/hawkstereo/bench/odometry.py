@@ -395,7 +395,9 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 
 {notes}
 
-Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving):
+Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving).
+One smaller than 640x400 was rendered small to fit a 2-core session (`generate_sequence(..., size_scale=0.5)`
+with the settings below; `hawkstereo synth sequence` has no size option) and given with `--sequence`:
 {renders or "- none found"}
 
 The map with each pose source (`hawkstereo map`'s pipeline, fast preset for every source; the ATE here is the
