@@ -415,3 +415,17 @@ def test_vio_follows_the_analytic_motion_through_a_blackout():
     err_vio, rot_vio = errors(vio.poses[after], seq.truth_poses[after])
     assert err_vio < 0.025 and rot_vio < 0.5 and err_vio < err_vo / 2  # measured 1.9 cm against 5.0 cm
     assert "IMU preintegration" in vio.report["method"]
+
+
+def test_vio_refuses_an_imu_that_does_not_cover_the_frames_or_logs_at_an_odd_rate():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.sequences.base import ImuSamples
+
+    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(3)])
+    imu = analytic_imu(0.1)  # ends at 0.1 s; the frames run to 0.2 s
+    seq.imu = imu
+    with pytest.raises(HawkStereoError, match="IMU samples covering the frames"):
+        estimate_trajectory(seq, vio=True)
+    seq.imu = ImuSamples(imu.t_ns // 1000, imu.gyro, imu.accel)  # microseconds read as nanoseconds
+    with pytest.raises(HawkStereoError, match="outside 50-5000 Hz"):
+        estimate_trajectory(seq, vio=True)

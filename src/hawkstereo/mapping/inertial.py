@@ -55,5 +55,19 @@ def preintegrate(imu: ImuSamples, t0_ns: int, t1_ns: int, params, bias=None):
     return pim
 
 
+RATE_HZ = (50.0, 5000.0)  # IMU rates preintegration is sane for (MEMS IMUs log 100-1000 Hz)
+
+
+def rate_hz(imu: ImuSamples) -> float:
+    return float(1e9 / np.median(np.diff(imu.t_ns))) if len(imu) >= 2 else 0.0
+
+
 def covers(imu: ImuSamples | None, times_ns: np.ndarray) -> bool:
-    return imu is not None and len(imu) >= 2 and imu.t_ns[0] <= times_ns.min() and imu.t_ns[-1] >= times_ns.max()
+    """The IMU spans the frames at a plausible rate (what ``vio`` needs)."""
+    return (
+        imu is not None
+        and len(imu) >= 2
+        and imu.t_ns[0] <= times_ns.min()
+        and imu.t_ns[-1] >= times_ns.max()
+        and RATE_HZ[0] <= rate_hz(imu) <= RATE_HZ[1]
+    )

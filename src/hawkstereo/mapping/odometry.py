@@ -528,8 +528,13 @@ def estimate_trajectory(
 
 
 def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
-    from hawkstereo.mapping.inertial import covers, imu_params
+    from hawkstereo.mapping.inertial import RATE_HZ, covers, imu_params, rate_hz
 
+    if seq.imu is not None and len(seq.imu) >= 2 and not RATE_HZ[0] <= rate_hz(seq.imu) <= RATE_HZ[1]:
+        raise HawkStereoError(
+            f"{seq.root}: the IMU logs at {rate_hz(seq.imu):.1f} Hz, outside {RATE_HZ[0]:g}-{RATE_HZ[1]:g} Hz: "
+            "check its time stamps (ns?) or use --poses vo"
+        )
     if not covers(seq.imu, seq.times_ns[idx]):
         raise HawkStereoError(
             f"{seq.root}: visual-inertial odometry needs IMU samples covering the frames; "
