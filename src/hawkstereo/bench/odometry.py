@@ -350,31 +350,34 @@ Written by `hawkstereo bench odometry` from docs/bench_odometry.json (do not edi
 Machine: {env.get("processor", "?")}, {env.get("cpu_count", "?")} cores, shared with other jobs while measured
 (times are upper bounds); measured {env.get("date_utc", "?")}.
 
-## What `--poses vo` does
+## What `--poses vo` and `--poses vio` do
 
-`mapping/odometry.py`: GFTT corners on the left image spread over an 8x5 grid, tracked frame to frame by
-pyramidal KLT with a forward-backward check (1 px); each new landmark's depth from a KLT search into the
-right image on the same rectified row (within 1 px, positive disparity, forward-backward again); each frame's
-pose by `cv2.solvePnPRansac` (2 px) against the landmarks' world points, refined by LM on the inliers;
-a keyframe when the median image motion since the last one passes 25 px or fewer than 60 % of its landmarks
-are still tracked; at each keyframe a bundle adjustment over the last 6 keyframes in GTSAM
-(`GenericStereoFactor3D`, Huber, Levenberg-Marquardt, the oldest keyframe held). Frames between keyframes
-keep their pose relative to their keyframe, so later corrections carry to them. Lost tracking (fewer than
-15 PnP inliers) gives the frame a constant-velocity guess and a fresh keyframe, reported in
-`map.json` (`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
-`mapping/loops.py`: per keyframe ORB features with stereo depth and a 40x24 "tiny image"; candidates are
-older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up to a fifth of the
-view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40 inliers; accepted loops
-enter a GTSAM pose graph (`BetweenFactorPose3`), and a loop the solution cannot agree with (chi-square 99.9 %,
-6 dof) is dropped and reported. The world: the first true pose when the sequence has one (`hawkstereo map`,
-so maps are scored in the truth's frame); else levelled by the accelerometer's gravity where there is an IMU;
-else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so the start does not count.
-With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers the frames) the window also
-holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`: preintegration, the
-camera as the navigation frame through `T_body_camera`, velocities and biases estimated, priors on the held
-keyframe), the IMU predicts every frame's pose for KLT, and its factors span a tracking loss (the window is not
-cut there). `vo` with an IMU uses it only to level the start and to predict the turn from the gyroscope.
-After a loss both first try to relocalise by ORB + PnP against the last three keyframes.
+`mapping/odometry.py`: GFTT corners (sub-pixel) on the left image spread over an 8x5 grid, tracked frame to
+frame by pyramidal KLT with a forward-backward check (1 px), each KLT started where the predicted pose puts the
+landmark; each new landmark's depth from a KLT search into the right image on the same rectified row (within
+1 px, positive disparity, forward-backward again); each frame's pose by `cv2.solvePnPRansac` (2 px) against the
+landmarks' world points, refined by LM on the inliers; a keyframe when the median image motion since the last
+one passes 25 px or fewer than 60 % of its landmarks are still tracked; at each keyframe a bundle adjustment
+over the last 6 keyframes in GTSAM (`GenericStereoFactor3D`, Huber, Levenberg-Marquardt, the oldest keyframe
+held). Frames between keyframes keep their pose relative to their keyframe, so later corrections carry to them.
+Lost tracking (fewer than 15 PnP inliers) first tries a relocalisation by ORB + PnP against the last three
+keyframes, else the frame takes a predicted pose (the IMU's under `vio`; constant velocity, with the gyro's
+turn when there is an IMU, under `vo`) and a fresh keyframe; both are reported in `map.json`
+(`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
+`mapping/loops.py`: per keyframe upright ORB descriptors at its stereo corners and a 40x24 "tiny image";
+candidates are older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up
+to a fifth of the view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40
+inliers, the pose refined by a two-keyframe stereo BA whose GTSAM marginal covariance (x4, plus a floor)
+weights the loop in a GTSAM pose graph (`BetweenFactorPose3`); a loop the solution cannot agree with
+(chi-square 99.9 %, 6 dof) is dropped and reported. The world: the first true pose when the sequence has one
+(`hawkstereo map`, so maps are scored in the truth's frame); else levelled by the accelerometer's gravity
+where there is an IMU; else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so
+the start does not count.
+With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers the frames at 50-5000 Hz) the
+window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`:
+preintegration, the camera as the navigation frame through `T_body_camera`, velocities and biases estimated,
+priors on the held keyframe), the IMU predicts every frame's pose, and its factors span a tracking loss (the
+window is not cut there). `vo` with an IMU uses it only to level the start and to predict the gyroscope's turn.
 
 ## Measured
 
