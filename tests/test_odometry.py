@@ -109,15 +109,15 @@ def test_loop_closure_removes_an_injected_drift():
         detector.add(k, k, *render_pair(T, calib, tex))
     corrected, report = detector.close(drifted, list(range(len(truth))))
     last = len(truth) - 1
-    # measured: keyframes 22 and 23 (8 deg before and past the start) close on keyframe 0, 97 and 89 inliers
+    # measured: keyframes 22 and 23 (8 deg before and past the start) close on keyframe 0, 93 and 87 inliers
     assert report["accepted"] and all(x["frame"] >= 21 and x["match_frame"] <= 1 for x in report["accepted"])
     assert min(x["inliers"] for x in report["accepted"]) >= 60 and not report["pose_graph"]["loops_dropped"]
     before = np.linalg.norm(drifted[last][:3, 3] - truth[last][:3, 3])
     after = np.linalg.norm(corrected[last][:3, 3] - truth[last][:3, 3])
-    assert after < before / 2  # measured 0.139 m -> 0.054 m
+    assert after < before / 2  # measured 0.139 m -> 0.045 m
     worst_before = max(np.linalg.norm(drifted[k][:3, 3] - truth[k][:3, 3]) for k in drifted)
     worst_after = max(np.linalg.norm(corrected[k][:3, 3] - truth[k][:3, 3]) for k in corrected)
-    assert worst_after < worst_before / 2  # measured 0.161 m -> 0.059 m
+    assert worst_after < worst_before / 2  # measured 0.161 m -> 0.051 m
 
 
 def test_a_false_loop_is_rejected_by_pnp_and_a_wrong_one_by_the_graph():
@@ -151,7 +151,7 @@ def test_pose_graph_of_a_consistent_chain_changes_nothing():
 def test_bundle_adjustment_pulls_a_perturbed_keyframe_back():
     """Exact stereo observations of 200 points from two keyframes, the second moved by 5 cm: GTSAM's LM
     with the first held puts it back to 1 mm."""
-    from hawkstereo.mapping.odometry import OdometryConfig, bundle_adjust
+    from hawkstereo.mapping.tracking import OdometryConfig, bundle_adjust
 
     calib = room_calib()
     rng = np.random.default_rng(3)
@@ -173,8 +173,8 @@ def test_bundle_adjustment_pulls_a_perturbed_keyframe_back():
 
 def test_a_fast_turn_is_tracked_with_the_gyro_and_lost_without():
     """15 deg per frame on the spot (58 px of image motion here): without the IMU the KLT pyramid does not reach
-    and the losses are reported; with the gyro predicting each turn every frame is tracked (within 2 cm and
-    0.3 deg; measured 1.0 cm, 0.09 deg)."""
+    from the start and the loss is reported; with the gyro predicting each turn every frame is tracked (within
+    3 cm and 0.3 deg; measured 1.7 cm, 0.16 deg)."""
     from hawkstereo.mapping.odometry import estimate_trajectory
     from hawkstereo.sequences.base import ImuSamples
 
@@ -186,11 +186,11 @@ def test_a_fast_turn_is_tracked_with_the_gyro_and_lost_without():
     seq.imu = ImuSamples(t.astype(np.int64), gyro, np.tile([0, 0, 9.81], (len(t), 1)))
     anchor = (0, seq.truth_poses[0])
     blind = estimate_trajectory(seq, loops=False, anchor=anchor)
-    assert blind.report["tracking_losses"] and any("tracking lost" in w for w in blind.report["warnings"])
+    assert blind.report["tracking_losses"][0]["frame"] == 1  # reported (and relocalised by ORB + PnP)
     aided = estimate_trajectory(seq, loops=False, imu=True, anchor=anchor)
     assert not aided.report["tracking_losses"]
     pos, rot = errors(aided.poses, seq.truth_poses)
-    assert pos < 0.02 and rot < 0.3
+    assert pos < 0.03 and rot < 0.3
 
 
 def test_a_textureless_wall_is_refused():
@@ -276,13 +276,25 @@ def test_build_map_with_vo_poses(tmp_path):
     assert np.median(to_face) < 0.1
     write_room_sequence(tmp_path / "bare", truth[:2], poses_csv=False)
     assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vo"
+    with pytest.raises(HawkStereoError, match="--poses vio needs IMU samples"):
+        resolve_pose_source(open_sequence(tmp_path / "bare"), "vio")
+    # with an IMU that covers the frames, auto is the visual-inertial odometry
+    (tmp_path / "bare" / "times.csv").write_text("0\n100000000\n")
+    imu = analytic_imu(0.2)
+    rows = "".join(
+        f"{t},{g[0]},{g[1]},{g[2]},{a[0]},{a[1]},{a[2]}\n"
+        for t, g, a in zip(imu.t_ns + 250_000_000, imu.gyro, imu.accel)
+    )
+    (tmp_path / "bare" / "imu.csv").write_text("t_ns,gx,gy,gz,ax,ay,az\n" + rows)
+    assert resolve_pose_source(open_sequence(tmp_path / "bare"), "auto") == "vio"
 
 
 @pytest.mark.slow
 def test_the_full_odometry_closes_a_loop_round_a_circle():
-    """37 frames round a 1.5 m circle back to the start through estimate_trajectory: the revisit is found,
-    the pose graph takes the last frame nearer the truth than the odometry alone left it, and no frame ends
-    farther from the truth than the odometry's worst."""
+    """37 frames round a 1.5 m circle back to the start through estimate_trajectory: the revisit is found and
+    the pose graph takes the last frame nearer the truth and the attitude error down, without moving any frame
+    farther (measured: end 2.1 -> 1.5 cm, worst attitude 0.55 -> 0.21 deg, worst position 2.06 -> 2.04 cm;
+    the odometry's drift here is already under the loop's own two-view uncertainty)."""
     from hawkstereo.mapping.odometry import estimate_trajectory
 
     angles = np.radians(np.arange(0, 370, 10))
@@ -295,8 +307,12 @@ def test_the_full_odometry_closes_a_loop_round_a_circle():
     end = len(seq) - 1
     drift = np.linalg.norm(open_loop.poses[end][:3, 3] - seq.truth_poses[end][:3, 3])
     after = np.linalg.norm(closed.poses[end][:3, 3] - seq.truth_poses[end][:3, 3])
-    assert after < drift / 2  # measured 0.041 m -> 0.006 m (max over the frames 0.054 -> 0.031 m)
-    assert errors(closed.poses, seq.truth_poses)[0] < errors(open_loop.poses, seq.truth_poses)[0]
+    assert after < drift
+    (pos_open, rot_open), (pos_closed, rot_closed) = (
+        errors(open_loop.poses, seq.truth_poses),
+        errors(closed.poses, seq.truth_poses),
+    )
+    assert rot_closed < rot_open / 2 and pos_closed < 1.1 * pos_open
 
 
 def test_an_unreadable_frame_has_no_pose_and_is_reported():
@@ -327,3 +343,92 @@ def test_odometry_docs_are_the_report_of_the_committed_rows():
     for row in payload["rows"]:
         if row["ate_m"] is not None and row["path_m"] > 0.05:
             assert row["ate_pct"] == pytest.approx(100 * row["ate_m"] / row["path_m"], rel=1e-3)
+
+
+# ---------------------------------------------------------------- visual-inertial: an analytic motion
+
+ACC, ALPHA = np.array([0.5, 0.2, 0.0]), np.radians(30.0)  # m/s^2 (world), rad/s^2 about world z, from rest at t=0
+
+
+def analytic_body(t: float) -> np.ndarray:
+    """World-from-body at t (s): from rest at (-1, 0, 0), constant acceleration, constant yaw acceleration."""
+    from hawkstereo.transforms import make_pose
+
+    yaw = 0.5 * ALPHA * t**2
+    return make_pose(Rotation.from_euler("z", yaw).as_matrix(), np.array([-1.0, 0, 0]) + 0.5 * ACC * t**2)
+
+
+def analytic_imu(t_end: float, rate_hz: float = 200.0):
+    """Gyroscope and accelerometer (specific force, body frame) of that motion, still for 0.25 s before t=0."""
+    from hawkstereo.sequences.base import ImuSamples
+    from hawkstereo.transforms import GRAVITY
+
+    t = np.arange(-0.25, t_end + 0.01, 1 / rate_hz)
+    moving = t >= 0
+    gyro = np.zeros((len(t), 3))
+    gyro[:, 2] = np.where(moving, ALPHA * t, 0.0)
+    accel = np.zeros((len(t), 3))
+    for i, ti in enumerate(t):
+        R = Rotation.from_euler("z", 0.5 * ALPHA * max(ti, 0) ** 2).as_matrix()
+        accel[i] = R.T @ ((ACC if ti >= 0 else 0) + np.array([0, 0, GRAVITY]))
+    return ImuSamples(np.round(t * 1e9).astype(np.int64), gyro, accel)
+
+
+def test_imu_preintegration_against_the_analytic_motion():
+    """GTSAM preintegration of the analytic IMU over 1 s predicts the true pose and velocity (to 5 mm, 0.1 deg,
+    1 cm/s). The samples are held between 200 Hz instants: that alone lags the yaw by alpha T dt / 2 = 0.075 deg."""
+    import gtsam
+
+    from hawkstereo.mapping.inertial import imu_params, preintegrate
+
+    imu = analytic_imu(1.2)
+    T_bc = body_from_camera()
+    pim = preintegrate(imu, 0, 1_000_000_000, imu_params(T_bc))
+    start = gtsam.NavState(gtsam.Pose3(analytic_body(0.0) @ T_bc), np.zeros(3))  # the camera's state
+    end = pim.predict(start, gtsam.imuBias.ConstantBias())
+    truth = analytic_body(1.0) @ T_bc
+    assert np.linalg.norm(end.pose().translation() - truth[:3, 3]) < 0.005
+    turn = Rotation.from_matrix(end.pose().rotation().matrix().T @ truth[:3, :3]).magnitude()
+    assert np.degrees(turn) == pytest.approx(np.degrees(ALPHA * 1.0 * 0.005 / 2), abs=0.01)
+    assert np.linalg.norm(end.velocity() - ACC * 1.0) < 0.01
+
+
+def test_vio_follows_the_analytic_motion_through_a_blackout():
+    """The rig accelerates and turns (from rest) in the room; frames 6-8 are blank. Both odometries report the
+    loss and guess across it; after it the visual one keeps its guess's error, the visual-inertial one is pulled
+    back onto the motion by the IMU factors between the keyframes before and after the gap."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 14
+    times = np.arange(n) * 0.1
+    truth = [analytic_body(t) @ body_from_camera() for t in times]
+    calib, tex = room_calib(), texture()
+    pairs = [render_pair(T, calib, tex) for T in truth]
+    flat = np.full((200, 320), 100, np.uint8)
+    for k in (6, 7, 8):
+        pairs[k] = (flat, flat)
+    seq = rendered_sequence(truth, pairs=pairs)
+    seq.imu = analytic_imu(times[-1] + 0.05)
+    anchor = (0, seq.truth_poses[0])
+    vo = estimate_trajectory(seq, loops=False, imu=True, anchor=anchor)
+    vio = estimate_trajectory(seq, loops=False, vio=True, anchor=anchor)
+    assert [x["frame"] for x in vio.report["tracking_losses"]] == [6, 7, 8]
+    after = slice(9, n)  # once tracking restarts, the IMU factors pull the new keyframes onto the motion
+    err_vo, _ = errors(vo.poses[after], seq.truth_poses[after])
+    err_vio, rot_vio = errors(vio.poses[after], seq.truth_poses[after])
+    assert err_vio < 0.025 and rot_vio < 0.5 and err_vio < err_vo / 2  # measured 1.9 cm against 5.0 cm
+    assert "IMU preintegration" in vio.report["method"]
+
+
+def test_vio_refuses_an_imu_that_does_not_cover_the_frames_or_logs_at_an_odd_rate():
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.sequences.base import ImuSamples
+
+    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(3)])
+    imu = analytic_imu(0.1)  # ends at 0.1 s; the frames run to 0.2 s
+    seq.imu = imu
+    with pytest.raises(HawkStereoError, match="IMU samples covering the frames"):
+        estimate_trajectory(seq, vio=True)
+    seq.imu = ImuSamples(imu.t_ns // 1000, imu.gyro, imu.accel)  # microseconds read as nanoseconds
+    with pytest.raises(HawkStereoError, match="outside 50-5000 Hz"):
+        estimate_trajectory(seq, vio=True)

@@ -18,17 +18,23 @@ VOXEL = 0.05
 
 
 class _Seq:
+    """What resolve_pose_source reads of a sequence: 3 frames over 0.2 s, truth and a 200 Hz IMU when asked."""
+
     def __init__(self, truth: bool, imu: bool):
+        from hawkstereo.sequences.base import ImuSamples
+
         self.root = "seq"
+        self.times_ns = np.array([0, 100_000_000, 200_000_000])
         self.truth_poses = np.zeros((3, 4, 4)) if truth else None
-        self.imu = object() if imu else None
+        t = np.arange(0, 300_000_000, 5_000_000)
+        self.imu = ImuSamples(t, np.zeros((len(t), 3)), np.zeros((len(t), 3))) if imu else None
 
 
 @pytest.mark.parametrize(
     "truth, imu, requested, expected",
     [
         (True, True, "auto", "gt"),
-        (False, True, "auto", "vo"),  # the cameras' own odometry where there is no truth
+        (False, True, "auto", "vio"),  # the cameras' own odometry where there is no truth, with the IMU
         (False, False, "auto", "vo"),
         (True, False, "icp", "gt+icp"),  # ICP refines the best prior there is
         (False, True, "icp", "imu+icp"),

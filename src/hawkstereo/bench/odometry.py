@@ -3,9 +3,10 @@
 Cases -> runs -> summary -> report:
 - sequences: KIT Karlsruhe 2010_03_09_0023 (against its INS), EuRoC V1_01 micro (against its ground truth),
   and every rendered sequence found in ``--cache`` (``map_sequences/*`` with truth poses);
-- sources: ``vo`` (loops on), ``vo`` without loops, ``imu`` (attitude, position held) and ``imu+icp`` where
-  there is an IMU, and a frame-to-frame ORB + PnP-RANSAC odometry with no BA and no loops (the baseline the
-  issue names, written here so it is measured on the same frames and metric);
+- sources: ``vo`` (loops on), ``vo`` without loops, and where there is an IMU ``vio`` with and without
+  loops, ``imu`` (attitude, position held) and ``imu+icp``; and a frame-to-frame ORB + PnP-RANSAC odometry
+  with no BA and no loops (the baseline the issue names, written here so it is measured on the same frames
+  and metric);
 - figures: ATE (translation RMSE after an SE(3) Umeyama alignment, evo; also as % of the true path), RPE
   frame to frame, time per frame, keyframes, tracking losses and loops.
 The anchors' EuRoC figures are quoted as published, in their own rows, never as measured here.
@@ -62,7 +63,7 @@ def frame_to_frame_baseline(seq, indices) -> tuple[np.ndarray, float]:
     chained: no keyframes, no BA, no loops (about the 60-line odometry the issue measured). Poses, s/frame."""
     import cv2
 
-    from hawkstereo.mapping.odometry import OdometryConfig, camera_matrix, solve_pnp, stereo_match, stereo_points
+    from hawkstereo.mapping.tracking import OdometryConfig, camera_matrix, solve_pnp, stereo_match, stereo_points
 
     cfg, K = OdometryConfig(), camera_matrix(seq.calib)
     orb, bf = cv2.ORB_create(1500), cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True)
@@ -167,9 +168,14 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
     indices = [int(k) for k in range(len(seq))]
     has_imu = seq.imu is not None
     rows = []
-    for source, loops in (("vo", True), ("vo (no loops)", False)):
+    from hawkstereo.mapping.inertial import covers
+
+    runs = [("vo", True, False), ("vo (no loops)", False, False)]
+    if covers(seq.imu, seq.times_ns):
+        runs += [("vio", True, True), ("vio (no loops)", False, True)]
+    for source, loops, vio in runs:
         t0, c0 = time.perf_counter(), time.process_time()
-        vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops)
+        vo = estimate_trajectory(seq, indices, imu=has_imu, loops=loops, vio=vio)
         wall, cpu = (time.perf_counter() - t0) / len(indices), (time.process_time() - c0) / len(indices)
         rows.append(_row(name, seq, indices, source, vo.poses, wall, vo.report, cpu=cpu))
         log(f"{name} {source}: {rows[-1]}")
@@ -188,6 +194,41 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
             spf = (time.perf_counter() - t0) / len(indices)
             rows.append(_row(name, seq, indices, "imu+icp", result.poses, spf, note="includes depth (fast preset)"))
         log(f"{name} imu: {rows[-2:]}")
+    return rows
+
+
+def map_rows(name: str, seq, log=print) -> list[dict]:
+    """The map with each pose source on a sequence with true depth and trunks: median distance to the true
+    surface and trunks matched (the fast preset's depth, the same for every source)."""
+    from hawkstereo.bench.map import run_map
+    from hawkstereo.mapping.evaluate import truth_cloud
+    from hawkstereo.mapping.inertial import covers
+
+    if not seq.depth_paths or seq.truth_poses is None:
+        return []
+    truth = truth_cloud(seq, max_depth_m=15.0)
+    sources = (
+        ["gt", "vo"] + (["vio"] if covers(seq.imu, seq.times_ns) else []) + (["imu", "imu+icp"] if seq.imu else [])
+    )
+    rows = []
+    for poses in sources:
+        _, summary, _ = run_map(
+            seq, ("fast", "fast", None, None, None), poses, trunks=bool(seq.trunks_path), truth_xyz=truth
+        )
+        score = summary.get("trunks", {}).get("score") or {}
+        surface = summary.get("surface_distance", {})
+        rows.append(
+            {
+                "sequence": name,
+                "poses": poses,
+                "surface_median_m": surface.get("median_m"),
+                "surface_p90_m": surface.get("p90_m"),
+                "trunks_matched": score.get("matched"),
+                "trunks_visible": score.get("truth_visible"),
+                "ate_m": summary.get("pose_error", {}).get("ate_translation_m", {}).get("rmse"),
+            }
+        )
+        log(f"{name} map with {poses}: {rows[-1]}")
     return rows
 
 
@@ -211,13 +252,19 @@ def run_bench(
             missing.append(str(path))
             continue
         rows += run_sequence(name, open_sequence(path), log, icp=icp)
+    rendered, maps = {}, []
     for path in [*rendered_sequences(cache), *map(Path, extra)]:
-        rows += run_sequence(f"rendered {path.name}", open_sequence(path), log, icp=icp)
+        seq = open_sequence(path)
+        rows += run_sequence(f"rendered {path.name}", seq, log, icp=icp)
+        rendered[f"rendered {path.name}"] = _render_settings(path)
+        maps += map_rows(f"rendered {path.name}", seq, log)
     payload = {
         "environment": environment(),
         "rows": [asdict(r) for r in rows],
         "missing": missing,
         "anchors": [list(a) for a in ANCHORS],
+        "rendered": rendered,
+        "maps": maps,
     }
     md = markdown(payload)
     write_results(out, "bench_odometry", payload, md)
@@ -225,6 +272,18 @@ def run_bench(
         write_results(docs, "bench_odometry", payload, md)
         (Path(docs) / "bench_odometry.md").replace(Path(docs) / "odometry.md")
     return payload
+
+
+def _render_settings(path: Path) -> dict:
+    """What a rendered sequence is (from its sequence.json), for the report."""
+    import json
+
+    info_path = Path(path) / "sequence.json"
+    if not info_path.is_file():
+        return {}
+    info = json.loads(info_path.read_text())
+    keep = ("frames", "duration_s", "size", "spp", "lighting", "planting", "seed")
+    return {**{k: info[k] for k in keep if k in info}, "trajectory": info.get("trajectory", {})}
 
 
 # ---------------------------------------------------------------- report (a pure function of the payload)
@@ -264,32 +323,61 @@ def markdown(payload: dict) -> str:
         digits=3,
     )
     notes = "\n".join(f"- {r['sequence']}, {r['source']}: {r['note']}" for r in rows if r.get("note"))
+    renders = "\n".join(
+        f"- {name}: {info.get('frames')} frames over {info.get('duration_s')} s, {info.get('size')} px, "
+        f"{info.get('spp')} spp, {info.get('planting')} planting, {info.get('lighting')}, seed {info.get('seed')}, "
+        f"path {info.get('trajectory', {})}"
+        for name, info in payload.get("rendered", {}).items()
+    )
     verdict = _verdicts(rows)
+    maps = markdown_table(
+        payload.get("maps", []),
+        ["sequence", "poses", "ate_m", "surface_median_m", "surface_p90_m", "trunks_matched", "trunks_visible"],
+        [
+            "sequence",
+            "poses",
+            "ATE m (start)",
+            "map to true surface, median m",
+            "p90 m",
+            "trunks matched",
+            "of visible",
+        ],
+        digits=3,
+    )
     return f"""# Visual odometry: poses from the cameras themselves
 
 Written by `hawkstereo bench odometry` from docs/bench_odometry.json (do not edit the tables by hand).
 Machine: {env.get("processor", "?")}, {env.get("cpu_count", "?")} cores, shared with other jobs while measured
 (times are upper bounds); measured {env.get("date_utc", "?")}.
 
-## What `--poses vo` does
+## What `--poses vo` and `--poses vio` do
 
-`mapping/odometry.py`: GFTT corners on the left image spread over an 8x5 grid, tracked frame to frame by
-pyramidal KLT with a forward-backward check (1 px); each new landmark's depth from a KLT search into the
-right image on the same rectified row (within 1 px, positive disparity, forward-backward again); each frame's
-pose by `cv2.solvePnPRansac` (2 px) against the landmarks' world points, refined by LM on the inliers;
-a keyframe when the median image motion since the last one passes 25 px or fewer than 60 % of its landmarks
-are still tracked; at each keyframe a bundle adjustment over the last 6 keyframes in GTSAM
-(`GenericStereoFactor3D`, Huber, Levenberg-Marquardt, the oldest keyframe held). Frames between keyframes
-keep their pose relative to their keyframe, so later corrections carry to them. Lost tracking (fewer than
-15 PnP inliers) gives the frame a constant-velocity guess and a fresh keyframe, reported in
-`map.json` (`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
-`mapping/loops.py`: per keyframe ORB features with stereo depth and a 40x24 "tiny image"; candidates are
-older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up to a fifth of the
-view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40 inliers; accepted loops
-enter a GTSAM pose graph (`BetweenFactorPose3`), and a loop the solution cannot agree with (chi-square 99.9 %,
-6 dof) is dropped and reported. The world: the first true pose when the sequence has one (`hawkstereo map`,
-so maps are scored in the truth's frame); else levelled by the accelerometer's gravity where there is an IMU;
-else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so the start does not count.
+`mapping/odometry.py`: GFTT corners (sub-pixel) on the left image spread over an 8x5 grid, tracked frame to
+frame by pyramidal KLT with a forward-backward check (1 px), each KLT started where the predicted pose puts the
+landmark; each new landmark's depth from a KLT search into the right image on the same rectified row (within
+1 px, positive disparity, forward-backward again); each frame's pose by `cv2.solvePnPRansac` (2 px) against the
+landmarks' world points, refined by LM on the inliers; a keyframe when the median image motion since the last
+one passes 25 px or fewer than 60 % of its landmarks are still tracked; at each keyframe a bundle adjustment
+over the last 6 keyframes in GTSAM (`GenericStereoFactor3D`, Huber, Levenberg-Marquardt, the oldest keyframe
+held). Frames between keyframes keep their pose relative to their keyframe, so later corrections carry to them.
+Lost tracking (fewer than 15 PnP inliers) first tries a relocalisation by ORB + PnP against the last three
+keyframes, else the frame takes a predicted pose (the IMU's under `vio`; constant velocity, with the gyro's
+turn when there is an IMU, under `vo`) and a fresh keyframe; both are reported in `map.json`
+(`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
+`mapping/loops.py`: per keyframe upright ORB descriptors at its stereo corners and a 40x24 "tiny image";
+candidates are older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up
+to a fifth of the view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40
+inliers, the pose refined by a two-keyframe stereo BA whose GTSAM marginal covariance (x4, plus a floor)
+weights the loop in a GTSAM pose graph (`BetweenFactorPose3`); a loop the solution cannot agree with
+(chi-square 99.9 %, 6 dof) is dropped and reported. The world: the first true pose when the sequence has one
+(`hawkstereo map`, so maps are scored in the truth's frame); else levelled by the accelerometer's gravity
+where there is an IMU; else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so
+the start does not count.
+With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers the frames at 50-5000 Hz) the
+window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`:
+preintegration, the camera as the navigation frame through `T_body_camera`, velocities and biases estimated,
+priors on the held keyframe), the IMU predicts every frame's pose, and its factors span a tracking loss (the
+window is not cut there). `vo` with an IMU uses it only to level the start and to predict the gyroscope's turn.
 
 ## Measured
 
@@ -310,8 +398,17 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 
 {notes}
 
-{verdict}
+Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving).
+One smaller than 640x400 was rendered small to fit a 2-core session (`generate_sequence(..., size_scale=0.5)`
+with the settings below; `hawkstereo synth sequence` has no size option) and given with `--sequence`:
+{renders or "- none found"}
 
+The map with each pose source (`hawkstereo map`'s pipeline, fast preset for every source; the ATE here is the
+map's own, start-anchored, as `map.json` reports it; "visible": true trunks with true surface seen within 15 m,
+as `hawkstereo bench map` counts them):
+
+{maps}
+{verdict}
 ## Anchors (quoted, not measured)
 
 {anchors}
@@ -320,9 +417,10 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 {_missing(payload)}
 ## Not built yet
 
-- `vio`: IMU preintegration factors (GTSAM `CombinedImuFactor`, biases estimated) in the window. The IMU is
-  used today only to level the start by gravity and to predict each frame's turn by the gyroscope (which is
-  what keeps a 15 deg/frame turn tracked; tests/test_odometry.py), not to constrain the poses.
+- `vio` starts from a gravity-levelled first pose and the keyframe velocities of its first steps; there is
+  no separate visual-inertial initialisation (scale and gravity are known from stereo and the still start),
+  no camera-IMU time offset is estimated or applied, and the frames of a blackout before the second keyframe
+  keep constant-velocity guesses.
 - `--poses auto` does not fall back to `imu`/`icp` when the odometry finds no texture: it stops with the
   one-line error, and `--poses imu` or `icp` must be asked for.
 - Place recognition is a tiny image (no vocabulary): on a road every older keyframe looks alike (similarity
@@ -333,10 +431,10 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 def _verdicts(rows: list[dict]) -> str:
     lines = ["## Against the issue's targets", ""]
     for r in rows:
-        if r["source"] != "vo (no loops)" or r["ate_pct"] is None:
+        if r["source"] not in ("vo (no loops)", "vio (no loops)") or r["ate_pct"] is None:
             continue
         lines.append(
-            f"- {r['sequence']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
+            f"- {r['sequence']}, {r['source']}: ATE {r['ate_m']:.3f} m = {r['ate_pct']:.2f} % of {r['path_m']:.1f} m "
             f"(target without loops: 1 %{', Karlsruhe: 0.5 %' if 'Karlsruhe' in r['sequence'] else ''}); "
             f"{1 / r['s_per_frame']:.1f} frames/s at {r['size']} on this shared machine, "
             f"{1 / r['cpu_s_per_frame']:.1f} per CPU-second (target 10 frames/s at 640x400)"
@@ -344,10 +442,17 @@ def _verdicts(rows: list[dict]) -> str:
     base = {r["sequence"]: r for r in rows if r["source"].startswith("frame-to-frame")}
     for r in rows:
         b = base.get(r["sequence"])
-        if r["source"] == "vo" and b is not None and r["ate_m"] is not None and b["ate_m"] is not None:
+        if r["source"] == "vo" and "Karlsruhe" in r["sequence"] and r["ate_m"] is not None:
+            quoted = BASELINE_QUOTED["ate_m"]
+            lines.append(
+                f"- {r['sequence']}: vo {r['ate_m']:.3f} m is {'under' if r['ate_m'] < quoted else 'over'} the "
+                f"issue's quoted {quoted} m of a frame-to-frame ORB + PnP odometry (its own metric, not re-measured)"
+            )
+        if r["source"] in ("vo", "vio") and r["ate_pct"] is not None and b is not None and b["ate_m"] is not None:
             better = "beats" if r["ate_m"] < b["ate_m"] else "does not beat"
             lines.append(
-                f"- {r['sequence']}: vo {r['ate_m']:.3f} m {better} the frame-to-frame baseline {b['ate_m']:.3f} m"
+                f"- {r['sequence']}: {r['source']} {r['ate_m']:.3f} m {better} the frame-to-frame baseline "
+                f"{b['ate_m']:.3f} m"
             )
     return "\n".join(lines) + "\n"
 

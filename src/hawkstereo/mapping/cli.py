@@ -18,7 +18,7 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     "--poses",
     default="auto",
     show_default=True,
-    help="auto (truth/INS, else the cameras' visual odometry) | gt | vo | imu | icp | gt+icp | imu+icp",
+    help="auto (truth/INS, else vio where an IMU covers the frames, else vo) | gt | vio | vo | imu | icp | gt+icp | imu+icp",
 )
 @click.option(
     "--voxel",

@@ -24,31 +24,19 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.mapping.tracking import (
+    DEFAULT_CONFIG,
+    OdometryConfig,
+    bundle_adjust,
+    camera_matrix,
+    detect_corners,
+    solve_pnp,
+    stereo_match,
+    stereo_points,
+    track,
+)
 from hawkstereo.sequences.base import StereoSequence
 from hawkstereo.transforms import invert, make_pose
-
-
-@dataclass(frozen=True)
-class OdometryConfig:
-    max_features: int = 500  # corners kept per keyframe, over the whole image
-    grid: tuple[int, int] = (8, 5)  # columns x rows of cells the corners are spread over
-    quality: float = 0.005  # GFTT quality level (share of the strongest corner's response)
-    min_distance_px: int = 8
-    klt_window: int = 15
-    klt_levels: int = 3
-    stereo_levels: int = 4  # the right-image search reaches about 2^levels x window/2 px of disparity
-    fb_max_px: float = 1.0  # forward-backward KLT disagreement allowed
-    max_row_error_px: float = 1.0  # a stereo match must lie on the same rectified row
-    min_disparity_px: float = 0.5
-    ransac_px: float = 2.0
-    min_inliers: int = 15  # fewer PnP inliers than this: tracking is lost
-    min_stereo_features: int = 20  # a keyframe needs this many landmarks with depth
-    keyframe_parallax_px: float = 25.0  # median image motion since the keyframe that makes a new one
-    keyframe_track_ratio: float = 0.6  # or: fewer than this share of its landmarks still tracked
-    window: int = 6  # keyframes in the bundle adjustment
-    ba_iterations: int = 5
-    pixel_sigma: float = 1.0
-    still_px: float = 0.2  # median image motion below this: the camera is at rest
 
 
 @dataclass
@@ -56,204 +44,6 @@ class OdometryResult:
     poses: np.ndarray  # len(seq) x 4x4 world-from-camera, NaN for frames not estimated
     report: dict  # JSON-safe: keyframes, tracking losses, per-frame counts, loops, timing, warnings
     keyframes: list[int] = field(default_factory=list)
-
-
-# ---------------------------------------------------------------- features and stereo depth
-
-
-def detect_corners(image: np.ndarray, config: OdometryConfig, existing: np.ndarray | None = None) -> np.ndarray:
-    """GFTT corners spread over a grid (each cell gets its share), away from ``existing`` points. Nx2 float32."""
-    import cv2
-
-    h, w = image.shape
-    cols, rows = config.grid
-    per_cell = max(1, config.max_features // (cols * rows))
-    mask = np.full((h, w), 255, np.uint8)
-    if existing is not None and len(existing):
-        for x, y in np.round(existing).astype(int):
-            cv2.circle(mask, (int(x), int(y)), config.min_distance_px, 0, -1)
-    found = []
-    for r in range(rows):
-        for c in range(cols):
-            y0, y1, x0, x1 = r * h // rows, (r + 1) * h // rows, c * w // cols, (c + 1) * w // cols
-            have = 0 if existing is None else int(np.sum(_inside(existing, x0, y0, x1, y1)))
-            want = per_cell - have
-            if want <= 0:
-                continue
-            pts = cv2.goodFeaturesToTrack(
-                image[y0:y1, x0:x1],
-                want,
-                config.quality,
-                config.min_distance_px,
-                mask=mask[y0:y1, x0:x1],
-                blockSize=7,
-            )
-            if pts is not None:
-                found.append(pts.reshape(-1, 2) + [x0, y0])
-    return np.concatenate(found).astype(np.float32) if found else np.zeros((0, 2), np.float32)
-
-
-def _inside(pts: np.ndarray, x0, y0, x1, y1) -> np.ndarray:
-    return (pts[:, 0] >= x0) & (pts[:, 0] < x1) & (pts[:, 1] >= y0) & (pts[:, 1] < y1)
-
-
-def track(prev, cur, pts: np.ndarray, config: OdometryConfig, guess=None, levels=None):
-    """KLT from ``prev`` to ``cur`` with a forward-backward check: (points Nx2, ok N)."""
-    import cv2
-
-    if len(pts) == 0:
-        return pts.copy(), np.zeros(0, bool)
-    win = (config.klt_window, config.klt_window)
-    lv = config.klt_levels if levels is None else levels
-    crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.03)
-    p0 = pts.reshape(-1, 1, 2).astype(np.float32)
-    flags = 0
-    p1 = None
-    if guess is not None:
-        p1 = guess.reshape(-1, 1, 2).astype(np.float32).copy()
-        flags = cv2.OPTFLOW_USE_INITIAL_FLOW
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(prev, cur, p0, p1, winSize=win, maxLevel=lv, criteria=crit, flags=flags)
-    back, st2, _ = cv2.calcOpticalFlowPyrLK(
-        cur,
-        prev,
-        p1,
-        p0.copy(),
-        winSize=win,
-        maxLevel=lv,
-        criteria=crit,
-        flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )
-    p1, back = p1.reshape(-1, 2), back.reshape(-1, 2)
-    h, w = cur.shape
-    ok = (st.ravel() == 1) & (st2.ravel() == 1) & (np.linalg.norm(back - pts, axis=1) < config.fb_max_px)
-    ok &= (p1[:, 0] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] >= 0) & (p1[:, 1] <= h - 1)
-    return p1, ok
-
-
-def stereo_match(
-    left, right, pts: np.ndarray, calib: StereoCalibration, config: OdometryConfig, guess_d=None, levels=None
-):
-    """Right-image x of each left point by KLT along the rectified row: (u_right N, ok N).
-
-    Kept: forward-backward agreement, the match on the same row (within ``max_row_error_px``) and a
-    positive disparity of at least ``min_disparity_px`` (after ``doffs``)."""
-    if len(pts) == 0:
-        return np.zeros(0), np.zeros(0, bool)
-    guess = None
-    if guess_d is not None:  # a predicted disparity (NaN: none) starts the search there
-        shift = np.nan_to_num(np.asarray(guess_d, float) - calib.doffs, nan=0.0)
-        guess = pts - np.stack([shift, np.zeros_like(shift)], axis=1)
-    p_r, ok = track(left, right, pts, config, guess=guess, levels=config.stereo_levels if levels is None else levels)
-    ok &= np.abs(p_r[:, 1] - pts[:, 1]) <= config.max_row_error_px
-    disparity = pts[:, 0] - p_r[:, 0] + calib.doffs
-    ok &= disparity >= config.min_disparity_px
-    return p_r[:, 0], ok
-
-
-def stereo_points(pts: np.ndarray, u_right: np.ndarray, calib: StereoCalibration) -> np.ndarray:
-    """Camera-frame 3D points of left pixels and their right-image x (OpenCV axes)."""
-    d = pts[:, 0] - u_right + calib.doffs
-    z = calib.fx * calib.baseline_m / d
-    x = (pts[:, 0] - calib.cx) * z / calib.fx
-    y = (pts[:, 1] - calib.cy) * z / calib.fy
-    return np.stack([x, y, z], axis=1)
-
-
-def camera_matrix(calib: StereoCalibration) -> np.ndarray:
-    return np.array([[calib.fx, 0, calib.cx], [0, calib.fy, calib.cy], [0, 0, 1.0]])
-
-
-def solve_pnp(world: np.ndarray, pixels: np.ndarray, K: np.ndarray, guess: np.ndarray | None, ransac_px: float):
-    """World-from-camera pose of the view that sees ``world`` points at ``pixels``: (pose | None, inlier mask)."""
-    import cv2
-
-    n = len(world)
-    if n < 6:
-        return None, np.zeros(n, bool)
-    kwargs = {}
-    if guess is not None and np.isfinite(guess).all():
-        T_cw = invert(guess)
-        kwargs = {
-            "rvec": cv2.Rodrigues(T_cw[:3, :3])[0],
-            "tvec": T_cw[:3, 3].reshape(3, 1).copy(),
-            "useExtrinsicGuess": True,
-        }
-    ok, rvec, tvec, inl = cv2.solvePnPRansac(
-        world.astype(np.float64),
-        pixels.astype(np.float64),
-        K,
-        None,
-        iterationsCount=200,
-        reprojectionError=ransac_px,
-        confidence=0.999,
-        flags=cv2.SOLVEPNP_ITERATIVE,
-        **kwargs,
-    )
-    mask = np.zeros(n, bool)
-    if not ok or inl is None or len(inl) < 6:
-        return None, mask
-    mask[inl.ravel()] = True
-    rvec, tvec = cv2.solvePnPRefineLM(
-        world[mask].astype(np.float64), pixels[mask].astype(np.float64), K, None, rvec, tvec
-    )
-    R = cv2.Rodrigues(rvec)[0]
-    # inliers again under the refined pose
-    proj = (world @ R.T + tvec.ravel()).astype(np.float64)
-    front = proj[:, 2] > 1e-6
-    uv = (proj[:, :2] / np.where(front, proj[:, 2], 1.0)[:, None]) * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-    mask = front & (np.linalg.norm(uv - pixels, axis=1) <= ransac_px)
-    return invert(make_pose(R, tvec.ravel())), mask
-
-
-# ---------------------------------------------------------------- the windowed bundle adjustment
-
-
-def bundle_adjust(
-    kf_poses: dict[int, np.ndarray],
-    landmarks: dict[int, np.ndarray],
-    observations: list[tuple[int, int, float, float, float]],
-    calib: StereoCalibration,
-    fixed: int,
-    config: OdometryConfig,
-    covariance_of: int | None = None,
-) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict]:
-    """GTSAM Levenberg-Marquardt over keyframe poses and landmarks, stereo factors with a Huber loss.
-
-    ``observations``: (keyframe, landmark, u_left, u_right, v); keyframe ``fixed`` is held (the gauge).
-    Returns the refined poses, landmarks and {initial_error, final_error, factors}, with ``covariance``
-    (6x6, the marginal of keyframe ``covariance_of``) when asked."""
-    import gtsam
-    from gtsam.symbol_shorthand import L, X
-
-    K = gtsam.Cal3_S2Stereo(calib.fx, calib.fy, 0.0, calib.cx, calib.cy, calib.baseline_m)
-    huber = gtsam.noiseModel.mEstimator.Huber.Create(1.345)
-    noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, config.pixel_sigma))
-    graph = gtsam.NonlinearFactorGraph()
-    values = gtsam.Values()
-    for kf, T in kf_poses.items():
-        values.insert(X(kf), gtsam.Pose3(T))
-    graph.add(gtsam.PriorFactorPose3(X(fixed), gtsam.Pose3(kf_poses[fixed]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-    used = set()
-    for kf, lid, ul, ur, v in observations:
-        # GTSAM's stereo model shares cx between the views: the right x is taken back by doffs
-        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(ul, ur - calib.doffs, v), noise, X(kf), L(lid), K))
-        used.add(lid)
-    for lid in used:
-        values.insert(L(lid), gtsam.Point3(landmarks[lid]))
-    params = gtsam.LevenbergMarquardtParams()
-    params.setMaxIterations(config.ba_iterations)
-    optimiser = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
-    initial = graph.error(values)
-    result = optimiser.optimize()
-    poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
-    points = {lid: np.asarray(result.atPoint3(L(lid))) for lid in used}
-    info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
-    if covariance_of is not None:  # the pose's marginal covariance (GTSAM Pose3 tangent: rotation, translation)
-        info["covariance"] = gtsam.Marginals(graph, result).marginalCovariance(X(covariance_of))
-    return poses, points, info
-
-
-# ---------------------------------------------------------------- the world frame
 
 
 def initial_pose(seq: StereoSequence, first: int, imu: bool):
@@ -295,6 +85,10 @@ class _Tracker:
         self.kf_pts: dict[int, np.ndarray] = {}  # landmark -> its pixel in the current keyframe
         self.prev_left = None
         self.ba = []
+        self.segment_start = 0  # the keyframe tracking last (re)started at
+        self.inertial = None  # visual-inertial: {"imu", "params", "times"}, and per keyframe velocity and bias
+        self.kf_vel: dict[int, np.ndarray] = {}
+        self.kf_bias: dict = {}
 
     def make_keyframe(self, frame: int, left, right, pose: np.ndarray) -> int:
         """Stereo measurements of the tracked landmarks, new corners in the empty cells, a BA over the window.
@@ -331,7 +125,8 @@ class _Tracker:
 
     def _window_ba(self):
         cfg = self.config
-        kfs = list(range(max(0, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
+        # a restart shares no landmark with the keyframes before it: the window starts there
+        kfs = list(range(max(self.segment_start, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
         counts: dict[int, int] = {}
         for kf in kfs:
             for lid, *_ in self.obs[kf]:
@@ -339,12 +134,51 @@ class _Tracker:
         observations = [(kf, lid, ul, ur, v) for kf in kfs for lid, ul, ur, v in self.obs[kf] if counts[lid] >= 2]
         if len(observations) < 2 * cfg.min_stereo_features:
             return
+        inertial = self._inertial_factors(kfs) if self.inertial is not None else None
         poses, points, info = bundle_adjust(
-            {kf: self.kf_pose[kf] for kf in kfs}, self.landmarks, observations, self.calib, kfs[0], cfg
+            {kf: self.kf_pose[kf] for kf in kfs},
+            self.landmarks,
+            observations,
+            self.calib,
+            kfs[0],
+            cfg,
+            inertial=inertial,
         )
         self.kf_pose.update(poses)
         self.landmarks.update(points)
+        if inertial is not None:
+            self.kf_vel.update(info.pop("velocity"))
+            self.kf_bias.update(info.pop("bias"))
         self.ba.append({"keyframe": self.kf_frame[kfs[-1]], "keyframes": len(kfs), **info})
+
+    def _inertial_factors(self, kfs: list[int]) -> dict:
+        """IMU preintegration between the window's consecutive keyframes; a keyframe new to the inertial state
+        starts with the velocity of its step from the one before and that one's bias."""
+        import gtsam
+
+        from hawkstereo.mapping.inertial import preintegrate
+
+        imu, params, times = self.inertial["imu"], self.inertial["params"], self.inertial["times"]
+        for a, b in zip(kfs[:-1], kfs[1:]):
+            if b not in self.kf_vel:
+                dt = max((times[self.kf_frame[b]] - times[self.kf_frame[a]]) * 1e-9, 1e-3)
+                self.kf_vel[b] = (self.kf_pose[b][:3, 3] - self.kf_pose[a][:3, 3]) / dt
+                self.kf_vel.setdefault(a, self.kf_vel[b].copy())
+                self.kf_bias[b] = self.kf_bias.get(a, gtsam.imuBias.ConstantBias())
+                self.kf_bias.setdefault(a, self.kf_bias[b])
+        factors = [
+            (
+                a,
+                b,
+                preintegrate(imu, int(times[self.kf_frame[a]]), int(times[self.kf_frame[b]]), params, self.kf_bias[a]),
+            )
+            for a, b in zip(kfs[:-1], kfs[1:])
+        ]
+        return {
+            "factors": factors,
+            "velocity": {k: self.kf_vel[k] for k in kfs},
+            "bias": {k: self.kf_bias[k] for k in kfs},
+        }
 
 
 def estimate_trajectory(
@@ -354,13 +188,14 @@ def estimate_trajectory(
     imu: bool = False,
     loops: bool = True,
     progress=None,
-    config: OdometryConfig = OdometryConfig(),
+    config: OdometryConfig = DEFAULT_CONFIG,
     anchor: tuple[int, np.ndarray] | None = None,
+    vio: bool = False,
 ) -> OdometryResult:
     """Stereo visual odometry over ``indices`` (default every frame) of ``seq``; loop closure when ``loops``.
 
     ``imu``: level the start by the accelerometer's gravity and predict each frame's turn by the gyroscope
-    (the visual-inertial fusion, IMU factors in the BA, is not built). ``anchor`` (frame,
+    (``vio`` adds IMU preintegration factors between keyframes to the BA, biases estimated). ``anchor`` (frame,
     world-from-camera): the whole trajectory is moved rigidly so that frame has that pose (the first
     true pose, to score maps in the truth's frame).
     ``progress()`` is called after each frame. Raises HawkStereoError when no frame has texture enough
@@ -369,7 +204,9 @@ def estimate_trajectory(
     if not idx:
         raise HawkStereoError(f"{seq.root}: no frames selected for visual odometry")
     t0 = time.perf_counter()
-    run = _Run(seq, config, imu, loops)
+    run = _Run(seq, config, imu or vio, loops)
+    if vio:
+        run.tr.inertial = _inertial_setup(seq, idx)
     unreadable = []
     with ThreadPoolExecutor(max_workers=1) as pool:  # the next pair is read (and rectified) while this one is tracked
         pending = pool.submit(seq.read, idx[0])
@@ -401,10 +238,12 @@ def estimate_trajectory(
         poses = np.asarray(anchor[1], float) @ invert(poses[anchor[0]]) @ poses
         run.world_note = f"anchored at the true pose of frame {anchor[0]}"
     warnings = list(run.notes)
-    if run.losses:
+    guessed = [x["frame"] for x in run.losses if "relocalised_to" not in x]
+    if guessed:
         warnings.append(
-            f"tracking lost at {len(run.losses)} frame(s) ({', '.join(str(x['frame']) for x in run.losses[:10])}): "
-            "their poses are constant-velocity guesses and the trajectory after them may be offset"
+            f"tracking lost at {len(guessed)} frame(s) ({', '.join(map(str, guessed[:10]))}) and not relocalised: "
+            f"their poses are {'the IMU' if run.tr.inertial else 'constant-velocity'} predictions and the "
+            "trajectory after them may be offset"
         )
     moving = [r for r in run.frames if "parallax_px" in r]
     if moving and run.still == len(moving):
@@ -419,12 +258,13 @@ def estimate_trajectory(
     elapsed = time.perf_counter() - t0
     report = {
         "method": "stereo VO: GFTT+KLT, PnP-RANSAC to keyframe landmarks, GTSAM windowed stereo BA"
+        + (" with IMU preintegration (CombinedImuFactor)" if vio else "")
         + (", loop closure (GTSAM pose graph)" if loops else ""),
         "world": run.world_note,
         "frames": len(idx),
         "frames_estimated": int(len(run.rel)),
         "keyframes": [int(f) for f in tr.kf_frame],
-        "tracking_losses": run.losses,
+        "tracking_losses": run.losses,  # with relocalised_to (a keyframe's frame) where ORB + PnP found the pose
         "unreadable": unreadable,
         "per_frame": run.frames,
         "still_frames": int(run.still),
@@ -437,6 +277,22 @@ def estimate_trajectory(
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
     }
     return OdometryResult(poses, report, list(tr.kf_frame))
+
+
+def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
+    from hawkstereo.mapping.inertial import RATE_HZ, covers, imu_params, rate_hz
+
+    if seq.imu is not None and len(seq.imu) >= 2 and not RATE_HZ[0] <= rate_hz(seq.imu) <= RATE_HZ[1]:
+        raise HawkStereoError(
+            f"{seq.root}: the IMU logs at {rate_hz(seq.imu):.1f} Hz, outside {RATE_HZ[0]:g}-{RATE_HZ[1]:g} Hz: "
+            "check its time stamps (ns?) or use --poses vo"
+        )
+    if not covers(seq.imu, seq.times_ns[idx]):
+        raise HawkStereoError(
+            f"{seq.root}: visual-inertial odometry needs IMU samples covering the frames; "
+            "this sequence has none there (use --poses vo)"
+        )
+    return {"imu": seq.imu, "params": imu_params(seq.T_body_camera), "times": seq.times_ns}
 
 
 class _Run:
@@ -461,10 +317,10 @@ class _Run:
                 self.gyro = imu_attitude(seq).poses
             except HawkStereoError as exc:
                 self.notes.append(f"gyro not used to predict the motion: {exc}")
-        if loops:
-            from hawkstereo.mapping.loops import LoopDetector
+        from hawkstereo.mapping.loops import LoopDetector
 
-            self.detector = LoopDetector(seq.calib)
+        # keyframe descriptors serve relocalisation after a loss, and loop closure when asked
+        self.detector = LoopDetector(seq.calib, search=loops)
 
     def step(self, k: int, left, right):
         row = {"frame": k, "tracked": 0, "inliers": 0, "keyframe": False}
@@ -494,7 +350,7 @@ class _Run:
         if self.last is None:
             pose, self.world_note = initial_pose(self.seq, k, self.imu)
         else:
-            pose = _constant_velocity(self.last, self.before)
+            pose = self._guess(k)
         tr.pts, tr.ids = np.zeros((0, 2), np.float32), np.zeros(0, int)
         corners = detect_corners(left, cfg)
         u_r, ok = stereo_match(left, right, corners, self.seq.calib, cfg)
@@ -502,7 +358,11 @@ class _Run:
         self.max_stereo = max(self.max_stereo, n)
         row["stereo"] = n
         if self.last is not None and (reason or n < cfg.min_stereo_features):
-            self.losses.append({"frame": k, "reason": reason or f"{n} stereo corners (need {cfg.min_stereo_features})"})
+            loss = {"frame": k, "reason": reason or f"{n} stereo corners (need {cfg.min_stereo_features})"}
+            found = self._relocalise(k, left, corners[ok], u_r[ok]) if n >= cfg.min_stereo_features else None
+            if found is not None:  # ORB matches to a recent keyframe span what KLT could not
+                pose, loss["relocalised_to"], loss["inliers"] = found
+            self.losses.append(loss)
         if n < cfg.min_stereo_features:
             row["status"] = "no texture"
             tr.prev_left = None
@@ -511,6 +371,8 @@ class _Run:
                 self.before, self.last = self.last, pose
                 row["status"] = "no texture: constant-velocity guess"
             return
+        if tr.inertial is None:  # with the IMU the window's inertial factors span the restart
+            tr.segment_start = len(tr.kf_frame)
         self._keyframe(k, left, right, pose)
         row.update(keyframe=True, status="start" if reason is None and not self.losses else "restart")
 
@@ -552,13 +414,40 @@ class _Run:
         self.before, self.last = self.last, pose
         tr.prev_left = left
 
+    def _relocalise(self, k, left, pixels, u_r):
+        """This frame's pose from ORB + PnP against the last few keyframes: (pose, keyframe's frame, inliers)."""
+        cur = self.detector.describe(-1, k, left, pixels=pixels, points=stereo_points(pixels, u_r, self.seq.calib))
+        found = self.detector.relocalise(cur)
+        if found is None:
+            return None
+        kf, T, inliers = found
+        return self.tr.kf_pose[kf] @ T, self.tr.kf_frame[kf], inliers
+
     def _guess(self, k: int) -> np.ndarray | None:
-        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead."""
+        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead; with
+        ``vio``, the IMU's prediction from the last keyframe's pose, velocity and bias."""
+        predicted = self._imu_prediction(k)
+        if predicted is not None:
+            return predicted
         guess = _constant_velocity(self.last, self.before)
         if guess is not None and self.gyro is not None and self.prev_frame is not None:
             turn = invert(self.gyro[self.prev_frame]) @ self.gyro[k]  # camera rotation between the frames
             guess = make_pose(self.last[:3, :3] @ turn[:3, :3], guess[:3, 3])
         return guess
+
+    def _imu_prediction(self, k: int) -> np.ndarray | None:
+        tr = self.tr
+        if tr.inertial is None or not tr.kf_frame or (len(tr.kf_frame) - 1) not in tr.kf_vel:
+            return None
+        import gtsam
+
+        from hawkstereo.mapping.inertial import preintegrate
+
+        kf = len(tr.kf_frame) - 1
+        times = tr.inertial["times"]
+        pim = preintegrate(tr.inertial["imu"], int(times[tr.kf_frame[kf]]), int(times[k]), tr.inertial["params"])
+        state = gtsam.NavState(gtsam.Pose3(tr.kf_pose[kf]), np.asarray(tr.kf_vel[kf], float))
+        return pim.predict(state, tr.kf_bias[kf]).pose().matrix()
 
     def _predict(self, world: np.ndarray, pose: np.ndarray | None) -> np.ndarray | None:
         """Pixels of the landmarks under a pose (the tracks' own positions where one falls outside)."""
