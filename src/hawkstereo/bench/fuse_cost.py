@@ -146,6 +146,15 @@ def flatness(rows: list[dict]) -> dict:
     return {k: curve[-1][k] / curve[0][k] for k in COST_KEYS if k in curve[0] and k in curve[-1] and curve[0][k] > 0}
 
 
+SLOW_KEYS = ("frame", "voxels", "blocks", "fuse_cpu_ms", "integrate_cpu_ms", "tsdf_cpu_ms", "fuse_ms")
+
+
+def slowest_frames(rows: list[dict], count: int = 8) -> list[dict]:
+    """The ``count`` frames of the largest fusion CPU time, in frame order."""
+    top = sorted(rows, key=lambda r: -r.get("fuse_cpu_ms", 0.0))[:count]
+    return [{k: r.get(k) for k in SLOW_KEYS} for r in sorted(top, key=lambda r: r["frame"])]
+
+
 CURVE_COLUMNS = (
     ("frames", "frames"),
     ("voxels_m", "voxels (M) at the end"),
@@ -178,6 +187,8 @@ def fuse_cost_markdown(payload: dict, command: str) -> str:
             f"{payload['reach_m']:.1f} m reach). Medians over each tenth of the frames:\n",
             markdown_table(payload["curve"], [k for k, _ in CURVE_COLUMNS], [h for _, h in CURVE_COLUMNS], digits=2),
             f"\nLast tenth over first tenth (1.00 = flat): {flat}.\n",
+            "\nThe slowest frames: where a hash map outgrew its capacity and rehashed (Open3D doubles it):\n",
+            markdown_table(slowest_frames(payload["rows"]), list(SLOW_KEYS), digits=0),
             "\nWhich engine lies nearer the true surface (24 ray-cast frames 0.2 m apart, statistical outlier "
             "removal on each, distances to the noise-free surface):\n",
             markdown_table(
@@ -209,14 +220,16 @@ def fuse_cost_plot(payload: dict, path: Path) -> None:
         ("rays_cpu_ms", "2D rays (occupancy)"),
         ("tsdf_cpu_ms", "VoxelBlockGrid TSDF (mesh)"),
     )
-    for key, label in labels:
+    for i, (key, label) in enumerate(labels):
         if all(key in r for r in rows):
-            ax.plot(v, [r[key] for r in rows], ".", ms=2, alpha=0.4)
+            colour = f"C{i}"
+            ax.plot(v, [r[key] for r in rows], ".", ms=2, alpha=0.4, color=colour)
             curve = payload["curve"]
-            ax.plot([c["voxels_m"] for c in curve], [c[key] for c in curve], "-", lw=2, label=label)
+            ax.plot([c["voxels_m"] for c in curve], [c[key] for c in curve], "-", lw=2, label=label, color=colour)
     ax.set_xlabel("voxels in the map (millions)")
     ax.set_ylabel("CPU ms per frame (all threads)")
-    ax.set_ylim(bottom=0)
+    # the rehash frames (up to minutes) would flatten the curve: they are listed in the markdown instead
+    ax.set_ylim(0, 3 * max(c.get("fuse_cpu_ms", 0.0) for c in payload["curve"]))
     ax.legend(fontsize=8)
     ax.set_title("per-frame cost")
     mem.plot(v, [r["map_mb"] for r in rows], label="VoxelMap hash map")
