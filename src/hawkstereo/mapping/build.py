@@ -159,7 +159,8 @@ def _process(seq: StereoSequence, k: int, config: MapConfig):
     eta = result.disparity_fine.eta
     sigma = result.depth_sigma_m if config.gate.use_pixel_sigma else None
     cloud = frame_cloud(result.depth_m, result.calib, left, config.gate, eta, sigma_m=sigma)
-    return cloud, {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density, "shape": left.shape[:2]}
+    return cloud, info
 
 
 def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=None) -> MapResult:
@@ -198,6 +199,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 _tick(progress)
                 continue
             start = time.perf_counter()
+            calib = _sized(seq.calib, info.pop("shape"))  # free space and the mesh draw the frame's image
             pose = _chain_prior(k, used, prior, last, before) if use_icp else prior[k]
             if not np.isfinite(pose).all():
                 skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": f"no {source} pose at this time"})
@@ -227,10 +229,10 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m, pose[:3, 3])
             if config.carve_range_m > 0:
-                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, seq.calib, config.carve_range_m)
+                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, config.carve_range_m)
             rays.add(pose[:3, 3], world)
             if tsdf is not None:
-                tsdf.integrate(cloud.xyz, cloud.intensity, pose, seq.calib)
+                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose
@@ -257,6 +259,15 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     return MapResult(
         xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud, rays, tsdf
     )
+
+
+def _sized(calib, shape):
+    """The calibration with the frame's size, where the recording's calibration does not give it (Karlsruhe)."""
+    if calib.width and calib.height:
+        return calib
+    from dataclasses import replace
+
+    return replace(calib, width=int(shape[1]), height=int(shape[0]))
 
 
 def _tick(progress):

@@ -40,9 +40,9 @@ class FreeRays:
         c = o3d.core
         self._hash = c.HashMap(capacity, c.int32, (2,), c.float32, (1,), c.Device("CPU:0"))
 
-    def add(self, camera_xyz: np.ndarray, points_world: np.ndarray, low_m: float = 0.3) -> int:
-        """One frame: the cells crossed by the last stretch of each ray, where it is at most ``low_m`` above
-        the point it ends on, with the ray's height there. A ray that ends on the ground crosses the cells
+    def add(self, camera_xyz: np.ndarray, points_world: np.ndarray, low_m: float = 0.3, range_m: float = 20.0) -> int:
+        """One frame: the cells crossed by the last stretch of each ray (to points within ``range_m``), where
+        it is at most ``low_m`` above the point it ends on, with the ray's height there. A ray that ends on the ground crosses the cells
         before it low, where a standing obstacle would have stopped it; one that ends on a box's top or in a
         crown stays high over what lies under it, and proves nothing there."""
         import open3d as o3d
@@ -52,6 +52,11 @@ class FreeRays:
         c = self.cell_m
         cam = np.asarray(camera_xyz, np.float64)
         p = np.asarray(points_world, np.float64)[::3]  # a frame puts many points in each cell: a third will do
+        # beyond range_m a stereo depth is known to decimetres, and a ray's last stretch is metres long (74 m
+        # reach on Karlsruhe: 56 M samples a frame)
+        p = p[np.hypot(p[:, 0] - camera_xyz[0], p[:, 1] - camera_xyz[1]) <= range_m]
+        if not len(p):
+            return 0
         cells = np.floor(p[:, :2] / c).astype(np.int64)
         key = (cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF)
         order = np.lexsort((p[:, 2], key))  # one ray per end cell: to its lowest point
