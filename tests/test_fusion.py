@@ -160,3 +160,35 @@ def test_a_match_behind_the_wall_from_a_hovering_camera_is_contradicted():
         carve(moved, p, cam, np.full(len(cam), 0.01), calib, carve_range_m=10.0)
     far = transform_points(invert(pose), moved.points(2, carve=False)[0])[:, 2] > 5
     assert far.sum() > 0 and moved.carved() == 0
+
+
+def test_fuse_cost_summaries_on_hand_written_rows():
+    from hawkstereo.bench.fuse_cost import flatness, fuse_cost_curve, slowest_frames
+
+    rows = [
+        {"frame": k, "voxels": 100 * (k + 1), "fuse_cpu_ms": 10.0 + k, "map_mb": 1.0, "rss_mb": 2.0} for k in range(21)
+    ]
+    rows[7]["fuse_cpu_ms"] = 500.0  # a rehash
+    curve = fuse_cost_curve(rows, bins=4)  # frame 0 (no map to look up) left out: 20 rows, 5 a stretch
+    assert [c["frames"] for c in curve] == ["1-5", "6-10", "11-15", "16-20"]
+    assert curve[0]["fuse_cpu_ms"] == 13.0 and curve[1]["fuse_cpu_ms"] == 19.0  # medians: the rehash is one
+    assert curve[-1]["voxels_m"] == 2100 / 1e6
+    assert flatness(rows)["fuse_cpu_ms"] == pytest.approx(29.5 / 11.5)  # ten stretches of two frames
+    assert [r["frame"] for r in slowest_frames(rows, 2)] == [7, 20]
+
+
+def test_committed_fuse_cost_and_nav_reports_are_their_json():
+    import json
+    from pathlib import Path
+
+    from hawkstereo.bench.fuse_cost import fuse_cost_markdown
+    from hawkstereo.bench.map_nav import nav_markdown
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    fuse = json.loads((docs / "map_fuse_cost.json").read_text())
+    text = (docs / "map_fuse_cost.md").read_text()
+    assert fuse_cost_markdown(fuse, text.split("`")[1]) == text
+    assert fuse["rows"][-1]["voxels"] >= 10_000_000 and max(fuse["flatness"].values()) < 1.25
+    nav = json.loads((docs / "map_nav.json").read_text())
+    text = (docs / "map_nav.md").read_text()
+    assert nav_markdown(nav, text.split("`")[1]) == text
