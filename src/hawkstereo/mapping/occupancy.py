@@ -42,9 +42,9 @@ class FreeRays:
 
     def add(self, camera_xyz: np.ndarray, points_world: np.ndarray, low_m: float = 0.3, range_m: float = 20.0) -> int:
         """One frame: the cells crossed by the last stretch of each ray (to points within ``range_m``), where
-        it is at most ``low_m`` above the point it ends on, with the ray's height there. A ray that ends on the ground crosses the cells
-        before it low, where a standing obstacle would have stopped it; one that ends on a box's top or in a
-        crown stays high over what lies under it, and proves nothing there."""
+        it is at most ``low_m`` above the point it ends on, with the ray's height there. A ray that ends on
+        the ground crosses the cells before it low, where a standing obstacle would have stopped it; one that
+        ends on a box's top or in a crown stays high over what lies under it, and proves nothing there."""
         import open3d as o3d
 
         if len(points_world) == 0:
