@@ -173,7 +173,7 @@ def _process(seq: StereoSequence, k: int, config: MapConfig, gate: CloudGate):
     eta = result.disparity_fine.eta
     sigma = result.depth_sigma_m if gate.use_pixel_sigma or gate.max_sigma else None
     cloud = frame_cloud(result.depth_m, result.calib, left, gate, eta, sigma_m=sigma)
-    info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density}
+    info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density, "shape": left.shape[:2]}
     return cloud, {**info, "warnings": result.warnings}  # map.json carries them per frame (issue 20)
 
 
@@ -236,6 +236,8 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                 _tick(progress)
                 continue
             start = time.perf_counter()
+            shape = info.pop("shape")  # free space and the mesh draw the frame's image: it needs a size (Karlsruhe)
+            calib = seq.calib if seq.calib.size else seq.calib.with_image_size(shape[1], shape[0])
             pose = _chain_prior(k, used, prior, last, before) if use_icp else prior[k]
             if not np.isfinite(pose).all():
                 skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": f"no {source} pose at this time"})
@@ -257,10 +259,10 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m, pose[:3, 3])
             if config.carve_range_m > 0:
-                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, seq.calib, config.carve_range_m)
+                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, config.carve_range_m)
             rays.add(pose[:3, 3], world)
             if tsdf is not None:
-                tsdf.integrate(cloud.xyz, cloud.intensity, pose, seq.calib)
+                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose

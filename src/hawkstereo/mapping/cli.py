@@ -18,7 +18,8 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     "--poses",
     default="auto",
     show_default=True,
-    help="auto (truth/INS, else vio where an IMU covers the frames, else vo) | gt | vio | vo | imu | icp | gt+icp | imu+icp",
+    help="auto (truth/INS, else vio where an IMU covers the frames, else vo) | gt | vio | vo | imu | icp | gt+icp "
+    "| imu+icp",
 )
 @click.option(
     "--voxel",
@@ -45,6 +46,17 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     is_flag=True,
     help="gate and weight points by the pipeline's per-pixel depth sigma instead of the range limit alone",
 )
+@click.option(
+    "--carve-range",
+    "carve_range_m",
+    type=click.FloatRange(min=0, max=100),
+    default=8.0,
+    show_default=True,
+    help="free space: each frame's rays remove map voxels they pass through up to this range (m); 0 = off",
+)
+@click.option(
+    "--mesh/--no-mesh", default=True, show_default=True, help="a TSDF of the frames, meshed into map_mesh.ply"
+)
 @frames_option
 @click.option("--trunks", is_flag=True, help="find tree trunks (trunks.csv) and score them against truth if any")
 @click.option("--consistency", is_flag=True, help="residual of each frame against the map before it (slower)")
@@ -66,6 +78,8 @@ def map_command(
     max_relative_sigma,
     sigma_d_px,
     pixel_sigma,
+    carve_range_m,
+    mesh,
     frames,
     trunks,
     consistency,
@@ -95,6 +109,8 @@ def map_command(
         min_frames=min_frames,
         frames=frames,
         consistency=consistency,
+        carve_range_m=carve_range_m,
+        mesh=mesh,
     )
     columns = (
         TextColumn("{task.description}"),
