@@ -30,7 +30,7 @@ def test_pipeline_table_and_the_x2_cost_are_the_committed_run():
     rows = payload["rows"]
     assert markdown_table(rows, COLUMNS) in (ROOT / "docs" / "foundation.md").read_text()
     match = {(r["matcher"], r["upscale"]): r["match_ms"] for r in rows}
-    x2 = match[("sgbm-3way", "bicubic")] / match[("sgbm-3way", "none")]
-    phrase = f"costs {x2:.1f}x the matching time"
+    sgbm, three_way = (match[(m, "bicubic")] / match[(m, "none")] for m in ("sgbm", "sgbm-3way"))
     for doc in ("README.md", "docs/foundation.md"):
-        assert phrase in " ".join((ROOT / doc).read_text().split()), doc
+        assert f"costs {sgbm:.1f}x the matching time" in " ".join((ROOT / doc).read_text().split()), doc
+    assert f"({three_way:.1f}x for SGBM 3-way" in " ".join((ROOT / "docs" / "foundation.md").read_text().split())
