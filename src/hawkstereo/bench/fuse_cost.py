@@ -253,33 +253,21 @@ def engine_accuracy(*, frames: int = 24, step_m: float = 0.2, voxel_m: float = 0
     """Which engine's points lie nearer the true surface: the voxel centroids (two-frame rule, with and without
     free space) or the TSDF's zero crossings (weight >= 2), on a ray-cast pass along the row (1 m up, looking
     across it, ``step_m`` a frame, stereo noise sigma_d 0.25 px). Truth: the noise-free depth, back-projected."""
-    from hawkstereo.geometry import backproject
-    from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.clouds import CloudGate
     from hawkstereo.mapping.evaluate import surface_distance
     from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
     from hawkstereo.mapping.mesh import TsdfMesh
-    from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
+    from hawkstereo.synth.raycast import camera, noisy_pass, orchard_row
     from hawkstereo.transforms import transform_points
 
-    calib, gate = camera(), CloudGate()
-    reach = max_range_m(calib, gate)
-    scene = orchard_row(20.0, seed=seed).scene()
-    rng = np.random.default_rng(seed)
+    calib = camera()
     vmap, tsdf, truth = VoxelMap(voxel_m), TsdfMesh(voxel_m), []
-    for k in range(frames):
-        pose = looking((5.0 + k * step_m, 0.0, 1.0), 90.0, 10.0)
-        exact = depth_image(scene, calib, pose)
-        z = stereo_noise(exact, calib, gate.sigma_d_px, rng)
-        keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach)
-        r, c = np.nonzero(keep)
-        cam = backproject(r, c, z[r, c], calib)
-        sigma = z[r, c].astype(np.float64) ** 2 * gate.sigma_d_px / (calib.fx * calib.baseline_m)
-        vmap.integrate(transform_points(pose, cam), np.full(len(cam), 128.0), sigma, pose[:3, 3])
-        carve(vmap, pose, cam, sigma, calib)
-        tsdf.integrate(cam, np.full(len(cam), 128.0), pose, calib)
-        r, c = np.nonzero(np.isfinite(exact) & (exact <= reach))
-        truth.append(transform_points(pose, backproject(r, c, exact[r, c], calib))[::4])
+    for f in noisy_pass(orchard_row(20.0, seed=seed), frames, step_m, seed, CloudGate()):
+        vmap.integrate(transform_points(f.pose, f.cam), np.full(len(f.cam), 128.0), f.sigma_m, f.pose[:3, 3])
+        carve(vmap, f.pose, f.cam, f.sigma_m, calib)
+        tsdf.integrate(f.cam, np.full(len(f.cam), 128.0), f.pose, calib)
+        truth.append(f.exact_world[::4])
     truth = np.concatenate(truth)
     rows = []
     for name, xyz in (

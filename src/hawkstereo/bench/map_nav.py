@@ -22,37 +22,23 @@ REAL = (
 def raycast_occupancy(*, frames: int = 24, step_m: float = 0.2, seed: int = 0) -> dict:
     """The grid of a noisy ray-cast pass (the map's points after the two-frame rule and free space) scored
     against the grid of the same pass's exact depth."""
-    from hawkstereo.geometry import backproject
-    from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.clouds import CloudGate
     from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
     from hawkstereo.mapping.occupancy import FreeRays, occupancy_grid, score_occupancy
-    from hawkstereo.synth.raycast import camera, depth_image, looking, orchard_row, stereo_noise
+    from hawkstereo.synth.raycast import camera, noisy_pass, orchard_row
     from hawkstereo.transforms import transform_points
 
-    calib, gate = camera(), CloudGate()
-    reach = max_range_m(calib, gate)
-    orchard = orchard_row(20.0, seed=seed)
-    scene = orchard.scene()
-    rng = np.random.default_rng(seed)
+    calib, orchard = camera(), orchard_row(20.0, seed=seed)
     vmap, rays, true_rays, truth, cams = VoxelMap(0.05), FreeRays(0.1), FreeRays(0.1), [], []
-    for k in range(frames):
-        pose = looking((5.0 + k * step_m, 0.0, 1.0), 90.0, 10.0)
-        exact = depth_image(scene, calib, pose)
-        z = stereo_noise(exact, calib, gate.sigma_d_px, rng)
-        keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach)
-        r, c = np.nonzero(keep)
-        cam = backproject(r, c, z[r, c], calib)
-        world = transform_points(pose, cam)
-        sigma = z[r, c].astype(np.float64) ** 2 * gate.sigma_d_px / (calib.fx * calib.baseline_m)
-        vmap.integrate(world, np.full(len(cam), 128.0), sigma, pose[:3, 3])
-        carve(vmap, pose, cam, sigma, calib)
-        rays.add(pose[:3, 3], world)
-        r, c = np.nonzero(np.isfinite(exact) & (exact <= reach))
-        exact_world = transform_points(pose, backproject(r, c, exact[r, c], calib))
-        true_rays.add(pose[:3, 3], exact_world)
-        truth.append(exact_world)
-        cams.append(pose[:3, 3])
+    for f in noisy_pass(orchard, frames, step_m, seed, CloudGate()):
+        world = transform_points(f.pose, f.cam)
+        vmap.integrate(world, np.full(len(f.cam), 128.0), f.sigma_m, f.pose[:3, 3])
+        carve(vmap, f.pose, f.cam, f.sigma_m, calib)
+        rays.add(f.pose[:3, 3], world)
+        true_rays.add(f.pose[:3, 3], f.exact_world)
+        truth.append(f.exact_world)
+        cams.append(f.pose[:3, 3])
     xyz = vmap.points(2)[0]
     xyz = xyz[remove_outliers(xyz)]
     cams = np.array(cams)

@@ -111,3 +111,32 @@ def stereo_noise(depth: np.ndarray, calib: StereoCalibration, sigma_d_px: float,
     with np.errstate(divide="ignore", invalid="ignore"):
         d = fb / depth + rng.normal(0, sigma_d_px, depth.shape)
         return np.where(d > 0, fb / d, np.nan).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class PassFrame:
+    pose: np.ndarray  # 4x4 world-from-camera
+    cam: np.ndarray  # Nx3 noisy, gated points in the camera frame
+    sigma_m: np.ndarray  # N depth standard deviations (the stereo model's)
+    exact_world: np.ndarray  # the noise-free depth's points within reach, world frame
+
+
+def noisy_pass(orchard: RaycastOrchard, frames: int, step_m: float, seed: int, gate):
+    """A camera 1 m up driving along the row (5 m + ``step_m`` a frame, looking across it, 10 deg down), each
+    frame's depth ray-cast exactly, then given stereo noise and gated as the map's clouds are (``gate``:
+    `mapping.clouds.CloudGate`): what the fusion benchmarks feed the map, with its exact truth."""
+    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.clouds import max_range_m
+    from hawkstereo.transforms import transform_points
+
+    calib, scene, rng = camera(), orchard.scene(), np.random.default_rng(seed)
+    reach = max_range_m(calib, gate)
+    for k in range(frames):
+        pose = looking((5.0 + k * step_m, 0.0, 1.0), 90.0, 10.0)
+        exact = depth_image(scene, calib, pose)
+        z = stereo_noise(exact, calib, gate.sigma_d_px, rng)
+        r, c = np.nonzero(np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach))
+        sigma = z[r, c].astype(np.float64) ** 2 * gate.sigma_d_px / (calib.fx * calib.baseline_m)
+        cam = backproject(r, c, z[r, c], calib)
+        r, c = np.nonzero(np.isfinite(exact) & (exact <= reach))
+        yield PassFrame(pose, cam, sigma, transform_points(pose, backproject(r, c, exact[r, c], calib)))
