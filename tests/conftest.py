@@ -1,5 +1,6 @@
 """Shared fixtures: the bundled Motorcycle pair (always there) and the shared data folder (may not be)."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -48,3 +49,30 @@ MEASURED_MARGIN = 0.10  # a headline score may move 10 % either way before its t
 def measured(value: float, rel: float = MEASURED_MARGIN):
     """``pytest.approx`` around a measured number: ``assert bad3 == measured(11.25)``."""
     return pytest.approx(value, rel=rel)
+
+
+# ---------------------------------------------------------------- fuzzing (test_fuzz_readers, test_fuzz_issue20)
+# CI runs a fixed, derandomised set; HAWKSTEREO_FUZZ_EXAMPLES=2000 hunts longer with fresh random cases.
+_HUNT = os.environ.get("HAWKSTEREO_FUZZ_EXAMPLES")
+
+
+def fuzz_settings():
+    from hypothesis import HealthCheck, settings
+
+    return settings(
+        max_examples=int(_HUNT or 40),
+        deadline=None,
+        derandomize=not _HUNT,
+        suppress_health_check=[HealthCheck.too_slow],
+    )
+
+
+def json_values(max_leaves: int = 20, max_list: int = 4):
+    """Any JSON value a careless or hostile file may hold where an object or a matrix belongs."""
+    from hypothesis import strategies as st
+
+    return st.recursive(
+        st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
+        lambda inner: st.lists(inner, max_size=max_list) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
+        max_leaves=max_leaves,
+    )

@@ -4,29 +4,22 @@ implausible calibration always warns, a plausible one never does."""
 
 import json
 import math
-import os
 import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
+from conftest import fuzz_settings, json_values
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.calib_checks import MAX_BASELINE_M, MAX_FOCAL_RATIO, MIN_BASELINE_M, problems
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
 
-_HUNT = os.environ.get("HAWKSTEREO_FUZZ_EXAMPLES")
-FUZZ = settings(
-    max_examples=int(_HUNT or 40), deadline=None, derandomize=not _HUNT, suppress_health_check=[HealthCheck.too_slow]
-)
-JSON = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=5) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-    max_leaves=24,
-)
+FUZZ = fuzz_settings()
+JSON = json_values(max_leaves=24, max_list=5)
 FIELDS = st.sampled_from(["T_body_camera", "frame_times_s", "trajectory"])
 
 

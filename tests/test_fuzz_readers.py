@@ -1,31 +1,23 @@
 """Hypothesis over the new readers' inputs: whatever the bytes, only HawkStereoError escapes."""
 
-import os
 import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 
 from bagtools import stereo_frames, write_bag
+from conftest import fuzz_settings, json_values
 from hawkstereo.calib_formats import load_calibration, load_raw_calibration, load_ros_camera_yaml
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.sequences import open_sequence
 from hawkstereo.sequences.rosbag import decode_image
 
-# CI runs a fixed, derandomised set; HAWKSTEREO_FUZZ_EXAMPLES=2000 hunts longer with fresh random cases.
-_HUNT = os.environ.get("HAWKSTEREO_FUZZ_EXAMPLES")
-FUZZ = settings(
-    max_examples=int(_HUNT or 40), deadline=None, derandomize=not _HUNT, suppress_health_check=[HealthCheck.too_slow]
-)
-JSON = st.recursive(
-    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=4),
-    max_leaves=20,
-)
+FUZZ = fuzz_settings()
+JSON = json_values(max_leaves=20, max_list=4)
 
 
 def _only_our_error(fn, *args, **kwargs):
