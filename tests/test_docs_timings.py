@@ -1,4 +1,4 @@
-"""The timings quoted in README.md and docs/ are the committed benchmark JSON's numbers (re-derived here)."""
+"""The timings and odometry figures quoted in README.md and docs/ are the committed benchmark JSON's numbers."""
 
 import json
 from pathlib import Path
@@ -34,3 +34,12 @@ def test_pipeline_table_and_the_x2_cost_are_the_committed_run():
     for doc in ("README.md", "docs/foundation.md"):
         assert f"costs {sgbm:.1f}x the matching time" in " ".join((ROOT / doc).read_text().split()), doc
     assert f"({three_way:.1f}x for SGBM 3-way" in " ".join((ROOT / "docs" / "foundation.md").read_text().split())
+
+
+def test_readme_odometry_headline_is_the_committed_run():
+    rows = {r["source"]: r for r in _payload("bench_odometry")["rows"] if r["sequence"].startswith("Karlsruhe")}
+    vo, base = rows["vo"], rows["frame-to-frame ORB+PnP (baseline)"]
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    ate = f"ATE {vo['ate_m']:.3f} m ({vo['ate_pct']:.2f} % of the path)"
+    assert f"drive of {vo['path_m']:.1f} m reaches {ate}" in readme
+    assert f"ORB+PnP baseline on the same frames {base['ate_m']:.3f} m" in readme
