@@ -166,12 +166,6 @@ def table(rows: list[dict]) -> str:
     return markdown_table(rows, TABLE_COLUMNS)
 
 
-def finite_median(values) -> float | None:
-    """Median of the finite values; None (JSON null, not NaN) when there are none (`depth`'s median depth)."""
-    finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if finite.size else None
-
-
 def load_pairs(dataset: Path) -> tuple[list[GTPair], list[str]]:
     """The GT pairs of the shared data root, or of a dataset folder / a folder of them; and the load errors."""
     from hawkstereo import datasets

@@ -126,3 +126,9 @@ def ranging_stats(perceived_m: np.ndarray, true_m: float) -> dict:
         "mean_m": float(values.mean()),
         "n": int(values.size),
     }
+
+
+def finite_median(values) -> float | None:
+    """Median of the finite values; None (JSON null, not NaN) when there are none (`depth`'s median depth)."""
+    finite = values[np.isfinite(values)]
+    return float(np.median(finite)) if finite.size else None

@@ -159,15 +159,15 @@ def depth_summary(result, written: dict, settings, calibration_file=None) -> dic
     What was written (points, density, warnings, files), the depth's median, per-stage timings, what the
     pipeline ran (``pipeline``: its stages, disparity and uncertainty sources) and the run record
     (`settings.run_record`: the settings and the calibration's file, format and geometry)."""
+    from hawkstereo.metrics import finite_median
     from hawkstereo.settings import run_record
     from hawkstereo.warnlog import logged
 
-    finite = result.depth_m[np.isfinite(result.depth_m)]
     return {
         **written,
         # what the calibration's plausibility check said when it was read (`calib_checks`; issue 20)
         "calibration_warnings": [w for w in logged() if w["check"].startswith("calibration")],
-        "median_depth_m": float(np.median(finite)) if finite.size else None,
+        "median_depth_m": finite_median(result.depth_m),
         "timings_s": result.timings_s,
         "pipeline": result.config,
         **run_record(settings, result.calib, calibration_file),

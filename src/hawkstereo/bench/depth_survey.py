@@ -78,8 +78,8 @@ def survey_pair(case: Case, out_dir: Path, enhance: str, upscale: str, matcher: 
 
     from hawkstereo.calib_formats import load_calibration
     from hawkstereo.errors import HawkStereoError
-    from hawkstereo.evaluation import finite_median
     from hawkstereo.imageio import read_grey
+    from hawkstereo.metrics import finite_median
     from hawkstereo.outputs import DEPTH_FILES, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.presets import DEFAULT_PRESET

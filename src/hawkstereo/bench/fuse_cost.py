@@ -18,17 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
+# the engine-accuracy table (`engine_accuracy`), in the fuse-cost and the nav report alike: (field, header)
+ACCURACY_COLUMNS = (
+    ("engine", "engine"),
+    ("median_m", "median (m)"),
+    ("p90_m", "p90 (m)"),
+    ("within_0.1m", "share within 10 cm"),
+    ("points", "points"),
+)
 BINS = 10  # the curve is reported as medians over this many equal stretches of frames
 
 
 def _rss_mb() -> float:
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
+    from hawkstereo.mapping.report import process_memory_mb
+
+    rss = process_memory_mb("VmRSS")
+    return float("nan") if rss is None else rss
 
 
 def _timed(fn, *args):
@@ -175,6 +180,12 @@ CURVE_COLUMNS = (
 )
 
 
+def accuracy_table(rows: list[dict]) -> str:
+    from hawkstereo.report import markdown_table
+
+    return markdown_table(rows, [k for k, _ in ACCURACY_COLUMNS], [h for _, h in ACCURACY_COLUMNS], digits=3)
+
+
 def fuse_cost_markdown(payload: dict, command: str) -> str:
     from hawkstereo.report import markdown_table
 
@@ -191,12 +202,7 @@ def fuse_cost_markdown(payload: dict, command: str) -> str:
             markdown_table(slowest_frames(payload["rows"]), list(SLOW_KEYS), digits=0),
             "\nWhich engine lies nearer the true surface (24 ray-cast frames 0.2 m apart, statistical outlier "
             "removal on each, distances to the noise-free surface):\n",
-            markdown_table(
-                payload["accuracy"],
-                ["engine", "median_m", "p90_m", "within_0.1m", "points"],
-                ["engine", "median (m)", "p90 (m)", "share within 10 cm", "points"],
-                digits=3,
-            ),
+            accuracy_table(payload["accuracy"]),
         ]
     )
 

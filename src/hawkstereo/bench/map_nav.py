@@ -120,6 +120,7 @@ def run_nav(data_root: Path, log=print) -> dict:
 
 
 def nav_markdown(payload: dict, command: str) -> str:
+    from hawkstereo.bench.fuse_cost import accuracy_table
     from hawkstereo.report import markdown_table
 
     occ = payload["occupancy"]
@@ -127,12 +128,7 @@ def nav_markdown(payload: dict, command: str) -> str:
         "# Map for navigation: engines, occupancy, real recordings\n",
         f"`{command}`\n",
         "## Engines against the true surface (24 ray-cast frames 0.2 m apart, sigma_d 0.25 px)\n",
-        markdown_table(
-            payload["accuracy"],
-            ["engine", "median_m", "p90_m", "within_0.1m", "points"],
-            ["engine", "median (m)", "p90 (m)", "share within 10 cm", "points"],
-            digits=3,
-        ),
+        accuracy_table(payload["accuracy"]),
         "\n## Occupancy grid of the same pass against the grid of its exact depth (10 cm cells)\n",
         markdown_table(
             [occ],

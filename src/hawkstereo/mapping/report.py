@@ -15,16 +15,23 @@ from hawkstereo.mapping.export import render_views, write_las, write_open3d_clou
 from hawkstereo.sequences.base import StereoSequence
 
 
-def peak_memory_mb() -> float:
-    """Peak resident memory of this process so far. Linux's VmHWM, not ru_maxrss: a child's
-    ru_maxrss includes the memory of the parent it was forked from (a benchmark's 2 GB)."""
+def process_memory_mb(field: str) -> float | None:
+    """A memory figure of this process from Linux's /proc/self/status (``VmHWM`` peak, ``VmRSS`` now), MB;
+    None where there is no such file."""
     try:
         for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith("VmHWM:"):
+            if line.startswith(f"{field}:"):
                 return int(line.split()[1]) / 1024.0
     except OSError:
         pass
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return None
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process so far. Linux's VmHWM, not ru_maxrss: a child's
+    ru_maxrss includes the memory of the parent it was forked from (a benchmark's 2 GB)."""
+    peak = process_memory_mb("VmHWM")
+    return peak if peak is not None else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def map_warnings(result: MapResult) -> list[dict]:
