@@ -208,10 +208,15 @@ def generate_sequence(
     layout = make_layout(seed, planting)
     scene = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=max_bounces)
     sensor = SensorModel()
-    rng = np.random.default_rng([seed, 5])
     with Progress(disable=not progress) as bar:
         task = bar.add_task("rendering sequence", total=frames)
         for i, T in enumerate(poses):
+            names = [out_dir / "left" / f"{i:06d}.png", out_dir / "right" / f"{i:06d}.png"]
+            names += [out_dir / "depth" / f"{i:06d}.npy"] if write_depth else []
+            if all(n.is_file() for n in names):  # resume: a frame costs minutes at 32 spp; files are written atomically
+                bar.advance(task)
+                continue
+            rng = np.random.default_rng([seed, 5, i])  # per frame, so a resumed render gives the same frames
             left = render_radiance(scene, T, calib, spp=spp, seed=2 * i)
             right = render_radiance(scene, right_pose(T, calib.baseline_m), calib, spp=spp, seed=2 * i + 1)
             exposure = sensor.auto_exposure(left)
@@ -222,10 +227,10 @@ def generate_sequence(
             else:
                 img_l = sensor.capture(left, exposure, rng)
                 img_r = sensor.capture(right, exposure, rng)
-            write_image(out_dir / "left" / f"{i:06d}.png", img_l)
-            write_image(out_dir / "right" / f"{i:06d}.png", img_r)
+            write_image(names[0], img_l)
+            write_image(names[1], img_r)
             if write_depth:
-                write_npy(out_dir / "depth" / f"{i:06d}.npy", render_depth(scene, T, calib))
+                write_npy(names[2], render_depth(scene, T, calib))
             bar.advance(task)
     write_middlebury_calib(calib, out_dir / "calib.txt")
     t_ns = lambda t: int(round(t * 1e9))  # noqa: E731
