@@ -46,13 +46,16 @@ class SequenceCase:
         return f"{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}_spp{self.spp}"
 
 
+# the two heights alternate, so a run stopped part-way (a sequence costs about 15 minutes to render at 32 spp
+# on 2 idle cores) has checkpointed both the UAV and the ground pass
 SYNTHETIC = tuple(
     SequenceCase(p, light, h, seed=1 if h == 3.0 else 2)
-    for h in (3.0, 1.0)
     for p in ("orderly", "disorderly")
     for light in ("noon", "mixed")
+    for h in (3.0, 1.0)
 )
-SCALE_CASE = SequenceCase("orderly", "noon", 3.0, frames=100, seed=0, depth=False)
+# the scale rows measure time and memory, not accuracy: 4 spp renders them in a fifth of the time
+SCALE_CASE = SequenceCase("orderly", "noon", 3.0, frames=100, seed=0, depth=False, spp=4)
 SCALE_FRAMES = (10, 30, 100)
 METHODS = (  # (name, preset, enhance, upscale, fovea_px); matcher SGBM unless the preset says otherwise
     ("Raw", None, "none", "none", None),
@@ -61,7 +64,7 @@ METHODS = (  # (name, preset, enhance, upscale, fovea_px); matcher SGBM unless t
     ("SR+HE", None, "he", "srresnet", None),
     ("hawk preset (default)", "hawk", None, None, None),
 )
-POSES = ("gt", "imu", "imu+icp")
+POSES = ("gt", "imu", "imu+icp", "vo", "vio")
 REAL = (
     ("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro", ("gt", "imu", "imu+icp")),
     ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023", ("gt", "gt+icp")),
@@ -249,6 +252,7 @@ MEAN_KEYS = (
     "time_s",
 )
 POSE_KEYS = ("sequence", "poses", "ate_m", "ate_deg", "rpe_m", "rpe_deg", "surface_median_m", "surface_p90_m")
+POSE_TRUNK_KEYS = ("trunks_matched", "trunks_visible")  # rows before 2026-12-17 scored no trunks off truth poses
 REAL_KEYS = (
     "sequence",
     "poses",
@@ -312,6 +316,10 @@ def trunk_distance_table(tables_6_7: dict, within_m: float = TRUNK_RANGE_M) -> s
     return markdown_table(rows, headers) + "\n" + "\n".join(lines) + "\n"
 
 
+def pose_keys(rows: list[dict]) -> list[str]:
+    return list(POSE_KEYS) + [k for k in POSE_TRUNK_KEYS if rows and all(k in r for r in rows)]
+
+
 def report_markdown(payload: dict) -> str:
     from hawkstereo.mapping.trunks import trunks_markdown
     from hawkstereo.report import markdown_table
@@ -323,7 +331,7 @@ def report_markdown(payload: dict) -> str:
         "\nMeans over sequences:\n",
         markdown_table(method_means(payload["methods"]), ["method", "sequences", *MEAN_KEYS], digits=3),
         "\n## Pose sources (Raw)\n",
-        markdown_table(payload["poses"], list(POSE_KEYS), digits=3),
+        markdown_table(payload["poses"], pose_keys(payload["poses"]), digits=3),
     ]
     if payload.get("tables_6_7"):
         sequence = next(iter(payload["tables_6_7"])).split(", ", 1)[0]
@@ -362,7 +370,7 @@ def _synthetic_runs(payload: dict, case: SequenceCase, cache: Path, methods, sho
             slug = re.sub(r"[^A-Za-z0-9+]+", "_", method[0]).strip("_")
             write_map_outputs(out / "maps" / f"{case.name}_{slug}", seq, result, summary, found)
     for poses in POSES[1:]:
-        _, summary, _ = run_map(seq, methods[0], poses, trunks=False, truth_xyz=truth)
+        _, summary, _ = run_map(seq, methods[0], poses, trunks=True, truth_xyz=truth)
         payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))
         log(f"{case.name} poses {poses}: {payload['poses'][-1]}")
     payload["poses"].append(next(r for r in payload["methods"] if r["sequence"] == case.name))
@@ -392,15 +400,15 @@ def run_bench(
     out = Path(out)
     payload = {"methods": [], "poses": [], "real": [], "scale": [], "tables_6_7": {}}
     shown = [cases[0], next((c for c in cases if c.height_m < 2), cases[-1])]  # maps and Tables 6-7 kept for these
+    payload["real"] = _real_runs(data_root, log)  # first: it needs no rendering
     for case in cases:
         _synthetic_runs(payload, case, cache, methods, shown, out, log)
+        payload["cases"] = [asdict(c) for c in cases if any(r["sequence"] == c.name for r in payload["methods"])]
         write_results(out, "map", payload, report_markdown(payload))  # checkpoint after each sequence
-    payload["real"] = _real_runs(data_root, log)
     if scale:
         path = ensure_sequence(SCALE_CASE, cache)
         payload["scale"] = [scale_row(path, n, out) for n in SCALE_FRAMES]
         log(f"scale: {payload['scale']}")
-    payload["cases"] = [asdict(c) for c in cases]
     write_results(out, "map", payload, report_markdown(payload))
     return payload
 
