@@ -128,8 +128,8 @@ def test_tiled_stitching_has_no_seams():
     view = np.zeros((150, 230), np.uint8)
     out = tiled_match(fake, view, view, max_disparity=10)
     assert out.shape == view.shape and np.all(out == np.float32(3.5)) and fake.calls > 4
-    with pytest.raises(HawkStereoError, match="larger than the image"):
-        tiled_match(fake, view[:50], view[:50], max_disparity=10)
+    small = tiled_match(fake, view[:50], view[:50], max_disparity=10)  # lower than a tile: padded, not refused
+    assert small.shape == (50, 230) and np.all(small == np.float32(3.5))
     with pytest.raises(HawkStereoError, match="no room"):
         tiled_match(fake, view, view, max_disparity=60)
 

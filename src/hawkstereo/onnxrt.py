@@ -7,6 +7,30 @@ from pathlib import Path
 
 from hawkstereo.errors import HawkStereoError
 
+SPIN = False  # idle intra-op threads sleep instead of spinning: on cores shared with other work, measured
+# quicker per HITNet tile (docs/presets_learned.md, `hawkstereo bench presets --learned`)
+
+
+def session_options(threads: int | None = None, spin: bool = SPIN, arena: bool = True, level: str = "all"):
+    """onnxruntime session options of every learned stage: ``threads`` intra-op threads (one inter-op),
+    spinning, the CPU memory arena, and the graph optimisation level (basic | extended | all)."""
+    import onnxruntime as ort
+
+    levels = {
+        "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC,
+        "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+        "all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL,
+    }
+    options = ort.SessionOptions()
+    options.log_severity_level = 3
+    options.graph_optimization_level = levels[level]
+    options.enable_cpu_mem_arena = arena
+    options.add_session_config_entry("session.intra_op.allow_spinning", "1" if spin else "0")
+    if threads:
+        options.intra_op_num_threads = threads
+        options.inter_op_num_threads = 1
+    return options
+
 
 @lru_cache(maxsize=8)
 def onnx_session(path: str, what: str, threads: int | None = None):
@@ -18,13 +42,8 @@ def onnx_session(path: str, what: str, threads: int | None = None):
     p = Path(path)
     if not p.is_file():
         raise HawkStereoError(f"{what} not found: {p}")
-    options = ort.SessionOptions()
-    options.log_severity_level = 3
-    if threads:
-        options.intra_op_num_threads = threads
-        options.inter_op_num_threads = 1
     try:
-        return ort.InferenceSession(str(p), sess_options=options, providers=["CPUExecutionProvider"])
+        return ort.InferenceSession(str(p), sess_options=session_options(threads), providers=["CPUExecutionProvider"])
     except Exception as exc:  # onnxruntime raises its own exception types
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise HawkStereoError(f"cannot load {what} {p}: {first}") from None

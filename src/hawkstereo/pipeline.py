@@ -17,6 +17,7 @@ from hawkstereo.settings import PipelineSettings
 from hawkstereo.stereo import MATCHERS
 from hawkstereo.types import Disparity
 from hawkstereo.upscale import UPSCALERS
+from hawkstereo.warnlog import stage_notes
 
 
 @dataclass
@@ -192,24 +193,26 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
     source_names = [matcher]
     extra = {}
-    if fovea_px is not None:
-        fine, native, source, extra = _foveated_match(
-            match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
-        )
-        source_names = [matcher, f"{fovea_matcher}@x{fine.eta:g}"]
-        timings.setdefault("upscale", 0.0)
-    else:
-        u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
-        fine_calib = calib.scaled(eta) if eta != 1.0 else calib
-        values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
-        values = np.asarray(values, dtype=np.float32)
-        if values.shape != u_left.shape:
-            raise HawkStereoError(f"matcher '{matcher}' returned a {values.shape} map for {u_left.shape} views")
-        fine = Disparity(values, eta)
-        native = fine.to_native(left.shape)
-        source = np.zeros(left.shape, np.int8)
-        if eta != 1.0:
-            source_names = [f"{matcher}@x{eta:g}"]
+    with stage_notes() as noted:  # e.g. a learned matcher that served a wide range on a coarser grid
+        if fovea_px is not None:
+            fine, native, source, extra = _foveated_match(
+                match_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
+            )
+            source_names = [matcher, f"{fovea_matcher}@x{fine.eta:g}"]
+            timings.setdefault("upscale", 0.0)
+        else:
+            u_left, u_right, eta = timed("upscale", upscale_fn, e_left, e_right)
+            fine_calib = calib.scaled(eta) if eta != 1.0 else calib
+            values = timed("match", match_fn, u_left, u_right, calib=fine_calib, eta=eta, params=matcher_params)
+            values = np.asarray(values, dtype=np.float32)
+            if values.shape != u_left.shape:
+                raise HawkStereoError(f"matcher '{matcher}' returned a {values.shape} map for {u_left.shape} views")
+            fine = Disparity(values, eta)
+            native = fine.to_native(left.shape)
+            source = np.zeros(left.shape, np.int8)
+            if eta != 1.0:
+                source_names = [f"{matcher}@x{eta:g}"]
+    early_warnings += [checks.warning(n["check"], n["message"]) for n in noted]
     if postprocess != "none":
         native_params = None if fovea_px is not None and learned_coarse else matcher_params
         values = timed(
@@ -300,14 +303,15 @@ def _learned(fn) -> bool:
 
 
 def _split_params(params: dict | None, learned_coarse: bool, same_matcher: bool) -> tuple[dict | None, dict | None]:
-    """(whole-frame, deep fovea) matcher parameters: a learned whole-frame matcher gets only ``lr_check``."""
-    from hawkstereo.stereo.learned import LR_CHECK
+    """(whole-frame, deep fovea) matcher parameters: a learned whole-frame matcher gets only its own
+    (``lr_check``; ``scale`` and ``overlap`` of hitnet-tiled), the deep fovea's classic matcher the rest."""
+    from hawkstereo.stereo.learned import PARAMS
 
     if not learned_coarse:
         return params, params if same_matcher else None
     params = params or {}
-    learned = {k: v for k, v in params.items() if k == LR_CHECK}
-    return learned or None, {k: v for k, v in params.items() if k != LR_CHECK} or None
+    learned = {k: v for k, v in params.items() if k in PARAMS}
+    return learned or None, {k: v for k, v in params.items() if k not in PARAMS} or None
 
 
 FOVEA_TILE = 32  # native px: the deep fovea super-resolves and matches only tiles holding far-field pixels

@@ -9,11 +9,32 @@ the command (`capture`), the command `note`s what its results carry, and at its 
 from __future__ import annotations
 
 import sys
+import threading
 import warnings
 from collections import Counter
 from contextlib import contextmanager
 
 _LOG: list[dict] | None = None  # the open log of this process's command; None outside the CLI
+_STAGE = threading.local()  # the notes of the stages running in this thread (`stage_notes`)
+
+
+def stage_note(check: str, message: str) -> None:
+    """A stage's warning about its own result (e.g. a learned matcher run on a coarser grid than asked), for
+    the pipeline to carry in its ``warnings`` (and so in summary.json); dropped outside `stage_notes`."""
+    notes = getattr(_STAGE, "notes", None)
+    if notes is not None and not any(n["check"] == check and n["message"] == message for n in notes):
+        notes.append({"check": check, "message": message})
+
+
+@contextmanager
+def stage_notes():
+    """Collect this thread's `stage_note`s (each once) into the yielded list while the block runs."""
+    previous = getattr(_STAGE, "notes", None)
+    _STAGE.notes = found = []
+    try:
+        yield found
+    finally:
+        _STAGE.notes = previous
 
 
 def count_line(found) -> str | None:

@@ -705,14 +705,28 @@ def run_benchmark(
 @click.option("--write-table", is_flag=True, help="write src/hawkstereo/uncertainty_table.json")
 @click.option("--smoke", is_flag=True, help="two pairs, few candidates (a test of the benchmark)")
 @click.option(
+    "--learned",
+    is_flag=True,
+    help="instead: best's tile plans on wide-range pairs, onnxruntime options, INT8, HITNet only where SGBM 3-way "
+    "is unsure (bench_presets_learned.json; --docs defaults to docs/presets_learned.md)",
+)
+@click.option(
     "--synthetic",
     type=click.Path(file_okay=False, path_type=Path),
     default=Path("data/synth_orchard"),
     show_default=True,
     help="datasets of `hawkstereo synth orchard` (searched recursively), the second set of pairs",
 )
-def bench_presets_command(data, repeats, out, docs, write_table, smoke, synthetic):
+def bench_presets_command(data, repeats, out, docs, write_table, smoke, learned, synthetic):
     """Choose the presets by measurement on every GT pair; calibrate the depth uncertainty, leave-one-out."""
+    if learned:
+        from hawkstereo.bench import presets_learned
+
+        if docs == Path("docs/presets.md"):
+            docs = Path("docs/presets_learned.md")
+        progress = lambda line: click.echo(line, err=True)  # noqa: E731
+        click.echo(presets_learned.run(data, out, None if smoke else docs, repeats, progress, smoke))
+        return
     click.echo(
         run_benchmark(
             data,

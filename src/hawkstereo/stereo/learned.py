@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import threading
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -216,6 +217,67 @@ def _matcher(path: str) -> OnnxStereoMatcher:
 # ---------------------------------------------------------------- tiles at the image's own resolution
 
 TILE_OVERLAP = 32  # px of overlap between neighbouring tiles, blended linearly (no seams)
+TILE_PAD = 4  # px of left margin beyond the largest disparity
+MIN_ROOM = 16  # px a tile must give beyond its margin and overlap, or it cannot stitch at all
+MIN_STEP = 64  # px of new output each further tile must give at full resolution; a wider range is matched on a
+# coarser grid (the cost grows as 1 / step: 272 px in a 320 px tile would step 12 px, 25x the tiles of a 60 px range)
+PARAMS = ("lr_check", "scale", "overlap")  # hitnet-tiled's parameters (scale 0 = automatic)
+
+
+@dataclass(frozen=True)
+class TilePlan:
+    """How ``hitnet-tiled`` matches one pair: on the grid ``scale`` x the input (1 = its own resolution),
+    the disparity range there, the overlap, and why not at full resolution (None: full quality)."""
+
+    scale: float
+    max_disparity: float
+    overlap: int
+    reason: str | None = None
+
+    def margin(self) -> int:
+        return int(np.ceil(self.max_disparity)) + TILE_PAD
+
+
+def _fits(max_disparity: float, overlap: int, tile_w: int, room: int) -> bool:
+    return int(np.ceil(max_disparity)) + TILE_PAD + overlap <= tile_w - room
+
+
+def plan_tiles(max_disparity: float, tile_w: int, scale: float | None = None, overlap: int = TILE_OVERLAP) -> TilePlan:
+    """The grid a fixed-width network's tiles run on: the input's own when the range leaves each further tile
+    ``MIN_STEP`` px of new output, else the finest of 1/2, 1/4, ... that does, with the reason it is coarser.
+
+    ``scale`` forces the grid (a one-line refusal when the range then leaves no room in the tile).
+    """
+    if not np.isfinite(max_disparity) or max_disparity <= 0:
+        raise HawkStereoError(f"hitnet-tiled needs a positive disparity range, got {max_disparity:g} px")
+    if not 0 <= overlap <= tile_w // 2:
+        raise HawkStereoError(
+            f"hitnet-tiled: overlap={overlap} px does not fit a {tile_w} px wide tile; use 0-{tile_w // 2}"
+        )
+    if scale is not None:
+        if not 0 < scale <= 1:
+            raise HawkStereoError(
+                f"hitnet-tiled: scale={scale:g} is not a grid in (0, 1]; use 1, 0.5, 0.25 or 0 (automatic)"
+            )
+        if not _fits(max_disparity * scale, overlap, tile_w, MIN_ROOM):
+            raise HawkStereoError(
+                f"the disparity range {max_disparity:g} px (x{scale:g}: {max_disparity * scale:.0f} px) and a "
+                f"{overlap} px "
+                f"overlap leave no room in a {tile_w} px wide tile; use scale=0 (automatic), a coarser scale or a "
+                "narrower range (the calibration's vmax/ndisp)"
+            )
+        return TilePlan(scale, max_disparity * scale, overlap)
+    s = 1.0
+    while not _fits(max_disparity * s, overlap, tile_w, MIN_STEP) and max_disparity * s > 1:
+        s /= 2  # a range that needs a grid this coarse is wider than any image it could belong to
+    reason = None
+    if s < 1:
+        reason = (
+            f"the disparity range {max_disparity:g} px leaves a {tile_w} px wide tile of the learned matcher "
+            f"less than {MIN_STEP} px of new output at full resolution; matched at 1/{1 / s:g} resolution "
+            "(disparities scaled back up; bad-3 cost measured in docs/presets_learned.md)"
+        )
+    return TilePlan(s, max_disparity * s, overlap, reason)
 
 
 def _starts(length: int, tile: int, lead: int, overlap: int) -> list[int]:
@@ -237,59 +299,110 @@ def _ramp(n: int, start: int, stop: int, fade_in: bool, fade_out: bool, width: i
     w[start:stop] = 1.0
     x = np.arange(n, dtype=np.float32)
     if fade_in:
-        w *= np.clip((x - start + 1) / width, 0.0, 1.0)
+        w *= np.clip((x - start + 1) / max(width, 1), 0.0, 1.0)
     if fade_out:
-        w *= np.clip((stop - x) / width, 0.0, 1.0)
+        w *= np.clip((stop - x) / max(width, 1), 0.0, 1.0)
     return w
 
 
+def tile_windows(h: int, w: int, tile_h: int, tile_w: int, margin: int, overlap: int) -> list[tuple[int, int]]:
+    """The (y0, x0) of every window `tiled_match` runs on an h x w pair (padded up to one tile when smaller)."""
+    return [
+        (y0, x0)
+        for y0 in _starts(max(h, tile_h), tile_h, 0, overlap)
+        for x0 in _starts(max(w, tile_w), tile_w, margin, overlap)
+    ]
+
+
 def tiled_match(
-    matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray, max_disparity: float, overlap: int = TILE_OVERLAP
+    matcher: OnnxStereoMatcher,
+    left: np.ndarray,
+    right: np.ndarray,
+    max_disparity: float,
+    overlap: int = TILE_OVERLAP,
+    skip=None,
 ) -> np.ndarray:
     """Run a fixed-size network on overlapping windows of the pair at its own resolution, and stitch.
 
     A left pixel at x matches the right view at x - d, so each window's output starts ``margin`` px
     in from its left edge (``margin`` >= the largest disparity, so every match lies inside the window);
     the first window of a row starts at the image border. Overlaps are blended with linear weights.
+    A pair smaller than one tile is padded (edge pixels repeated, right and bottom) and cropped back.
+    ``skip(y0, x0)``: True for windows not run (their pixels NaN where no other window covers them).
     """
     if matcher.height is None or matcher.width is None:
         return matcher(left, right)
     th, tw = matcher.height, matcher.width
     h, w = left.shape
     if h < th or w < tw:
-        raise HawkStereoError(
-            f"the tile {tw}x{th} px of the learned matcher is larger than the image {w}x{h} px; "
-            "use --matcher hitnet (the whole frame resized to the network) for images this small"
-        )
-    margin = int(np.ceil(max_disparity)) + 4
-    if margin + overlap >= tw - 16:
+        pad = dict(top=0, bottom=max(th - h, 0), left=0, right=max(tw - w, 0), borderType=cv2.BORDER_REPLICATE)
+        a, b = cv2.copyMakeBorder(left, **pad), cv2.copyMakeBorder(right, **pad)
+        return tiled_match(matcher, a, b, max_disparity, overlap, skip)[:h, :w].copy()
+    if not _fits(max_disparity, overlap, tw, MIN_ROOM):
         raise HawkStereoError(
             f"the disparity range {max_disparity:g} px leaves no room in a {tw} px wide tile; "
-            "use --matcher hitnet (resized) or a narrower range (the calibration's vmax/ndisp)"
+            "use scale=0 (automatic: a coarser grid), --matcher hitnet (resized) or a narrower range"
         )
+    margin = int(np.ceil(max_disparity)) + TILE_PAD
     acc = np.zeros((h, w), np.float64)
     wsum = np.zeros((h, w), np.float64)
-    ys = _starts(h, th, 0, overlap)
-    xs = _starts(w, tw, margin, overlap)
-    for y0 in ys:
+    for y0, x0 in tile_windows(h, w, th, tw, margin, overlap):
+        if skip is not None and skip(y0, x0):
+            continue
         wy = _ramp(th, 0, th, y0 > 0, y0 + th < h, overlap)
-        for x0 in xs:
-            lead = margin if x0 > 0 else 0
-            wx = _ramp(tw, lead, tw, x0 > 0, x0 + tw < w, overlap)
-            d = matcher(left[y0 : y0 + th, x0 : x0 + tw], right[y0 : y0 + th, x0 : x0 + tw])
-            weight = wy[:, None] * wx[None, :]
-            ok = np.isfinite(d)
-            acc[y0 : y0 + th, x0 : x0 + tw] += np.where(ok, d, 0.0) * weight * ok
-            wsum[y0 : y0 + th, x0 : x0 + tw] += weight * ok
+        lead = margin if x0 > 0 else 0
+        wx = _ramp(tw, lead, tw, x0 > 0, x0 + tw < w, overlap)
+        d = matcher(left[y0 : y0 + th, x0 : x0 + tw], right[y0 : y0 + th, x0 : x0 + tw])
+        weight = wy[:, None] * wx[None, :]
+        ok = np.isfinite(d)
+        acc[y0 : y0 + th, x0 : x0 + tw] += np.where(ok, d, 0.0) * weight * ok
+        wsum[y0 : y0 + th, x0 : x0 + tw] += weight * ok
     with np.errstate(invalid="ignore", divide="ignore"):
         out = (acc / wsum).astype(np.float32)
     out[wsum <= 0] = np.nan
     return out
 
 
+def planned_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarray, plan: TilePlan) -> np.ndarray:
+    """`tiled_match` on the plan's grid: the pair resized by ``plan.scale`` (area), the disparity resized back
+    (linear) and multiplied by the width ratio, since a disparity is a distance in pixels of its grid."""
+    if plan.scale == 1.0:
+        return tiled_match(matcher, left, right, plan.max_disparity, plan.overlap)
+    h, w = left.shape
+    sw, sh = max(1, round(w * plan.scale)), max(1, round(h * plan.scale))
+    a, b = (cv2.resize(v, (sw, sh), interpolation=cv2.INTER_AREA) for v in (left, right))
+    d = tiled_match(matcher, a, b, plan.max_disparity, plan.overlap)
+    return (cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR) * (w / sw)).astype(np.float32)
+
+
+def tiled_params(params: dict | None) -> tuple[float, float | None, int]:
+    """(lr_check px, scale or None for automatic, overlap px) from ``hitnet-tiled``'s parameters."""
+    params = dict(params or {})
+    unknown = sorted(set(params) - set(PARAMS))
+    if unknown:
+        raise HawkStereoError(
+            f"hitnet-tiled takes only the parameters {', '.join(f'{k}=' for k in PARAMS)} (left-right check px, "
+            f"grid scale 0 = automatic | 1 | 0.5 | 0.25, tile overlap px), got {unknown}"
+        )
+    try:
+        scale = float(params.pop("scale", 0.0))
+        overlap_f = float(params.pop("overlap", TILE_OVERLAP))
+    except (TypeError, ValueError):
+        raise HawkStereoError(f"hitnet-tiled: scale and overlap must be numbers, got {params}") from None
+    if not np.isfinite(scale) or scale < 0:
+        raise HawkStereoError(f"hitnet-tiled: scale={scale:g} is not a grid; use 0 (automatic), 1, 0.5 or 0.25")
+    if not np.isfinite(overlap_f) or overlap_f != int(overlap_f) or overlap_f < 0:
+        raise HawkStereoError(f"hitnet-tiled: overlap={overlap_f:g} is not a whole number of px >= 0")
+    return lr_check_px(params, "hitnet-tiled"), (scale or None), int(overlap_f)
+
+
 def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
-    """Registry ``hitnet-tiled``: HITNet on overlapping 240x320 windows at the image's own resolution."""
-    max_diff = lr_check_px(params, "hitnet-tiled") * eta
+    """Registry ``hitnet-tiled``: HITNet on overlapping 240x320 windows at the image's own resolution, or on a
+    coarser grid where the disparity range leaves a tile too little room (`plan_tiles`; noted as a warning)."""
+    from hawkstereo.warnlog import stage_note
+
+    lr_px, scale, overlap = tiled_params(params)
+    max_diff = lr_px * eta
     path = default_hitnet_path()
     if not path.is_file():
         raise HawkStereoError(
@@ -300,7 +413,10 @@ def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | No
     else:
         max_d = left.shape[1] / 8.0
     matcher = _matcher(str(path))
-    return with_lr_check(lambda a, b: tiled_match(matcher, a, b, max_d), left, right, max_diff)
+    plan = plan_tiles(max_d, matcher.width, scale, overlap)
+    if plan.reason:
+        stage_note("learned-coarse-grid", plan.reason)
+    return with_lr_check(lambda a, b: planned_match(matcher, a, b, plan), left, right, max_diff)
 
 
 def require_hitnet() -> Path:

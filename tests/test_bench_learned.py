@@ -1,0 +1,147 @@
+"""`hawkstereo bench presets --learned` (issue 19, items 2 and 3): its summaries on hand-written rows with exact
+answers, and the committed docs/presets_learned.md: the report of docs/bench_presets_learned.json, its summaries
+re-derived from the committed rows, and the numbers its hand-written Reading quotes."""
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hawkstereo.bench import presets_learned as pl
+
+ROOT = Path(__file__).resolve().parents[1]
+JSON = ROOT / "docs" / "bench_presets_learned.json"
+DOC = ROOT / "docs" / "presets_learned.md"
+
+
+def _plan(pair, cand, bad3, tiles, kind="real", scale=1.0, note=""):
+    return pl.PlanRow(pair, kind, 640, 400, 60.0, cand, scale, tiles, bad3, None if bad3 is None else 99.0, note)
+
+
+PLAN = [
+    _plan("A", "x1", 4.0, 6),
+    _plan("B", "x1", 6.0, 4),
+    _plan("A", "x1/2", 7.0, 2, scale=0.5),
+    _plan("B", "x1/2", 9.0, 1, scale=0.5),
+    _plan("A", "best (automatic)", 3.5, 6),
+    _plan("B", "best (automatic)", 5.5, 4),
+    _plan("W", "x1", None, 0, kind="wide", note="the disparity range 280 px ... leave no room"),
+    _plan("W", "x1/2", 14.0, 30, kind="wide", scale=0.5),
+]
+GATES = [
+    pl.GateRow("A", pl.gate_name(0.1), 4, 6, 5.0, 99.0),
+    pl.GateRow("B", pl.gate_name(0.1), 2, 4, 8.0, 97.0),
+    pl.GateRow("A", pl.COARSE_FUSED, 1, 1, 7.5, 100.0),
+    pl.GateRow("B", pl.COARSE_FUSED, 1, 1, 6.5, 100.0),
+]
+
+
+def test_plan_summary_counts_refusals_and_means_the_served_pairs():
+    s = {(r["kind"], r["candidate"]): r for r in pl.plan_summary(PLAN)}
+    assert s[("real", "x1")] == {"kind": "real", "candidate": "x1", "pairs": 2, "refused": 0, "bad3": 5.0, "tiles": 10}
+    assert s[("real", "x1/2")]["bad3"] == 8.0 and s[("real", "x1/2")]["tiles"] == 3
+    assert s[("wide", "x1")] == {"kind": "wide", "candidate": "x1", "pairs": 1, "refused": 1, "bad3": None, "tiles": 0}
+    assert s[("wide", "x1/2")]["bad3"] == 14.0 and ("wide", "best (automatic)") not in s
+
+
+def test_gate_summary_and_the_targets():
+    g = {r["candidate"]: r for r in pl.gate_summary(GATES)}
+    assert g[pl.gate_name(0.1)] == {
+        "candidate": pl.gate_name(0.1),
+        "bad3": 6.5,
+        "density": 98.0,
+        "tiles_run": 6,
+        "tiles": 10,
+    }
+    frames = [
+        pl.TimeRow("best", 1400.0, 29.5, 0.0),
+        pl.TimeRow("best, 1 thread", 900.0, 19.0, 0.0),
+        pl.TimeRow(pl.gate_name(0.1), 700.0, 14.0, 30.0),
+        pl.TimeRow(pl.COARSE_FUSED, 300.0, 6.0, 40.0),
+    ]
+    t = {r["variant"]: r for r in pl.targets(frames, GATES, PLAN)}
+    assert t["best"]["bad3_delta"] == 0.0 and t["best"]["meets_target"] is False  # 29.5x > 20x
+    assert t["best, 1 thread"]["meets_target"] is True  # the same disparity at 19x
+    assert t[pl.gate_name(0.1)]["bad3_delta"] == 1.5 and t[pl.gate_name(0.1)]["meets_target"] is False  # 6.5 - 5.0
+    assert t[pl.COARSE_FUSED]["bad3_delta"] == 2.0 and t[pl.COARSE_FUSED]["meets_target"] is False
+    changed = pl.targets([pl.TimeRow("best, other", 900.0, 19.0, 0.5)], GATES, PLAN)[0]
+    assert changed["bad3_delta"] is None and changed["meets_target"] is False  # a changed disparity is not assumed
+
+
+def test_int8_summary():
+    rows = [pl.Int8Row("A", 4.0, 4.5, 0.3), pl.Int8Row("B", 6.0, 5.9, 0.2)]
+    tiles = [pl.TileRow("shipped", 200.0, 1.0, 0.0), pl.TileRow("int8 dynamic", 260.0, 1.3, 40.0)]
+    s = pl.int8_summary(rows, tiles)
+    assert s["bad3_float"] == 5.0 and s["bad3_int8"] == 5.2 and s["bad3_delta"] == pytest.approx(0.2)
+    assert s["x_shipped_per_tile"] == 1.3
+
+
+def test_wide_pairs_scale_the_ground_truth_with_the_images(motorcycle):
+    from hawkstereo.datasets import GTPair
+
+    pair = GTPair("Motorcycle-skimage", motorcycle.left, motorcycle.right, motorcycle.gt, motorcycle.calib)
+    wide = dict((p.name, (p, c)) for p, c in pl.wide_pairs([pair]))
+    p2, c2 = wide["Motorcycle-skimage x2"]
+    h, w = motorcycle.left.shape
+    assert p2.left.shape == (2 * h, 2 * w) and c2.max_disparity == 2 * 70.0
+    assert np.nanmax(p2.gt) == pytest.approx(2 * np.nanmax(motorcycle.gt))
+    p4, c4 = wide["Motorcycle-skimage x4 rows 500-1499"]
+    assert p4.left.shape == (1000, 4 * w) and c4.max_disparity == 280.0  # full-size Middlebury 2014 geometry
+
+
+def _committed() -> dict:
+    if not JSON.is_file():
+        pytest.skip("docs/bench_presets_learned.json not committed")
+    return json.loads(JSON.read_text())
+
+
+def test_the_doc_is_the_report_of_the_committed_run():
+    p = _committed()
+    doc = DOC.read_text()
+    assert doc.startswith(pl.markdown(p))
+    rows = pl.rows_of(p)
+    assert pl.plan_summary(rows["plan"]) == p["plan_summary"]
+    assert pl.gate_summary(rows["gates"]) == p["gate_summary"]
+    assert pl.int8_summary(rows["int8"], rows["tiles"]) == p["int8_summary"]
+    assert pl.targets(rows["time"], rows["gates"], rows["plan"]) == p["targets"]
+
+
+def test_the_reading_quotes_the_committed_run():
+    """Every number of the hand-written Reading, re-derived from the committed JSON."""
+    p = _committed()
+    reading = " ".join(DOC.read_text().split("## Reading", 1)[1].split())
+    s = {(r["kind"], r["candidate"]): r for r in p["plan_summary"]}
+    rows = {(r["pair"], r["candidate"]): r for r in p["plan_rows"]}
+    tiles = {r["variant"]: r for r in p["tile_rows"]}
+    frames = {r["variant"]: r for r in p["time_rows"]}
+    gates = {r["candidate"]: r for r in p["gate_summary"]}
+    q = p["int8_summary"]
+    m4 = "Motorcycle-skimage x4 rows 500-1499"
+    m2 = "Motorcycle-skimage x2"
+    expected = [
+        f"real pairs: x1 {s[('real', 'x1')]['bad3']:.2f}, x1/2 {s[('real', 'x1/2')]['bad3']:.2f}, "
+        f"x1/4 {s[('real', 'x1/4')]['bad3']:.2f}, squeezed {s[('real', 'squeezed (hitnet)')]['bad3']:.2f}",
+        f"{m2}: x1 {rows[(m2, 'x1')]['bad3']:.2f} ({rows[(m2, 'x1')]['tiles']} tiles), "
+        f"x1/2 {rows[(m2, 'x1/2')]['bad3']:.2f} ({rows[(m2, 'x1/2')]['tiles']} tiles)",
+        f"x1/2 {rows[(m4, 'x1/2')]['bad3']:.2f} ({rows[(m4, 'x1/2')]['tiles']} tiles), "
+        f"x1/4 {rows[(m4, 'x1/4')]['bad3']:.2f} ({rows[(m4, 'x1/4')]['tiles']} tiles), "
+        f"squeezed {rows[(m4, 'squeezed (hitnet)')]['bad3']:.2f}",
+        f"spinning {tiles['spinning (before)']['x_shipped']:.2f}x",
+        f"INT8 {q['x_shipped_per_tile']:.2f}x per tile, mean bad-3 {q['bad3_int8']:.2f} against {q['bad3_float']:.2f}",
+        f"`best` {frames['best']['x_sgbm3way']:.1f}x native SGBM 3-way",
+        f"as before (spinning) {frames['best, spinning (before)']['x_sgbm3way']:.1f}x",
+    ]
+    for cand in (pl.gate_name(t) for t in pl.GATES):
+        expected.append(f"{cand}: bad-3 {gates[cand]['bad3']:.2f}, {gates[cand]['tiles_run']}/{gates[cand]['tiles']}")
+    expected.append(f"{pl.COARSE_FUSED}: bad-3 {gates[pl.COARSE_FUSED]['bad3']:.2f}")
+    for line in expected:
+        assert line in reading, line
+    assert not re.search(r"\bTODO\b", reading)
+
+
+def test_the_reference_is_the_preset_benchmarks():
+    from hawkstereo.bench.presets import BASE
+
+    assert pl.BASE == BASE
