@@ -33,8 +33,8 @@ PLAN = [
 GATES = [
     pl.GateRow("A", pl.gate_name(0.1), 4, 6, 5.0, 99.0),
     pl.GateRow("B", pl.gate_name(0.1), 2, 4, 8.0, 97.0),
-    pl.GateRow("A", pl.COARSE_FUSED, 1, 1, 7.5, 100.0),
-    pl.GateRow("B", pl.COARSE_FUSED, 1, 1, 6.5, 100.0),
+    pl.GateRow("A", pl.gate_name(0.2, False), 1, 6, 7.5, 90.0),
+    pl.GateRow("B", pl.gate_name(0.2, False), 1, 4, 6.5, 92.0),
 ]
 
 
@@ -55,17 +55,19 @@ def test_gate_summary_and_the_targets():
         "tiles_run": 6,
         "tiles": 10,
     }
+    assert pl.gate_name(0.1) == "gate 0.1 + x1/2 fill" and pl.gate_name(0.2, False) == "gate 0.2, sgbm-3way fill"
     frames = [
         pl.TimeRow("best", 1400.0, 29.5, 0.0),
-        pl.TimeRow("best, 1 thread", 900.0, 19.0, 0.0),
-        pl.TimeRow(pl.gate_name(0.1), 700.0, 14.0, 30.0),
-        pl.TimeRow(pl.COARSE_FUSED, 300.0, 6.0, 40.0),
+        pl.TimeRow("best, threads = cores", 900.0, 19.0, 0.0),
+        pl.TimeRow("best, gate 0.1", 700.0, 14.0, 30.0),
+        pl.TimeRow("best, gate 0.3", 700.0, 14.0, 30.0),
     ]
     t = {r["variant"]: r for r in pl.targets(frames, GATES, PLAN)}
     assert t["best"]["bad3_delta"] == 0.0 and t["best"]["meets_target"] is False  # 29.5x > 20x
-    assert t["best, 1 thread"]["meets_target"] is True  # the same disparity at 19x
-    assert t[pl.gate_name(0.1)]["bad3_delta"] == 1.5 and t[pl.gate_name(0.1)]["meets_target"] is False  # 6.5 - 5.0
-    assert t[pl.COARSE_FUSED]["bad3_delta"] == 2.0 and t[pl.COARSE_FUSED]["meets_target"] is False
+    assert t["best, threads = cores"]["meets_target"] is True  # the same disparity at 19x
+    gate = t["best, gate 0.1"]
+    assert gate["bad3_delta"] == 1.5 and gate["meets_target"] is False  # 6.5 (gate 0.1 + x1/2 fill) - 5.0 (x1)
+    assert t["best, gate 0.3"]["bad3_delta"] is None and t["best, gate 0.3"]["meets_target"] is False  # unmeasured
     changed = pl.targets([pl.TimeRow("best, other", 900.0, 19.0, 0.5)], GATES, PLAN)[0]
     assert changed["bad3_delta"] is None and changed["meets_target"] is False  # a changed disparity is not assumed
 

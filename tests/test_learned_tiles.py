@@ -11,7 +11,15 @@ from hawkstereo.calib import StereoCalibration, write_middlebury_calib
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.imageio import write_image
-from hawkstereo.stereo.learned import MIN_STEP, TilePlan, plan_tiles, planned_match, tiled_match, tiled_params
+from hawkstereo.stereo.learned import (
+    MIN_STEP,
+    TilePlan,
+    gated_match,
+    plan_tiles,
+    planned_match,
+    tiled_match,
+    tiled_params,
+)
 from test_learned import _tiny_model
 
 
@@ -39,9 +47,9 @@ def test_a_forced_plan_that_cannot_fit_is_one_line():
             plan_tiles(60, 320, **kwargs)
     with pytest.raises(HawkStereoError, match="positive disparity range"):
         plan_tiles(0, 320)
-    assert tiled_params({"scale": 0.5, "overlap": 16, "lr_check": 1}) == (1.0, 0.5, 16)
-    assert tiled_params(None) == (0.0, None, 32)  # scale 0 / absent: automatic
-    for bad in ({"scale": -1}, {"overlap": 2.5}, {"window": 5}):
+    assert tiled_params({"scale": 0.5, "overlap": 16, "lr_check": 1, "gate": 0.2}) == (1.0, 0.5, 16, 0.2)
+    assert tiled_params(None) == (0.0, None, 32, 0.0)  # scale 0 / absent: automatic; gate 0: every tile
+    for bad in ({"scale": -1}, {"overlap": 2.5}, {"window": 5}, {"gate": 1.0}):
         with pytest.raises(HawkStereoError, match="hitnet-tiled"):
             tiled_params(bad)
 
@@ -71,6 +79,25 @@ def test_a_coarse_grid_scales_the_disparity_back_and_small_pairs_are_padded():
     fake = _Constant()
     skipped = tiled_match(fake, view, view, max_disparity=10, overlap=8, skip=lambda y0, x0: x0 > 0)
     assert fake.calls == 3 and np.all(skipped[:, :64] == np.float32(3.5)) and np.isnan(skipped[:, 80:]).all()
+
+
+def test_the_network_runs_only_on_tiles_where_the_classic_result_is_unsure():
+    view = np.zeros((150, 230), np.uint8)
+    classic = np.ones(view.shape, np.float32)
+    unsure = np.zeros(view.shape, bool)
+    unsure[:, :40] = True  # half of the first column of windows' output: those run (0.5 > 0.3)
+    unsure[:, 200:] = True  # 30 of the last column's 66 output px: those run
+    unsure[:, 100:110] = True  # 10 of 66 in the second column's: skipped, so these come from the x1/2 grid
+    fake = _Constant()
+    out, n_run, n = gated_match(fake, view, view, TilePlan(1.0, 10.0, 8), classic, unsure, 0.3)
+    # 12 windows (4 columns x 3 rows); 3 + 3 run, and the x1/2 grid (115x75) takes 4
+    assert (n_run, n, fake.calls) == (10, 12, 10)
+    assert np.all(out[:, :64] == 3.5) and np.all(out[:, 172:] == 3.5)
+    assert np.all(out[:, 100:110] == 7.0)  # 3.5 px on the half grid
+    assert np.all(out[:, 80:100] == 1.0) and np.all(out[:, 110:164] == 1.0)  # classic where it is sure
+    fake = _Constant()
+    plain, n_run, _ = gated_match(fake, view, view, TilePlan(1.0, 10.0, 8), classic, unsure, 0.3, coarse_fill=False)
+    assert n_run == 6 and np.all(plain[:, 100:110] == 1.0)
 
 
 def _pair_folder(tmp_path, shift=8, shape=(300, 700), max_disparity=300.0):

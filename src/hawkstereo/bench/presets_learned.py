@@ -17,8 +17,9 @@ Three parts, one run, the reference SGBM 3-way timed in it:
   as before (spinning) and on 1 thread; interleaved rounds, medians, `best` as a ratio to native SGBM 3-way in
   the same rounds; the quantised network's bad-3 against the float one on the real pairs;
 - **only where it pays** (item 3): HITNet run only on the tiles where SGBM 3-way's result is unsure (invalid, or
-  confidence below `UNSURE_CONFIDENCE`) on more than a threshold of the tile's pixels, SGBM 3-way elsewhere: bad-3
-  and the share of tiles run per threshold, and its time per 640x400 frame.
+  confidence below `stereo.learned.GATE_CONFIDENCE`) on more than a threshold of the tile's pixels, SGBM 3-way
+  elsewhere (its unsure pixels from the x1/2 grid, or not): bad-3 and the tiles run per threshold, and `best`
+  with it per 640x400 frame.
 
 Writes ``bench_presets_learned.json`` and ``.md`` under ``--out`` and the markdown to docs/presets_learned.md.
 """
@@ -37,17 +38,20 @@ from hawkstereo.errors import HawkStereoError
 
 SCALES = {"x1": 1.0, "x1/2": 0.5, "x1/4": 0.25}
 WIDE = (("Motorcycle-skimage", 2, None), ("Motorcycle-skimage", 4, (500, 1500)))  # (pair, factor, rows kept)
-GATES = (0.1, 0.15, 0.2)  # skip a tile when at most this fraction of its pixels is unsure in SGBM 3-way
+# HITNet only where SGBM 3-way is unsure (`stereo.learned.gated_match`): (threshold, fill the skipped tiles' unsure
+# pixels from the x1/2 grid); a tile runs when more than the threshold of its pixels is unsure
+GATES = ((0.1, True), (0.15, True), (0.2, True), (0.3, True), (0.1, False), (0.2, False))
+FRAME_GATES = (0.15, 0.2, 0.3)  # `best` with --param gate=T, timed per 640x400 frame
 INT8_PAIRS = ("Motorcycle-skimage", "Teddy-2003", "Cones-2003")  # the quantised network's bad-3 (its tiles are slow)
-UNSURE_CONFIDENCE = 0.5  # below this `uncertainty` confidence (P(|error| <= 1 px)), an SGBM 3-way pixel is unsure
 BASE = {"enhance": "none", "matcher": "sgbm-3way", "upscale": "none"}  # the reference, as bench.presets.BASE (which
 # imports this module, so it cannot be imported here)
 TIME_TARGET = 20.0  # issue 19: `best` at most 20x native SGBM 3-way per 640x400 frame
 BAD3_TARGET = 1.0  # ... with at most +1 bad-3 point against today's `best`
 # session variants: (label, threads (None: the shipped count), spin, arena, level, model)
 SESSIONS = (
-    ("shipped (no spinning, arena, level all)", None, False, True, "all", "float"),
-    ("spinning (before)", None, True, True, "all", "float"),
+    ("shipped (idle cores, no spinning, arena, level all)", None, False, True, "all", "float"),
+    ("threads = cores, spinning (before)", "cores", True, True, "all", "float"),
+    ("threads = cores", "cores", False, True, "all", "float"),
     ("1 thread", 1, False, True, "all", "float"),
     ("no memory arena", None, False, False, "all", "float"),
     ("graph level basic", None, False, True, "basic", "float"),
@@ -73,7 +77,7 @@ class PlanRow:
 @dataclass(frozen=True)
 class GateRow:
     pair: str
-    candidate: str  # `gate_name(threshold)` or `COARSE_FUSED`
+    candidate: str  # `gate_name(threshold, coarse_fill)`
     tiles_run: int
     tiles: int
     bad3: float
@@ -209,68 +213,23 @@ def plan_rows(kind: str, pair, calib) -> list[PlanRow]:
     return rows
 
 
-def unsure_map(left, right, calib) -> tuple[np.ndarray, np.ndarray]:
-    """SGBM 3-way's disparity (the `fast` matcher, no enhancement) and where it is unsure."""
-    from hawkstereo.pipeline import run_pipeline
-
-    res = run_pipeline(left, right, calib, enhance="none", matcher="sgbm-3way", upscale="none")
-    d = res.disparity.values
-    return d, ~np.isfinite(d) | (res.confidence < UNSURE_CONFIDENCE)
-
-
-def gated_match(matcher, left, right, calib, threshold: float, classic=None) -> tuple[np.ndarray, int, int]:
-    """HITNet tiles only where SGBM 3-way is unsure on more than ``threshold`` of a tile's output pixels, SGBM
-    3-way elsewhere: (disparity, tiles run, tiles). Full-resolution tiles (the pairs' ranges fit)."""
-    from hawkstereo.stereo.learned import TILE_OVERLAP, TILE_PAD, tile_windows, tiled_match
-
-    d_classic, unsure = classic if classic is not None else unsure_map(left, right, calib)
-    max_d = float(calib.max_disparity)
-    margin = int(np.ceil(max_d)) + TILE_PAD
-    th, tw = matcher.height, matcher.width
-    ran = []
-
-    def skip(y0, x0):
-        lead = margin if x0 > 0 else 0
-        out = not unsure[y0 : y0 + th, x0 + lead : x0 + tw].mean() > threshold
-        ran.append(not out)
-        return out
-
-    d = tiled_match(matcher, left, right, max_d, TILE_OVERLAP, skip=skip)
-    h, w = left.shape
-    total = len(tile_windows(h, w, th, tw, margin, TILE_OVERLAP))
-    return np.where(np.isfinite(d), d, d_classic).astype(np.float32), sum(ran), total
-
-
-def gate_name(threshold: float) -> str:
-    return f"sgbm-3way + hitnet x1 tiles where unsure > {threshold:g}"
-
-
-COARSE_FUSED = "sgbm-3way where sure, else hitnet x1/2"
-
-
-def coarse_fused(matcher, left, right, calib, classic=None) -> tuple[np.ndarray, int, int]:
-    """SGBM 3-way where it is sure, the x1/2 HITNet tiles elsewhere: (disparity, tiles run, tiles)."""
-    from hawkstereo.stereo.learned import TILE_OVERLAP, TilePlan, planned_match
-
-    d_classic, unsure = classic if classic is not None else unsure_map(left, right, calib)
-    max_d = float(calib.max_disparity)
-    half = planned_match(matcher, left, right, TilePlan(0.5, max_d * 0.5, TILE_OVERLAP))
-    n = tiles_of(*left.shape, max_d, 0.5)
-    return np.where(unsure, half, d_classic).astype(np.float32), n, n
+def gate_name(threshold: float, coarse_fill: bool = True) -> str:
+    return f"gate {threshold:g}" + (" + x1/2 fill" if coarse_fill else ", sgbm-3way fill")
 
 
 def gate_rows(real) -> list[GateRow]:
+    """`stereo.learned.gated_match` at every `GATES` setting on the real pairs (full-resolution plans)."""
     from hawkstereo.metrics import disparity_metrics
+    from hawkstereo.stereo.learned import classic_unsure, gated_match, plan_tiles
 
     rows = []
     for pair, calib in real:
-        classic = unsure_map(pair.left, pair.right, calib)
-        views = (_hitnet(), pair.left, pair.right, calib)
-        runs = [(gate_name(t), gated_match(*views, t, classic)) for t in GATES]
-        runs.append((COARSE_FUSED, coarse_fused(*views, classic)))
-        for name, (d, n_run, n) in runs:
+        classic = classic_unsure(pair.left, pair.right, calib)
+        plan = plan_tiles(float(calib.max_disparity), 320)
+        for t, fill in GATES:
+            d, n_run, n = gated_match(_hitnet(), pair.left, pair.right, plan, *classic, t, fill)
             m = disparity_metrics(d, pair.gt)
-            rows.append(GateRow(pair.name, name, n_run, n, m["bad3"], m["density"]))
+            rows.append(GateRow(pair.name, gate_name(t, fill), n_run, n, m["bad3"], m["density"]))
     return rows
 
 
@@ -312,8 +271,9 @@ def _session(threads, spin, arena, level, path):
     import onnxruntime as ort
 
     from hawkstereo.onnxrt import session_options
-    from hawkstereo.stereo.learned import _threads
+    from hawkstereo.stereo.learned import _cores, _threads
 
+    threads = _cores() if threads == "cores" else threads
     options = session_options(threads or _threads(), spin, arena, level)
     return ort.InferenceSession(str(path), sess_options=options, providers=["CPUExecutionProvider"])
 
@@ -346,34 +306,34 @@ def tile_rows(repeats: int, int8_path: Path) -> list[TileRow]:
 
 
 def time_rows(repeats: int) -> tuple[list[TimeRow], float]:
-    """`best` per 640x400 frame as shipped, as before (spinning threads), on 1 thread, and SGBM 3-way with HITNet
-    on its unsure tiles, in interleaved rounds with the reference native SGBM 3-way; medians."""
+    """`best` per 640x400 frame as shipped, as before (threads = cores, spinning), with threads = cores, and with
+    ``--param gate=T``, in interleaved rounds with the reference native SGBM 3-way; medians."""
     from hawkstereo.datasets import motorcycle_640x400
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
-    from hawkstereo.stereo.learned import _threads, default_hitnet_path
+    from hawkstereo.stereo.learned import default_hitnet_path
 
     left, right, calib = motorcycle_640x400()
     matcher = _hitnet()
     shipped = matcher.session
     path = default_hitnet_path()
-    variants = {"best": None, "best, spinning (before)": _session(None, True, True, "all", path)}
-    if _threads() > 1:
-        variants["best, 1 thread"] = _session(1, False, True, "all", path)
-    settings = PipelineSettings(preset="best", check_rectification=False)
+    variants = {
+        "best": (None, {}),
+        "best as before (threads = cores, spinning)": (_session("cores", True, True, "all", path), {}),
+        "best, threads = cores": (_session("cores", False, True, "all", path), {}),
+    }
+    variants.update({f"best, gate {t:g}": (None, {"gate": t}) for t in FRAME_GATES})
 
-    def run_best(session):
+    def run_best(session, params):
         matcher.session = session or shipped
+        settings = PipelineSettings(preset="best", check_rectification=False, matcher_params=params)
         try:
             return run_pipeline(left, right, calib, settings).disparity.values
         finally:
             matcher.session = shipped
 
     jobs = {"_base": lambda: run_pipeline(left, right, calib, **BASE).disparity.values}
-    jobs.update({n: (lambda s=s: run_best(s)) for n, s in variants.items()})
-    for t in GATES:
-        jobs[gate_name(t)] = lambda t=t: gated_match(matcher, left, right, calib, t)[0]
-    jobs[COARSE_FUSED] = lambda: coarse_fused(matcher, left, right, calib)[0]
+    jobs.update({n: (lambda v=v: run_best(*v)) for n, v in variants.items()})
     ms, out = _interleaved(jobs, repeats)
     base = ms.pop("_base")
     return [TimeRow(n, ms[n], ms[n] / base, float(np.nanmax(np.abs(out[n] - out["best"])))) for n in ms], base
@@ -416,10 +376,11 @@ def targets(frames: list[TimeRow], gates: list[GateRow], plan: list[PlanRow]) ->
     tiles_bad3 = _mean(r.bad3 for r in plan if r.kind == "real" and r.candidate == "x1")
     out = []
     for r in frames:
-        if r.variant.startswith("best"):
-            delta = 0.0 if r.max_abs_diff_px < 0.05 else None
+        if ", gate " in r.variant:
+            delta = _mean(g.bad3 for g in gates if g.candidate == gate_name(float(r.variant.rsplit(" ", 1)[1])))
+            delta = None if delta is None else delta - tiles_bad3
         else:
-            delta = _mean(g.bad3 for g in gates if g.candidate == r.variant) - tiles_bad3
+            delta = 0.0 if r.max_abs_diff_px < 0.05 else None
         ok = delta is not None and r.x_sgbm3way <= TIME_TARGET and delta <= BAD3_TARGET
         out.append({"variant": r.variant, "x_sgbm3way": r.x_sgbm3way, "bad3_delta": delta, "meets_target": ok})
     return out
@@ -505,10 +466,11 @@ def markdown(p: dict) -> str:
         "",
         "## HITNet only where SGBM 3-way is unsure",
         "",
-        "Unsure: invalid or below confidence "
-        f"{p['unsure_confidence']:g} in SGBM 3-way. `unsure > t`: an x1 tile runs when more than t of its "
-        "output pixels are unsure, SGBM 3-way elsewhere; the last: SGBM 3-way where sure, the x1/2 tiles "
-        "(a 640x400 frame: one tile) on the unsure pixels. The real pairs:",
+        "`hitnet-tiled --param gate=t` (`stereo.learned.gated_match`): unsure = invalid or below confidence "
+        f"{p['unsure_confidence']:g} in SGBM 3-way; an x1 tile runs when more than t of its output pixels are "
+        "unsure; elsewhere SGBM 3-way, and its unsure pixels from HITNet on the x1/2 grid (`x1/2 fill`: a "
+        "640x400 frame is one such tile; shipped) or left as SGBM 3-way has them (`sgbm-3way fill`). "
+        "tiles_run: network runs (x1/2 ones included) of the x1 plan's tiles. The real pairs:",
         "",
         markdown_table(p["gate_summary"], ["candidate", "bad3", "density", "tiles_run", "tiles"]),
         "",
@@ -519,7 +481,7 @@ def markdown(p: dict) -> str:
         f"Median of {p['repeats']} interleaved rounds with native SGBM 3-way ({p['base_sgbm3way_ms']:.1f} ms) in "
         f"the same rounds. Target: at most {TIME_TARGET:g}x and at most +{BAD3_TARGET:g} bad-3 point (mean "
         "over the real pairs) against today's `best`; bad3_delta of a session option that leaves the "
-        "disparity as it was is 0, of the gated tiles their mean against the x1 tiles'.",
+        "disparity as it was is 0, of `gate t` the mean of `gate t + x1/2 fill` above against the x1 tiles'.",
         "",
         markdown_table(p["time_rows"], ["variant", "ms_640x400", "x_sgbm3way", "max_abs_diff_px"]),
         "",
@@ -534,7 +496,7 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
     import os
 
     from hawkstereo.report import environment, write_results
-    from hawkstereo.stereo.learned import MIN_STEP, default_hitnet_path
+    from hawkstereo.stereo.learned import GATE_CONFIDENCE, MIN_STEP, default_hitnet_path
 
     load = os.getloadavg()
     started = time.time()
@@ -565,7 +527,7 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
         "load_average": [load[0], os.getloadavg()[0]],
         "repeats": repeats,
         "min_step_px": MIN_STEP,
-        "unsure_confidence": UNSURE_CONFIDENCE,
+        "unsure_confidence": GATE_CONFIDENCE,
         "plan_rows": [asdict(r) for r in plan],
         "plan_summary": plan_summary(plan),
         "gate_rows": [asdict(r) for r in gates],

@@ -37,8 +37,23 @@ ENV_HITNET = "HAWKSTEREO_HITNET"
 _LOCK = threading.Lock()
 
 
-def _threads() -> int:
+ENV_THREADS = "HAWKSTEREO_ORT_THREADS"
+
+
+def _cores() -> int:
     return max(1, min(os.cpu_count() or 1, 4))
+
+
+def _threads() -> int:
+    """onnxruntime intra-op threads: ``$HAWKSTEREO_ORT_THREADS``, else the cores (at most 4) not already busy by
+    the 1-min load average: on cores other work keeps busy, one thread measured quicker than two
+    (docs/presets_learned.md); the answer is the same whatever the count."""
+    env = os.environ.get(ENV_THREADS)
+    if env:
+        if not env.isdigit() or int(env) < 1:
+            raise HawkStereoError(f"{ENV_THREADS}={env!r} is not a thread count; use a whole number >= 1")
+        return int(env)
+    return max(1, _cores() - int(os.getloadavg()[0]))
 
 
 def _static(dim) -> int | None:
@@ -221,7 +236,8 @@ TILE_PAD = 4  # px of left margin beyond the largest disparity
 MIN_ROOM = 16  # px a tile must give beyond its margin and overlap, or it cannot stitch at all
 MIN_STEP = 64  # px of new output each further tile must give at full resolution; a wider range is matched on a
 # coarser grid (the cost grows as 1 / step: 272 px in a 320 px tile would step 12 px, 25x the tiles of a 60 px range)
-PARAMS = ("lr_check", "scale", "overlap")  # hitnet-tiled's parameters (scale 0 = automatic)
+PARAMS = ("lr_check", "scale", "overlap", "gate")  # hitnet-tiled's parameters (scale 0 = automatic, gate 0 = off)
+GATE_CONFIDENCE = 0.5  # an SGBM 3-way pixel below this confidence (P(|error| <= 1 px), `uncertainty`) is unsure
 
 
 @dataclass(frozen=True)
@@ -375,33 +391,78 @@ def planned_match(matcher: OnnxStereoMatcher, left: np.ndarray, right: np.ndarra
     return (cv2.resize(d, (w, h), interpolation=cv2.INTER_LINEAR) * (w / sw)).astype(np.float32)
 
 
-def tiled_params(params: dict | None) -> tuple[float, float | None, int]:
-    """(lr_check px, scale or None for automatic, overlap px) from ``hitnet-tiled``'s parameters."""
+def classic_unsure(left: np.ndarray, right: np.ndarray, calib, eta: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """SGBM 3-way's disparity of the pair, and where it is unsure: invalid, or below `GATE_CONFIDENCE`."""
+    from hawkstereo import uncertainty
+    from hawkstereo.stereo.classic import match_sgbm_3way
+
+    d = np.asarray(match_sgbm_3way(left, right, calib=calib, eta=eta), np.float32)
+    confidence = uncertainty.estimate(d, np.zeros(d.shape, np.int8), ["sgbm-3way"], calib)[2]
+    return d, ~np.isfinite(d) | (confidence < GATE_CONFIDENCE)
+
+
+def gated_match(
+    matcher, left, right, plan: TilePlan, classic, unsure, threshold: float, coarse_fill: bool = True
+) -> tuple[np.ndarray, int, int]:
+    """The network only where the classic result is unsure: a full-resolution tile runs when more than
+    ``threshold`` of its output pixels are ``unsure``; elsewhere ``classic``, and with ``coarse_fill`` the
+    network on the grid halved (a 640x400 frame: one tile) on the unsure pixels no tile covered.
+    (disparity, network runs, full-resolution tiles of the ungated plan)."""
+    th, tw = matcher.height, matcher.width
+    margin = plan.margin()
+    runs = []
+
+    def skip(y0, x0):
+        region = unsure[y0 : y0 + th, x0 + (margin if x0 > 0 else 0) : x0 + tw]
+        run = region.size > 0 and float(region.mean()) > threshold
+        runs.append(run)
+        return not run
+
+    d = tiled_match(matcher, left, right, plan.max_disparity, plan.overlap, skip=skip)
+    h, w = left.shape
+    out = np.where(np.isfinite(d), d, classic).astype(np.float32)
+    rest = ~np.isfinite(d) & unsure
+    n_run = sum(runs)
+    if coarse_fill and rest.any():
+        half = TilePlan(plan.scale / 2, plan.max_disparity / 2, plan.overlap)
+        out[rest] = planned_match(matcher, left, right, half)[rest]
+        sh, sw = max(1, round(h / 2)), max(1, round(w / 2))
+        n_run += len(tile_windows(sh, sw, th, tw, half.margin(), plan.overlap))
+    return out, n_run, len(runs)
+
+
+def tiled_params(params: dict | None) -> tuple[float, float | None, int, float]:
+    """(lr_check px, scale or None for automatic, overlap px, gate) from ``hitnet-tiled``'s parameters."""
     params = dict(params or {})
     unknown = sorted(set(params) - set(PARAMS))
     if unknown:
         raise HawkStereoError(
             f"hitnet-tiled takes only the parameters {', '.join(f'{k}=' for k in PARAMS)} (left-right check px, "
-            f"grid scale 0 = automatic | 1 | 0.5 | 0.25, tile overlap px), got {unknown}"
+            "grid scale 0 = automatic | 1 | 0.5 | 0.25, tile overlap px, gate: run the network only on tiles where "
+            f"more than this fraction of SGBM 3-way's pixels is unsure, 0 = off), got {unknown}"
         )
     try:
         scale = float(params.pop("scale", 0.0))
         overlap_f = float(params.pop("overlap", TILE_OVERLAP))
+        gate = float(params.pop("gate", 0.0))
     except (TypeError, ValueError):
-        raise HawkStereoError(f"hitnet-tiled: scale and overlap must be numbers, got {params}") from None
+        raise HawkStereoError(f"hitnet-tiled: scale, overlap and gate must be numbers, got {params}") from None
     if not np.isfinite(scale) or scale < 0:
         raise HawkStereoError(f"hitnet-tiled: scale={scale:g} is not a grid; use 0 (automatic), 1, 0.5 or 0.25")
     if not np.isfinite(overlap_f) or overlap_f != int(overlap_f) or overlap_f < 0:
         raise HawkStereoError(f"hitnet-tiled: overlap={overlap_f:g} is not a whole number of px >= 0")
-    return lr_check_px(params, "hitnet-tiled"), (scale or None), int(overlap_f)
+    if not np.isfinite(gate) or not 0 <= gate < 1:
+        raise HawkStereoError(f"hitnet-tiled: gate={gate:g} is not a fraction of a tile's pixels; use 0 (off) to 0.99")
+    return lr_check_px(params, "hitnet-tiled"), (scale or None), int(overlap_f), gate
 
 
 def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | None = None):
     """Registry ``hitnet-tiled``: HITNet on overlapping 240x320 windows at the image's own resolution, or on a
-    coarser grid where the disparity range leaves a tile too little room (`plan_tiles`; noted as a warning)."""
+    coarser grid where the disparity range leaves a tile too little room (`plan_tiles`; noted as a warning);
+    with ``gate`` > 0 only on the tiles where SGBM 3-way is unsure (`gated_match`, full-resolution plans)."""
     from hawkstereo.warnlog import stage_note
 
-    lr_px, scale, overlap = tiled_params(params)
+    lr_px, scale, overlap, gate = tiled_params(params)
     max_diff = lr_px * eta
     path = default_hitnet_path()
     if not path.is_file():
@@ -416,7 +477,17 @@ def hitnet_tiled(left, right, *, calib=None, eta: float = 1.0, params: dict | No
     plan = plan_tiles(max_d, matcher.width, scale, overlap)
     if plan.reason:
         stage_note("learned-coarse-grid", plan.reason)
-    return with_lr_check(lambda a, b: planned_match(matcher, a, b, plan), left, right, max_diff)
+    if gate and plan.scale == 1.0 and calib is not None:
+
+        def match(a, b):
+            return gated_match(matcher, a, b, plan, *classic_unsure(a, b, calib, eta), gate)[0]
+
+    else:
+
+        def match(a, b):
+            return planned_match(matcher, a, b, plan)
+
+    return with_lr_check(match, left, right, max_diff)
 
 
 def require_hitnet() -> Path:
