@@ -121,6 +121,10 @@ def test_the_reading_quotes_the_committed_run():
     gates = {r["candidate"]: r for r in p["gate_summary"]}
     q = p["int8_summary"]
     m4 = "Motorcycle-skimage x4 rows 500-1499"
+    before = frames["best as before (threads = cores, spinning)"]["x_sgbm3way"]
+    i8 = {r["pair"]: r for r in p["int8_rows"]}
+    from hawkstereo.stereo.learned import MIN_STEP, TILE_OVERLAP, TILE_PAD
+
     m2 = "Motorcycle-skimage x2"
     expected = [
         f"real pairs: x1 {s[('real', 'x1')]['bad3']:.2f}, x1/2 {s[('real', 'x1/2')]['bad3']:.2f}, "
@@ -130,14 +134,30 @@ def test_the_reading_quotes_the_committed_run():
         f"x1/2 {rows[(m4, 'x1/2')]['bad3']:.2f} ({rows[(m4, 'x1/2')]['tiles']} tiles), "
         f"x1/4 {rows[(m4, 'x1/4')]['bad3']:.2f} ({rows[(m4, 'x1/4')]['tiles']} tiles), "
         f"squeezed {rows[(m4, 'squeezed (hitnet)')]['bad3']:.2f}",
-        f"spinning {tiles['spinning (before)']['x_shipped']:.2f}x",
+        f"spinning {tiles['threads = cores, spinning (before)']['x_shipped']:.2f}x",
+        f"two threads against one {tiles['threads = cores']['x_shipped']:.2f}x against "
+        f"{tiles['1 thread']['x_shipped']:.2f}x",
+        f"off: {tiles['no memory arena']['x_shipped']:.2f}x",
+        f"basic: {tiles['graph level basic']['x_shipped']:.2f}x",
         f"INT8 {q['x_shipped_per_tile']:.2f}x per tile, mean bad-3 {q['bad3_int8']:.2f} against {q['bad3_float']:.2f}",
         f"`best` {frames['best']['x_sgbm3way']:.1f}x native SGBM 3-way",
-        f"as before (spinning) {frames['best, spinning (before)']['x_sgbm3way']:.1f}x",
+        f"as before (threads = cores, spinning) {before:.1f}x",
+        f"x1's {s[('real', 'x1')]['bad3']:.2f}",
+        f"Teddy {i8['Teddy-2003']['bad3_int8']:.2f} against {i8['Teddy-2003']['bad3_float']:.2f}",
+        f"Motorcycle {i8['Motorcycle-skimage']['bad3_int8']:.2f} against {i8['Motorcycle-skimage']['bad3_float']:.2f}",
+        f"{MIN_STEP} px rule",
+        f"x1 while the range is at most {320 - MIN_STEP - TILE_OVERLAP - TILE_PAD} px",
+        f"costs {s[('real', 'x1/2')]['bad3'] - s[('real', 'x1')]['bad3']:.2f} bad-3 points on the real pairs and "
+        f"{rows[(m2, 'x1/2')]['bad3'] - rows[(m2, 'x1')]['bad3']:.2f} on the x2 pair",
     ]
-    for cand in (pl.gate_name(t) for t in pl.GATES):
-        expected.append(f"{cand}: bad-3 {gates[cand]['bad3']:.2f}, {gates[cand]['tiles_run']}/{gates[cand]['tiles']}")
-    expected.append(f"{pl.COARSE_FUSED}: bad-3 {gates[pl.COARSE_FUSED]['bad3']:.2f}")
+    for t, fill in pl.GATES:
+        g = gates[pl.gate_name(t, fill)]
+        expected.append(f"{pl.gate_name(t, fill)}: bad-3 {g['bad3']:.2f}, {g['tiles_run']}/{g['tiles']}")
+    targets = {r["variant"]: r for r in p["targets"]}
+    for t in (0.15, 0.2):
+        r = targets[f"best, gate {t:g}"]
+        assert r["meets_target"], r
+        expected.append(f"gate={t:g}` {r['x_sgbm3way']:.1f}x at +{r['bad3_delta']:.2f}")
     for line in expected:
         assert line in reading, line
     assert not re.search(r"\bTODO\b", reading)
