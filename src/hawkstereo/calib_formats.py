@@ -16,7 +16,6 @@ resolution, ``dump.json@400P@CAM_B,CAM_C`` also the sockets; ``left.yaml,right.y
 
 from __future__ import annotations
 
-import math
 import re
 from pathlib import Path
 
@@ -34,6 +33,7 @@ from hawkstereo.calib import (
     read_calibration_text,
 )
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import numbers_array
 from hawkstereo.rectify import (
     RawStereoCalibration,
     build_raw_calibration,
@@ -56,17 +56,21 @@ RESOLUTIONS = {
 
 
 def _matrix(value, shape, where: str) -> np.ndarray:
-    if isinstance(value, (str, bytes, dict)):  # numpy would turn '1' into 1.0 and fail oddly on dicts
-        raise HawkStereoError(f"{where} must be numbers, got {str(value)[:60]!r}")
+    return numbers_array(_yaml_numbers(value), where, shape, any_layout=True)
+
+
+def _yaml_numbers(value):
+    """PyYAML (YAML 1.1) reads ``2e-05`` in a list as the string '2e-05'; calibration tools write such numbers."""
+    if isinstance(value, (list, tuple)):
+        return [_yaml_numbers(v) if isinstance(v, (list, tuple)) else _number_or_text(v) for v in value]
+    return value
+
+
+def _number_or_text(item):
     try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError, OverflowError):
-        raise HawkStereoError(f"{where} must be numbers, got {str(value)[:60]!r}") from None
-    if array.size != math.prod(shape):
-        raise HawkStereoError(f"{where} must hold {math.prod(shape)} numbers {shape}, got {array.size}")
-    if not np.isfinite(array).all():
-        raise HawkStereoError(f"{where} holds a non-finite value")
-    return array.reshape(shape)
+        return float(item) if isinstance(item, str) else item
+    except ValueError:
+        return item
 
 
 def parse_resolution(value) -> tuple[int, int] | None:

@@ -53,8 +53,12 @@ def json_line(line: str) -> dict | None:
     return value if isinstance(value, dict) else None
 
 
-def numbers_array(value, where: str, shape: tuple | None = None) -> np.ndarray:
-    """Finite float64 numbers of a nested list (a matrix, a vector) of ``shape``; strings are refused."""
+def numbers_array(value, where: str, shape: tuple | None = None, *, any_layout: bool = False) -> np.ndarray:
+    """Finite float64 numbers of a nested list (a matrix, a vector) of ``shape``; strings are refused.
+
+    ``any_layout`` takes the right count of numbers in any layout (OpenCV writes a vector as 3x1 or 1x3, a
+    matrix may come flat) and returns it in ``shape``.
+    """
 
     def numeric(item) -> bool:
         if isinstance(item, (list, tuple)):
@@ -70,6 +74,8 @@ def numbers_array(value, where: str, shape: tuple | None = None) -> np.ndarray:
             raise HawkStereoError(f"{where} must be rows of equal length, got {_show(value)}") from None
     else:
         raise HawkStereoError(f"{where} must be numbers, got {_show(value)}")
+    if any_layout and shape is not None and array.size == math.prod(shape):
+        array = array.reshape(shape)
     if shape is not None and array.shape != tuple(shape):
         raise HawkStereoError(f"{where} must have shape {tuple(shape)}, got {array.shape} ({_show(value)})")
     if not np.isfinite(array).all():

@@ -8,7 +8,6 @@ and the rectified pair's ``StereoCalibration``; ``rectify_pair`` remaps each fra
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,23 +16,14 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration, calibration_from_projections, read_calibration_mapping
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import numbers_array
 
 # Lengths cv2 accepts for a distortion vector (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
 _DIST_SIZES = (4, 5, 8, 12, 14)
 
 
 def _finite_array(value, shape: tuple, where: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise HawkStereoError(f"{where} must be numbers, got {value!r}") from None
-    if array.size == math.prod(shape) and array.shape != shape:
-        array = array.reshape(shape)  # OpenCV writes 3x1 / 1x3 for vectors; accept either
-    if array.shape != shape:
-        raise HawkStereoError(f"{where} must have shape {shape}, got {array.shape}; fix the calibration file")
-    if not np.all(np.isfinite(array)):
-        raise HawkStereoError(f"{where} holds a non-finite value ({array.ravel().tolist()}); fix the calibration file")
-    return array
+    return numbers_array(value, where, shape, any_layout=True)
 
 
 def _rotation(value, where: str) -> np.ndarray:
