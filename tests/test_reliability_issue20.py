@@ -176,32 +176,33 @@ def _depth_files(arrays):
     return write
 
 
-BAD_FILES = {
-    "sequence.json is a list": (lambda r: (r / "sequence.json").write_text("[1, 2]"), "must hold an object"),
+def _writes(name: str, text: str):
+    return lambda root: (root / name).write_text(text)
+
+
+BAD_FILES = {  # case: (what breaks the folder, what the one-line error must say)
+    "sequence.json is a list": (_writes("sequence.json", "[1, 2]"), "must hold an object"),
     "T_body_camera a string": (
-        lambda r: (r / "sequence.json").write_text('{"T_body_camera": "abc"}'),
+        _writes("sequence.json", '{"T_body_camera": "abc"}'),
         "field 'T_body_camera' must be numbers",
     ),
     "T_body_camera rows of text": (
-        lambda r: (r / "sequence.json").write_text('{"T_body_camera": ["abcd", "efgh", "ijkl", "mnop"]}'),
+        _writes("sequence.json", '{"T_body_camera": ["abcd", "efgh", "ijkl", "mnop"]}'),
         "field 'T_body_camera' must be numbers",
     ),
     "T_body_camera 3x3": (
-        lambda r: (r / "sequence.json").write_text(json.dumps({"T_body_camera": np.eye(3).tolist()})),
+        _writes("sequence.json", json.dumps({"T_body_camera": np.eye(3).tolist()})),
         r"must have shape \(4, 4\)",
     ),
     "frame times with text": (
-        lambda r: (r / "sequence.json").write_text('{"frame_times_s": [0, "x", 2]}'),
+        _writes("sequence.json", '{"frame_times_s": [0, "x", 2]}'),
         "field 'frame_times_s' must be numbers",
     ),
     "NaN in sequence.json": (
-        lambda r: (r / "sequence.json").write_text('{"frame_times_s": [NaN, 1, 2]}'),
+        _writes("sequence.json", '{"frame_times_s": [NaN, 1, 2]}'),
         "NaN is not a number JSON allows",
     ),
-    "poses.csv time beyond int64": (
-        lambda r: (r / "poses.csv").write_text(POSES.replace("\n1,", "\n1e30,")),
-        "beyond the int64",
-    ),
+    "poses.csv time beyond int64": (_writes("poses.csv", POSES.replace("\n1,", "\n1e30,")), "beyond the int64"),
     "depth/*.npy object arrays": (_depth_files(np.array([{"a": 1}], dtype=object)), "not a numeric .npy"),
     "depth/*.npy 3-D": (_depth_files(np.ones((3, 3, 3))), "must be a 2-D array of numbers"),
     "depth/*.npy of another size": (_depth_files(np.ones((10, 10))), r"is \(10, 10\), the images \(60, 120\)"),
