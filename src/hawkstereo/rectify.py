@@ -169,6 +169,8 @@ _CV_KEYS = {
     "R": ("R", "rotation"),
     "T": ("T", "translation"),
 }
+# stereoCalibrate's names -> RawStereoCalibration's
+_CV_FIELDS = {"K1": "K_left", "D1": "dist_left", "K2": "K_right", "D2": "dist_right", "T": "T"}
 
 
 def opencv_node_values(node, where: str = "a field") -> np.ndarray | None:
@@ -247,16 +249,8 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     rotation = values["R"]
     if rotation.size == 3:  # a Rodrigues vector, as solvePnP-style tools write
         rotation = cv2.Rodrigues(_finite_array(rotation, (3,), f"{path} field 'R'"))[0]
-    return build_raw_calibration(
-        path,
-        K_left=values["K1"],
-        dist_left=values["D1"],
-        K_right=values["K2"],
-        dist_right=values["D2"],
-        R=rotation,
-        T=values["T"],
-        size=size,
-    )
+    fields = {field: values[name] for name, field in _CV_FIELDS.items()}
+    return build_raw_calibration(path, **fields, R=rotation, size=size)
 
 
 # ---------------------------------------------------------------- rectification
