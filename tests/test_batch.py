@@ -164,6 +164,6 @@ def test_default_preset_and_a_bad_one(tmp_path, capsys):
     src = folder_sequence(tmp_path / "seq", n=1)
     assert main(["batch", str(src), "--out", str(tmp_path / "o")]) == 0
     settings = json.loads((tmp_path / "o" / "summary.json").read_text())["settings"]
-    assert settings["preset"] == "hawk" and settings["enhance"] == "hehdr"  # resolved, so the hash covers it
+    assert settings["preset"] == "hawk" and settings["enhance"] == "auto"  # resolved, so the hash covers it
     assert main(["batch", str(src), "--out", str(tmp_path / "o"), "--preset", "nope"]) == 2
     assert "unknown preset 'nope'" in capsys.readouterr().err

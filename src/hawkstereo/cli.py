@@ -276,6 +276,7 @@ cli.add_command(
         "bench",
         help="Benchmarks that write JSON, markdown and PNG.",
         lazy={
+            "adaptive": "hawkstereo.bench.adaptive:bench_adaptive_command",
             "lighting": "hawkstereo.bench.lighting:bench_lighting_command",
             "sr": "hawkstereo.bench.sr:bench_sr_command",
             "ranging": "hawkstereo.bench.ranging:bench_ranging_command",

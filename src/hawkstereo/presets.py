@@ -15,9 +15,11 @@ PRESETS: dict[str, dict] = {
     # native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best of them
     # (hehdr/sgbm, 16.70); hehdr/sgbm-3way (16.96) is 4 ms slower per 640x400 frame
     "fast": {"enhance": "none", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
-    # hehdr + native SGBM 3-way + bicubic deep fovea on far tiles only
+    # native SGBM 3-way + bicubic deep fovea on far tiles only, with HEHDR where the views are lit differently
+    # (enhance "auto": chosen by leave-one-out, `hawkstereo bench adaptive`, docs/hehdr.md section 7; the
+    # presets benchmark chose hehdr always, which costs bad-3 on the pairs lit alike)
     "hawk": {
-        "enhance": "hehdr",
+        "enhance": "auto",
         "upscale": "bicubic",
         "matcher": "sgbm-3way",
         "fovea_px": 10.0,

@@ -21,6 +21,7 @@ ENHANCERS = Registry(
         "retinex": "hawkstereo.enhance.retinex:msr",
         "hehdr-paper": "hawkstereo.enhance.hehdr:hehdr_paper",
         "hehdr": "hawkstereo.enhance.hehdr:hehdr",
+        "auto": "hawkstereo.enhance.adaptive:adaptive_hehdr",  # hehdr where the views are lit differently
     },
 )
 

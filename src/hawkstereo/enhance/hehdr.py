@@ -32,7 +32,7 @@ LINEAR_SPAN_SD = 4.653
 LINEAR_EPS_SCALE = 0.02
 
 
-def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
+def check_grey_views(left: np.ndarray, right: np.ndarray) -> None:
     for name, view in (("left", left), ("right", right)):
         if not isinstance(view, np.ndarray) or view.dtype != np.uint8 or view.ndim != 2:
             raise HawkStereoError(
@@ -105,7 +105,7 @@ def hehdr_paper(
     ``stats="per_image"``: meanI and the min-max bounds of each view are its own;
     ``"shared"``: both views use the statistics of the two views together.
     """
-    _check_pair(left, right)
+    check_grey_views(left, right)
     if stats not in ("per_image", "shared"):
         raise HawkStereoError(f"hehdr-paper: stats must be 'per_image' or 'shared', got {stats!r}")
     if illum_region not in ("under", "all"):
@@ -390,7 +390,7 @@ def hehdr(
     Inputs are never modified; returns two new uint8 arrays of the input shape.
     """
     p = HehdrParams.resolve(params, overrides)
-    _check_pair(left, right)
+    check_grey_views(left, right)
     if left.shape != right.shape:
         raise HawkStereoError(f"hehdr: views differ in size {left.shape} vs {right.shape}")
     a, b = match_clipping(left, right) if p.clip_match else (left, right)
