@@ -27,3 +27,10 @@ def out_option(name: str, help: str | None = None, dest: str = "out"):
         show_default=True,
         help=help,
     )
+
+
+def docs_option(default: str, help: str = "also write the markdown here"):
+    """``--docs``: where the committed copy goes: a markdown file (``docs/NAME.md``) or a folder (``docs``)."""
+    kind = {"dir_okay": False} if Path(default).suffix else {"file_okay": False}
+    path_type = click.Path(path_type=Path, **kind)
+    return click.option("--docs", type=path_type, default=Path(default), show_default=True, help=help)

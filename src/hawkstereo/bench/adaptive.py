@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option
 
 CHANGES = ("none", "exposure0.4", "exposure2.5", "gamma0.5", "gamma2.0", "vignette", "gradient", "shadows")
 MATCHER = "sgbm-3way"
@@ -212,9 +212,11 @@ _SET_KEYS = (
     default=None,
     help="folder of `hawkstereo synth orchard` renders (as bench presets --synthetic)",
 )
-def bench_adaptive_command(out, data, synthetic):
+@docs_option("docs", "also write bench_adaptive.json and adaptive.md here")
+def bench_adaptive_command(out, data, synthetic, docs):
     """Choose and score the lit-alike threshold of `--enhance auto` by leave-one-out (docs/hehdr.md)."""
     from hawkstereo.enhance.adaptive import MISMATCH_THRESHOLD
+    from hawkstereo.imageio import atomic_write_text
     from hawkstereo.report import write_results
 
     rows = run_cases(data, synthetic, log=lambda m: click.echo(m, err=True))
@@ -222,5 +224,8 @@ def bench_adaptive_command(out, data, synthetic):
     payload["recordings"] = [{**r, "enhanced": r["mismatch"] > MISMATCH_THRESHOLD} for r in recording_mismatches(data)]
     payload["synthetic"] = str(synthetic) if synthetic else None
     markdown = report_markdown(payload)
-    write_results(out, "adaptive", payload, markdown)
+    json_path, md_path = write_results(out, "adaptive", payload, markdown)
+    docs.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(docs / "bench_adaptive.json", json_path.read_text())
+    atomic_write_text(docs / "adaptive.md", markdown)
     click.echo(markdown)

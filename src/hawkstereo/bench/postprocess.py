@@ -24,7 +24,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option
 
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 BASES = {"sgbm": {"matcher": "sgbm"}, "fast": {"preset": "fast"}, "hawk": {"preset": "hawk"}}
@@ -298,13 +298,7 @@ def run_benchmark(data: Path, out: Path, docs: Path | None, progress=None) -> st
 @click.command("postprocess")
 @data_option("shared data folder (its GT pairs)")
 @out_option("bench_postprocess")
-@click.option(
-    "--docs",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("docs/postprocess.md"),
-    show_default=True,
-    help="also write the markdown here",
-)
+@docs_option("docs/postprocess.md")
 def bench_postprocess_command(data, out, docs):
     """The disparity post-processors (none, wls, median, fill) on SGBM and the fast/hawk presets, every GT pair."""
     click.echo(run_benchmark(data, out, docs, progress=lambda name: click.echo(name, err=True)))
