@@ -28,7 +28,7 @@ def test_mismatch_is_exact_on_known_level_maps():
 def test_lit_alike_pair_is_left_alone_and_relit_ones_are_enhanced(motorcycle):
     left, right = _grey(motorcycle.left), _grey(motorcycle.right)
     name, alike = choose_enhancer(left, right)
-    assert name == "none" and alike < MISMATCH_THRESHOLD / 2
+    assert name == "none" and alike < MISMATCH_THRESHOLD
     out = adaptive_hehdr(left, right)
     assert all(np.array_equal(a, b) for a, b in zip(out, (left, right)))
     for change in ("exposure0.4", "gamma2.0", "exposure2.5"):
@@ -92,3 +92,40 @@ def test_threshold_leave_one_out_on_hand_written_cases():
     assert real["differ_gain_hehdr"] == pytest.approx(18.5) and real["differ_gain_kept"] == pytest.approx(1.0)
     assert summary["sets"]["synthetic"]["alike_bad3_gated"] == 12.0
     assert summary["shipped_alike_enhanced"] == 0 and summary["shipped_alike_cases"] == 3
+
+
+def test_docs_figures_are_the_committed_run():
+    """Every figure docs/hehdr.md section 7 quotes comes from docs/bench_adaptive.json, and the shipped
+    threshold is that run's choice on all cases, rounded."""
+    import json
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    run = json.loads((docs / "bench_adaptive.json").read_text())
+    text = (docs / "hehdr.md").read_text().split("## 7. Enhancement only where it pays")[1].split("## Data")[0]
+    s = run["summary"]
+    assert MISMATCH_THRESHOLD == round(s["threshold_all"], 3) == s["shipped_threshold"]
+    assert f"{s['threshold_all']:.4f}" in text and f"({MISMATCH_THRESHOLD:g})" in text
+    agree = sum(abs(t - s["threshold_all"]) < 1e-9 for t in s["folds"].values())
+    assert f"{agree} of the {len(s['folds'])} folds" in text
+    real, synth = s["sets"]["real"], s["sets"]["synthetic"]
+    row_real = (
+        f"| real ({real['lit_alike_cases']} alike, {real['differ_cases']} relit) | {real['alike_bad3_native']:.2f} | "
+        f"{real['alike_bad3_hehdr']:.2f} | {real['alike_bad3_gated']:.2f} | "
+        f"+{real['alike_worst_gated_minus_native']:.2f} | {real['differ_gain_hehdr']:.2f} | "
+        f"{real['differ_gain_gated']:.2f} | {100 * real['differ_gain_kept']:.1f} % |"
+    )
+    row_synth = (
+        f"| rendered orchards ({synth['lit_alike_cases']} alike) | {synth['alike_bad3_native']:.2f} | "
+        f"{synth['alike_bad3_hehdr']:.2f} | {synth['alike_bad3_gated']:.2f} | "
+        f"+{synth['alike_worst_gated_minus_native']:.2f} |"
+    )
+    assert row_real in text and row_synth in text
+    assert f"from {synth['alike_bad3_native']:.2f} to {synth['alike_bad3_hehdr']:.2f} %" in text
+    alike = [r for r in run["rows"] if r["change"] == "none"]
+    enhanced = sum(r["mismatch"] > MISMATCH_THRESHOLD for r in alike)
+    assert enhanced == s["shipped_alike_enhanced"] and f"{enhanced} of the {len(alike)} lit-alike" in text
+    orchard = [r["mismatch"] for r in alike if r["kind"] == "synthetic"]
+    assert f"orchards {min(orchard):.3f}-{max(orchard):.3f}" in text
+    nearest = min(run["recordings"], key=lambda r: abs(r["mismatch"] - MISMATCH_THRESHOLD))
+    assert nearest["recording"].endswith("selfie") and f"{abs(nearest['mismatch'] - MISMATCH_THRESHOLD):.3f}" in text

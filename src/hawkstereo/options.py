@@ -12,7 +12,7 @@ import click
 
 from hawkstereo.errors import HawkStereoError
 
-ENHANCE_HELP = "none | he | clahe | retinex | hehdr-paper | hehdr"
+ENHANCE_HELP = "none | he | clahe | retinex | hehdr-paper | hehdr | auto (hehdr where the views are lit differently)"
 UPSCALE_HELP = "none | bicubic | lanczos | hesr | srresnet | onnx:PATH (x2 grey model)"
 MATCHER_HELP = "bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | hitnet-tiled | onnx:PATH"
 PARAM_HELP = (

@@ -19,7 +19,10 @@ import numpy as np
 from hawkstereo.enhance.classic import identity
 from hawkstereo.enhance.hehdr import check_grey_views, hehdr
 
-MISMATCH_THRESHOLD = 0.1  # set by leave-one-out (docs/hehdr.md); below it the views count as lit alike
+# below it the views count as lit alike: `hawkstereo bench adaptive`'s choice on all cases (0.0557, rounded;
+# the same in 7 of its 9 leave-one-out folds), between the rendered orchards lit alike (at most 0.047) and the
+# real rigs whose cameras differ in gain (Adirondack 0.064, ETH3D 0.121), where HEHDR pays (docs/hehdr.md)
+MISMATCH_THRESHOLD = 0.056
 QUANTILES = np.arange(5, 96, 5) / 100.0
 LOG_OFFSET = 8.0
 
