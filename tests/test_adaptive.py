@@ -129,3 +129,13 @@ def test_docs_figures_are_the_committed_run():
     assert f"orchards {min(orchard):.3f}-{max(orchard):.3f}" in text
     nearest = min(run["recordings"], key=lambda r: abs(r["mismatch"] - MISMATCH_THRESHOLD))
     assert nearest["recording"].endswith("selfie") and f"{abs(nearest['mismatch'] - MISMATCH_THRESHOLD):.3f}" in text
+
+
+def test_presets_note_is_the_committed_run():
+    import json
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    means = json.loads((docs / "bench_adaptive.json").read_text())["summary"]["as_recorded_set_mean_bad3"]
+    note = (docs / "presets.md").read_text().replace("\n  ", " ")
+    assert f"native {means['native']:.2f}, hehdr {means['hehdr']:.2f}, auto {means['auto']:.2f}" in note

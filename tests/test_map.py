@@ -189,8 +189,10 @@ def test_folder_sequence_maps_a_plane(tmp_path):
     assert np.median(np.abs(z - 4.0)) < 0.05  # the plane, where the truth puts it
     # the fused map spans more than one frame: the rig slid 3 x 0.24 m, and the strips at both ends
     # that only one frame saw (0.24 m each) fail the two-frame rule
-    one = result.first_cloud_world[:, 0]
-    gain = (result.xyz[:, 0].max() - result.xyz[:, 0].min()) - (one.max() - one.min())
+    # (1st-99th percentile spans: a few wrong matches at one frame's image border, kept or dropped by the
+    # enhancement, must not set them: with min-max the gain was 0.17 with HEHDR and -0.02 without)
+    span = lambda x: np.percentile(x, 99) - np.percentile(x, 1)  # noqa: E731
+    gain = span(result.xyz[:, 0]) - span(result.first_cloud_world[:, 0])
     assert 0.15 < gain < 0.35
 
 

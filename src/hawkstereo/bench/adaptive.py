@@ -160,6 +160,12 @@ def summarise(rows, shipped: float) -> dict:
             entry |= {"differ_gain_hehdr": gain_hehdr, "differ_gain_gated": gain_gated}
             entry["differ_gain_kept"] = gain_gated / gain_hehdr if gain_hehdr > 0 else None
         out["sets"][kind] = entry
+    recorded = [r for r in rows if r.change in ("none", "real")]  # bench presets' own pairs, as recorded
+    out["as_recorded_set_mean_bad3"] = {
+        "native": set_mean(recorded, lambda r: r.bad3_none),
+        "hehdr": set_mean(recorded, lambda r: r.bad3_hehdr),
+        "auto": set_mean(recorded, lambda r: gated(r, shipped)),
+    }
     shipped_alike = [r for r in rows if r.lit_alike]
     out["shipped_alike_enhanced"] = sum(r.mismatch > shipped for r in shipped_alike)
     out["shipped_alike_cases"] = len(shipped_alike)
@@ -174,6 +180,9 @@ def report_markdown(payload: dict) -> str:
         "# Enhancement only where it pays (`hawkstereo bench adaptive`)\n",
         f"Threshold on all cases: {s['threshold_all']:.4f}; shipped (`enhance.adaptive.MISMATCH_THRESHOLD`): "
         f"{s['shipped_threshold']:g}. Native SGBM 3-way, bad-3 % (invalid counted bad).\n",
+        "The pairs as recorded (bench presets' pairs), SGBM 3-way, mean of the two sets' mean bad-3: "
+        + ", ".join(f"{k} {v:.2f}" for k, v in s["as_recorded_set_mean_bad3"].items())
+        + ".\n",
         "## Leave-one-out, held-out cases\n",
         markdown_table([{"set": k, **v} for k, v in s["sets"].items()], ["set", *_SET_KEYS], digits=3),
         "## Folds (threshold chosen without the group)\n",

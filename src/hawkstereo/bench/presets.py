@@ -144,6 +144,13 @@ def candidates() -> dict[str, dict]:
             for f in (6.0, 10.0, 16.0):
                 c[f"{e}/sgbm-3way/{u}-fovea{f:g}"] = {"enhance": e, "matcher": "sgbm-3way", "upscale": u, "fovea_px": f}
     c["hehdr/sgbm/bicubic-fovea10"] = {"enhance": "hehdr", "matcher": "sgbm", "upscale": "bicubic", "fovea_px": 10.0}
+    # hawk since 2026-12-17: HEHDR only where the views are lit differently (bench adaptive, docs/hehdr.md)
+    c["auto/sgbm-3way/bicubic-fovea10"] = {
+        "enhance": "auto",
+        "matcher": "sgbm-3way",
+        "upscale": "bicubic",
+        "fovea_px": 10.0,
+    }
     for e in ("none", "hehdr"):
         for m in ("hitnet", "hitnet-tiled"):
             c[f"{e}/{m}"] = {"enhance": e, "matcher": m, "upscale": "none"}
