@@ -190,6 +190,13 @@ def test_cli_depth_with_rectify(tmp_path, capsys):
         main(["depth", left, right, "--rectify", str(mav0), "--calib", str(mav0 / "body.yaml"), "--out", str(out)]) == 2
     )
     assert "one of" in capsys.readouterr().err
-    assert main(["depth", left, right, "--out", str(out)]) == 2
+    # without a calibration a pair is matched as rectified (issue 19): this raw one is refused by the check
+    assert main(["depth", left, right, "--preset", "fast", "--out", str(tmp_path / "raw")]) == 2
+    err = capsys.readouterr().err
+    assert "does not look rectified" in err and "--rectify" in err and len(err.strip().splitlines()) == 1
+    # past the check: the disparity only, and one line saying depth needs a calibration
+    args = ["depth", left, right, "--preset", "fast", "--no-check-rectified", "--out", str(tmp_path / "raw")]
+    assert main(args) == 0
     err = capsys.readouterr().err
     assert "--calib" in err and "--rectify" in err and len(err.strip().splitlines()) == 1
+    assert (tmp_path / "raw" / "disparity.pfm").is_file() and not (tmp_path / "raw" / "depth.npy").exists()

@@ -17,6 +17,7 @@ from hawkstereo.options import (
     PARAM_HELP,
     UPSCALE_HELP,
     PositiveFloat,
+    outputs_option,
     parse_params,
     pipeline_options,
 )
@@ -104,24 +105,36 @@ def _split(values: tuple[str, ...]) -> list[str]:
     "folder, or LEFT.yaml,RIGHT.yaml Kalibr files); --calib is then optional",
 )
 @click.option("--out", "out_dir", required=True, type=click.Path(path_type=Path), help="output folder")
+@click.option(
+    "--max-disparity",
+    "--ndisp",
+    "max_disparity",
+    type=PositiveFloat(),
+    default=None,
+    metavar="PX",
+    help="largest disparity searched (native px); default the calibration's vmax/ndisp, else the image width / 8",
+)
 @pipeline_options
+@outputs_option
 @click.option(
     "--strict",
     is_flag=True,
     help="exit 2 (writing nothing) on a warning: swapped, identical or "
     "textureless views, views that disagree, an empty result",
 )
-def depth(left, right, calib_path, rectify_spec, out_dir, settings, strict):
-    """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify)."""
+def depth(left, right, calib_path, rectify_spec, out_dir, max_disparity, settings, outputs, strict):
+    """Disparity, depth and a point cloud for one rectified pair (or an unrectified one with --rectify);
+    without a calibration, the disparity and its uncertainty only."""
     from hawkstereo.calib_formats import load_calibration
     from hawkstereo.imageio import read_grey, write_json
-    from hawkstereo.outputs import DEPTH_FILES, depth_summary, output_set, write_depth_outputs
+    from hawkstereo.outputs import DEPTH_FILES, depth_summary, disparity_only, output_set, write_depth_outputs
     from hawkstereo.pipeline import run_pipeline
 
     if calib_path is not None and rectify_spec is not None:
         raise HawkStereoError("give one of --calib (rectified pair) or --rectify (unrectified pair), not both")
-    if calib_path is None and rectify_spec is None:
-        raise HawkStereoError("no calibration: give --calib for a rectified pair or --rectify for a raw one")
+    calibrated = calib_path is not None or rectify_spec is not None
+    if not calibrated:
+        _check_uncalibrated(settings, outputs)
     if strict:
         from hawkstereo.calib_checks import refuse_warnings
 
@@ -135,22 +148,78 @@ def depth(left, right, calib_path, rectify_spec, out_dir, settings, strict):
         rectifier = make_rectifier(load_raw_calibration(rectify_spec))
         left_img, right_img = rectify_pair(rectifier, left_img, right_img)
         calib = rectifier.calib.read_from(rectify_spec, "raw, rectified here")
-    else:
+    elif calibrated:
         calib = load_calibration(calib_path)
+    else:
+        calib = _uncalibrated(left_img.shape, max_disparity)
+    if calibrated and max_disparity is not None:
+        from dataclasses import replace
+
+        _check_range(max_disparity, left_img.shape[1])
+        calib = replace(calib, max_disparity=max_disparity, min_disparity=None)
     result = run_pipeline(left_img, right_img, calib, settings)
+    if not calibrated:
+        result = disparity_only(result)
     # One output set: the files appear together (with manifest.json) or not at all.
     with output_set(out_dir, legacy_names=DEPTH_FILES) as staging:
-        written = write_depth_outputs(staging, result, left_img, **settings.output_limits())
+        written = write_depth_outputs(staging, result, left_img, **settings.output_limits(), outputs=outputs)
         if strict and written["warnings"]:
             raise HawkStereoError(f"{written['warnings'][0]['message']} (--strict: nothing written)")
         summary = depth_summary(result, written, settings)
+        if not calibrated:
+            summary["disparity_only"] = NO_CALIBRATION
         write_json(staging / "summary.json", summary)
     _echo_warnings(summary["warnings"])
     timing = ", ".join(f"{k} {v * 1000:.0f} ms" for k, v in result.timings_s.items())
+    if not calibrated:
+        click.echo(f"hawkstereo: note: {NO_CALIBRATION}", err=True)
+        click.echo(f"{out_dir}: disparity only, density {100 * summary['density']:.1f} % ({timing})")
+        return
     median = "n/a" if summary["median_depth_m"] is None else f"{summary['median_depth_m']:.2f} m"
+    points = "no" if summary["points"] is None else summary["points"]
     click.echo(
-        f"{out_dir}: {summary['points']} points, density {100 * summary['density']:.1f} %, "
-        f"median depth {median} ({timing})"
+        f"{out_dir}: {points} points, density {100 * summary['density']:.1f} %, median depth {median} ({timing})"
+    )
+
+
+NO_CALIBRATION = (
+    "disparity only: depth and point clouds need a calibration (give --calib for a rectified pair or "
+    "--rectify for a raw one)"
+)
+
+
+def _check_uncalibrated(settings, outputs) -> None:
+    """Without a calibration, what needs metres is refused in one line, before any file is read."""
+    from hawkstereo.settings import METRIC_OUTPUTS
+
+    asked = sorted(set(outputs or ()) & set(METRIC_OUTPUTS))
+    if asked:
+        raise HawkStereoError(f"--outputs {','.join(asked)} needs a calibration: give --calib or --rectify")
+    for option, value in (("--min-depth", settings.min_depth_m), ("--max-depth", settings.max_depth_m)):
+        if value is not None:
+            raise HawkStereoError(f"{option} needs a calibration (depth is in metres): give --calib or --rectify")
+    if settings.max_sigma is not None:
+        raise HawkStereoError("--max-sigma needs a calibration (it gates depth): give --calib or --rectify")
+
+
+def _check_range(max_disparity: float, width: int) -> None:
+    if max_disparity >= width:
+        raise HawkStereoError(
+            f"--max-disparity {max_disparity:g} px is not below the image width {width} px: no pixel could be "
+            "matched; give a smaller range"
+        )
+
+
+def _uncalibrated(shape, max_disparity: float | None):
+    """A stand-in calibration for matching without one: only the image size and the disparity range are used
+    (the matchers and checks read nothing else); its depth is never written (`outputs.disparity_only`)."""
+    from hawkstereo.calib import StereoCalibration
+
+    h, w = shape[:2]
+    if max_disparity is not None:
+        _check_range(max_disparity, w)
+    return StereoCalibration(
+        fx=1.0, fy=1.0, cx=(w - 1) / 2, cy=(h - 1) / 2, baseline_m=1.0, width=w, height=h, max_disparity=max_disparity
     )
 
 

@@ -139,20 +139,34 @@ def native_stderr_counted():
         reader.join(timeout=5)
 
 
-# Open3D's binary layout, written by hand for a cloud with no points (Open3D refuses to write one).
-_EMPTY_PLY = (
-    b"ply\nformat binary_little_endian 1.0\ncomment Created by hawkstereo (no valid points)\n"
-    b"element vertex 0\nproperty double x\nproperty double y\nproperty double z\n"
-    b"property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
+# Open3D's binary PLY layout (double x y z, uchar red green blue), written with numpy: importing Open3D
+# costs more than a second, several times what a `depth --preset fast` call spends matching
+# (docs/cost.md). tests/test_cli.py checks Open3D reads back the same points and colours.
+_PLY_HEADER = (
+    "ply\nformat binary_little_endian 1.0\ncomment Created by hawkstereo{note}\n"
+    "element vertex {n}\nproperty double x\nproperty double y\nproperty double z\n"
+    "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n"
 )
+_PLY_VERTEX = np.dtype([("x", "<f8"), ("y", "<f8"), ("z", "<f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+_EMPTY_PLY = _PLY_HEADER.format(note=" (no valid points)", n=0).encode()
+
+
+def ply_bytes(cloud: PointCloud) -> bytes:
+    """A binary PLY of the cloud, as Open3D writes it (colours rounded as its std::round does)."""
+    if len(cloud) == 0:
+        return _EMPTY_PLY
+    vertices = np.empty(len(cloud), _PLY_VERTEX)
+    xyz = np.asarray(cloud.xyz, np.float64)
+    rgb = np.floor(np.clip(np.asarray(cloud.colors, np.float64), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    for k, name in enumerate(("x", "y", "z")):
+        vertices[name] = xyz[:, k]
+    for k, name in enumerate(("red", "green", "blue")):
+        vertices[name] = rgb[:, k]
+    return _PLY_HEADER.format(note="", n=len(cloud)).encode() + vertices.tobytes()
 
 
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
-    """Binary PLY through Open3D, atomic (`write_cloud`). An empty cloud is a result too: it is written
-    as a valid PLY with 0 vertices."""
+    """Binary PLY in Open3D's layout, written atomically; an empty cloud is a result too (0 vertices)."""
     from hawkstereo.imageio import atomic_write_bytes
 
-    if len(cloud) == 0:
-        atomic_write_bytes(Path(path), _EMPTY_PLY)
-        return
-    write_cloud(path, cloud.xyz, cloud.colors)
+    atomic_write_bytes(Path(path), ply_bytes(cloud))

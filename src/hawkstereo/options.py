@@ -178,6 +178,23 @@ frames_option = click.option(
     callback=lambda ctx, param, value: parse_frames(value),
     help="only these frames (a Python slice, e.g. 0:100:2, or one index)",
 )
+outputs_option = click.option(
+    "--outputs",
+    "outputs",
+    default=None,
+    metavar="KINDS",
+    callback=lambda ctx, param, value: _parse_outputs(value),
+    help="what to write, a comma list of disparity (PFM), depth (16-bit PNG + NPY), uncertainty (NPY), cloud "
+    "(PLY), png (colour previews) [all]",
+)
+
+
+def _parse_outputs(value):
+    from hawkstereo.settings import parse_outputs
+
+    return parse_outputs(value)
+
+
 progress_option = click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
 
 

@@ -30,6 +30,8 @@ MANIFEST = "manifest.json"
 DEPTH_FILES = (
     "disparity.pfm",
     "disparity.png",
+    "uncertainty_px.npy",
+    "uncertainty_px.png",
     "depth_mm.png",
     "depth.npy",
     "uncertainty_m.npy",
@@ -85,16 +87,25 @@ def write_depth_outputs(
     max_depth_m: float | None = None,
     min_depth_m: float | None = None,
     max_sigma: tuple[float, bool] | None = None,
+    outputs=None,
 ) -> dict:
-    """disparity.pfm + disparity.png, depth_mm.png + depth.npy, uncertainty_m.npy + uncertainty.png, cloud.ply.
+    """The files of ``outputs`` (`settings.OUTPUT_KINDS`; None: all of them): disparity (disparity.pfm),
+    png (the colour previews disparity.png, uncertainty.png), depth (depth_mm.png + depth.npy), uncertainty
+    (uncertainty_m.npy), cloud (cloud.ply).
 
+    A result without a calibration (`disparity_only`) has no depth: its uncertainty is the disparity's,
+    uncertainty_px.npy (+ uncertainty_px.png), and depth and cloud are not written.
     ``min_depth_m`` / ``max_depth_m`` apply to every output (a pixel outside is invalid in all of them);
     ``max_sigma`` = (value, relative): the cloud keeps only points whose depth standard deviation is at
     most ``value`` metres (or ``value`` x depth when relative). Write into the staging folder of an
     `output_set`; an empty cloud is written (0 vertices) and the returned ``warnings`` say so.
     """
+    from hawkstereo.settings import METRIC_OUTPUTS, OUTPUT_KINDS
     from hawkstereo.types import Disparity
 
+    kinds = set(OUTPUT_KINDS if outputs is None else outputs)
+    if result.calib is None:
+        kinds -= set(METRIC_OUTPUTS)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     depth_m = result.depth_m
@@ -107,50 +118,95 @@ def write_depth_outputs(
         if sigma is not None:
             sigma = np.where(keep, sigma, np.nan).astype(np.float32)
     disp = disparity.values
-    write_pfm(out / "disparity.pfm", np.where(np.isfinite(disp), disp, np.inf).astype(np.float32))
-    write_image(out / "disparity.png", colourise(disp))
-    write_image(out / "depth_mm.png", depth_mm_uint16(depth_m))
-    write_npy(out / "depth.npy", depth_m)
-    files = ["disparity.pfm", "disparity.png", "depth_mm.png", "depth.npy"]
-    cloud_disp = disparity
-    summary_extra = {}
-    if sigma is not None:
-        write_npy(out / "uncertainty_m.npy", sigma.astype(np.float32))
-        write_image(out / "uncertainty.png", colourise(sigma))
-        files += ["uncertainty_m.npy", "uncertainty.png"]
-        finite = np.isfinite(sigma)
-        summary_extra["median_sigma_m"] = float(np.median(sigma[finite])) if finite.any() else None
-        if max_sigma is not None:
-            from hawkstereo.uncertainty import sigma_gate
+    files = []
 
-            gate = sigma_gate(depth_m, sigma, *max_sigma)
-            cloud_disp = Disparity(np.where(gate, disp, np.nan).astype(np.float32), disparity.eta)
-            summary_extra["max_sigma"] = {"value": max_sigma[0], "relative": max_sigma[1]}
-    cloud = point_cloud(cloud_disp, result.calib, image, None)
-    write_ply(out / "cloud.ply", cloud)
-    files.append("cloud.ply")
+    def written(name, writer, value):
+        writer(out / name, value)
+        files.append(name)
+
+    if "disparity" in kinds:
+        written("disparity.pfm", write_pfm, np.where(np.isfinite(disp), disp, np.inf).astype(np.float32))
+    if "png" in kinds:
+        written("disparity.png", write_image, colourise(disp))
+    if "depth" in kinds:
+        written("depth_mm.png", write_image, depth_mm_uint16(depth_m))
+        written("depth.npy", write_npy, depth_m)
+    summary_extra, cloud_disp = _write_uncertainty(written, kinds, result, disparity, depth_m, sigma, max_sigma)
     warnings = list(getattr(result, "warnings", []))
-    if len(cloud) == 0 and not (result.disparity.density == 0 and warnings):  # else a warning already says why
-        if result.disparity.density == 0:
-            reason = "no pixel got a disparity"
-        elif (
-            np.isfinite(result.depth_m).any()
-            and (max_depth_m is not None or min_depth_m is not None)
-            and not np.isfinite(depth_m).any()
-        ):
-            reason = "no point is within --min-depth/--max-depth"
-        elif np.isfinite(depth_m).any() and max_sigma is not None:
-            reason = "no point is as precise as --max-sigma"
-        else:
-            reason = "no disparity gives a positive depth (check the calibration's doffs and baseline)"
-        warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
+    points = None
+    if "cloud" in kinds:
+        cloud = point_cloud(cloud_disp, result.calib, image, None)
+        written("cloud.ply", write_ply, cloud)
+        points = len(cloud)
+        reason = "" if points else _empty_cloud_reason(result, depth_m, warnings, max_depth_m, min_depth_m, max_sigma)
+        if reason:
+            warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
     return {
-        "points": len(cloud),
+        "points": points,
         "density": result.disparity.density,
         "warnings": warnings,
         "files": files,
         **summary_extra,
     }
+
+
+def _write_uncertainty(written, kinds, result, disparity, depth_m, sigma, max_sigma):
+    """uncertainty_m.npy (+ uncertainty.png) or, without a calibration, uncertainty_px.npy (+ its PNG);
+    (summary entries, the disparity the cloud is made of: gated by ``max_sigma``)."""
+    from hawkstereo.types import Disparity
+
+    disp = disparity.values
+    if result.calib is None:
+        sigma_px = getattr(result, "disparity_sigma_px", None)
+        if "uncertainty" in kinds and sigma_px is not None:
+            sigma_px = np.where(np.isfinite(disp), sigma_px, np.nan).astype(np.float32)
+            written("uncertainty_px.npy", write_npy, sigma_px)
+            if "png" in kinds:
+                written("uncertainty_px.png", write_image, colourise(sigma_px))
+        return {}, disparity
+    if sigma is None:
+        return {}, disparity
+    if "uncertainty" in kinds:
+        written("uncertainty_m.npy", write_npy, sigma.astype(np.float32))
+        if "png" in kinds:
+            written("uncertainty.png", write_image, colourise(sigma))
+    finite = np.isfinite(sigma)
+    extra = {"median_sigma_m": float(np.median(sigma[finite])) if finite.any() else None}
+    if max_sigma is None:
+        return extra, disparity
+    from hawkstereo.uncertainty import sigma_gate
+
+    gate = sigma_gate(depth_m, sigma, *max_sigma)
+    extra["max_sigma"] = {"value": max_sigma[0], "relative": max_sigma[1]}
+    return extra, Disparity(np.where(gate, disp, np.nan).astype(np.float32), disparity.eta)
+
+
+def _empty_cloud_reason(result, depth_m, warnings, max_depth_m, min_depth_m, max_sigma) -> str:
+    """Why the cloud is empty, or "" when a warning of the pipeline already says why."""
+    if result.disparity.density == 0:
+        return "" if warnings else "no pixel got a disparity"
+    if (
+        np.isfinite(result.depth_m).any()
+        and (max_depth_m is not None or min_depth_m is not None)
+        and not np.isfinite(depth_m).any()
+    ):
+        return "no point is within --min-depth/--max-depth"
+    if np.isfinite(depth_m).any() and max_sigma is not None:
+        return "no point is as precise as --max-sigma"
+    return "no disparity gives a positive depth (check the calibration's doffs and baseline)"
+
+
+def disparity_only(result):
+    """The result of a pair matched without a calibration (`depth` without --calib): no calibration, no
+    depth (NaN), no depth uncertainty; `write_depth_outputs` then writes the disparity and its uncertainty."""
+    from dataclasses import replace
+
+    return replace(
+        result,
+        calib=None,
+        depth_m=np.full(result.disparity.shape, np.nan, np.float32),
+        depth_sigma_m=None,
+    )
 
 
 def depth_summary(result, written: dict, settings, calibration_file=None) -> dict:

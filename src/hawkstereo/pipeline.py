@@ -34,6 +34,8 @@ class PipelineResult:
     confidence: np.ndarray | None = None
     # int8 map, native grid: which stage gave each pixel's value, an index into config["disparity_sources"]
     disparity_source: np.ndarray | None = None
+    # Disparity standard deviation (px), native grid, NaN invalid: the uncertainty that needs no calibration
+    disparity_sigma_px: np.ndarray | None = None
 
 
 def prepare_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration | None = None):
@@ -232,7 +234,7 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     timings["verify"] = time.perf_counter() - start
     depth = calib.depth_from_disparity(native.values)
     start = time.perf_counter()
-    _, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
+    sigma_d, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
     config = {
@@ -249,7 +251,7 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     }
     if fovea_px is not None:
         config["fovea_matcher"] = fovea_matcher
-    return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source)
+    return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source, sigma_d)
 
 
 def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: bool):

@@ -119,8 +119,29 @@ class PipelineSettings:
 
 def run_record(settings: PipelineSettings, calib, calibration_file=None) -> dict:
     """The one layout of what ran, shared by summary.json (`depth`), frame.json (`batch`) and map.json
-    (`map`): the settings and the calibration (its file, format and geometry)."""
+    (`map`): the settings and the calibration (its file, format and geometry; None for `depth` without one)."""
+    if calib is None:
+        return {"settings": settings.record(), "calibration": None}
     provenance = calib.provenance()
     if calibration_file is not None:
         provenance["file"] = str(calibration_file)
     return {"settings": settings.record(), "calibration": {**provenance, **calib.to_dict()}}
+
+
+# What `depth` and `batch` write (`--outputs`); each kind names its files in `outputs.write_depth_outputs`.
+OUTPUT_KINDS = ("disparity", "depth", "uncertainty", "cloud", "png")
+METRIC_OUTPUTS = ("depth", "cloud")  # need a calibration; without one the uncertainty is in disparity px
+
+
+def parse_outputs(text) -> frozenset | None:
+    """``--outputs disparity,png``: the kinds to write (None: every kind, what is written by default)."""
+    if text is None:
+        return None
+    kinds = [k.strip() for k in str(text).split(",") if k.strip()]
+    unknown = sorted(set(kinds) - set(OUTPUT_KINDS))
+    if unknown or not kinds:
+        raise HawkStereoError(
+            f"--outputs '{text}': expected a comma list of {', '.join(OUTPUT_KINDS)}"
+            + (f" (unknown: {', '.join(unknown)})" if unknown else "")
+        )
+    return frozenset(kinds)

@@ -1,0 +1,144 @@
+"""Issue 19 items 4 and 6: disparity without a calibration, outputs chosen by the user, a PLY written
+without Open3D, and a `depth --preset fast` run that loads neither Open3D, matplotlib nor onnxruntime."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hawkstereo.calib import write_middlebury_calib
+from hawkstereo.cli import main
+from hawkstereo.imageio import read_pfm, write_image
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+@pytest.fixture()
+def pair(tmp_path, motorcycle):
+    """The bundled Motorcycle pair on disk with its calibration (vmax 70 px)."""
+    write_image(tmp_path / "im0.png", motorcycle.left)
+    write_image(tmp_path / "im1.png", motorcycle.right)
+    write_middlebury_calib(motorcycle.calib, tmp_path / "calib.txt")
+    return tmp_path
+
+
+def _depth(pair, out, *extra, capsys):
+    code = main(["depth", str(pair / "im0.png"), str(pair / "im1.png"), "--out", str(pair / out), *extra])
+    _, err = capsys.readouterr()
+    return code, err
+
+
+def test_disparity_without_a_calibration_equals_the_calibrated_one(pair, motorcycle, capsys):
+    """The matchers and checks read only the image size and the disparity range from a calibration, so
+    with the calibration's range (70 px) the disparity is the same to the bit: tolerance 0."""
+    assert motorcycle.calib.max_disparity == 70
+    code, err = _depth(pair, "cal", "--preset", "fast", "--calib", str(pair / "calib.txt"), capsys=capsys)
+    assert code == 0, err
+    code, err = _depth(pair, "nocal", "--preset", "fast", "--max-disparity", "70", capsys=capsys)
+    assert code == 0, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "depth and point clouds need a calibration" in lines[0]
+    files = sorted(p.name for p in (pair / "nocal").iterdir())
+    assert files == sorted(
+        ["disparity.pfm", "disparity.png", "uncertainty_px.npy", "uncertainty_px.png", "summary.json", "manifest.json"]
+    )
+    with_calib, without = read_pfm(pair / "cal" / "disparity.pfm"), read_pfm(pair / "nocal" / "disparity.pfm")
+    assert np.isfinite(without).mean() > 0.5
+    np.testing.assert_array_equal(without, with_calib)
+    summary = json.loads((pair / "nocal" / "summary.json").read_text())
+    assert summary["calibration"] is None and summary["median_depth_m"] is None and summary["points"] is None
+    assert "need a calibration" in summary["disparity_only"]
+    sigma = np.load(pair / "nocal" / "uncertainty_px.npy")
+    finite = np.isfinite(without)
+    assert np.array_equal(np.isfinite(sigma), finite) and (sigma[finite] > 0).all()
+    # --ndisp is the same option
+    code, _ = _depth(pair, "ndisp", "--preset", "fast", "--ndisp", "70", capsys=capsys)
+    assert code == 0
+    np.testing.assert_array_equal(read_pfm(pair / "ndisp" / "disparity.pfm"), with_calib)
+
+
+def test_max_disparity_sets_the_searched_range(pair, capsys):
+    """Without a calibration and without --max-disparity the range is the image width / 8 (741 / 8 -> 96 px
+    searched); --max-disparity 32 searches 32 px: nothing beyond it, and over a calibration it wins."""
+    code, _ = _depth(pair, "r32", "--preset", "fast", "--max-disparity", "32", capsys=capsys)
+    assert code == 0
+    narrow = read_pfm(pair / "r32" / "disparity.pfm")
+    assert np.nanmax(np.where(np.isfinite(narrow), narrow, np.nan)) < 32
+    code, _ = _depth(pair, "c32", "--preset", "fast", "--max-disparity", "32", "--calib", str(pair / "calib.txt"),
+                     capsys=capsys)  # fmt: skip
+    assert code == 0
+    np.testing.assert_array_equal(read_pfm(pair / "c32" / "disparity.pfm"), narrow)
+    code, _ = _depth(pair, "default", "--preset", "fast", capsys=capsys)
+    wide = read_pfm(pair / "default" / "disparity.pfm")
+    assert code == 0 and np.nanmax(np.where(np.isfinite(wide), wide, np.nan)) > 70  # the bike's front is ~ 75 px
+
+
+@pytest.mark.parametrize(
+    "extra, words",
+    [
+        (["--max-disparity", "741"], "--max-disparity 741 px is not below the image width 741 px"),
+        (["--ndisp", "5000"], "--max-disparity 5000 px is not below the image width 741 px"),
+        (["--outputs", "disparity,cloud"], "--outputs cloud needs a calibration"),
+        (["--max-depth", "10"], "--max-depth needs a calibration"),
+        (["--outputs", "disparity,mesh"], "unknown: mesh"),
+    ],
+)
+def test_bad_ranges_and_outputs_are_one_line_exit_2(pair, capsys, extra, words):
+    code, err = _depth(pair, "bad", *extra, capsys=capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and words in err, err
+    assert not (pair / "bad").exists()
+
+
+def test_a_calibrated_range_wider_than_the_image_is_one_line(pair, capsys):
+    code, err = _depth(pair, "bad", "--calib", str(pair / "calib.txt"), "--max-disparity", "900", capsys=capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "not below the image width" in err
+
+
+def test_outputs_choose_the_files(pair, capsys):
+    code, _ = _depth(pair, "some", "--preset", "fast", "--calib", str(pair / "calib.txt"), "--outputs",
+                     "disparity,depth", capsys=capsys)  # fmt: skip
+    assert code == 0
+    files = sorted(p.name for p in (pair / "some").iterdir())
+    assert files == ["depth.npy", "depth_mm.png", "disparity.pfm", "manifest.json", "summary.json"]
+    summary = json.loads((pair / "some" / "summary.json").read_text())
+    assert summary["points"] is None and summary["median_depth_m"] > 1
+
+
+def test_ply_without_open3d_reads_back_as_open3d_writes_it(tmp_path):
+    import open3d as o3d
+
+    from hawkstereo.geometry import PointCloud, write_cloud, write_ply
+
+    rng = np.random.default_rng(0)
+    xyz = rng.normal(size=(500, 3)).astype(np.float32)
+    colours = np.concatenate([rng.random((497, 3)), [[0.5, 0.1, 1.0], [0.002, 0.998, 0.5], [0, 1, 0.3]]])
+    colours = colours.astype(np.float32)
+    write_ply(tmp_path / "ours.ply", PointCloud(xyz, colours, np.zeros((500, 2), np.int32)))
+    write_cloud(tmp_path / "open3d.ply", xyz, colours)
+    ours, theirs = (o3d.io.read_point_cloud(str(tmp_path / f"{n}.ply")) for n in ("ours", "open3d"))
+    np.testing.assert_array_equal(np.asarray(ours.points), np.asarray(theirs.points))
+    np.testing.assert_array_equal(np.asarray(ours.colors), np.asarray(theirs.colors))
+    assert (tmp_path / "ours.ply").stat().st_size == (tmp_path / "open3d.ply").stat().st_size - len("Open3D") + len(
+        "hawkstereo"
+    )
+
+
+HEAVY = ("open3d", "matplotlib", "onnxruntime")
+
+
+def test_a_fast_depth_call_loads_no_heavy_library(pair):
+    """A whole `depth --preset fast` run with every default output (PLY and PNG included), in a fresh
+    interpreter: Open3D, matplotlib and onnxruntime are never imported."""
+    code = (
+        "import sys; from hawkstereo.cli import main; "
+        f"rc = main(['depth', {str(pair / 'im0.png')!r}, {str(pair / 'im1.png')!r}, '--calib', "
+        f"{str(pair / 'calib.txt')!r}, '--out', {str(pair / 'sub')!r}, '--preset', 'fast']); "
+        f"print(rc, [m for m in {HEAVY!r} if m in sys.modules])"
+    )
+    env = {"PYTHONPATH": str(SRC), "PATH": "/usr/bin:/bin"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip().splitlines()[-1] == "0 []", out.stdout + out.stderr
+    assert (pair / "sub" / "cloud.ply").is_file() and (pair / "sub" / "disparity.png").is_file()
