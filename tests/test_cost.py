@@ -142,3 +142,42 @@ def test_a_fast_depth_call_loads_no_heavy_library(pair):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
     assert out.stdout.strip().splitlines()[-1] == "0 []", out.stdout + out.stderr
     assert (pair / "sub" / "cloud.ply").is_file() and (pair / "sub" / "disparity.png").is_file()
+
+
+def test_batch_writes_the_chosen_outputs_off_the_matching_thread(tmp_path, monkeypatch):
+    """--outputs disparity: each frame folder holds disparity.pfm and frame.json only; a write that fails
+    fails its frame (named in the summary) and the others are written; asking for more outputs redoes the
+    frames (the outputs are in the settings hash)."""
+    import threading
+
+    import hawkstereo.outputs
+    from hawkstereo.batch import run_batch
+    from hawkstereo.settings import PipelineSettings, parse_outputs
+    from test_batch import folder_sequence
+
+    src = folder_sequence(tmp_path / "seq", n=5)
+    settings = PipelineSettings(preset=None, matcher="bm", check_rectification=False)
+    real, threads = hawkstereo.outputs.write_depth_outputs, set()
+
+    def writer(out_dir, result, image, **kw):
+        threads.add(threading.current_thread().name)
+        if out_dir.name.startswith(".000003.staging-"):  # frame 3's staging folder (`outputs.output_set`)
+            raise OSError(28, "No space left on device")
+        return real(out_dir, result, image, **kw)
+
+    monkeypatch.setattr(hawkstereo.outputs, "write_depth_outputs", writer)
+    out = tmp_path / "out"
+    summary = run_batch(src, out, settings, progress=False, outputs=parse_outputs("disparity"))
+    assert (summary["done"], summary["failed"]) == (4, 1)
+    assert summary["failures"][0]["index"] == 3 and "No space left" in summary["failures"][0]["error"]
+    assert [r["index"] for r in summary["per_frame"]] == [0, 1, 2, 3, 4]
+    assert threads and all(name.startswith("hawkstereo-writer") for name in threads)
+    assert sorted(p.name for p in (out / "frames" / "000001").iterdir()) == [
+        "disparity.pfm",
+        "frame.json",
+        "manifest.json",
+    ]
+    assert not (out / "frames" / "000003").exists()  # a failed write leaves no partial folder
+    monkeypatch.undo()
+    again = run_batch(src, out, settings, progress=False)  # every output now: every frame redone
+    assert again["done"] == 5 and (out / "frames" / "000001" / "cloud.ply").is_file()

@@ -24,7 +24,7 @@ from pathlib import Path
 import click
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.options import PositiveFloat, frames_option, pipeline_options, progress_option
+from hawkstereo.options import PositiveFloat, frames_option, outputs_option, pipeline_options, progress_option
 from hawkstereo.settings import PipelineSettings, run_record
 
 MANIFEST = "manifest.jsonl"
@@ -73,9 +73,23 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, job: dic
     """Run one frame (on whichever worker): a record for the manifest. Never raises: a bad frame is a
     'failed' record, so the batch goes on. Any exception is caught here, not only HawkStereoError,
     because one frame's unexpected failure (a decoder, a matcher) must not end a whole flight.
-    ``job``: {"settings": PipelineSettings, "record": the run record, "hash": its hash, "run_id"}."""
+    ``job``: {"settings": PipelineSettings, "record": the run record, "hash": its hash, "run_id",
+    "outputs": the kinds to write or None for all}."""
+    found = match_frame(source, options, index, out_dir, job, expected)
+    return found() if callable(found) else found
+
+
+def match_frame(source: str, options: dict, index: int, out_dir: str, job: dict, expected: dict | None):
+    """`process_frame` up to the writing: the final record (skipped, failed), or a function that writes the
+    frame's outputs and returns its record (so the writing can run on another thread); never raises."""
     start = time.perf_counter()
     record = {"index": index, "settings_hash": job["hash"]}
+
+    def finished(**fields):
+        record.update(fields)
+        record["seconds"] = round(time.perf_counter() - start, 4)
+        return record
+
     try:
         seq = _worker_sequence(source, options, job["run_id"])
         record["input_hash"] = frame_digest(seq, index)
@@ -89,26 +103,42 @@ def process_frame(source: str, options: dict, index: int, out_dir: str, job: dic
             and (folder / "manifest.json").is_file()
         ):
             return {**expected, "status": "skipped"}
-        record.update(_run(seq, index, folder, job), status="done")
-    except HawkStereoError as exc:
-        record.update(status="failed", error=" ".join(str(exc).splitlines()))  # one line in the summary
-    except Exception as exc:  # noqa: BLE001 - see the docstring
-        record.update(status="failed", error=f"{type(exc).__name__}: {exc}".splitlines()[0])
-    record["seconds"] = round(time.perf_counter() - start, 4)
-    return record
+        left, result = _match(seq, index, job)
+    except Exception as exc:  # noqa: BLE001 - see process_frame
+        return finished(status="failed", error=_one_line(exc))
+
+    def write():
+        try:
+            return finished(**_write(seq, index, folder, job, left, result), status="done")
+        except Exception as exc:  # noqa: BLE001 - a failed write fails its frame, not the batch
+            return finished(status="failed", error=_one_line(exc))
+
+    return write
 
 
-def _run(seq, index: int, folder: Path, job: dict) -> dict:
-    from hawkstereo.imageio import write_json
-    from hawkstereo.outputs import depth_summary, output_set, write_depth_outputs
+def _one_line(exc: Exception) -> str:
+    if isinstance(exc, HawkStereoError):
+        return " ".join(str(exc).splitlines())  # one line in the summary
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
+def _match(seq, index: int, job: dict):
     from hawkstereo.pipeline import run_pipeline
 
     settings: PipelineSettings = job["settings"]
     left, right = seq.read(index)
     # the rectification was checked once for the recording (`run_batch`), not per frame
-    result = run_pipeline(left, right, seq.calib, **settings.pipeline_kwargs(check_rectification=False))
+    return left, run_pipeline(left, right, seq.calib, **settings.pipeline_kwargs(check_rectification=False))
+
+
+def _write(seq, index: int, folder: Path, job: dict, left, result) -> dict:
+    from hawkstereo.imageio import write_json
+    from hawkstereo.outputs import depth_summary, output_set, write_depth_outputs
+
+    settings: PipelineSettings = job["settings"]
     with output_set(folder) as staging:
-        written = write_depth_outputs(staging, result, left, **settings.output_limits())
+        limits = settings.output_limits()
+        written = write_depth_outputs(staging, result, left, **limits, outputs=job.get("outputs"))
         frame = {"index": index, "t_ns": int(seq.times_ns[index])}
         frame.update(depth_summary(result, written, settings, job["record"]["calibration"]["file"]))
         write_json(staging / "frame.json", frame)
@@ -118,6 +148,31 @@ def _run(seq, index: int, folder: Path, job: dict) -> dict:
         "warnings": [w["message"] for w in written["warnings"]],
         "warning_checks": [w["check"] for w in written["warnings"]],  # their kinds, for the count (issue 20)
     }
+
+
+WRITE_QUEUE = 2  # frames matched but not yet written: bounds the memory the writer thread can hold
+
+
+def pipelined_results(args, queue: int = WRITE_QUEUE):
+    """Records of `process_frame` in frame order, each frame's outputs written on one writer thread while the
+    next frames are matched on this one (at most ``queue`` frames wait to be written)."""
+    from collections import deque
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    pending: deque = deque()
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="hawkstereo-writer") as writer:
+        for a in args:
+            found = match_frame(*a)
+            if callable(found):
+                pending.append(writer.submit(found))
+            else:
+                done = Future()
+                done.set_result(found)
+                pending.append(done)
+            while len(pending) > queue or (pending and pending[0].done()):
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
 
 
 def read_manifest(out_dir: Path) -> dict[int, dict]:
@@ -197,9 +252,12 @@ def run_batch(
     frames: slice | None = None,
     progress: bool = True,
     calibration_file: str | None = None,
+    outputs=None,
 ) -> dict:
     """Process every frame; returns the summary (also written as summary.json and summary.md).
-    ``calibration_file``: the spec the frames' calibration came from when it is not the recording's own."""
+    ``calibration_file``: the spec the frames' calibration came from when it is not the recording's own;
+    ``outputs``: the kinds of `settings.OUTPUT_KINDS` to write (None: all). In-process, each frame's files are
+    written on a writer thread while the next frame is matched (`pipelined_results`)."""
     from hawkstereo import __version__
 
     source, out_dir, options = str(source), Path(out_dir), dict(options or {})
@@ -212,13 +270,15 @@ def run_batch(
     if settings.check_rectification:  # one calibration for every frame: check it once, on the first
         rectification = seq.check_rectified(indices[0])
     record = {**run_record(settings, seq.calib, calibration_file), "layout": seq.layout}
+    if outputs is not None:  # in the settings hash: a frame done with other outputs is redone
+        record["outputs"] = sorted(outputs)
     from hawkstereo.outputs import claim_batch_folder
 
     claim_batch_folder(out_dir, source)  # absent, empty or this source's batch: else one line (issue 20)
     previous = read_manifest(out_dir)
     setup = time.perf_counter()
     client, how = _executor(scheduler, workers)
-    job = {"settings": settings, "record": record, "hash": settings_hash(record), "run_id": run_id}
+    job = {"settings": settings, "record": record, "hash": settings_hash(record), "run_id": run_id, "outputs": outputs}
     journal, records = _Journal(out_dir), {}
     try:
         if client is not None:  # every worker opens the recording and loads the stages once, now
@@ -229,7 +289,7 @@ def run_batch(
         setup = start - setup
         with _progress(progress, len(indices)) as advance:
             args = [(source, options, i, str(out_dir), job, previous.get(i)) for i in indices]
-            results = (process_frame(*a) for a in args) if client is None else _dask_results(client, args)
+            results = pipelined_results(args) if client is None else _dask_results(client, args)
             for record in results:
                 records[record["index"]] = record
                 if record["status"] != "skipped":
@@ -268,10 +328,10 @@ def _dask_results(client, args):
 
 def _prepare_worker(source: str, options: dict, job: dict, cv_threads: int | None = None):
     """Open the recording and load the stages' code and models before the first frame, so the
-    frames are not slowed by start-up (open3d's import alone takes about a second)."""
+    frames are not slowed by start-up."""
     import cv2
 
-    from hawkstereo import geometry  # noqa: F401 - imports open3d
+    from hawkstereo import outputs  # noqa: F401 - the writers' code, before the first frame
     from hawkstereo.enhance import ENHANCERS
     from hawkstereo.stereo import MATCHERS
     from hawkstereo.upscale import UPSCALERS
@@ -381,6 +441,7 @@ def _write_summary(out_dir: Path, summary: dict) -> None:
 @click.option("--right-topic", default=None, help="bags: the right image topic")
 @click.option("--tolerance-ms", type=PositiveFloat(), default=None, help="bags: pairing tolerance of the stamps [5 ms]")
 @frames_option
+@outputs_option
 @click.option("--scheduler", default="local", show_default=True, help="local | processes | dask://HOST:PORT")
 @click.option(
     "--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]"
@@ -396,6 +457,7 @@ def batch_command(
     right_topic,
     tolerance_ms,
     frames,
+    outputs,
     scheduler,
     workers,
     no_progress,
@@ -429,6 +491,7 @@ def batch_command(
         frames,
         progress=not no_progress,
         calibration_file=calib_spec or rectify_spec,
+        outputs=outputs,
     )
     click.echo(
         f"{out_dir}: {summary['done']} frames done, {summary['skipped']} already done, "

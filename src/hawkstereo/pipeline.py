@@ -74,10 +74,10 @@ def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | N
     A pair the check cannot judge (too few or too poorly spread matches: a vineyard's foliage, a
     flat wall) is no pass: the returned warnings hold ``rectification-unverified`` (`--strict`: exit 2).
     """
-    from hawkstereo.rectcheck import MAX_ROTATION_DEG, default_tolerance, refuses, row_check
+    from hawkstereo.rectcheck import MAX_ROTATION_DEG, QUICK_PASS_PX, default_tolerance, refuses, row_check
 
     tolerance = tolerance_px if tolerance_px is not None else default_tolerance(left.shape[0])
-    check = row_check(left, right)
+    check = row_check(left, right, quick=tolerance >= 2 * QUICK_PASS_PX)  # a quick pass is half the tolerance
     if not check.judged:
         return [
             checks.warning(

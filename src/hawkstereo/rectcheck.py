@@ -38,6 +38,11 @@ MIN_SPREAD = 0.15
 RANSAC_ITERATIONS = 400
 MAX_FEATURES = 1000
 MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled back to full resolution)
+# The quick first look (`row_check`): SIFT's cost grows with the pixels, and a clear pass at this width
+# stands; `hawkstereo bench cost` measures how many views it settles and that no verdict changes.
+QUICK_WIDTH = 200
+QUICK_FEATURES = 500
+QUICK_PASS_PX = 0.5  # half the smallest tolerance (`default_tolerance`: at least 1 px)
 
 
 @dataclass(frozen=True)
@@ -79,41 +84,50 @@ def matches(left: np.ndarray, right: np.ndarray, max_features: int = MAX_FEATURE
     empty = np.zeros((0, 2), np.float32)
     if des1 is None or des2 is None or len(kp1) < 2 or len(kp2) < 2:
         return empty, empty
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    fwd = bf.knnMatch(des1, des2, k=2)
-    back = {m.queryIdx: m.trainIdx for m in bf.match(des2, des1)}
-    pairs = [
-        (m.queryIdx, m.trainIdx)
-        for m, n in (p for p in fwd if len(p) == 2)
-        if m.distance < RATIO * n.distance and back.get(m.trainIdx) == m.queryIdx
-    ]
-    if not pairs:
+    i, j = _mutual_ratio_matches(des1, des2)
+    if not len(i):
         return empty, empty
-    p1 = np.array([kp1[i].pt for i, _ in pairs], np.float32)
-    p2 = np.array([kp2[j].pt for _, j in pairs], np.float32)
+    p1 = np.array([kp1[k].pt for k in i], np.float32)
+    p2 = np.array([kp2[k].pt for k in j], np.float32)
     return p1, p2
 
 
+def _mutual_ratio_matches(des1: np.ndarray, des2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Indices (i, j) of the matches whose nearest neighbour beats the second by `RATIO` and that are each
+    other's nearest neighbour: what BFMatcher's knnMatch(k=2) + a backward match give, in one distance matrix
+    (tens of ms less than OpenCV's matcher objects and a Python loop over them)."""
+    a, b = des1.astype(np.float32), des2.astype(np.float32)
+    dist = np.sqrt(np.maximum((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0))
+    if dist.shape[1] < 2:
+        return np.zeros(0, int), np.zeros(0, int)
+    two = np.argpartition(dist, 1, axis=1)[:, :2]
+    rows = np.arange(len(dist))
+    d2 = dist[rows[:, None], two]
+    order = np.argsort(d2, axis=1, kind="stable")
+    nearest, best, second = two[rows, order[:, 0]], d2[rows, order[:, 0]], d2[rows, order[:, 1]]
+    back = np.argmin(dist, axis=0)
+    keep = (best < RATIO * second) & (back[nearest] == rows)
+    return rows[keep], nearest[keep]
+
+
 def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
-    """RANSAC fit of dy = a + b x_r + c y_r; (coefficients, inlier mask)."""
+    """RANSAC fit of dy = a + b x_r + c y_r; (coefficients, inlier mask). The `RANSAC_ITERATIONS`
+    hypotheses (3 distinct matches each, seeded) are solved and scored in one array operation."""
     n = len(p1)
     dy = (p1[:, 1] - p2[:, 1]).astype(np.float64)
     A = np.column_stack([np.ones(n), p2[:, 0], p2[:, 1]]).astype(np.float64)
     if n < 3:
         return np.zeros(3), np.zeros(n, bool)
     rng = np.random.default_rng(seed)
-    best, best_count = None, -1
-    for _ in range(RANSAC_ITERATIONS):
-        idx = rng.choice(n, 3, replace=False)
-        try:
-            coef = np.linalg.solve(A[idx], dy[idx])
-        except np.linalg.LinAlgError:
-            continue
-        inl = np.abs(A @ coef - dy) <= INLIER_PX
-        count = int(inl.sum())
-        if count > best_count:
-            best, best_count = inl, count
-    if best is None or best_count < 3:
+    idx = rng.random((RANSAC_ITERATIONS, n)).argpartition(3, axis=1)[:, :3]  # 3 distinct per hypothesis
+    M, y = A[idx], dy[idx]
+    solvable = np.abs(np.linalg.det(M)) > 1e-9
+    if not solvable.any():
+        return np.zeros(3), np.zeros(n, bool)
+    coefs = np.linalg.solve(M[solvable], y[solvable][..., None])[..., 0]
+    counts = (np.abs(coefs @ A.T - dy) <= INLIER_PX).sum(axis=1)
+    best = np.abs(A @ coefs[int(np.argmax(counts))] - dy) <= INLIER_PX
+    if best.sum() < 3:
         return np.zeros(3), np.zeros(n, bool)
     coef, *_ = np.linalg.lstsq(A[best], dy[best], rcond=None)  # refit on the consensus
     inl = np.abs(A @ coef - dy) <= INLIER_PX
@@ -121,17 +135,38 @@ def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
     return coef, inl
 
 
-def row_check(left: np.ndarray, right: np.ndarray) -> RowCheck:
+def row_check(left: np.ndarray, right: np.ndarray, quick: bool = True) -> RowCheck:
+    """The check: first on views `QUICK_WIDTH` px wide with `QUICK_FEATURES` features, whose verdict stands
+    only when it is a clear pass (judged, offset and roll at most half of the smallest limits); otherwise
+    (a doubtful, failed or unjudged pass: about 1 pair in 10, and every pair refused) again at `MAX_WIDTH` with
+    `MAX_FEATURES`, the verdict of before. Measured over 242 views by `hawkstereo bench cost` (docs/cost.md):
+    the same verdicts as the full check alone, at a fraction of its time."""
+    if quick:
+        first = row_check_at(left, right, QUICK_WIDTH, QUICK_FEATURES)
+        if clear_pass(first):
+            return first
+    return row_check_at(left, right, MAX_WIDTH, MAX_FEATURES)
+
+
+def clear_pass(check: RowCheck) -> bool:
+    """A verdict no finer look would change: judged, offset and roll at most half the smallest limits."""
+    return check.judged and check.offset_px <= QUICK_PASS_PX and abs(check.rotation_deg) <= MAX_ROTATION_DEG / 2
+
+
+def row_check_at(left: np.ndarray, right: np.ndarray, max_width: int, max_features: int) -> RowCheck:
+    """The check on views at most ``max_width`` px wide (offsets scaled back to full resolution)."""
     h, w = left.shape[:2]
-    scale = min(1.0, MAX_WIDTH / w)
+    scale = min(1.0, max_width / w)
     if scale < 1.0:
         size = (int(round(w * scale)), int(round(h * scale)))
         q1, q2 = matches(
-            cv2.resize(left, size, interpolation=cv2.INTER_AREA), cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+            cv2.resize(left, size, interpolation=cv2.INTER_AREA),
+            cv2.resize(right, size, interpolation=cv2.INTER_AREA),
+            max_features,
         )
         p1, p2 = (q1 + 0.5) / scale - 0.5, (q2 + 0.5) / scale - 0.5  # pixel-centre convention
     else:
-        p1, p2 = matches(left, right)
+        p1, p2 = matches(left, right, max_features)
     if len(p1) < MIN_INLIERS:
         return RowCheck(float("nan"), float("nan"), float("nan"), 0, len(p1), False)
     coef, inl = fit_rows(p1, p2)
