@@ -181,3 +181,70 @@ def test_batch_writes_the_chosen_outputs_off_the_matching_thread(tmp_path, monke
     monkeypatch.undo()
     again = run_batch(src, out, settings, progress=False)  # every output now: every frame redone
     assert again["done"] == 5 and (out / "frames" / "000001" / "cloud.ply").is_file()
+
+
+# ---------------------------------------------------------------- bench cost: summaries and the committed run
+
+
+def test_cost_summaries_on_hand_written_rows():
+    from hawkstereo.bench.cost import BatchRow, ProcessRow, StageRow, batch_rows, headline, verdict_summary
+
+    rows = [
+        {"view": "a", "kind": "rectified", "quick": "pass", "quick_stands": True, "quick_s": 0.02, "full": "pass",
+         "full_s": 0.2},
+        {"view": "b", "kind": "rectified", "quick": "unverified", "quick_stands": False, "quick_s": 0.04,
+         "full": "pass", "full_s": 0.4},
+        {"view": "a shifted +2 px", "kind": "shifted", "quick": "refused", "quick_stands": False, "quick_s": 0.03},
+        {"view": "v", "kind": "raw", "quick": "pass", "quick_stands": True, "quick_s": 0.01, "full": "unverified",
+         "full_s": 0.1},
+    ]  # fmt: skip
+    summary = verdict_summary(rows)
+    assert summary["views"] == 4 and summary["by_kind"] == {"rectified": 2, "shifted": 1, "raw": 1}
+    assert (summary["quick_stands"], summary["quick_stands_rectified"], summary["quick_stands_on_bad_variants"]) == (
+        2,
+        1,
+        0,
+    )
+    assert summary["disagreements"] == ["v"]  # the quick look passed what the full check could not judge
+    assert summary["verdicts"] == {
+        "rectified": {"pass": 2},
+        "shifted": {"to the full check": 1},
+        "raw": {"pass": 1},
+    }
+    assert summary["rectified_quick_ms_median"] == pytest.approx(30.0)
+    assert summary["rectified_full_ms_median"] == pytest.approx(300.0)
+    stages = [
+        StageRow("OpenCV SGBM 3-way compute", 40.0, 1.0),
+        StageRow("fast pipeline, no check (a batch frame)", 90.0, 2.25),
+        StageRow("hawk pipeline, no check", 100.0, 2.5),
+        StageRow("rectification check (quick look first)", 10.0, 0.25),
+        StageRow("rectification check, full 640 px (before)", 410.0, 10.25),
+    ]
+    processes = [ProcessRow("plain OpenCV script", 0.5, 1.0), ProcessRow("depth --preset fast", 0.9, 1.8)]
+    batches = batch_rows({"pipeline alone (read + run_pipeline)": 10.0, "batch --preset fast (every output)": 8.0})
+    assert batches[1] == BatchRow("batch --preset fast (every output)", 8.0, 0.8)
+    assert headline(stages, processes, batches) == {
+        "fast_process_vs_plain": 1.8,
+        "hawk_vs_sgbm3way": 2.5,
+        "batch_vs_pipeline": 0.8,
+        "check_share": 0.1,
+        "check_share_before": 410.0 / 500.0,
+    }
+
+
+def test_cost_page_and_readme_are_the_committed_run():
+    from hawkstereo.bench.cost import markdown
+
+    root = Path(__file__).resolve().parents[1]
+    payload = json.loads((root / "docs" / "bench_cost.json").read_text())
+    assert markdown(payload) == (root / "docs" / "cost.md").read_text()
+    h, v = payload["headline"], payload["verdicts"]
+    assert v["disagreements"] == [] and v["quick_stands_on_bad_variants"] == 0
+    readme = " ".join((root / "README.md").read_text().split())
+    assert (
+        f"`depth --preset fast` takes {h['fast_process_vs_plain']:.2f}x the whole-process time of a plain OpenCV "
+        f"SGBM 3-way script" in readme
+    )
+    assert f"the rectification check {100 * h['check_share']:.0f} % of a `fast` call's pipeline" in readme
+    assert f"`batch --preset fast` {h['batch_vs_pipeline']:.2f}x the pipeline's frames/s" in readme
+    assert f"`hawk` {h['hawk_vs_sgbm3way']:.2f}x SGBM 3-way in one process" in readme
