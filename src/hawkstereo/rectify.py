@@ -8,7 +8,6 @@ and the rectified pair's ``StereoCalibration``; ``rectify_pair`` remaps each fra
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,23 +16,14 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration, calibration_from_projections, read_calibration_mapping
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.fields import numbers_array
 
 # Lengths cv2 accepts for a distortion vector (k1 k2 p1 p2 [k3 [k4 k5 k6 [s1..s4 [tx ty]]]]).
 _DIST_SIZES = (4, 5, 8, 12, 14)
 
 
 def _finite_array(value, shape: tuple, where: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise HawkStereoError(f"{where} must be numbers, got {value!r}") from None
-    if array.size == math.prod(shape) and array.shape != shape:
-        array = array.reshape(shape)  # OpenCV writes 3x1 / 1x3 for vectors; accept either
-    if array.shape != shape:
-        raise HawkStereoError(f"{where} must have shape {shape}, got {array.shape}; fix the calibration file")
-    if not np.all(np.isfinite(array)):
-        raise HawkStereoError(f"{where} holds a non-finite value ({array.ravel().tolist()}); fix the calibration file")
-    return array
+    return numbers_array(value, where, shape, any_layout=True)
 
 
 def _rotation(value, where: str) -> np.ndarray:
@@ -179,6 +169,8 @@ _CV_KEYS = {
     "R": ("R", "rotation"),
     "T": ("T", "translation"),
 }
+# stereoCalibrate's names -> RawStereoCalibration's
+_CV_FIELDS = {"K1": "K_left", "D1": "dist_left", "K2": "K_right", "D2": "dist_right", "T": "T"}
 
 
 def opencv_node_values(node, where: str = "a field") -> np.ndarray | None:
@@ -257,16 +249,8 @@ def load_opencv_stereo_yaml(path: str | Path) -> RawStereoCalibration:
     rotation = values["R"]
     if rotation.size == 3:  # a Rodrigues vector, as solvePnP-style tools write
         rotation = cv2.Rodrigues(_finite_array(rotation, (3,), f"{path} field 'R'"))[0]
-    return build_raw_calibration(
-        path,
-        K_left=values["K1"],
-        dist_left=values["D1"],
-        K_right=values["K2"],
-        dist_right=values["D2"],
-        R=rotation,
-        T=values["T"],
-        size=size,
-    )
+    fields = {field: values[name] for name, field in _CV_FIELDS.items()}
+    return build_raw_calibration(path, **fields, R=rotation, size=size)
 
 
 # ---------------------------------------------------------------- rectification
