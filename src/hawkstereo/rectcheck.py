@@ -138,9 +138,9 @@ def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
 def row_check(left: np.ndarray, right: np.ndarray, quick: bool = True) -> RowCheck:
     """The check: first on views `QUICK_WIDTH` px wide with `QUICK_FEATURES` features, whose verdict stands
     only when it is a clear pass (judged, offset and roll at most half of the smallest limits); otherwise
-    (a doubtful, failed or unjudged pass: about 1 pair in 10, and every pair refused) again at `MAX_WIDTH` with
-    `MAX_FEATURES`, the verdict of before. Measured over 242 views by `hawkstereo bench cost` (docs/cost.md):
-    the same verdicts as the full check alone, at a fraction of its time."""
+    (a close or unjudged pass, any refusal) again at `MAX_WIDTH` with `MAX_FEATURES`, the check of before.
+    `hawkstereo bench cost` (docs/cost.md) counts the views of the shared data the quick look settles and
+    checks the full check says the same on each of them."""
     if quick:
         first = row_check_at(left, right, QUICK_WIDTH, QUICK_FEATURES)
         if clear_pass(first):
