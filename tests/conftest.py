@@ -24,6 +24,20 @@ def motorcycle():
     return motorcycle_skimage()
 
 
+@pytest.fixture()
+def motorcycle_dir(tmp_path, motorcycle):
+    """The bundled Motorcycle pair on disk as a Middlebury folder: im0/im1.png, calib.txt (vmax 70 px), GT PFM."""
+    from hawkstereo.calib import write_middlebury_calib
+    from hawkstereo.imageio import write_image, write_pfm
+
+    folder = tmp_path / "Motorcycle"
+    write_image(folder / "im0.png", motorcycle.left)
+    write_image(folder / "im1.png", motorcycle.right)
+    write_pfm(folder / "disp0GT.pfm", np.where(np.isfinite(motorcycle.gt), motorcycle.gt, np.inf))
+    write_middlebury_calib(motorcycle.calib, folder / "calib.txt")
+    return folder
+
+
 def textured(shape=(120, 200), seed=0) -> np.ndarray:
     """Random texture, smoothed so sub-pixel interpolation has something to work with."""
     import cv2

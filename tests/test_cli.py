@@ -6,25 +6,14 @@ import numpy as np
 import pytest
 
 from conftest import shared
-from hawkstereo.calib import write_middlebury_calib
 from hawkstereo.cli import main
-from hawkstereo.imageio import read_disparity, write_image, write_pfm
+from hawkstereo.imageio import read_disparity, write_image
 
 
 def run(args, capsys):
     code = main(args)
     out, err = capsys.readouterr()
     return code, out, err
-
-
-@pytest.fixture()
-def motorcycle_dir(tmp_path, motorcycle):
-    folder = tmp_path / "Motorcycle"
-    write_image(folder / "im0.png", motorcycle.left)
-    write_image(folder / "im1.png", motorcycle.right)
-    write_pfm(folder / "disp0GT.pfm", np.where(np.isfinite(motorcycle.gt), motorcycle.gt, np.inf))
-    write_middlebury_calib(motorcycle.calib, folder / "calib.txt")
-    return folder
 
 
 def test_depth_writes_every_output(motorcycle_dir, tmp_path, capsys):

@@ -9,20 +9,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hawkstereo.calib import write_middlebury_calib
 from hawkstereo.cli import main
-from hawkstereo.imageio import read_pfm, write_image
+from hawkstereo.imageio import read_pfm
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 
 @pytest.fixture()
-def pair(tmp_path, motorcycle):
-    """The bundled Motorcycle pair on disk with its calibration (vmax 70 px)."""
-    write_image(tmp_path / "im0.png", motorcycle.left)
-    write_image(tmp_path / "im1.png", motorcycle.right)
-    write_middlebury_calib(motorcycle.calib, tmp_path / "calib.txt")
-    return tmp_path
+def pair(motorcycle_dir):
+    return motorcycle_dir
 
 
 def _depth(pair, out, *extra, capsys):

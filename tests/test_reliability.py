@@ -15,7 +15,7 @@ import pytest
 
 from conftest import shifted_pair
 from hawkstereo import checks
-from hawkstereo.calib import StereoCalibration, write_middlebury_calib
+from hawkstereo.calib import StereoCalibration
 from hawkstereo.calib_formats import load_calibration
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
@@ -57,11 +57,8 @@ def one_line(err: str, prefix: str = "hawkstereo: error:") -> bool:
 
 
 @pytest.fixture()
-def pair_dir(tmp_path, motorcycle):
-    write_image(tmp_path / "im0.png", motorcycle.left)
-    write_image(tmp_path / "im1.png", motorcycle.right)
-    write_middlebury_calib(motorcycle.calib, tmp_path / "calib.txt")
-    return tmp_path
+def pair_dir(motorcycle_dir):
+    return motorcycle_dir
 
 
 # ---------------------------------------------------------------- tracebacks that were

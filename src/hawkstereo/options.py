@@ -170,29 +170,27 @@ def pipeline_options(command):
     return with_settings
 
 
-frames_option = click.option(
-    "--frames",
-    "frames",
-    default=None,
-    metavar="START:STOP[:STEP]",
-    callback=lambda ctx, param, value: parse_frames(value),
-    help="only these frames (a Python slice, e.g. 0:100:2, or one index)",
-)
-outputs_option = click.option(
-    "--outputs",
-    "outputs",
-    default=None,
-    metavar="KINDS",
-    callback=lambda ctx, param, value: _parse_outputs(value),
-    help="what to write, a comma list of disparity (PFM), depth (16-bit PNG + NPY), uncertainty (NPY), cloud "
-    "(PLY), png (colour previews) [all]",
-)
+def _parsed_option(name: str, metavar: str, parse, help: str):
+    """A text option turned into its value by ``parse`` when the command line is read (bad text: exit 2)."""
+    return click.option(name, default=None, metavar=metavar, callback=lambda ctx, p, v: parse(v), help=help)
 
 
 def _parse_outputs(value):
     from hawkstereo.settings import parse_outputs
 
     return parse_outputs(value)
+
+
+frames_option = _parsed_option(
+    "--frames", "START:STOP[:STEP]", parse_frames, "only these frames (a Python slice, e.g. 0:100:2, or one index)"
+)
+outputs_option = _parsed_option(
+    "--outputs",
+    "KINDS",
+    _parse_outputs,
+    "what to write, a comma list of disparity (PFM), depth (16-bit PNG + NPY), uncertainty (NPY), cloud "
+    "(PLY), png (colour previews) [all]",
+)
 
 
 progress_option = click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
