@@ -78,13 +78,14 @@ def similarity(a: np.ndarray, b: np.ndarray, max_shift: int = MAX_SHIFT) -> floa
 
 
 class LoopDetector:
-    def __init__(self, calib: StereoCalibration, config: LoopConfig = LoopConfig(), search: bool = True):
+    def __init__(self, calib: StereoCalibration, config: LoopConfig = LoopConfig(), search: bool = True, odometry=None):
+        """``odometry``: the run's `OdometryConfig` (corners and stereo matching as the tracker does them)."""
         import cv2
 
         from hawkstereo.mapping.tracking import OdometryConfig
 
         self.calib, self.config, self.search = calib, config, search  # search: look for loops (else describe only)
-        self.odo = OdometryConfig()
+        self.odo = odometry or OdometryConfig()
         self.orb = cv2.ORB_create()
         self.matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
         self.keyframes: list[_Keyframe] = []

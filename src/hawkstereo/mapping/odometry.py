@@ -320,7 +320,7 @@ class _Run:
         from hawkstereo.mapping.loops import LoopDetector
 
         # keyframe descriptors serve relocalisation after a loss, and loop closure when asked
-        self.detector = LoopDetector(seq.calib, search=loops)
+        self.detector = LoopDetector(seq.calib, search=loops, odometry=config)
 
     def step(self, k: int, left, right):
         row = {"frame": k, "tracked": 0, "inliers": 0, "keyframe": False}
