@@ -36,6 +36,63 @@ BASELINE_QUOTED = {"sequence": "Karlsruhe 2010_03_09_0023", "ate_m": 0.067, "pat
 
 
 @dataclass(frozen=True)
+class PathCase:
+    """A rendered synthetic path of the benchmark (`synth sequence --path`), small enough for this machine: 320x200
+    (`size_scale` 0.5 of 400p) at 8 spp, about 5 s a frame on its 2 shared cores (32 spp costs ~25 s at 640x400);
+    ground paths a frame every 25 cm at 1 m/s."""
+
+    path: str  # turn | row | loop
+    lighting: str
+    frames: int
+    spp: int = 8
+    planting: str = "disorderly"
+    seed: int = 7
+    height_m: float = 1.0
+    move_m: float = 0.0  # turn only
+    length_m: float | None = None  # row: metres driven; loop: each aisle
+
+    @property
+    def name(self) -> str:
+        return f"{self.path}_{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}_spp{self.spp}_half"
+
+
+PATH_CASES = tuple(
+    case
+    for light in ("noon", "dusk")
+    for case in (
+        PathCase("turn", light, 24, height_m=1.2, move_m=4.0),
+        PathCase("row", light, 48, length_m=12.0),
+        PathCase("loop", light, 190, length_m=12.0),
+    )
+)
+SPP_CASE = PathCase("turn", "noon", 24, spp=4, height_m=1.2, move_m=4.0)  # does tracking need 8 spp?
+
+
+def ensure_path_sequence(case: PathCase, cache: Path) -> Path:
+    """The case rendered once into CACHE/odometry_sequences/NAME (resumable: frames on disk are kept)."""
+    from hawkstereo.synth.sequence import generate_sequence
+
+    path = Path(cache) / "odometry_sequences" / case.name
+    if not (path / "sequence.json").is_file():
+        generate_sequence(
+            path,
+            frames=case.frames,
+            lighting=case.lighting,
+            planting=case.planting,
+            seed=case.seed,
+            height_m=case.height_m,
+            move_m=case.move_m,
+            path=case.path,
+            length_m=case.length_m,
+            spp=case.spp,
+            size_scale=0.5,
+            cache_dir=Path(cache),
+            progress=False,
+        )
+    return path
+
+
+@dataclass(frozen=True)
 class Row:
     sequence: str
     source: str

@@ -58,12 +58,32 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
     "sequence folder (left/, right/, depth/, calib.txt, poses.csv, imu.csv, trunks.csv)",
     required=True,
 )
-@click.option("--frames", type=int, default=36, show_default=True, help="stereo frames over the full turn")
+@click.option(
+    "--path",
+    type=click.Choice(["turn", "row", "loop"]),
+    default="turn",
+    show_default=True,
+    help="turn: a hovering UAV's full yaw turn; row: a ground robot along one row; loop: up one aisle, across, "
+    "back down the next and on past the start (docs/synth.md)",
+)
+@click.option(
+    "--frames", type=int, default=None, help="stereo frames over the path [default: 36 for turn, one per 20 cm else]"
+)
 @click.option("--duration", "duration_s", type=float, default=12.0, show_default=True, help="seconds for the turn")
+@click.option(
+    "--length",
+    "length_m",
+    type=float,
+    default=None,
+    help="row: metres driven; loop: metres of each aisle [default: 20 for row, 16 for loop]",
+)
+@click.option("--speed", "speed_mps", type=float, default=1.0, show_default=True, help="row/loop: mean speed, m/s")
 @click.option("--lighting", type=LIGHTING_CHOICES, default="noon", show_default=True)
 @click.option("--planting", type=click.Choice(["orderly", "disorderly"]), default="orderly", show_default=True)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--height", "height_m", type=float, default=3.0, show_default=True, help="hover height (m)")
+@click.option(
+    "--height", "height_m", type=float, default=None, help="hover or camera-body height, m [default: 3 turn, 1 else]"
+)
 @click.option(
     "--move",
     "move_m",
@@ -73,6 +93,14 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
     help="metres travelled along the row during the turn",
 )
 @click.option("--resolution", type=click.Choice(["400p", "800p"]), default="400p", show_default=True)
+@click.option(
+    "--scale",
+    "size_scale",
+    type=click.FloatRange(0.05, 1.0),
+    default=1.0,
+    show_default=True,
+    help="shrink the frames (0.5 of 400p = 320x200, what `bench odometry` renders; a quarter of the cost)",
+)
 @click.option(
     "--spp",
     type=int,
@@ -94,33 +122,43 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
 @progress_option
 def synth_sequence_command(
     out_dir,
+    path,
     frames,
     duration_s,
+    length_m,
+    speed_mps,
     lighting,
     planting,
     seed,
     height_m,
     move_m,
     resolution,
+    size_scale,
     spp,
     camera_pitch_deg,
     no_depth,
     cache_dir,
     no_progress,
 ):
-    """Render a hovering UAV's stereo sequence through a full yaw turn, with poses, IMU and trunks."""
+    """Render a stereo sequence (a hovering UAV's yaw turn, or a ground robot's row or loop) with poses, IMU, trunks."""
     from hawkstereo.synth.sequence import generate_sequence
 
+    if height_m is None:
+        height_m = 3.0 if path == "turn" else 1.0
     info = generate_sequence(
         out_dir,
         frames=frames,
         duration_s=duration_s,
+        path=path,
+        length_m=length_m,
+        speed_mps=speed_mps,
         lighting=lighting,
         planting=planting,
         seed=seed,
         height_m=height_m,
         move_m=move_m,
         resolution=resolution,
+        size_scale=size_scale,
         spp=spp,
         camera_pitch_deg=camera_pitch_deg,
         write_depth=not no_depth,

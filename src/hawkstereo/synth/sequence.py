@@ -1,4 +1,6 @@
-"""Stereo sequences of a hovering UAV yawing through a full turn over the orchard.
+"""Stereo sequences over the orchard: a hovering UAV yawing through a full turn (``path="turn"``, the default), or a
+ground robot driving along one row (``"row"``) or round a loop up one aisle and back down the next (``"loop"``;
+`synth/paths.py`).
 
 Sequence format (one folder)::
 
@@ -19,7 +21,7 @@ Body frame: x forward, y left, z up (FLU); world-from-body rotation is yaw about
 small hover wobble in roll and pitch. The stereo head looks forward, pitched down by
 ``camera_pitch_deg``, 10 cm ahead of the body origin.
 
-The trajectory is analytic: yaw(t) = yaw0 + 2 pi s(t), s(t) = t/T - sin(2 pi t/T) / (2 pi)
+The hover turn's trajectory is analytic: yaw(t) = yaw0 + 2 pi s(t), s(t) = t/T - sin(2 pi t/T) / (2 pi)
 (rate zero at both ends), an optional move of ``move_m`` along the row (+y) with the same
 s(t), and a few-centimetre hover wobble. Gyro and accelerometer truth come from the analytic
 motion (angular velocity from the rotation's derivative, acceleration from the position's).
@@ -149,6 +151,28 @@ def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) ->
     return out
 
 
+PATHS = ("turn", "row", "loop")
+GROUND_STEP_M = 0.2  # default frame spacing of a ground path (5 frames/s at 1 m/s)
+
+
+def _path(path, duration_s, height_m, move_m, length_m, speed_mps, imu_rate_hz):
+    """(trajectory, IMU noise per sample, the rows' y extent or None for the default block) of a path."""
+    if path == "turn":
+        return Trajectory(duration_s=duration_s, start_m=(0.0, 0.0, height_m), move_m=move_m), ImuNoise(), None
+    from hawkstereo.synth.paths import BMI270, GroundPath, ground_layout_range
+
+    if path not in PATHS:
+        raise HawkStereoError(f"--path '{path}' is unknown; use one of {', '.join(PATHS)}")
+    if speed_mps <= 0:
+        raise HawkStereoError(f"--speed must be positive, got {speed_mps}")
+    length = length_m if length_m is not None else (20.0 if path == "row" else 16.0)
+    if length <= 0:
+        raise HawkStereoError(f"--length must be positive, got {length}")
+    start = (0.0, 0.0, height_m)
+    traj = GroundPath(kind=path, length_m=length, speed_mps=speed_mps, start_m=start)
+    return traj, BMI270.per_sample(imu_rate_hz), ground_layout_range(traj)
+
+
 def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None) -> float:
     """Total (unwrapped) heading change from the gyro alone, radians (``t`` in seconds)."""
     R = integrate_gyro(np.round(np.asarray(t, float) * 1e9).astype(np.int64), np.asarray(gyro, float))
@@ -162,13 +186,16 @@ def integrate_yaw(t: np.ndarray, gyro: np.ndarray, R0: np.ndarray | None = None)
 def generate_sequence(
     out_dir: Path,
     *,
-    frames: int = 36,
+    frames: int | None = 36,
     duration_s: float = 12.0,
     lighting: str = "noon",
     planting: str = "orderly",
     seed: int = 0,
     height_m: float = 3.0,
     move_m: float = 0.0,
+    path: str = "turn",
+    length_m: float | None = None,
+    speed_mps: float = 1.0,
     resolution: str = "400p",
     spp: int = 4,
     max_bounces: int = 2,
@@ -194,6 +221,10 @@ def generate_sequence(
     from hawkstereo.synth.render import render_depth, render_radiance, right_pose
     from hawkstereo.synth.scene import load_scene, make_layout, sun_sky
 
+    traj, noise, layout_range = _path(path, duration_s, height_m, move_m, length_m, speed_mps, imu_rate_hz)
+    duration_s = traj.duration_s
+    if frames is None:  # the hover turn's 36, a frame every 20 cm of a ground path
+        frames = 36 if path == "turn" else int(round(traj.total_m / GROUND_STEP_M))
     if frames < 2:
         raise HawkStereoError("--frames must be at least 2")
     out_dir = Path(out_dir)
@@ -201,11 +232,10 @@ def generate_sequence(
     if size_scale != 1.0:
         calib = calib.scaled(size_scale)
     binned = resolution == "400p"
-    traj = Trajectory(duration_s=duration_s, start_m=(0.0, 0.0, height_m), move_m=move_m)
     T_bc = body_from_camera(camera_pitch_deg, (0.10, 0.0, 0.0))  # 10 cm ahead of the body origin
     times = np.arange(frames) * duration_s / frames  # a full turn: the last frame is one step short of 360 deg
     poses = camera_poses(traj, times, T_bc)
-    layout = make_layout(seed, planting)
+    layout = make_layout(seed, planting, **({} if layout_range is None else {"y_range_m": layout_range}))
     scene = load_scene(layout, sun_sky(lighting), cache_dir, max_bounces=max_bounces)
     sensor = SensorModel()
     with Progress(disable=not progress) as bar:
@@ -239,7 +269,6 @@ def generate_sequence(
         q = quaternion_wxyz(T[:3, :3])
         lines.append(f"{t_ns(t)},{T[0, 3]:.6f},{T[1, 3]:.6f},{T[2, 3]:.6f},{q[0]:.8f},{q[1]:.8f},{q[2]:.8f},{q[3]:.8f}")
     atomic_write_text(out_dir / "poses.csv", "\n".join(lines) + "\n")
-    noise = ImuNoise()
     imu = imu_samples(traj, imu_rate_hz, noise, np.random.default_rng([seed, 6]))
     for name, g, a in (("imu.csv", imu["gyro"], imu["accel"]), ("imu_truth.csv", imu["gyro_true"], imu["accel_true"])):
         rows = ["t_ns,gx,gy,gz,ax,ay,az"] + [
@@ -264,7 +293,7 @@ def generate_sequence(
         "lighting": lighting,
         "planting": planting,
         "seed": seed,
-        "trajectory": asdict(traj),
+        "trajectory": asdict(traj) if path == "turn" else traj.describe(),
         "T_body_camera": T_bc.tolist(),
         "camera_frame": "OpenCV (x right, y down, z forward); poses.csv = world-from-left-camera",
         "body_frame": "x forward, y left, z up; imu.csv in this frame",
@@ -275,6 +304,13 @@ def generate_sequence(
         "accel_bias_initial": imu["accel_bias"][0].tolist(),
         "calib": calib.to_dict(),
     }
+    if path != "turn":  # the hover turn's sequence.json stays as it was
+        from hawkstereo.synth.paths import BMI270
+
+        info["path"] = path
+        info["format"] = info["format"].replace("UAV", "ground robot")
+        info["imu_noise_densities"] = asdict(BMI270)
+        info["layout_y_range_m"] = list(layout_range)
     atomic_write_text(out_dir / "sequence.json", json.dumps(info, indent=1))
     return info
 
