@@ -225,10 +225,10 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
     indices = [int(k) for k in range(len(seq))]
     has_imu = seq.imu is not None
     rows = []
-    from hawkstereo.mapping.inertial import covers
+    from hawkstereo.mapping.inertial import imu_problem
 
     runs = [("vo", True, False), ("vo (no loops)", False, False)]
-    if covers(seq.imu, seq.times_ns):
+    if not imu_problem(seq):
         runs += [("vio", True, True), ("vio (no loops)", False, True)]
     for source, loops, vio in runs:
         t0, c0 = time.perf_counter(), time.process_time()
@@ -247,7 +247,9 @@ def run_sequence(name: str, seq, log=print, icp: bool = True) -> list[Row]:
         rows.append(_row(name, seq, indices, "imu", poses, (time.perf_counter() - t0) / len(indices)))
         if icp:  # the map's own ICP needs the depth of every frame: the fast preset keeps it cheap
             t0 = time.perf_counter()
-            result = build_map(seq, MapConfig(preset="fast", poses="imu+icp"))
+            from hawkstereo.settings import PipelineSettings
+
+            result = build_map(seq, MapConfig(pipeline=PipelineSettings(preset="fast"), poses="imu+icp"))
             spf = (time.perf_counter() - t0) / len(indices)
             rows.append(_row(name, seq, indices, "imu+icp", result.poses, spf, note="includes depth (fast preset)"))
         log(f"{name} imu: {rows[-2:]}")
@@ -259,14 +261,12 @@ def map_rows(name: str, seq, log=print) -> list[dict]:
     surface and trunks matched (the fast preset's depth, the same for every source)."""
     from hawkstereo.bench.map import run_map
     from hawkstereo.mapping.evaluate import truth_cloud
-    from hawkstereo.mapping.inertial import covers
+    from hawkstereo.mapping.inertial import imu_problem
 
     if not seq.depth_paths or seq.truth_poses is None:
         return []
     truth = truth_cloud(seq, max_depth_m=15.0)
-    sources = (
-        ["gt", "vo"] + (["vio"] if covers(seq.imu, seq.times_ns) else []) + (["imu", "imu+icp"] if seq.imu else [])
-    )
+    sources = ["gt", "vo"] + (["vio"] if not imu_problem(seq) else []) + (["imu", "imu+icp"] if seq.imu else [])
     rows = []
     for poses in sources:
         _, summary, _ = run_map(

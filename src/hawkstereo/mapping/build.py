@@ -81,9 +81,9 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
         raise HawkStereoError(f"--poses '{requested}' is unknown; use one of {', '.join(POSE_SOURCES)}")
     has_truth, has_imu = seq.truth_poses is not None, seq.imu is not None
     if requested == "auto":  # the cameras' own odometry where there is no truth, with the IMU when it covers the frames
-        from hawkstereo.mapping.inertial import covers
+        from hawkstereo.mapping.inertial import imu_problem
 
-        return "gt" if has_truth else "vio" if covers(seq.imu, seq.times_ns) else "vo"
+        return "gt" if has_truth else "vio" if not imu_problem(seq) else "vo"
     if requested == "icp":
         return "imu+icp" if has_imu else "gt+icp" if has_truth else "icp"
     if requested.startswith("gt") and not has_truth:
@@ -92,9 +92,15 @@ def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
             "this sequence has none: use --poses imu or icp"
         )
     if requested == "vio" and not has_imu:
-        raise HawkStereoError(f"{seq.root}: --poses vio needs IMU samples; this sequence has none: use --poses vo")
+        raise HawkStereoError(
+            f"{seq.imu_refused}: use --poses vo"
+            if seq.imu_refused
+            else f"{seq.root}: --poses vio needs IMU samples; this sequence has none: use --poses vo"
+        )
     if requested.startswith("imu") and not has_imu:
-        raise HawkStereoError(f"{seq.root}: --poses {requested} needs IMU samples; this sequence has none")
+        raise HawkStereoError(
+            seq.imu_refused or f"{seq.root}: --poses {requested} needs IMU samples; this sequence has none"
+        )
     return requested
 
 
@@ -120,6 +126,38 @@ def prior_poses(seq: StereoSequence, source: str, indices=None) -> tuple[np.ndar
         )
         return att.poses, [f"IMU attitude ({att.note}; {where}; position held)"], None
     return None, ["ICP odometry against the map, constant-velocity prior"], None
+
+
+def choose_poses(seq: StereoSequence, requested: str, source: str, indices) -> tuple:
+    """`prior_poses` with what ``--poses auto`` falls back to, each fallback said in a warning: ``vo`` where the
+    IMU cannot serve ``vio`` (why: `inertial.imu_problem`), the IMU's attitude (position held) where the frames
+    have too little texture to track; one line (exit 2) when nothing works. Returns (source, prior, notes,
+    odometry report, warnings)."""
+    from hawkstereo.mapping.odometry import NoTexture
+
+    warnings = []
+    if requested == "auto" and source == "vo" and (seq.imu is not None or seq.imu_refused):
+        from hawkstereo.mapping.inertial import imu_problem
+
+        warnings.append(f"--poses auto: vio not used ({imu_problem(seq, indices)}); poses from vo")
+    try:
+        prior, notes, odometry = prior_poses(seq, source, indices)
+    except NoTexture as exc:
+        if requested != "auto":
+            raise
+        try:
+            prior, notes, odometry = prior_poses(seq, "imu", indices)
+        except HawkStereoError as imu_exc:
+            raise HawkStereoError(
+                f"{seq.root}: no pose source works: too little texture to track ({exc.detail}) and the IMU cannot "
+                f"stand in ({imu_exc}); give poses.csv or record with more texture"
+            ) from None
+        source = "imu"
+        warnings.append(
+            f"--poses auto: {exc.detail}, too little texture to track: poses from the IMU attitude (position held), "
+            "so the map smears wherever the rig moved"
+        )
+    return source, prior, notes, odometry, warnings
 
 
 def _chain_prior(k: int, used: np.ndarray, prior: np.ndarray | None, last: int | None, before: int | None):
@@ -208,7 +246,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     rectification = []  # the once-per-recording check's warnings (a frame it could not judge)
     if config.pipeline.check_rectification:  # one calibration for every frame: check it once
         rectification = seq.check_rectified(indices[0])
-    prior, notes, odometry = prior_poses(seq, source, indices)
+    source, prior, notes, odometry, pose_warnings = choose_poses(seq, config.poses, source, indices)
     use_icp = source.endswith("icp")
     gate = config.cloud_gate()
     vmap = VoxelMap(config.voxel_m)
@@ -285,6 +323,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "notes": seq.notes + notes,
         "config": config.record(seq, source),
         "rectification_warnings": rectification,
+        "pose_warnings": [{"check": "poses", "message": m} for m in pose_warnings],
         "time_s": time.perf_counter() - t0,
     }
     if odometry is not None:

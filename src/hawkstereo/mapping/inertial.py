@@ -62,6 +62,38 @@ def rate_hz(imu: ImuSamples) -> float:
     return float(1e9 / np.median(np.diff(imu.t_ns))) if len(imu) >= 2 else 0.0
 
 
+def imu_problem(seq, indices=None) -> str:
+    """Why the recording's IMU cannot serve visual-inertial odometry over these frames ('' when it can): none,
+    left out by the reader (stamps that do not increase), an implausible rate, frame times that do not
+    increase (no preintegration runs backwards), or samples that do not cover the frames (on the IMU's clock:
+    the declared camera-IMU offset applied)."""
+    imu = seq.imu
+    if imu is None:
+        return seq.imu_refused or f"{seq.root}: this sequence has no IMU samples"
+    if len(imu) < 2:
+        return f"{seq.root}: the IMU has {len(imu)} sample(s)"
+    if not RATE_HZ[0] <= rate_hz(imu) <= RATE_HZ[1]:
+        return (
+            f"{seq.root}: the IMU logs at {rate_hz(imu):.1f} Hz, outside {RATE_HZ[0]:g}-{RATE_HZ[1]:g} Hz: "
+            "check its time stamps (ns?)"
+        )
+    idx = np.arange(len(seq.times_ns)) if indices is None else np.asarray(indices, int)
+    times = seq.imu_frame_times()[idx]
+    back = np.flatnonzero(np.diff(times) <= 0)
+    if len(back):
+        k = int(idx[back[0] + 1])
+        return (
+            f"{seq.root}: frame times do not increase (frame {k} at {seq.times_ns[k]} ns after "
+            f"{seq.times_ns[idx[back[0]]]} ns): the IMU cannot be integrated between them"
+        )
+    if not covers(imu, times):
+        return (
+            f"{seq.root}: visual-inertial odometry needs IMU samples covering the frames ({times.min()}..{times.max()}"
+            f" ns on the IMU clock); this sequence has them over {imu.t_ns[0]}..{imu.t_ns[-1]} ns"
+        )
+    return ""
+
+
 def covers(imu: ImuSamples | None, times_ns: np.ndarray) -> bool:
     """The IMU spans the frames at a plausible rate (what ``vio`` needs)."""
     return (

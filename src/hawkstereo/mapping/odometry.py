@@ -39,6 +39,14 @@ from hawkstereo.sequences.base import StereoSequence
 from hawkstereo.transforms import invert, make_pose
 
 
+class NoTexture(HawkStereoError):
+    """No frame had texture enough to start tracking (``--poses auto`` then falls back to another source)."""
+
+    def __init__(self, message: str, detail: str):
+        super().__init__(message)
+        self.detail = detail
+
+
 @dataclass
 class OdometryResult:
     poses: np.ndarray  # len(seq) x 4x4 world-from-camera, NaN for frames not estimated
@@ -58,7 +66,7 @@ def initial_pose(seq: StereoSequence, first: int, imu: bool):
     if imu and seq.imu is not None and len(seq.imu) >= 10:
         from hawkstereo.mapping.poses import still_window
 
-        window = still_window(seq.imu, int(seq.times_ns[first]), 0.25)
+        window = still_window(seq.imu, int(seq.imu_frame_times()[first]), 0.25)
         g_body = seq.imu.accel[window].mean(0)
         if np.linalg.norm(g_body) > 1.0:
             R_level, _ = Rotation.align_vectors([[0, 0, 1]], [g_body / np.linalg.norm(g_body)])
@@ -223,9 +231,11 @@ def estimate_trajectory(
             _tick(progress)
     tr, cfg = run.tr, config
     if not tr.kf_frame:
-        raise HawkStereoError(
-            f"{seq.root}: too little texture to track: at most {run.max_stereo} corners with a stereo match in any "
-            f"frame (need {cfg.min_stereo_features}); use --poses imu or icp, or a recording with more texture"
+        detail = f"at most {run.max_stereo} corners with a stereo match in any frame (need {cfg.min_stereo_features})"
+        raise NoTexture(
+            f"{seq.root}: too little texture to track: {detail}; use --poses imu or icp, or a recording with more "
+            "texture",
+            detail,
         )
     loop_report = {"accepted": [], "rejected": []}
     if run.detector is not None:
@@ -280,19 +290,13 @@ def estimate_trajectory(
 
 
 def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
-    from hawkstereo.mapping.inertial import RATE_HZ, covers, imu_params, rate_hz
+    from hawkstereo.mapping.inertial import imu_params, imu_problem
 
-    if seq.imu is not None and len(seq.imu) >= 2 and not RATE_HZ[0] <= rate_hz(seq.imu) <= RATE_HZ[1]:
-        raise HawkStereoError(
-            f"{seq.root}: the IMU logs at {rate_hz(seq.imu):.1f} Hz, outside {RATE_HZ[0]:g}-{RATE_HZ[1]:g} Hz: "
-            "check its time stamps (ns?) or use --poses vo"
-        )
-    if not covers(seq.imu, seq.times_ns[idx]):
-        raise HawkStereoError(
-            f"{seq.root}: visual-inertial odometry needs IMU samples covering the frames; "
-            "this sequence has none there (use --poses vo)"
-        )
-    return {"imu": seq.imu, "params": imu_params(seq.T_body_camera), "times": seq.times_ns}
+    problem = imu_problem(seq, idx)
+    if problem:
+        raise HawkStereoError(f"{problem} (use --poses vo)")
+    # preintegration looks the frames up on the IMU's clock: the recording's declared time offset applied
+    return {"imu": seq.imu, "params": imu_params(seq.T_body_camera), "times": seq.imu_frame_times()}
 
 
 class _Run:

@@ -52,14 +52,14 @@ def imu_attitude(
     """
     imu = seq.imu
     if imu is None or len(imu) < 2:
-        raise HawkStereoError(f"{seq.root}: --poses imu needs IMU samples (imu.csv / imu0/data.csv)")
-    times = seq.times_ns
-    if times[0] < imu.t_ns[0] or times[-1] > imu.t_ns[-1]:
+        raise HawkStereoError(seq.imu_refused or f"{seq.root}: --poses imu needs IMU samples (imu.csv / imu0/data.csv)")
+    times = seq.imu_frame_times()  # on the IMU's clock (the declared camera-IMU offset)
+    if times.min() < imu.t_ns[0] or times.max() > imu.t_ns[-1]:
         raise HawkStereoError(
             f"{seq.root}: the IMU samples ({imu.t_ns[0]}..{imu.t_ns[-1]} ns) do not cover the "
             f"frames ({times[0]}..{times[-1]} ns)"
         )
-    window = still_window(imu, int(times[0]), still_s)
+    window = still_window(imu, int(times.min()), still_s)
     rates, forces = imu.gyro[window], imu.accel[window]
     # still = the mean specific force is g and the rates only shake: sensor noise, or the rotors'
     # vibration of a vehicle standing or hovering (EuRoC's MAV: 0.08 rad/s std). The mean rate is then

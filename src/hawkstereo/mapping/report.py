@@ -39,7 +39,8 @@ def map_warnings(result: MapResult) -> list[dict]:
     map of 0 points used to say nothing (issue 20, class 3)."""
     from hawkstereo.warnlog import frame_warnings
 
-    found = result.stats.get("rectification_warnings", []) + frame_warnings(result.frames, key="frame")
+    found = result.stats.get("rectification_warnings", []) + result.stats.get("pose_warnings", [])
+    found += frame_warnings(result.frames, key="frame")
     if len(result.xyz):
         return found
     frames = result.frames

@@ -49,9 +49,15 @@ class StereoSequence:
     depth_paths: list[Path] | None = None  # true left depth per frame (synthetic sequences)
     transform: Callable | None = None  # (left, right) -> (left, right), e.g. rectification
     notes: list[str] = field(default_factory=list)
+    imu_time_offset_ns: int = 0  # the recording's declared camera-IMU offset: IMU time = frame time + this (Kalibr)
+    imu_refused: str | None = None  # why the reader left the recording's IMU out (then ``imu`` is None)
 
     def __len__(self) -> int:
         return len(self.left_paths)
+
+    def imu_frame_times(self) -> np.ndarray:
+        """The frames' times on the IMU's clock (``times_ns`` + the declared offset): what IMU look-ups use."""
+        return self.times_ns + np.int64(self.imu_time_offset_ns)
 
     def read(self, index: int) -> tuple[np.ndarray, np.ndarray]:
         """The grey uint8 pair of frame ``index``, rectified."""
@@ -152,6 +158,57 @@ def read_imu_csv(path: Path) -> ImuSamples:
     if np.any(np.diff(t) <= 0):
         raise HawkStereoError(f"{path}: timestamps must increase")
     return ImuSamples(t, table[:, 1:4], table[:, 4:7])
+
+
+def read_imu_or_reason(path: Path) -> tuple[ImuSamples | None, str | None]:
+    """The IMU of a recording, or (None, why) when its time stamps do not increase: the cameras alone can still
+    give poses (``--poses vo``), so a reader keeps the recording and says why the IMU is out."""
+    try:
+        return read_imu_csv(path), None
+    except HawkStereoError as exc:
+        if "timestamps must increase" not in str(exc):
+            raise
+        t = times_ns(read_numeric_csv(path, 7)[:, 0], f"{path} column t_ns")
+        row = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
+        return (
+            None,
+            f"{path}: IMU time stamps do not increase (sample {row}: {t[row - 1]} then {t[row]} ns); IMU not used",
+        )
+
+
+MAX_TIME_OFFSET_S = 1.0  # camera-IMU offsets are milliseconds; a larger one is a unit slip (ms given as s)
+
+
+def read_time_offset(root: Path, info: dict | None = None) -> int:
+    """The camera-IMU time offset a recording declares, in ns (IMU time = camera time + offset, Kalibr's
+    ``timeshift_cam_imu`` sign): ``timeshift_cam_imu`` (seconds) in ``sequence.json`` or in cam0 of a Kalibr
+    ``*camchain*.yaml`` beside the recording; 0 when none is declared. Two that disagree are refused."""
+    from hawkstereo.fields import load_yaml
+
+    found = []
+    if info and "timeshift_cam_imu" in info:
+        found.append((root / "sequence.json", info["timeshift_cam_imu"]))
+    for chain in sorted(Path(root).glob("*camchain*.yaml")):
+        cam0 = (load_yaml(chain.read_text(), chain) or {}).get("cam0") or {}
+        if "timeshift_cam_imu" in cam0:
+            found.append((chain, cam0["timeshift_cam_imu"]))
+    values = []
+    for where, value in found:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise HawkStereoError(f"{where}: timeshift_cam_imu must be a number of seconds, got {value!r}")
+        if abs(value) > MAX_TIME_OFFSET_S:
+            raise HawkStereoError(
+                f"{where}: timeshift_cam_imu {value} s is implausible (camera-IMU offsets are milliseconds); "
+                "give it in seconds"
+            )
+        values.append(int(round(float(value) * 1e9)))
+    if len(set(values)) > 1:
+        raise HawkStereoError(
+            f"{root}: the declared camera-IMU time offsets disagree: "
+            + ", ".join(f"{w.name} {v} s" for w, v in found)
+            + "; keep one"
+        )
+    return values[0] if values else 0
 
 
 def frame_names(folder: Path) -> list[str]:

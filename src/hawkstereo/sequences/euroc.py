@@ -15,7 +15,13 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.sequences.base import StereoSequence, read_imu_csv, read_numeric_csv, read_poses_csv
+from hawkstereo.sequences.base import (
+    StereoSequence,
+    read_imu_or_reason,
+    read_numeric_csv,
+    read_poses_csv,
+    read_time_offset,
+)
 
 
 def _mav0(root: Path) -> Path:
@@ -76,6 +82,7 @@ def read_euroc(root: Path) -> StereoSequence:
     truth, source = _truth(mav, t_left, T_cam_rect, raw.T_body_left)
     imu_csv = mav / "imu0" / "data.csv"
     notes = [] if paired.all() else [f"{int((~paired).sum())} cam0 frames without a cam1 frame were left out"]
+    imu, refused = read_imu_or_reason(imu_csv) if imu_csv.is_file() else (None, None)
     return StereoSequence(
         name=root.name,
         root=root,
@@ -87,7 +94,9 @@ def read_euroc(root: Path) -> StereoSequence:
         T_body_camera=T_body_rect,
         truth_poses=truth,
         truth_source=source,
-        imu=read_imu_csv(imu_csv) if imu_csv.is_file() else None,
+        imu=imu,
         transform=lambda left, right: rectify_pair(rectifier, left, right),
-        notes=notes,
+        notes=notes + ([refused] if refused else []),
+        imu_time_offset_ns=read_time_offset(root),  # a Kalibr camchain beside the recording, if any
+        imu_refused=refused,
     )

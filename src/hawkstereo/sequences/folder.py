@@ -6,7 +6,8 @@ users' own recordings.
     poses.csv   (optional)          t_ns,px,py,pz,qw,qx,qy,qz: world-from-left-camera, OpenCV axes
     imu.csv     (optional)          t_ns,gx,gy,gz,ax,ay,az: body frame (x forward, y left, z up)
     times.csv   (optional)          t_ns per frame, in frame order
-    sequence.json (optional)        {"T_body_camera": 4x4, "frame_times_s": [...]}
+    sequence.json (optional)        {"T_body_camera": 4x4, "frame_times_s": [...], "timeshift_cam_imu": s}
+    *camchain*.yaml (optional)      a Kalibr camchain: cam0's timeshift_cam_imu (IMU time = camera time + it)
     trunks.csv, depth/NAME.npy      truth of synthetic sequences (optional)
 
 Frame times, first found: times.csv; poses.csv when it has one row per frame; sequence.json's
@@ -22,7 +23,14 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.fields import numbers_array, read_json, times_ns
-from hawkstereo.sequences.base import StereoSequence, paired_paths, read_imu_csv, read_numeric_csv, read_poses_csv
+from hawkstereo.sequences.base import (
+    StereoSequence,
+    paired_paths,
+    read_imu_or_reason,
+    read_numeric_csv,
+    read_poses_csv,
+    read_time_offset,
+)
 
 CALIB_NAMES = ("calib.txt", "calib.json", "calibration.json", "calib.yaml")
 
@@ -77,7 +85,7 @@ def read_folder_sequence(root: Path) -> StereoSequence:
         truth = (
             poses if np.array_equal(pose_times, times) else interpolate_poses(pose_times, poses, times, max_gap_ns=1e9)
         )
-    imu = read_imu_csv(root / "imu.csv") if (root / "imu.csv").is_file() else None
+    imu, refused = read_imu_or_reason(root / "imu.csv") if (root / "imu.csv").is_file() else (None, None)
     depth_dir = root / "depth"
     depth_paths = [depth_dir / f"{p.stem}.npy" for p in lefts] if depth_dir.is_dir() else None
     synthetic = "trajectory" in info
@@ -95,4 +103,7 @@ def read_folder_sequence(root: Path) -> StereoSequence:
         imu=imu,
         trunks_path=root / "trunks.csv" if (root / "trunks.csv").is_file() else None,
         depth_paths=depth_paths,
+        notes=[refused] if refused else [],
+        imu_time_offset_ns=read_time_offset(root, info),
+        imu_refused=refused,
     )
