@@ -39,7 +39,9 @@ BASELINE_QUOTED = {"sequence": "Karlsruhe 2010_03_09_0023", "ate_m": 0.067, "pat
 class PathCase:
     """A rendered synthetic path of the benchmark (`synth sequence --path`), small enough for this machine: 320x200
     (`size_scale` 0.5 of 400p) at 8 spp, about 5 s a frame on its 2 shared cores (32 spp costs ~25 s at 640x400);
-    ground paths a frame every 25 cm at 1 m/s."""
+    the row a frame every 25 cm at 1 m/s, the 47.6 m loop every 40 cm at 4 spp (120 frames: 190 at 25 cm and 8 spp
+    would take over half an hour a lighting; the gyro's prediction carries KLT through the U-turns' 15 deg a frame;
+    the map rows, which need depth, are not run on it)."""
 
     path: str  # turn | row | loop
     lighting: str
@@ -50,6 +52,7 @@ class PathCase:
     height_m: float = 1.0
     move_m: float = 0.0  # turn only
     length_m: float | None = None  # row: metres driven; loop: each aisle
+    depth: bool = True  # true depth (the map rows); the loop has none
 
     @property
     def name(self) -> str:
@@ -62,7 +65,7 @@ PATH_CASES = tuple(
     for case in (
         PathCase("turn", light, 24, height_m=1.2, move_m=4.0),
         PathCase("row", light, 48, length_m=12.0),
-        PathCase("loop", light, 190, length_m=12.0),
+        PathCase("loop", light, 120, spp=4, length_m=12.0, depth=False),  # 4 spp: tracking did not need 8 (spp_line)
     )
 )
 SPP_CASE = PathCase("turn", "noon", 24, spp=4, height_m=1.2, move_m=4.0)  # does tracking need 8 spp?
@@ -85,6 +88,7 @@ def ensure_path_sequence(case: PathCase, cache: Path) -> Path:
             path=case.path,
             length_m=case.length_m,
             spp=case.spp,
+            write_depth=case.depth,
             size_scale=0.5,
             cache_dir=Path(cache),
             progress=False,
@@ -296,39 +300,80 @@ def rendered_sequences(cache: Path) -> list[Path]:
     return sorted(p for p in root.iterdir() if (p / "poses.csv").is_file() and (p / "left").is_dir())
 
 
+MAP_ROWS_MAX_FRAMES = 60  # the map rows run the depth pipeline on every frame for five sources: not on the loops
+
+
 def run_bench(
-    out: Path, data_root: Path, cache: Path, docs: Path | None, *, icp: bool = True, extra=(), log=print
+    out: Path,
+    data_root: Path,
+    cache: Path,
+    docs: Path | None,
+    *,
+    icp: bool = True,
+    extra=(),
+    log=print,
+    real: bool = True,
+    paths=PATH_CASES,
+    map_sequences: bool = False,
+    keep: dict | None = None,
 ) -> dict:
+    """Measure the chosen sequences; rows of sequences not measured now are kept from ``keep`` (the committed
+    payload), each with the date it was measured, so one group can be rerun without the others."""
     from hawkstereo.report import environment, write_results
     from hawkstereo.sequences import open_sequence
 
-    rows, missing = [], []
-    for name, folder in REAL:
+    now = environment().get("date_utc")
+    rows, missing, rendered, maps = [], [], {}, []
+    for name, folder in REAL if real else ():
         path = Path(data_root) / folder
         if not path.exists():
             missing.append(str(path))
             continue
         rows += run_sequence(name, open_sequence(path), log, icp=icp)
-    rendered, maps = {}, []
-    for path in [*rendered_sequences(cache), *map(Path, extra)]:
-        seq = open_sequence(path)
-        rows += run_sequence(f"rendered {path.name}", seq, log, icp=icp)
-        rendered[f"rendered {path.name}"] = _render_settings(path)
-        maps += map_rows(f"rendered {path.name}", seq, log)
-    payload = {
-        "environment": environment(),
-        "rows": [asdict(r) for r in rows],
-        "missing": missing,
-        "anchors": [list(a) for a in ANCHORS],
-        "rendered": rendered,
-        "maps": maps,
-    }
+    sequences = [(p, True) for p in (*(rendered_sequences(cache) if map_sequences else []), *map(Path, extra))]
+    # the 4-spp check measures tracking only: no map rows
+    sequences += [(ensure_path_sequence(case, cache), case != SPP_CASE) for case in paths]
+    for path, with_maps in sequences:
+        seq, name = open_sequence(path), f"rendered {Path(path).name}"
+        rows += run_sequence(name, seq, log, icp=icp)
+        rendered[name] = _render_settings(path)
+        if with_maps and len(seq) <= MAP_ROWS_MAX_FRAMES:
+            maps += map_rows(name, seq, log)
+    rows = [{**asdict(r), "measured_utc": now} for r in rows]
+    payload = merge(
+        {"rows": rows, "missing": missing, "anchors": [list(a) for a in ANCHORS], "rendered": rendered, "maps": maps},
+        keep,
+    )
+    payload = {"environment": environment(), **payload}
     md = markdown(payload)
     write_results(out, "bench_odometry", payload, md)
     if docs is not None:  # the committed copy: docs/odometry.md is markdown(docs/bench_odometry.json)
         write_results(docs, "bench_odometry", payload, md)
         (Path(docs) / "bench_odometry.md").replace(Path(docs) / "odometry.md")
     return payload
+
+
+def merge(new: dict, old: dict | None) -> dict:
+    """``new`` with the rows, maps and render notes of every sequence it did not measure taken from ``old``
+    (their ``measured_utc`` kept, or ``old``'s date for rows from before the field); the order: old
+    sequences first, in their order, a remeasured one in its old place."""
+    if not old:
+        return new
+    date = old.get("environment", {}).get("date_utc")
+    fresh = {r["sequence"] for r in new["rows"]}
+    rows, placed = [], set()
+    for r in old.get("rows", []):
+        if r["sequence"] in fresh:
+            if r["sequence"] not in placed:
+                rows += [x for x in new["rows"] if x["sequence"] == r["sequence"]]
+                placed.add(r["sequence"])
+            continue
+        rows.append({**r, "measured_utc": r.get("measured_utc") or date})
+    rows += [x for x in new["rows"] if x["sequence"] not in placed]
+    mapped = {m["sequence"] for m in new["maps"]}
+    maps = [m for m in old.get("maps", []) if m["sequence"] not in fresh and m["sequence"] not in mapped]
+    rendered = {k: v for k, v in old.get("rendered", {}).items() if k not in fresh}
+    return {**new, "rows": rows, "maps": maps + new["maps"], "rendered": {**rendered, **new["rendered"]}}
 
 
 def _render_settings(path: Path) -> dict:
@@ -340,7 +385,11 @@ def _render_settings(path: Path) -> dict:
         return {}
     info = json.loads(info_path.read_text())
     keep = ("frames", "duration_s", "size", "spp", "lighting", "planting", "seed")
-    return {**{k: info[k] for k in keep if k in info}, "trajectory": info.get("trajectory", {})}
+    return {
+        **{k: info[k] for k in keep if k in info},
+        "path": info.get("path", "turn"),  # the hover turn's sequence.json has no path field
+        "trajectory": info.get("trajectory", {}),
+    }
 
 
 # ---------------------------------------------------------------- report (a pure function of the payload)
@@ -364,7 +413,78 @@ COLUMNS = [
     ("losses", "losses"),
     ("loops_accepted", "loops acc."),
     ("loops_rejected", "loops rej."),
+    ("measured_utc", "measured"),
 ]
+PATH_SOURCES = ("imu", "imu+icp", "vo (no loops)", "vo", "vio (no loops)", "vio")
+TARGET_PCT = {"loops": 0.5, "no loops": 1.0}  # the issue's targets on the synthetic paths, % of the distance
+TARGET_TURN_M = 0.04  # on the hover-turn-and-move sequences
+
+
+def path_table(payload: dict) -> list[dict]:
+    """One row per rendered path case: ATE m and % of the path for each pose source."""
+    out = []
+    for name, info in payload.get("rendered", {}).items():
+        got = {r["source"]: r for r in payload["rows"] if r["sequence"] == name}
+        if not got:
+            continue
+        first = next(iter(got.values()))
+        row = {
+            "sequence": name,
+            "path": info.get("path", "turn"),
+            "lighting": info.get("lighting"),
+            "frames": first["frames"],
+            "path_m": first["path_m"],
+        }
+        for source in PATH_SOURCES:
+            r = got.get(source)
+            row[source] = (
+                "n/a"
+                if r is None or r["ate_m"] is None
+                else f"{r['ate_m']:.3f} ({r['ate_pct']:.2f} %)"
+                if r["ate_pct"] is not None
+                else f"{r['ate_m']:.3f}"
+            )
+        speeds = [got[s]["s_per_frame"] for s in ("vo (no loops)", "vio (no loops)") if s in got]
+        row["s_per_frame"] = max(speeds) if speeds else None
+        out.append(row)
+    return out
+
+
+def spp_line(payload: dict) -> str:
+    """The noon turn at 4 and at 8 spp (one render each): the no-loops odometries' ATE."""
+    a, b = f"rendered {SPP_CASE.name}", f"rendered {PATH_CASES[0].name}"
+    got = {(r["sequence"], r["source"]): r["ate_m"] for r in payload["rows"]}
+    parts = [
+        f"{src} {got[(a, src)]:.3f} m at 4 spp against {got[(b, src)]:.3f} m at 8 spp"
+        for src in ("vo (no loops)", "vio (no loops)")
+        if got.get((a, src)) is not None and got.get((b, src)) is not None
+    ]
+    return "on the noon turn (one render each) " + ", ".join(parts) if parts else "not measured"
+
+
+def path_verdicts(payload: dict) -> str:
+    """Each rendered path against the issue's targets: with loop closure (vo, vio) at most 0.5 % of the distance,
+    without (the no-loops rows) 1 %; the hover turn at most 0.04 m."""
+    lines = []
+    for name, info in payload.get("rendered", {}).items():
+        got = {r["sequence"]: r for r in payload["rows"] if r["sequence"] == name}
+        if not got:
+            continue
+        for source in ("vo", "vio", "vo (no loops)", "vio (no loops)"):
+            r = next((x for x in payload["rows"] if x["sequence"] == name and x["source"] == source), None)
+            if r is None or r["ate_m"] is None:
+                continue
+            if info.get("path", "turn") == "turn":
+                ok, target = r["ate_m"] <= TARGET_TURN_M, f"{TARGET_TURN_M} m"
+            else:
+                limit = TARGET_PCT["no loops" if "no loops" in source else "loops"]
+                ok, target = r["ate_pct"] is not None and r["ate_pct"] <= limit, f"{limit} % of the distance"
+            pct = f" = {r['ate_pct']:.2f} %" if r["ate_pct"] is not None else ""
+            lines.append(
+                f"- {name}, {source}: ATE {r['ate_m']:.3f} m{pct} of {r['path_m']:.1f} m: "
+                f"{'meets' if ok else 'misses'} the target ({target})"
+            )
+    return "\n".join(lines)
 
 
 def markdown(payload: dict) -> str:
@@ -387,6 +507,12 @@ def markdown(payload: dict) -> str:
         for name, info in payload.get("rendered", {}).items()
     )
     verdict = _verdicts(rows)
+    paths = markdown_table(
+        path_table(payload),
+        ["sequence", "path", "lighting", "frames", "path_m", *PATH_SOURCES, "s_per_frame"],
+        ["sequence", "path", "lighting", "frames", "path m", *(f"{s} ATE m (%)" for s in PATH_SOURCES), "s/frame"],
+        digits=3,
+    )
     maps = markdown_table(
         payload.get("maps", []),
         ["sequence", "poses", "ate_m", "surface_median_m", "surface_p90_m", "trunks_matched", "trunks_visible"],
@@ -455,10 +581,23 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 
 {notes}
 
-Rendered sequences (`hawkstereo.synth.sequence.generate_sequence`, Mitsuba; a full yaw turn while moving).
-One smaller than 640x400 was rendered small to fit a 2-core session (`generate_sequence(..., size_scale=0.5)`
-with the settings below; `hawkstereo synth sequence` has no size option) and given with `--sequence`:
+Rendered sequences (`hawkstereo synth sequence`, Mitsuba): the benchmark's synthetic paths (`PATH_CASES`,
+rendered once into `CACHE/odometry_sequences/` by `ensure_path_sequence`, resumable) at 320x200 (`--scale 0.5`
+of 400p) and 8 spp (a quarter of the pixels and of the samples docs/synth.md asks for depth), the loops at 4 spp
+and without depth (they have no map rows), so that all six render within the hour of this shared 2-core machine
+that the issue allows. Does tracking need 8 spp? {spp_line(payload)}. Rows measured before the paths existed
+name their sequence as given:
 {renders or "- none found"}
+
+## Synthetic paths
+
+The hover turn (`--path turn`: a full yaw turn while moving 4 m, 1.2 m up), a ground robot along 12 m of one row
+(`row`) and round the 47.6 m loop up one aisle, across the headland, back down the next and 3 m on past the
+start (`loop`), each at noon and at dusk, moving at the first frame, with a BMI270-class IMU (docs/synth.md).
+ATE after SE(3) alignment, and in % of the distance driven:
+
+{paths}
+{path_verdicts(payload) or "- no path measured"}
 
 The map with each pose source (`hawkstereo map`'s pipeline, fast preset for every source; the ATE here is the
 map's own, start-anchored, as `map.json` reports it; "visible": true trunks with true surface seen within 15 m,
@@ -475,11 +614,12 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 ## Not built yet
 
 - `vio` starts from a gravity-levelled first pose and the keyframe velocities of its first steps; there is
-  no separate visual-inertial initialisation (scale and gravity are known from stereo and the still start),
-  no camera-IMU time offset is estimated or applied, and the frames of a blackout before the second keyframe
-  keep constant-velocity guesses.
-- `--poses auto` does not fall back to `imu`/`icp` when the odometry finds no texture: it stops with the
-  one-line error, and `--poses imu` or `icp` must be asked for.
+  no separate visual-inertial initialisation (scale and gravity are known from stereo; a rig moving at the
+  first frame levels on its mean specific force over the first 0.25 s); a camera-IMU time offset is applied
+  when the recording declares one (`timeshift_cam_imu`), never estimated; the frames of a blackout before the
+  second keyframe keep constant-velocity guesses.
+- `--poses auto` falls back to `imu` (with a warning in `map.json`) when the odometry finds no texture, never
+  to `icp` (on frames with no texture the depth, and so ICP, has nothing either).
 - Place recognition is a tiny image (no vocabulary): on a road every older keyframe looks alike (similarity
   0.8-0.9 on Karlsruhe), so candidates are many and PnP rejects them; a bag of words would choose better.
 """
@@ -520,6 +660,9 @@ def _missing(payload: dict) -> str:
     return "\nNot found (rows left out): " + ", ".join(payload["missing"]) + "\n"
 
 
+CASES_BY_NAME = {c.name: c for c in (*PATH_CASES, SPP_CASE)}
+
+
 @click.command("odometry")
 @data_option("folder holding the Karlsruhe and EuRoC sequences", "data_root")
 @click.option(
@@ -528,7 +671,7 @@ def _missing(payload: dict) -> str:
     type=click.Path(file_okay=False, path_type=Path),
     default=Path(".hawkstereo_cache"),
     show_default=True,
-    help="rendered sequences in CACHE/map_sequences/* (with truth poses) are measured too",
+    help="the synthetic paths are rendered into CACHE/odometry_sequences/ once (about an hour in all)",
 )
 @out_option("bench_odometry")
 @click.option(
@@ -546,9 +689,38 @@ def _missing(payload: dict) -> str:
     type=click.Path(exists=True, file_okay=False, path_type=Path),
     help="another sequence with truth poses (repeatable), e.g. one of `hawkstereo synth sequence`",
 )
-def bench_odometry_command(data_root, cache_dir, out, docs, no_icp, extra):
-    """ATE/RPE of vo, vo without loops, imu, imu+icp and a frame-to-frame baseline (docs/odometry.md)."""
+@click.option("--no-real", is_flag=True, help="skip Karlsruhe and EuRoC (their committed rows are kept)")
+@click.option(
+    "--case",
+    "cases",
+    multiple=True,
+    type=click.Choice(sorted(CASES_BY_NAME)),
+    help="measure only these synthetic cases (repeatable; default: every path case and the 4-spp check)",
+)
+@click.option("--no-paths", is_flag=True, help="skip the synthetic paths (their committed rows are kept)")
+@click.option("--map-sequences", is_flag=True, help="also measure every sequence in CACHE/map_sequences/")
+@click.option("--fresh", is_flag=True, help="do not keep the committed rows of sequences not measured now")
+def bench_odometry_command(
+    data_root, cache_dir, out, docs, no_icp, extra, no_real, cases, no_paths, map_sequences, fresh
+):
+    """ATE/RPE of imu, imu+icp, vo, vio (each with and without loops) and a frame-to-frame baseline on Karlsruhe,
+    EuRoC and the synthetic paths (docs/odometry.md)."""
+    import json
+
+    paths = () if no_paths else tuple(CASES_BY_NAME[c] for c in cases) or (*PATH_CASES, SPP_CASE)
+    committed = None if docs is None else Path(docs) / "bench_odometry.json"
+    keep = json.loads(committed.read_text()) if committed is not None and committed.is_file() and not fresh else None
     payload = run_bench(
-        out, data_root, cache_dir, docs, icp=not no_icp, extra=extra, log=lambda m: click.echo(m, err=True)
+        out,
+        data_root,
+        cache_dir,
+        docs,
+        icp=not no_icp,
+        extra=extra,
+        log=lambda m: click.echo(m, err=True),
+        real=not no_real,
+        paths=paths,
+        map_sequences=map_sequences,
+        keep=keep,
     )
     click.echo(markdown(payload))

@@ -1,0 +1,80 @@
+"""`hawkstereo bench odometry`'s summaries on hand-written rows: the paths' table and verdicts, the spp line, and
+the merge that keeps the committed rows of sequences not measured now."""
+
+from __future__ import annotations
+
+from hawkstereo.bench import odometry as bench
+
+
+def row(sequence, source, ate_m, path_m, **extra):
+    return {
+        "sequence": sequence,
+        "source": source,
+        "frames": 10,
+        "path_m": path_m,
+        "ate_m": ate_m,
+        "ate_pct": None if ate_m is None else 100 * ate_m / path_m,
+        "s_per_frame": 0.1,
+        **extra,
+    }
+
+
+def payload():
+    turn, loop = f"rendered {bench.PATH_CASES[0].name}", "rendered loop_x"
+    return {
+        "rows": [
+            row(turn, "vo", 0.05, 4.0),
+            row(turn, "vio (no loops)", 0.01, 4.0),
+            row(f"rendered {bench.SPP_CASE.name}", "vio (no loops)", 0.02, 4.0),
+            row(loop, "vio", 0.2, 50.0),
+            row(loop, "vio (no loops)", 0.6, 50.0),
+            row(loop, "imu", None, 50.0),
+        ],
+        "rendered": {turn: {"lighting": "noon"}, loop: {"path": "loop", "lighting": "dusk"}},
+    }
+
+
+def test_path_verdicts_follow_the_targets():
+    lines = bench.path_verdicts(payload()).splitlines()
+    turn = f"rendered {bench.PATH_CASES[0].name}"
+    assert lines == [
+        f"- {turn}, vo: ATE 0.050 m = 1.25 % of 4.0 m: misses the target (0.04 m)",
+        f"- {turn}, vio (no loops): ATE 0.010 m = 0.25 % of 4.0 m: meets the target (0.04 m)",
+        "- rendered loop_x, vio: ATE 0.200 m = 0.40 % of 50.0 m: meets the target (0.5 % of the distance)",
+        "- rendered loop_x, vio (no loops): ATE 0.600 m = 1.20 % of 50.0 m: misses the target (1.0 % of the distance)",
+    ]
+
+
+def test_path_table_and_spp_line():
+    table = {r["sequence"]: r for r in bench.path_table(payload())}
+    loop = table["rendered loop_x"]
+    assert loop["path"] == "loop" and loop["vio"] == "0.200 (0.40 %)" and loop["imu"] == "n/a"
+    assert table[f"rendered {bench.PATH_CASES[0].name}"]["path"] == "turn"
+    assert bench.spp_line(payload()) == (
+        "on the noon turn (one render each) vio (no loops) 0.020 m at 4 spp against 0.010 m at 8 spp"
+    )
+
+
+def test_merge_keeps_what_was_not_measured_and_replaces_what_was():
+    old = {
+        "environment": {"date_utc": "2026-12-17T13:06:18+00:00"},
+        "rows": [row("Karlsruhe", "vo", 0.04, 18.0), row("rendered a", "vo", 0.1, 4.0), row("EuRoC", "vo", 0.001, 1)],
+        "maps": [{"sequence": "rendered a", "poses": "gt"}],
+        "rendered": {"rendered a": {"spp": 8}},
+    }
+    new = {
+        "rows": [row("rendered a", "vo", 0.2, 4.0, measured_utc="now"), row("rendered b", "vo", 0.3, 4.0)],
+        "maps": [],
+        "rendered": {"rendered a": {"spp": 4}, "rendered b": {}},
+        "missing": [],
+    }
+    merged = bench.merge(new, old)
+    assert [(r["sequence"], r["ate_m"]) for r in merged["rows"]] == [
+        ("Karlsruhe", 0.04),
+        ("rendered a", 0.2),
+        ("EuRoC", 0.001),
+        ("rendered b", 0.3),
+    ]
+    assert merged["rows"][0]["measured_utc"] == "2026-12-17T13:06:18+00:00"  # kept, with the date it was measured
+    assert merged["maps"] == [] and merged["rendered"] == {"rendered a": {"spp": 4}, "rendered b": {}}
+    assert bench.merge(new, None) is new
