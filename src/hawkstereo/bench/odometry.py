@@ -561,6 +561,13 @@ window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`map
 preintegration, the camera as the navigation frame through `T_body_camera`, velocities and biases estimated,
 priors on the held keyframe), the IMU predicts every frame's pose, and its factors span a tracking loss (the
 window is not cut there). `vo` with an IMU uses it only to level the start and to predict the gyroscope's turn.
+A camera-IMU time offset the recording declares (`timeshift_cam_imu`, Kalibr's sign: IMU time = camera time +
+offset, in `sequence.json` or a Kalibr `*camchain*.yaml`; EuRoC folders too) shifts every IMU look-up.
+Bad input (`inertial.imu_problem`, `build.choose_poses`): where the IMU cannot serve `vio` (none, stamps that go
+back, which the readers now answer by leaving the IMU out with the reason, a rate outside 50-5000 Hz, frame times
+that go back, samples that do not cover the frames) `auto` takes `vo` and `map.json` says why; where no frame has
+texture enough to track, `auto` takes the IMU's attitude (position held) with a warning, and with no IMU either
+stops with one line (exit 2). Asked for by name, `vio` or `vo` refuses with that line instead.
 
 ## Measured
 
