@@ -26,7 +26,7 @@ def payload():
             row(turn, "vo", 0.05, 4.0),
             row(turn, "vio (no loops)", 0.01, 4.0),
             row(f"rendered {bench.SPP_CASE.name}", "vio (no loops)", 0.02, 4.0),
-            row(loop, "vio", 0.2, 50.0),
+            row(loop, "vio", 0.2, 50.0, loops_accepted=0),
             row(loop, "vio (no loops)", 0.6, 50.0),
             row(loop, "imu", None, 50.0),
         ],
@@ -40,7 +40,8 @@ def test_path_verdicts_follow_the_targets():
     assert lines == [
         f"- {turn}, vo: ATE 0.050 m = 1.25 % of 4.0 m: misses the target (0.04 m)",
         f"- {turn}, vio (no loops): ATE 0.010 m = 0.25 % of 4.0 m: meets the target (0.04 m)",
-        "- rendered loop_x, vio: ATE 0.200 m = 0.40 % of 50.0 m: meets the target (0.5 % of the distance)",
+        "- rendered loop_x, vio: ATE 0.200 m = 0.40 % of 50.0 m: meets the target (0.5 % of the distance, "
+        "0 loop(s) accepted)",
         "- rendered loop_x, vio (no loops): ATE 0.600 m = 1.20 % of 50.0 m: misses the target (1.0 % of the distance)",
     ]
 

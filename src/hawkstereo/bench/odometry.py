@@ -480,9 +480,11 @@ def path_verdicts(payload: dict) -> str:
                 limit = TARGET_PCT["no loops" if "no loops" in source else "loops"]
                 ok, target = r["ate_pct"] is not None and r["ate_pct"] <= limit, f"{limit} % of the distance"
             pct = f" = {r['ate_pct']:.2f} %" if r["ate_pct"] is not None else ""
+            # a with-loops row meets its target whether or not a loop was closed: say how many were
+            loops = f", {r['loops_accepted']} loop(s) accepted" if r.get("loops_accepted") is not None else ""
             lines.append(
                 f"- {name}, {source}: ATE {r['ate_m']:.3f} m{pct} of {r['path_m']:.1f} m: "
-                f"{'meets' if ok else 'misses'} the target ({target})"
+                f"{'meets' if ok else 'misses'} the target ({target}{loops if 'no loops' not in source else ''})"
             )
     return "\n".join(lines)
 
@@ -605,7 +607,7 @@ ATE after SE(3) alignment, and in % of the distance driven:
 
 {paths}
 {path_verdicts(payload) or "- no path measured"}
-
+{_unmeasured(payload)}
 The map with each pose source (`hawkstereo map`'s pipeline, fast preset for every source; the ATE here is the
 map's own, start-anchored, as `map.json` reports it; "visible": true trunks with true surface seen within 15 m,
 as `hawkstereo bench map` counts them):
@@ -659,6 +661,12 @@ def _verdicts(rows: list[dict]) -> str:
                 f"{b['ate_m']:.3f} m"
             )
     return "\n".join(lines) + "\n"
+
+
+def _unmeasured(payload: dict) -> str:
+    """The benchmark's path cases with no rows in this payload (a render or a run not done yet)."""
+    left = [c.name for c in (*PATH_CASES, SPP_CASE) if f"rendered {c.name}" not in payload.get("rendered", {})]
+    return f"\nPath cases not measured yet: {', '.join(left)}.\n" if left else ""
 
 
 def _missing(payload: dict) -> str:
