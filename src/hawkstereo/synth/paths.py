@@ -31,6 +31,18 @@ _NODES, _WEIGHTS = np.polynomial.legendre.leggauss(64)
 
 
 @dataclass(frozen=True)
+class ImuNoise:
+    """Per-sample IMU noise (the hover turn's own values; ``ImuDensities.per_sample`` for a datasheet's)."""
+
+    gyro_noise: float = 0.004  # rad/s, std per 200 Hz sample
+    gyro_bias_std: float = 0.003  # rad/s, std of the constant bias drawn per sequence
+    gyro_walk: float = 2e-5  # rad/s per sqrt(sample), bias random walk
+    accel_noise: float = 0.04  # m/s^2 per sample
+    accel_bias_std: float = 0.05
+    accel_walk: float = 2e-4
+
+
+@dataclass(frozen=True)
 class ImuDensities:
     """Continuous-time noise of a MEMS IMU; ``per_sample(rate)`` gives the discrete ``sequence.ImuNoise``."""
 
@@ -44,9 +56,7 @@ class ImuDensities:
         "Bosch BMI270 datasheet (BST-BMI270-DS000) typical noise densities and offsets; bias random walk assumed"
     )
 
-    def per_sample(self, rate_hz: float):
-        from hawkstereo.synth.sequence import ImuNoise
-
+    def per_sample(self, rate_hz: float) -> ImuNoise:
         root = math.sqrt(rate_hz)
         return ImuNoise(
             gyro_noise=self.gyro_density * root,

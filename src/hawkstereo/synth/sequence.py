@@ -38,6 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.synth.paths import ImuNoise
 from hawkstereo.transforms import GRAVITY, body_from_camera, integrate_gyro, quaternion_wxyz
 
 
@@ -104,20 +105,10 @@ class Trajectory:
         )
 
 
-@dataclass(frozen=True)
-class ImuNoise:
-    gyro_noise: float = 0.004  # rad/s, std per 200 Hz sample
-    gyro_bias_std: float = 0.003  # rad/s, std of the constant bias drawn per sequence
-    gyro_walk: float = 2e-5  # rad/s per sqrt(sample), bias random walk
-    accel_noise: float = 0.04  # m/s^2 per sample
-    accel_bias_std: float = 0.05
-    accel_walk: float = 2e-4
-
-
 def imu_samples(
     traj: Trajectory,
     rate_hz: float = 200.0,
-    noise: ImuNoise | None = ImuNoise(),
+    noise: ImuNoise | None = ImuNoise(),  # noqa: B008 - a frozen dataclass
     rng: np.random.Generator | None = None,
 ) -> dict:
     """Gyro (rad/s) and accelerometer (specific force, m/s^2) in the body frame, true and measured."""
