@@ -12,7 +12,7 @@ import click
 
 from hawkstereo.errors import HawkStereoError
 
-ENHANCE_HELP = "none | he | clahe | retinex | hehdr-paper | hehdr"
+ENHANCE_HELP = "none | he | clahe | retinex | hehdr-paper | hehdr | auto (hehdr where the views are lit differently)"
 UPSCALE_HELP = "none | bicubic | lanczos | hesr | srresnet | onnx:PATH (x2 grey model)"
 MATCHER_HELP = "bm | sgbm | sgbm-3way | sgbm-hh | sgbm-hh4 | hitnet | hitnet-tiled | onnx:PATH"
 PARAM_HELP = (
@@ -170,14 +170,29 @@ def pipeline_options(command):
     return with_settings
 
 
-frames_option = click.option(
-    "--frames",
-    "frames",
-    default=None,
-    metavar="START:STOP[:STEP]",
-    callback=lambda ctx, param, value: parse_frames(value),
-    help="only these frames (a Python slice, e.g. 0:100:2, or one index)",
+def _parsed_option(name: str, metavar: str, parse, help: str):
+    """A text option turned into its value by ``parse`` when the command line is read (bad text: exit 2)."""
+    return click.option(name, default=None, metavar=metavar, callback=lambda ctx, p, v: parse(v), help=help)
+
+
+def _parse_outputs(value):
+    from hawkstereo.settings import parse_outputs
+
+    return parse_outputs(value)
+
+
+frames_option = _parsed_option(
+    "--frames", "START:STOP[:STEP]", parse_frames, "only these frames (a Python slice, e.g. 0:100:2, or one index)"
 )
+outputs_option = _parsed_option(
+    "--outputs",
+    "KINDS",
+    _parse_outputs,
+    "what to write, a comma list of disparity (PFM), depth (16-bit PNG + NPY), uncertainty (NPY), cloud "
+    "(PLY), png (colour previews) [all]",
+)
+
+
 progress_option = click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
 
 

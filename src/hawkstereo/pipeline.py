@@ -34,6 +34,8 @@ class PipelineResult:
     confidence: np.ndarray | None = None
     # int8 map, native grid: which stage gave each pixel's value, an index into config["disparity_sources"]
     disparity_source: np.ndarray | None = None
+    # Disparity standard deviation (px), native grid, NaN invalid: the uncertainty that needs no calibration
+    disparity_sigma_px: np.ndarray | None = None
 
 
 def prepare_pair(left: np.ndarray, right: np.ndarray, calib: StereoCalibration | None = None):
@@ -72,10 +74,10 @@ def check_rectified(left: np.ndarray, right: np.ndarray, tolerance_px: float | N
     A pair the check cannot judge (too few or too poorly spread matches: a vineyard's foliage, a
     flat wall) is no pass: the returned warnings hold ``rectification-unverified`` (`--strict`: exit 2).
     """
-    from hawkstereo.rectcheck import MAX_ROTATION_DEG, default_tolerance, refuses, row_check
+    from hawkstereo.rectcheck import MAX_ROTATION_DEG, QUICK_PASS_PX, default_tolerance, refuses, row_check
 
     tolerance = tolerance_px if tolerance_px is not None else default_tolerance(left.shape[0])
-    check = row_check(left, right)
+    check = row_check(left, right, quick=tolerance >= 2 * QUICK_PASS_PX)  # a quick pass is half the tolerance
     if not check.judged:
         return [
             checks.warning(
@@ -189,7 +191,11 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     checks.check_limits(left.shape, calib, upscale, limited_fn, limited_params, fovea_px, settings.max_megapixels)
     checked = timed("check", check_rectified, left, right) if settings.check_rectification else []
     early_warnings = size_warnings + checked
-    e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
+    if enhance == "auto":  # the pair decides (enhance/adaptive.py); what it chose goes into the config
+        e_left, e_right, chosen = timed("enhance", _adaptive_enhance, left, right, enhance_params)
+    else:
+        e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
+        chosen = {}
     source_names = [matcher]
     extra = {}
     if fovea_px is not None:
@@ -232,12 +238,13 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     timings["verify"] = time.perf_counter() - start
     depth = calib.depth_from_disparity(native.values)
     start = time.perf_counter()
-    _, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
+    sigma_d, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
     config = {
         "preset": settings.preset,
         "enhance": enhance,
+        **chosen,
         "upscale": upscale,
         "matcher": matcher,
         "matcher_params": matcher_params or {},
@@ -249,7 +256,16 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     }
     if fovea_px is not None:
         config["fovea_matcher"] = fovea_matcher
-    return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source)
+    return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source, sigma_d)
+
+
+def _adaptive_enhance(left, right, hehdr_params):
+    from hawkstereo.enhance.adaptive import choose_enhancer
+    from hawkstereo.enhance.hehdr import hehdr
+
+    name, mismatch = choose_enhancer(left, right)
+    e_left, e_right = hehdr(left, right, **(hehdr_params or {})) if name == "hehdr" else (left, right)
+    return e_left, e_right, {"enhance_chosen": name, "lighting_mismatch": round(mismatch, 4)}
 
 
 def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: bool):
