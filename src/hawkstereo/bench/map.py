@@ -72,25 +72,10 @@ REAL = (
 
 
 def ensure_sequence(case: SequenceCase, cache: Path) -> Path:
-    """The rendered sequence of a case, rendered once into the cache."""
-    from hawkstereo.synth.sequence import generate_sequence
+    """The rendered sequence of a case, rendered once into CACHE/map_sequences/NAME."""
+    from hawkstereo.synth.sequence import rendered_once
 
-    path = Path(cache) / "map_sequences" / case.name
-    if not (path / "sequence.json").is_file():
-        generate_sequence(
-            path,
-            frames=case.frames,
-            lighting=case.lighting,
-            planting=case.planting,
-            seed=case.seed,
-            height_m=case.height_m,
-            move_m=case.move_m,
-            spp=case.spp,
-            write_depth=case.depth,
-            cache_dir=Path(cache),
-            progress=False,
-        )
-    return path
+    return rendered_once(Path(cache) / "map_sequences" / case.name, case, cache)
 
 
 def run_map(seq, method: tuple, poses: str, *, trunks: bool, truth_xyz, consistency: bool = False) -> tuple:

@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option
 
 REAL = (
     ("Karlsruhe 2010_03_09_0023", "karlsruhe_2010_03_09_drive_0023"),
@@ -73,27 +73,9 @@ SPP_CASE = PathCase("turn", "noon", 24, spp=4, height_m=1.2, move_m=4.0)  # does
 
 def ensure_path_sequence(case: PathCase, cache: Path) -> Path:
     """The case rendered once into CACHE/odometry_sequences/NAME (resumable: frames on disk are kept)."""
-    from hawkstereo.synth.sequence import generate_sequence
+    from hawkstereo.synth.sequence import rendered_once
 
-    path = Path(cache) / "odometry_sequences" / case.name
-    if not (path / "sequence.json").is_file():
-        generate_sequence(
-            path,
-            frames=case.frames,
-            lighting=case.lighting,
-            planting=case.planting,
-            seed=case.seed,
-            height_m=case.height_m,
-            move_m=case.move_m,
-            path=case.path,
-            length_m=case.length_m,
-            spp=case.spp,
-            write_depth=case.depth,
-            size_scale=0.5,
-            cache_dir=Path(cache),
-            progress=False,
-        )
-    return path
+    return rendered_once(Path(cache) / "odometry_sequences" / case.name, case, cache, size_scale=0.5)
 
 
 @dataclass(frozen=True)
@@ -689,13 +671,7 @@ CASES_BY_NAME = {c.name: c for c in (*PATH_CASES, SPP_CASE)}
     help="the synthetic paths are rendered into CACHE/odometry_sequences/ once (about an hour in all)",
 )
 @out_option("bench_odometry")
-@click.option(
-    "--docs",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("docs"),
-    show_default=True,
-    help="also write bench_odometry.json and odometry.md here",
-)
+@docs_option("docs", "also write bench_odometry.json and odometry.md here")
 @click.option("--no-icp", is_flag=True, help="skip imu+icp (it needs the depth of every frame)")
 @click.option(
     "--sequence",

@@ -41,7 +41,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option
 
 FAR_PX = 10.0  # far field: GT disparity at most this (native px)
 CLASSIC = ("bm", "sgbm", "sgbm-3way")
@@ -702,13 +702,7 @@ def run_benchmark(
 @data_option("shared data folder (its GT pairs)")
 @click.option("--repeats", type=int, default=3, show_default=True, help="timing rounds per 640x400 frame (median)")
 @out_option("bench_presets")
-@click.option(
-    "--docs",
-    type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("docs/presets.md"),
-    show_default=True,
-    help="also write the markdown here",
-)
+@docs_option("docs/presets.md")
 @click.option("--write-table", is_flag=True, help="write src/hawkstereo/uncertainty_table.json")
 @click.option("--smoke", is_flag=True, help="two pairs, few candidates (a test of the benchmark)")
 @click.option(

@@ -69,22 +69,7 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
 )
 @progress_option
 def map_command(
-    sequence,
-    out_dir,
-    settings,
-    poses,
-    voxel_m,
-    min_frames,
-    max_relative_sigma,
-    sigma_d_px,
-    pixel_sigma,
-    carve_range_m,
-    mesh,
-    frames,
-    trunks,
-    consistency,
-    rerun_path,
-    no_progress,
+    sequence, out_dir, max_relative_sigma, sigma_d_px, pixel_sigma, trunks, rerun_path, no_progress, **map_options
 ):
     """Fuse a stereo sequence (hawkstereo folder, Karlsruhe, EuRoC) into a 3D point-cloud map."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
@@ -101,17 +86,8 @@ def map_command(
     seq = open_sequence(sequence)
     out_dir = out_dir or Path("out/map") / seq.name
     gate = CloudGate(sigma_d_px=sigma_d_px, max_relative_sigma=max_relative_sigma, use_pixel_sigma=pixel_sigma)
-    config = MapConfig(
-        pipeline=settings,
-        poses=poses,
-        gate=gate,
-        voxel_m=voxel_m,
-        min_frames=min_frames,
-        frames=frames,
-        consistency=consistency,
-        carve_range_m=carve_range_m,
-        mesh=mesh,
-    )
+    # the map options are named as MapConfig's fields; the pipeline options arrive as one `settings`
+    config = MapConfig(pipeline=map_options.pop("settings"), gate=gate, **map_options)
     columns = (
         TextColumn("{task.description}"),
         BarColumn(),
@@ -120,7 +96,7 @@ def map_command(
         TextColumn("ETA"),
         TimeRemainingColumn(),
     )
-    total = len(range(len(seq))[frames or slice(None)])
+    total = len(range(len(seq))[config.frames or slice(None)])
     with Progress(*columns, disable=no_progress, transient=True) as bar:
         task = bar.add_task(f"mapping {seq.name}", total=total)
         result = build_map(seq, config, progress=lambda: bar.advance(task))

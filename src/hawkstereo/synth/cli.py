@@ -33,21 +33,13 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 )
 @cache_option("textures and meshes cache")
 @progress_option
-def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bounces, cache_dir, no_progress):
+def synth_orchard_command(out_dir, lightings, no_progress, **settings):
     """Render synthetic orchard stereo pairs (OAK-D rig, 800p and binned 400p) with exact GT."""
     from hawkstereo.synth.orchard import generate_orchard
 
-    written = generate_orchard(
-        out_dir,
-        lightings=tuple(lightings) or ("dusk", "noon", "mixed"),
-        planting=planting,
-        seed=seed,
-        pairs=pairs,
-        spp=spp,
-        max_bounces=max_bounces,
-        cache_dir=cache_dir,
-        progress=not no_progress,
-    )
+    # the options are named as generate_orchard's keywords
+    lightings = tuple(lightings) or ("dusk", "noon", "mixed")
+    written = generate_orchard(out_dir, **settings, lightings=lightings, progress=not no_progress)
     click.echo(f"wrote {len(written)} pairs (two resolutions each) under {out_dir}")
 
 
@@ -120,49 +112,12 @@ def synth_orchard_command(out_dir, lightings, planting, seed, pairs, spp, max_bo
 @click.option("--no-depth", is_flag=True, help="do not write depth/NNNNNN.npy")
 @cache_option("rendered textures and meshes")
 @progress_option
-def synth_sequence_command(
-    out_dir,
-    path,
-    frames,
-    duration_s,
-    length_m,
-    speed_mps,
-    lighting,
-    planting,
-    seed,
-    height_m,
-    move_m,
-    resolution,
-    size_scale,
-    spp,
-    camera_pitch_deg,
-    no_depth,
-    cache_dir,
-    no_progress,
-):
+def synth_sequence_command(out_dir, height_m, no_depth, no_progress, **settings):
     """Render a stereo sequence (a hovering UAV's yaw turn, or a ground robot's row or loop) with poses, IMU, trunks."""
     from hawkstereo.synth.sequence import generate_sequence
 
     if height_m is None:
-        height_m = 3.0 if path == "turn" else 1.0
-    info = generate_sequence(
-        out_dir,
-        frames=frames,
-        duration_s=duration_s,
-        path=path,
-        length_m=length_m,
-        speed_mps=speed_mps,
-        lighting=lighting,
-        planting=planting,
-        seed=seed,
-        height_m=height_m,
-        move_m=move_m,
-        resolution=resolution,
-        size_scale=size_scale,
-        spp=spp,
-        camera_pitch_deg=camera_pitch_deg,
-        write_depth=not no_depth,
-        cache_dir=cache_dir,
-        progress=not no_progress,
-    )
+        height_m = 3.0 if settings["path"] == "turn" else 1.0
+    # the options are named as generate_sequence's keywords
+    info = generate_sequence(out_dir, **settings, height_m=height_m, write_depth=not no_depth, progress=not no_progress)
     click.echo(f"wrote {info['frames']} stereo frames, poses, IMU ({info['imu_rate_hz']:g} Hz) and trunks to {out_dir}")

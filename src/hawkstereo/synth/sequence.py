@@ -316,3 +316,17 @@ __all__ = [
     "integrate_yaw",
     "quaternion_wxyz",
 ]
+
+
+def rendered_once(out_dir: Path, case, cache_dir: Path, **settings) -> Path:
+    """``out_dir`` holding the sequence of a benchmark ``case`` (a dataclass of `generate_sequence`'s
+    settings, ``depth`` for ``write_depth``), rendered unless complete (sequence.json is written last;
+    a stopped render resumes frame by frame). ``settings``: more `generate_sequence` keywords."""
+    from dataclasses import asdict
+
+    out_dir = Path(out_dir)
+    if not (out_dir / "sequence.json").is_file():
+        fields = asdict(case)
+        fields["write_depth"] = fields.pop("depth")
+        generate_sequence(out_dir, **fields, **settings, cache_dir=Path(cache_dir), progress=False)
+    return out_dir
