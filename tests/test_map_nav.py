@@ -8,6 +8,7 @@ import json
 import pytest
 
 from conftest import shared
+from hawkstereo.mapping.rows import ROWS_HEADER
 from test_map import plane_sequence
 
 HEADER = "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence"
@@ -22,6 +23,9 @@ def test_no_trunk_found_still_writes_the_table(tmp_path):
     assert (out / "trunks.csv").read_text() == HEADER + "\n"
     summary = json.loads((out / "map.json").read_text())
     assert summary["trunks"]["found"] == 0 and "trunks.csv" in summary["files"]
+    assert (out / "rows.csv").read_text() == ROWS_HEADER + "\n"  # the header alone
+    assert summary["rows"]["rows"] == 0 and "a row needs at least 2" in summary["rows"]["reason"]
+    assert json.loads((out / "trees.json").read_text())["trees"] == [] and "trees.json" in summary["files"]
     for name in ("map.ply", "map_mesh.ply", "map.pgm", "map.yaml", "map_height.png", "map_height.json"):
         assert (out / name).is_file(), name
 

@@ -119,6 +119,7 @@ def map_summary(
     found = []
     if trunks:
         found, summary["trunks"] = find_and_score_trunks(seq, result, centre, truth_xyz)
+        summary["rows"] = rows_and_score(seq, result, found, truth_xyz)
     return summary, found
 
 
@@ -146,6 +147,21 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     return found, info
 
 
+def rows_and_score(seq, result: MapResult, found, truth_xyz) -> dict:
+    """map.json's ``rows`` (`rows.py`), scored against the rows of the true trunks if any."""
+    from hawkstereo.mapping.rows import analyse, rows_summary, score_rows
+    from hawkstereo.mapping.trunks import read_trunks_csv
+
+    layout, trees = analyse(found, result.xyz)
+    info = rows_summary(layout, trees)
+    if seq.trunks_path is not None:
+        truth = read_trunks_csv(seq.trunks_path)
+        table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius])
+        visible = evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
+        info["score"] = score_rows(layout, table[:, :2], visible)
+    return info
+
+
 def write_map_outputs(
     out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *, rerun_path: Path | None = None
 ) -> list[str]:
@@ -171,6 +187,11 @@ def write_map_outputs(
 
         write_trunks_csv(out / "trunks.csv", found)
         files.append("trunks.csv")
+    if "rows" in summary:  # beside trunks.csv, headers even when empty (rows.py)
+        from hawkstereo.mapping.rows import analyse, write_rows
+
+        write_rows(out, found, *analyse(found, result.xyz))
+        files += ["rows.csv", "trees.json"]
     files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
     from hawkstereo.mapping.occupancy import occupancy_outputs
 

@@ -1,0 +1,285 @@
+"""Orchard rows from the trunks a map found: row lines, row and tree spacing, missing trees, and per-tree height
+and canopy width where the map sees them (issue 18, item 4). Writes ``rows.csv`` and ``trees.json``.
+
+Rows are taken as parallel straight lines (a planting's rows are). Their direction is the one along which the
+trunks' across-row offsets bunch most tightly: each pair of trunks within ``pair_reach_m`` votes with a Gaussian
+of its across-row separation (a Hough transform over directions with the offsets' density as the accumulator;
+near pairs only, so a row that bends over tens of metres still votes for its local direction). The offsets are
+then split into rows where consecutive ones differ by more than ``row_gap_m``, and the direction is refined by
+total least squares over every row of at least 2 trunks at once (each centred on its own mean).
+
+A tree is missing where a row's gap between neighbouring trunks is at least 1.5x its median spacing (a gap of
+about 2x); ``round(gap / spacing) - 1`` trees are placed evenly in it. The median is the row's own when it has at
+least 2 spacings, else the median over all rows. A trunk the detector missed looks exactly like a missing tree:
+on a map the count is an upper bound, scored against the gaps of the true trunks where there is truth.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+ROWS_HEADER = (
+    "row,n_trees,direction_deg,offset_m,x_start,y_start,x_end,y_end,length_m,tree_spacing_median_m,missing_trees,"
+    "spacing_to_next_row_m"
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    offset_m: float  # across-row coordinate (along the normal) of the line
+    members: tuple  # indices of its trunks, in order along the row
+    along_m: tuple  # their positions along the row
+    spacing_m: float | None  # median spacing used for the missing trees (None: one tree, no spacing)
+    missing: tuple = ()  # ((x, y, after_index, before_index), ...)
+
+
+@dataclass
+class RowLayout:
+    direction: np.ndarray | None  # unit x-y vector along the rows (None: fewer than 2 trunks)
+    rows: list[Row] = field(default_factory=list)
+    lone: list[int] = field(default_factory=list)  # trunks in no row of 2 or more
+    reason: str = ""  # why no row was found
+
+    @property
+    def normal(self) -> np.ndarray:
+        return np.array([-self.direction[1], self.direction[0]])
+
+    def direction_deg(self) -> float | None:
+        """Azimuth of the rows from +x, 0..180 deg (a row has no forward)."""
+        return None if self.direction is None else float(np.degrees(np.arctan2(self.direction[1], self.direction[0])))
+
+    def row_spacings(self) -> list[float]:
+        """Across-row distance between neighbouring rows, in order of offset."""
+        return [float(b.offset_m - a.offset_m) for a, b in zip(self.rows, self.rows[1:])]
+
+    def missing_xy(self) -> np.ndarray:
+        return np.array([m[:2] for r in self.rows for m in r.missing], np.float64).reshape(-1, 2)
+
+
+def _direction_votes(xy: np.ndarray, pair_reach_m: float, kernel_m: float, step_deg: float = 0.25):
+    """(angles in rad, votes): the Gaussian-weighted agreement of near pairs' across-row offsets per direction."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(xy).query_pairs(pair_reach_m, output_type="ndarray")
+    angles = np.radians(np.arange(0.0, 180.0, step_deg))
+    if not len(pairs):
+        return angles, np.zeros(len(angles))
+    diff = xy[pairs[:, 1]] - xy[pairs[:, 0]]
+    normals = np.stack([-np.sin(angles), np.cos(angles)])  # 2 x A, the normal of the direction at each angle
+    votes = np.exp(-0.5 * ((diff @ normals) / kernel_m) ** 2).sum(axis=0)
+    return angles, votes
+
+
+def _split(offsets: np.ndarray, row_gap_m: float) -> list[np.ndarray]:
+    order = np.argsort(offsets)
+    cuts = np.flatnonzero(np.diff(offsets[order]) > row_gap_m) + 1
+    return np.split(order, cuts)
+
+
+def _refine(xy: np.ndarray, groups: list[np.ndarray], direction: np.ndarray) -> np.ndarray:
+    """Total least squares over all rows of 2 or more at once: the common direction of the centred rows."""
+    centred = [xy[g] - xy[g].mean(axis=0) for g in groups if len(g) >= 2]
+    if not centred:
+        return direction
+    d = np.linalg.svd(np.vstack(centred), full_matrices=False)[2][0]
+    return d if d @ direction >= 0 else -d
+
+
+def _canonical(d: np.ndarray) -> np.ndarray:
+    """The direction with azimuth in [0, 180) deg."""
+    d = d / np.linalg.norm(d)
+    return -d if d[1] < 0 or (d[1] == 0 and d[0] < 0) else d
+
+
+def fit_rows(
+    xy, *, row_gap_m: float = 1.0, pair_reach_m: float = 8.0, kernel_m: float = 0.25, gap_ratio: float = 1.5
+) -> RowLayout:
+    """Rows of the trunk positions ``xy`` (Nx2, metres). See the module docstring."""
+    xy = np.asarray(xy, np.float64).reshape(-1, 2)
+    if len(xy) < 2:
+        return RowLayout(None, [], list(range(len(xy))), f"{len(xy)} trunk(s): a row needs at least 2")
+    angles, votes = _direction_votes(xy, pair_reach_m, kernel_m)
+    if not votes.any():
+        return RowLayout(None, [], list(range(len(xy))), f"no two trunks within {pair_reach_m:g} m of each other")
+    best = angles[int(np.argmax(votes))]
+    direction = np.array([np.cos(best), np.sin(best)])
+    for _ in range(2):  # the split depends on the direction and the refined direction on the split
+        normal = np.array([-direction[1], direction[0]])
+        groups = _split(xy @ normal, row_gap_m)
+        direction = _refine(xy, groups, direction)
+    direction = _canonical(direction)
+    layout = RowLayout(direction)
+    normal = layout.normal
+    rows = [g for g in groups if len(g) >= 2]
+    layout.lone = sorted(int(i) for g in groups if len(g) < 2 for i in g)
+    if not rows:
+        layout.reason = f"no 2 of the {len(xy)} trunks lie on one row line (within {row_gap_m:g} m across)"
+        return layout
+    along = [np.sort(xy[g] @ direction) for g in rows]
+    gaps = [np.diff(a) for a in along]
+    pooled = float(np.median(np.concatenate(gaps)))
+    for g in sorted(rows, key=lambda g: float(np.median(xy[g] @ normal))):
+        t = xy[g] @ direction
+        order = np.argsort(t)
+        g, t = g[order], t[order]
+        steps = np.diff(t)
+        spacing = float(np.median(steps)) if len(steps) >= 2 else pooled
+        offset = float(np.median(xy[g] @ normal))
+        missing = []
+        for k, step in enumerate(steps):
+            if step >= gap_ratio * spacing:
+                n = max(int(round(step / spacing)) - 1, 1)
+                for j in range(1, n + 1):
+                    p = direction * (t[k] + j * step / (n + 1)) + normal * offset
+                    missing.append((float(p[0]), float(p[1]), int(g[k]), int(g[k + 1])))
+        layout.rows.append(Row(offset, tuple(int(i) for i in g), tuple(float(v) for v in t), spacing, tuple(missing)))
+    return layout
+
+
+def tree_measures(
+    trunks_xyz: np.ndarray,
+    points: np.ndarray,
+    *,
+    direction: np.ndarray | None = None,
+    reach_m: float = 1.5,
+    canopy_from_m: float = 0.85,
+    min_points: int = 30,
+) -> list[dict]:
+    """Per trunk (x, y, z_base rows): height and canopy width from the map points above and around it.
+
+    A map point belongs to its nearest trunk in x-y, within ``reach_m``. Height is the 98th percentile of their
+    heights above the trunk's base; canopy width the 5-95th percentile extent across and along the row
+    (``direction``; x and y without one) of the points from ``canopy_from_m`` up (above the trunk band). A stereo
+    map sees a tree from the path's side, so the width is a lower bound where the far side is hidden; None where
+    fewer than ``min_points`` points are there."""
+    from scipy.spatial import cKDTree
+
+    t = np.asarray(trunks_xyz, np.float64).reshape(-1, 3)
+    out = [{"height_m": None, "canopy_across_m": None, "canopy_along_m": None, "canopy_points": 0} for _ in t]
+    p = np.asarray(points, np.float64).reshape(-1, 3)
+    if not len(t) or not len(p):
+        return out
+    dist, owner = cKDTree(t[:, :2]).query(p[:, :2], distance_upper_bound=reach_m)
+    near = np.isfinite(dist)
+    p, owner = p[near], owner[near]
+    along = np.array([1.0, 0.0]) if direction is None else np.asarray(direction, np.float64)
+    across = np.array([-along[1], along[0]])
+    order = np.argsort(owner, kind="stable")
+    bounds = np.searchsorted(owner[order], np.arange(len(t) + 1))
+    for i in range(len(t)):
+        q = p[order[bounds[i] : bounds[i + 1]]]
+        h = q[:, 2] - t[i, 2]
+        crown = q[h >= canopy_from_m]
+        out[i]["canopy_points"] = int(len(crown))
+        if len(crown) < min_points:
+            continue
+        out[i]["height_m"] = float(np.percentile(h, 98))
+        lo, hi = np.percentile(crown[:, :2] @ np.stack([across, along], axis=1), [5, 95], axis=0)
+        out[i]["canopy_across_m"], out[i]["canopy_along_m"] = float(hi[0] - lo[0]), float(hi[1] - lo[1])
+    return out
+
+
+def analyse(trunks, points) -> tuple[RowLayout, list[dict]]:
+    """Rows and per-tree measures of `trunks.Trunk` detections over the map ``points``."""
+    txyz = np.array([[t.x, t.y, t.z_base] for t in trunks], np.float64).reshape(-1, 3)
+    layout = fit_rows(txyz[:, :2])
+    return layout, tree_measures(txyz, points, direction=layout.direction)
+
+
+def _row_of(layout: RowLayout) -> dict[int, int]:
+    return {i: r for r, row in enumerate(layout.rows) for i in row.members}
+
+
+def rows_summary(layout: RowLayout, trees: list[dict]) -> dict:
+    """map.json's ``rows``: what was found, or why not."""
+    spacing = layout.row_spacings()
+    tree_steps = [s for r in layout.rows for s in np.diff(r.along_m)]
+    info = {
+        "rows": len(layout.rows),
+        "direction_deg": layout.direction_deg(),
+        "row_spacing_m": {"median": float(np.median(spacing)) if spacing else None, "each": spacing},
+        "tree_spacing_median_m": float(np.median(tree_steps)) if tree_steps else None,
+        "trees_in_rows": sum(len(r.members) for r in layout.rows),
+        "trunks_in_no_row": len(layout.lone),
+        "missing_trees": int(len(layout.missing_xy())),
+        "trees_measured": sum(t["height_m"] is not None for t in trees),
+    }
+    if layout.reason:
+        info["reason"] = layout.reason
+    elif len(layout.rows) < 2:
+        info["reason"] = "one row found: no row spacing"
+    return info
+
+
+def write_rows(out: Path, trunks, layout: RowLayout, trees: list[dict]) -> None:
+    """``rows.csv`` (ROWS_HEADER, the header alone when no row was found) and ``trees.json`` (every trunk of
+    trunks.csv by its row there, with its row, position along it and measures; the missing trees)."""
+    from hawkstereo.imageio import atomic_write_text, json_safe
+
+    out = Path(out)
+    spacing = layout.row_spacings() + [None]
+    lines = [ROWS_HEADER]
+    for r, (row, next_m) in enumerate(zip(layout.rows, spacing)):
+        ends = [layout.direction * a + layout.normal * row.offset_m for a in (row.along_m[0], row.along_m[-1])]
+        cells = [r, len(row.members), layout.direction_deg(), row.offset_m, *ends[0], *ends[1]]
+        cells += [row.along_m[-1] - row.along_m[0], row.spacing_m, len(row.missing), next_m]
+        lines.append(",".join("" if c is None else f"{c:.4f}" if isinstance(c, float) else str(c) for c in cells))
+    atomic_write_text(out / "rows.csv", "\n".join(lines) + "\n")
+    row_of = _row_of(layout)
+    along = {i: a for row in layout.rows for i, a in zip(row.members, row.along_m)}
+    doc = {
+        "row_direction_deg": layout.direction_deg(),
+        "row_spacing_m": layout.row_spacings(),
+        "reason": layout.reason or None,
+        "trees": [
+            {"trunk": i, "x": t.x, "y": t.y, "row": row_of.get(i), "along_m": along.get(i), **m}
+            for i, (t, m) in enumerate(zip(trunks, trees))
+        ],
+        "missing": [
+            {"row": r, "x": m[0], "y": m[1], "between_trunks": [m[2], m[3]]}
+            for r, row in enumerate(layout.rows)
+            for m in row.missing
+        ],
+    }
+    atomic_write_text(out / "trees.json", json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
+
+
+def score_rows(layout: RowLayout, truth_xy, visible=None, *, match_m: float = 1.0) -> dict:
+    """Found rows against the rows of the true trunks (`fit_rows` on all of them): direction and row spacing
+    error, and the true trees missing between two visible true trunks (the truth's gaps, same rule) that a found
+    missing tree lies within ``match_m`` of. A found missing tree with no true gap near it is a trunk the map
+    missed."""
+    from scipy.optimize import linear_sum_assignment
+
+    truth_xy = np.asarray(truth_xy, np.float64).reshape(-1, 2)
+    vis = np.ones(len(truth_xy), bool) if visible is None else np.asarray(visible, bool)
+    truth = fit_rows(truth_xy)
+    score = {"truth_rows": len(truth.rows), "rows": len(layout.rows)}
+    if layout.direction is not None and truth.direction is not None:
+        cos = abs(float(layout.direction @ truth.direction))
+        score["direction_error_deg"] = float(np.degrees(np.arccos(min(cos, 1.0))))
+    # the truth's rows where the map saw 2 trunks of them: a row spacing there is comparable
+    seen_rows = [r for r in truth.rows if vis[list(r.members)].sum() >= 2]
+    true_spacing = [float(b.offset_m - a.offset_m) for a, b in zip(seen_rows, seen_rows[1:])]
+    found_spacing = layout.row_spacings()
+    score["row_spacing_truth_m"] = float(np.median(true_spacing)) if true_spacing else None
+    score["row_spacing_found_m"] = float(np.median(found_spacing)) if found_spacing else None
+    if true_spacing and found_spacing:
+        score["row_spacing_error_m"] = score["row_spacing_found_m"] - score["row_spacing_truth_m"]
+    gaps = np.array([m[:2] for r in truth.rows for m in r.missing if vis[m[2]] and vis[m[3]]]).reshape(-1, 2)
+    found = layout.missing_xy()
+    dist = np.hypot(*(found[:, None, :] - gaps[None, :, :]).transpose(2, 0, 1))
+    rows, cols = linear_sum_assignment(np.where(dist <= match_m, dist, 1e6))
+    hits = int((dist[rows, cols] <= match_m).sum()) if dist.size else 0
+    score["missing"] = {
+        "truth": len(gaps),
+        "found": len(found),
+        "matched": hits,
+        "share_found": hits / len(gaps) if len(gaps) else None,
+        "found_not_in_truth": len(found) - hits,
+    }
+    return score
