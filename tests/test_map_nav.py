@@ -26,6 +26,7 @@ def test_no_trunk_found_still_writes_the_table(tmp_path):
     assert (out / "rows.csv").read_text() == ROWS_HEADER + "\n"  # the header alone
     assert summary["rows"]["rows"] == 0 and "a row needs at least 2" in summary["rows"]["reason"]
     assert json.loads((out / "trees.json").read_text())["trees"] == [] and "trees.json" in summary["files"]
+    assert "no GNSS origin" in summary["georeference"]["skipped"] and not (out / "trunks.geojson").exists()
     for name in ("map.ply", "map_mesh.ply", "map.pgm", "map.yaml", "map_height.png", "map_height.json"):
         assert (out / name).is_file(), name
 
@@ -59,6 +60,18 @@ def test_karlsruhe_with_trunks_writes_the_map(tmp_path):
     assert summary["points_in_map"] > 10000 and "trunks" in summary
     assert (out / "trunks.csv").read_text().splitlines()[0] == HEADER
     assert summary["occupancy"]["occupied"] > 0 and (out / "map.pgm").is_file()
+    # GNSS (insdata.txt): the trunks in WGS84 and the LAS in UTM zone 32N, the map shifted by the origin's grid
+    import laspy
+    import numpy as np
+
+    geojson = json.loads((out / "trunks.geojson").read_text())
+    assert geojson["type"] == "FeatureCollection" and len(geojson["features"]) == summary["trunks"]["found"]
+    for f in geojson["features"]:
+        lon, lat, _ = f["geometry"]["coordinates"]
+        assert 8.35 < lon < 8.38 and 49.00 < lat < 49.02  # Karlsruhe, lon first
+    las = laspy.read(out / "map.las")
+    assert las.header.parse_crs().to_epsg() == 32632 and summary["georeference"]["las_crs"] == "EPSG:32632"
+    assert 453_200 < np.min(las.x) and np.max(las.x) < 453_800 and 5_428_600 < np.min(las.y) < 5_429_200
 
 
 def test_ros2_bag_reads_back(tmp_path):

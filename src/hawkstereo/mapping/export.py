@@ -25,17 +25,24 @@ def write_open3d_cloud(path: Path, xyz: np.ndarray, intensity: np.ndarray) -> No
     write_cloud(path, xyz, np.repeat(grey[:, None], 3, axis=1))
 
 
-def write_las(path: Path, xyz: np.ndarray, intensity: np.ndarray, n_frames: np.ndarray | None = None) -> None:
+def write_las(
+    path: Path, xyz: np.ndarray, intensity: np.ndarray, n_frames: np.ndarray | None = None, crs: str | None = None
+) -> None:
     """LAS 1.4, point format 1, millimetre scale, offset at the map's minimum corner (integers stay small).
 
     Intensity is the grey level scaled to 16 bits; the number of frames that saw each point goes
-    in ``point_source_id`` (a multi-view confidence a GIS viewer can colour by)."""
+    in ``point_source_id`` (a multi-view confidence a GIS viewer can colour by). ``crs`` (e.g. "EPSG:32632",
+    points in its coordinates) is written as the file's WKT CRS record (laspy + pyproj)."""
     import laspy
 
     xyz = np.asarray(xyz, np.float64)
     header = laspy.LasHeader(point_format=1, version="1.4")
     header.scales = np.array([0.001, 0.001, 0.001])
     header.offsets = np.floor(xyz.min(axis=0)) if len(xyz) else np.zeros(3)
+    if crs is not None:
+        import pyproj
+
+        header.add_crs(pyproj.CRS.from_user_input(crs))
     las = laspy.LasData(header)
     las.x, las.y, las.z = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     las.intensity = np.clip(np.asarray(intensity, np.float64) * 257.0, 0, 65535).astype(np.uint16)

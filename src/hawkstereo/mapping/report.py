@@ -167,11 +167,15 @@ def write_map_outputs(
 ) -> list[str]:
     """map.ply, map.pcd, map.las, trajectory.csv, trunks.csv, PNG views (and .rrd) into ``out``."""
 
+    from hawkstereo.mapping import geo
+
     files = []
+    origin, summary["georeference"] = geo.georeference(seq)  # GNSS: map.las in UTM, trunks.geojson
     if len(result.xyz):
         write_open3d_cloud(out / "map.ply", result.xyz, result.intensity)
         write_open3d_cloud(out / "map.pcd", result.xyz, result.intensity)
-        write_las(out / "map.las", result.xyz, result.intensity, result.n_frames)
+        las_xyz, crs = geo.las_frame(origin, result.xyz)
+        write_las(out / "map.las", las_xyz, result.intensity, result.n_frames, crs=crs)
         files += ["map.ply", "map.pcd", "map.las"]
     used = [f["frame"] for f in result.frames]
     icp = {}
@@ -187,6 +191,9 @@ def write_map_outputs(
 
         write_trunks_csv(out / "trunks.csv", found)
         files.append("trunks.csv")
+        if origin is not None:
+            geo.write_geojson(out / "trunks.geojson", origin, found)
+            files.append("trunks.geojson")
     if "rows" in summary:  # beside trunks.csv, headers even when empty (rows.py)
         from hawkstereo.mapping.rows import analyse, write_rows
 

@@ -30,6 +30,33 @@ class ImuSamples:
         return len(self.t_ns)
 
 
+@dataclass(frozen=True)
+class GeoOrigin:
+    """Where the world frame of a recording's poses lies on the Earth (a GNSS recording): the geodetic
+    position (WGS84) of its origin, and what its axes are. ``axes``: ``"enu"`` (x east, y north, z up of the
+    local tangent plane at the origin) or ``"utm"`` (x, y along the UTM grid of the origin's zone, offset to
+    the origin: what Karlsruhe's INS x, y are; z up, the altitude minus the origin's)."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    axes: str = "enu"
+
+    def __post_init__(self):
+        import math
+
+        for name in ("lat_deg", "lon_deg", "alt_m"):  # plain floats (a reader may hand numpy's)
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.axes not in ("enu", "utm"):
+            raise HawkStereoError(f"geo origin axes must be 'enu' or 'utm', got {self.axes!r}")
+        values = (self.lat_deg, self.lon_deg, self.alt_m)
+        if not all(math.isfinite(v) for v in values) or abs(self.lat_deg) > 84 or abs(self.lon_deg) > 180:
+            raise HawkStereoError(
+                f"geo origin (lat {self.lat_deg}, lon {self.lon_deg}, alt {self.alt_m}) must be finite degrees, "
+                "latitude within +-84 (UTM) and longitude within +-180"
+            )
+
+
 @dataclass
 class StereoSequence:
     """A recording of rectified stereo frames (or frames the reader rectifies as it reads them)."""
@@ -48,6 +75,7 @@ class StereoSequence:
     trunks_path: Path | None = None  # true trunks (synthetic sequences)
     depth_paths: list[Path] | None = None  # true left depth per frame (synthetic sequences)
     transform: Callable | None = None  # (left, right) -> (left, right), e.g. rectification
+    geo_origin: GeoOrigin | None = None  # where the truth poses' world lies on the Earth (GNSS recordings)
     notes: list[str] = field(default_factory=list)
 
     def __len__(self) -> int:
@@ -92,6 +120,7 @@ class StereoSequence:
             "size": list(self.calib.size or ()),
             "truth_poses": self.truth_source,
             "imu_samples": 0 if self.imu is None else len(self.imu),
+            "geo_origin": None if self.geo_origin is None else vars(self.geo_origin),
             "notes": self.notes,
         }
 

@@ -6,7 +6,8 @@ users' own recordings.
     poses.csv   (optional)          t_ns,px,py,pz,qw,qx,qy,qz: world-from-left-camera, OpenCV axes
     imu.csv     (optional)          t_ns,gx,gy,gz,ax,ay,az: body frame (x forward, y left, z up)
     times.csv   (optional)          t_ns per frame, in frame order
-    sequence.json (optional)        {"T_body_camera": 4x4, "frame_times_s": [...]}
+    sequence.json (optional)        {"T_body_camera": 4x4, "frame_times_s": [...],
+                                     "geo_origin": {"lat_deg", "lon_deg", "alt_m", "axes": "enu"|"utm"}}
     trunks.csv, depth/NAME.npy      truth of synthetic sequences (optional)
 
 Frame times, first found: times.csv; poses.csv when it has one row per frame; sequence.json's
@@ -22,7 +23,14 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.fields import numbers_array, read_json, times_ns
-from hawkstereo.sequences.base import StereoSequence, paired_paths, read_imu_csv, read_numeric_csv, read_poses_csv
+from hawkstereo.sequences.base import (
+    GeoOrigin,
+    StereoSequence,
+    paired_paths,
+    read_imu_csv,
+    read_numeric_csv,
+    read_poses_csv,
+)
 
 CALIB_NAMES = ("calib.txt", "calib.json", "calibration.json", "calib.yaml")
 
@@ -81,6 +89,7 @@ def read_folder_sequence(root: Path) -> StereoSequence:
     depth_dir = root / "depth"
     depth_paths = [depth_dir / f"{p.stem}.npy" for p in lefts] if depth_dir.is_dir() else None
     synthetic = "trajectory" in info
+    geo = _geo_origin(info["geo_origin"], root / "sequence.json") if "geo_origin" in info else None
     return StereoSequence(
         name=root.name,
         root=root,
@@ -95,4 +104,16 @@ def read_folder_sequence(root: Path) -> StereoSequence:
         imu=imu,
         trunks_path=root / "trunks.csv" if (root / "trunks.csv").is_file() else None,
         depth_paths=depth_paths,
+        geo_origin=geo,
     )
+
+
+def _geo_origin(value, path: Path) -> GeoOrigin:
+    """sequence.json's ``geo_origin``: where the poses' world frame lies (WGS84), and its axes."""
+    if not isinstance(value, dict) or not {"lat_deg", "lon_deg", "alt_m"} <= set(value):
+        raise HawkStereoError(f"{path} field 'geo_origin' must be an object with lat_deg, lon_deg, alt_m (and axes)")
+    lat, lon, alt = numbers_array([value["lat_deg"], value["lon_deg"], value["alt_m"]], f"{path} field 'geo_origin'")
+    try:
+        return GeoOrigin(float(lat), float(lon), float(alt), value.get("axes", "enu"))
+    except HawkStereoError as exc:
+        raise HawkStereoError(f"{path}: {exc}") from None

@@ -7,7 +7,8 @@ starts at the origin) and heading from ``yaw``. The ``pitch`` column of the publ
 not a vehicle pitch (about 119 deg, with jumps to 0), so roll and pitch are taken as level: the
 car drives on a road. The camera is assumed to look forward along the INS heading, level, at the
 INS origin (the extrinsics are not published); `hawkstereo bench map` measures how consistent the
-frames are under these poses.
+frames are under these poses. The first frame's latitude, longitude and altitude are the map's `GeoOrigin`
+(trunks.geojson, map.las in UTM).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.sequences.base import StereoSequence, read_numeric_csv
+from hawkstereo.sequences.base import GeoOrigin, StereoSequence, read_numeric_csv
 
 
 def is_karlsruhe(root: Path) -> bool:
@@ -45,6 +46,9 @@ def read_karlsruhe(root: Path) -> StereoSequence:
         raise HawkStereoError(f"{root / 'insdata.txt'} has {len(ins)} rows; frame {max(indices)} has no INS pose")
     rows = ins[indices]
     origin = ins[indices[0], 4:7]
+    # insdata's x, y are the UTM zone 32 grid (minus a constant): from lat/lon with pyproj they agree to 1 mm
+    # over the drive, while a tangent plane's east-north turns 0.48 deg from them (UTM's grid convergence here)
+    geo = GeoOrigin(*ins[indices[0], 1:4], axes="utm")
     T_bc = body_from_camera()
     poses = np.array([make_pose(Rotation.from_euler("z", r[9]).as_matrix(), r[4:7] - origin) @ T_bc for r in rows])
     return StereoSequence(
@@ -58,5 +62,6 @@ def read_karlsruhe(root: Path) -> StereoSequence:
         T_body_camera=T_bc,
         truth_poses=poses,
         truth_source="INS",
+        geo_origin=geo,
         notes=["INS heading only (roll, pitch level); camera assumed forward-looking at the INS origin"],
     )
