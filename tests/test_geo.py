@@ -128,4 +128,9 @@ def test_karlsruhe_ins_frame_is_the_utm_grid():
     # every frame's INS lat/lon, put through the origin's frame, is the frame's pose (the reader's x, y, z)
     local = geo.from_geodetic(seq.geo_origin, ins[:, 2], ins[:, 1], ins[:, 3])
     positions = seq.truth_poses[:, :3, 3]
-    assert np.abs(local - positions).max() < 5e-3
+    assert np.abs(local - positions).max() < 1e-3  # docs/map.md: "agree to 1 mm over the drive"
+    # a tangent plane's east-north would turn from them by UTM's grid convergence there (docs/map.md: 0.48 deg)
+    o = seq.geo_origin
+    enu = geo.from_geodetic(GeoOrigin(o.lat_deg, o.lon_deg, o.alt_m, "enu"), ins[:, 2], ins[:, 1], ins[:, 3])
+    turn = np.degrees(np.arctan2(enu[-1, 1], enu[-1, 0]) - np.arctan2(positions[-1, 1], positions[-1, 0]))
+    assert turn == pytest.approx(0.48, abs=0.01)
