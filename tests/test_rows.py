@@ -38,6 +38,14 @@ def test_a_missing_tree_is_placed_in_its_gap():
     np.testing.assert_allclose(two.missing_xy(), [[8.0, 0.0], [10.0, 0.0]], atol=1e-9)
 
 
+def test_a_short_row_judges_its_gaps_by_the_other_rows():
+    # 3 trees 2 m and 6 m apart: their own median (4 m) would hide the gap; the 5-tree row's 2 m shows 2 missing
+    xy = np.vstack([grid(rows=(0.0,), n=5), [[0.0, 4.0], [2.0, 4.0], [8.0, 4.0]]])
+    layout = fit_rows(xy)
+    assert [r.spacing_m for r in layout.rows] == pytest.approx([2.0, 2.0])
+    np.testing.assert_allclose(layout.missing_xy(), [[4.0, 4.0], [6.0, 4.0]], atol=1e-9)
+
+
 @pytest.mark.parametrize("angle", [17.0, 63.5, 151.0])
 def test_a_tilted_row_direction(angle):
     layout = fit_rows(grid(rows=(0.0, 3.5, 7.0), spacing=1.5, n=10, angle_deg=angle, drop=[(2, 6)]))

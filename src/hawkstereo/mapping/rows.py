@@ -10,8 +10,9 @@ total least squares over every row of at least 2 trunks at once (each centred on
 
 A tree is missing where a row's gap between neighbouring trunks is at least 1.5x its median spacing (a gap of
 about 2x); ``round(gap / spacing) - 1`` trees are placed evenly in it. The median is the row's own when it has at
-least 2 spacings, else the median over all rows. A trunk the detector missed looks exactly like a missing tree:
-on a map the count is an upper bound, scored against the gaps of the true trunks where there is truth.
+least 3 spacings (the median of 2 is their mean, which one gap inflates), else the median over all rows. A trunk
+the detector missed looks exactly like a missing tree: on a map the count is an upper bound, scored against the
+gaps of the true trunks where there is truth.
 """
 
 from __future__ import annotations
@@ -127,7 +128,7 @@ def fit_rows(
         order = np.argsort(t)
         g, t = g[order], t[order]
         steps = np.diff(t)
-        spacing = float(np.median(steps)) if len(steps) >= 2 else pooled
+        spacing = float(np.median(steps)) if len(steps) >= 3 else pooled
         offset = float(np.median(xy[g] @ normal))
         missing = []
         for k, step in enumerate(steps):
@@ -249,27 +250,25 @@ def write_rows(out: Path, trunks, layout: RowLayout, trees: list[dict]) -> None:
 
 
 def score_rows(layout: RowLayout, truth_xy, visible=None, *, match_m: float = 1.0) -> dict:
-    """Found rows against the rows of the true trunks (`fit_rows` on all of them): direction and row spacing
-    error, and the true trees missing between two visible true trunks (the truth's gaps, same rule) that a found
-    missing tree lies within ``match_m`` of. A found missing tree with no true gap near it is a trunk the map
-    missed."""
+    """Found rows against the truth: direction and row spacing against the rows of the true trunks the camera
+    saw (`fit_rows` on them: a planting's rows lean and bend, so over the stretch seen), and the true gaps (the
+    same rule on all true trunks, both neighbours seen) that a found missing tree lies within ``match_m`` of. A
+    found missing tree with no true gap near it is a trunk the map missed."""
     from scipy.optimize import linear_sum_assignment
 
     truth_xy = np.asarray(truth_xy, np.float64).reshape(-1, 2)
     vis = np.ones(len(truth_xy), bool) if visible is None else np.asarray(visible, bool)
-    truth = fit_rows(truth_xy)
-    score = {"truth_rows": len(truth.rows), "rows": len(layout.rows)}
-    if layout.direction is not None and truth.direction is not None:
-        cos = abs(float(layout.direction @ truth.direction))
+    seen = fit_rows(truth_xy[vis])
+    score = {"truth_rows_seen": len(seen.rows), "rows": len(layout.rows)}
+    if layout.direction is not None and seen.direction is not None:
+        cos = abs(float(layout.direction @ seen.direction))
         score["direction_error_deg"] = float(np.degrees(np.arccos(min(cos, 1.0))))
-    # the truth's rows where the map saw 2 trunks of them: a row spacing there is comparable
-    seen_rows = [r for r in truth.rows if vis[list(r.members)].sum() >= 2]
-    true_spacing = [float(b.offset_m - a.offset_m) for a, b in zip(seen_rows, seen_rows[1:])]
-    found_spacing = layout.row_spacings()
+    true_spacing, found_spacing = seen.row_spacings(), layout.row_spacings()
     score["row_spacing_truth_m"] = float(np.median(true_spacing)) if true_spacing else None
     score["row_spacing_found_m"] = float(np.median(found_spacing)) if found_spacing else None
     if true_spacing and found_spacing:
         score["row_spacing_error_m"] = score["row_spacing_found_m"] - score["row_spacing_truth_m"]
+    truth = fit_rows(truth_xy)
     gaps = np.array([m[:2] for r in truth.rows for m in r.missing if vis[m[2]] and vis[m[3]]]).reshape(-1, 2)
     found = layout.missing_xy()
     dist = np.hypot(*(found[:, None, :] - gaps[None, :, :]).transpose(2, 0, 1))
