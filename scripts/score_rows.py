@@ -39,6 +39,8 @@ def main() -> None:
     ap.add_argument("--length", type=float, default=40.0, help="metres driven along the aisle from y = -10")
     ap.add_argument("--step", type=float, default=0.5, help="metres between frames")
     ap.add_argument("--aisle", type=float, default=0.0, help="x of the aisle driven (rows at +-2, +-6, +-10)")
+    ap.add_argument("--height", type=float, default=1.0, help="camera height (m); 3 = a UAV over the aisle")
+    ap.add_argument("--pitch", type=float, default=10.0, help="camera tilt down (deg)")
     ap.add_argument("--map", default=None, help="a map folder written by hawkstereo map --trunks")
     ap.add_argument("--sequence", default=None, help="the synthetic sequence that map was made from")
     args = ap.parse_args()
@@ -56,7 +58,7 @@ def main() -> None:
     vmap, views, exact = VoxelMap(0.05), [], []
     for y in np.arange(-10.0, -10.0 + args.length, args.step):
         for yaw in (0.0, 180.0):
-            pose = looking((args.aisle, y, 1.0), yaw, 10.0)
+            pose = looking((args.aisle, y, args.height), yaw, args.pitch)
             z_true = depth_image(scene, calib, pose)
             z = stereo_noise(z_true, calib, gate.sigma_d_px, rng)
             r, c = np.nonzero(np.isfinite(z) & (z >= gate.min_depth_m) & (z <= reach))
@@ -82,8 +84,30 @@ def main() -> None:
         "trunks": {k: tscore[k] for k in ("truth_visible", "detected", "matched", "false_positives")}
         | {"position_error_median_m": tscore["position_error_m"]["median"]},
         "rows": rows_summary(found, measures) | {"score": score_rows(found, truth[:, :2], visible)},
+        "trees": tree_errors(trunks, measures, trees),
     }
     print(json.dumps(out, indent=1))
+
+
+def tree_errors(trunks, measures, trees) -> dict:
+    """Measured height and along-row canopy width of each found tree against its ray-cast sphere crown (top at
+    height + 1.8 r, 2 r wide; a 5-95 % extent of a fully seen sphere is about 0.9 of it)."""
+    truth = np.array([[t.x, t.y, t.height + 1.8 * t.crown_m, 2 * t.crown_m] for t in trees])
+    dh, dw = [], []
+    for tr, m in zip(trunks, measures):
+        k = int(np.argmin(np.hypot(truth[:, 0] - tr.x, truth[:, 1] - tr.y)))
+        if m["height_m"] is not None:
+            dh.append(m["height_m"] - truth[k, 2])
+            dw.append(m["canopy_along_m"] - truth[k, 3])
+    med = lambda v: float(np.median(v)) if v else None  # noqa: E731
+    p90 = lambda v: float(np.percentile(np.abs(v), 90)) if v else None  # noqa: E731
+    return {
+        "measured": len(dh),
+        "height_error_median_m": med(dh),
+        "height_abs_error_p90_m": p90(dh),
+        "canopy_along_error_median_m": med(dw),
+        "canopy_along_abs_error_p90_m": p90(dw),
+    }
 
 
 def score_map(map_dir: str, sequence: str) -> dict:

@@ -145,4 +145,6 @@ def map_command(
         line += f", {summary['trunks']['found']} trunks" + (
             f" ({score['matched']}/{score['truth_visible']} true trunks matched)" if score else ""
         )
+        rows = summary["rows"]
+        line += f", {rows['rows']} rows, {rows['missing_trees']} missing trees"
     click.echo(line)
