@@ -9,7 +9,15 @@ import json
 import numpy as np
 import pytest
 
-from hawkstereo.mapping.rows import ROWS_HEADER, analyse, fit_rows, score_rows, tree_measures, write_rows
+from hawkstereo.mapping.rows import (
+    ROWS_HEADER,
+    analyse,
+    fit_rows,
+    rows_summary,
+    score_rows,
+    tree_measures,
+    write_rows,
+)
 from hawkstereo.mapping.trunks import Trunk
 
 
@@ -44,6 +52,16 @@ def test_a_short_row_judges_its_gaps_by_the_other_rows():
     layout = fit_rows(xy)
     assert [r.spacing_m for r in layout.rows] == pytest.approx([2.0, 2.0])
     np.testing.assert_allclose(layout.missing_xy(), [[4.0, 4.0], [6.0, 4.0]], atol=1e-9)
+
+
+def test_no_spacing_no_missing_trees_and_long_gaps_are_not_filled():
+    # a false trunk 0.4 m beside a true one among 5 trees: no 3 steps agree, so no gap is judged
+    stray = fit_rows([[0.0, 0.0], [0.4, 0.0], [2.0, 0.0], [7.0, 0.0], [9.5, 0.0]])
+    assert stray.rows[0].spacing_m is None and stray.missing_xy().shape == (0, 2)
+    # a gap of 6 spacings in a regular row: an unseen stretch, not 5 dead trees
+    long = fit_rows(grid(rows=(0.0,), n=12, drop=[(0, k) for k in range(3, 8)]))
+    assert long.rows[0].spacing_m == 2.0 and long.rows[0].long_gaps == 1 and len(long.missing_xy()) == 0
+    assert rows_summary(long, [])["long_gaps"] == 1
 
 
 @pytest.mark.parametrize("angle", [17.0, 63.5, 151.0])

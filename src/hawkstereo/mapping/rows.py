@@ -8,11 +8,13 @@ near pairs only, so a row that bends over tens of metres still votes for its loc
 then split into rows where consecutive ones differ by more than ``row_gap_m``, and the direction is refined by
 total least squares over every row of at least 2 trunks at once (each centred on its own mean).
 
-A tree is missing where a row's gap between neighbouring trunks is at least 1.5x its median spacing (a gap of
-about 2x); ``round(gap / spacing) - 1`` trees are placed evenly in it. The median is the row's own when it has at
-least 3 spacings (the median of 2 is their mean, which one gap inflates), else the median over all rows. A trunk
-the detector missed looks exactly like a missing tree: on a map the count is an upper bound, scored against the
-gaps of the true trunks where there is truth.
+A tree is missing where a row's gap between neighbouring trunks is at least 1.5x its spacing (a gap of about 2x);
+``round(gap / spacing) - 1`` trees are placed evenly in it, up to 3 (a longer gap is a stretch the map did not
+see, counted as a long gap). The spacing is the median of the row's steps where at least 3 of them agree with it
+within 25 %, else the same over all rows' steps; with neither, no tree is called missing (a stray pair, a false
+trunk beside a true one, would set a spacing that fills every gap). A trunk the detector missed looks exactly
+like a missing tree: on a map the count is an upper bound, scored against the gaps of the true trunks where
+there is truth.
 """
 
 from __future__ import annotations
@@ -29,13 +31,17 @@ ROWS_HEADER = (
 )
 
 
+MOST_MISSING_IN_A_GAP = 3
+
+
 @dataclass(frozen=True)
 class Row:
     offset_m: float  # across-row coordinate (along the normal) of the line
     members: tuple  # indices of its trunks, in order along the row
     along_m: tuple  # their positions along the row
-    spacing_m: float | None  # median spacing used for the missing trees (None: one tree, no spacing)
+    spacing_m: float | None  # the spacing the missing trees are judged by (None: not established, none judged)
     missing: tuple = ()  # ((x, y, after_index, before_index), ...)
+    long_gaps: int = 0  # gaps of more than MOST_MISSING_IN_A_GAP trees, not filled
 
 
 @dataclass
@@ -120,25 +126,45 @@ def fit_rows(
     if not rows:
         layout.reason = f"no 2 of the {len(xy)} trunks lie on one row line (within {row_gap_m:g} m across)"
         return layout
-    along = [np.sort(xy[g] @ direction) for g in rows]
-    gaps = [np.diff(a) for a in along]
-    pooled = float(np.median(np.concatenate(gaps)))
+    pooled = _regular_spacing(np.concatenate([np.diff(np.sort(xy[g] @ direction)) for g in rows]))
     for g in sorted(rows, key=lambda g: float(np.median(xy[g] @ normal))):
         t = xy[g] @ direction
         order = np.argsort(t)
         g, t = g[order], t[order]
-        steps = np.diff(t)
-        spacing = float(np.median(steps)) if len(steps) >= 3 else pooled
+        spacing = _regular_spacing(np.diff(t)) or pooled
         offset = float(np.median(xy[g] @ normal))
-        missing = []
-        for k, step in enumerate(steps):
-            if step >= gap_ratio * spacing:
-                n = max(int(round(step / spacing)) - 1, 1)
-                for j in range(1, n + 1):
-                    p = direction * (t[k] + j * step / (n + 1)) + normal * offset
-                    missing.append((float(p[0]), float(p[1]), int(g[k]), int(g[k + 1])))
-        layout.rows.append(Row(offset, tuple(int(i) for i in g), tuple(float(v) for v in t), spacing, tuple(missing)))
+        missing, long_gaps = _missing(g, t, spacing, direction, normal * offset, gap_ratio)
+        members, along = tuple(int(i) for i in g), tuple(float(v) for v in t)
+        layout.rows.append(Row(offset, members, along, spacing, tuple(missing), long_gaps))
     return layout
+
+
+def _regular_spacing(steps: np.ndarray) -> float | None:
+    """The median step where at least 3 steps agree with it within 25 %: a planting's spacing, not a stray pair
+    (a false trunk beside a true one) or a few gaps."""
+    if len(steps) < 3:
+        return None
+    m = float(np.median(steps))
+    return m if np.count_nonzero(np.abs(steps - m) <= 0.25 * m) >= 3 else None
+
+
+def _missing(g, t, spacing, direction, base, gap_ratio, most: int = MOST_MISSING_IN_A_GAP):
+    """Missing trees in the gaps of one row (trunks ``g`` at positions ``t`` along it), and the gaps too long to
+    fill (more than ``most`` trees: a stretch the map did not see rather than dead trees)."""
+    if spacing is None:
+        return [], 0
+    missing, long_gaps = [], 0
+    for k, step in enumerate(np.diff(t)):
+        if step < gap_ratio * spacing:
+            continue
+        n = max(int(round(step / spacing)) - 1, 1)
+        if n > most:
+            long_gaps += 1
+            continue
+        for j in range(1, n + 1):
+            p = direction * (t[k] + j * step / (n + 1)) + base
+            missing.append((float(p[0]), float(p[1]), int(g[k]), int(g[k + 1])))
+    return missing, long_gaps
 
 
 def tree_measures(
@@ -207,6 +233,8 @@ def rows_summary(layout: RowLayout, trees: list[dict]) -> dict:
         "trees_in_rows": sum(len(r.members) for r in layout.rows),
         "trunks_in_no_row": len(layout.lone),
         "missing_trees": int(len(layout.missing_xy())),
+        "long_gaps": sum(r.long_gaps for r in layout.rows),
+        "rows_without_spacing": sum(r.spacing_m is None for r in layout.rows),
         "trees_measured": sum(t["height_m"] is not None for t in trees),
     }
     if layout.reason:
