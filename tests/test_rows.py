@@ -130,7 +130,11 @@ def test_score_against_truth():
     found = fit_rows(truth[[i for i in range(len(truth)) if i != 3]])  # one more tree missed by the map
     s = score_rows(found, truth)
     assert s["direction_error_deg"] == pytest.approx(0.0, abs=1e-6)
-    assert s["row_spacing_error_m"] == pytest.approx(0.0, abs=1e-9)
+    assert s["row_spacing_error_m"]["each"] == pytest.approx([0.0, 0.0], abs=1e-9)
+    assert s["row_offset_error_median_m"] == pytest.approx(0.0, abs=1e-9)
+    # the map saw rows 0 and 2 only: their spacing is compared with the true 8 m, not the planting's 4 m
+    outer = fit_rows(truth[np.abs(truth[:, 1] - 4.0) > 1])
+    assert score_rows(outer, truth)["row_spacing_error_m"]["each"] == pytest.approx([0.0], abs=1e-9)
     assert s["missing"] == {"truth": 2, "found": 3, "matched": 2, "share_found": 1.0, "found_not_in_truth": 1}
     hidden = np.ones(len(truth), bool)
     hidden[-2] = False  # a truth gap next to a trunk the camera never saw is not counted

@@ -277,6 +277,23 @@ def write_rows(out: Path, trunks, layout: RowLayout, trees: list[dict]) -> None:
     atomic_write_text(out / "trees.json", json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
 
 
+def _row_pair_errors(layout: RowLayout, seen: RowLayout, seen_xy: np.ndarray) -> dict:
+    """Each found row against the nearest true row (offsets along the found rows' normal), and each spacing of
+    neighbouring found rows against that of their true rows: a row the map missed between two leaves the
+    spacing comparable."""
+    offsets = np.array([float(np.median(seen_xy[list(r.members)] @ layout.normal)) for r in seen.rows])
+    match = [int(np.argmin(np.abs(offsets - r.offset_m))) for r in layout.rows]
+    offset_err = [abs(offsets[k] - r.offset_m) for k, r in zip(match, layout.rows)]
+    spacing_err = [s - (offsets[b] - offsets[a]) for s, a, b in zip(layout.row_spacings(), match, match[1:]) if a != b]
+    return {
+        "row_offset_error_median_m": float(np.median(offset_err)),
+        "row_spacing_error_m": {
+            "median_abs": float(np.median(np.abs(spacing_err))) if spacing_err else None,
+            "each": [float(e) for e in spacing_err],
+        },
+    }
+
+
 def score_rows(layout: RowLayout, truth_xy, visible=None, *, match_m: float = 1.0) -> dict:
     """Found rows against the truth: direction and row spacing against the rows of the true trunks the camera
     saw (`fit_rows` on them: a planting's rows lean and bend, so over the stretch seen), and the true gaps (the
@@ -294,8 +311,8 @@ def score_rows(layout: RowLayout, truth_xy, visible=None, *, match_m: float = 1.
     true_spacing, found_spacing = seen.row_spacings(), layout.row_spacings()
     score["row_spacing_truth_m"] = float(np.median(true_spacing)) if true_spacing else None
     score["row_spacing_found_m"] = float(np.median(found_spacing)) if found_spacing else None
-    if true_spacing and found_spacing:
-        score["row_spacing_error_m"] = score["row_spacing_found_m"] - score["row_spacing_truth_m"]
+    if layout.rows and seen.rows:
+        score.update(_row_pair_errors(layout, seen, truth_xy[vis]))
     truth = fit_rows(truth_xy)
     gaps = np.array([m[:2] for r in truth.rows for m in r.missing if vis[m[2]] and vis[m[3]]]).reshape(-1, 2)
     found = layout.missing_xy()
