@@ -120,6 +120,7 @@ def map_summary(
     found = []
     if trunks:
         found, summary["trunks"] = find_and_score_trunks(seq, result, centre, truth_xyz)
+        summary["rows"] = rows_and_score(seq, result, found, truth_xyz)
     return summary, found
 
 
@@ -147,16 +148,35 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     return found, info
 
 
+def rows_and_score(seq, result: MapResult, found, truth_xyz) -> dict:
+    """map.json's ``rows`` (`rows.py`), scored against the rows of the true trunks if any."""
+    from hawkstereo.mapping.rows import analyse, rows_summary, score_rows
+    from hawkstereo.mapping.trunks import read_trunks_csv
+
+    layout, trees = analyse(found, result.xyz)
+    info = rows_summary(layout, trees)
+    if seq.trunks_path is not None:
+        truth = read_trunks_csv(seq.trunks_path)
+        table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius])
+        visible = evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
+        info["score"] = score_rows(layout, table[:, :2], visible)
+    return info
+
+
 def write_map_outputs(
     out: Path, seq: StereoSequence, result: MapResult, summary: dict, found, *, rerun_path: Path | None = None
 ) -> list[str]:
     """map.ply, map.pcd, map.las, trajectory.csv, trunks.csv, PNG views (and .rrd) into ``out``."""
 
+    from hawkstereo.mapping import geo
+
     files = []
+    origin, summary["georeference"] = geo.georeference(seq)  # GNSS: map.las in UTM, trunks.geojson
     if len(result.xyz):
         write_open3d_cloud(out / "map.ply", result.xyz, result.intensity)
         write_open3d_cloud(out / "map.pcd", result.xyz, result.intensity)
-        write_las(out / "map.las", result.xyz, result.intensity, result.n_frames)
+        las_xyz, crs = geo.las_frame(origin, result.xyz)
+        write_las(out / "map.las", las_xyz, result.intensity, result.n_frames, crs=crs)
         files += ["map.ply", "map.pcd", "map.las"]
     used = [f["frame"] for f in result.frames]
     icp = {}
@@ -172,6 +192,14 @@ def write_map_outputs(
 
         write_trunks_csv(out / "trunks.csv", found)
         files.append("trunks.csv")
+        if origin is not None:
+            geo.write_geojson(out / "trunks.geojson", origin, found)
+            files.append("trunks.geojson")
+    if "rows" in summary:  # beside trunks.csv, headers even when empty (rows.py)
+        from hawkstereo.mapping.rows import analyse, write_rows
+
+        write_rows(out, found, *analyse(found, result.xyz))
+        files += ["rows.csv", "trees.json"]
     files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
     from hawkstereo.mapping.occupancy import occupancy_outputs
 
