@@ -28,6 +28,10 @@ class _Seq:
         self.truth_poses = np.zeros((3, 4, 4)) if truth else None
         t = np.arange(0, 300_000_000, 5_000_000)
         self.imu = ImuSamples(t, np.zeros((len(t), 3)), np.zeros((len(t), 3))) if imu else None
+        self.imu_refused = None  # the reader kept the IMU
+
+    def imu_frame_times(self):
+        return self.times_ns  # no declared camera-IMU offset
 
 
 @pytest.mark.parametrize(
