@@ -240,6 +240,9 @@ def test_cost_page_and_readme_are_the_committed_run():
         f"`depth --preset fast` takes {h['fast_process_vs_plain']:.2f}x the whole-process time of a plain OpenCV "
         f"SGBM 3-way script" in readme
     )
+    lean = next(r for r in payload["processes"] if r["label"] == "depth --preset fast --outputs disparity,png")
+    assert f"{lean['ratio_to_plain']:.2f}x with `--outputs disparity,png`" in readme
     assert f"the rectification check {100 * h['check_share']:.0f} % of a `fast` call's pipeline" in readme
+    assert f"(before: {100 * h['check_share_before']:.0f} %)" in readme
     assert f"`batch --preset fast` {h['batch_vs_pipeline']:.2f}x the pipeline's frames/s" in readme
     assert f"`hawk` {h['hawk_vs_sgbm3way']:.2f}x SGBM 3-way in one process" in readme
