@@ -54,10 +54,16 @@ def test_auto_with_no_source_that_works_is_one_line():
     assert "--poses imu needs IMU samples" in message
 
 
-def test_an_imu_that_does_not_cover_the_frames_leaves_auto_with_vo_and_a_warning():
-    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(3)])
+def _without_truth(frames: int, imu_s: float):
+    """A rendered rig moving 5 cm a frame, with no truth poses and an IMU of ``imu_s`` seconds."""
+    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(frames)])
     seq.truth_poses = None
-    seq.imu = analytic_imu(0.1)  # ends at 0.1 s; the frames run to 0.2 s
+    seq.imu = analytic_imu(imu_s)
+    return seq
+
+
+def test_an_imu_that_does_not_cover_the_frames_leaves_auto_with_vo_and_a_warning():
+    seq = _without_truth(3, 0.1)  # the IMU ends at 0.1 s; the frames run to 0.2 s
     source, prior, _, odometry, warnings = choose(seq)
     assert source == "vo" and odometry["frames_estimated"] == 3
     assert len(warnings) == 1 and warnings[0].startswith("--poses auto: vio not used (room: visual-inertial odometry")
@@ -67,9 +73,7 @@ def test_an_imu_that_does_not_cover_the_frames_leaves_auto_with_vo_and_a_warning
 
 
 def test_frame_times_that_go_back_refuse_vio_and_auto_says_so():
-    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(4)])
-    seq.truth_poses = None
-    seq.imu = analytic_imu(0.4)
+    seq = _without_truth(4, 0.4)
     seq.times_ns = np.array([0, 200_000_000, 100_000_000, 300_000_000], np.int64)
     source, _, _, _, warnings = choose(seq)
     assert source == "vo"
@@ -79,10 +83,8 @@ def test_frame_times_that_go_back_refuse_vio_and_auto_says_so():
 
 
 def test_an_imu_at_an_implausible_rate_leaves_auto_with_vo():
-    seq = rendered_sequence([rig_pose(0.05 * k, 0, 0) for k in range(3)])
-    seq.truth_poses = None
-    imu = analytic_imu(0.3)
-    seq.imu = ImuSamples(imu.t_ns * 1000, imu.gyro, imu.accel)  # nanoseconds read as microseconds: 0.2 Hz
+    seq = _without_truth(3, 0.3)
+    seq.imu = ImuSamples(seq.imu.t_ns * 1000, seq.imu.gyro, seq.imu.accel)  # ns read as us: 0.2 Hz
     source, _, _, _, warnings = choose(seq)
     assert source == "vo" and "the IMU logs at 0.2 Hz, outside 50-5000 Hz" in warnings[0]
 
