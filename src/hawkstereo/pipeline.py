@@ -193,7 +193,9 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     checked = timed("check", check_rectified, left, right) if settings.check_rectification else []
     early_warnings = size_warnings + checked
     if enhance == "auto":  # the pair decides (enhance/adaptive.py); what it chose goes into the config
-        e_left, e_right, chosen = timed("enhance", _adaptive_enhance, left, right, enhance_params)
+        from hawkstereo.enhance.adaptive import auto_enhance
+
+        e_left, e_right, chosen = timed("enhance", auto_enhance, left, right, **(enhance_params or {}))
     else:
         e_left, e_right = timed("enhance", enhance_fn, left, right, **(enhance_params or {}))
         chosen = {}
@@ -260,15 +262,6 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     if fovea_px is not None:
         config["fovea_matcher"] = fovea_matcher
     return PipelineResult(native, fine, depth, calib, timings, config, warnings, sigma_m, confidence, source, sigma_d)
-
-
-def _adaptive_enhance(left, right, hehdr_params):
-    from hawkstereo.enhance.adaptive import choose_enhancer
-    from hawkstereo.enhance.hehdr import hehdr
-
-    name, mismatch = choose_enhancer(left, right)
-    e_left, e_right = hehdr(left, right, **(hehdr_params or {})) if name == "hehdr" else (left, right)
-    return e_left, e_right, {"enhance_chosen": name, "lighting_mismatch": round(mismatch, 4)}
 
 
 def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: bool):

@@ -46,7 +46,14 @@ def choose_enhancer(left: np.ndarray, right: np.ndarray, threshold: float = MISM
     return ("hehdr" if mismatch > threshold else "none"), mismatch
 
 
+def auto_enhance(left: np.ndarray, right: np.ndarray, threshold: float = MISMATCH_THRESHOLD, **hehdr_params):
+    """``hehdr`` (with ``hehdr_params``) when the views are lit differently, else the views unchanged; and the
+    record of the choice (``enhance_chosen``, ``lighting_mismatch``) the pipeline writes into its config."""
+    name, mismatch = choose_enhancer(left, right, threshold)
+    out = hehdr(left, right, **hehdr_params) if name == "hehdr" else identity(left, right)
+    return *out, {"enhance_chosen": name, "lighting_mismatch": round(mismatch, 4)}
+
+
 def adaptive_hehdr(left: np.ndarray, right: np.ndarray, threshold: float = MISMATCH_THRESHOLD, **hehdr_params):
-    """``hehdr`` (with ``hehdr_params``) when the views are lit differently, else the views unchanged."""
-    name, _ = choose_enhancer(left, right, threshold)
-    return hehdr(left, right, **hehdr_params) if name == "hehdr" else identity(left, right)
+    """`auto_enhance` under the enhancers' contract (``--enhance auto``): the two views only."""
+    return auto_enhance(left, right, threshold, **hehdr_params)[:2]
