@@ -74,6 +74,7 @@ class MapResult:
     first_cloud_world: np.ndarray | None = None  # one frame's gated cloud, for the FOV comparison
     free_rays: object = None  # occupancy.FreeRays: the 2D cells the frames' rays crossed
     tsdf: object = None  # mesh.TsdfMesh, when config.mesh
+    rows: tuple | None = None  # rows.analyse of the trunks found (layout, trees), once, by report.map_summary
 
 
 def resolve_pose_source(seq: StereoSequence, requested: str) -> str:

@@ -129,7 +129,7 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     detection that fails costs only the trunks: the map is written and ``error`` says why."""
     from hawkstereo.errors import HawkStereoError
     from hawkstereo.mapping.occupancy import LocalGround
-    from hawkstereo.mapping.trunks import detect_trunks, read_trunks_csv, score_trunks
+    from hawkstereo.mapping.trunks import detect_trunks, score_trunks
 
     used = [f["frame"] for f in result.frames]
     try:
@@ -141,24 +141,28 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
         return [], {"found": 0, "error": f"trunk detection failed, the map is written without trunks: {exc}"}
     info = {"found": len(found), "ground": "per 1 m tile (5th height percentile, 3x3 median)"}
     if seq.trunks_path is not None:
-        truth = read_trunks_csv(seq.trunks_path)
-        table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius]) if hasattr(truth, "x") else truth
-        visible = evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
+        truth, _, visible = _truth_trunks(seq, truth_xyz)
         info["score"] = score_trunks(found, truth, origin_xy=(float(centre[0]), float(centre[1])), visible=visible)
     return found, info
+
+
+def _truth_trunks(seq, truth_xyz):
+    """The sequence's true trunks: the records, their (x, y, z_base, radius) table, and which the truth depth saw."""
+    from hawkstereo.mapping.trunks import read_trunks_csv
+
+    truth = read_trunks_csv(seq.trunks_path)
+    table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius]) if hasattr(truth, "x") else truth
+    return truth, table, evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
 
 
 def rows_and_score(seq, result: MapResult, found, truth_xyz) -> dict:
     """map.json's ``rows`` (`rows.py`), scored against the rows of the true trunks if any."""
     from hawkstereo.mapping.rows import analyse, rows_summary, score_rows
-    from hawkstereo.mapping.trunks import read_trunks_csv
 
-    layout, trees = analyse(found, result.xyz)
+    result.rows = layout, trees = analyse(found, result.xyz)  # kept for write_map_outputs' rows.csv/trees.json
     info = rows_summary(layout, trees)
     if seq.trunks_path is not None:
-        truth = read_trunks_csv(seq.trunks_path)
-        table = np.column_stack([truth.x, truth.y, truth.z_base, truth.radius])
-        visible = evaluate.trunks_seen(table, truth_xyz) if truth_xyz is not None else None
+        _, table, visible = _truth_trunks(seq, truth_xyz)
         info["score"] = score_rows(layout, table[:, :2], visible)
     return info
 
@@ -196,9 +200,9 @@ def write_map_outputs(
             geo.write_geojson(out / "trunks.geojson", origin, found)
             files.append("trunks.geojson")
     if "rows" in summary:  # beside trunks.csv, headers even when empty (rows.py)
-        from hawkstereo.mapping.rows import analyse, write_rows
+        from hawkstereo.mapping.rows import write_rows
 
-        write_rows(out, found, *analyse(found, result.xyz))
+        write_rows(out, found, *result.rows)  # map_summary's analysis
         files += ["rows.csv", "trees.json"]
     files += render_views(out, result.xyz, result.poses[used, :3, 3], found, seq.name)
     from hawkstereo.mapping.occupancy import occupancy_outputs
