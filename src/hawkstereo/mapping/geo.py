@@ -9,7 +9,6 @@ origin (PROJ's ``topocentric`` on the WGS84 ellipsoid), ``"utm"`` axes are the U
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -122,7 +121,6 @@ def georeference(seq) -> tuple[GeoOrigin | None, dict]:
 
 
 def write_geojson(path: Path, origin: GeoOrigin, trunks) -> None:
-    from hawkstereo.imageio import atomic_write_text, json_safe
+    from hawkstereo.imageio import write_json
 
-    doc = json_safe(trunks_geojson(origin, trunks))
-    atomic_write_text(Path(path), json.dumps(doc, indent=1, allow_nan=False) + "\n")
+    write_json(path, trunks_geojson(origin, trunks), indent=1)

@@ -19,7 +19,6 @@ there is truth.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -247,7 +246,7 @@ def rows_summary(layout: RowLayout, trees: list[dict]) -> dict:
 def write_rows(out: Path, trunks, layout: RowLayout, trees: list[dict]) -> None:
     """``rows.csv`` (ROWS_HEADER, the header alone when no row was found) and ``trees.json`` (every trunk of
     trunks.csv by its row there, with its row, position along it and measures; the missing trees)."""
-    from hawkstereo.imageio import atomic_write_text, json_safe
+    from hawkstereo.imageio import atomic_write_text, write_json
 
     out = Path(out)
     spacing = layout.row_spacings() + [None]
@@ -274,7 +273,7 @@ def write_rows(out: Path, trunks, layout: RowLayout, trees: list[dict]) -> None:
             for m in row.missing
         ],
     }
-    atomic_write_text(out / "trees.json", json.dumps(json_safe(doc), indent=1, allow_nan=False) + "\n")
+    write_json(out / "trees.json", doc, indent=1)
 
 
 def _row_pair_errors(layout: RowLayout, seen: RowLayout, seen_xy: np.ndarray) -> dict:
