@@ -42,13 +42,20 @@ def _timed(fn, *args):
     return out, 1e3 * (time.perf_counter() - wall), 1e3 * (time.process_time() - cpu)
 
 
+def _free_space(vmap, pose, cam, sigma, grey, calib):
+    """build_map's free-space step: the frame's images, projected once for free space and the TSDF, and `carve`."""
+    from hawkstereo.mapping.freespace import carve, frame_images
+
+    images = frame_images(cam, sigma, grey, calib)
+    return images, carve(vmap, pose, cam, sigma, calib, images=images)
+
+
 def run_fuse_cost(
     *, voxel_m: float = 0.05, target_voxels: int = 10_000_000, max_frames: int = 2000, mesh: bool = True, log=print
 ) -> dict:
     from hawkstereo.geometry import backproject
     from hawkstereo.mapping.build import _map_target
     from hawkstereo.mapping.clouds import CloudGate, max_range_m
-    from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap
     from hawkstereo.mapping.mesh import TsdfMesh
     from hawkstereo.mapping.occupancy import FreeRays
@@ -81,15 +88,22 @@ def run_fuse_cost(
         row = {"frame": k, "points": int(len(world))}
         if len(vmap):
             _, row["target_ms"], row["target_cpu_ms"] = _timed(_map_target, vmap, world)
+        capacity = (vmap.nbytes, rays.capacity, tsdf.capacity if tsdf is not None else 0)
         _, row["integrate_ms"], row["integrate_cpu_ms"] = _timed(
-            vmap.integrate, world, np.full(len(world), 128.0), sigma
+            vmap.integrate,
+            world,
+            np.full(len(world), 128.0),
+            sigma,
+            pose[:3, 3],  # as build_map: with the viewpoint
         )
         cam = backproject(r, c, zs, calib)
-        _, row["carve_ms"], row["carve_cpu_ms"] = _timed(carve, vmap, pose, cam, sigma, calib)
+        grey = np.full(len(cam), 128.0)
+        (images, _), row["carve_ms"], row["carve_cpu_ms"] = _timed(_free_space, vmap, pose, cam, sigma, grey, calib)
         _, row["rays_ms"], row["rays_cpu_ms"] = _timed(rays.add, pose[:3, 3], world)
         if tsdf is not None:
-            grey = np.full(len(cam), 128.0)
-            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(tsdf.integrate, cam, grey, pose, calib)
+            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(tsdf.integrate, cam, grey, pose, calib, images)
+        after = (vmap.nbytes, rays.capacity, tsdf.capacity if tsdf is not None else 0)
+        row["grew"] = "+".join(name for name, a, b in zip(("map", "rays", "tsdf"), capacity, after) if a != b)
         for unit in ("ms", "cpu_ms"):  # what build_map pays a frame with known poses (no ICP target)
             row[f"fuse_{unit}"] = sum(row.get(f"{k}_{unit}", 0.0) for k in ("integrate", "carve", "rays", "tsdf"))
         row.update(voxels=len(vmap), blocks=vmap.blocks, map_mb=vmap.nbytes / 2**20, rss_mb=_rss_mb())
@@ -151,7 +165,18 @@ def flatness(rows: list[dict]) -> dict:
     return {k: curve[-1][k] / curve[0][k] for k in COST_KEYS if k in curve[0] and k in curve[-1] and curve[0][k] > 0}
 
 
-SLOW_KEYS = ("frame", "voxels", "blocks", "fuse_cpu_ms", "integrate_cpu_ms", "tsdf_cpu_ms", "fuse_ms")
+SLOW_KEYS = (
+    "frame",
+    "voxels",
+    "blocks",
+    "grew",
+    "fuse_cpu_ms",
+    "integrate_cpu_ms",
+    "carve_cpu_ms",
+    "rays_cpu_ms",
+    "tsdf_cpu_ms",
+    "fuse_ms",
+)
 
 
 def slowest_frames(rows: list[dict], count: int = 8) -> list[dict]:
@@ -198,7 +223,7 @@ def fuse_cost_markdown(payload: dict, command: str) -> str:
             f"{payload['reach_m']:.1f} m reach). Medians over each tenth of the frames:\n",
             markdown_table(payload["curve"], [k for k, _ in CURVE_COLUMNS], [h for _, h in CURVE_COLUMNS], digits=2),
             f"\nLast tenth over first tenth (1.00 = flat): {flat}.\n",
-            "\nThe slowest frames: where a hash map outgrew its capacity and rehashed (Open3D doubles it):\n",
+            "\nThe slowest frames (`grew`: the hash maps that doubled their capacity in that frame, `fusion.grown`):\n",
             markdown_table(slowest_frames(payload["rows"]), list(SLOW_KEYS), digits=0),
             "\nWhich engine lies nearer the true surface (24 ray-cast frames 0.2 m apart, statistical outlier "
             "removal on each, distances to the noise-free surface):\n",
@@ -234,7 +259,7 @@ def fuse_cost_plot(payload: dict, path: Path) -> None:
             ax.plot([c["voxels_m"] for c in curve], [c[key] for c in curve], "-", lw=2, label=label, color=colour)
     ax.set_xlabel("voxels in the map (millions)")
     ax.set_ylabel("CPU ms per frame (all threads)")
-    # the rehash frames (up to minutes) would flatten the curve: they are listed in the markdown instead
+    # the frames where a hash map grew would flatten the curve: they are listed in the markdown instead
     ax.set_ylim(0, 3 * max(c.get("fuse_cpu_ms", 0.0) for c in payload["curve"]))
     ax.legend(fontsize=8)
     ax.set_title("per-frame cost")

@@ -16,7 +16,7 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
-from hawkstereo.mapping.freespace import carve
+from hawkstereo.mapping.freespace import carve, frame_images
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.mesh import TsdfMesh
 from hawkstereo.mapping.occupancy import FreeRays
@@ -297,11 +297,12 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                     continue
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m, pose[:3, 3])
+            images = frame_images(cloud.xyz, cloud.sigma_m, cloud.intensity, calib)  # free space and TSDF share them
             if config.carve_range_m > 0:
-                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, config.carve_range_m)
+                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, config.carve_range_m, images=images)
             rays.add(pose[:3, 3], world)
             if tsdf is not None:
-                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib)
+                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib, images=images)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose

@@ -19,7 +19,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.mapping.fusion import BLOCK, VoxelMap
-from hawkstereo.transforms import invert, transform_points
+from hawkstereo.transforms import transform_points
 
 
 def depth_images(xyz_camera: np.ndarray, values: list[np.ndarray], calib: StereoCalibration) -> list[np.ndarray]:
@@ -37,6 +37,12 @@ def depth_images(xyz_camera: np.ndarray, values: list[np.ndarray], calib: Stereo
     return [image.reshape(calib.height, calib.width) for image in images]
 
 
+def frame_images(xyz_camera: np.ndarray, sigma_m: np.ndarray, intensity: np.ndarray, calib: StereoCalibration):
+    """The frame's depth, depth sigma and grey images (`depth_images`), projected once for free space and the
+    TSDF together."""
+    return depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m, np.asarray(intensity, np.float32)], calib)
+
+
 def frustum_blocks(pose: np.ndarray, calib: StereoCalibration, range_m: float, voxel_m: float) -> np.ndarray:
     """Block coordinates (int32 Nx3) of the blocks that may overlap the camera's view up to ``range_m``."""
     b = BLOCK * voxel_m
@@ -46,15 +52,19 @@ def frustum_blocks(pose: np.ndarray, calib: StereoCalibration, range_m: float, v
     )
     world = transform_points(pose, corners)
     lo, hi = np.floor(world.min(axis=0) / b).astype(int) - 1, np.floor(world.max(axis=0) / b).astype(int) + 1
-    axes = [np.arange(lo[i], hi[i] + 1) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    cam = transform_points(invert(pose), (grid + 0.5) * b)
+    # the camera-frame centre of block (i, j, k) is a sum of one term per axis: three small products and
+    # broadcast sums, not a transform of every block of the box
+    R, t = pose[:3, :3], pose[:3, 3]
+    terms = [np.outer((np.arange(lo[i], hi[i] + 1) + 0.5) * b - t[i], R[i]) for i in range(3)]  # rows of R^T
+    cam = terms[0][:, None, None] + terms[1][None, :, None] + terms[2][None, None, :]
     r = b * np.sqrt(3) / 2  # the block's half-diagonal: keep blocks that reach into the view
-    x, y, z = cam.T
+    x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
     inside = (z > -r) & (z < range_m + r)
-    inside &= np.abs(x) <= tx * np.maximum(z, 0) + r * np.hypot(1, tx)
-    inside &= np.abs(y) <= ty * np.maximum(z, 0) + r * np.hypot(1, ty)
-    return grid[inside].astype(np.int32)
+    zp = np.maximum(z, 0)
+    inside &= np.abs(x) <= tx * zp + r * np.hypot(1, tx)
+    inside &= np.abs(y) <= ty * zp + r * np.hypot(1, ty)
+    i, j, k = np.nonzero(inside)
+    return (np.stack([i, j, k], axis=1) + lo).astype(np.int32)
 
 
 def carve(
@@ -66,14 +76,18 @@ def carve(
     carve_range_m: float = 8.0,
     sigmas: float = 3.0,
     same_view_m: float | None = None,
+    images: list[np.ndarray] | None = None,
 ) -> int:
-    """Count this frame's contradictions of the map's voxels in its view; returns how many it contradicted."""
+    """Count this frame's contradictions of the map's voxels in its view; returns how many it contradicted.
+    ``images``: the frame's `frame_images`, when the caller has them already."""
     if len(xyz_camera) == 0 or not vmap.blocks or not calib.width or not calib.height:
         return 0
     reach = carve_range_m  # beyond the frame's own depths too: a voxel hidden behind them is judged
     import cv2
 
-    depth, sigma = depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m], calib)
+    if images is None:
+        images = depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m], calib)
+    depth, sigma = images[0].copy(), images[1]
     # the nearest depth of the 3x3 around each pixel: a voxel beside a silhouette is not seen through
     valid = np.isfinite(depth)
     own = depth.copy()
@@ -82,7 +96,7 @@ def carve(
     slots, centres, views = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m))
     if not len(slots):
         return 0
-    cam = transform_points(invert(pose), centres)
+    cam = (centres - pose[:3, 3]) @ pose[:3, :3]  # camera frame, float64
     z = cam[:, 2]
     front = z > 1e-3
     u = np.full(len(z), -1, np.int64)

@@ -80,6 +80,30 @@ def _unique_inverse(keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return unique, np.repeat(inverse.ravel(), np.diff(np.r_[starts, len(keys)]))
 
 
+_R = np.arange(BLOCK)
+_LOCAL = np.stack(np.meshgrid(_R, _R, _R, indexing="ij"), axis=-1).reshape(-1, 3)  # slot -> voxel in its block
+
+
+def grown(hashmap, incoming: int, make):
+    """``hashmap``, or a copy with room for ``incoming`` more keys (``make(capacity)`` builds the empty one).
+
+    Open3D doubles a full hash map itself, but its CPU rehash gathers the values with its own tensor
+    indexing: measured here 3 s at 18k blocks of 64 voxels, 17 s at 66k (it stalled `bench map
+    --fuse-cost` for 10-130 s a time). Gathering the active entries with numpy and inserting them into a
+    map of twice the size costs 0.4 s at 66k: the doubling stays amortised O(1) a frame."""
+    import open3d as o3d
+
+    size, capacity = int(hashmap.size()), int(hashmap.capacity())
+    if size + incoming <= capacity:
+        return hashmap
+    bigger = make(max(2 * capacity, size + incoming))
+    buf = hashmap.active_buf_indices().numpy().astype(np.int64)
+    if len(buf):
+        values = [o3d.core.Tensor(np.ascontiguousarray(v.numpy()[buf])) for v in hashmap.value_tensors()]
+        bigger.insert(o3d.core.Tensor(np.ascontiguousarray(hashmap.key_tensor().numpy()[buf])), values)
+    return bigger
+
+
 def _dilate(blocks: np.ndarray, steps: int) -> np.ndarray:
     """The unique blocks within ``steps`` blocks (Chebyshev) of ``blocks`` (int64 Nx3)."""
     r = np.arange(-steps, steps + 1)
@@ -89,24 +113,22 @@ def _dilate(blocks: np.ndarray, steps: int) -> np.ndarray:
 
 class VoxelMap:
     """``integrate`` frames of world points; ``points(min_frames)`` the fused map; ``blocks_near`` the map
-    near some points. ``len`` = voxels seen, ``nbytes`` = memory held by the hash map."""
+    near some points. ``len`` = voxels seen, ``nbytes`` = memory held by the hash map. ``capacity_blocks``:
+    the blocks it holds before it grows (`grown`); a caller that knows the map's extent reserves it here."""
 
     def __init__(self, voxel_m: float = 0.05, capacity_blocks: int = 1 << 14):
-        import open3d as o3d
-
         self.voxel_m = check_voxel(voxel_m)
-        c = o3d.core
-        n = BLOCK**3
-        self._hash = c.HashMap(
-            capacity_blocks,
-            c.int32,
-            (3,),
-            [c.float32, c.int32, c.float32],
-            [(n, _F), (n, _I), (n, _V)],
-            c.Device("CPU:0"),
-        )
+        self._hash = self._make(capacity_blocks)
         self._voxels = 0
         self.frames = 0  # frames integrated
+
+    @staticmethod
+    def _make(capacity: int):
+        import open3d as o3d
+
+        c, n = o3d.core, BLOCK**3
+        dtypes, shapes = [c.float32, c.int32, c.float32], [(n, _F), (n, _I), (n, _V)]
+        return c.HashMap(int(capacity), c.int32, (3,), dtypes, shapes, c.Device("CPU:0"))
 
     def __len__(self) -> int:
         return self._voxels
@@ -132,13 +154,12 @@ class VoxelMap:
 
         keys = o3d.core.Tensor(np.ascontiguousarray(blocks, np.int32))
         if create:
+            self._hash = grown(self._hash, len(blocks), self._make)
             buf, fresh = self._hash.activate(keys)
-            fresh = fresh.numpy()
-            if fresh.any():  # the hash map does not clear reused memory
-                acc, cnt = self._values()
-                acc[buf.numpy()[fresh]] = 0
-                cnt[buf.numpy()[fresh]] = 0
-                self._viewpoints()[buf.numpy()[fresh]] = 0
+            new = buf.numpy()[fresh.numpy()]
+            if len(new):  # the hash map does not clear reused memory
+                for values in self._hash.value_tensors():
+                    values.numpy()[new] = 0
         buf, found = self._hash.find(keys)
         return buf.numpy().astype(np.int64), found.numpy()
 
@@ -161,45 +182,37 @@ class VoxelMap:
         local = idx & (BLOCK - 1)
         slot = (inverse << (3 * _SHIFT)) | (local[:, 0] << (2 * _SHIFT)) | (local[:, 1] << _SHIFT) | local[:, 2]
         size = len(blocks) * BLOCK**3
-        sums = np.stack(
-            [np.bincount(slot, wa, size) for wa in (w * offset[:, 0], w * offset[:, 1], w * offset[:, 2], w)]
-            + [np.bincount(slot, w * np.asarray(intensity, np.float64), size)],
-            axis=-1,
-        ).astype(np.float32)
         count = np.bincount(slot, minlength=size)
+        hit = np.flatnonzero(count)  # the voxels this frame saw: only these are read and written in the map
+        weighted = (w * offset[:, 0], w * offset[:, 1], w * offset[:, 2], w, w * np.asarray(intensity, np.float64))
+        frame_sums = np.stack([np.bincount(slot, x, size)[hit] for x in weighted], axis=1)
         buf, _ = self._lookup(_unpack(blocks), create=True)
         acc, cnt = self._values()  # after activate: the hash map may have grown and moved its buffers
         n = BLOCK**3
-        hit = count.reshape(-1, n) > 0
-        seen = cnt[buf, :, 0]
-        self._voxels += int(np.count_nonzero(hit & (seen == 0)))
-        acc[buf] += sums.reshape(-1, n, _F)
-        cnt[buf, :, 0] = seen + hit
+        block, within = hit >> (3 * _SHIFT), hit & (n - 1)
+        flat = buf[block] * n + within
+        acc, cnt = acc.reshape(-1, _F), cnt.reshape(-1, _I)
+        self._voxels += int(np.count_nonzero(cnt[flat, 0] == 0))
+        acc[flat] += frame_sums.astype(np.float32)
+        cnt[flat, 0] += 1
         self.frames += 1
-        cnt[buf, :, 2] = np.where(hit, self.frames, cnt[buf, :, 2])
+        cnt[flat, 2] = self.frames
         if camera_world is not None:
-            corners = self._corners(_unpack(blocks).astype(np.int64))  # blocks x 64 x 3
-            view = (np.asarray(camera_world, np.float64)[None, None] - corners) * hit[..., None]
-            self._viewpoints()[buf] += view.astype(np.float32)
-
-    def _corners(self, blocks: np.ndarray) -> np.ndarray:
-        """World corners (blocks x BLOCK^3 x 3) of every voxel of the given blocks, in slot order."""
-        r = np.arange(BLOCK)
-        local = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-        return (blocks[:, None, :] * BLOCK + local[None]) * self.voxel_m
+            corners = (_unpack(blocks).astype(np.int64)[block] * BLOCK + _LOCAL[within]) * self.voxel_m
+            view = np.asarray(camera_world, np.float64)[None] - corners
+            self._viewpoints().reshape(-1, _V)[flat] += view.astype(np.float32)
 
     def _voxels_of(self, buf: np.ndarray, blocks: np.ndarray, min_frames: int, carve: bool = True):
         acc, cnt = self._values()
-        a, c = acc[buf].reshape(-1, _F), cnt[buf].reshape(-1, _I)
-        keep = (c[:, 0] >= min_frames) & (c[:, 0] > 0)
+        c = cnt[buf]  # blocks x 64 x 3
+        keep = (c[..., 0] >= min_frames) & (c[..., 0] > 0)
         if carve:  # free space: a voxel more frames saw through than saw is not a surface
-            keep &= c[:, 1] < c[:, 0]
-        r = np.arange(BLOCK)
-        local = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-        corner = ((blocks[:, None, :] * BLOCK + local[None]).reshape(-1, 3)[keep]) * self.voxel_m
-        a = a[keep].astype(np.float64)
+            keep &= c[..., 1] < c[..., 0]
+        b, within = np.nonzero(keep)
+        corner = (blocks[b] * BLOCK + _LOCAL[within]) * self.voxel_m
+        a = acc[buf[b], within].astype(np.float64)
         w = a[:, 3]
-        return corner + a[:, :3] / w[:, None], a[:, 4] / w, c[keep, 0]
+        return corner + a[:, :3] / w[:, None], a[:, 4] / w, c[b, within, 0]
 
     def points(self, min_frames: int = 1, carve: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Voxel centroids (weighted), mean intensity (0-255) and frame counts of voxels seen by ``min_frames``
@@ -220,16 +233,14 @@ class VoxelMap:
         buf, found = self._lookup(blocks, create=False)
         buf, blocks = buf[found], np.asarray(blocks, np.int64)[found]
         acc, cnt = self._values()
-        a = acc[buf].reshape(-1, _F)
+        c = cnt[buf]
         # voxels this very frame saw are not passed by it (a voxel on a silhouette projects beside itself)
-        keep = (cnt[buf, :, 0].ravel() > 0) & (cnt[buf, :, 2].ravel() != self.frames)
-        slots = (buf[:, None] * BLOCK**3 + np.arange(BLOCK**3)[None]).ravel()[keep]
-        r = np.arange(BLOCK)
-        local = np.stack(np.meshgrid(r, r, r, indexing="ij"), axis=-1).reshape(-1, 3)
-        corner = (blocks[:, None, :] * BLOCK + local[None]).reshape(-1, 3)[keep] * self.voxel_m
-        a = a[keep].astype(np.float64)
-        view = self._viewpoints()[buf].reshape(-1, _V)[keep].astype(np.float64)
-        frames = cnt[buf, :, 0].ravel()[keep][:, None]
+        b, within = np.nonzero((c[..., 0] > 0) & (c[..., 2] != self.frames))
+        slots = buf[b] * BLOCK**3 + within
+        corner = (blocks[b] * BLOCK + _LOCAL[within]) * self.voxel_m
+        a = acc.reshape(-1, _F)[slots].astype(np.float64)
+        view = self._viewpoints().reshape(-1, _V)[slots].astype(np.float64)
+        frames = c[b, within, 0][:, None]
         view = np.where(np.any(view != 0, axis=1, keepdims=True), corner + view / frames, np.nan)
         return slots, corner + a[:, :3] / a[:, 3:4], view
 
@@ -244,7 +255,8 @@ class VoxelMap:
         blocks of them: a hash lookup of the neighbourhood, never a pass over the whole map."""
         if len(points_world) == 0 or not self.blocks:
             return np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int32)
-        mine = _unpack(np.unique(_pack(voxel_coords(points_world, self.voxel_m) >> _SHIFT)))
+        keys = _pack(voxel_coords(points_world, self.voxel_m) >> _SHIFT)
+        mine = _unpack(np.unique(keys[np.r_[True, keys[1:] != keys[:-1]]]))  # runs of a block first (pixel order)
         near = _dilate(mine, steps) if steps else mine
         buf, found = self._lookup(near, create=False)
         return self._voxels_of(buf[found], near[found], min_frames, carve=False)

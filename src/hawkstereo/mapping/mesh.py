@@ -19,32 +19,65 @@ from hawkstereo.mapping.freespace import depth_images
 
 class TsdfMesh:
     def __init__(
-        self, voxel_m: float = 0.05, trunc_voxels: float = 4.0, block_resolution: int = 8, max_depth_m: float = 20.0
+        self,
+        voxel_m: float = 0.05,
+        trunc_voxels: float = 4.0,
+        block_resolution: int = 8,
+        max_depth_m: float = 20.0,
+        capacity_blocks: int = 10000,
     ):
-        import open3d as o3d
-
-        c = o3d.core
         self.voxel_m, self.trunc = float(voxel_m), float(trunc_voxels)
         # beyond this a stereo depth is known to decimetres (74 m on Karlsruhe): no surface to draw, only memory
         self.max_depth_m = float(max_depth_m)
-        self.grid = o3d.t.geometry.VoxelBlockGrid(
+        self.block_resolution = int(block_resolution)
+        self.grid = self._make(capacity_blocks)
+        self.frames = 0
+
+    def _make(self, capacity: int):
+        import open3d as o3d
+
+        c = o3d.core
+        return o3d.t.geometry.VoxelBlockGrid(
             ("tsdf", "weight", "color"),
             (c.float32, c.float32, c.float32),
             (1, 1, 3),
             self.voxel_m,
-            block_resolution,
-            10000,
+            self.block_resolution,
+            int(capacity),
             c.Device("CPU:0"),
         )
-        self.frames = 0
 
-    def integrate(self, xyz_camera: np.ndarray, intensity: np.ndarray, pose: np.ndarray, calib: StereoCalibration):
-        """One frame's gated camera-frame cloud (the pixels it came from, exactly) seen from ``pose``."""
+    @property
+    def capacity(self) -> int:
+        """Blocks the grid holds before it grows (`_room_for`)."""
+        return int(self.grid.hashmap().capacity())
+
+    def _room_for(self, blocks: int) -> None:
+        """Grow the grid ourselves before Open3D would (`fusion.grown`: its own rehash stalled the bench for
+        18-133 s at 0.2-0.5 M blocks)."""
+        from hawkstereo.mapping.fusion import grown
+
+        made = {}
+
+        def make(capacity):
+            made["grid"] = self._make(capacity)
+            return made["grid"].hashmap()
+
+        grown(self.grid.hashmap(), blocks, make)
+        self.grid = made.get("grid", self.grid)
+
+    def integrate(
+        self, xyz_camera: np.ndarray, intensity: np.ndarray, pose: np.ndarray, calib: StereoCalibration, images=None
+    ):
+        """One frame's gated camera-frame cloud (the pixels it came from, exactly) seen from ``pose``;
+        ``images``: its `freespace.frame_images`, when the caller has them already."""
         import open3d as o3d
 
         if len(xyz_camera) == 0 or not calib.width or not calib.height:
             return
-        depth, grey = depth_images(xyz_camera, [xyz_camera[:, 2], np.asarray(intensity, np.float32)], calib)
+        if images is None:
+            images = depth_images(xyz_camera, [xyz_camera[:, 2], np.asarray(intensity, np.float32)], calib)
+        depth, grey = images[0], images[-1]
         depth = np.where(depth <= self.max_depth_m, depth, 0.0).astype(np.float32)
         if not depth.any():
             return
@@ -55,6 +88,7 @@ class TsdfMesh:
         ext = c.Tensor(np.linalg.inv(pose))
         far = float(depth.max()) + self.trunc * self.voxel_m
         blocks = self.grid.compute_unique_block_coordinates(d, K, ext, 1.0, far, self.trunc)
+        self._room_for(len(blocks))
         self.grid.integrate(blocks, d, o3d.t.geometry.Image(c.Tensor(colour)), K, K, ext, 1.0, far, self.trunc)
         self.frames += 1
 

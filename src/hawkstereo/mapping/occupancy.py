@@ -34,11 +34,20 @@ class FreeRays:
     """Per x-y cell of ``cell_m`` (global integer indices), the lowest height at which a frame's ray crossed it."""
 
     def __init__(self, cell_m: float = 0.1, capacity: int = 1 << 14):
+        self.cell_m = float(cell_m)
+        self._hash = self._make(capacity)
+
+    @staticmethod
+    def _make(capacity: int):
         import open3d as o3d
 
-        self.cell_m = float(cell_m)
         c = o3d.core
-        self._hash = c.HashMap(capacity, c.int32, (2,), c.float32, (1,), c.Device("CPU:0"))
+        return c.HashMap(int(capacity), c.int32, (2,), c.float32, (1,), c.Device("CPU:0"))
+
+    @property
+    def capacity(self) -> int:
+        """Cells the hash map holds before it grows (`fusion.grown`)."""
+        return int(self._hash.capacity())
 
     def add(self, camera_xyz: np.ndarray, points_world: np.ndarray, low_m: float = 0.3, range_m: float = 20.0) -> int:
         """One frame: the cells crossed by the last stretch of each ray (to points within ``range_m``), where
@@ -47,11 +56,13 @@ class FreeRays:
         ends on a box's top or in a crown stays high over what lies under it, and proves nothing there."""
         import open3d as o3d
 
+        from hawkstereo.mapping.fusion import grown
+
         if len(points_world) == 0:
             return 0
         c = self.cell_m
         cam = np.asarray(camera_xyz, np.float64)
-        p = np.asarray(points_world, np.float64)[::3]  # a frame puts many points in each cell: a third will do
+        p = np.asarray(points_world[::3], np.float64)  # a frame puts many points in each cell: a third will do
         # beyond range_m a stereo depth is known to decimetres, and a ray's last stretch is metres long (74 m
         # reach on Karlsruhe: 56 M samples a frame)
         p = p[np.hypot(p[:, 0] - camera_xyz[0], p[:, 1] - camera_xyz[1]) <= range_m]
@@ -59,7 +70,13 @@ class FreeRays:
             return 0
         cells = np.floor(p[:, :2] / c).astype(np.int64)
         key = (cells[:, 0] << 32) + (cells[:, 1] & 0xFFFFFFFF)
-        order = np.lexsort((p[:, 2], key))  # one ray per end cell: to its lowest point
+        # one ray per end cell, to its lowest point; the points are in pixel order, so neighbours share an
+        # end cell: the lowest of each run first (its first lowest point), then the sort over the runs
+        runs = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
+        run_of = np.repeat(np.arange(len(runs)), np.diff(np.r_[runs, len(key)]))
+        lowest = np.flatnonzero(p[:, 2] == np.minimum.reduceat(p[:, 2], runs)[run_of])
+        lowest = lowest[np.r_[True, run_of[lowest][1:] != run_of[lowest][:-1]]]
+        order = lowest[np.lexsort((p[lowest, 2], key[lowest]))]
         first = order[np.r_[True, key[order][1:] != key[order][:-1]]]
         ends = p[first]
         drop = np.maximum(cam[2] - ends[:, 2], 1e-6)
@@ -72,14 +89,22 @@ class FreeRays:
         xyz = cam + t[:, None] * (ends[ray] - cam)
         sc = np.floor(xyz[:, :2] / c).astype(np.int64)
         skey = (sc[:, 0] << 32) + (sc[:, 1] & 0xFFFFFFFF)
-        order = np.lexsort((xyz[:, 2], skey))
-        first = order[np.r_[True, skey[order][1:] != skey[order][:-1]]]  # the lowest crossing per cell
-        ids = np.ascontiguousarray(sc[first].astype(np.int32))
+        # a ray's samples lie half a cell apart, so neighbours share a cell: the lowest of each run first,
+        # then the lowest per cell over the runs (a sort of a few times fewer keys)
+        runs = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
+        run_low = np.minimum.reduceat(xyz[:, 2], runs)
+        order = np.argsort(skey[runs], kind="stable")
+        first = np.flatnonzero(np.r_[True, np.diff(skey[runs][order]) != 0])
+        lowest = np.minimum.reduceat(run_low[order], first)
+        ids = np.ascontiguousarray(sc[runs][order][first].astype(np.int32))
+        self._hash = grown(self._hash, len(ids), self._make)
         buf, fresh = self._hash.activate(o3d.core.Tensor(ids))
         low = self._hash.value_tensor().numpy()
         b, f = buf.numpy().astype(np.int64), fresh.numpy()
         low[b[f]] = np.inf  # the hash map does not clear reused memory
-        low[b, 0] = np.minimum(low[b, 0], xyz[first, 2])
+        b, _ = self._hash.find(o3d.core.Tensor(ids))
+        b = b.numpy().astype(np.int64)
+        low[b, 0] = np.minimum(low[b, 0], lowest)
         return len(ids)
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
