@@ -42,17 +42,27 @@ def _timed(fn, *args):
     return out, 1e3 * (time.perf_counter() - wall), 1e3 * (time.process_time() - cpu)
 
 
-def _free_space(vmap, pose, cam, sigma, grey, calib):
-    """build_map's free-space step: the frame's images, projected once for free space and the TSDF, and `carve`."""
+def _free_space(vmap, pose, cam, sigma, grey, calib, reach):
+    """build_map's free-space step: the frame's images (projected once for free space and the TSDF: the
+    replayed frame has no pixels beyond its reach, so its rays are its points) and `carve` up to its reach."""
     from hawkstereo.mapping.freespace import carve, frame_images
 
     images = frame_images(cam, sigma, grey, calib)
-    return images, carve(vmap, pose, cam, sigma, calib, images=images)
+    return images, carve(vmap, pose, cam, sigma, calib, reach, images=images[:2])
 
 
 def run_fuse_cost(
-    *, voxel_m: float = 0.05, target_voxels: int = 10_000_000, max_frames: int = 2000, mesh: bool = True, log=print
+    *,
+    voxel_m: float = 0.05,
+    target_voxels: int = 10_000_000,
+    max_frames: int = 2000,
+    mesh: bool = True,
+    reserve: bool = True,
+    log=print,
 ) -> dict:
+    """The cost curve; ``reserve``: after the first frame, the maps reserve room for ``target_voxels`` (at that
+    frame's blocks per voxel, +10 %), as a caller that knows the map's extent would; without it they double
+    as `build_map`'s do (`fusion.grown`), and the frames where they grow stall."""
     from hawkstereo.geometry import backproject
     from hawkstereo.mapping.build import _map_target
     from hawkstereo.mapping.clouds import CloudGate, max_range_m
@@ -98,14 +108,23 @@ def run_fuse_cost(
         )
         cam = backproject(r, c, zs, calib)
         grey = np.full(len(cam), 128.0)
-        (images, _), row["carve_ms"], row["carve_cpu_ms"] = _timed(_free_space, vmap, pose, cam, sigma, grey, calib)
+        (images, _), row["carve_ms"], row["carve_cpu_ms"] = _timed(
+            _free_space, vmap, pose, cam, sigma, grey, calib, reach
+        )
         _, row["rays_ms"], row["rays_cpu_ms"] = _timed(rays.add, pose[:3, 3], world)
         if tsdf is not None:
-            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(tsdf.integrate, cam, grey, pose, calib, images)
+            _, row["tsdf_ms"], row["tsdf_cpu_ms"] = _timed(
+                tsdf.integrate, cam, grey, pose, calib, [images[0], images[2]]
+            )
         after = (vmap.nbytes, rays.capacity, tsdf.capacity if tsdf is not None else 0)
         row["grew"] = "+".join(name for name, a, b in zip(("map", "rays", "tsdf"), capacity, after) if a != b)
         for unit in ("ms", "cpu_ms"):  # what build_map pays a frame with known poses (no ICP target)
             row[f"fuse_{unit}"] = sum(row.get(f"{k}_{unit}", 0.0) for k in ("integrate", "carve", "rays", "tsdf"))
+        if k == 0 and reserve:  # room for the whole run, at the first frame's blocks per voxel: no growth after
+            share = target_voxels / max(len(vmap), 1)
+            vmap.reserve(1.1 * share * vmap.blocks)
+            if tsdf is not None:
+                tsdf.reserve(1.1 * share * tsdf.grid.hashmap().size())
         row.update(voxels=len(vmap), blocks=vmap.blocks, map_mb=vmap.nbytes / 2**20, rss_mb=_rss_mb())
         rows.append(row)
         if k % 25 == 0:
@@ -113,6 +132,7 @@ def run_fuse_cost(
         k += 1
     return {
         "voxel_m": voxel_m,
+        "reserved": reserve,
         "image": [calib.width, calib.height],
         "step_m": float(step[0]),
         "reach_m": reach,
@@ -220,10 +240,17 @@ def fuse_cost_markdown(payload: dict, command: str) -> str:
             "# Map fusion: per-frame cost against the map's size\n",
             f"`{command}`; {payload['image'][0]}x{payload['image'][1]} frames, {100 * payload['voxel_m']:g} cm "
             f"voxels, the pose moved {payload['step_m']:.2f} m a frame (half the frame's width at its "
-            f"{payload['reach_m']:.1f} m reach). Medians over each tenth of the frames:\n",
+            f"{payload['reach_m']:.1f} m reach). "
+            + (
+                "After the first frame the maps reserved room for the target (at that frame's blocks per voxel, "
+                "+10 %), as a caller that knows the map's extent does; `build_map` doubles them as they fill. "
+                if payload.get("reserved")
+                else ""
+            )
+            + "Medians over each tenth of the frames:\n",
             markdown_table(payload["curve"], [k for k, _ in CURVE_COLUMNS], [h for _, h in CURVE_COLUMNS], digits=2),
             f"\nLast tenth over first tenth (1.00 = flat): {flat}.\n",
-            "\nThe slowest frames (`grew`: the hash maps that doubled their capacity in that frame, `fusion.grown`):\n",
+            "\nThe slowest frames (`grew`: the hash maps that grew in that frame, `fusion.grown`):\n",
             markdown_table(slowest_frames(payload["rows"]), list(SLOW_KEYS), digits=0),
             "\nWhich engine lies nearer the true surface (24 ray-cast frames 0.2 m apart, statistical outlier "
             "removal on each, distances to the noise-free surface):\n",
@@ -284,7 +311,7 @@ def engine_accuracy(*, frames: int = 24, step_m: float = 0.2, voxel_m: float = 0
     """Which engine's points lie nearer the true surface: the voxel centroids (two-frame rule, with and without
     free space) or the TSDF's zero crossings (weight >= 2), on a ray-cast pass along the row (1 m up, looking
     across it, ``step_m`` a frame, stereo noise sigma_d 0.25 px). Truth: the noise-free depth, back-projected."""
-    from hawkstereo.mapping.clouds import CloudGate
+    from hawkstereo.mapping.clouds import CloudGate, max_range_m
     from hawkstereo.mapping.evaluate import surface_distance
     from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
@@ -296,7 +323,7 @@ def engine_accuracy(*, frames: int = 24, step_m: float = 0.2, voxel_m: float = 0
     vmap, tsdf, truth = VoxelMap(voxel_m), TsdfMesh(voxel_m), []
     for f in noisy_pass(orchard_row(20.0, seed=seed), frames, step_m, seed, CloudGate()):
         vmap.integrate(transform_points(f.pose, f.cam), np.full(len(f.cam), 128.0), f.sigma_m, f.pose[:3, 3])
-        carve(vmap, f.pose, f.cam, f.sigma_m, calib)
+        carve(vmap, f.pose, f.cam, f.sigma_m, calib, max_range_m(calib, CloudGate()))  # build_map's: its reach
         tsdf.integrate(f.cam, np.full(len(f.cam), 128.0), f.pose, calib)
         truth.append(f.exact_world[::4])
     truth = np.concatenate(truth)

@@ -22,7 +22,7 @@ REAL = (
 def raycast_occupancy(*, frames: int = 24, step_m: float = 0.2, seed: int = 0) -> dict:
     """The grid of a noisy ray-cast pass (the map's points after the two-frame rule and free space) scored
     against the grid of the same pass's exact depth."""
-    from hawkstereo.mapping.clouds import CloudGate
+    from hawkstereo.mapping.clouds import CloudGate, max_range_m
     from hawkstereo.mapping.freespace import carve
     from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
     from hawkstereo.mapping.occupancy import FreeRays, occupancy_grid, score_occupancy
@@ -34,7 +34,7 @@ def raycast_occupancy(*, frames: int = 24, step_m: float = 0.2, seed: int = 0) -
     for f in noisy_pass(orchard, frames, step_m, seed, CloudGate()):
         world = transform_points(f.pose, f.cam)
         vmap.integrate(world, np.full(len(f.cam), 128.0), f.sigma_m, f.pose[:3, 3])
-        carve(vmap, f.pose, f.cam, f.sigma_m, calib)
+        carve(vmap, f.pose, f.cam, f.sigma_m, calib, max_range_m(calib, CloudGate()))  # build_map's: its reach
         rays.add(f.pose[:3, 3], world)
         true_rays.add(f.pose[:3, 3], f.exact_world)
         truth.append(f.exact_world)

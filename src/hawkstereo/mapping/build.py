@@ -16,7 +16,7 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
-from hawkstereo.mapping.freespace import carve, frame_images
+from hawkstereo.mapping.freespace import carve, cloud_images
 from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
 from hawkstereo.mapping.mesh import TsdfMesh
 from hawkstereo.mapping.occupancy import FreeRays
@@ -37,7 +37,9 @@ class MapConfig:
     outlier_std_ratio: float = 2.0
     frames: slice | None = None  # which of the sequence's frames (`options.parse_frames`)
     consistency: bool = False  # point-to-plane residual of each frame against the map before it
-    carve_range_m: float = 8.0  # free space: rays carve the map's voxels up to this range (0 = off; freespace.py)
+    # free space: rays carve the map's voxels up to this range; None = each frame's own reach (its precision
+    # limit: a voxel beyond it is one the frame could not have measured), 0 = off (freespace.py)
+    carve_range_m: float | None = None
     occupancy_cell_m: float = 0.1  # cells of the 2D occupancy grid (map.pgm; occupancy.py)
     mesh: bool = True  # a TSDF of the frames' depth, meshed into map_mesh.ply (mesh.py)
 
@@ -210,7 +212,7 @@ def _process(seq: StereoSequence, k: int, config: MapConfig, gate: CloudGate):
     # the rectification was checked once for the recording (`build_map`), not per frame
     result = run_pipeline(left, right, seq.calib, **config.pipeline.pipeline_kwargs(check_rectification=False))
     eta = result.disparity_fine.eta
-    sigma = result.depth_sigma_m if gate.use_pixel_sigma or gate.max_sigma else None
+    sigma = result.depth_sigma_m  # the gates that use it: use_pixel_sigma, max_sigma, drop_unbounded
     cloud = frame_cloud(result.depth_m, result.calib, left, gate, eta, sigma_m=sigma)
     info = {"pipeline_s": time.perf_counter() - start, "density": result.disparity.density, "shape": left.shape[:2]}
     return cloud, {**info, "warnings": result.warnings}  # map.json carries them per frame (issue 20)
@@ -297,12 +299,13 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
                     continue
             world = transform_points(pose, cloud.xyz)
             vmap.integrate(world, cloud.intensity, cloud.sigma_m, pose[:3, 3])
-            images = frame_images(cloud.xyz, cloud.sigma_m, cloud.intensity, calib)  # free space and TSDF share them
-            if config.carve_range_m > 0:
-                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, config.carve_range_m, images=images)
+            ray_images, point_images = cloud_images(cloud, calib)  # from the frame's pixels: no projection
+            reach = cloud.max_range_m if config.carve_range_m is None else config.carve_range_m
+            if reach > 0:
+                row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, reach, images=ray_images)
             rays.add(pose[:3, 3], world)
             if tsdf is not None:
-                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib, images=images)
+                tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib, images=point_images)
             if first_cloud is None:
                 first_cloud = world
             used[k] = pose

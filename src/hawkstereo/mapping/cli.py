@@ -49,10 +49,10 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
 @click.option(
     "--carve-range",
     "carve_range_m",
-    type=click.FloatRange(min=0, max=100),
-    default=8.0,
-    show_default=True,
-    help="free space: each frame's rays remove map voxels they pass through up to this range (m); 0 = off",
+    type=click.FloatRange(min=0, max=1000),
+    default=None,
+    help="free space: each frame's rays remove map voxels they pass through up to this range (m); "
+    "default: the frame's own reach (its precision limit); 0 = off",
 )
 @click.option(
     "--mesh/--no-mesh", default=True, show_default=True, help="a TSDF of the frames, meshed into map_mesh.ply"

@@ -37,6 +37,9 @@ class CloudGate:
     min_texture: float = 2.0  # grey-level std over 7x7: below it a match is a guess (sky, glare, black)
     use_pixel_sigma: bool = False  # gate and weight by the pipeline's per-pixel sigma (see above)
     max_sigma: tuple[float, bool] | None = None  # --max-sigma (value, relative) on the pipeline's per-pixel sigma
+    # a pixel whose own depth sigma (the pipeline's, where it gives one) is at least its depth: its disparity
+    # is within one sigma of zero, so the depth could be anything from about half to infinity: no surface
+    drop_unbounded: bool = True
 
 
 @dataclass(frozen=True)
@@ -45,6 +48,12 @@ class FrameCloud:
     intensity: np.ndarray  # N uint8, the left view's grey value
     sigma_m: np.ndarray  # N float32, depth standard deviation
     max_range_m: float
+    # H x W float32: the depth of every valid textured pixel, however imprecise (NaN elsewhere), and its sigma
+    # by the same rule as ``sigma_m``: free space (`freespace.carve`) draws its rays from these. A depth too
+    # imprecise to place a surface still says that its ray ran free for most of that far.
+    ray_depth_m: np.ndarray | None = None
+    ray_sigma_m: np.ndarray | None = None
+    pixels: tuple[np.ndarray, np.ndarray] | None = None  # (rows, cols) of the points
 
     def __len__(self) -> int:
         return len(self.xyz)
@@ -67,18 +76,34 @@ def frame_cloud(
     ``sigma_m``: the pipeline's per-pixel depth sigma, when it has one."""
     limit = max_range_m(calib, gate, eta)
     z = depth_m
-    keep = np.isfinite(z) & (z >= gate.min_depth_m) & (z <= limit)
+    valid = np.isfinite(z) & (z >= gate.min_depth_m)
+    if gate.min_texture > 0:
+        valid &= local_std(left, 7) >= gate.min_texture
+    keep = valid & (z <= limit)
     if sigma_m is not None and gate.use_pixel_sigma:
         keep &= sigma_gate(z, sigma_m, gate.max_relative_sigma, relative=True)
     if sigma_m is not None and gate.max_sigma is not None:
         keep &= sigma_gate(z, sigma_m, *gate.max_sigma)
-    if gate.min_texture > 0:
-        keep &= local_std(left, 7) >= gate.min_texture
+    if sigma_m is not None and gate.drop_unbounded:
+        with np.errstate(invalid="ignore"):
+            keep &= ~(sigma_m >= z)  # NaN sigma: no verdict
     rows, cols = np.nonzero(keep)
     zs = z[rows, cols].astype(np.float64)
     xyz = backproject(rows, cols, zs, calib)
+    nominal = (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)  # sigma_Z = Z^2 sigma_d / (f B)
     if sigma_m is not None and gate.use_pixel_sigma:
         sigma = sigma_m[rows, cols].astype(np.float64)
+        ray_sigma = sigma_m
     else:
-        sigma = zs * zs * (gate.sigma_d_px / eta) / (calib.fx * calib.baseline_m)
-    return FrameCloud(xyz.astype(np.float32), left[rows, cols].astype(np.uint8), sigma.astype(np.float32), limit)
+        sigma = zs * zs * nominal
+        ray_sigma = z * z * nominal
+    ray_depth = np.where(valid, z, np.nan).astype(np.float32)
+    return FrameCloud(
+        xyz.astype(np.float32),
+        left[rows, cols].astype(np.uint8),
+        sigma.astype(np.float32),
+        limit,
+        ray_depth,
+        np.where(valid, ray_sigma, np.nan).astype(np.float32),
+        (rows, cols),
+    )

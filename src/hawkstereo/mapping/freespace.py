@@ -1,8 +1,10 @@
 """Free space along each frame's rays: a map voxel that other frames see *through* is not a surface.
 
 Per frame (after it is integrated), the map's voxels inside the frame's view (the blocks of the frustum
-up to ``carve_range_m``, found by hash lookup: the cost is the frustum's, not the map's) are projected
-into the frame's depth image; a voxel that lies in front of the depth measured at its pixel by more than
+up to ``carve_range_m``, by default the frame's own reach, found by hash lookup: the cost is the frustum's,
+not the map's) are projected into the frame's depth image of its rays: every valid textured pixel, also
+those too imprecise to place a surface (`FrameCloud.ray_depth_m`: a depth known to metres still says its ray
+ran free until 3 sigmas short of it); a voxel that lies in front of the depth measured at its pixel by more than
 ``margin`` (3 depth sigmas there, at least 2 voxels) was passed through by that frame's ray, and its
 ``free`` count grows. `VoxelMap.points` drops voxels that more frames saw through than saw (floaters:
 wrong matches hanging in the air, moving things).
@@ -43,8 +45,40 @@ def frame_images(xyz_camera: np.ndarray, sigma_m: np.ndarray, intensity: np.ndar
     return depth_images(xyz_camera, [xyz_camera[:, 2], sigma_m, np.asarray(intensity, np.float32)], calib)
 
 
-def frustum_blocks(pose: np.ndarray, calib: StereoCalibration, range_m: float, voxel_m: float) -> np.ndarray:
-    """Block coordinates (int32 Nx3) of the blocks that may overlap the camera's view up to ``range_m``."""
+def cloud_images(cloud, calib: StereoCalibration) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """A frame's (depth, sigma) images of its free-space rays (`FrameCloud.ray_depth_m`: every valid textured
+    pixel) and (depth, grey) images of its points (the TSDF's), from the pixels it came from: no projection.
+    A cloud without them (or of another size) is projected (`frame_images`)."""
+    shape = (calib.height, calib.width)
+    if cloud.pixels is None or cloud.ray_depth_m is None or cloud.ray_depth_m.shape != shape:
+        images = frame_images(cloud.xyz, cloud.sigma_m, cloud.intensity, calib)
+        return images[:2], [images[0], images[2]]
+    rows, cols = cloud.pixels
+    depth, grey = np.full(shape, np.nan, np.float32), np.full(shape, np.nan, np.float32)
+    depth[rows, cols], grey[rows, cols] = cloud.xyz[:, 2], cloud.intensity
+    return [cloud.ray_depth_m, cloud.ray_sigma_m], [depth, grey]
+
+
+def _in_frustum(blocks: np.ndarray, pose: np.ndarray, tx: float, ty: float, range_m: float, b: float) -> np.ndarray:
+    """Which blocks (int Nx3, edge ``b``) reach into the view up to ``range_m``."""
+    cam = ((blocks + 0.5) * b - pose[:3, 3]) @ pose[:3, :3]
+    r = b * np.sqrt(3) / 2  # the block's half-diagonal: keep blocks that reach into the view
+    x, y, z = cam.T
+    zp = np.maximum(z, 0)
+    return (
+        (z > -r)
+        & (z < range_m + r)
+        & (np.abs(x) <= tx * zp + r * np.hypot(1, tx))
+        & (np.abs(y) <= ty * zp + r * np.hypot(1, ty))
+    )
+
+
+def frustum_blocks(
+    pose: np.ndarray, calib: StereoCalibration, range_m: float, voxel_m: float, vmap: VoxelMap | None = None
+) -> np.ndarray:
+    """Block coordinates (int32 Nx3) of the blocks that may overlap the camera's view up to ``range_m``;
+    with ``vmap``, the blocks it holds are tested instead of the frustum's box when they are fewer (a far
+    reach, 74 m on Karlsruhe, spans millions of blocks a small map never fills): the cost is the smaller."""
     b = BLOCK * voxel_m
     tx, ty = (calib.width / 2) / calib.fx, (calib.height / 2) / calib.fy
     corners = np.array(
@@ -52,17 +86,21 @@ def frustum_blocks(pose: np.ndarray, calib: StereoCalibration, range_m: float, v
     )
     world = transform_points(pose, corners)
     lo, hi = np.floor(world.min(axis=0) / b).astype(int) - 1, np.floor(world.max(axis=0) / b).astype(int) + 1
+    if vmap is not None and vmap.blocks < np.prod(hi - lo + 1.0):
+        among = vmap.block_coords()
+        inside = np.all((among >= lo) & (among <= hi), axis=1)
+        inside[inside] = _in_frustum(among[inside], pose, tx, ty, range_m, b)
+        return np.asarray(among, np.int32)[inside]
     # the camera-frame centre of block (i, j, k) is a sum of one term per axis: three small products and
     # broadcast sums, not a transform of every block of the box
     R, t = pose[:3, :3], pose[:3, 3]
     terms = [np.outer((np.arange(lo[i], hi[i] + 1) + 0.5) * b - t[i], R[i]) for i in range(3)]  # rows of R^T
     cam = terms[0][:, None, None] + terms[1][None, :, None] + terms[2][None, None, :]
-    r = b * np.sqrt(3) / 2  # the block's half-diagonal: keep blocks that reach into the view
+    r = b * np.sqrt(3) / 2
     x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
-    inside = (z > -r) & (z < range_m + r)
     zp = np.maximum(z, 0)
-    inside &= np.abs(x) <= tx * zp + r * np.hypot(1, tx)
-    inside &= np.abs(y) <= ty * zp + r * np.hypot(1, ty)
+    inside = (z > -r) & (z < range_m + r)
+    inside &= (np.abs(x) <= tx * zp + r * np.hypot(1, tx)) & (np.abs(y) <= ty * zp + r * np.hypot(1, ty))
     i, j, k = np.nonzero(inside)
     return (np.stack([i, j, k], axis=1) + lo).astype(np.int32)
 
@@ -79,7 +117,7 @@ def carve(
     images: list[np.ndarray] | None = None,
 ) -> int:
     """Count this frame's contradictions of the map's voxels in its view; returns how many it contradicted.
-    ``images``: the frame's `frame_images`, when the caller has them already."""
+    ``images``: the frame's (depth, sigma) images of its rays (`cloud_images`); by default its points'."""
     if len(xyz_camera) == 0 or not vmap.blocks or not calib.width or not calib.height:
         return 0
     reach = carve_range_m  # beyond the frame's own depths too: a voxel hidden behind them is judged
@@ -93,7 +131,7 @@ def carve(
     own = depth.copy()
     depth[~valid] = np.inf
     depth = np.where(valid, cv2.erode(depth, np.ones((3, 3), np.uint8)), np.nan)
-    slots, centres, views = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m))
+    slots, centres, views = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m, vmap))
     if not len(slots):
         return 0
     cam = (centres - pose[:3, 3]) @ pose[:3, :3]  # camera frame, float64

@@ -133,6 +133,10 @@ class VoxelMap:
     def __len__(self) -> int:
         return self._voxels
 
+    def reserve(self, blocks: int) -> None:
+        """Room for ``blocks`` blocks in all, now: a caller that knows the map's extent pays the growth once."""
+        self._hash = grown(self._hash, max(0, int(blocks) - self.blocks), self._make)
+
     @property
     def blocks(self) -> int:
         return int(self._hash.size())
@@ -220,6 +224,12 @@ class VoxelMap:
         buf = self._hash.active_buf_indices().numpy().astype(np.int64)
         blocks = self._hash.key_tensor().numpy()[buf].astype(np.int64)
         return self._voxels_of(buf, blocks, min_frames, carve)
+
+    def block_coords(self) -> np.ndarray:
+        """The coordinates (int64 Nx3) of the blocks the map holds."""
+        return (
+            self._hash.key_tensor().numpy()[self._hash.active_buf_indices().numpy().astype(np.int64)].astype(np.int64)
+        )
 
     def carved(self) -> int:
         """Voxels seen by some frame that more frames saw through (dropped by ``points``)."""

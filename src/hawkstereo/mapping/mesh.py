@@ -52,6 +52,10 @@ class TsdfMesh:
         """Blocks the grid holds before it grows (`_room_for`)."""
         return int(self.grid.hashmap().capacity())
 
+    def reserve(self, blocks: int) -> None:
+        """Room for ``blocks`` blocks in all, now (`fusion.VoxelMap.reserve`)."""
+        self._room_for(max(0, int(blocks) - int(self.grid.hashmap().size())))
+
     def _room_for(self, blocks: int) -> None:
         """Grow the grid ourselves before Open3D would (`fusion.grown`: its own rehash stalled the bench for
         18-133 s at 0.2-0.5 M blocks)."""
