@@ -4,7 +4,9 @@
 - the occupancy grid of that pass against the grid of its exact depth, and its trunks' cells;
 - the shared recordings (EuRoC, Karlsruhe; truth/INS poses, default preset, ``--trunks``): how far the map
   reaches from the camera path (floaters), voxels carved by free space, the grid's cells, the trunks (or why
-  none), the fusion time per frame.
+  none), the fusion time per frame;
+- EuRoC's floaters (`floaters`): its frames matched once, fused under the free-space rules before issue 18's
+  cure and with each part of it, the points beyond 10 m of the camera path and the surface points each costs.
 """
 
 from __future__ import annotations
@@ -105,6 +107,66 @@ REAL_KEYS = (
 )
 
 
+# (name, MapConfig.carve_range_m (None: the frame's reach), CloudGate.imprecise_rays, CloudGate.drop_unbounded)
+FLOATER_RULES = (
+    ("before: rays of the points, carved to 8 m", 8.0, False, False),
+    ("rays of the points, carved to each frame's reach", None, False, False),
+    ("rays of every valid textured depth, to the reach", None, True, False),
+    ("+ no surface where sigma_Z >= Z (the default)", None, True, True),
+)
+FLOATER_KEYS = ("rules", "points", "points_beyond_10m", "to_path_max_m", "voxels_carved", "points_lost")
+
+
+def floaters(path: Path, log=print) -> list[dict]:
+    """EuRoC's frames matched once (`build_map`'s pipeline and poses), then fused under each of `FLOATER_RULES`
+    as `build_map` fuses them (integrate, free space, the two-frame rule, outlier removal): the map points,
+    those more than 10 m from the camera path, and the surface points each rule costs against the first."""
+    from dataclasses import replace
+
+    from scipy.spatial import cKDTree
+
+    from hawkstereo.mapping.build import MapConfig
+    from hawkstereo.mapping.clouds import frame_cloud
+    from hawkstereo.mapping.freespace import carve, cloud_images
+    from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
+    from hawkstereo.pipeline import run_pipeline
+    from hawkstereo.sequences import open_sequence
+    from hawkstereo.transforms import transform_points
+
+    seq, config = open_sequence(path), MapConfig(poses="gt")
+    frames = []
+    for k in np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2))):
+        left, right = seq.read(int(k))
+        # build_map's worker's call (`build._process`), its depth kept for every rule
+        r = run_pipeline(left, right, seq.calib, **config.pipeline.pipeline_kwargs(check_rectification=False))
+        frames.append((seq.truth_poses[k], left, r.depth_m, r.depth_sigma_m, r.disparity_fine.eta, r.calib))
+    path_xyz = np.array([f[0][:3, 3] for f in frames])
+    rows = []
+    for name, carve_range, imprecise, unbounded in FLOATER_RULES:
+        gate = replace(config.cloud_gate(), imprecise_rays=imprecise, drop_unbounded=unbounded)
+        vmap = VoxelMap(config.voxel_m)
+        for pose, left, depth, sigma, eta, calib in frames:
+            cloud = frame_cloud(depth, calib, left, gate, eta, sigma_m=sigma)
+            vmap.integrate(transform_points(pose, cloud.xyz), cloud.intensity, cloud.sigma_m, pose[:3, 3])
+            reach = cloud.max_range_m if carve_range is None else carve_range
+            carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, reach, images=cloud_images(cloud, calib)[0])
+        xyz = vmap.points(min(config.min_frames, len(frames)))[0]
+        xyz = xyz[remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)]
+        reach_m, _ = cKDTree(path_xyz).query(xyz)
+        rows.append(
+            {
+                "rules": name,
+                "points": int(len(xyz)),
+                "points_beyond_10m": int((reach_m > 10).sum()),
+                "to_path_max_m": float(reach_m.max()),
+                "voxels_carved": vmap.carved(),
+            }
+        )
+        rows[-1]["points_lost"] = rows[0]["points"] - rows[-1]["points"]
+        log(f"floaters: {rows[-1]}")
+    return rows
+
+
 def run_nav(data_root: Path, log=print) -> dict:
     from hawkstereo.bench.fuse_cost import engine_accuracy
 
@@ -116,6 +178,8 @@ def run_nav(data_root: Path, log=print) -> dict:
             log(f"{title}: {payload['real'][-1]}")
         else:
             log(f"skipped {title}: {Path(data_root) / folder} is absent")
+    euroc = Path(data_root) / REAL[0][1]
+    payload["floaters"] = floaters(euroc, log) if euroc.is_dir() else []
     return payload
 
 
@@ -151,6 +215,12 @@ def nav_markdown(payload: dict, command: str) -> str:
         for row in payload["real"]:
             if row["trunk_error"]:
                 md.append(f"- {row['sequence']}: {row['trunk_error']}")
+    if payload.get("floaters"):
+        md += [
+            "\n## EuRoC's floaters: free space, rule by rule (the same frames, matched once, fused as `build_map` "
+            "fuses them; `points_lost`: surface points against the first row)\n",
+            markdown_table(payload["floaters"], list(FLOATER_KEYS), digits=2),
+        ]
     return "\n".join(md) + "\n"
 
 

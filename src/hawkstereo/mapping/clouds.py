@@ -40,6 +40,9 @@ class CloudGate:
     # a pixel whose own depth sigma (the pipeline's, where it gives one) is at least its depth: its disparity
     # is within one sigma of zero, so the depth could be anything from about half to infinity: no surface
     drop_unbounded: bool = True
+    imprecise_rays: bool = (
+        True  # free space from every valid textured depth (`FrameCloud.ray_depth_m`); off: the points'
+    )
 
 
 @dataclass(frozen=True)
@@ -97,13 +100,10 @@ def frame_cloud(
     else:
         sigma = zs * zs * nominal
         ray_sigma = z * z * nominal
-    ray_depth = np.where(valid, z, np.nan).astype(np.float32)
+    if gate.imprecise_rays:
+        rays = [np.where(valid, z, np.nan).astype(np.float32), np.where(valid, ray_sigma, np.nan).astype(np.float32)]
+    else:  # the rays of the points only (`freespace.cloud_images` projects them)
+        rays = [None, None]
     return FrameCloud(
-        xyz.astype(np.float32),
-        left[rows, cols].astype(np.uint8),
-        sigma.astype(np.float32),
-        limit,
-        ray_depth,
-        np.where(valid, ray_sigma, np.nan).astype(np.float32),
-        (rows, cols),
+        xyz.astype(np.float32), left[rows, cols].astype(np.uint8), sigma.astype(np.float32), limit, *rays, (rows, cols)
     )
