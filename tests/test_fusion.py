@@ -192,3 +192,84 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     nav = json.loads((docs / "map_nav.json").read_text())
     text = (docs / "map_nav.md").read_text()
     assert nav_markdown(nav, text.split("`")[1]) == text
+
+
+def test_a_map_that_grows_holds_what_a_large_one_holds():
+    """`fusion.grown` copies the hash map when it fills (Open3D's own rehash stalled for seconds): a map that
+    starts with room for 4 blocks and grows ends exactly as one that never grew, voxel for voxel."""
+    calib = camera(160, 100, 110.0)
+    small, large = VoxelMap(0.05, capacity_blocks=4), VoxelMap(0.05)
+    for k in range(4):
+        pose = looking((0.3 * k, 0.0, 1.0), 90.0)
+        cam = _wall_frame(calib, pose, 3.0 + 0.2 * k, floater=(1.5, 6))
+        for vmap in (small, large):
+            vmap.integrate(transform_points(pose, cam), np.arange(len(cam)) % 256, np.full(len(cam), 0.02), pose[:3, 3])
+            carve(vmap, pose, cam, np.full(len(cam), 0.02), calib)
+    assert small.nbytes < large.nbytes or small.blocks > 4  # it grew
+    for carved in (True, False):
+        a, b = small.points(1, carve=carved), large.points(1, carve=carved)
+        order_a, order_b = np.lexsort(a[0].T), np.lexsort(b[0].T)
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x[order_a], y[order_b])
+    assert len(small) == len(large) and small.carved() == large.carved()
+
+
+def test_the_frustum_among_the_maps_blocks_is_the_boxes_frustum_the_map_holds():
+    """With few blocks in the map (a far reach) the frustum test runs on the map's blocks instead of the
+    frustum's box: the same blocks, exactly."""
+    calib = camera(160, 100, 110.0)
+    vmap = VoxelMap(0.05)
+    pose = looking((0.0, 0.0, 1.0), 90.0, 10.0)
+    cam = _wall_frame(calib, looking((0.0, 0.0, 1.0), 60.0), 3.0)  # a wall partly outside the view
+    vmap.integrate(transform_points(looking((0.0, 0.0, 1.0), 60.0), cam), np.zeros(len(cam)))
+    box = {tuple(b) for b in frustum_blocks(pose, calib, 20.0, 0.05)}
+    held = {tuple(b) for b in vmap.block_coords()}
+    among = frustum_blocks(pose, calib, 20.0, 0.05, vmap)
+    assert len(held) < len(box)  # the map's blocks are the smaller set: that path ran
+    assert {tuple(b) for b in among} == box & held and 0 < len(among) < len(held)
+
+
+def test_a_pixel_whose_own_sigma_reaches_its_depth_places_no_surface():
+    """sigma_Z >= Z: the disparity is within one sigma of zero, so the depth could be anything from about half
+    to infinity. Such pixels leave the cloud (a NaN sigma gives no verdict); their rays stay for free space."""
+    from hawkstereo.mapping.clouds import CloudGate, frame_cloud
+
+    calib = camera(5, 1, 110.0)
+    depth = np.full((1, 5), 1.0, np.float32)
+    sigma = np.array([[0.5, 0.999, 1.0, 2.0, np.nan]], np.float32)
+    left = np.zeros((1, 5), np.uint8)
+    cloud = frame_cloud(depth, calib, left, CloudGate(min_texture=0), sigma_m=sigma)
+    np.testing.assert_array_equal(cloud.pixels[1], [0, 1, 4])
+    np.testing.assert_array_equal(cloud.ray_depth_m, depth)  # every valid pixel is a ray
+    kept = frame_cloud(depth, calib, left, CloudGate(min_texture=0, drop_unbounded=False), sigma_m=sigma)
+    assert len(kept) == 5
+
+
+def test_rays_too_imprecise_for_a_surface_carve_a_floater_in_front_of_them():
+    """A still camera looks at a wall at 4 m, beyond its precision reach (0.05 f B / sigma_d = 1.65 m): the wall
+    is never a surface. Two frames also see a patch at 1 m (a wrong match). Three later frames see only the
+    wall: their rays (every valid depth) pass through the patch and carve it, exactly; with the rays of the
+    points alone nothing passes through it and it stays."""
+    from dataclasses import replace
+
+    from hawkstereo.mapping.clouds import CloudGate, frame_cloud
+    from hawkstereo.mapping.freespace import cloud_images
+
+    calib = camera(160, 100, 110.0)
+    pose = looking((0.0, 0.0, 1.0), 90.0)
+    left = np.zeros((calib.height, calib.width), np.uint8)
+    patch = np.zeros((calib.height, calib.width), bool)
+    patch[45:56, 75:86] = True
+    results = []
+    for gate in (CloudGate(min_texture=0), replace(CloudGate(min_texture=0), imprecise_rays=False)):
+        vmap = VoxelMap(0.05)
+        for k in range(5):
+            depth = np.where(patch & (k < 2), 1.0, 4.0).astype(np.float32)
+            cloud = frame_cloud(depth, calib, left, gate)
+            assert cloud.max_range_m == pytest.approx(1.65) and np.all(cloud.xyz[:, 2] == 1.0)
+            vmap.integrate(transform_points(pose, cloud.xyz), cloud.intensity, cloud.sigma_m, pose[:3, 3])
+            carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, cloud.max_range_m, images=cloud_images(cloud, calib)[0])
+        results.append((len(vmap.points(2, carve=False)[0]), vmap.carved(), len(vmap.points(2)[0])))
+    (seen, carved, kept), (seen_points, carved_points, kept_points) = results
+    assert seen > 0 and carved == seen and kept == 0  # 3 frames saw through each voxel, 2 saw it
+    assert seen_points == seen and carved_points == 0 and kept_points == seen

@@ -123,3 +123,23 @@ def test_euroc_map_writes_the_grid(tmp_path):
     assert 0 < occ["rig_height_m"] < 4  # the camera above the lowest surface it sees, within the room's height
     for name in ("map.pgm", "map.yaml", "map_height.png", "map_height.json"):
         assert name in summary["files"] and (out / name).is_file()
+
+
+def test_a_cell_crossed_again_keeps_its_lowest_crossing():
+    """A second frame's rays over cells the first crossed lower their heights in place (Open3D's activate
+    returns no buffer index for a key already held: the heights once went to buffer 0)."""
+    import numpy as np
+
+    from hawkstereo.mapping.occupancy import FreeRays
+
+    ends = np.array([[2.0, y, 0.0] for y in np.linspace(-0.5, 0.5, 11)])
+    both, frames = FreeRays(0.1), []
+    for camera_xyz in ((0.0, 0.0, 1.0), (0.0, 0.0, 0.5)):
+        both.add(np.array(camera_xyz), ends)
+        alone = FreeRays(0.1)
+        alone.add(np.array(camera_xyz), ends)
+        frames.append(dict(zip(map(tuple, alone.cells()[0]), alone.cells()[1])))
+    cells, low = both.cells()
+    assert len(set(frames[0]) & set(frames[1])) > 10  # the second frame crosses cells the first did
+    expected = [min(frames[0].get(tuple(c), np.inf), frames[1].get(tuple(c), np.inf)) for c in cells]
+    np.testing.assert_array_equal(low, np.array(expected, np.float32))

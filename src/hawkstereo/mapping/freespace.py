@@ -118,8 +118,8 @@ def carve(
 ) -> int:
     """Count this frame's contradictions of the map's voxels in its view; returns how many it contradicted.
     ``images``: the frame's (depth, sigma) images of its rays (`cloud_images`); by default its points'."""
-    if len(xyz_camera) == 0 or not vmap.blocks or not calib.width or not calib.height:
-        return 0
+    if not vmap.blocks or not calib.width or not calib.height or (images is None and len(xyz_camera) == 0):
+        return 0  # a frame with no points of its own may still have rays (every valid depth): they carve
     reach = carve_range_m  # beyond the frame's own depths too: a voxel hidden behind them is judged
     import cv2
 

@@ -177,6 +177,7 @@ class VoxelMap:
         """Add one frame's world-frame points (each frame counts once per voxel); ``camera_world``, the camera's
         position, joins the mean viewpoint of the voxels it saw (free space uses it: `freespace.carve`)."""
         if len(points_world) == 0:
+            self.frames += 1  # a frame with no points still counts: the voxels of those before are not its own
             return
         pts = np.asarray(points_world, np.float64)
         w = np.ones(len(pts)) if sigma_m is None else 1.0 / np.maximum(np.asarray(sigma_m, np.float64), 1e-3) ** 2
