@@ -401,3 +401,23 @@ def test_a_corrupt_frame_is_skipped_and_the_map_still_written(tmp_path):
     assert summary["frames_used"] == 4
     assert summary["frames_skipped"][0]["frame"] == 2 and "0002.png" in summary["frames_skipped"][0]["file"]
     assert (out / "map.ply").is_file()
+
+
+@pytest.mark.slow
+def test_map_on_two_dask_workers_is_the_in_process_map(tmp_path):
+    """The depth on a Dask LocalCluster, the fusion here in frame order: the same map, voxel for voxel, and a
+    frame that fails on a worker is skipped and reported as it is in-process."""
+    pytest.importorskip("distributed")
+    from hawkstereo.mapping.build import MapConfig, build_map
+
+    plane_sequence(tmp_path / "seq", frames=5)
+    (tmp_path / "seq" / "left" / "0003.png").write_bytes(b"not a png")
+    seq = open_sequence(tmp_path / "seq")
+    local = build_map(seq, MapConfig(mesh=False))
+    dask = build_map(seq, MapConfig(mesh=False, scheduler="processes", workers=2))
+    assert "2 worker processes" in dask.stats["depth_computed"] and local.stats["depth_computed"].startswith("local")
+    order = lambda r: np.lexsort(r.xyz.T)  # noqa: E731 - the hash map lists its voxels in no fixed order
+    np.testing.assert_array_equal(dask.xyz[order(dask)], local.xyz[order(local)])
+    np.testing.assert_array_equal(dask.n_frames[order(dask)], local.n_frames[order(local)])
+    assert [s["frame"] for s in dask.skipped] == [s["frame"] for s in local.skipped] == [3]
+    assert "0003.png" in dask.skipped[0]["reason"] or "0003.png" in dask.skipped[0]["file"]

@@ -23,8 +23,16 @@ from pathlib import Path
 
 import click
 
+from hawkstereo.cluster import close_client, open_client, worker_threads
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.options import PositiveFloat, frames_option, outputs_option, pipeline_options, progress_option
+from hawkstereo.options import (
+    PositiveFloat,
+    frames_option,
+    outputs_option,
+    pipeline_options,
+    progress_option,
+    scheduler_options,
+)
 from hawkstereo.settings import PipelineSettings, run_record
 
 MANIFEST = "manifest.jsonl"
@@ -205,43 +213,6 @@ class _Journal:
         self.handle.close()
 
 
-def _executor(scheduler: str, workers: int | None):
-    """(a Dask Client or None for in-process, a description for the summary)."""
-    if scheduler == "local":
-        return None, "local (this process)"
-    try:
-        from distributed import Client, LocalCluster
-    except ImportError:
-        raise HawkStereoError(f"--scheduler {scheduler} needs Dask: pip install 'hawkstereo[dask]'") from None
-    if scheduler == "processes":
-        import logging
-
-        import dask
-
-        n = workers or os.cpu_count() or 1
-        threads = max(1, (os.cpu_count() or 1) // n)
-        # Dask's sampling profiler walks the worker's stack every 10 ms: CPU the frames need, so off.
-        # Its nanny also sets MALLOC_TRIM_THRESHOLD_, which turns off glibc's adaptive mmap threshold:
-        # every image-sized array becomes a fresh mmap, page faults and all. Keep only the thread caps.
-        environ = {k: threads for k in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
-        with dask.config.set(
-            {"distributed.worker.profile.enabled": False, "distributed.nanny.pre-spawn-environ": environ}
-        ):
-            # one thread per worker: the stages hold the GIL for much of their time, processes scale
-            cluster = LocalCluster(
-                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None, silence_logs=logging.ERROR
-            )
-        return Client(cluster), f"dask LocalCluster, {n} worker processes"
-    if scheduler.startswith("dask://"):
-        address = "tcp://" + scheduler[len("dask://") :]
-        try:
-            client = Client(address, timeout=10)
-        except (OSError, TimeoutError) as exc:
-            raise HawkStereoError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
-        return client, f"dask cluster at {address}, {len(client.scheduler_info().get('workers', {}))} workers"
-    raise HawkStereoError(f"--scheduler '{scheduler}': expected local, processes or dask://HOST:PORT")
-
-
 def run_batch(
     source,
     out_dir,
@@ -277,14 +248,12 @@ def run_batch(
     claim_batch_folder(out_dir, source)  # absent, empty or this source's batch: else one line (issue 20)
     previous = read_manifest(out_dir)
     setup = time.perf_counter()
-    client, how = _executor(scheduler, workers)
+    client, how = open_client(scheduler, workers)
     job = {"settings": settings, "record": record, "hash": settings_hash(record), "run_id": run_id, "outputs": outputs}
     journal, records = _Journal(out_dir), {}
     try:
         if client is not None:  # every worker opens the recording and loads the stages once, now
-            local_workers = len(client.scheduler_info().get("workers", {})) if scheduler == "processes" else 0
-            threads = max(1, (os.cpu_count() or 1) // local_workers) if local_workers else None
-            client.run(_prepare_worker, source, options, job, threads)
+            client.run(_prepare_worker, source, options, job, worker_threads(client, scheduler))
         start = time.perf_counter()
         setup = start - setup
         with _progress(progress, len(indices)) as advance:
@@ -297,11 +266,7 @@ def run_batch(
                 advance(record["status"])
     finally:
         journal.close()
-        if client is not None:
-            cluster = getattr(client, "cluster", None)
-            client.close()
-            if cluster is not None and scheduler == "processes":
-                cluster.close()
+        close_client(client, scheduler)
     wall = time.perf_counter() - start
     summary = _summary(seq, source, out_dir, job, options, records, wall, how, __version__)
     summary["startup_s"] = round(setup, 3)
@@ -327,24 +292,12 @@ def _dask_results(client, args):
 
 
 def _prepare_worker(source: str, options: dict, job: dict, cv_threads: int | None = None):
-    """Open the recording and load the stages' code and models before the first frame, so the
-    frames are not slowed by start-up."""
-    import cv2
-
+    """Open the recording and load the stages before the first frame, so the frames are not slowed by start-up."""
     from hawkstereo import outputs  # noqa: F401 - the writers' code, before the first frame
-    from hawkstereo.enhance import ENHANCERS
-    from hawkstereo.stereo import MATCHERS
-    from hawkstereo.upscale import UPSCALERS
+    from hawkstereo.pipeline import warm_stages
 
-    if cv_threads:  # the machine's cores shared out among its worker processes, not each taking all
-        cv2.setNumThreads(cv_threads)
     _worker_sequence(source, options, job["run_id"])
-    stages = job["settings"].stages
-    for registry, name in ((ENHANCERS, "enhance"), (UPSCALERS, "upscale"), (MATCHERS, "matcher")):
-        try:
-            registry.get(stages[name])
-        except Exception:  # noqa: BLE001 - a bad name is reported per frame, with the frame
-            pass
+    warm_stages(job["settings"], cv_threads)
 
 
 class _progress:
@@ -442,10 +395,7 @@ def _write_summary(out_dir: Path, summary: dict) -> None:
 @click.option("--tolerance-ms", type=PositiveFloat(), default=None, help="bags: pairing tolerance of the stamps [5 ms]")
 @frames_option
 @outputs_option
-@click.option("--scheduler", default="local", show_default=True, help="local | processes | dask://HOST:PORT")
-@click.option(
-    "--workers", type=click.IntRange(min=1), default=None, help="worker processes for --scheduler processes [cores]"
-)
+@scheduler_options
 @progress_option
 def batch_command(
     source,

@@ -196,6 +196,14 @@ outputs_option = _parsed_option(
 progress_option = click.option("--no-progress", is_flag=True, help="no progress bar (for logs and scripts)")
 
 
+def scheduler_options(command):
+    """``--scheduler`` and ``--workers``: where the frames' depth is computed (cluster.py; batch and map)."""
+    from hawkstereo.cluster import SCHEDULERS
+
+    workers = count_option("--workers", None, "worker processes for --scheduler processes [cores]")
+    return click.option("--scheduler", default="local", show_default=True, help=SCHEDULERS)(workers(command))
+
+
 def cache_option(help: str):
     """``--cache``: where renders, textures and meshes are kept between runs (.hawkstereo_cache)."""
     from pathlib import Path
@@ -212,6 +220,11 @@ def folder_option(name: str, dest: str, help: str, required: bool = False):
 
     kind = click.Path(file_okay=False, path_type=Path)
     return click.option(name, dest, type=kind, required=required, default=None, help=help)
+
+
+def count_option(name: str, default: int | None, help: str):
+    """A whole number >= 1 (a count: frames, bounces, workers), its default shown in --help."""
+    return click.option(name, type=click.IntRange(min=1), default=default, show_default=default is not None, help=help)
 
 
 def positive_option(name: str, dest: str, default: float, help: str):

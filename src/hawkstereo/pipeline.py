@@ -436,3 +436,16 @@ def _foveated_match(
     out[use] = weight[use] * deep_native[use] + (1 - weight[use]) * coarse[use]
     source = np.where(use & (weight >= 0.5), 1, 0).astype(np.int8)
     return fine, Disparity(out.astype(np.float32), 1.0), source, extra
+
+
+def warm_stages(settings: PipelineSettings, cv_threads: int | None = None) -> None:
+    """Load the stages' code and models before the first frame (a worker of `batch` or `map`), so the frames
+    are not slowed by start-up; ``cv_threads``: OpenCV's share of the cores when processes share a machine."""
+    if cv_threads:
+        cv2.setNumThreads(cv_threads)
+    stages = settings.stages
+    for registry, name in ((ENHANCERS, "enhance"), (UPSCALERS, "upscale"), (MATCHERS, "matcher")):
+        try:
+            registry.get(stages[name])
+        except Exception:  # noqa: BLE001 - a bad name is reported per frame, with the frame
+            pass

@@ -413,7 +413,8 @@ def run_bench(
     help="only the per-frame fusion cost curve up to this many voxels (e.g. 1e7): map_fuse_cost.json/.md/.png",
 )
 @click.option("--nav", is_flag=True, help="only the engines, occupancy and real-recording checks: map_nav.json/.md")
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav):
+@click.option("--dask", is_flag=True, help="only the map's depth in-process and on 1 and 2 Dask workers: map_dask.json")
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav, dask):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
     if nav:
         from hawkstereo.bench.map_nav import run_nav, write_nav
@@ -421,6 +422,13 @@ def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_
         payload = run_nav(data_root, log=lambda m: click.echo(m, err=True))
         write_nav(out_dir, payload, f"hawkstereo bench map --nav --data {data_root} --out {out_dir}")
         click.echo(f"wrote {out_dir}/map_nav.json and .md")
+        return
+    if dask:
+        from hawkstereo.bench.map_dask import run_dask, write_dask
+
+        payload = run_dask(data_root, log=lambda m: click.echo(m, err=True))
+        write_dask(out_dir, payload, f"hawkstereo bench map --dask --data {data_root} --out {out_dir}")
+        click.echo(f"wrote {out_dir}/map_dask.json and .md")
         return
     if fuse_cost_voxels:
         from hawkstereo.bench.fuse_cost import run_fuse_cost, write_fuse_cost

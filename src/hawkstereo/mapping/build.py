@@ -40,6 +40,10 @@ class MapConfig:
     carve_range_m: float = 8.0  # free space: rays carve the map's voxels up to this range (0 = off; freespace.py)
     occupancy_cell_m: float = 0.1  # cells of the 2D occupancy grid (map.pgm; occupancy.py)
     mesh: bool = True  # a TSDF of the frames' depth, meshed into map_mesh.ply (mesh.py)
+    # where the frames' depth is computed (cluster.py): this process, Dask worker processes, or a Dask cluster;
+    # the fusion stays here, in frame order, so the map is the same wherever the depth came from
+    scheduler: str = "local"
+    workers: int | None = None  # worker processes for scheduler "processes" [cores]
 
     def cloud_gate(self) -> CloudGate:
         """The gate with the pipeline settings' depth limits (--min-depth, --max-depth, --max-sigma) on it."""
@@ -257,18 +261,11 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     frames, skipped = [], []
     last = before = None
     first_cloud = None
-    with ThreadPoolExecutor(max_workers=1) as pool:
-        pending = {}
-
-        def submit(pos):
-            if pos < len(indices) and pos not in pending:
-                pending[pos] = pool.submit(_process, seq, indices[pos], config, gate)
-
-        submit(0)
-        for pos, k in enumerate(indices):
-            submit(pos + 1)  # the next frame matches while this one is fused
+    with _matched_frames(seq, indices, config, gate) as matched:
+        where = matched.how
+        for k, outcome in zip(indices, matched):
             try:
-                cloud, info = pending.pop(pos).result()
+                cloud, info = outcome.result()
             except Exception as exc:  # noqa: BLE001 - one bad frame (unreadable, a matcher error) must not lose the map
                 reason = str(exc) if isinstance(exc, HawkStereoError) else f"{type(exc).__name__}: {exc}"
                 skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": reason})
@@ -326,12 +323,55 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         "rectification_warnings": rectification,
         "pose_warnings": [{"check": "poses", "message": m} for m in pose_warnings],
         "time_s": time.perf_counter() - t0,
+        "depth_computed": where,  # this process, or which Dask cluster
     }
     if odometry is not None:
         stats["odometry"] = odometry
     return MapResult(
         xyz[keep], intensity[keep], seen[keep], used, source, frames, skipped, stats, first_cloud, rays, tsdf
     )
+
+
+class _matched_frames:
+    """The frames' (cloud, info), in order, as futures: matched one frame ahead in a worker thread (OpenCV and
+    onnxruntime release the GIL), or on a Dask cluster (``config.scheduler``) a few frames per worker ahead,
+    so the client fuses in order while the cluster matches. A context manager: it closes what it opened."""
+
+    def __init__(self, seq: StereoSequence, indices: list[int], config: MapConfig, gate: CloudGate):
+        from hawkstereo.cluster import open_client
+
+        self.seq, self.indices, self.config, self.gate = seq, indices, config, gate
+        self.client, self.how = open_client(config.scheduler, config.workers)
+
+    def __enter__(self):
+        if self.client is None:
+            self.pool = ThreadPoolExecutor(max_workers=1)
+            self.submit, self.ahead = (lambda k: self.pool.submit(_process, self.seq, k, self.config, self.gate)), 1
+            return self
+        from hawkstereo.cluster import worker_threads
+        from hawkstereo.pipeline import warm_stages
+
+        self.client.run(warm_stages, self.config.pipeline, worker_threads(self.client, self.config.scheduler))
+        # the recording (paths, small tables) travels to each worker once, not with every frame
+        remote = self.client.scatter(self.seq, broadcast=True)
+        self.ahead = 2 * max(1, len(self.client.scheduler_info().get("workers", {})))
+        self.submit = lambda k: self.client.submit(_process, remote, k, self.config, self.gate, pure=False)
+        return self
+
+    def __iter__(self):
+        pending = {}
+        for pos in range(len(self.indices)):
+            for ahead in range(pos, min(pos + self.ahead + 1, len(self.indices))):
+                if ahead not in pending:
+                    pending[ahead] = self.submit(self.indices[ahead])
+            yield pending.pop(pos)
+
+    def __exit__(self, *exc):
+        from hawkstereo.cluster import close_client
+
+        if self.client is None:
+            self.pool.shutdown(cancel_futures=True)
+        close_client(self.client, self.config.scheduler)
 
 
 def _tick(progress):

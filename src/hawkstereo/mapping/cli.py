@@ -7,7 +7,15 @@ from pathlib import Path
 import click
 
 from hawkstereo.mapping.fusion import VOXEL_RANGE_M, check_voxel
-from hawkstereo.options import folder_option, frames_option, pipeline_options, positive_option, progress_option
+from hawkstereo.options import (
+    count_option,
+    folder_option,
+    frames_option,
+    pipeline_options,
+    positive_option,
+    progress_option,
+    scheduler_options,
+)
 
 
 @click.command("map")
@@ -30,13 +38,7 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     callback=lambda ctx, param, value: check_voxel(value, "--voxel"),  # the allowed range, before any frame
     help=f"voxel size of the map (m), {VOXEL_RANGE_M[0]:g} .. {VOXEL_RANGE_M[1]:g}",
 )
-@click.option(
-    "--min-frames",
-    type=click.IntRange(min=1),
-    default=2,
-    show_default=True,
-    help="a voxel enters the map when at least this many frames saw it",
-)
+@count_option("--min-frames", 2, "a voxel enters the map when at least this many frames saw it")
 @positive_option(
     "--max-relative-sigma", "max_relative_sigma", 0.05, "keep points whose depth std is at most this fraction"
 )
@@ -67,6 +69,7 @@ from hawkstereo.options import folder_option, frames_option, pipeline_options, p
     default=None,
     help="also write a Rerun recording (.rrd)",
 )
+@scheduler_options
 @progress_option
 def map_command(
     sequence, out_dir, max_relative_sigma, sigma_d_px, pixel_sigma, trunks, rerun_path, no_progress, **map_options

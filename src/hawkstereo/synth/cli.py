@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from hawkstereo.options import cache_option, folder_option, progress_option
+from hawkstereo.options import cache_option, count_option, folder_option, progress_option
 
 LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 
@@ -24,12 +24,8 @@ LIGHTING_CHOICES = click.Choice(["dusk", "noon", "mixed"])
 @click.option(
     "--spp", type=int, default=9, show_default=True, help="samples per pixel at 1280x800 (rounded up to a square)"
 )
-@click.option(
-    "--max-bounces",
-    type=click.IntRange(min=1),
-    default=3,
-    show_default=True,
-    help="longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)",
+@count_option(
+    "--max-bounces", 3, "longest light path, Mitsuba's max_depth (2 = direct light only, 3 = one indirect bounce)"
 )
 @cache_option("textures and meshes cache")
 @progress_option
