@@ -123,3 +123,19 @@ def test_euroc_map_writes_the_grid(tmp_path):
     assert 0 < occ["rig_height_m"] < 4  # the camera above the lowest surface it sees, within the room's height
     for name in ("map.pgm", "map.yaml", "map_height.png", "map_height.json"):
         assert name in summary["files"] and (out / name).is_file()
+
+
+def test_the_ground_is_the_centre_of_a_noisy_ground_layer_not_its_low_tail():
+    """Stereo depth noise spreads the ground into a layer; the ground is its centre. The 5th percentile used
+    before sat 1.6 sigma low (here 10 cm), which lifted the ground's own noise into the trunk and obstacle bands."""
+    from hawkstereo.mapping.occupancy import LocalGround
+
+    rng = np.random.default_rng(3)
+    xy = rng.uniform(0, 6, (60_000, 2))
+    ground = np.c_[xy, 0.3 + 0.05 * xy[:, 0] + rng.normal(0, 0.06, len(xy))]  # a 5 % slope, 6 cm noise
+    post = np.c_[np.full((3000, 2), 2.5) + rng.normal(0, 0.05, (3000, 2)), rng.uniform(0.3, 2.0, 3000)]
+    g = LocalGround(np.concatenate([ground, post]))
+    probe = rng.uniform(0.5, 5.5, (200, 2))
+    err = g.at(probe) - (0.3 + 0.05 * probe[:, 0])
+    # within the slope across a 1 m tile (+-2.5 cm) and the mode's scatter; the old estimate: -0.1 m
+    assert abs(np.median(err)) < 0.01 and np.abs(err).max() < 0.05

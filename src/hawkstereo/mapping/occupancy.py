@@ -105,8 +105,18 @@ class OccupancyGrid:
         }
 
 
+# The ground layer's centre, not its low tail: each tile's heights from its 5th percentile up to GROUND_LAYER_M,
+# binned at GROUND_BIN_M and smoothed over about the depth noise; the densest bin is the ground. The 5th
+# percentile alone sits about 1.6 sigma of the depth noise below the ground (12 cm on the rendered 1 m passes),
+# which lifted the ground's own noise into the trunk and obstacle bands.
+GROUND_LAYER_M = 0.5
+GROUND_BIN_M = 0.01
+_GROUND_SMOOTH = np.array([1.0, 2.0, 3.0, 4.0, 3.0, 2.0, 1.0])  # about +-3 cm at 1 cm bins
+
+
 def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Ground height per tile: 5th percentile of z, 3x3 median of the tiles, holes from the nearest tile."""
+    """Ground height per tile: the densest height of the tile's lowest layer (above), 3x3 median of the tiles,
+    holes from the nearest tile."""
     from scipy import ndimage
 
     t = np.floor(xyz[:, :2] / tile_m).astype(np.int64) - lo
@@ -115,8 +125,18 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
     flat_sorted, z_sorted = flat[order], xyz[order, 2]
     starts = np.flatnonzero(np.r_[True, flat_sorted[1:] != flat_sorted[:-1]])
     ends = np.r_[starts[1:], len(flat_sorted)]
-    ground = np.full(shape[0] * shape[1], np.nan)
-    ground[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
+    low = np.full(shape[0] * shape[1], np.nan)
+    low[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
+    nbins = int(round(GROUND_LAYER_M / GROUND_BIN_M))
+    rel = (xyz[:, 2] - low[flat]) / GROUND_BIN_M
+    layer = (rel >= 0) & (rel < nbins)
+    hist = np.bincount(flat[layer] * nbins + rel[layer].astype(np.int64), minlength=low.size * nbins)
+    hist = ndimage.convolve1d(hist.reshape(low.size, nbins).astype(np.float64), _GROUND_SMOOTH, axis=1, mode="constant")
+    peak = low + (np.argmax(hist, axis=1) + 0.5) * GROUND_BIN_M
+    # the mean of the heights under the smoothing window at the peak: exact on an exact ground, not a bin centre
+    near = np.abs(xyz[:, 2] - peak[flat]) <= GROUND_BIN_M * len(_GROUND_SMOOTH) / 2
+    count = np.bincount(flat[near], minlength=low.size)
+    ground = np.where(count > 0, np.bincount(flat[near], xyz[near, 2], low.size) / np.maximum(count, 1), low)
     ground = ground.reshape(shape)
     filled = np.where(np.isfinite(ground), ground, np.nanmedian(ground))
     med = ndimage.generic_filter(filled, np.median, size=3, mode="nearest")
