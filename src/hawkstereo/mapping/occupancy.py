@@ -4,9 +4,9 @@ Free space comes from the frames' rays: per frame (`FreeRays.add`, one hash upda
 cross: flat in the map's size) each cell keeps the lowest height a ray crossed it at. At the end
 (`occupancy_grid`), per cell of ``cell_m``:
 
-- the local ground is the 5th height percentile of the map's points in each ``ground_tile_m`` tile,
-  median-filtered over the 3x3 tiles around it (a crown's underside in one tile does not lift it) and
-  filled from the nearest tile where a tile saw no ground;
+- the local ground is the centre of the ground layer of the map's points in each ``ground_tile_m`` tile
+  (`_tile_ground`), capped by the median of the 3x3 tiles around it (a crown's underside in one tile does
+  not lift it) and filled from the nearest tile where a tile saw no ground;
 - **occupied**: at least one map point between ``band_m`` above the local ground and the rig's height
   above it (the camera's median height above the local ground along the path, plus ``clearance_m``);
 - **free**: not occupied, and crossed by a ray within ``band_m`` of the local ground (a standing obstacle

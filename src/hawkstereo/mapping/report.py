@@ -139,7 +139,7 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
         )
     except HawkStereoError as exc:
         return [], {"found": 0, "error": f"trunk detection failed, the map is written without trunks: {exc}"}
-    info = {"found": len(found), "ground": "per 1 m tile (5th height percentile, 3x3 median)"}
+    info = {"found": len(found), "ground": "per 1 m tile (the ground layer's densest height, capped by the 3x3 median)"}
     if seq.trunks_path is not None:
         truth, _, visible = _truth_trunks(seq, truth_xyz)
         info["score"] = score_trunks(found, truth, origin_xy=(float(centre[0]), float(centre[1])), visible=visible)
