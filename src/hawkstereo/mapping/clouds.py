@@ -105,5 +105,10 @@ def frame_cloud(
     else:  # the rays of the points only (`freespace.cloud_images` projects them)
         rays = [None, None]
     return FrameCloud(
-        xyz.astype(np.float32), left[rows, cols].astype(np.uint8), sigma.astype(np.float32), limit, *rays, (rows, cols)
+        xyz.astype(np.float32),
+        left[rows, cols].astype(np.uint8),
+        sigma.astype(np.float32),
+        limit,
+        *rays,
+        (rows.astype(np.int32), cols.astype(np.int32)),  # to the client from a Dask worker: half the bytes
     )
