@@ -5,8 +5,9 @@
 - the shared recordings (EuRoC, Karlsruhe; truth/INS poses, default preset, ``--trunks``): how far the map
   reaches from the camera path (floaters), voxels carved by free space, the grid's cells, the trunks (or why
   none), the fusion time per frame;
-- EuRoC's floaters (`floaters`): its frames matched once, fused under the free-space rules before issue 18's
-  cure and with each part of it, the points beyond 10 m of the camera path and the surface points each costs.
+- floaters (`floaters`): each recording's frames matched once, fused under the free-space rules before issue
+  18's cure and with each part of it: the points beyond 10 m of the camera path (EuRoC's room is a few metres
+  across: there they are floaters; Karlsruhe's street reaches 74 m) and the surface points each rule costs.
 """
 
 from __future__ import annotations
@@ -114,11 +115,11 @@ FLOATER_RULES = (
     ("rays of every valid textured depth, to the reach", None, True, False),
     ("+ no surface where sigma_Z >= Z (the default)", None, True, True),
 )
-FLOATER_KEYS = ("rules", "points", "points_beyond_10m", "to_path_max_m", "voxels_carved", "points_lost")
+FLOATER_KEYS = ("sequence", "rules", "points", "points_beyond_10m", "to_path_max_m", "voxels_carved", "points_lost")
 
 
-def floaters(path: Path, log=print) -> list[dict]:
-    """EuRoC's frames matched once (`build_map`'s pipeline and poses), then fused under each of `FLOATER_RULES`
+def floaters(title: str, path: Path, log=print) -> list[dict]:
+    """A recording's frames matched once (`build_map`'s pipeline and poses), then fused under each of `FLOATER_RULES`
     as `build_map` fuses them (integrate, free space, the two-frame rule, outlier removal): the map points,
     those more than 10 m from the camera path, and the surface points each rule costs against the first."""
     from dataclasses import replace
@@ -139,14 +140,16 @@ def floaters(path: Path, log=print) -> list[dict]:
         left, right = seq.read(int(k))
         # build_map's worker's call (`build._process`), its depth kept for every rule
         r = run_pipeline(left, right, seq.calib, **config.pipeline.pipeline_kwargs(check_rectification=False))
-        frames.append((seq.truth_poses[k], left, r.depth_m, r.depth_sigma_m, r.disparity_fine.eta, r.calib))
+        h, w = left.shape[:2]  # build_map's: free space and the mesh draw the frame's image (Karlsruhe has no size)
+        calib = seq.calib if seq.calib.size else seq.calib.with_image_size(w, h)
+        frames.append((seq.truth_poses[k], left, r, calib))
     path_xyz = np.array([f[0][:3, 3] for f in frames])
     rows = []
     for name, carve_range, imprecise, unbounded in FLOATER_RULES:
         gate = replace(config.cloud_gate(), imprecise_rays=imprecise, drop_unbounded=unbounded)
         vmap = VoxelMap(config.voxel_m)
-        for pose, left, depth, sigma, eta, calib in frames:
-            cloud = frame_cloud(depth, calib, left, gate, eta, sigma_m=sigma)
+        for pose, left, r, calib in frames:
+            cloud = frame_cloud(r.depth_m, r.calib, left, gate, r.disparity_fine.eta, sigma_m=r.depth_sigma_m)
             vmap.integrate(transform_points(pose, cloud.xyz), cloud.intensity, cloud.sigma_m, pose[:3, 3])
             reach = cloud.max_range_m if carve_range is None else carve_range
             carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, reach, images=cloud_images(cloud, calib)[0])
@@ -155,6 +158,7 @@ def floaters(path: Path, log=print) -> list[dict]:
         reach_m, _ = cKDTree(path_xyz).query(xyz)
         rows.append(
             {
+                "sequence": title,
                 "rules": name,
                 "points": int(len(xyz)),
                 "points_beyond_10m": int((reach_m > 10).sum()),
@@ -178,8 +182,12 @@ def run_nav(data_root: Path, log=print) -> dict:
             log(f"{title}: {payload['real'][-1]}")
         else:
             log(f"skipped {title}: {Path(data_root) / folder} is absent")
-    euroc = Path(data_root) / REAL[0][1]
-    payload["floaters"] = floaters(euroc, log) if euroc.is_dir() else []
+    payload["floaters"] = [
+        row
+        for title, folder in REAL
+        if (Path(data_root) / folder).is_dir()
+        for row in floaters(title, Path(data_root) / folder, log)
+    ]
     return payload
 
 
@@ -217,8 +225,8 @@ def nav_markdown(payload: dict, command: str) -> str:
                 md.append(f"- {row['sequence']}: {row['trunk_error']}")
     if payload.get("floaters"):
         md += [
-            "\n## EuRoC's floaters: free space, rule by rule (the same frames, matched once, fused as `build_map` "
-            "fuses them; `points_lost`: surface points against the first row)\n",
+            "\n## Floaters: free space, rule by rule (each recording's frames matched once, fused as `build_map` "
+            "fuses them; `points_lost`: surface points against its first row)\n",
             markdown_table(payload["floaters"], list(FLOATER_KEYS), digits=2),
         ]
     return "\n".join(md) + "\n"
