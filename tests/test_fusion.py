@@ -192,6 +192,12 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     nav = json.loads((docs / "map_nav.json").read_text())
     text = (docs / "map_nav.md").read_text()
     assert nav_markdown(nav, text.split("`")[1]) == text
+    # the floaters table fuses the recordings' frames as build_map does: its default rules give the real rows
+    for real in nav["real"]:
+        rules = [row for row in nav["floaters"] if row["sequence"] == real["sequence"]]
+        assert rules[-1]["rules"].endswith("(the default)")
+        assert (rules[-1]["points"], rules[-1]["points_beyond_10m"]) == (real["points"], real["points_beyond_10m"])
+        assert rules[-1]["points_lost"] == rules[0]["points"] - real["points"]
 
 
 def test_a_map_that_grows_holds_what_a_large_one_holds():
