@@ -145,7 +145,7 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
 
     stages = settings.stages
     enhance, upscale, matcher = stages["enhance"], stages["upscale"], stages["matcher"]
-    fovea_px, matcher_params, postprocess = stages["fovea_px"], settings.matcher_params, settings.postprocess
+    fovea_px, matcher_params, postprocess = stages["fovea_px"], settings.params, settings.postprocess
     left, right = prepare_pair(left, right, calib)
     if calib.max_disparity is not None and calib.max_disparity > left.shape[1]:
         raise HawkStereoError(
@@ -360,6 +360,39 @@ def _tile_runs(tiles: np.ndarray, merge_gap: int) -> list[tuple[int, int, int]]:
     return runs
 
 
+def _crop(block: list[tuple[int, int, int]], tile: int, h: int, w: int, margin: int) -> tuple[int, int, int, int]:
+    """(y0, y1, x0, x1), native px, of the views a block of tile runs is matched on: its bounding box with
+    `FOVEA_CONTEXT` above, below and right, the disparity ``margin`` on the left, and room for OpenCV."""
+    r0, r1 = min(r for r, _, _ in block), max(r for r, _, _ in block)
+    c0, c1 = min(c for _, c, _ in block), max(c for _, _, c in block)
+    cy0, cy1 = max(0, r0 * tile - FOVEA_CONTEXT), min(h, (r1 + 1) * tile + FOVEA_CONTEXT)
+    cx0, cx1 = max(0, c0 * tile - margin), min(w, c1 * tile + FOVEA_CONTEXT)
+    if cx1 - cx0 < margin + 24:  # OpenCV needs room for the search range plus a window
+        cx0 = max(0, cx1 - margin - 24)
+        cx1 = min(w, cx0 + margin + 24)
+    return cy0, cy1, cx0, cx1
+
+
+def _blocks(runs: list[tuple[int, int, int]], tile: int, h: int, w: int, margin: int) -> list[list]:
+    """The tile runs grouped into blocks matched in one call each: a run joins the block that ends in the
+    row above when their one crop has no more pixels than the two crops apart (each crop pays its context
+    rows and disparity margin: shared, they are paid once), so merging never matches more pixels."""
+
+    def pixels(block):
+        y0, y1, x0, x1 = _crop(block, tile, h, w, margin)
+        return (y1 - y0) * (x1 - x0)
+
+    blocks: list[list] = []
+    for run in runs:
+        for block in blocks:
+            if block[-1][0] == run[0] - 1 and pixels([*block, run]) <= pixels(block) + pixels([run]):
+                block.append(run)
+                break
+        else:
+            blocks.append([run])
+    return blocks
+
+
 def _foveated_match(
     coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
 ):
@@ -394,14 +427,8 @@ def _foveated_match(
     eta = None
     fine_values = None
     area = 0
-    for r, c0, c1 in runs:
-        y0, y1 = r * tile, min(h, (r + 1) * tile)
-        x0, x1 = c0 * tile, min(w, c1 * tile)
-        cy0, cy1 = max(0, y0 - FOVEA_CONTEXT), min(h, y1 + FOVEA_CONTEXT)
-        cx0, cx1 = max(0, x0 - margin), min(w, x1 + FOVEA_CONTEXT)
-        if cx1 - cx0 < margin + 24:  # OpenCV needs room for the search range plus a window
-            cx0 = max(0, cx1 - margin - 24)
-            cx1 = min(w, cx0 + margin + 24)
+    for block in _blocks(runs, tile, h, w, margin):
+        cy0, cy1, cx0, cx1 = _crop(block, tile, h, w, margin)
         u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
         eta = eta_run if eta is None else eta
         if fine_values is None:
@@ -414,9 +441,11 @@ def _foveated_match(
         except HawkStereoError:
             continue  # a run too small to match at the image border: the whole-frame values stay
         k = int(round(eta))
-        fy0, fx0 = (y0 - cy0) * k, (x0 - cx0) * k
-        fine_values[y0 * k : y1 * k, x0 * k : x1 * k] = deep[fy0 : fy0 + (y1 - y0) * k, fx0 : fx0 + (x1 - x0) * k]
-        area += (y1 - y0) * (x1 - x0)
+        for r, c0, c1 in block:  # only the runs' own tiles take the deep values; the rest was context
+            y0, y1, x0, x1 = r * tile, min(h, (r + 1) * tile), c0 * tile, min(w, c1 * tile)
+            fy0, fx0 = (y0 - cy0) * k, (x0 - cx0) * k
+            fine_values[y0 * k : y1 * k, x0 * k : x1 * k] = deep[fy0 : fy0 + (y1 - y0) * k, fx0 : fx0 + (x1 - x0) * k]
+            area += (y1 - y0) * (x1 - x0)
     extra = {"fovea_area_fraction": area / float(h * w), "fovea_tiles": int(tiles.sum())}
     if fine_values is None:  # no far field at all
         eta = 2.0

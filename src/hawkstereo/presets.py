@@ -25,19 +25,26 @@ PRESETS: dict[str, dict] = {
         "fovea_px": 10.0,
         "fovea_matcher": None,
     },
-    # HITNet on overlapping 240x320 tiles at the image's own resolution (needs the HITNet model), with the
-    # SGBM 3-way deep fovea on far tiles: better on the rendered orchards' far field, worse on the real pairs'
-    # (docs/presets.md)
+    # HITNet on overlapping 240x320 tiles at the image's own resolution (needs the HITNet model), only on the
+    # tiles where SGBM 3-way is unsure (gate: `bench.presets_learned.gate_choice`, leave-one-out, issue 19's
+    # +1 bad-3 margin), with the SGBM 3-way deep fovea on far tiles (docs/presets.md, docs/presets_learned.md)
     "best": {
         "enhance": "none",
         "upscale": "bicubic",
         "matcher": "hitnet-tiled",
         "fovea_px": 10.0,
         "fovea_matcher": "sgbm-3way",
+        "matcher_params": {"gate": 0.2},
     },
 }
 DEFAULT_PRESET = "hawk"  # what `hawkstereo depth` runs with no stage options; needs no data files
 LEGACY = {"enhance": "none", "upscale": "none", "matcher": "sgbm", "fovea_px": None, "fovea_matcher": None}
+
+
+def preset_params(preset: str | None, matcher: str) -> dict:
+    """The matcher parameters a preset gives its own matcher (none when another matcher was asked for)."""
+    base = PRESETS.get(preset or "", {})
+    return dict(base.get("matcher_params") or {}) if base.get("matcher") == matcher else {}
 
 
 def resolve(preset: str | None, **given) -> dict:

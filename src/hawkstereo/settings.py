@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 from hawkstereo import checks
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.presets import DEFAULT_PRESET, resolve
+from hawkstereo.presets import DEFAULT_PRESET, preset_params, resolve
 
 
 def _positive(name: str, value) -> None:
@@ -75,6 +75,11 @@ class PipelineSettings:
         )
 
     @property
+    def params(self) -> dict:
+        """The matcher's parameters: the preset's for its own matcher (`presets.preset_params`), then those given."""
+        return {**preset_params(self.preset, self.stages["matcher"]), **self.matcher_params}
+
+    @property
     def sigma_limit(self) -> tuple[float, bool] | None:
         """``max_sigma`` as (value, relative), or None."""
         from hawkstereo.uncertainty import parse_max_sigma
@@ -107,7 +112,7 @@ class PipelineSettings:
         return {
             "preset": self.preset,
             **self.stages,
-            "matcher_params": dict(self.matcher_params),
+            "matcher_params": self.params,
             "postprocess": self.postprocess,
             "check_rectification": self.check_rectification,
             "max_megapixels": self.max_megapixels,

@@ -47,10 +47,16 @@ class Disparity:
         h, w = native_shape
         k = int(round(eta))
         if abs(eta - k) < 1e-9 and self.shape[0] >= h * k and self.shape[1] >= w * k:
-            blocks = self.values[: h * k, : w * k].reshape(h, k, w, k)
-            valid = np.isfinite(blocks)
-            count = valid.sum(axis=(1, 3))
-            total = np.where(valid, blocks, 0.0).sum(axis=(1, 3), dtype=np.float64)
+            # k x k strided views summed in float64 (exact for float32 values, so the order does not matter):
+            # several times quicker than a reduce over a 4-D reshape of the fine grid
+            count = np.zeros((h, w), np.int64)
+            total = np.zeros((h, w), np.float64)
+            for dy in range(k):
+                for dx in range(k):
+                    part = self.values[dy : h * k : k, dx : w * k : k]
+                    ok = np.isfinite(part)
+                    count += ok
+                    total += np.where(ok, part, 0.0)
             with np.errstate(invalid="ignore", divide="ignore"):
                 mean = total / count
             mean[count * 2 < k * k] = np.nan

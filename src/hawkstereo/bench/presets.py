@@ -14,7 +14,8 @@ Rules (fixed before the run, `RULES`, docs/presets.md):
 - hawk: no model file needed (classic matchers, bicubic or the shipped HESR); among candidates within
   0.5 bad-3 points of the best such mean bad-3 and at most 5x native SGBM 3-way's time, the lowest mean
   far-field error at common coverage (ties within 0.05 points: the quicker);
-- best: any candidate; among those within 0.5 bad-3 points of the lowest mean bad-3, the lowest mean
+- best: any candidate; among those within 1 bad-3 point of the lowest mean bad-3 and at most 20x native
+  SGBM 3-way's time (issue 19 item 3's target; none that quick: any within the margin), the lowest mean
   far-field error at common coverage.
 
 The pairs come in two sets, weighted alike: the real GT pairs of ../shared/data, and the rendered orchard
@@ -67,9 +68,10 @@ class Rules:
 
     fast_bad3_margin: float = 1.0
     hawk_bad3_margin: float = 0.5
-    hawk_max_ratio: float = 5.0
+    hawk_max_ratio: float = 3.0  # issue 19 item 4: `hawk` at most 3x SGBM 3-way
     hawk_far_tie: float = 0.05
-    best_bad3_margin: float = 0.5
+    best_bad3_margin: float = 1.0  # issue 19 item 3: at most +1 bad-3 point against today's best ...
+    best_max_ratio: float = 20.0  # ... at most 20x native SGBM 3-way per 640x400 frame
 
 
 RULES = Rules()
@@ -161,6 +163,16 @@ def candidates() -> dict[str, dict]:
                 "fovea_px": 10.0,
                 "fovea_matcher": "sgbm-3way",
             }
+    # best since 2026-12-17: HITNet only on the tiles where SGBM 3-way is unsure (the gate chosen leave-one-out,
+    # `bench.presets_learned.gate_choice`, docs/presets_learned.md)
+    c["none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10"] = {
+        "enhance": "none",
+        "matcher": "hitnet-tiled",
+        "upscale": "bicubic",
+        "fovea_px": 10.0,
+        "fovea_matcher": "sgbm-3way",
+        "matcher_params": {"gate": 0.2},
+    }
     c["none/hitnet-tiled-lr1"] = {
         "enhance": "none",
         "matcher": "hitnet-tiled",
@@ -253,6 +265,17 @@ def run_pair(pair, cands: dict) -> tuple[list[PairRow], dict]:
     return [PairRow(**{**asdict(r), **fair.get(r.candidate, {})}) for r in rows], samples
 
 
+def _network_memo():
+    """HITNet answering each distinct window once while one pair's candidates run (the network is deterministic,
+    so the rows are the same; only their ``total_s`` is not each candidate's own: timing is `time_candidates`)."""
+    from contextlib import nullcontext
+
+    from hawkstereo.bench.presets_learned import one_run_per_window
+    from hawkstereo.stereo.learned import default_hitnet_path
+
+    return one_run_per_window() if default_hitnet_path().is_file() else nullcontext()
+
+
 def time_candidates(cands: dict, repeats: int) -> tuple[dict[str, float], float, dict]:
     """Median ms per 640x400 frame of each candidate and of `BASE`, in rounds of every candidate so drift
     hits all alike; and each candidate's deep-fovea area fraction on that frame."""
@@ -335,7 +358,9 @@ def choose(summary: dict[str, CandidateSummary], cands: dict, rules: Rules = RUL
     low = min(far(n) for n in ok)
     hawk = min((n for n in ok if far(n) <= low + rules.hawk_far_tie), key=lambda n: s[n].time_ms)
     lowest = min(s[n].bad3 for n in s)
-    best = min((n for n in s if s[n].bad3 <= lowest + rules.best_bad3_margin), key=lambda n: (far(n), s[n].bad3))
+    near = [n for n in s if s[n].bad3 <= lowest + rules.best_bad3_margin]
+    quick = [n for n in near if s[n].ratio <= rules.best_max_ratio] or near
+    best = min(quick, key=lambda n: (far(n), s[n].bad3))
     return Choice(fast, hawk, best)
 
 
@@ -420,7 +445,9 @@ def _md_presets(p: dict) -> list[str]:
             else (f"{c['upscale']} x2 on far tiles, d <= {c['fovea_px']:g} px, {c['fovea_matcher'] or c['matcher']}")
         )
         needs = "the HITNet ONNX model (`HAWKSTEREO_HITNET`)" if "hitnet" in c["matcher"] else "nothing"
-        out.append(f"| `{k}` | {c['enhance']} | {c['matcher']} | {fovea} | {needs} |")
+        params = ", ".join(f"{n}={v:g}" for n, v in (c.get("matcher_params") or {}).items())
+        matcher = f"{c['matcher']} ({params})" if params else c["matcher"]
+        out.append(f"| `{k}` | {c['enhance']} | {matcher} | {fovea} | {needs} |")
     r = RULES
     out += [
         "",
@@ -434,8 +461,9 @@ def _md_presets(p: dict) -> list[str]:
         f"- **hawk**: no model file; within {r.hawk_bad3_margin:g} bad-3 points of the best classic mean bad-3 and "
         f"at most {r.hawk_max_ratio:g}x native SGBM 3-way's time per 640x400 frame: the lowest mean far-field "
         f"error at common coverage (ties within {r.hawk_far_tie:g} points: the quicker).",
-        f"- **best**: any candidate within {r.best_bad3_margin:g} bad-3 points of the lowest mean bad-3: the "
-        "lowest mean far-field error at common coverage.",
+        f"- **best**: any candidate within {r.best_bad3_margin:g} bad-3 point of the lowest mean bad-3 and at most "
+        f"{r.best_max_ratio:g}x native SGBM 3-way's time per 640x400 frame (issue 19 item 3's target; when none is "
+        "that quick, any within the margin): the lowest mean far-field error at common coverage.",
         "",
         f"Chosen: fast = `{chosen['fast']}`, hawk = `{chosen['hawk']}`, best = `{chosen['best']}`. "
         f"Shipped in `hawkstereo.presets.PRESETS`: {p['shipped_presets']}.",
@@ -537,6 +565,10 @@ def _md_pairs(p: dict) -> list[str]:
     lrows = [r for r in p["rows"] if "hitnet" in r["candidate"] and r["candidate"].startswith("none/")]
     return [
         "## Per pair (the chosen presets and native SGBM / SGBM 3-way)",
+        "",
+        "total_s: the pair's run in this benchmark, where HITNet answers each distinct window once per pair, so "
+        "a learned candidate run after another with the same windows shows less than its own cost (the cost "
+        "per frame is ms_640x400 above).",
         "",
         markdown_table(
             prow,
@@ -654,7 +686,8 @@ def run_benchmark(
     rows, samples = [], {}  # samples[(candidate, pair)] = source -> arrays
     started = time.time()
     for pair in pairs:
-        pair_rows, pair_samples = run_pair(pair, cands)
+        with _network_memo():  # a window HITNet already answered on this pair is not run again
+            pair_rows, pair_samples = run_pair(pair, cands)
         rows += pair_rows
         samples.update(pair_samples)
         if progress:

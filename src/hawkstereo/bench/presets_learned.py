@@ -403,6 +403,41 @@ def gate_summary(gates: list[GateRow]) -> list[dict]:
     return out
 
 
+def _gate_deltas(gates: list[GateRow], plan: list[PlanRow]) -> dict[float, dict[str, tuple[float, int]]]:
+    """threshold -> pair -> (bad-3 of `gate t + x1/2 fill` minus the x1 tiles' on that pair, network runs)."""
+    x1 = {r.pair: r.bad3 for r in plan if r.kind == "real" and r.candidate == "x1"}
+    out: dict[float, dict[str, tuple[float, int]]] = {}
+    for t, fill in GATES:
+        if fill:
+            rows = [g for g in gates if g.candidate == gate_name(t, True) and g.pair in x1]
+            out[t] = {g.pair: (g.bad3 - x1[g.pair], g.tiles_run) for g in rows}
+    return out
+
+
+def gate_choice(gates: list[GateRow], plan: list[PlanRow], held_out: str | None = None) -> float | None:
+    """The gate `best` ships: of the thresholds (x1/2 fill), the one with the fewest network runs over the pairs
+    (``held_out`` left out) whose mean bad-3 there is at most `BAD3_TARGET` above the x1 tiles' (issue 19's
+    margin against today's `best`); ties: the higher threshold. None: no threshold is within the margin."""
+    ok = []
+    for t, by_pair in _gate_deltas(gates, plan).items():
+        kept = [v for pair, v in by_pair.items() if pair != held_out]
+        if kept and np.mean([d for d, _ in kept]) <= BAD3_TARGET:
+            ok.append((sum(n for _, n in kept), -t))
+    return -min(ok)[1] if ok else None
+
+
+def gate_folds(gates: list[GateRow], plan: list[PlanRow]) -> list[dict]:
+    """`gate_choice` with each real pair held out in turn, and the chosen gate's bad-3 change on that pair."""
+    deltas = _gate_deltas(gates, plan)
+    pairs = list(dict.fromkeys(p for by_pair in deltas.values() for p in by_pair))
+    out = []
+    for pair in pairs:
+        t = gate_choice(gates, plan, held_out=pair)
+        delta = None if t is None else deltas[t][pair][0]
+        out.append({"held_out": pair, "gate": t, "held_out_bad3_delta": delta})
+    return out
+
+
 def int8_summary(int8: list[Int8Row], tiles: list[TileRow]) -> dict:
     """The quantised network's mean bad-3 change on the real pairs and its time per tile against the shipped."""
     q = next(t for t in tiles if "int8" in t.variant)
@@ -476,6 +511,7 @@ def markdown(p: dict) -> str:
         "",
         markdown_table(p["gate_rows"], ["pair", "candidate", "tiles_run", "tiles", "bad3", "density"]),
         "",
+        *_md_gate(p),
         "## `best` per 640x400 frame, against issue 19's target",
         "",
         f"Median of {p['repeats']} interleaved rounds with native SGBM 3-way ({p['base_sgbm3way_ms']:.1f} ms) in "
@@ -489,6 +525,29 @@ def markdown(p: dict) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _md_gate(p: dict) -> list[str]:
+    """The gate `best` runs with, chosen by `gate_choice` on all real pairs and with each held out."""
+    from hawkstereo.report import markdown_table
+
+    rows = rows_of(p)
+    chosen = gate_choice(rows["gates"], rows["plan"])
+    folds = gate_folds(rows["gates"], rows["plan"])
+    same = sum(f["gate"] == chosen for f in folds)
+    held = [f["held_out_bad3_delta"] for f in folds if f["held_out_bad3_delta"] is not None]
+    return [
+        "### The gate `best` runs with, leave-one-out",
+        "",
+        "`bench.presets_learned.gate_choice`: of the thresholds with x1/2 fill, the one with the fewest network "
+        f"runs whose mean bad-3 over the real pairs is at most {BAD3_TARGET:g} point above the x1 tiles' (the "
+        f"issue's margin against today's `best`). On all {len(folds)} pairs: gate {chosen:g}; with each pair held "
+        f"out ({same} of {len(folds)} folds choose the same), the held-out pair's bad-3 change "
+        f"(mean {np.mean(held):+.2f}, worst {max(held):+.2f}):",
+        "",
+        markdown_table(folds, ["held_out", "gate", "held_out_bad3_delta"]),
+        "",
+    ]
 
 
 def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=None, smoke: bool = False) -> str:
