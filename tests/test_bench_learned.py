@@ -167,3 +167,48 @@ def test_the_reference_is_the_preset_benchmarks():
     from hawkstereo.bench.presets import BASE
 
     assert pl.BASE == BASE
+
+
+def _gate_rows(bad3_by_gate: dict, runs_by_gate: dict, x1: dict):
+    plan = [pl.PlanRow(p, "real", 640, 400, 60.0, "x1", 1.0, 6, b, 100.0) for p, b in x1.items()]
+    gates = [
+        pl.GateRow(p, pl.gate_name(t, True), runs_by_gate[t], 6, bad3_by_gate[t][p], 100.0)
+        for t in bad3_by_gate
+        for p in x1
+    ]
+    return gates, plan
+
+
+def test_the_gate_is_the_cheapest_within_the_margin_and_held_out_pairs_are_left_out():
+    x1 = {"A": 4.0, "B": 4.0, "C": 4.0}
+    bad3 = {
+        0.1: {"A": 4.0, "B": 4.0, "C": 4.0},
+        0.15: {"A": 4.5, "B": 4.5, "C": 4.5},
+        0.2: {"A": 4.0, "B": 4.0, "C": 7.0},  # mean +1.0 with C (within), +0 without it
+        0.3: {"A": 8.0, "B": 4.0, "C": 4.0},  # mean +1.33 with A, +0 without it
+    }
+    runs = {0.1: 6, 0.15: 5, 0.2: 4, 0.3: 3}
+    gates, plan = _gate_rows({t: bad3[t] for t in (0.1, 0.15, 0.2, 0.3)}, runs, x1)
+    assert pl.gate_choice(gates, plan) == 0.2  # 0.3 runs fewer tiles but is 1.33 points behind
+    assert pl.gate_choice(gates, plan, held_out="A") == 0.3  # without A, 0.3 is within the margin
+    folds = pl.gate_folds(gates, plan)
+    assert folds == [
+        {"held_out": "A", "gate": 0.3, "held_out_bad3_delta": 4.0},
+        {"held_out": "B", "gate": 0.15, "held_out_bad3_delta": 0.5},  # 0.2 is +1.5 on A and C
+        {"held_out": "C", "gate": 0.2, "held_out_bad3_delta": 3.0},
+    ]
+    # no gate within the margin: None (best then runs ungated)
+    far = {t: {p: 9.0 for p in x1} for t in bad3}
+    assert pl.gate_choice(*_gate_rows(far, runs, x1)) is None
+
+
+def test_best_ships_the_gate_chosen_on_the_committed_rows():
+    from hawkstereo.presets import PRESETS
+
+    rows = pl.rows_of(_committed())
+    chosen = pl.gate_choice(rows["gates"], rows["plan"])
+    assert PRESETS["best"]["matcher_params"] == {"gate": chosen}
+    folds = pl.gate_folds(rows["gates"], rows["plan"])
+    assert all(f["gate"] == chosen for f in folds)
+    # held out, the chosen gate costs less than issue 19's margin on average
+    assert np.mean([f["held_out_bad3_delta"] for f in folds]) <= pl.BAD3_TARGET

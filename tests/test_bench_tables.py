@@ -166,11 +166,25 @@ def test_presets_rules_pick_fast_hawk_best():
     )
     # far-field tie within 0.05 points: the quicker
     assert presets.choose(_summary(**{"hehdr/sgbm-3way": (20.5, 2.34, 51.0, 1.02)}), CANDS).hawk == "hehdr/sgbm-3way"
-    # over 5x native SGBM 3-way's time: out of hawk's reach
-    slow = {"hehdr/sgbm-3way/bicubic-fovea10": (20.6, 2.3, 300.0, 5.5)}
+    # over 3x native SGBM 3-way's time (issue 19's target): out of hawk's reach
+    slow = {"hehdr/sgbm-3way/bicubic-fovea10": (20.6, 2.3, 170.0, 3.1)}
     assert presets.choose(_summary(**slow), CANDS).hawk == "hehdr/sgbm-3way"
     # fast: a native candidate just over 1 point behind the best native one is out
     assert presets.choose(_summary(**{"none/sgbm-3way": (21.6, 2.6, 50.0, 1.0)}), CANDS).fast == "hehdr/sgbm-3way"
+
+
+def test_best_is_the_most_accurate_field_within_one_point_and_twenty_times_sgbm():
+    cands = {**CANDS, "none/hitnet-tiled": {**NATIVE, "matcher": "hitnet-tiled"}}
+    cands["none/hitnet-tiled-gate"] = {**cands["none/hitnet-tiled"], "matcher_params": {"gate": 0.2}}
+    base = {"none/hitnet-tiled": (4.0, 2.0, 1500.0, 30.0), "none/hitnet-tiled-gate": (4.8, 2.2, 850.0, 17.0)}
+    # the lowest bad-3 costs 30x: the gated one, 0.8 points behind at 17x, is chosen over it
+    assert presets.choose(_summary(**base), cands).best == "none/hitnet-tiled-gate"
+    # 1.2 points behind: out of the margin, and no other candidate within it is that quick: the lowest far error
+    behind = {**base, "none/hitnet-tiled-gate": (5.2, 2.2, 850.0, 17.0)}
+    assert presets.choose(_summary(**behind), cands).best == "none/hitnet-tiled"
+    # within the margin and quick enough, the lowest far-field error wins, not the quickest
+    quicker = {**base, "none/hitnet": (4.9, 2.5, 300.0, 6.0)}
+    assert presets.choose(_summary(**quicker), cands).best == "none/hitnet-tiled-gate"
 
 
 def _loo_rows():
@@ -245,7 +259,7 @@ def test_presets_two_sigma_coverage_and_shipped_names():
     assert presets.shipped_presets(presets.candidates()) == {
         "fast": "none/sgbm-3way",
         "hawk": "auto/sgbm-3way/bicubic-fovea10",
-        "best": "none/hitnet-tiled+sgbm-3way/bicubic-fovea10",
+        "best": "none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10",
     }
 
 

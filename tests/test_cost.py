@@ -246,3 +246,14 @@ def test_cost_page_and_readme_are_the_committed_run():
     assert f"(before: {100 * h['check_share_before']:.0f} %)" in readme
     assert f"`batch --preset fast` {h['batch_vs_pipeline']:.2f}x the pipeline's frames/s" in readme
     assert f"`hawk` {h['hawk_vs_sgbm3way']:.2f}x SGBM 3-way in one process" in readme
+
+
+def test_the_timed_processes_cache_their_bytecode_as_an_install_does(tmp_path, monkeypatch):
+    from hawkstereo.bench.cost import process_env
+
+    monkeypatch.setenv("PYTHONDONTWRITEBYTECODE", "1")
+    env = process_env(tmp_path / "pycache")
+    assert "PYTHONDONTWRITEBYTECODE" not in env and env["PYTHONPYCACHEPREFIX"] == str(tmp_path / "pycache")
+    assert Path(env["PYTHONPATH"], "hawkstereo", "cli.py").is_file()  # this source tree
+    subprocess.run([sys.executable, "-c", "import hawkstereo.presets"], check=True, env=env)
+    assert list((tmp_path / "pycache").rglob("presets*.pyc"))  # written once, read by every later run

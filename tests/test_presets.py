@@ -44,6 +44,58 @@ def test_preset_table_and_resolution():
         resolve("turbo")
 
 
+def test_a_preset_gives_its_matcher_parameters_only_to_its_own_matcher():
+    from hawkstereo.presets import preset_params
+    from hawkstereo.settings import PipelineSettings
+
+    assert preset_params("best", PRESETS["best"]["matcher"]) == PRESETS["best"]["matcher_params"]
+    assert preset_params("best", "sgbm") == {} and preset_params("hawk", "sgbm-3way") == {}
+    assert preset_params(None, "hitnet-tiled") == {}
+    best = PipelineSettings(preset="best")
+    assert best.params == {"gate": PRESETS["best"]["matcher_params"]["gate"]}
+    assert best.record()["matcher_params"] == best.params  # summary.json says what ran
+    # what the caller gives wins; another matcher gets none of the preset's parameters
+    assert PipelineSettings(preset="best", matcher_params={"gate": 0.0}).params == {"gate": 0.0}
+    assert PipelineSettings(preset="best", matcher="sgbm-3way").params == {}
+
+
+def test_stacked_fovea_runs_are_matched_in_one_crop_only_when_it_matches_fewer_pixels():
+    from hawkstereo.pipeline import FOVEA_CONTEXT, _blocks, _crop
+
+    tile, h, w, margin = 32, 320, 640, 20
+    # a single run: its crop is the run with its context above, below and right, and the margin on the left
+    assert _crop([(2, 3, 6)], tile, h, w, margin) == (64 - FOVEA_CONTEXT, 96 + FOVEA_CONTEXT, 96 - margin, 204)
+    # three stacked runs over the same columns: one crop (3 x 32 + 24 rows against 3 x 56)
+    stacked = [(2, 3, 6), (3, 3, 6), (4, 3, 6)]
+    assert _blocks(stacked, tile, h, w, margin) == [stacked]
+    # a run far to the side of the one above would widen the crop by more than it saves: apart
+    apart = [(2, 0, 2), (3, 15, 20)]
+    assert _blocks(apart, tile, h, w, margin) == [[r] for r in apart]
+    # runs in the same row, or rows apart, never share a crop
+    assert _blocks([(2, 0, 2), (2, 4, 6), (4, 0, 2)], tile, h, w, margin) == [[(2, 0, 2)], [(2, 4, 6)], [(4, 0, 2)]]
+    for runs in (stacked, apart, [(0, 0, 20), (1, 0, 20), (2, 8, 9)]):
+        blocks = _blocks(runs, tile, h, w, margin)
+        assert sorted(r for b in blocks for r in b) == sorted(runs)
+        area = [(y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in (_crop(b, tile, h, w, margin) for b in blocks)]
+        alone = [(y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in (_crop([r], tile, h, w, margin) for r in runs)]
+        assert sum(area) <= sum(alone)
+
+
+def test_the_native_grid_is_the_mean_of_each_fine_block_with_half_its_pixels_valid():
+    from hawkstereo.types import Disparity
+
+    rng = np.random.default_rng(3)
+    fine = (rng.random((9, 13)) * 40).astype(np.float32)
+    fine[rng.random(fine.shape) < 0.35] = np.nan
+    native = Disparity(fine, 2.0).to_native((4, 6)).values
+    for y in range(4):
+        for x in range(6):
+            block = fine[2 * y : 2 * y + 2, 2 * x : 2 * x + 2]
+            ok = np.isfinite(block)
+            want = np.float32(block[ok].astype(np.float64).mean() / 2) if 2 * ok.sum() >= 4 else np.nan
+            np.testing.assert_array_equal(native[y, x], want)
+
+
 def test_uncertainty_fields(motorcycle):
     r = run_pipeline(motorcycle.left, motorcycle.right, motorcycle.calib, preset="hawk")
     d, s, c = r.disparity.values, r.depth_sigma_m, r.confidence

@@ -73,3 +73,25 @@ def test_oakd_pairs_are_rectified():
         assert check.judged and not refuses(check, default_tolerance(left.shape[0])), (f.name, check)
         assert abs(check.rotation_deg) < MAX_ROTATION_DEG
         assert refuses(row_check(left, rolled(right, 1.0)), default_tolerance(left.shape[0])), f.name
+
+
+def test_mutual_ratio_matches_are_those_of_the_plain_distance_matrix():
+    """SIFT descriptors are whole numbers <= 255: OpenCV's gemm gives the exact dot products, so the matches are
+    the ones a plain numpy distance matrix gives (ratio test and mutual nearest neighbour, worked out here)."""
+    from hawkstereo.rectcheck import RATIO, _mutual_ratio_matches
+
+    rng = np.random.default_rng(5)
+    des1 = rng.integers(0, 256, (120, 128)).astype(np.float32)
+    des2 = np.vstack([des1[::2] + rng.integers(-3, 4, (60, 128)), rng.integers(0, 256, (50, 128))])
+    des2 = np.clip(des2, 0, 255).astype(np.float32)
+    a, b = des1.astype(np.float64), des2.astype(np.float64)
+    dist = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1))
+    order = np.argsort(dist, axis=1)
+    want = [
+        (i, order[i, 0])
+        for i in range(len(a))
+        if dist[i, order[i, 0]] < RATIO * dist[i, order[i, 1]] and np.argmin(dist[:, order[i, 0]]) == i
+    ]
+    i, j = _mutual_ratio_matches(des1, des2)
+    assert list(zip(i.tolist(), j.tolist())) == want
+    assert len(want) == 60  # every perturbed copy finds its original

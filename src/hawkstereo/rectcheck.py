@@ -97,7 +97,10 @@ def _mutual_ratio_matches(des1: np.ndarray, des2: np.ndarray) -> tuple[np.ndarra
     other's nearest neighbour: what BFMatcher's knnMatch(k=2) + a backward match give, in one distance matrix
     (tens of ms less than OpenCV's matcher objects and a Python loop over them)."""
     a, b = des1.astype(np.float32), des2.astype(np.float32)
-    dist = np.sqrt(np.maximum((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T, 0.0))
+    # SIFT's descriptors are whole numbers <= 255, so every dot product is exact in float32 whatever the order
+    # of the sum: OpenCV's gemm gives numpy's answer without the BLAS threads that stall on busy cores
+    dot = cv2.gemm(a, b, 1.0, None, 0.0, flags=cv2.GEMM_2_T)
+    dist = np.sqrt(np.maximum((a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * dot, 0.0))
     if dist.shape[1] < 2:
         return np.zeros(0, int), np.zeros(0, int)
     two = np.argpartition(dist, 1, axis=1)[:, :2]

@@ -147,9 +147,18 @@ def _median_s(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
-def time_processes(commands: dict[str, list[str]], repeats: int) -> dict[str, float]:
+def process_env(pycache: Path) -> dict[str, str]:
+    """The processes' environment: this source tree, and Python's bytecode cached under ``pycache`` (written by
+    the warm-up round) as an installed package has it; a ``PYTHONDONTWRITEBYTECODE`` set here would make each
+    run compile the package's modules again (0.3-0.4 s of a `depth` call on this machine), which no user pays."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2]), "PYTHONPYCACHEPREFIX": str(pycache)}
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    return env
+
+
+def time_processes(commands: dict[str, list[str]], repeats: int, pycache: Path) -> dict[str, float]:
     """Median wall time of each command over ``repeats`` interleaved runs (one warm-up round first)."""
-    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    env = process_env(pycache)
     times: dict[str, list[float]] = {label: [] for label in commands}
     for round_ in range(repeats + 1):
         for label, argv in commands.items():
@@ -363,6 +372,9 @@ def markdown(payload: dict) -> str:
         "",
         f"## Whole process (median of {payload['repeats']} interleaved runs after a warm-up round)",
         "",
+        "Python's bytecode is cached (the warm-up round writes it, as installing the package does), so no run "
+        "compiles the package's modules again.",
+        "",
         table([ProcessRow(**r) for r in payload["processes"]], PROCESS_COLUMNS),
         f"## In one process (median of {payload['repeats']} interleaved rounds)",
         "",
@@ -404,7 +416,7 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> st
     work = Path(tempfile.mkdtemp(prefix="bench_cost_"))
     try:
         processes = process_rows(
-            time_processes(process_commands(left_path, right_path, calib_path, work, ndisp), repeats)
+            time_processes(process_commands(left_path, right_path, calib_path, work, ndisp), repeats, work / "pycache")
         )
         stages = stage_rows(time_stages(left, right, calib, ndisp, repeats))
         batches = batch_rows(time_batch(make_sequence(work / "seq", data), work, batch_repeats))
