@@ -340,3 +340,39 @@ def test_presets_docs_are_the_report_of_the_committed_rows():
     )
     assert presets.choose(summary, payload["candidates"]) == presets.Choice(**payload["chosen"])
     assert presets.set_summaries(rows, names) == payload["set_summary"]
+
+
+def test_presets_reading_quotes_the_committed_run():
+    """The numbers of docs/presets.md's hand-written Reading, re-derived from docs/bench_presets.json."""
+    import json
+    from pathlib import Path
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    p = json.loads((docs / "bench_presets.json").read_text())
+    reading = " ".join((docs / "presets.md").read_text().split("## Reading", 1)[1].split())
+    s, sets = p["summary"], {r["candidate"]: r for r in p["set_summary"]}
+    gated, tiles = "none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10", "none/hitnet-tiled+sgbm-3way/bicubic-fovea10"
+    auto, hehdr, none = (f"{e}/sgbm-3way/bicubic-fovea10" for e in ("auto", "hehdr", "none"))
+    n = len(p["folds"])
+    expected = [
+        ", ".join(f"{k} = `{v}`" for k, v in p["chosen"].items()),
+        ", ".join(f"{k} {v}/{n}" for k, v in p["fold_agreement"].items()),
+        f"bad-3 {s[auto]['bad3']:.2f} against {s[hehdr]['bad3']:.2f} with HEHDR always and {s[none]['bad3']:.2f}",
+        f"orchards {sets[auto]['synthetic_bad3']:.2f} / {sets[hehdr]['synthetic_bad3']:.2f}",
+        f"{s[auto]['ratio']:.2f}x native SGBM 3-way per 640x400 frame ({s[auto]['time_ms']:.1f} against "
+        f"{p['base_sgbm3way_ms']:.1f} ms",
+        f"bad-3 {s[gated]['bad3']:.2f} against {s[tiles]['bad3']:.2f} with every tile (real "
+        f"{sets[gated]['real_bad3']:.2f} against {sets[tiles]['real_bad3']:.2f}",
+        f"at {s[gated]['ratio']:.1f}x against {s[tiles]['ratio']:.1f}x",
+        f"+{s[gated]['bad3'] - s[tiles]['bad3']:.2f} points at {s[gated]['ratio']:.1f}x",
+        f"({s['none/sgbm']['time_ms']:.0f} against {s['none/sgbm-3way']['time_ms']:.0f} ms for `none/sgbm-3way`",
+    ]
+    for preset in p["chosen"]:
+        loo = [c["coverage_loo"] for c in p["coverage"] if c["preset"] == preset]
+        expected.append(f"{preset} {np.mean(loo):.1f} %")
+    for line in expected:
+        assert line in reading, line
+    # best meets issue 19's target in this run; hawk is within its 3x on the presets' frame
+    assert s[gated]["ratio"] <= presets.RULES.best_max_ratio
+    assert s[gated]["bad3"] - s[tiles]["bad3"] <= presets.RULES.best_bad3_margin
+    assert s[auto]["ratio"] <= presets.RULES.hawk_max_ratio
