@@ -547,3 +547,27 @@ def test_lighting_benchmark_rerun_gives_the_docs_columns(tmp_path):
         assert round(s["per_condition"]["exposure2.5"], 1) == d["per_condition"]["exposure2.5"], e
     text = (tmp_path / "lighting.md").read_text()
     assert re.search(r"\| sgbm \| hehdr \| 18\.33 \| -0\.49 \| \d+\.\d\d \| 28\.3 \| 20\.32 \| 19\.94 \|", text)
+
+
+def test_map_ground_docs_are_the_report_of_the_committed_rows():
+    from hawkstereo.bench.map_ground import ground_markdown
+
+    payload = json.loads((DOCS / "map_ground.json").read_text())
+    doc = _doc_lines("map_ground.md")
+    table = [line for line in ground_markdown(payload, "").splitlines() if line.startswith("|")]
+    assert len(table) == 2 + 4 and all(line in doc for line in table)
+    rows = {(r["sequence"].split("_")[2], r["estimator"].split()[0]): r for r in payload["rows"]}
+    text = " ".join((DOCS / "map.md").read_text().split())
+    old, new = [rows[("noon", "5th")], rows[("dusk", "5th")]], [rows[("noon", "ground")], rows[("dusk", "ground")]]
+    cm = lambda rs, key: " and ".join(f"{abs(100 * r[key]):.1f}" for r in rs)  # noqa: E731
+    share = lambda rs, key: " and ".join(f"{100 * r[key]:.0f} %" for r in rs)  # noqa: E731
+    # docs/map.md: "it was 16.7 cm (noon) and 18.0 cm (dusk) low against 0.7 and 1.0 cm now"
+    noon, dusk = (f"{abs(100 * r['ground_error_median_m']):.1f}" for r in old)
+    assert f"it was {noon} cm (noon) and {dusk} cm (dusk) low against {cm(new, 'ground_error_median_m')} cm" in text
+    assert f"put {share(old, 'ground_points_in_obstacle_band')} of the map's ground points" in text
+    assert all(r["ground_points_in_obstacle_band"] == 0 for r in new)  # "against none now"
+    assert f"free {share(old, 'free_called_free')} -> {share(new, 'free_called_free')}" in text
+    key = "occupied_called_occupied"
+    assert f"occupied called occupied of {share(old, key)} -> {share(new, key)}" in text
+    matched = lambda rs: " and ".join(str(r["trunks_matched"]) for r in rs)  # noqa: E731
+    assert f"trunks matched {matched(old)} -> {matched(new)} of 15" in text

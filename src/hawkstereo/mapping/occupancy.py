@@ -151,7 +151,7 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
 class LocalGround:
     """The ground's height per ``tile_m`` tile of a map (`_tile_ground`): slopes and uneven rows, not one plane."""
 
-    def __init__(self, xyz: np.ndarray, tile_m: float = 1.0):
+    def __init__(self, xyz: np.ndarray, tile_m: float = 1.0, ground_tiles=None):
         from hawkstereo.errors import HawkStereoError
 
         xyz = np.asarray(xyz, np.float64)
@@ -162,7 +162,7 @@ class LocalGround:
         t = np.floor(xyz[:, :2] / tile_m).astype(np.int64)
         self.lo = t.min(axis=0)
         shape = tuple(int(v) for v in t.max(axis=0) - self.lo + 1)
-        self.tiles = _tile_ground(xyz, tile_m, self.lo, shape)
+        self.tiles = (ground_tiles or _tile_ground)(xyz, tile_m, self.lo, shape)
 
     def at(self, xy: np.ndarray) -> np.ndarray:
         """Ground height under each x-y (beyond the map: the nearest tile)."""
@@ -180,8 +180,10 @@ def occupancy_grid(
     clearance_m: float = 0.1,
     ground_tile_m: float = 1.0,
     rig_height_m: float | None = None,
+    ground_tiles=None,
 ) -> OccupancyGrid:
-    """The grid at ``rays.cell_m`` (see the module's text); ``rig_height_m`` overrides the measured one."""
+    """The grid at ``rays.cell_m`` (see the module's text); ``rig_height_m`` overrides the measured one;
+    ``ground_tiles``: another estimator of `_tile_ground`'s signature (a benchmark's baseline)."""
     cell = rays.cell_m if rays is not None else 0.1
     xyz = np.asarray(map_xyz, np.float64)
     cams = np.asarray(camera_positions, np.float64).reshape(-1, 3)
@@ -193,7 +195,7 @@ def occupancy_grid(
     ratio = max(int(round(ground_tile_m / cell)), 1)
     tlo = np.floor_divide(lo, ratio)
     tshape = tuple(int(v) for v in np.floor_divide(hi, ratio) - tlo + 1)
-    tiles = _tile_ground(xyz, ratio * cell, tlo, tshape) if len(xyz) else np.zeros(tshape)
+    tiles = (ground_tiles or _tile_ground)(xyz, ratio * cell, tlo, tshape) if len(xyz) else np.zeros(tshape)
     gx, gy = np.meshgrid(np.arange(shape[0]) + lo[0], np.arange(shape[1]) + lo[1], indexing="ij")
     ground = tiles[np.floor_divide(gx, ratio) - tlo[0], np.floor_divide(gy, ratio) - tlo[1]]
     ci = pts - lo
