@@ -414,8 +414,7 @@ def run_bench(
 )
 @click.option("--nav", is_flag=True, help="only the engines, occupancy and real-recording checks: map_nav.json/.md")
 @click.option("--dask", is_flag=True, help="only the map's depth in-process and on 1 and 2 Dask workers: map_dask.json")
-@click.option("--ground", is_flag=True, help="only the local ground's estimators on the rendered rows: map_ground.json")
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav, dask, ground):
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav, dask):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
     if nav:
         from hawkstereo.bench.map_nav import run_nav, write_nav
@@ -423,13 +422,6 @@ def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_
         payload = run_nav(data_root, log=lambda m: click.echo(m, err=True))
         write_nav(out_dir, payload, f"hawkstereo bench map --nav --data {data_root} --out {out_dir}")
         click.echo(f"wrote {out_dir}/map_nav.json and .md")
-        return
-    if ground:
-        from hawkstereo.bench.map_ground import run_ground, write_ground
-
-        payload = run_ground(cache_dir, log=lambda m: click.echo(m, err=True))
-        write_ground(out_dir, payload, f"hawkstereo bench map --ground --cache {cache_dir} --out {out_dir}")
-        click.echo(f"wrote {out_dir}/map_ground.json and .md")
         return
     if dask:
         from hawkstereo.bench.map_dask import run_dask, write_dask

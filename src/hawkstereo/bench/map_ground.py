@@ -1,7 +1,8 @@
 """The local ground under stereo noise: the ground layer's centre (`occupancy._tile_ground`) against its 5th
 height percentile (the estimator before it, kept here as the baseline), on the rendered row passes.
 
-``hawkstereo bench map --ground`` maps each row pass of the odometry benchmark (`bench.odometry.PATH_CASES`,
+``hawkstereo bench ground`` (a command of its own: it takes the row passes from `bench.odometry`, which imports
+`bench.map`) maps each row pass of the odometry benchmark (`bench.odometry.PATH_CASES`,
 rendered once into CACHE/odometry_sequences, 320x200, 8 spp, 1 m above a flat ground at z = 0) with its truth
 poses and the default settings, then scores each ground estimator: its error under the true ground, the share
 of the map's ground points (within 5 cm of z = 0) that it puts in the obstacle band (0.2 m or more above it),
@@ -12,7 +13,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import click
 import numpy as np
+
+from hawkstereo.bench import out_option
+from hawkstereo.options import cache_option
 
 
 def low_tail_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -123,3 +128,13 @@ def write_ground(out: Path, payload: dict, command: str) -> None:
     from hawkstereo.report import write_results
 
     write_results(out, "map_ground", payload, ground_markdown(payload, command))
+
+
+@click.command("ground")
+@out_option("bench_ground", dest="out_dir")
+@cache_option("the row passes are rendered once into CACHE/odometry_sequences")
+def bench_ground_command(out_dir, cache_dir):
+    """The local ground under stereo noise on the rendered row passes (docs/map_ground.md)."""
+    payload = run_ground(cache_dir, log=lambda m: click.echo(m, err=True))
+    write_ground(out_dir, payload, f"hawkstereo bench ground --cache {cache_dir} --out {out_dir}")
+    click.echo(f"wrote {out_dir}/map_ground.json and .md")
