@@ -342,7 +342,8 @@ class _Run:
             obs = self.tr.obs[kf]
             pixels = np.array([(ul, v) for _, ul, _, v in obs], np.float32).reshape(-1, 2)
             u_r = np.array([ur for _, _, ur, _ in obs])
-            self.detector.add(kf, k, left, pixels=pixels, points=stereo_points(pixels, u_r, self.seq.calib))
+            points = stereo_points(pixels, u_r, self.seq.calib)
+            self.detector.add(kf, k, left, right, pixels=pixels, points=points, poses=self.tr.kf_pose)
         self.rel[k] = (kf, np.eye(4))
         self.before, self.last = self.last, self.tr.kf_pose[kf]
         self.tr.prev_left = left
