@@ -3,6 +3,8 @@ the merge that keeps the committed rows of sequences not measured now."""
 
 from __future__ import annotations
 
+import numpy as np
+
 from hawkstereo.bench import odometry as bench
 
 
@@ -79,3 +81,34 @@ def test_merge_keeps_what_was_not_measured_and_replaces_what_was():
     assert merged["rows"][0]["measured_utc"] == "2026-12-17T13:06:18+00:00"  # kept, with the date it was measured
     assert merged["maps"] == [] and merged["rendered"] == {"rendered a": {"spp": 4}, "rendered b": {}}
     assert bench.merge(new, None) is new
+
+
+def test_merge_with_no_icp_keeps_the_committed_icp_row_of_a_remeasured_sequence():
+    old = {
+        "environment": {"date_utc": "then"},
+        "rows": [row("rendered a", "vo", 0.1, 4.0), row("rendered a", "imu+icp", 1.0, 4.0)],
+        "maps": [],
+        "rendered": {},
+    }
+    new = {"rows": [row("rendered a", "vo", 0.2, 4.0, measured_utc="now")], "maps": [], "rendered": {}, "missing": []}
+    kept = bench.merge(new, old, keep_sources=("imu+icp",))["rows"]
+    assert [(r["source"], r["ate_m"], r["measured_utc"]) for r in kept] == [
+        ("vo", 0.2, "now"),
+        ("imu+icp", 1.0, "then"),
+    ]
+    assert [r["source"] for r in bench.merge(new, old)["rows"]] == ["vo"]  # measured with icp: replaced whole
+
+
+def test_true_loops_compare_each_measured_pose_with_the_truth():
+    from types import SimpleNamespace
+
+    from hawkstereo.transforms import invert, make_pose
+
+    truth = np.array([make_pose(np.eye(3), [0, 0.4 * k, 0]) for k in range(20)])
+    seq = SimpleNamespace(truth_poses=truth)
+    exact = invert(truth[0]) @ truth[19]
+    alias = exact @ make_pose(np.eye(3), [0, 4.0, 0])  # a place 4 m on that looks the same
+    near = exact @ make_pose(np.eye(3), [0.05, 0, 0])
+    loops = [{"frame": 19, "match_frame": 0, "match_from_current": T.tolist()} for T in (exact, alias, near)]
+    assert bench.true_loops(seq, loops) == 2
+    assert bench.true_loops(SimpleNamespace(truth_poses=None), loops) is None

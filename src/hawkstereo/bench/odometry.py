@@ -98,6 +98,7 @@ class Row:
     losses: int | None = None
     loops_accepted: int | None = None
     loops_rejected: int | None = None
+    loops_true: int | None = None  # accepted loops whose measured pose is the truth's (LOOP_TRUE)
     note: str = ""
 
 
@@ -162,6 +163,29 @@ def _errors(seq, indices, poses) -> dict:
     }
 
 
+LOOP_TRUE = (0.1, 1.0)  # m, deg: an accepted loop's measured relative pose this near the truth's is a true loop;
+# the orchard's repeated rows give false ones 4 m off (docs/odometry.md), a revisit's own error is centimetres
+
+
+def true_loops(seq, accepted: list[dict]) -> int | None:
+    """How many accepted loops measured the true relative pose (within LOOP_TRUE), by the sequence's truth."""
+    from scipy.spatial.transform import Rotation
+
+    from hawkstereo.transforms import invert
+
+    if seq.truth_poses is None:
+        return None
+    n = 0
+    for x in accepted:
+        a, b = seq.truth_poses[x["match_frame"]], seq.truth_poses[x["frame"]]
+        if not (np.isfinite(a).all() and np.isfinite(b).all()) or "match_from_current" not in x:
+            return None
+        error = invert(invert(a) @ b) @ np.array(x["match_from_current"])
+        deg = np.degrees(Rotation.from_matrix(error[:3, :3]).magnitude())
+        n += int(np.linalg.norm(error[:3, 3]) <= LOOP_TRUE[0] and deg <= LOOP_TRUE[1])
+    return n
+
+
 def _path_m(seq, indices) -> float:
     t = seq.truth_poses[np.asarray(indices)]
     t = t[np.isfinite(t).all(axis=(1, 2))][:, :3, 3]
@@ -179,6 +203,7 @@ def _row(name, seq, indices, source, poses, s_per_frame, report=None, note="", c
             "losses": len(report["tracking_losses"]),
             "loops_accepted": len(report["loops"]["accepted"]),
             "loops_rejected": len(report["loops"]["rejected"]),
+            "loops_true": true_loops(seq, report["loops"]["accepted"]),
         }
         note = "; ".join([note, *report["warnings"]]).strip("; ")
     w, h = seq.calib.width, seq.calib.height
@@ -325,6 +350,7 @@ def run_bench(
     payload = merge(
         {"rows": rows, "missing": missing, "anchors": [list(a) for a in ANCHORS], "rendered": rendered, "maps": maps},
         keep,
+        keep_sources=() if icp else ("imu+icp",),  # --no-icp: a remeasured sequence keeps its committed imu+icp
     )
     payload = {"environment": environment(), **payload}
     md = markdown(payload)
@@ -335,21 +361,24 @@ def run_bench(
     return payload
 
 
-def merge(new: dict, old: dict | None) -> dict:
+def merge(new: dict, old: dict | None, keep_sources=()) -> dict:
     """``new`` with the rows, maps and render notes of every sequence it did not measure taken from ``old``
     (their ``measured_utc`` kept, or ``old``'s date for rows from before the field); the order: old
-    sequences first, in their order, a remeasured one in its old place."""
+    sequences first, in their order, a remeasured one in its old place. ``keep_sources``: pose sources
+    skipped this time (``--no-icp``): a remeasured sequence keeps its old rows of them, with their date."""
     if not old:
         return new
     date = old.get("environment", {}).get("date_utc")
     fresh = {r["sequence"] for r in new["rows"]}
+    measured = {(r["sequence"], r["source"]) for r in new["rows"]}
     rows, placed = [], set()
     for r in old.get("rows", []):
         if r["sequence"] in fresh:
             if r["sequence"] not in placed:
                 rows += [x for x in new["rows"] if x["sequence"] == r["sequence"]]
                 placed.add(r["sequence"])
-            continue
+            if r["source"] not in keep_sources or (r["sequence"], r["source"]) in measured:
+                continue
         rows.append({**r, "measured_utc": r.get("measured_utc") or date})
     rows += [x for x in new["rows"] if x["sequence"] not in placed]
     mapped = {m["sequence"] for m in new["maps"]}
@@ -395,6 +424,7 @@ COLUMNS = [
     ("losses", "losses"),
     ("loops_accepted", "loops acc."),
     ("loops_rejected", "loops rej."),
+    ("loops_true", "loops true"),
     ("measured_utc", "measured"),
 ]
 PATH_SOURCES = ("imu", "imu+icp", "vo (no loops)", "vo", "vio (no loops)", "vio")
@@ -531,12 +561,19 @@ Lost tracking (fewer than 15 PnP inliers) first tries a relocalisation by ORB + 
 keyframes, else the frame takes a predicted pose (the IMU's under `vio`; constant velocity, with the gyro's
 turn when there is an IMU, under `vo`) and a fresh keyframe; both are reported in `map.json`
 (`odometry.tracking_losses`, `warnings`). No frame with texture enough to start: one line, exit 2.
-`mapping/loops.py`: per keyframe upright ORB descriptors at its stereo corners and a 40x24 "tiny image";
-candidates are older keyframes (not the last 8) whose tiny image correlates best (over horizontal shifts up
-to a fifth of the view) above 0.5; verified by ORB matches (ratio 0.8) and PnP-RANSAC with at least 40
-inliers, the pose refined by a two-keyframe stereo BA whose GTSAM marginal covariance (x4, plus a floor)
-weights the loop in a GTSAM pose graph (`BetweenFactorPose3`); a loop the solution cannot agree with
-(chi-square 99.9 %, 6 dof) is dropped and reported. The world: the first true pose when the sequence has one
+`mapping/loops.py`: per keyframe its stereo corners, upright ORB descriptors at them, its image and a 40x24
+"tiny image"; candidates are older keyframes (not the last 8) that the odometry can put at the same place
+(predicted distance less 3 sigma of the chain's propagated uncertainty within half their median depth: the
+orchard's rows repeat, and keyframes 4 m apart along an aisle verify as well as a revisit) and whose tiny
+image correlates best (over horizontal shifts up to a fifth of the view) above 0.5; verified by guided
+matching: from the pose of ORB matches (ratio 0.8, PnP-RANSAC) or the odometry's prediction, the candidate's
+landmarks projected into the current image and tracked there by KLT from the candidate's image
+(forward-backward checked), PnP-RANSAC on them, accepted when a fifth of the candidate's landmarks (at
+least 20) are re-found; the pose refined by a two-keyframe stereo BA whose GTSAM marginal covariance (x4,
+plus a floor) weights the loop in a GTSAM pose graph (`BetweenFactorPose3`); a loop that disagrees with the
+odometry's prediction (under both covariances) or that the graph's solution cannot agree with (chi-square
+99.9 %, 6 dof) is rejected and reported. "loops true": accepted loops whose measured relative pose is within
+10 cm and 1 deg of the truth's. The world: the first true pose when the sequence has one
 (`hawkstereo map`, so maps are scored in the truth's frame); else levelled by the accelerometer's gravity
 where there is an IMU; else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so
 the start does not count.
@@ -611,8 +648,9 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
   second keyframe keep constant-velocity guesses.
 - `--poses auto` falls back to `imu` (with a warning in `map.json`) when the odometry finds no texture, never
   to `icp` (on frames with no texture the depth, and so ICP, has nothing either).
-- Place recognition is a tiny image (no vocabulary): on a road every older keyframe looks alike (similarity
-  0.8-0.9 on Karlsruhe), so candidates are many and PnP rejects them; a bag of words would choose better.
+- Place recognition is a tiny image (no vocabulary) inside the odometry's reach: a loop after a drift larger
+  than the chain's modelled uncertainty (2 % of each step, 3 mrad a step) is not looked for, and a revisit
+  in the opposite direction is not recognised; a bag of words would choose among more candidates.
 """
 
 
