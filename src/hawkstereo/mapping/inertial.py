@@ -8,6 +8,7 @@ times sqrt(1/200 s)); the biases are estimated by the CombinedImuFactor's random
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,3 +104,139 @@ def covers(imu: ImuSamples | None, times_ns: np.ndarray) -> bool:
         and imu.t_ns[-1] >= times_ns.max()
         and RATE_HZ[0] <= rate_hz(imu) <= RATE_HZ[1]
     )
+
+
+# ---------------------------------------------------------------- the world's gravity, re-estimated once the rig turns
+
+RELEVEL_TURN_RAD = math.pi / 2  # heading turned since the last alignment that makes a new one
+
+
+@dataclass(frozen=True)
+class GravityAlignment:
+    rotation: np.ndarray  # 3x3: applied to the world (poses, points, velocities), gravity is -z again
+    gravity: np.ndarray  # the gravity the keyframes and the IMU agree on, in the world before the rotation
+    accel_bias: np.ndarray  # body frame, m/s^2
+    velocities: np.ndarray  # Kx3 world (before the rotation), per body pose
+    tilt_deg: float  # the angle between that gravity and the world's -z
+
+
+def gravity_alignment(
+    T_world_body: np.ndarray, times_ns: np.ndarray, imu: ImuSamples, gyro_bias=None, noise: ImuNoise = ImuNoise()
+) -> GravityAlignment | None:
+    """The world's gravity direction and the accelerometer bias from body poses (vision's) and the IMU between
+    them, by linear least squares (the alignment of VINS-Mono's initialisation, with the poses' scale known).
+
+    Why: the start is levelled by the accelerometer's mean, which holds its bias: a 20 mg offset tilts the world
+    by up to 1.1 deg, which nothing in a sliding window can undo, and the bias estimate must then turn with the
+    rig to explain it (measured on the rendered loop: the x bias wandering 0 -> 0.74 m/s^2 against a true 0.25).
+    The two separate once the heading changes (a bias turns with the body, a tilt stays in the world).
+    Between consecutive poses i, j (rotations R from vision, the gyro only inside the interval):
+    R_i^T (p_j - p_i - v_i dt - g dt^2/2) = dP + Jp b and R_i^T (v_j - v_i - g dt) = dV + Jv b, linear in the
+    velocities, g and b (the accelerometer bias, constant); |g| is then fixed to GRAVITY and b, v solved again.
+    None when fewer than three poses."""
+    from scipy.spatial.transform import Rotation
+
+    n = len(T_world_body)
+    gyro_bias = np.zeros(3) if gyro_bias is None else np.asarray(gyro_bias, float)
+    if n < 3:
+        return None
+    rows, rhs, weights = [], [], []
+    nx = 3 * n + 6  # velocities, g, b
+    sigma_p = 0.01  # m: a keyframe position from stereo BA (the IMU's own error is far smaller over 0.5 s)
+    sigma_rot = 0.002  # rad: a keyframe attitude from stereo BA
+    for i in range(n - 1):
+        dt = (times_ns[i + 1] - times_ns[i]) * 1e-9
+        dR, dV, dP, Jv, Jp = _preintegrate_linear(imu, int(times_ns[i]), int(times_ns[i + 1]), gyro_bias)
+        Ri, pi, pj = T_world_body[i][:3, :3], T_world_body[i][:3, 3], T_world_body[i + 1][:3, 3]
+        # position: R_i^T (- v_i dt - g dt^2 / 2) - Jp b = dP - R_i^T (p_j - p_i)
+        A = np.zeros((3, nx))
+        A[:, 3 * i : 3 * i + 3] = -Ri.T * dt
+        A[:, 3 * n : 3 * n + 3] = -Ri.T * dt * dt / 2
+        A[:, 3 * n + 3 :] = -Jp
+        rows.append(A), rhs.append(dP - Ri.T @ (pj - pi)), weights.append(np.full(3, 1 / sigma_p))
+        # velocity: R_i^T (v_j - v_i - g dt) - Jv b = dV
+        A = np.zeros((3, nx))
+        A[:, 3 * (i + 1) : 3 * (i + 1) + 3] = Ri.T
+        A[:, 3 * i : 3 * i + 3] = -Ri.T
+        A[:, 3 * n : 3 * n + 3] = -Ri.T * dt
+        A[:, 3 * n + 3 :] = -Jv
+        sigma_v = noise.accel_density * math.sqrt(dt) + GRAVITY * dt * sigma_rot  # gravity through a tilt error
+        rows.append(A), rhs.append(dV), weights.append(np.full(3, 1 / sigma_v))
+    A, y, w = np.vstack(rows), np.concatenate(rhs), np.concatenate(weights)
+    x = np.linalg.lstsq(A * w[:, None], y * w, rcond=None)[0]
+    g = x[3 * n : 3 * n + 3]
+    if not np.isfinite(g).all() or np.linalg.norm(g) < 1e-6:
+        return None
+    g = GRAVITY * g / np.linalg.norm(g)
+    keep = np.r_[0 : 3 * n, 3 * n + 3 : nx]  # g fixed: velocities and bias again
+    x2 = np.linalg.lstsq(A[:, keep] * w[:, None], (y - A[:, 3 * n : 3 * n + 3] @ g) * w, rcond=None)[0]
+    rot, _ = Rotation.align_vectors([[0, 0, -1.0]], [g / GRAVITY])
+    tilt = float(np.degrees(np.arccos(np.clip(-g[2] / GRAVITY, -1, 1))))
+    return GravityAlignment(rot.as_matrix(), g, x2[3 * n :], x2[: 3 * n].reshape(n, 3), tilt)
+
+
+def _preintegrate_linear(imu: ImuSamples, t0_ns: int, t1_ns: int, gyro_bias):
+    """Rotation, velocity and position change of the body between two times from the IMU (gyro bias removed,
+    each sample held until the next), and their Jacobians in a constant accelerometer bias: (dR, dV, dP, Jv, Jp),
+    exact for the held samples since the rotations do not depend on that bias."""
+    from scipy.spatial.transform import Rotation
+
+    t = imu.t_ns
+    first = max(int(np.searchsorted(t, t0_ns, side="right")) - 1, 0)
+    last = int(np.searchsorted(t, t1_ns, side="left"))
+    R, dV, dP = np.eye(3), np.zeros(3), np.zeros(3)
+    Jv, Jp = np.zeros((3, 3)), np.zeros((3, 3))
+    for i in range(first, min(last, len(t))):
+        start = max(int(t[i]), t0_ns)
+        stop = min(int(t[i + 1]) if i + 1 < len(t) else t1_ns, t1_ns)
+        if stop <= start:
+            continue
+        h = (stop - start) * 1e-9
+        a = R @ imu.accel[i]
+        dP = dP + dV * h + 0.5 * a * h * h
+        Jp = Jp + Jv * h - 0.5 * R * h * h
+        dV = dV + a * h
+        Jv = Jv - R * h
+        R = R @ Rotation.from_rotvec((imu.gyro[i] - gyro_bias) * h).as_matrix()
+    return R, dV, dP, Jv, Jp
+
+
+RELEVEL_KEYFRAMES = 60  # the alignment's span: the last keyframes (the turn that made it observable among them)
+
+
+def relevel(tr, since: int, kf: int, turn_rad: float = RELEVEL_TURN_RAD):
+    """Re-level the odometry's state (``tr``: the tracker's keyframe poses, landmarks, velocities and biases) when
+    the heading has turned ``turn_rad`` between keyframes ``since`` and ``kf``: the world turned by
+    `gravity_alignment` over the last RELEVEL_KEYFRAMES keyframes, the biases' accelerometer part set to its
+    estimate. Returns (the world's rotation, a JSON-safe record) or None when not turned enough."""
+    import gtsam
+
+    T_bc_inv = invert(tr.inertial["T_body_camera"]) if "T_body_camera" in tr.inertial else None
+    if T_bc_inv is None or kf - since < 2:
+        return None
+    body = {k: tr.kf_pose[k] @ T_bc_inv for k in range(since, kf + 1)}
+    yaw = np.unwrap([math.atan2(T[1, 0], T[0, 0]) for T in body.values()])
+    if float(np.abs(np.diff(yaw)).sum()) < turn_rad:
+        return None
+    keys = list(range(max(0, kf - RELEVEL_KEYFRAMES + 1), kf + 1))
+    poses = np.array([tr.kf_pose[k] @ T_bc_inv for k in keys])
+    times = np.array([tr.inertial["times"][tr.kf_frame[k]] for k in keys], np.int64)
+    gyro_bias = tr.kf_bias[kf].gyroscope() if kf in tr.kf_bias else None
+    found = gravity_alignment(poses, times, tr.inertial["imu"], gyro_bias)
+    if found is None:
+        return None
+    R = found.rotation
+    for k, T in tr.kf_pose.items():
+        tr.kf_pose[k] = np.block([[R @ T[:3, :3], (R @ T[:3, 3])[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+    for k, p in tr.landmarks.items():
+        tr.landmarks[k] = R @ p
+    for k, v in tr.kf_vel.items():
+        tr.kf_vel[k] = R @ np.asarray(v, float)
+    for k, b in tr.kf_bias.items():
+        tr.kf_bias[k] = gtsam.imuBias.ConstantBias(found.accel_bias, b.gyroscope())
+    info = {
+        "keyframes": len(keys),
+        "tilt_deg": round(found.tilt_deg, 4),
+        "accel_bias": np.round(found.accel_bias, 4).tolist(),
+    }
+    return R, info

@@ -281,6 +281,7 @@ def estimate_trajectory(
         "bundle_adjustments": len(tr.ba),
         "ba_error": _ba_summary(tr.ba),
         "loops": loop_report,
+        "gravity_alignments": run.alignments,
         "warnings": warnings,
         "time_s": round(elapsed, 3),
         "seconds_per_frame": round(elapsed / len(idx), 4),
@@ -296,7 +297,12 @@ def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
     if problem:
         raise HawkStereoError(f"{problem} (use --poses vo)")
     # preintegration looks the frames up on the IMU's clock: the recording's declared time offset applied
-    return {"imu": seq.imu, "params": imu_params(seq.T_body_camera), "times": seq.imu_frame_times()}
+    return {
+        "imu": seq.imu,
+        "params": imu_params(seq.T_body_camera),
+        "times": seq.imu_frame_times(),
+        "T_body_camera": seq.T_body_camera,
+    }
 
 
 class _Run:
@@ -313,6 +319,7 @@ class _Run:
         self.still = 0
         self.detector = None
         self.prev_frame = None
+        self.relevel_from, self.alignments = 0, []  # vio: gravity re-estimated as the heading turns
         self.gyro = None  # camera attitude per frame from the gyroscope (imu), to predict the turn
         if imu and seq.imu is not None:
             from hawkstereo.mapping.poses import imu_attitude
@@ -338,6 +345,8 @@ class _Run:
     def _keyframe(self, k, left, right, pose) -> int:
         n = self.tr.make_keyframe(k, left, right, pose)
         kf = len(self.tr.kf_frame) - 1
+        if self.tr.inertial is not None:
+            self._relevel(kf)
         if self.detector is not None:  # the keyframe's own stereo corners describe its place
             obs = self.tr.obs[kf]
             pixels = np.array([(ul, v) for _, ul, _, v in obs], np.float32).reshape(-1, 2)
@@ -348,6 +357,24 @@ class _Run:
         self.before, self.last = self.last, self.tr.kf_pose[kf]
         self.tr.prev_left = left
         return n
+
+    def _relevel(self, kf: int):
+        """vio: once the heading has turned a quarter turn since the last time, gravity and the accelerometer
+        bias are re-estimated over the last keyframes (`inertial.gravity_alignment`) and the whole state turned
+        so the world's z is up again (a bias-tilted start otherwise stays tilted and the bias turns with the rig)."""
+        from hawkstereo.mapping.inertial import RELEVEL_TURN_RAD, relevel
+
+        tr = self.tr
+        found = relevel(tr, self.relevel_from, kf, RELEVEL_TURN_RAD)
+        if found is None:
+            return
+        R, info = found
+        self.relevel_from = kf
+        self.alignments.append({"frame": tr.kf_frame[kf], **info})
+        turn = make_pose(R, np.zeros(3))
+        self.last = turn @ self.last if self.last is not None else None
+        self.before = turn @ self.before if self.before is not None else None
+        self.rel = {f: ((kf_, turn @ T) if kf_ < 0 else (kf_, T)) for f, (kf_, T) in self.rel.items()}
 
     def _restart(self, k, left, right, row, reason: str | None = None):
         """A new keyframe from scratch: the start, or after tracking was lost (pose: constant velocity)."""

@@ -1,0 +1,37 @@
+"""Gravity and the accelerometer bias re-estimated from vision's poses and the IMU (mapping/inertial.py)."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from hawkstereo.transforms import GRAVITY, make_pose
+from test_odometry import analytic_body, analytic_imu
+
+
+def test_gravity_alignment_separates_a_tilted_world_from_the_accelerometer_bias():
+    """The analytic motion (accelerating, turning 135 deg in 3 s), its IMU with a 20-50 mg bias, and body poses
+    in a world tilted by 1 deg (what levelling by a biased accelerometer gives): the alignment recovers the
+    tilted gravity, the bias and the true velocities (exact samples: to 1e-3 of each)."""
+    from hawkstereo.mapping.inertial import gravity_alignment
+
+    imu = analytic_imu(3.1)
+    bias = np.array([0.25, -0.1, 0.4])
+    imu.accel[:] += bias
+    times = np.arange(0, 3.01, 0.1)
+    tilt = Rotation.from_euler("x", 1.0, degrees=True).as_matrix()
+    poses = np.array([make_pose(tilt, np.zeros(3)) @ analytic_body(t) for t in times])
+    found = gravity_alignment(poses, np.round(times * 1e9).astype(np.int64), imu)
+    np.testing.assert_allclose(found.gravity, tilt @ [0, 0, -GRAVITY], atol=1e-3)
+    np.testing.assert_allclose(found.accel_bias, bias, atol=1e-3)
+    assert abs(found.tilt_deg - 1.0) < 1e-3
+    np.testing.assert_allclose(found.rotation @ tilt, np.eye(3), atol=1e-5)  # the world turned level again
+    velocity = np.array([tilt @ (np.array([0.5, 0.2, 0.0]) * t) for t in times])  # ACC t, in the tilted world
+    np.testing.assert_allclose(found.velocities, velocity, atol=1e-3)
+
+
+def test_gravity_alignment_needs_three_poses():
+    from hawkstereo.mapping.inertial import gravity_alignment
+
+    times = np.array([0, 100_000_000], np.int64)
+    assert gravity_alignment(np.array([np.eye(4)] * 2), times, analytic_imu(0.2)) is None
