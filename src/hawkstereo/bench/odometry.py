@@ -581,7 +581,12 @@ With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers 
 window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`:
 preintegration, the camera as the navigation frame through `T_body_camera`, velocities and biases estimated,
 priors on the held keyframe), the IMU predicts every frame's pose, and its factors span a tracking loss (the
-window is not cut there). `vo` with an IMU uses it only to level the start and to predict the gyroscope's turn.
+window is not cut there). Each time the heading has turned a quarter turn, gravity and the accelerometer bias
+are re-estimated by a linear alignment of the last 60 keyframes' poses with the IMU between them
+(`inertial.gravity_alignment`, as VINS-Mono initialises, the scale known from stereo) and the whole state is
+turned level: the start is levelled by the accelerometer's mean, bias included, and a bias only separates from
+a tilt once the rig turns (`odometry.gravity_alignments` in `map.json`). `vo` with an IMU uses it only to
+level the start and to predict the gyroscope's turn.
 A camera-IMU time offset the recording declares (`timeshift_cam_imu`, Kalibr's sign: IMU time = camera time +
 offset, in `sequence.json` or a Kalibr `*camchain*.yaml`; EuRoC folders too) shifts every IMU look-up.
 Bad input (`inertial.imu_problem`, `build.choose_poses`): where the IMU cannot serve `vio` (none, stamps that go
@@ -642,8 +647,10 @@ here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 ## Not built yet
 
 - `vio` starts from a gravity-levelled first pose and the keyframe velocities of its first steps; there is
-  no separate visual-inertial initialisation (scale and gravity are known from stereo; a rig moving at the
-  first frame levels on its mean specific force over the first 0.25 s); a camera-IMU time offset is applied
+  no separate visual-inertial initialisation (scale is known from stereo; a rig moving at the first frame
+  levels on its mean specific force over the first 0.25 s, its accelerometer bias included, until the first
+  quarter turn re-estimates gravity and the bias); the held keyframe's bias prior is re-centred each window
+  (no marginalisation); a camera-IMU time offset is applied
   when the recording declares one (`timeshift_cam_imu`), never estimated; the frames of a blackout before the
   second keyframe keep constant-velocity guesses.
 - `--poses auto` falls back to `imu` (with a warning in `map.json`) when the odometry finds no texture, never

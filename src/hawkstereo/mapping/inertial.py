@@ -3,7 +3,9 @@
 The navigation state is the (rectified left) camera: GTSAM's ``body_P_sensor`` is the IMU's pose in the
 camera frame, ``inv(T_body_camera)``. World z is up, so gravity is ``MakeSharedU``'s -z. Noise densities
 default to a MEMS IMU of the BMI270 class as the synthetic sequences model it (per-sample std at 200 Hz
-times sqrt(1/200 s)); the biases are estimated by the CombinedImuFactor's random walk.
+times sqrt(1/200 s)); the biases are estimated by the CombinedImuFactor's random walk. `gravity_alignment`
+re-estimates the world's gravity and the accelerometer bias from vision's keyframe poses once the rig has
+turned (a start levelled by a biased accelerometer is tilted), and `relevel` turns the odometry's state level.
 """
 
 from __future__ import annotations

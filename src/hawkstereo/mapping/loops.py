@@ -98,30 +98,49 @@ def similarity(a: np.ndarray, b: np.ndarray, max_shift: int = MAX_SHIFT) -> floa
 
 def step_sigmas(step: np.ndarray, config: LoopConfig) -> np.ndarray:
     """The odometry's standard deviations for one keyframe step (GTSAM Pose3 tangent: rotation, translation)."""
-    from scipy.spatial.transform import Rotation
+    return _step_sigmas(step[None], config)[0]
 
-    turned = float(Rotation.from_matrix(step[:3, :3]).magnitude())
-    moved = float(np.linalg.norm(step[:3, 3]))
+
+def _step_sigmas(steps: np.ndarray, config: LoopConfig) -> np.ndarray:
+    turned = np.arccos(np.clip((np.trace(steps[:, :3, :3], axis1=1, axis2=2) - 1) / 2, -1.0, 1.0))
+    moved = np.linalg.norm(steps[:, :3, 3], axis=1)
     sigma_r = config.odometry_sigma_rad + config.odometry_sigma_per_rad * turned
     sigma_t = config.odometry_sigma_min_m + config.odometry_sigma_rel * moved
-    return np.array([sigma_r] * 3 + [sigma_t] * 3)
+    return np.concatenate([np.repeat(sigma_r[:, None], 3, 1), np.repeat(sigma_t[:, None], 3, 1)], 1)
+
+
+def adjoint(T: np.ndarray) -> np.ndarray:
+    """GTSAM's Pose3 adjoint (tangent: rotation, translation) of one pose or a stack of them."""
+    R, t = T[..., :3, :3], T[..., :3, 3]
+    skew = np.zeros(t.shape[:-1] + (3, 3))
+    skew[..., 0, 1], skew[..., 0, 2], skew[..., 1, 2] = -t[..., 2], t[..., 1], -t[..., 0]
+    skew = skew - np.swapaxes(skew, -1, -2)
+    out = np.zeros(T.shape[:-2] + (6, 6))
+    out[..., :3, :3], out[..., 3:, 3:], out[..., 3:, :3] = R, R, skew @ R
+    return out
 
 
 def chain_covariances(kf_pose: dict[int, np.ndarray], last: int, config: LoopConfig) -> dict[int, np.ndarray]:
-    """Covariance of the relative pose inv(T_j) T_last (GTSAM's right-perturbation tangent) for every keyframe j
-    before ``last``, the odometry's steps taken as independent: walking back from ``last``,
-    cov(j) = Ad(inv(T_{j+1..last})) S_j Ad(.)^T + cov(j+1)."""
-    import gtsam
-
-    out = {last: np.zeros((6, 6))}
-    rel = np.eye(4)  # inv(T_{j+1}) T_last
-    for j in range(last - 1, -1, -1):
-        if j not in kf_pose or j + 1 not in kf_pose:
-            break
-        step = invert(kf_pose[j]) @ kf_pose[j + 1]
-        ad = gtsam.Pose3(invert(rel)).AdjointMap()
-        out[j] = ad @ np.diag(step_sigmas(step, config) ** 2) @ ad.T + out[j + 1]
-        rel = step @ rel
+    """Covariance of the relative pose inv(T_j) T_last (GTSAM's right-perturbation tangent) for every keyframe j of
+    the unbroken chain before ``last``, the odometry's steps taken as independent: each step's noise S_i moved to
+    the world frame, C_i = Ad(T_i+1) S_i Ad(T_i+1)^T, summed over the steps between j and ``last`` (prefix
+    sums, so all keyframes cost one pass) and moved to ``last``'s frame: Ad(inv(T_last)) sum Ad(.)^T (to first
+    order the same as walking the chain back step by step)."""
+    first = last
+    while first - 1 in kf_pose:
+        first -= 1
+    if first == last:
+        return {last: np.zeros((6, 6))}
+    T = np.array([kf_pose[k] for k in range(first, last + 1)])
+    steps = np.linalg.inv(T[:-1]) @ T[1:]
+    sigmas = _step_sigmas(steps, config)
+    ad = adjoint(T[1:])
+    world = np.einsum("nij,nj,nkj->nik", ad, sigmas**2, ad)
+    tail = np.cumsum(world[::-1], axis=0)[::-1]  # tail[m]: the steps from keyframe first+m to last
+    back = adjoint(np.linalg.inv(T[-1]))
+    covs = back @ tail @ back.T
+    out = {first + m: covs[m] for m in range(len(covs))}
+    out[last] = np.zeros((6, 6))
     return out
 
 
