@@ -35,3 +35,39 @@ def test_gravity_alignment_needs_three_poses():
 
     times = np.array([0, 100_000_000], np.int64)
     assert gravity_alignment(np.array([np.eye(4)] * 2), times, analytic_imu(0.2)) is None
+
+
+def test_vio_relevels_a_start_tilted_by_the_accelerometer_bias(monkeypatch):
+    """The rig of the analytic motion in the room, turning 126 deg in 2.9 s, its accelerometer biased by
+    [0.3, -0.2, 0.3] m/s^2: levelled by that accelerometer the world is tilted by atan(0.36 / g) = 2.1 deg, and
+    stays so without the re-levelling. With it, once the heading has turned a quarter turn, gravity and the
+    bias are re-estimated and the whole trajectory turned: every frame's up is the truth's to within a quarter
+    of that tilt, and the bias is found."""
+    from hawkstereo.mapping import inertial
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.transforms import body_from_camera
+    from room import render_pair, room_calib, texture
+    from test_odometry import rendered_sequence
+
+    times = np.arange(30) * 0.1
+    truth = [analytic_body(t) @ body_from_camera() for t in times]
+    calib, tex = room_calib(), texture()
+    seq = rendered_sequence(truth, pairs=[render_pair(T, calib, tex) for T in truth])
+    seq.imu = analytic_imu(times[-1] + 0.05)
+    bias = np.array([0.3, -0.2, 0.3])
+    seq.imu.accel[:] += bias
+
+    def tilts(poses):  # the angle between the estimate's world up and the truth's, seen from each camera
+        a = np.einsum("nji,j->ni", poses[:, :3, :3], [0, 0, 1.0])
+        b = np.einsum("nji,j->ni", np.array(truth)[:, :3, :3], [0, 0, 1.0])
+        return np.degrees(np.arccos(np.clip(np.sum(a * b, 1), -1, 1)))
+
+    levelled = result = estimate_trajectory(seq, loops=False, vio=True)
+    applied = [a for a in result.report["gravity_alignments"] if a["applied"]]
+    assert applied and np.allclose(applied[-1]["accel_bias"], bias, atol=0.05)
+    monkeypatch.setattr(inertial, "RELEVEL_TURN_RAD", np.inf)
+    tilted = estimate_trajectory(seq, loops=False, vio=True)
+    assert not tilted.report["gravity_alignments"]
+    start = np.degrees(np.arctan(np.linalg.norm(bias[:2]) / GRAVITY))
+    assert abs(tilts(tilted.poses)[0] - start) < 0.1
+    assert tilts(levelled.poses).max() < start / 4

@@ -26,6 +26,7 @@ class ImuNoise:
     gyro_walk: float = 3e-4  # rad/s^2/sqrt(Hz), bias random walk
     accel_walk: float = 3e-3  # m/s^3/sqrt(Hz)
     integration: float = 1e-4  # position integration error
+    accel_offset: float = 0.2  # m/s^2, the accelerometer's zero-g offset (BMI270: 20 mg typ.), std
 
 
 def imu_params(T_body_camera: np.ndarray, noise: ImuNoise = ImuNoise()):
@@ -134,7 +135,8 @@ def gravity_alignment(
     The two separate once the heading changes (a bias turns with the body, a tilt stays in the world).
     Between consecutive poses i, j (rotations R from vision, the gyro only inside the interval):
     R_i^T (p_j - p_i - v_i dt - g dt^2/2) = dP + Jp b and R_i^T (v_j - v_i - g dt) = dV + Jv b, linear in the
-    velocities, g and b (the accelerometer bias, constant); |g| is then fixed to GRAVITY and b, v solved again.
+    velocities, g's horizontal parts (its vertical one held: a tilt is small) and b (the accelerometer bias,
+    constant); g is then scaled to GRAVITY and b, v solved again.
     None when fewer than three poses."""
     from scipy.spatial.transform import Rotation
 
@@ -165,9 +167,12 @@ def gravity_alignment(
         sigma_v = noise.accel_density * math.sqrt(dt) + GRAVITY * dt * sigma_rot  # gravity through a tilt error
         rows.append(A), rhs.append(dV), weights.append(np.full(3, 1 / sigma_v))
     A, y, w = np.vstack(rows), np.concatenate(rhs), np.concatenate(weights)
-    x = np.linalg.lstsq(A * w[:, None], y * w, rcond=None)[0]
-    g = x[3 * n : 3 * n + 3]
-    if not np.isfinite(g).all() or np.linalg.norm(g) < 1e-6:
+    # g's vertical part is held at -GRAVITY (a small tilt moves it at second order): a rig that only yaws cannot
+    # tell it from the bias along its up axis, the horizontal parts it can
+    free = np.r_[0 : 3 * n + 2, 3 * n + 3 : nx]
+    x = np.linalg.lstsq(A[:, free] * w[:, None], (y + GRAVITY * A[:, 3 * n + 2]) * w, rcond=None)[0]
+    g = np.array([x[3 * n], x[3 * n + 1], -GRAVITY])
+    if not np.isfinite(g).all():
         return None
     g = GRAVITY * g / np.linalg.norm(g)
     keep = np.r_[0 : 3 * n, 3 * n + 3 : nx]  # g fixed: velocities and bias again
@@ -188,18 +193,21 @@ def _preintegrate_linear(imu: ImuSamples, t0_ns: int, t1_ns: int, gyro_bias):
     last = int(np.searchsorted(t, t1_ns, side="left"))
     R, dV, dP = np.eye(3), np.zeros(3), np.zeros(3)
     Jv, Jp = np.zeros((3, 3)), np.zeros((3, 3))
-    for i in range(first, min(last, len(t))):
-        start = max(int(t[i]), t0_ns)
-        stop = min(int(t[i + 1]) if i + 1 < len(t) else t1_ns, t1_ns)
-        if stop <= start:
+    idx = np.arange(first, min(last, len(t)))
+    if not len(idx):
+        return R, dV, dP, Jv, Jp
+    nxt = np.append(t[idx[:-1] + 1], t[idx[-1] + 1] if idx[-1] + 1 < len(t) else t1_ns)
+    hs = (np.minimum(nxt, t1_ns) - np.maximum(t[idx], t0_ns)) * 1e-9
+    turns = Rotation.from_rotvec((imu.gyro[idx] - gyro_bias) * np.maximum(hs, 0)[:, None]).as_matrix()
+    for i, h, dR in zip(idx, hs, turns):
+        if h <= 0:
             continue
-        h = (stop - start) * 1e-9
         a = R @ imu.accel[i]
         dP = dP + dV * h + 0.5 * a * h * h
         Jp = Jp + Jv * h - 0.5 * R * h * h
         dV = dV + a * h
         Jv = Jv - R * h
-        R = R @ Rotation.from_rotvec((imu.gyro[i] - gyro_bias) * h).as_matrix()
+        R = R @ dR
     return R, dV, dP, Jv, Jp
 
 
@@ -210,7 +218,8 @@ def relevel(tr, since: int, kf: int, turn_rad: float = RELEVEL_TURN_RAD):
     """Re-level the odometry's state (``tr``: the tracker's keyframe poses, landmarks, velocities and biases) when
     the heading has turned ``turn_rad`` between keyframes ``since`` and ``kf``: the world turned by
     `gravity_alignment` over the last RELEVEL_KEYFRAMES keyframes, the biases' accelerometer part set to its
-    estimate. Returns (the world's rotation, a JSON-safe record) or None when not turned enough."""
+    estimate. Returns (the world's rotation | None when the alignment was not kept, a JSON-safe record) or None
+    when not turned enough."""
     import gtsam
 
     T_bc_inv = invert(tr.inertial["T_body_camera"]) if "T_body_camera" in tr.inertial else None
@@ -225,8 +234,12 @@ def relevel(tr, since: int, kf: int, turn_rad: float = RELEVEL_TURN_RAD):
     times = np.array([tr.inertial["times"][tr.kf_frame[k]] for k in keys], np.int64)
     gyro_bias = tr.kf_bias[kf].gyroscope() if kf in tr.kf_bias else None
     found = gravity_alignment(poses, times, tr.inertial["imu"], gyro_bias)
-    if found is None:
-        return None
+    # a level start is off by at most the accelerometer's offset over g: a larger tilt is a degenerate motion's
+    # answer (3 standard deviations of the offset allowed), not kept
+    limit = float(np.degrees(np.arctan(3 * ImuNoise().accel_offset / GRAVITY)))
+    if found is None or found.tilt_deg > limit:
+        tilt = None if found is None else round(found.tilt_deg, 4)
+        return None, {"keyframes": len(keys), "tilt_deg": tilt, "applied": False, "limit_deg": round(limit, 2)}
     R = found.rotation
     for k, T in tr.kf_pose.items():
         tr.kf_pose[k] = np.block([[R @ T[:3, :3], (R @ T[:3, 3])[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
@@ -240,5 +253,6 @@ def relevel(tr, since: int, kf: int, turn_rad: float = RELEVEL_TURN_RAD):
         "keyframes": len(keys),
         "tilt_deg": round(found.tilt_deg, 4),
         "accel_bias": np.round(found.accel_bias, 4).tolist(),
+        "applied": True,
     }
     return R, info

@@ -371,6 +371,8 @@ class _Run:
         R, info = found
         self.relevel_from = kf
         self.alignments.append({"frame": tr.kf_frame[kf], **info})
+        if R is None:
+            return
         turn = make_pose(R, np.zeros(3))
         self.last = turn @ self.last if self.last is not None else None
         self.before = turn @ self.before if self.before is not None else None
