@@ -93,6 +93,7 @@ class _Tracker:
         self.kf_pts: dict[int, np.ndarray] = {}  # landmark -> its pixel in the current keyframe
         self.prev_left = None
         self.ba = []
+        self.factors: dict = {}  # (keyframe, landmark) -> its GTSAM stereo factor, made once (bundle_adjust)
         self.segment_start = 0  # the keyframe tracking last (re)started at
         self.inertial = None  # visual-inertial: {"imu", "params", "times"}, and per keyframe velocity and bias
         self.kf_vel: dict[int, np.ndarray] = {}
@@ -151,9 +152,12 @@ class _Tracker:
             kfs[0],
             cfg,
             inertial=inertial,
+            factors=self.factors,
         )
         self.kf_pose.update(poses)
         self.landmarks.update(points)
+        for key in [key for key in self.factors if key[0] < kfs[0]]:  # keyframes that left the window
+            del self.factors[key]
         if inertial is not None:
             self.kf_vel.update(info.pop("velocity"))
             self.kf_bias.update(info.pop("bias"))
@@ -314,6 +318,7 @@ class _Run:
         self.detector = None
         self.prev_frame = None
         self.gyro = None  # camera attitude per frame from the gyroscope (imu), to predict the turn
+        self.order = list(MOTION_MODELS)  # constant-velocity models, the one that predicted best first
         if imu and seq.imu is not None:
             from hawkstereo.mapping.poses import imu_attitude
 
@@ -382,21 +387,25 @@ class _Run:
 
     def _track(self, k, left, right, row):
         cfg, tr = self.cfg, self.tr
-        guess = self._guess(k)
+        guesses = self._guesses(k)
         world = np.array([tr.landmarks[i] for i in tr.ids]).reshape(-1, 3)
-        # first KLT from where the guessed pose puts each landmark (a fast turn moves the image farther than
-        # the pyramid reaches from zero motion); when under half the tracks agree, also a wider search from
-        # zero motion, and the better of the two is kept
         best = None
-        for start, levels in ((self._predict(world, guess), None), (None, cfg.stereo_levels + 1)):
-            p1, ok = track(tr.prev_left, left, tr.pts, cfg, guess=start, levels=levels)
-            pose, inl = solve_pnp(world[ok], p1[ok], tr.K, guess, cfg.ransac_px)
+        for name, guess, start, inside, levels in self._attempts(world, guesses):
+            sel = np.flatnonzero(inside)
+            p1, ok = track(
+                tr.prev_left, left, tr.pts[sel], cfg, guess=None if start is None else start[sel], levels=levels
+            )
+            sel = sel[ok]
+            pose, inl = solve_pnp(world[sel], p1[ok], tr.K, guess, cfg.ransac_px)
             if best is None or inl.sum() > best[3].sum():
-                best = (p1[ok], tr.ids[ok], pose, inl, levels is not None)
-            if pose is not None and inl.sum() >= max(cfg.min_inliers, len(tr.ids) // 2):
+                best = (p1[ok], tr.ids[sel], pose, inl, f"{name}, {levels} levels")
+            if pose is not None and inl.sum() >= max(cfg.min_inliers, int(inside.sum()) // 2):
                 break
-        pts, ids, pose, inl, wide = best
-        row.update(tracked=int(len(ids)), inliers=int(inl.sum()), **({"wide_search": True} if wide else {}))
+        pts, ids, pose, inl, model = best
+        if pose is not None:  # the model that predicted this frame best goes first next time
+            err = {n: float(np.linalg.norm(g[:3, 3] - pose[:3, 3])) for n, g in guesses if n in MOTION_MODELS}
+            self.order = sorted(self.order, key=lambda n: err.get(n, np.inf))
+        row.update(tracked=int(len(ids)), inliers=int(inl.sum()), model=model)
         if pose is None or inl.sum() < cfg.min_inliers:
             reason = f"{int(inl.sum())} PnP inliers of {len(ids)} tracks (need {cfg.min_inliers})"
             self._restart(k, left, right, row, reason)
@@ -418,6 +427,29 @@ class _Run:
         self.before, self.last = self.last, pose
         tr.prev_left = left
 
+    def _attempts(self, world: np.ndarray, guesses: list):
+        """The KLT searches to try, in turn, until one agrees with a pose (at least half the landmarks in view
+        are PnP inliers): (model, PnP guess, start pixels | None, landmarks searched, pyramid levels).
+
+        First from where each guessed pose puts the landmarks, likeliest model first, on ``klt_levels_predicted``
+        levels: a prediction is off by a few pixels, which one level reaches, and the coarse levels of a
+        pyramid only add the chance to lock on to large shapes that moved otherwise (parallax under a fast
+        turn: from the true pose of a 17 deg turn 93 of 257 landmarks tracked on 1 level, 55 on 3); then the
+        likeliest on ``klt_levels``; last, a search from zero motion on one level more than the stereo
+        search (a fast turn moves the image farther than the pyramid reaches from zero)."""
+        cfg = self.cfg
+        tried = []
+        for name, guess in guesses:
+            start, inside = self._predict(world, guess)
+            if any(np.percentile(np.linalg.norm(start - s, axis=1), 90) <= cfg.ransac_px for s in tried):
+                continue  # this model puts the landmarks where one already tried did: the same answer
+            tried.append(start)
+            yield name, guess, start, inside, cfg.klt_levels_predicted
+        if cfg.klt_levels > cfg.klt_levels_predicted:
+            name, guess = guesses[0]
+            yield (name, guess, *self._predict(world, guess), cfg.klt_levels)
+        yield "zero motion", guesses[0][1], None, np.ones(len(world), bool), cfg.stereo_levels + 1
+
     def _relocalise(self, k, left, pixels, u_r):
         """This frame's pose from ORB + PnP against the last few keyframes: (pose, keyframe's frame, inliers)."""
         cur = self.detector.describe(-1, k, left, pixels=pixels, points=stereo_points(pixels, u_r, self.seq.calib))
@@ -427,17 +459,24 @@ class _Run:
         kf, T, inliers = found
         return self.tr.kf_pose[kf] @ T, self.tr.kf_frame[kf], inliers
 
-    def _guess(self, k: int) -> np.ndarray | None:
-        """Constant velocity; with the gyro (``imu``), its rotation since the previous frame instead; with
-        ``vio``, the IMU's prediction from the last keyframe's pose, velocity and bias."""
+    def _guesses(self, k: int) -> list[tuple[str, np.ndarray]]:
+        """Candidate poses of frame ``k``, likeliest first: with ``vio`` the IMU's prediction from the last
+        keyframe's pose, velocity and bias; then the constant-velocity models (``_motion_models``), their turn
+        the gyroscope's since the previous frame where there is one (``imu``), in the order that predicted the
+        last frames best. Empty before the first pose."""
+        out = []
         predicted = self._imu_prediction(k)
         if predicted is not None:
-            return predicted
-        guess = _constant_velocity(self.last, self.before)
-        if guess is not None and self.gyro is not None and self.prev_frame is not None:
-            turn = invert(self.gyro[self.prev_frame]) @ self.gyro[k]  # camera rotation between the frames
-            guess = make_pose(self.last[:3, :3] @ turn[:3, :3], guess[:3, 3])
-        return guess
+            out.append(("imu", predicted))
+        turn = None
+        if self.gyro is not None and self.prev_frame is not None:
+            turn = (invert(self.gyro[self.prev_frame]) @ self.gyro[k])[:3, :3]  # camera rotation between the frames
+        models = _motion_models(self.last, self.before, turn)
+        return out + [(name, models[name]) for name in self.order if name in models]
+
+    def _guess(self, k: int) -> np.ndarray | None:
+        guesses = self._guesses(k)
+        return guesses[0][1] if guesses else None
 
     def _imu_prediction(self, k: int) -> np.ndarray | None:
         tr = self.tr
@@ -453,10 +492,9 @@ class _Run:
         state = gtsam.NavState(gtsam.Pose3(tr.kf_pose[kf]), np.asarray(tr.kf_vel[kf], float))
         return pim.predict(state, tr.kf_bias[kf]).pose().matrix()
 
-    def _predict(self, world: np.ndarray, pose: np.ndarray | None) -> np.ndarray | None:
-        """Pixels of the landmarks under a pose (the tracks' own positions where one falls outside)."""
-        if pose is None or not len(world):
-            return None
+    def _predict(self, world: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Pixels of the landmarks under a pose, and which of them fall inside the image in front of the camera
+        (the others cannot be tracked, so they are not searched for)."""
         cam = (world - pose[:3, 3]) @ pose[:3, :3]
         z = np.maximum(cam[:, 2], 1e-6)
         uv = np.stack(
@@ -464,15 +502,24 @@ class _Run:
         )
         h, w = self.tr.prev_left.shape
         good = (cam[:, 2] > 0.1) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-        return np.where(good[:, None], uv, self.tr.pts).astype(np.float32)
+        return np.where(good[:, None], uv, self.tr.pts).astype(np.float32), good
 
 
-def _constant_velocity(last: np.ndarray | None, before: np.ndarray | None) -> np.ndarray | None:
+MOTION_MODELS = ("body", "world")
+
+
+def _motion_models(last: np.ndarray | None, before: np.ndarray | None, turn: np.ndarray | None) -> dict:
+    """Constant-velocity guesses of the next pose from the last two. The turn repeats (or is the gyroscope's);
+    the displacement is ambiguous under a turn: a car's velocity turns with it ("body": the last step repeated
+    in the camera frame), a UAV's or a holonomic robot's need not ("world": the last step repeated in the
+    world). At 30 deg a frame the two differ by half the step, tens of pixels on near trees, so both are
+    candidates."""
     if last is None:
-        return None
-    if before is None:
-        return last
-    return last @ invert(before) @ last
+        return {}
+    step = np.eye(4) if before is None else invert(before) @ last  # one pose: at rest, but for the gyro's turn
+    R = last[:3, :3] @ (step[:3, :3] if turn is None else turn)
+    body = make_pose(R, last[:3, :3] @ step[:3, 3] + last[:3, 3])
+    return {"body": body} if before is None else {"body": body, "world": make_pose(R, 2 * last[:3, 3] - before[:3, 3])}
 
 
 def _ba_summary(ba: list[dict]) -> dict:

@@ -21,7 +21,8 @@ class OdometryConfig:
     quality: float = 0.005  # GFTT quality level (share of the strongest corner's response)
     min_distance_px: int = 8
     klt_window: int = 15
-    klt_levels: int = 3
+    klt_levels: int = 3  # pyramid levels of a KLT search that a prediction did not settle
+    klt_levels_predicted: int = 1  # levels of the first search, from a predicted pose (odometry._Run._attempts)
     stereo_levels: int = 4  # the right-image search reaches about 2^levels x window/2 px of disparity
     fb_max_px: float = 1.0  # forward-backward KLT disagreement allowed
     max_row_error_px: float = 1.0  # a stereo match must lie on the same rectified row
@@ -205,6 +206,7 @@ def bundle_adjust(
     config: OdometryConfig,
     covariance_of: int | None = None,
     inertial: dict | None = None,
+    factors: dict | None = None,
 ) -> tuple[dict[int, np.ndarray], dict[int, np.ndarray], dict]:
     """GTSAM Levenberg-Marquardt over keyframe poses and landmarks, stereo factors with a Huber loss.
 
@@ -213,7 +215,10 @@ def bundle_adjust(
     (6x6, the marginal of keyframe ``covariance_of``) when asked. ``inertial`` (visual-inertial):
     {"factors": [(kf_a, kf_b, PreintegratedCombinedMeasurements)], "velocity": {kf: 3}, "bias": {kf: ConstantBias}}
     adds GTSAM CombinedImuFactors between those keyframes, priors on the held keyframe's velocity and bias,
-    and returns the refined velocities and biases in info["velocity"], info["bias"]."""
+    and returns the refined velocities and biases in info["velocity"], info["bias"]. ``factors``: a dict kept
+    by the caller over the windows of one run (one calibration and config), (keyframe, landmark) -> its stereo
+    factor: an observation's factor is made once, not again in every window that holds it (building a factor
+    costs ten times adding a made one, and in a window of six keyframes the building outweighed the solve)."""
     import gtsam
     from gtsam.symbol_shorthand import L, X
 
@@ -225,13 +230,19 @@ def bundle_adjust(
     for kf, T in kf_poses.items():
         values.insert(X(kf), gtsam.Pose3(T))
     graph.add(gtsam.PriorFactorPose3(X(fixed), gtsam.Pose3(kf_poses[fixed]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
-    used = set()
+    # a symbol is its character in the top byte and its index below (gtsam.Symbol): the keys by arithmetic, as
+    # the thousands of per-factor calls into GTSAM cost more than the optimisation of a small window
+    xk, l0 = {kf: X(kf) for kf in kf_poses}, L(0)
+    factor, point, doffs = gtsam.GenericStereoFactor3D, gtsam.StereoPoint2, calib.doffs
+    add, made = graph.add, {} if factors is None else factors
     for kf, lid, ul, ur, v in observations:
-        # GTSAM's stereo model shares cx between the views: the right x is taken back by doffs
-        graph.add(gtsam.GenericStereoFactor3D(gtsam.StereoPoint2(ul, ur - calib.doffs, v), noise, X(kf), L(lid), K))
-        used.add(lid)
+        f = made.get((kf, lid))
+        if f is None:  # GTSAM's stereo model shares cx between the views: the right x is taken back by doffs
+            f = made[kf, lid] = factor(point(ul, ur - doffs, v), noise, xk[kf], l0 | lid, K)
+        add(f)
+    used = {lid for _, lid, *_ in observations}
     for lid in used:
-        values.insert(L(lid), gtsam.Point3(landmarks[lid]))
+        values.insertPoint3(l0 | lid, landmarks[lid])
     if inertial is not None:
         _add_inertial(graph, values, inertial, fixed)
     params = gtsam.LevenbergMarquardtParams()
@@ -240,7 +251,8 @@ def bundle_adjust(
     initial = graph.error(values)
     result = optimiser.optimize()
     poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
-    points = {lid: np.asarray(result.atPoint3(L(lid))) for lid in used}
+    at = result.atPoint3
+    points = {lid: np.asarray(at(l0 | lid)) for lid in used}
     info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
     if inertial is not None:
         from gtsam.symbol_shorthand import B, V
