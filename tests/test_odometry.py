@@ -193,6 +193,121 @@ def test_a_fast_turn_is_tracked_with_the_gyro_and_lost_without():
     assert pos < 0.03 and rot < 0.3
 
 
+def test_a_fast_turn_without_an_imu_is_lost_only_before_the_velocity_is_known():
+    """15 deg a frame on the spot, no IMU: frame 1 has no velocity to predict from (lost, reported); from then on
+    the constant-velocity model predicts the turn, KLT starts from it, and no other frame is lost (within 4 cm
+    and 0.5 deg, the relocalised frame 1 included; measured 2.8 cm, 0.30 deg)."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    seq = rendered_sequence([rig_pose(0, 0, 15 * k) for k in range(10)])
+    result = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    assert [x["frame"] for x in result.report["tracking_losses"]] == [1]
+    assert all(f["inliers"] >= 100 for f in result.report["per_frame"][2:])
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.04 and rot < 0.5
+
+
+def gyro_imu(n: int, step_deg: float):
+    """200 Hz from 0.25 s before the first frame (still, level), then a yaw of ``step_deg`` per 0.1 s frame."""
+    from hawkstereo.sequences.base import ImuSamples
+
+    t = np.arange(-50, 20 * n + 1) * 5_000_000
+    gyro = np.zeros((len(t), 3))
+    gyro[t >= 0, 2] = np.radians(step_deg) / 0.1  # body z is up
+    return ImuSamples(t.astype(np.int64), gyro, np.tile([0, 0, 9.81], (len(t), 1)))
+
+
+def test_a_uav_turning_while_it_slides_is_tracked_by_the_world_velocity_model():
+    """A UAV sliding 0.3 m a frame along world y while it yaws 20 deg a frame (the synthetic turn path's kind of
+    motion): the last step repeated in the camera frame (a car's model) would put the next position 0.1 m off,
+    the step repeated in the world is exact. With the gyro's turn every frame is tracked, within 3 cm and
+    0.3 deg, and once two steps are known the world model is the one KLT started from."""
+    from hawkstereo.mapping.odometry import estimate_trajectory
+
+    n = 9
+    seq = rendered_sequence([rig_pose(0.5, -1.2 + 0.3 * k, 20 * k) for k in range(n)])
+    seq.imu = gyro_imu(n, 20)
+    result = estimate_trajectory(seq, loops=False, imu=True, anchor=(0, seq.truth_poses[0]))
+    assert not result.report["tracking_losses"]
+    pos, rot = errors(result.poses, seq.truth_poses)
+    assert pos < 0.03 and rot < 0.3
+    models = [f["model"] for f in result.report["per_frame"][3:]]
+    assert all(m.startswith("world") for m in models), models
+
+
+def test_the_motion_models_are_exact_for_their_kind_of_motion():
+    """Three poses of a car on a circular arc (velocity turning with it) and of a UAV sliding straight while it
+    yaws: from the first two, the body model predicts the car's third pose and the world model the UAV's."""
+    from hawkstereo.mapping.odometry import _motion_models
+
+    r, step = 4.0, np.radians(12)
+    car = [rig_pose(r * np.sin(k * step), r - r * np.cos(k * step), np.degrees(k * step)) for k in range(3)]
+    uav = [rig_pose(0.2 * k, 0.1 * k, 12 * k) for k in range(3)]
+    turn = (invert(car[1]) @ car[2])[:3, :3]  # what the gyro would give (the same for both)
+    for poses, exact, other in ((car, "body", "world"), (uav, "world", "body")):
+        models = _motion_models(poses[1], poses[0], turn)
+        np.testing.assert_allclose(models[exact], poses[2], atol=1e-12)
+        assert np.linalg.norm(models[other][:3, 3] - poses[2][:3, 3]) > 0.02
+    # one pose only: at rest, turned by the gyro
+    only = _motion_models(car[0], None, turn)
+    assert list(only) == ["body"]
+    np.testing.assert_allclose(only["body"][:3, :3], car[0][:3, :3] @ turn, atol=1e-12)
+    np.testing.assert_allclose(only["body"][:3, 3], car[0][:3, 3], atol=1e-12)
+
+
+def test_bundle_adjustment_with_a_factor_cache_gives_the_same_answer():
+    """The stereo factors kept over windows (one per keyframe and landmark) give the same refined poses and
+    points as factors made afresh, and the cache then holds exactly one factor per observation."""
+    from hawkstereo.mapping.tracking import OdometryConfig, bundle_adjust
+
+    calib = room_calib()
+    rng = np.random.default_rng(5)
+    cam = np.column_stack([rng.uniform(-2, 2, 80), rng.uniform(-1, 1, 80), rng.uniform(2, 6, 80)])
+    poses = {
+        k: make_pose(Rotation.from_euler("y", 2 * k, degrees=True).as_matrix(), [0.2 * k, 0, 0.1 * k]) for k in range(3)
+    }
+    observations = []
+    for kf, T in poses.items():
+        p = (cam - T[:3, 3]) @ T[:3, :3]
+        ul = calib.fx * p[:, 0] / p[:, 2] + calib.cx + rng.normal(0, 0.3, len(p))
+        v = calib.fy * p[:, 1] / p[:, 2] + calib.cy
+        ur = ul - calib.fx * calib.baseline_m / p[:, 2]
+        observations += [(kf, i, ul[i], ur[i], v[i]) for i in range(len(cam))]
+    start = {0: poses[0], 1: poses[1] @ make_pose(np.eye(3), [0.03, 0, 0]), 2: poses[2]}
+    points = {i: cam[i] + rng.normal(0, 0.02, 3) for i in range(len(cam))}
+    cfg = OdometryConfig()
+    fresh = bundle_adjust(start, points, observations, calib, 0, cfg)
+    cache: dict = {}
+    bundle_adjust(start, points, observations[: len(cam)], calib, 0, cfg, factors=cache)  # a first, smaller window
+    cached = bundle_adjust(start, points, observations, calib, 0, cfg, factors=cache)
+    assert len(cache) == len(observations)
+    for k in poses:
+        np.testing.assert_allclose(cached[0][k], fresh[0][k], atol=1e-12)
+    for i in points:
+        np.testing.assert_allclose(cached[1][i], fresh[1][i], atol=1e-12)
+    assert cached[2]["final_error"] == pytest.approx(fresh[2]["final_error"], rel=1e-12)
+
+
+def test_the_gyro_integrates_to_the_sample_by_sample_product_and_the_exact_angle():
+    """The prefix-scan integration equals composing the 3000 midpoint steps one by one (to 1e-9 deg), and a
+    constant rate about one axis gives exactly rate x time."""
+    from hawkstereo.transforms import integrate_gyro
+
+    rng = np.random.default_rng(2)
+    t = np.cumsum(rng.integers(4_000_000, 6_000_000, 3001)).astype(np.int64)
+    gyro = rng.normal(0, 2.0, (3001, 3))
+    steps = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * (np.diff(t) * 1e-9)[:, None])
+    one_by_one = [Rotation.identity()]
+    for step in steps:
+        one_by_one.append(one_by_one[-1] * step)
+    scanned = integrate_gyro(t, gyro)
+    assert len(scanned) == len(t)
+    assert np.degrees((scanned.inv() * Rotation.concatenate(one_by_one)).magnitude()).max() < 1e-9
+    t = np.arange(1001, dtype=np.int64) * 5_000_000  # 5 s at 200 Hz
+    spin = integrate_gyro(t, np.tile([0.0, 0.0, 0.3], (len(t), 1)))
+    np.testing.assert_allclose(spin[-1].as_rotvec(), [0, 0, 1.5], atol=1e-12)
+
+
 def test_a_textureless_wall_is_refused():
     from hawkstereo.mapping.odometry import estimate_trajectory
 
