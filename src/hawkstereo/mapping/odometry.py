@@ -395,6 +395,12 @@ class _Run:
             p1, ok = track(
                 tr.prev_left, left, tr.pts[sel], cfg, guess=None if start is None else start[sel], levels=levels
             )
+            if start is not None and cfg.klt_levels > levels and not ok.all():
+                # the tracks one level did not settle (a near point, whose prediction errs most) get the pyramid
+                again = np.flatnonzero(~ok)
+                p1[again], ok[again] = track(
+                    tr.prev_left, left, tr.pts[sel[again]], cfg, guess=start[sel[again]], levels=cfg.klt_levels
+                )
             sel = sel[ok]
             pose, inl = solve_pnp(world[sel], p1[ok], tr.K, guess, cfg.ransac_px)
             if best is None or inl.sum() > best[3].sum():
@@ -434,9 +440,10 @@ class _Run:
         First from where each guessed pose puts the landmarks, likeliest model first, on ``klt_levels_predicted``
         levels: a prediction is off by a few pixels, which one level reaches, and the coarse levels of a
         pyramid only add the chance to lock on to large shapes that moved otherwise (parallax under a fast
-        turn: from the true pose of a 17 deg turn 93 of 257 landmarks tracked on 1 level, 55 on 3); then the
-        likeliest on ``klt_levels``; last, a search from zero motion on one level more than the stereo
-        search (a fast turn moves the image farther than the pyramid reaches from zero)."""
+        turn: from the true pose of a 17 deg turn 93 of 257 landmarks tracked on 1 level, 55 on 3), the tracks
+        it did not settle then again on ``klt_levels`` (``_track``); last, a search from zero motion on one
+        level more than the stereo search (a fast turn moves the image farther than the pyramid reaches from
+        zero)."""
         cfg = self.cfg
         tried = []
         for name, guess in guesses:
@@ -445,9 +452,6 @@ class _Run:
                 continue  # this model puts the landmarks where one already tried did: the same answer
             tried.append(start)
             yield name, guess, start, inside, cfg.klt_levels_predicted
-        if cfg.klt_levels > cfg.klt_levels_predicted:
-            name, guess = guesses[0]
-            yield (name, guess, *self._predict(world, guess), cfg.klt_levels)
         yield "zero motion", guesses[0][1], None, np.ones(len(world), bool), cfg.stereo_levels + 1
 
     def _relocalise(self, k, left, pixels, u_r):
