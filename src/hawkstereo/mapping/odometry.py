@@ -467,18 +467,17 @@ class _Run:
 
     def _guesses(self, k: int) -> list[tuple[str, np.ndarray]]:
         """Candidate poses of frame ``k``, likeliest first: with ``vio`` the IMU's prediction from the last
-        keyframe's pose, velocity and bias; then the constant-velocity models (``_motion_models``), their turn
+        keyframe's pose, velocity and bias alone; else the constant-velocity models (``_motion_models``), their turn
         the gyroscope's since the previous frame where there is one (``imu``), in the order that predicted the
         last frames best. Empty before the first pose."""
-        out = []
         predicted = self._imu_prediction(k)
-        if predicted is not None:
-            out.append(("imu", predicted))
+        if predicted is not None:  # it models the motion (the world velocity, the gyro's turn): no other needed
+            return [("imu", predicted)]
         turn = None
         if self.gyro is not None and self.prev_frame is not None:
             turn = (invert(self.gyro[self.prev_frame]) @ self.gyro[k])[:3, :3]  # camera rotation between the frames
         models = _motion_models(self.last, self.before, turn)
-        return out + [(name, models[name]) for name in self.order if name in models]
+        return [(name, models[name]) for name in self.order if name in models]
 
     def _guess(self, k: int) -> np.ndarray | None:
         guesses = self._guesses(k)
