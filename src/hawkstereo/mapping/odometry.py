@@ -443,9 +443,9 @@ class _Run:
         turn: from the true pose of a 17 deg turn 93 of 257 landmarks tracked on 1 level, 55 on 3), the tracks
         it did not settle then again on ``klt_levels`` (``_track``); last, a search from zero motion on one
         level more than the stereo search (a fast turn moves the image farther than the pyramid reaches from
-        zero). The IMU's preintegrated prediction (``vio``) starts on ``klt_levels``: measured on the 7
-        rendered paths, one level there made ``vio`` worse on 4 (the dusk row 0.012 -> 0.030 m ATE), for a
-        reason not found yet."""
+        zero). Under ``vio`` every search keeps ``klt_levels``: measured on the 7 rendered paths, one level
+        made ``vio`` worse on 4 (the dusk row 0.012 -> 0.026 m ATE, through its first frames, before the IMU's
+        velocity is known), for a reason not found yet."""
         cfg = self.cfg
         tried = []
         for name, guess in guesses:
@@ -453,7 +453,7 @@ class _Run:
             if any(np.percentile(np.linalg.norm(start - s, axis=1), 90) <= cfg.ransac_px for s in tried):
                 continue  # this model puts the landmarks where one already tried did: the same answer
             tried.append(start)
-            yield name, guess, start, inside, cfg.klt_levels if name == "imu" else cfg.klt_levels_predicted
+            yield name, guess, start, inside, cfg.klt_levels if self.tr.inertial else cfg.klt_levels_predicted
         yield "zero motion", guesses[0][1], None, np.ones(len(world), bool), cfg.stereo_levels + 1
 
     def _relocalise(self, k, left, pixels, u_r):
