@@ -390,7 +390,7 @@ class _Run:
         guesses = self._guesses(k)
         world = np.array([tr.landmarks[i] for i in tr.ids]).reshape(-1, 3)
         best = None
-        for name, guess, start, inside, levels in self._attempts(world, guesses):
+        for name, guess, start, inside, levels, need in self._attempts(world, guesses):
             sel = np.flatnonzero(inside)
             p1, ok = track(
                 tr.prev_left, left, tr.pts[sel], cfg, guess=None if start is None else start[sel], levels=levels
@@ -405,7 +405,7 @@ class _Run:
             pose, inl = solve_pnp(world[sel], p1[ok], tr.K, guess, cfg.ransac_px)
             if best is None or inl.sum() > best[3].sum():
                 best = (p1[ok], tr.ids[sel], pose, inl, f"{name}, {levels} levels")
-            if pose is not None and inl.sum() >= max(cfg.min_inliers, int(inside.sum()) // 2):
+            if pose is not None and inl.sum() >= max(cfg.min_inliers, need):
                 break
         pts, ids, pose, inl, model = best
         if pose is not None:  # the model that predicted this frame best goes first next time
@@ -435,7 +435,7 @@ class _Run:
 
     def _attempts(self, world: np.ndarray, guesses: list):
         """The KLT searches to try, in turn, until one agrees with a pose (at least half the landmarks in view
-        are PnP inliers): (model, PnP guess, start pixels | None, landmarks searched, pyramid levels).
+        are PnP inliers); see the end for what each yields.
 
         First from where each guessed pose puts the landmarks, likeliest model first, on ``klt_levels_predicted``
         levels: a prediction is off by a few pixels, which one level reaches, and the coarse levels of a
@@ -443,18 +443,25 @@ class _Run:
         turn: from the true pose of a 17 deg turn 93 of 257 landmarks tracked on 1 level, 55 on 3), the tracks
         it did not settle then again on ``klt_levels`` (``_track``); last, a search from zero motion on one
         level more than the stereo search (a fast turn moves the image farther than the pyramid reaches from
-        zero). Under ``vio`` every search keeps ``klt_levels``: measured on the 7 rendered paths, one level
-        made ``vio`` worse on 4 (the dusk row 0.012 -> 0.026 m ATE, through its first frames, before the IMU's
-        velocity is known), for a reason not found yet."""
-        cfg = self.cfg
+        zero). Under ``vio`` the search is as it was before the one-level start: the IMU's prediction (or,
+        before the IMU's velocity is known, the car's constant velocity) on ``klt_levels`` for every track,
+        then zero motion. Measured on the 7 rendered paths, the one-level start and the second motion model
+        made ``vio`` worse on 4 (the dusk row 0.012 -> 0.026 m ATE, through its first frames), for a reason
+        not found yet. Yields (model, PnP guess, start pixels | None, landmarks searched, pyramid levels,
+        PnP inliers that settle it)."""
+        cfg, every = self.cfg, np.ones(len(world), bool)
+        vio = self.tr.inertial is not None  # as before this change: every track searched, half of them to agree
         tried = []
         for name, guess in guesses:
             start, inside = self._predict(world, guess)
             if any(np.percentile(np.linalg.norm(start - s, axis=1), 90) <= cfg.ransac_px for s in tried):
                 continue  # this model puts the landmarks where one already tried did: the same answer
             tried.append(start)
-            yield name, guess, start, inside, cfg.klt_levels if self.tr.inertial else cfg.klt_levels_predicted
-        yield "zero motion", guesses[0][1], None, np.ones(len(world), bool), cfg.stereo_levels + 1
+            if vio:
+                yield name, guess, start, every, cfg.klt_levels, len(world) // 2
+            else:
+                yield name, guess, start, inside, cfg.klt_levels_predicted, int(inside.sum()) // 2
+        yield "zero motion", guesses[0][1], None, every, cfg.stereo_levels + 1, len(world) // 2 if vio else 0
 
     def _relocalise(self, k, left, pixels, u_r):
         """This frame's pose from ORB + PnP against the last few keyframes: (pose, keyframe's frame, inliers)."""
@@ -477,6 +484,8 @@ class _Run:
         if self.gyro is not None and self.prev_frame is not None:
             turn = (invert(self.gyro[self.prev_frame]) @ self.gyro[k])[:3, :3]  # camera rotation between the frames
         models = _motion_models(self.last, self.before, turn)
+        if self.tr.inertial is not None:  # before the IMU's velocity is known (see _attempts)
+            return [("body", models["body"])]
         return [(name, models[name]) for name in self.order if name in models]
 
     def _guess(self, k: int) -> np.ndarray | None:
