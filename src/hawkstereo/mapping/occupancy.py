@@ -4,9 +4,9 @@ Free space comes from the frames' rays: per frame (`FreeRays.add`, one hash upda
 cross: flat in the map's size) each cell keeps the lowest height a ray crossed it at. At the end
 (`occupancy_grid`), per cell of ``cell_m``:
 
-- the local ground is the 5th height percentile of the map's points in each ``ground_tile_m`` tile,
-  median-filtered over the 3x3 tiles around it (a crown's underside in one tile does not lift it) and
-  filled from the nearest tile where a tile saw no ground;
+- the local ground is the centre of the ground layer of the map's points in each ``ground_tile_m`` tile
+  (`_tile_ground`), capped by the median of the 3x3 tiles around it (a crown's underside in one tile does
+  not lift it) and filled from the nearest tile where a tile saw no ground;
 - **occupied**: at least one map point between ``band_m`` above the local ground and the rig's height
   above it (the camera's median height above the local ground along the path, plus ``clearance_m``);
 - **free**: not occupied, and crossed by a ray within ``band_m`` of the local ground (a standing obstacle
@@ -105,8 +105,18 @@ class OccupancyGrid:
         }
 
 
+# The ground layer's centre, not its low tail: each tile's heights from its 5th percentile up to GROUND_LAYER_M,
+# binned at GROUND_BIN_M and smoothed over about the depth noise; the densest bin is the ground. The 5th
+# percentile alone sits about 1.6 sigma of the depth noise below the ground (12 cm on the rendered 1 m passes),
+# which lifted the ground's own noise into the trunk and obstacle bands.
+GROUND_LAYER_M = 0.5
+GROUND_BIN_M = 0.01
+_GROUND_SMOOTH = np.array([1.0, 2.0, 3.0, 4.0, 3.0, 2.0, 1.0])  # about +-3 cm at 1 cm bins
+
+
 def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Ground height per tile: 5th percentile of z, 3x3 median of the tiles, holes from the nearest tile."""
+    """Ground height per tile: the densest height of the tile's lowest layer (above), 3x3 median of the tiles,
+    holes from the nearest tile."""
     from scipy import ndimage
 
     t = np.floor(xyz[:, :2] / tile_m).astype(np.int64) - lo
@@ -115,8 +125,18 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
     flat_sorted, z_sorted = flat[order], xyz[order, 2]
     starts = np.flatnonzero(np.r_[True, flat_sorted[1:] != flat_sorted[:-1]])
     ends = np.r_[starts[1:], len(flat_sorted)]
-    ground = np.full(shape[0] * shape[1], np.nan)
-    ground[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
+    low = np.full(shape[0] * shape[1], np.nan)
+    low[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
+    nbins = int(round(GROUND_LAYER_M / GROUND_BIN_M))
+    rel = (xyz[:, 2] - low[flat]) / GROUND_BIN_M
+    layer = (rel >= 0) & (rel < nbins)
+    hist = np.bincount(flat[layer] * nbins + rel[layer].astype(np.int64), minlength=low.size * nbins)
+    hist = ndimage.convolve1d(hist.reshape(low.size, nbins).astype(np.float64), _GROUND_SMOOTH, axis=1, mode="constant")
+    peak = low + (np.argmax(hist, axis=1) + 0.5) * GROUND_BIN_M
+    # the mean of the heights under the smoothing window at the peak: exact on an exact ground, not a bin centre
+    near = np.abs(xyz[:, 2] - peak[flat]) <= GROUND_BIN_M * len(_GROUND_SMOOTH) / 2
+    count = np.bincount(flat[near], minlength=low.size)
+    ground = np.where(count > 0, np.bincount(flat[near], xyz[near, 2], low.size) / np.maximum(count, 1), low)
     ground = ground.reshape(shape)
     filled = np.where(np.isfinite(ground), ground, np.nanmedian(ground))
     med = ndimage.generic_filter(filled, np.median, size=3, mode="nearest")
@@ -131,7 +151,7 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
 class LocalGround:
     """The ground's height per ``tile_m`` tile of a map (`_tile_ground`): slopes and uneven rows, not one plane."""
 
-    def __init__(self, xyz: np.ndarray, tile_m: float = 1.0):
+    def __init__(self, xyz: np.ndarray, tile_m: float = 1.0, ground_tiles=None):
         from hawkstereo.errors import HawkStereoError
 
         xyz = np.asarray(xyz, np.float64)
@@ -142,7 +162,7 @@ class LocalGround:
         t = np.floor(xyz[:, :2] / tile_m).astype(np.int64)
         self.lo = t.min(axis=0)
         shape = tuple(int(v) for v in t.max(axis=0) - self.lo + 1)
-        self.tiles = _tile_ground(xyz, tile_m, self.lo, shape)
+        self.tiles = (ground_tiles or _tile_ground)(xyz, tile_m, self.lo, shape)
 
     def at(self, xy: np.ndarray) -> np.ndarray:
         """Ground height under each x-y (beyond the map: the nearest tile)."""
@@ -160,8 +180,10 @@ def occupancy_grid(
     clearance_m: float = 0.1,
     ground_tile_m: float = 1.0,
     rig_height_m: float | None = None,
+    ground_tiles=None,
 ) -> OccupancyGrid:
-    """The grid at ``rays.cell_m`` (see the module's text); ``rig_height_m`` overrides the measured one."""
+    """The grid at ``rays.cell_m`` (see the module's text); ``rig_height_m`` overrides the measured one;
+    ``ground_tiles``: another estimator of `_tile_ground`'s signature (a benchmark's baseline)."""
     cell = rays.cell_m if rays is not None else 0.1
     xyz = np.asarray(map_xyz, np.float64)
     cams = np.asarray(camera_positions, np.float64).reshape(-1, 3)
@@ -173,7 +195,7 @@ def occupancy_grid(
     ratio = max(int(round(ground_tile_m / cell)), 1)
     tlo = np.floor_divide(lo, ratio)
     tshape = tuple(int(v) for v in np.floor_divide(hi, ratio) - tlo + 1)
-    tiles = _tile_ground(xyz, ratio * cell, tlo, tshape) if len(xyz) else np.zeros(tshape)
+    tiles = (ground_tiles or _tile_ground)(xyz, ratio * cell, tlo, tshape) if len(xyz) else np.zeros(tshape)
     gx, gy = np.meshgrid(np.arange(shape[0]) + lo[0], np.arange(shape[1]) + lo[1], indexing="ij")
     ground = tiles[np.floor_divide(gx, ratio) - tlo[0], np.floor_divide(gy, ratio) - tlo[1]]
     ci = pts - lo
