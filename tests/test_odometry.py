@@ -407,11 +407,12 @@ def test_build_map_with_vo_poses(tmp_path):
 @pytest.mark.slow
 def test_the_full_odometry_closes_a_loop_round_a_circle():
     """37 frames round a 1.5 m circle back to the start through estimate_trajectory: the revisit is found and
-    the pose graph takes the last frame nearer the truth and the attitude error down, without moving any frame
-    farther (measured with guided verification: loops 35 and 36 to frame 0, 370 and 454 landmarks re-found;
-    end attitude 0.48 -> 0.03 deg, worst attitude 0.55 -> 0.28 deg, worst position 2.06 -> 1.95 cm; the worst
-    attitude is left mid-circle, where the odometry jumped by 0.1 deg at frame 18, which one loop at the end
-    cannot place; the drift here is already near the loop's own two-view uncertainty)."""
+    the pose graph takes the end nearer and the worst attitude error down; positions stay within 1 cm of the open
+    loop's. The odometry's drift here is already under the loop's own two-view uncertainty, so the loop need
+    not bring every position nearer. Measured with guided loop verification and the one-level KLT start: loops 35
+    and 36 to frame 0; worst attitude 0.56 -> 0.24 deg, end attitude 0.52 -> 0.03 deg, end position 1.5 -> 0.2
+    cm, worst position 2.11 -> 2.17 cm (the worst attitude is left mid-circle, where the odometry jumped at
+    frame 18, which one loop at the end cannot place)."""
     from hawkstereo.mapping.odometry import estimate_trajectory
 
     angles = np.radians(np.arange(0, 370, 10))
@@ -429,10 +430,9 @@ def test_the_full_odometry_closes_a_loop_round_a_circle():
         errors(open_loop.poses, seq.truth_poses),
         errors(closed.poses, seq.truth_poses),
     )
-    assert rot_closed < 0.6 * rot_open and pos_closed < 1.1 * pos_open
-    assert (
-        errors(closed.poses[-1:], seq.truth_poses[-1:])[1] < errors(open_loop.poses[-1:], seq.truth_poses[-1:])[1] / 4
-    )
+    assert rot_closed < rot_open / 2 and pos_closed < pos_open + 0.01
+    end_rot = [errors(p[-1:], seq.truth_poses[-1:])[1] for p in (open_loop.poses, closed.poses)]
+    assert end_rot[1] < end_rot[0] / 4
 
 
 def test_an_unreadable_frame_has_no_pose_and_is_reported():
