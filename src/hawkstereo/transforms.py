@@ -103,28 +103,12 @@ __all__ = [
 def integrate_gyro(t_ns: np.ndarray, gyro: np.ndarray) -> Rotation:
     """R_k = R_{k-1} exp([w dt]x), midpoint rates; R_0 = identity.
 
-    The running product by a prefix scan of quaternion products (log2 N vectorised steps; the product is
-    associative): one scipy ``Rotation`` product per sample cost 0.4 ms, 1.6 s of the odometry's 10 s CPU on
-    36 frames of a 200 Hz IMU."""
+    The running product by a prefix scan (log2 N vectorised scipy products; the product is associative): one
+    ``Rotation`` product per sample cost 0.4 ms, 1.6 s of the odometry's 10 s CPU on 36 frames of a 200 Hz IMU."""
     dt = np.diff(t_ns.astype(np.float64)) * 1e-9
     q = Rotation.from_rotvec(0.5 * (gyro[1:] + gyro[:-1]) * dt[:, None]).as_quat()  # x, y, z, w
     shift = 1
     while shift < len(q):  # q[i] becomes the product of the steps up to i, earlier ones on the left
-        q[shift:] = _quat_product(q[:-shift], q[shift:])
+        q[shift:] = (Rotation.from_quat(q[:-shift]) * Rotation.from_quat(q[shift:])).as_quat()
         shift *= 2
     return Rotation.from_quat(np.vstack([[0.0, 0.0, 0.0, 1.0], q]))
-
-
-def _quat_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton products a * b of Nx4 scalar-last quaternions (scipy's order)."""
-    ax, ay, az, aw = a.T
-    bx, by, bz, bw = b.T
-    return np.stack(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=1,
-    )
