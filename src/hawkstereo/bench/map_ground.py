@@ -21,27 +21,11 @@ from hawkstereo.options import cache_option
 
 
 def low_tail_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """The estimator before this one: each tile's 5th height percentile, capped by the 3x3 median, holes from
-    the nearest tile (`occupancy._tile_ground`'s signature)."""
-    from scipy import ndimage
+    """The estimator before this one: each tile's 5th height percentile, capped and filled the same way
+    (`occupancy._tile_ground`'s signature)."""
+    from hawkstereo.mapping.occupancy import capped_and_filled, tile_low_tail
 
-    t = np.floor(xyz[:, :2] / tile_m).astype(np.int64) - lo
-    flat = t[:, 0] * shape[1] + t[:, 1]
-    order = np.lexsort((xyz[:, 2], flat))
-    flat_sorted, z_sorted = flat[order], xyz[order, 2]
-    starts = np.flatnonzero(np.r_[True, flat_sorted[1:] != flat_sorted[:-1]])
-    ends = np.r_[starts[1:], len(flat_sorted)]
-    ground = np.full(shape[0] * shape[1], np.nan)
-    ground[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
-    ground = ground.reshape(shape)
-    filled = np.where(np.isfinite(ground), ground, np.nanmedian(ground))
-    med = ndimage.generic_filter(filled, np.median, size=3, mode="nearest")
-    ground = np.where(np.isfinite(ground), np.minimum(ground, med + 0.3), np.nan)
-    holes = ~np.isfinite(ground)
-    if holes.any() and (~holes).any():
-        _, (ii, jj) = ndimage.distance_transform_edt(holes, return_indices=True)
-        ground = ground[ii, jj]
-    return ground
+    return capped_and_filled(tile_low_tail(xyz, tile_m, lo, shape)[1].reshape(shape))
 
 
 def score_estimator(name: str, fn, seq, result, truth_xyz, truth_grid, band_m: float = 0.2) -> dict:

@@ -139,11 +139,8 @@ GROUND_BIN_M = 0.01
 _GROUND_SMOOTH = np.array([1.0, 2.0, 3.0, 4.0, 3.0, 2.0, 1.0])  # about +-3 cm at 1 cm bins
 
 
-def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    """Ground height per tile: the densest height of the tile's lowest layer (above), 3x3 median of the tiles,
-    holes from the nearest tile."""
-    from scipy import ndimage
-
+def tile_low_tail(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]):
+    """Each point's tile (flat index) and each tile's 5th height percentile (NaN where a tile holds no point)."""
     t = np.floor(xyz[:, :2] / tile_m).astype(np.int64) - lo
     flat = t[:, 0] * shape[1] + t[:, 1]
     order = np.lexsort((xyz[:, 2], flat))
@@ -152,6 +149,29 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
     ends = np.r_[starts[1:], len(flat_sorted)]
     low = np.full(shape[0] * shape[1], np.nan)
     low[flat_sorted[starts]] = z_sorted[starts + ((ends - starts - 1) * 0.05).astype(np.int64)]
+    return flat, low
+
+
+def capped_and_filled(ground: np.ndarray) -> np.ndarray:
+    """Tiles' ground capped 0.3 m above the median of the 3x3 tiles around (a crown's underside is not ground),
+    holes from the nearest tile."""
+    from scipy import ndimage
+
+    filled = np.where(np.isfinite(ground), ground, np.nanmedian(ground))
+    med = ndimage.generic_filter(filled, np.median, size=3, mode="nearest")
+    ground = np.where(np.isfinite(ground), np.minimum(ground, med + 0.3), np.nan)
+    holes = ~np.isfinite(ground)
+    if holes.any() and (~holes).any():
+        _, (ii, jj) = ndimage.distance_transform_edt(holes, return_indices=True)
+        ground = ground[ii, jj]
+    return ground
+
+
+def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Ground height per tile: the densest height of the tile's lowest layer (above), capped and filled."""
+    from scipy import ndimage
+
+    flat, low = tile_low_tail(xyz, tile_m, lo, shape)
     nbins = int(round(GROUND_LAYER_M / GROUND_BIN_M))
     rel = (xyz[:, 2] - low[flat]) / GROUND_BIN_M
     layer = (rel >= 0) & (rel < nbins)
@@ -162,15 +182,7 @@ def _tile_ground(xyz: np.ndarray, tile_m: float, lo: np.ndarray, shape: tuple[in
     near = np.abs(xyz[:, 2] - peak[flat]) <= GROUND_BIN_M * len(_GROUND_SMOOTH) / 2
     count = np.bincount(flat[near], minlength=low.size)
     ground = np.where(count > 0, np.bincount(flat[near], xyz[near, 2], low.size) / np.maximum(count, 1), low)
-    ground = ground.reshape(shape)
-    filled = np.where(np.isfinite(ground), ground, np.nanmedian(ground))
-    med = ndimage.generic_filter(filled, np.median, size=3, mode="nearest")
-    ground = np.where(np.isfinite(ground), np.minimum(ground, med + 0.3), np.nan)  # a tile far above: not ground
-    holes = ~np.isfinite(ground)
-    if holes.any() and (~holes).any():
-        _, (ii, jj) = ndimage.distance_transform_edt(holes, return_indices=True)
-        ground = ground[ii, jj]
-    return ground
+    return capped_and_filled(ground.reshape(shape))
 
 
 class LocalGround:
