@@ -571,3 +571,21 @@ def test_map_ground_docs_are_the_report_of_the_committed_rows():
     assert f"occupied called occupied of {share(old, key)} -> {share(new, key)}" in text
     matched = lambda rs: " and ".join(str(r["trunks_matched"]) for r in rs)  # noqa: E731
     assert f"trunks matched {matched(old)} -> {matched(new)} of 15" in text
+    p90 = lambda rs: [round(100 * r["ground_error_p90_abs_m"]) for r in rs]  # noqa: E731
+    assert p90(new) == [24, 24] and p90(old) == [14, 17]  # "24 cm on both passes against 14 and 17 cm"
+
+
+def test_map_dask_docs_are_the_report_of_the_committed_rows():
+    from hawkstereo.bench.map_dask import dask_markdown
+
+    payload = json.loads((DOCS / "map_dask.json").read_text())
+    doc = _doc_lines("map_dask.md")
+    table = [line for line in dask_markdown(payload, "").splitlines() if line.startswith("|")]
+    assert len(table) == 2 + len(payload["rows"]) and all(line in doc for line in table)
+    assert all(r["same_map_as_in_process"] for r in payload["rows"])  # "the same map in each"
+    fps = {r["setting"]: round(r["frames_per_s"], 2) for r in payload["rows"]}
+    text = " ".join((DOCS / "batch.md").read_text().split())
+    one, two = fps["dask, 1 worker"], fps["dask, 2 workers"]
+    assert f"{fps['local (in-process)']:.2f} frames/s in-process, {one:.2f} on one worker and {two:.2f} on two" in text
+    fuse = [r["fuse_ms_per_frame"] for r in payload["rows"]]
+    assert all(400 < f < 600 for f in fuse)  # "the client's fusion takes about 0.5 s a frame here"
