@@ -40,9 +40,8 @@ class CloudGate:
     # a pixel whose own depth sigma (the pipeline's, where it gives one) is at least its depth: its disparity
     # is within one sigma of zero, so the depth could be anything from about half to infinity: no surface
     drop_unbounded: bool = True
-    imprecise_rays: bool = (
-        True  # free space from every valid textured depth (`FrameCloud.ray_depth_m`); off: the points'
-    )
+    # free space from every valid textured depth (`FrameCloud.ray_depth_m`); off: from the points' rays only
+    imprecise_rays: bool = True
 
 
 @dataclass(frozen=True)

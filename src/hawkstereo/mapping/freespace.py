@@ -59,11 +59,10 @@ def cloud_images(cloud, calib: StereoCalibration) -> tuple[list[np.ndarray], lis
     return [cloud.ray_depth_m, cloud.ray_sigma_m], [depth, grey]
 
 
-def _in_frustum(blocks: np.ndarray, pose: np.ndarray, tx: float, ty: float, range_m: float, b: float) -> np.ndarray:
-    """Which blocks (int Nx3, edge ``b``) reach into the view up to ``range_m``."""
-    cam = ((blocks + 0.5) * b - pose[:3, 3]) @ pose[:3, :3]
-    r = b * np.sqrt(3) / 2  # the block's half-diagonal: keep blocks that reach into the view
-    x, y, z = cam.T
+def _in_view(x, y, z, tx: float, ty: float, range_m: float, b: float) -> np.ndarray:
+    """Which blocks, by the camera-frame coordinates of their centres (edge ``b``), reach into the view up to
+    ``range_m`` (half-tangents ``tx``, ``ty``): the block's half-diagonal is the slack."""
+    r = b * np.sqrt(3) / 2
     zp = np.maximum(z, 0)
     return (
         (z > -r)
@@ -89,19 +88,15 @@ def frustum_blocks(
     if vmap is not None and vmap.blocks < np.prod(hi - lo + 1.0):
         among = vmap.block_coords()
         inside = np.all((among >= lo) & (among <= hi), axis=1)
-        inside[inside] = _in_frustum(among[inside], pose, tx, ty, range_m, b)
+        cam = ((among[inside] + 0.5) * b - pose[:3, 3]) @ pose[:3, :3]
+        inside[inside] = _in_view(*cam.T, tx, ty, range_m, b)
         return np.asarray(among, np.int32)[inside]
     # the camera-frame centre of block (i, j, k) is a sum of one term per axis: three small products and
     # broadcast sums, not a transform of every block of the box
     R, t = pose[:3, :3], pose[:3, 3]
     terms = [np.outer((np.arange(lo[i], hi[i] + 1) + 0.5) * b - t[i], R[i]) for i in range(3)]  # rows of R^T
     cam = terms[0][:, None, None] + terms[1][None, :, None] + terms[2][None, None, :]
-    r = b * np.sqrt(3) / 2
-    x, y, z = cam[..., 0], cam[..., 1], cam[..., 2]
-    zp = np.maximum(z, 0)
-    inside = (z > -r) & (z < range_m + r)
-    inside &= (np.abs(x) <= tx * zp + r * np.hypot(1, tx)) & (np.abs(y) <= ty * zp + r * np.hypot(1, ty))
-    i, j, k = np.nonzero(inside)
+    i, j, k = np.nonzero(_in_view(cam[..., 0], cam[..., 1], cam[..., 2], tx, ty, range_m, b))
     return (np.stack([i, j, k], axis=1) + lo).astype(np.int32)
 
 
