@@ -9,7 +9,8 @@ from scipy.spatial.transform import Rotation
 
 from hawkstereo.cli import main
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.mapping.build import _chain_prior, resolve_pose_source
+from hawkstereo.mapping.build import resolve_pose_source
+from hawkstereo.mapping.frames import _chain_prior
 from hawkstereo.mapping.poses import POSE_SOURCES, _translation_icp, refine_icp, unconstrained
 from hawkstereo.transforms import invert, make_pose, transform_points
 from test_map import plane_sequence

@@ -64,8 +64,8 @@ def run_fuse_cost(
     frame's blocks per voxel, +10 %), as a caller that knows the map's extent would; without it they double
     as `build_map`'s do (`fusion.grown`), and the frames where they grow stall."""
     from hawkstereo.geometry import backproject
-    from hawkstereo.mapping.build import _map_target
     from hawkstereo.mapping.clouds import CloudGate, max_range_m
+    from hawkstereo.mapping.frames import _map_target
     from hawkstereo.mapping.fusion import VoxelMap
     from hawkstereo.mapping.mesh import TsdfMesh
     from hawkstereo.mapping.occupancy import FreeRays

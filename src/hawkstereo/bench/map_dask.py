@@ -1,10 +1,14 @@
-"""The map's depth on Dask: ``hawkstereo map --scheduler`` in-process and on a LocalCluster of 1 and 2 workers.
+"""The map on Dask: ``hawkstereo map --scheduler`` (and ``--tile-frames``) in-process and on a LocalCluster of 1
+and 2 workers.
 
 ``hawkstereo bench map --dask`` maps the real sequences (EuRoC V1_01 micro, Karlsruhe 0023) with their truth
 poses and the default settings, each setting ``repeats`` times, interleaved (local, 1 worker, 2 workers, then
 again) so the machine's other load falls on all alike; it reports the median frames/s over the whole
 `build_map` call (the cluster's start-up included: a map is one call), the client's fusion time per frame (what
-the cluster cannot take), and whether each map is the in-process one voxel for voxel. Writes map_dask.json/.md.
+the cluster cannot take), and whether each map is the in-process one voxel for voxel. The same three with the
+map in tiles of `TILE_FRAMES` frames (tiles.py: matched and fused on the workers, merged on the client), whose
+map differs by the carving across tiles: its points and carved voxels against the one-run map's. Writes
+map_dask.json/.md.
 """
 
 from __future__ import annotations
@@ -14,7 +18,13 @@ import statistics
 import time
 from pathlib import Path
 
-from hawkstereo.bench.batch import SETTINGS
+from hawkstereo.bench.batch import SETTINGS as DEPTH_SETTINGS
+
+TILE_FRAMES = 15  # EuRoC micro's 29 frames: two tiles, one for each of two workers
+# (label, scheduler, workers, tile frames)
+SETTINGS = tuple((s.label, s.scheduler, s.workers, None) for s in DEPTH_SETTINGS) + tuple(
+    (f"{s.label}, tiles of {TILE_FRAMES}", s.scheduler, s.workers, TILE_FRAMES) for s in DEPTH_SETTINGS
+)
 
 SEQUENCES = (
     ("EuRoC V1_01 (micro)", "euroc_V1_01_easy_micro"),
@@ -29,13 +39,13 @@ def _sorted_map(result):
     return result.xyz[order], result.n_frames[order]
 
 
-def _one_map(path: Path, scheduler: str, workers: int | None) -> tuple[dict, object]:
+def _one_map(path: Path, scheduler: str, workers: int | None, tile_frames: int | None) -> tuple[dict, object]:
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.sequences import open_sequence
 
     seq = open_sequence(path)
     start, cpu = time.perf_counter(), time.process_time()
-    result = build_map(seq, MapConfig(poses="gt", scheduler=scheduler, workers=workers))
+    result = build_map(seq, MapConfig(poses="gt", scheduler=scheduler, workers=workers, tile_frames=tile_frames))
     wall, cpu = time.perf_counter() - start, time.process_time() - cpu
     frames = len(result.frames)
     run = {
@@ -45,6 +55,8 @@ def _one_map(path: Path, scheduler: str, workers: int | None) -> tuple[dict, obj
         "client_cpu_s_per_frame": cpu / frames,  # the client's own CPU (in-process: the matching too)
         "fuse_ms_per_frame": 1000 * statistics.median(r["fuse_s"] for r in result.frames),
         "depth_computed": result.stats["depth_computed"],
+        "points": len(result.xyz),
+        "voxels_carved": result.stats["voxels_carved"],
     }
     return run, _sorted_map(result)
 
@@ -59,30 +71,35 @@ def run_dask(data_root: Path, repeats: int = 2, log=print) -> dict:
         if not path.is_dir():
             log(f"{name}: {path} not found, skipped")
             continue
-        runs, maps = {s.label: [] for s in SETTINGS}, {}
+        runs, maps = {s[0]: [] for s in SETTINGS}, {}
         for _ in range(repeats):
-            for s in SETTINGS:
-                run, fused = _one_map(path, s.scheduler, s.workers)
-                runs[s.label].append(run)
-                maps.setdefault(s.label, fused)
-                log(f"{name}, {s.label}: {run['frames_per_s']:.2f} frames/s")
-        local_xyz, local_seen = maps[SETTINGS[0].label]
-        base = statistics.median(r["frames_per_s"] for r in runs[SETTINGS[0].label])
-        for s in SETTINGS:
-            mine = runs[s.label]
-            xyz, seen = maps[s.label]
+            for label, *setting in SETTINGS:
+                run, fused = _one_map(path, *setting)
+                runs[label].append(run)
+                maps.setdefault(label, fused)
+                log(f"{name}, {label}: {run['frames_per_s']:.2f} frames/s")
+        local = SETTINGS[0][0]
+        local_xyz, local_seen = maps[local]
+        base = statistics.median(r["frames_per_s"] for r in runs[local])
+        for label, _, _, tile_frames in SETTINGS:
+            mine = runs[label]
+            xyz, seen = maps[label]
             same = xyz.shape == local_xyz.shape and np.array_equal(xyz, local_xyz) and np.array_equal(seen, local_seen)
             fps = statistics.median(r["frames_per_s"] for r in mine)
             rows.append(
                 {
                     "sequence": name,
-                    "setting": s.label,
+                    "setting": label,
+                    "tile_frames": tile_frames,
                     "frames": mine[0]["frames"],
                     "frames_per_s": fps,
                     "x_in_process": fps / base,
                     "client_cpu_s_per_frame": statistics.median(r["client_cpu_s_per_frame"] for r in mine),
                     "fuse_ms_per_frame": statistics.median(r["fuse_ms_per_frame"] for r in mine),
                     "same_map_as_in_process": bool(same),
+                    "points": mine[0]["points"],
+                    "points_x_in_process": mine[0]["points"] / runs[local][0]["points"],
+                    "voxels_carved": mine[0]["voxels_carved"],
                     "runs_frames_per_s": [round(r["frames_per_s"], 3) for r in mine],
                 }
             )
@@ -99,6 +116,8 @@ COLUMNS = {
     "client_cpu_s_per_frame": "client CPU s/frame",
     "fuse_ms_per_frame": "fusion ms/frame (client)",
     "same_map_as_in_process": "same map",
+    "points_x_in_process": "points x in-process",
+    "voxels_carved": "voxels carved",
     "runs_frames_per_s": "runs",
 }
 
@@ -108,12 +127,13 @@ def dask_markdown(payload: dict, command: str) -> str:
 
     env, load = payload["environment"], payload["load_average"]
     return (
-        "# The map's depth on Dask\n\n"
+        "# The map on Dask: its depth, and the map in tiles\n\n"
         f"`{command}`; {env['cpu_count']} cores ({env['processor']}), 1-min load average {load['before']} before / "
         f"{load['after']} after (other jobs shared the machine: frames/s are what this load left). Truth poses, "
         f"the default settings, median of {payload['repeats']} interleaved runs; a run is the whole map call, "
-        "the cluster's start-up included. The frames' depth runs on the workers, the fusion on the client in "
-        "frame order, so the map is the same voxel for voxel.\n\n"
+        "the cluster's start-up included. Without tiles the frames' depth runs on the workers and the fusion on "
+        "the client in frame order, so the map is the same voxel for voxel. With tiles (`--tile-frames`) each tile "
+        "is matched and fused on a worker and the client merges them; a tile's rays carve only its own voxels.\n\n"
         + markdown_table(payload["rows"], list(COLUMNS), list(COLUMNS.values()), digits=3)
     )
 

@@ -138,7 +138,7 @@ def floaters(title: str, path: Path, log=print) -> list[dict]:
     frames = []
     for k in np.flatnonzero(np.isfinite(seq.truth_poses).all(axis=(1, 2))):
         left, right = seq.read(int(k))
-        # build_map's worker's call (`build._process`), its depth kept for every rule
+        # build_map's worker's call (`frames.match_frame`), its depth kept for every rule
         r = run_pipeline(left, right, seq.calib, **config.pipeline.pipeline_kwargs(check_rectification=False))
         h, w = left.shape[:2]  # build_map's: free space and the mesh draw the frame's image (Karlsruhe has no size)
         calib = seq.calib if seq.calib.size else seq.calib.with_image_size(w, h)

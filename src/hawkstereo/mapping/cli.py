@@ -70,6 +70,12 @@ from hawkstereo.options import (
     help="also write a Rerun recording (.rrd)",
 )
 @scheduler_options
+@count_option(
+    "--tile-frames",
+    None,
+    "build the map in tiles of this many frames, each fused on its own (on a Dask worker with --scheduler) "
+    "and merged; carving does not cross tiles, and poses must not depend on the map (no icp)",
+)
 @progress_option
 def map_command(
     sequence, out_dir, max_relative_sigma, sigma_d_px, pixel_sigma, trunks, rerun_path, no_progress, **map_options

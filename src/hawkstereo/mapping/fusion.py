@@ -97,11 +97,33 @@ def grown(hashmap, incoming: int, make):
     if size + incoming <= capacity:
         return hashmap
     bigger = make(max(2 * capacity, size + incoming))
-    buf = hashmap.active_buf_indices().numpy().astype(np.int64)
-    if len(buf):
-        values = [o3d.core.Tensor(np.ascontiguousarray(v.numpy()[buf])) for v in hashmap.value_tensors()]
-        bigger.insert(o3d.core.Tensor(np.ascontiguousarray(hashmap.key_tensor().numpy()[buf])), values)
+    keys, values = hash_entries(hashmap)
+    if len(keys):
+        bigger.insert(o3d.core.Tensor(keys), [o3d.core.Tensor(v) for v in values])
     return bigger
+
+
+def hash_entries(hashmap) -> tuple[np.ndarray, list[np.ndarray]]:
+    """A hash map's active keys and their values, as contiguous numpy copies (what a tile sends back)."""
+    buf = hashmap.active_buf_indices().numpy().astype(np.int64)
+    keys = np.ascontiguousarray(hashmap.key_tensor().numpy()[buf])
+    return keys, [np.ascontiguousarray(v.numpy()[buf]) for v in hashmap.value_tensors()]
+
+
+def activate(hashmap, keys: np.ndarray, fill) -> np.ndarray:
+    """Buffer index of each key (Nx key shape) in ``hashmap`` (grown by the caller), new keys added with every
+    value set to ``fill`` (the hash map does not clear reused memory)."""
+    import open3d as o3d
+
+    # a fresh copy: an array Dask unpacked exports the buffer format '=i', which Open3D refuses
+    keys = o3d.core.Tensor(np.array(keys, np.int32))
+    buf, fresh = hashmap.activate(keys)
+    new = buf.numpy()[fresh.numpy()]
+    if len(new):
+        for values in hashmap.value_tensors():
+            values.numpy()[new] = fill
+    buf, _ = hashmap.find(keys)
+    return buf.numpy().astype(np.int64)
 
 
 def _dilate(blocks: np.ndarray, steps: int) -> np.ndarray:
@@ -156,15 +178,12 @@ class VoxelMap:
         """Buffer index of each block (int64 Nx3), and which exist; with ``create``, new blocks start empty."""
         import open3d as o3d
 
-        keys = o3d.core.Tensor(np.ascontiguousarray(blocks, np.int32))
+        blocks = np.ascontiguousarray(blocks, np.int32)
         if create:
             self._hash = grown(self._hash, len(blocks), self._make)
-            buf, fresh = self._hash.activate(keys)
-            new = buf.numpy()[fresh.numpy()]
-            if len(new):  # the hash map does not clear reused memory
-                for values in self._hash.value_tensors():
-                    values.numpy()[new] = 0
-        buf, found = self._hash.find(keys)
+            buf = activate(self._hash, blocks, 0)
+            return buf, np.ones(len(buf), bool)
+        buf, found = self._hash.find(o3d.core.Tensor(blocks))
         return buf.numpy().astype(np.int64), found.numpy()
 
     def integrate(
@@ -206,6 +225,24 @@ class VoxelMap:
             corners = (_unpack(blocks).astype(np.int64)[block] * BLOCK + _LOCAL[within]) * self.voxel_m
             view = np.asarray(camera_world, np.float64)[None] - corners
             self._viewpoints().reshape(-1, _V)[flat] += view.astype(np.float32)
+
+    def state(self) -> tuple:
+        """What ``absorb`` takes: the blocks' keys and sums (numpy), and the frames integrated."""
+        return hash_entries(self._hash), self.frames
+
+    def absorb(self, state: tuple) -> None:
+        """Add a map of later frames (``state()`` of a tile, `tiles.py`): the sums and the frame counts add, so
+        this becomes the map of both tiles' frames, except that neither tile's rays carved the other's voxels."""
+        (keys, (acc, cnt, view)), frames = state
+        if len(keys):
+            buf, _ = self._lookup(keys, create=True)
+            mine, counts, views = *self._values(), self._viewpoints()
+            self._voxels += int(np.count_nonzero((counts[buf, :, 0] == 0) & (cnt[..., 0] > 0)))
+            mine[buf] += acc
+            counts[buf, :, :2] += cnt[..., :2]
+            counts[buf, :, 2] = np.where(cnt[..., 2] > 0, cnt[..., 2] + self.frames, counts[buf, :, 2])
+            views[buf] += view
+        self.frames += frames
 
     def _voxels_of(self, buf: np.ndarray, blocks: np.ndarray, min_frames: int, carve: bool = True):
         acc, cnt = self._values()

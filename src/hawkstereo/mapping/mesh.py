@@ -96,6 +96,29 @@ class TsdfMesh:
         self.grid.integrate(blocks, d, o3d.t.geometry.Image(c.Tensor(colour)), K, K, ext, 1.0, far, self.trunc)
         self.frames += 1
 
+    def state(self) -> tuple:
+        """What ``absorb`` takes: the blocks' keys, TSDF, weights and colours (numpy), and the frames integrated."""
+        from hawkstereo.mapping.fusion import hash_entries
+
+        return hash_entries(self.grid.hashmap()), self.frames
+
+    def absorb(self, state: tuple) -> None:
+        """Add another tile's TSDF: each voxel's weighted mean of the two (Open3D's integration is the running
+        weighted mean of the frames' truncated distances, unclamped: the same as integrating both tiles' frames)."""
+        from hawkstereo.mapping.fusion import activate
+
+        (keys, (tsdf, weight, colour)), frames = state
+        if len(keys):
+            self._room_for(len(keys))
+            buf = activate(self.grid.hashmap(), keys, 0)
+            t, w, c = (self.grid.attribute(name).numpy() for name in ("tsdf", "weight", "color"))
+            w_sum = w[buf] + weight
+            share = np.divide(weight, w_sum, out=np.zeros_like(w_sum), where=w_sum > 0)  # the tile's share
+            t[buf] += share * (tsdf - t[buf])
+            c[buf] += share * (colour - c[buf])
+            w[buf] = w_sum
+        self.frames += frames
+
     def mesh(self, min_weight: float = 2.0):
         """Marching cubes over voxels seen by at least ``min_weight`` frames (the map's two-frame rule)."""
         return self.grid.extract_triangle_mesh(weight_threshold=min_weight)

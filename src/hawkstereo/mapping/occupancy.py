@@ -54,10 +54,6 @@ class FreeRays:
         it is at most ``low_m`` above the point it ends on, with the ray's height there. A ray that ends on
         the ground crosses the cells before it low, where a standing obstacle would have stopped it; one that
         ends on a box's top or in a crown stays high over what lies under it, and proves nothing there."""
-        import open3d as o3d
-
-        from hawkstereo.mapping.fusion import grown
-
         if len(points_world) == 0:
             return 0
         c = self.cell_m
@@ -97,15 +93,29 @@ class FreeRays:
         first = np.flatnonzero(np.r_[True, np.diff(skey[runs][order]) != 0])
         lowest = np.minimum.reduceat(run_low[order], first)
         ids = np.ascontiguousarray(sc[runs][order][first].astype(np.int32))
-        self._hash = grown(self._hash, len(ids), self._make)
-        buf, fresh = self._hash.activate(o3d.core.Tensor(ids))
-        low = self._hash.value_tensor().numpy()
-        b, f = buf.numpy().astype(np.int64), fresh.numpy()
-        low[b[f]] = np.inf  # the hash map does not clear reused memory
-        b, _ = self._hash.find(o3d.core.Tensor(ids))
-        b = b.numpy().astype(np.int64)
-        low[b, 0] = np.minimum(low[b, 0], lowest)
+        self._lower(ids, lowest)
         return len(ids)
+
+    def _lower(self, cells: np.ndarray, heights: np.ndarray) -> None:
+        from hawkstereo.mapping.fusion import activate, grown
+
+        self._hash = grown(self._hash, len(cells), self._make)
+        b = activate(self._hash, cells, np.inf)
+        low = self._hash.value_tensor().numpy()
+        low[b, 0] = np.minimum(low[b, 0], heights)
+
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """The crossed cells (int32 Nx2) and their lowest ray heights: what ``absorb`` takes."""
+        from hawkstereo.mapping.fusion import hash_entries
+
+        keys, (low,) = hash_entries(self._hash)
+        return keys, low[:, 0]
+
+    def absorb(self, state: tuple[np.ndarray, np.ndarray]) -> None:
+        """Add another tile's rays: each cell keeps the lower of the two heights, as if one map had seen both."""
+        cells, heights = state
+        if len(cells):
+            self._lower(cells, heights)
 
     def cells(self) -> tuple[np.ndarray, np.ndarray]:
         """All crossed cells (int64 Nx2) and the lowest height a ray crossed each at."""
