@@ -582,10 +582,21 @@ def test_map_dask_docs_are_the_report_of_the_committed_rows():
     doc = _doc_lines("map_dask.md")
     table = [line for line in dask_markdown(payload, "").splitlines() if line.startswith("|")]
     assert len(table) == 2 + len(payload["rows"]) and all(line in doc for line in table)
-    assert all(r["same_map_as_in_process"] for r in payload["rows"])  # "the same map in each"
+    depth_only = [r for r in payload["rows"] if r["tile_frames"] is None]
+    tiled = [r for r in payload["rows"] if r["tile_frames"] is not None]
+    assert len(depth_only) == len(tiled) == 3
+    assert all(r["same_map_as_in_process"] for r in depth_only)  # "the same map in each"
     fps = {r["setting"]: round(r["frames_per_s"], 2) for r in payload["rows"]}
     text = " ".join((DOCS / "batch.md").read_text().split())
     one, two = fps["dask, 1 worker"], fps["dask, 2 workers"]
     assert f"{fps['local (in-process)']:.2f} frames/s in-process, {one:.2f} on one worker and {two:.2f} on two" in text
-    fuse = [r["fuse_ms_per_frame"] for r in payload["rows"]]
-    assert all(400 < f < 600 for f in fuse)  # "the client's fusion takes about 0.5 s a frame here"
+    fuse = [r["fuse_ms_per_frame"] for r in depth_only]
+    assert all(300 < f < 500 for f in fuse)  # "the client's fusion takes about 0.4 s a frame here"
+    # the tiles: "1.13 frames/s in-process, 0.88 on one worker and 1.00 on two"; the client's CPU a frame
+    one, two = fps["dask, 1 worker, tiles of 15"], fps["dask, 2 workers, tiles of 15"]
+    assert f"{fps['local (in-process), tiles of 15']:.2f} frames/s in-process, {one:.2f} on one worker and {two:.2f}" in text
+    cpu = lambda rows: [round(r["client_cpu_s_per_frame"], 2) for r in rows if "worker" in r["setting"]]  # noqa: E731
+    assert f"{' and '.join(f'{c:.2f}' for c in cpu(depth_only))} s" in text and f"{' and '.join(f'{c:.2f}' for c in cpu(tiled))} s" in text
+    points = tiled[0]["points_x_in_process"]
+    carved = tiled[0]["voxels_carved"] / depth_only[0]["voxels_carved"]
+    assert f"{100 * (points - 1):.1f} % more points" in text and f"{100 * (1 - carved):.0f} % fewer carved voxels" in text
