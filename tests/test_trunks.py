@@ -141,6 +141,17 @@ def test_score_exact():
     assert t2["measured_distance_m"] is None and t2["true_distance_m"] == pytest.approx(10.0)
     md = trunks_markdown(s)
     assert md.count("\n|") == 4 and "missed" in md and "Matched 2 of 3" in md
+    assert s["targets"] is None  # no path given
+    # issue 18's population: a path along y = -3 from x = 0 to 4 m; trunk 0 is 7 m from it, trunks 1 and 2 are 13
+    # and 11.2 m, so of the visible trunks only trunk 0 counts; precision: 3 of 4 detections lie on a true trunk
+    path = np.c_[np.linspace(0.0, 4.0, 5), np.full(5, -3.0)]
+    target = score_trunks(det, truth, origin_xy=(0.0, 0.0), visible=np.array([True, True, True, False]), path_xy=path)[
+        "targets"
+    ]
+    assert (target["visible"], target["matched"], target["recall"]) == (1, 1, 1.0)
+    assert target["precision"] == pytest.approx(3 / 4)
+    assert target["position_error_median_m"] == pytest.approx(0.3)
+    assert target["radius_error_median_m"] == pytest.approx(0.02)
     # beyond match_radius_m nothing matches; an empty detection list scores cleanly
     assert score_trunks(det, truth, origin_xy=(0, 0), match_radius_m=0.05)["matched"] == 0
     empty = score_trunks([], truth, origin_xy=(0, 0))

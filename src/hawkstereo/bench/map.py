@@ -130,6 +130,9 @@ def synthetic_row(case: SequenceCase, method: str, poses: str, summary: dict) ->
             trunk_error_median_m=score["position_error_m"]["median"],
             trunk_error_p90_m=score["position_error_m"]["p90"],
         )
+        targets = score.get("targets")
+        if targets:  # issue 18's population and measures (`trunks.score_trunks`)
+            row.update({f"trunk_target_{k}": v for k, v in targets.items() if k != "near_path_m"})
     occupancy = summary.get("occupancy", {}).get("score")
     if occupancy:  # the grid against the grid of the sequence's exact depth (occupancy.py; rows only: the tables
         # in docs/map.md are the report of the committed rows, which predate it)
@@ -301,6 +304,31 @@ def trunk_distance_table(tables_6_7: dict, within_m: float = TRUNK_RANGE_M) -> s
     return markdown_table(rows, headers) + "\n" + "\n".join(lines) + "\n"
 
 
+# issue 18's trunk targets (`trunks.NEAR_PATH_M`: the visible trunks within 10 m of the path) and the occupancy
+# scores, per sequence and method: a table only where the rows carry them (rows before 2026-12-17 do not)
+TARGET_COLUMNS = (
+    ("sequence", "sequence"),
+    ("method", "method"),
+    ("trunk_target_visible", "trunks visible within 10 m"),
+    ("trunk_target_matched", "matched"),
+    ("trunk_target_recall", "recall (>= 0.6)"),
+    ("trunk_target_precision", "precision (>= 0.9)"),
+    ("trunk_target_position_error_median_m", "position error median m (<= 0.05)"),
+    ("trunk_target_radius_error_median_m", "radius error median m (<= 0.02)"),
+    ("free_called_free", "free called free"),
+    ("occupied_called_occupied", "occupied called occupied"),
+)
+
+
+def targets_table(rows: list[dict]) -> str | None:
+    from hawkstereo.report import markdown_table
+
+    mine = [r for r in rows if "trunk_target_recall" in r]
+    if not mine:
+        return None
+    return markdown_table(mine, [k for k, _ in TARGET_COLUMNS], [h for _, h in TARGET_COLUMNS], digits=3)
+
+
 def pose_keys(rows: list[dict]) -> list[str]:
     return list(POSE_KEYS) + [k for k in POSE_TRUNK_KEYS if rows and all(k in r for r in rows)]
 
@@ -318,6 +346,9 @@ def report_markdown(payload: dict) -> str:
         "\n## Pose sources (Raw)\n",
         markdown_table(payload["poses"], pose_keys(payload["poses"]), digits=3),
     ]
+    targets = targets_table(payload["methods"])
+    if targets:
+        md += ["\n## Trunk and occupancy targets (truth poses)\n", targets]
     if payload.get("tables_6_7"):
         sequence = next(iter(payload["tables_6_7"])).split(", ", 1)[0]
         md += [

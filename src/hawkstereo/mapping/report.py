@@ -142,7 +142,9 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     info = {"found": len(found), "ground": "per 1 m tile (the ground layer's densest height, capped by the 3x3 median)"}
     if seq.trunks_path is not None:
         truth, _, visible = _truth_trunks(seq, truth_xyz)
-        info["score"] = score_trunks(found, truth, origin_xy=(float(centre[0]), float(centre[1])), visible=visible)
+        path = result.poses[used, :2, 3]
+        origin = (float(centre[0]), float(centre[1]))
+        info["score"] = score_trunks(found, truth, origin_xy=origin, visible=visible, path_xy=path)
     return found, info
 
 

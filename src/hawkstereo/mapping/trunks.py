@@ -25,6 +25,9 @@ FIELDS = ("x", "y", "z_base", "radius")
 
 
 CSV_HEADER = "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence"
+# issue 18's targets count the visible trunks within this distance of the path (precision >= 0.9, recall >= 0.6,
+# median position error <= 5 cm, radius error <= 2 cm)
+NEAR_PATH_M = 10.0
 
 
 @dataclass(frozen=True)
@@ -251,12 +254,16 @@ def score_trunks(
     origin_xy: tuple[float, float],
     visible: np.ndarray | None = None,
     match_radius_m: float = 0.5,
+    path_xy: np.ndarray | None = None,
+    near_path_m: float = NEAR_PATH_M,
 ) -> dict:
     """One-to-one matching (Hungarian on x-y distance) and the distance-from-origin table.
 
     Detections are matched against all truth trunks; those matched to a trunk outside
     ``visible`` count neither as matched nor as false positives. ``trees`` lists every
-    visible trunk (measured_distance_m etc. are None when it was missed).
+    visible trunk (measured_distance_m etc. are None when it was missed). With ``path_xy`` (the
+    cameras' x-y), ``targets`` scores issue 18's population: the visible trunks within ``near_path_m``
+    of the path (recall, position and radius error over them; precision over every detection).
     """
     from scipy.optimize import linear_sum_assignment
 
@@ -282,6 +289,22 @@ def score_trunks(
             row.update(measured_distance_m=meas, error_m=meas - true_d, error_pct=100 * abs(meas - true_d) / true_d)
         trees.append(row)
     n_vis = int(vis.sum())
+    targets = None
+    if path_xy is not None and len(path_xy):
+        path = np.asarray(path_xy, np.float64)[:, :2]
+        near = vis & (
+            np.hypot(t[:, None, 0] - path[None, :, 0], t[:, None, 1] - path[None, :, 1]).min(axis=1) <= near_path_m
+        )
+        hits = [(k, j) for k, j in sorted(match.items()) if near[k]]
+        targets = {
+            "near_path_m": near_path_m,
+            "visible": int(near.sum()),
+            "matched": len(hits),
+            "recall": len(hits) / int(near.sum()) if near.any() else None,
+            "precision": float(ok.sum()) / len(d) if len(d) else None,  # a detection on any true trunk is right
+            "position_error_median_m": _stat([dist[j, k] for k, j in hits], 50),
+            "radius_error_median_m": _stat([abs(d[j, 2] - t[k, 3]) for k, j in hits], 50),
+        }
     return {
         "truth_visible": n_vis,
         "detected": len(d),
@@ -290,6 +313,7 @@ def score_trunks(
         "false_positives": int(len(d) - ok.sum()),
         "position_error_m": {"median": _stat(pos_err, 50), "p90": _stat(pos_err, 90)},
         "radius_error_m": {"median": _stat(rad_err, 50)},
+        "targets": targets,
         "trees": trees,
     }
 
