@@ -593,10 +593,13 @@ def test_map_dask_docs_are_the_report_of_the_committed_rows():
     fuse = [r["fuse_ms_per_frame"] for r in depth_only]
     assert all(300 < f < 500 for f in fuse)  # "the client's fusion takes about 0.4 s a frame here"
     # the tiles: "1.13 frames/s in-process, 0.88 on one worker and 1.00 on two"; the client's CPU a frame
-    one, two = fps["dask, 1 worker, tiles of 15"], fps["dask, 2 workers, tiles of 15"]
-    assert f"{fps['local (in-process), tiles of 15']:.2f} frames/s in-process, {one:.2f} on one worker and {two:.2f}" in text
-    cpu = lambda rows: [round(r["client_cpu_s_per_frame"], 2) for r in rows if "worker" in r["setting"]]  # noqa: E731
-    assert f"{' and '.join(f'{c:.2f}' for c in cpu(depth_only))} s" in text and f"{' and '.join(f'{c:.2f}' for c in cpu(tiled))} s" in text
+    here, one, two = (fps[f"{s}, tiles of 15"] for s in ("local (in-process)", "dask, 1 worker", "dask, 2 workers"))
+    assert f"{here:.2f} frames/s in-process, {one:.2f} on one worker and {two:.2f}" in text
+    cpu = lambda rows: " and ".join(  # noqa: E731
+        f"{r['client_cpu_s_per_frame']:.2f}" for r in rows if "worker" in r["setting"]
+    )
+    assert f"{cpu(depth_only)} s" in text and f"{cpu(tiled)} s" in text
     points = tiled[0]["points_x_in_process"]
     carved = tiled[0]["voxels_carved"] / depth_only[0]["voxels_carved"]
-    assert f"{100 * (points - 1):.1f} % more points" in text and f"{100 * (1 - carved):.0f} % fewer carved voxels" in text
+    assert f"{100 * (points - 1):.1f} % more points" in text
+    assert f"{100 * (1 - carved):.0f} % fewer carved voxels" in text

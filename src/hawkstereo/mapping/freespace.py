@@ -21,7 +21,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.mapping.fusion import BLOCK, VoxelMap
-from hawkstereo.transforms import transform_points
+from hawkstereo.transforms import transform_points, world_to_camera
 
 
 def depth_images(xyz_camera: np.ndarray, values: list[np.ndarray], calib: StereoCalibration) -> list[np.ndarray]:
@@ -88,7 +88,7 @@ def frustum_blocks(
     if vmap is not None and vmap.blocks < np.prod(hi - lo + 1.0):
         among = vmap.block_coords()
         inside = np.all((among >= lo) & (among <= hi), axis=1)
-        cam = ((among[inside] + 0.5) * b - pose[:3, 3]) @ pose[:3, :3]
+        cam = world_to_camera(pose, (among[inside] + 0.5) * b)
         inside[inside] = _in_view(*cam.T, tx, ty, range_m, b)
         return np.asarray(among, np.int32)[inside]
     # the camera-frame centre of block (i, j, k) is a sum of one term per axis: three small products and
@@ -129,7 +129,7 @@ def carve(
     slots, centres, views = vmap.voxels_in_blocks(frustum_blocks(pose, calib, reach, vmap.voxel_m, vmap))
     if not len(slots):
         return 0
-    cam = (centres - pose[:3, 3]) @ pose[:3, :3]  # camera frame, float64
+    cam = world_to_camera(pose, centres)  # camera frame, float64
     z = cam[:, 2]
     front = z > 1e-3
     u = np.full(len(z), -1, np.int64)

@@ -81,18 +81,20 @@ class FreeRays:
         steps = np.maximum(np.ceil(span / (c / 2)).astype(np.int64), 1) + 1
         ray = np.repeat(np.arange(len(ends)), steps)
         k = np.arange(steps.sum()) - np.repeat(np.cumsum(steps) - steps, steps)
-        t = t0[ray] + (1.0 - t0[ray]) * k / (steps[ray] - 1)
-        xyz = cam + t[:, None] * (ends[ray] - cam)
-        sc = np.floor(xyz[:, :2] / c).astype(np.int64)
-        skey = (sc[:, 0] << 32) + (sc[:, 1] & 0xFFFFFFFF)
+        t = t0[ray] + (1.0 - t0)[ray] * k / (steps - 1)[ray]
+        # the samples axis by axis (the same sums as cam + t (end - cam) on Nx3 arrays, a third of the memory
+        # traffic: this is the fusion's largest step on a 640x400 orchard frame)
+        sx, sy = (np.floor((cam[i] + t * (ends[:, i] - cam[i])[ray]) / c).astype(np.int64) for i in (0, 1))
+        skey = (sx << 32) + (sy & 0xFFFFFFFF)
         # a ray's samples lie half a cell apart, so neighbours share a cell: the lowest of each run first,
         # then the lowest per cell over the runs (a sort of a few times fewer keys)
         runs = np.flatnonzero(np.r_[True, skey[1:] != skey[:-1]])
-        run_low = np.minimum.reduceat(xyz[:, 2], runs)
+        run_low = np.minimum.reduceat(cam[2] + t * (ends[:, 2] - cam[2])[ray], runs)
         order = np.argsort(skey[runs], kind="stable")
         first = np.flatnonzero(np.r_[True, np.diff(skey[runs][order]) != 0])
         lowest = np.minimum.reduceat(run_low[order], first)
-        ids = np.ascontiguousarray(sc[runs][order][first].astype(np.int32))
+        pick = runs[order][first]
+        ids = np.ascontiguousarray(np.c_[sx[pick], sy[pick]].astype(np.int32))
         self._lower(ids, lowest)
         return len(ids)
 
