@@ -189,6 +189,13 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     text = (docs / "map_fuse_cost.md").read_text()
     assert fuse_cost_markdown(fuse, text.split("`")[1]) == text
     assert fuse["rows"][-1]["voxels"] >= 10_000_000 and max(fuse["flatness"].values()) < 1.25
+    # docs/map.md's table: its "now" columns are this run's first and last tenth and their ratio
+    map_md = (docs / "map.md").read_text()
+    first, last = fuse["curve"][0], fuse["curve"][-1]
+    for key in ("fuse_cpu_ms", "integrate_cpu_ms", "target_cpu_ms", "carve_cpu_ms", "rays_cpu_ms", "tsdf_cpu_ms"):
+        assert f"| {first[key]:.1f} | {last[key]:.1f} | {fuse['flatness'][key]:.2f} |" in map_md, key
+    worst = max(v for k, v in fuse["flatness"].items() if k.endswith("_cpu_ms"))
+    assert f"within {100 * (worst - 1):.0f} % of the first tenth" in map_md
     nav = json.loads((docs / "map_nav.json").read_text())
     text = (docs / "map_nav.md").read_text()
     assert nav_markdown(nav, text.split("`")[1]) == text
