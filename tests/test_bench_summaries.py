@@ -575,6 +575,34 @@ def test_map_ground_docs_are_the_report_of_the_committed_rows():
     assert p90(new) == [24, 24] and p90(old) == [14, 17]  # "24 cm on both passes against 14 and 17 cm"
 
 
+def test_map_trunks_docs_are_the_report_of_the_committed_rows():
+    from hawkstereo.bench.trunks import trunks_markdown
+
+    payload = json.loads((DOCS / "map_trunks.json").read_text())
+    doc = _doc_lines("map_trunks.md")
+    table = [line for line in trunks_markdown(payload, "").splitlines() if line.startswith("|")]
+    assert len(table) == 2 + len(payload["rows"]) and all(line in doc for line in table)
+    rows = {(r["sequence"].split("_f")[0], r["depth"].split()[0]): r for r in payload["rows"]}
+    text = " ".join((DOCS / "map.md").read_text().split())
+    passes = ("orderly_noon_h1", "orderly_mixed_h1")
+    true, stereo = [rows[p, "true"] for p in passes], [rows[p, "stereo"] for p in passes]
+    cm = lambda rs, key: " and ".join(f"{100 * r[key]:.1f}" for r in rs)  # noqa: E731
+    of = lambda r: f"{r['matched']} of {r['visible']}"  # noqa: E731
+    assert f"matches {of(true[0])} trunks (noon) and {of(true[1])} (sun and shadow) at a median" in text
+    assert f"{cm(true, 'position_error_median_m')} cm, radius {cm(true, 'radius_error_median_m')} cm" in text
+    assert f"stereo map {of(stereo[0])} and {of(stereo[1])} (recall " in text
+    assert " and ".join(f"{r['recall']:.2f}" for r in stereo) in text
+    assert " and ".join(f"{r['precision']:.2f}" for r in stereo) in text
+    assert f"at {cm(stereo, 'position_error_median_m')} cm, radius {cm(stereo, 'radius_error_median_m')} cm" in text
+    assert f"median {cm(stereo, 'trunk_error_median_m')} cm (p90 {cm(stereo, 'trunk_error_p90_m')} cm)" in text
+    assert f"against {cm(stereo, 'other_error_median_m')} cm (p90 {cm(stereo, 'other_error_p90_m')} cm)" in text
+    rows_passes = [r for r in payload["rows"] if r["sequence"].startswith("row_") and r["depth"].startswith("stereo")]
+    low = " and ".join(f"{100 * r['trunk_error_median_m']:.0f}" for r in rows_passes)
+    assert f"(trunk pixels {low} cm off)" in text
+    assert all(r["recall"] >= 0.6 and r["precision"] >= 0.9 for r in stereo)  # "recall and precision are met"
+    assert all(r["position_error_median_m"] > 0.05 for r in stereo)  # "position (5 cm) ... not"
+
+
 def test_map_dask_docs_are_the_report_of_the_committed_rows():
     from hawkstereo.bench.map_dask import dask_markdown
 

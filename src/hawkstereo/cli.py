@@ -351,6 +351,7 @@ cli.add_command(
             "ranging": "hawkstereo.bench.ranging:bench_ranging_command",
             "map": "hawkstereo.bench.map:bench_map_command",
             "ground": "hawkstereo.bench.map_ground:bench_ground_command",
+            "trunks": "hawkstereo.bench.trunks:bench_trunks_command",
             "batch": "hawkstereo.bench.batch:bench_batch_command",
             "cost": "hawkstereo.bench.cost:bench_cost_command",
             "depth-survey": "hawkstereo.bench.depth_survey:bench_depth_survey_command",
