@@ -34,3 +34,10 @@ def docs_option(default: str, help: str = "also write the markdown here"):
     kind = {"dir_okay": False} if Path(default).suffix else {"file_okay": False}
     path_type = click.Path(path_type=Path, **kind)
     return click.option("--docs", type=path_type, default=Path(default), show_default=True, help=help)
+
+
+def table_page(title: str, intro: str, rows: list[dict], columns: dict[str, str]) -> str:
+    """A benchmark's page: its title, a paragraph, and one table of its rows (``columns``: key -> header)."""
+    from hawkstereo.report import markdown_table
+
+    return f"# {title}\n\n{intro}\n\n" + markdown_table(rows, list(columns), list(columns.values()), digits=3)

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import out_option
+from hawkstereo.bench import out_option, table_page
 from hawkstereo.options import cache_option
 
 
@@ -97,21 +97,12 @@ COLUMNS = {
 
 
 def ground_markdown(payload: dict, command: str) -> str:
-    from hawkstereo.report import markdown_table
-
-    return (
-        "# The local ground under stereo noise\n\n"
+    intro = (
         f"`{command}`: the rendered row passes (320x200, 8 spp, 1 m above a flat ground), truth poses, the "
         "default settings; each estimator scored on the same map. The obstacle band starts 0.2 m above the "
-        "local ground; a ground point there is a false obstacle.\n\n"
-        + markdown_table(payload["rows"], list(COLUMNS), list(COLUMNS.values()), digits=3)
+        "local ground; a ground point there is a false obstacle."
     )
-
-
-def write_ground(out: Path, payload: dict, command: str) -> None:
-    from hawkstereo.report import write_results
-
-    write_results(out, "map_ground", payload, ground_markdown(payload, command))
+    return table_page("The local ground under stereo noise", intro, payload["rows"], COLUMNS)
 
 
 @click.command("ground")
@@ -120,5 +111,8 @@ def write_ground(out: Path, payload: dict, command: str) -> None:
 def bench_ground_command(out_dir, cache_dir):
     """The local ground under stereo noise on the rendered row passes (docs/map_ground.md)."""
     payload = run_ground(cache_dir, log=lambda m: click.echo(m, err=True))
-    write_ground(out_dir, payload, f"hawkstereo bench ground --cache {cache_dir} --out {out_dir}")
+    from hawkstereo.report import write_results
+
+    command = f"hawkstereo bench ground --cache {cache_dir} --out {out_dir}"
+    write_results(out_dir, "map_ground", payload, ground_markdown(payload, command))
     click.echo(f"wrote {out_dir}/map_ground.json and .md")

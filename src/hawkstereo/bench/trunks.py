@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import out_option
+from hawkstereo.bench import out_option, table_page
 from hawkstereo.options import cache_option
 
 MAP_CASES = ("orderly_noon_h1", "orderly_mixed_h1")  # bench.map's 1 m passes (names without frames and spp)
@@ -132,21 +132,12 @@ COLUMNS = {
 
 
 def trunks_markdown(payload: dict, command: str) -> str:
-    from hawkstereo.report import markdown_table
-
-    return (
-        "# What limits the trunks\n\n"
+    intro = (
         f"`{command}`: each sequence mapped with its truth poses from its true depth and from the default "
         "pipeline, the same trunk detector and score on both (issue 18's population: the visible trunks within "
-        "10 m of the path). The stereo depth errors are on every sixth frame.\n\n"
-        + markdown_table(payload["rows"], list(COLUMNS), list(COLUMNS.values()), digits=3)
+        "10 m of the path). The stereo depth errors are on every sixth frame."
     )
-
-
-def write_trunks(out: Path, payload: dict, command: str) -> None:
-    from hawkstereo.report import write_results
-
-    write_results(out, "map_trunks", payload, trunks_markdown(payload, command))
+    return table_page("What limits the trunks", intro, payload["rows"], COLUMNS)
 
 
 @click.command("trunks")
@@ -155,5 +146,8 @@ def write_trunks(out: Path, payload: dict, command: str) -> None:
 def bench_trunks_command(out_dir, cache_dir):
     """The trunk detector on the true depth's map and on the stereo map (docs/map_trunks.md)."""
     payload = run_trunks(cache_dir, log=lambda m: click.echo(m, err=True))
-    write_trunks(out_dir, payload, f"hawkstereo bench trunks --cache {cache_dir} --out {out_dir}")
+    from hawkstereo.report import write_results
+
+    command = f"hawkstereo bench trunks --cache {cache_dir} --out {out_dir}"
+    write_results(out_dir, "map_trunks", payload, trunks_markdown(payload, command))
     click.echo(f"wrote {out_dir}/map_trunks.json and .md")
