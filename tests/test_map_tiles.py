@@ -61,6 +61,20 @@ def test_tiles_merge_to_the_one_run_map(plane):
     assert len(tiled.frames) == len(one.frames) == 5
 
 
+def test_the_map_command_in_tiles_writes_the_map_and_its_tiles(plane, tmp_path):
+    import json
+
+    from hawkstereo.cli import main
+
+    out = tmp_path / "map"
+    assert main(["map", str(plane.root), "--out", str(out), "--tile-frames", "3", "--no-progress"]) == 0
+    summary = json.loads((out / "map.json").read_text())
+    assert [(t["first_frame"], t["last_frame"]) for t in summary["tiles"]] == [(0, 2), (3, 5)]
+    assert summary["config"]["map"]["tile_frames"] == 3 and "2 tiles of up to 3 frames" in summary["depth_computed"]
+    assert summary["frames_used"] == 5 and summary["frames_skipped"][0]["frame"] == 4
+    assert (out / "map.ply").is_file() and (out / "map.pgm").is_file()
+
+
 def test_carving_stays_within_a_tile(plane):
     """With carving on, a tile's rays carve only its own voxels: the tiled map carves at most what one run does."""
     from hawkstereo.mapping.build import MapConfig, build_map
