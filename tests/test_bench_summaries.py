@@ -483,6 +483,29 @@ def test_map_trunk_distance_table():
     assert "| 3 |" in bench_map.trunk_distance_table(tables, within_m=10.0)
 
 
+def test_bench_map_resumes_only_what_the_same_code_made(tmp_path):
+    """A stopped `bench map --resume` keeps the rows of its checkpoint when the package's sources are the same
+    (nothing is run again here: every row is there) and refuses, in one line, rows that other code made."""
+    from hawkstereo.errors import HawkStereoError
+
+    case = bench_map.SequenceCase("orderly", "noon", 1.0)
+    checkpoint = {
+        "source_hash": bench_map.source_hash(),
+        "methods": [{"sequence": case.name, "method": "Raw", "poses": "gt", "points": 7}],
+        "poses": [],
+        "real": [{"sequence": "EuRoC", "poses": "gt", "points": 5}],
+        "scale": [{"frames": 10}],
+        "tables_6_7": {},
+    }
+    (tmp_path / "map.json").write_text(json.dumps(checkpoint))
+    got = bench_map.run_bench(tmp_path, tmp_path / "no-cache", tmp_path / "no-data", cases=(case,), resume=True)
+    assert got["methods"] == checkpoint["methods"] and got["real"] == checkpoint["real"]
+    assert json.loads((tmp_path / "map.json").read_text())["methods"] == checkpoint["methods"]
+    (tmp_path / "map.json").write_text(json.dumps({**checkpoint, "source_hash": "0123"}))
+    with pytest.raises(HawkStereoError, match="made by other code"):
+        bench_map.run_bench(tmp_path, tmp_path, tmp_path, cases=(case,), resume=True)
+
+
 def test_map_docs_tables_are_the_report_of_the_committed_rows():
     payload = json.loads((DOCS / "bench_map.json").read_text())
     doc = _doc_lines("map.md")

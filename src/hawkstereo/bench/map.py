@@ -408,20 +408,75 @@ def _real_runs(data_root: Path, log) -> list[dict]:
     return rows
 
 
+def source_hash() -> str:
+    """A hash of the package's Python sources: rows made by other code are not resumed (`run_bench`)."""
+    import hashlib
+
+    import hawkstereo
+
+    root = Path(hawkstereo.__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _resumed(out: Path, log) -> dict | None:
+    """The checkpoint in ``out`` (map.json, written after each sequence), if the same code made it."""
+    import json
+
+    from hawkstereo.errors import HawkStereoError
+
+    saved = out / "map.json"
+    if not saved.is_file():
+        return None
+    payload = json.loads(saved.read_text())
+    made_by, now = payload.get("source_hash"), source_hash()
+    if made_by != now:
+        raise HawkStereoError(
+            f"--resume: {saved} was made by other code (source hash {made_by}, now {now}); "
+            "its rows would mix with this code's: run without --resume"
+        )
+    payload.pop("environment", None)
+    log(f"resumed {saved}: {len(payload['real'])} real rows, {len(payload.get('cases', []))} sequences")
+    return payload
+
+
 def run_bench(
-    out: Path, cache: Path, data_root: Path, *, cases=SYNTHETIC, methods=METHODS, scale: bool = True, log=print
+    out: Path,
+    cache: Path,
+    data_root: Path,
+    *,
+    cases=SYNTHETIC,
+    methods=METHODS,
+    scale: bool = True,
+    resume: bool = False,
+    log=print,
 ) -> dict:
+    """Every table; with ``resume``, the real rows and sequences already in ``out``'s checkpoint are kept (only
+    when the same code made them: `source_hash`), so a stopped run (hours of 32-spp renders) goes on."""
     from hawkstereo.report import write_results
 
     out = Path(out)
-    payload = {"methods": [], "poses": [], "real": [], "scale": [], "tables_6_7": {}}
+    payload = (_resumed(out, log) if resume else None) or {
+        "methods": [],
+        "poses": [],
+        "real": [],
+        "scale": [],
+        "tables_6_7": {},
+    }
+    payload["source_hash"] = source_hash()
     shown = [cases[0], next((c for c in cases if c.height_m < 2), cases[-1])]  # maps and Tables 6-7 kept for these
-    payload["real"] = _real_runs(data_root, log)  # first: it needs no rendering
+    if not payload["real"]:
+        payload["real"] = _real_runs(data_root, log)  # first: it needs no rendering
+        write_results(out, "map", payload, report_markdown(payload))
     for case in cases:
+        if any(r["sequence"] == case.name for r in payload["methods"]):
+            continue  # resumed
         _synthetic_runs(payload, case, cache, methods, shown, out, log)
         payload["cases"] = [asdict(c) for c in cases if any(r["sequence"] == c.name for r in payload["methods"])]
         write_results(out, "map", payload, report_markdown(payload))  # checkpoint after each sequence
-    if scale:
+    if scale and not payload.get("scale"):
         path = ensure_sequence(SCALE_CASE, cache)
         payload["scale"] = [scale_row(path, n, out) for n in SCALE_FRAMES]
         log(f"scale: {payload['scale']}")
@@ -445,7 +500,12 @@ def run_bench(
 )
 @click.option("--nav", is_flag=True, help="only the engines, occupancy and real-recording checks: map_nav.json/.md")
 @click.option("--dask", is_flag=True, help="only the map's depth in-process and on 1 and 2 Dask workers: map_dask.json")
-def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav, dask):
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="keep the rows of OUT/map.json (written after each sequence) if the same code made them; go on from there",
+)
+def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_voxels, nav, dask, resume):
     """Map accuracy, trunks, pose sources, real-sequence consistency and scale (docs/map.md)."""
     if nav:
         from hawkstereo.bench.map_nav import run_nav, write_nav
@@ -477,6 +537,7 @@ def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_
         cases=cases,
         methods=methods,
         scale=not (quick or no_scale),
+        resume=resume,
         log=lambda m: click.echo(m, err=True),
     )
     click.echo(report_markdown(payload))
