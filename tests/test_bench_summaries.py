@@ -622,6 +622,10 @@ def test_map_trunks_docs_are_the_report_of_the_committed_rows():
     rows_passes = [r for r in payload["rows"] if r["sequence"].startswith("row_") and r["depth"].startswith("stereo")]
     low = " and ".join(f"{100 * r['trunk_error_median_m']:.0f}" for r in rows_passes)
     assert f"(trunk pixels {low} cm off)" in text
+    readme = " ".join((DOCS.parent / "README.md").read_text().split())
+    assert f"finds {stereo[0]['matched']} and {stereo[1]['matched']} of {stereo[0]['visible']} (precision" in readme
+    assert f"median {cm(stereo, 'position_error_median_m')} cm from the true centre" in readme
+    assert f"finds {of(true[0])} at {100 * true[0]['position_error_median_m']:.1f} cm" in readme
     assert all(r["recall"] >= 0.6 and r["precision"] >= 0.9 for r in stereo)  # "recall and precision are met"
     assert all(r["position_error_median_m"] > 0.05 for r in stereo)  # "position (5 cm) ... not"
 
