@@ -194,6 +194,8 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     first, last = fuse["curve"][0], fuse["curve"][-1]
     for key in ("fuse_cpu_ms", "integrate_cpu_ms", "target_cpu_ms", "carve_cpu_ms", "rays_cpu_ms", "tsdf_cpu_ms"):
         assert f"| {first[key]:.1f} | {last[key]:.1f} | {fuse['flatness'][key]:.2f} |" in map_md, key
+    now = f"{last['fuse_cpu_ms']:.0f} CPU ms"
+    assert f"not met ({now} a frame now)" in map_md and f"({now} now)" in " ".join(map_md.split())
     worst = max(v for k, v in fuse["flatness"].items() if k.endswith("_cpu_ms"))
     assert f"within {100 * (worst - 1):.0f} % of the first tenth" in map_md
     nav = json.loads((docs / "map_nav.json").read_text())
