@@ -43,8 +43,9 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def world_to_camera(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Nx3 world points in the frame of a world-from-camera ``pose``: ``(p - t) @ R`` (float64), to the bit, by
-    OpenCV's ``transform`` (`transform_points`: no BLAS threads)."""
+    """Nx3 world points in the frame of a world-from-camera ``pose``: ``(p - t) @ R`` (float64) by OpenCV's
+    ``transform`` (`transform_points`: no BLAS threads). Not to the bit: numpy's product rounds some values
+    an ulp apart (1e-16 relative); the maps' carving was the same voxel for voxel on EuRoC and an orchard pass."""
     import cv2
 
     d = np.asarray(points, np.float64) - np.asarray(pose, np.float64)[:3, 3]

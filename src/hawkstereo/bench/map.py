@@ -484,6 +484,12 @@ def run_bench(
     return payload
 
 
+def _part(run, write, out_dir: Path, stem: str, command: str, **kwargs) -> None:
+    """One part of the map benchmark with its own page (--nav, --dask, --fuse-cost): run, write, say where."""
+    write(out_dir, run(log=lambda m: click.echo(m, err=True), **kwargs), command)
+    click.echo(f"wrote {out_dir}/{stem}.json and .md")
+
+
 @click.command("map")
 @out_option("bench_map", dest="out_dir")
 @cache_option("rendered sequences are kept here")
@@ -510,24 +516,20 @@ def bench_map_command(out_dir, cache_dir, data_root, quick, no_scale, fuse_cost_
     if nav:
         from hawkstereo.bench.map_nav import run_nav, write_nav
 
-        payload = run_nav(data_root, log=lambda m: click.echo(m, err=True))
-        write_nav(out_dir, payload, f"hawkstereo bench map --nav --data {data_root} --out {out_dir}")
-        click.echo(f"wrote {out_dir}/map_nav.json and .md")
-        return
+        command = f"hawkstereo bench map --nav --data {data_root} --out {out_dir}"
+        return _part(run_nav, write_nav, out_dir, "map_nav", command, data_root=data_root)
     if dask:
         from hawkstereo.bench.map_dask import run_dask, write_dask
 
-        payload = run_dask(data_root, log=lambda m: click.echo(m, err=True))
-        write_dask(out_dir, payload, f"hawkstereo bench map --dask --data {data_root} --out {out_dir}")
-        click.echo(f"wrote {out_dir}/map_dask.json and .md")
-        return
+        command = f"hawkstereo bench map --dask --data {data_root} --out {out_dir}"
+        return _part(run_dask, write_dask, out_dir, "map_dask", command, data_root=data_root)
     if fuse_cost_voxels:
         from hawkstereo.bench.fuse_cost import run_fuse_cost, write_fuse_cost
 
-        payload = run_fuse_cost(target_voxels=int(fuse_cost_voxels), log=lambda m: click.echo(m, err=True))
-        write_fuse_cost(out_dir, payload, f"hawkstereo bench map --fuse-cost {fuse_cost_voxels:g} --out {out_dir}")
-        click.echo(f"wrote {out_dir}/map_fuse_cost.json, .md and .png")
-        return
+        command = f"hawkstereo bench map --fuse-cost {fuse_cost_voxels:g} --out {out_dir}"
+        return _part(
+            run_fuse_cost, write_fuse_cost, out_dir, "map_fuse_cost", command, target_voxels=int(fuse_cost_voxels)
+        )
     cases = SYNTHETIC[4:5] if quick else SYNTHETIC
     methods = (METHODS[0], METHODS[-1]) if quick else METHODS
     payload = run_bench(

@@ -33,42 +33,35 @@ def sequences(cache: Path) -> list[Path]:
 
 def true_depth_map(seq, frames: list[int], reach_m: float, voxel_m: float, min_frames: int):
     """The map of the sequence's true depth (truth poses), every pixel within ``reach_m``."""
-    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.evaluate import true_points
     from hawkstereo.mapping.fusion import VoxelMap
-    from hawkstereo.transforms import transform_points
 
     vmap = VoxelMap(voxel_m)
     for k in frames:
-        z = seq.true_depth(k)
-        rows, cols = np.nonzero(np.isfinite(z) & (z <= reach_m))
-        cam = backproject(rows, cols, z[rows, cols], seq.calib)
-        pose = seq.truth_poses[k]
-        vmap.integrate(transform_points(pose, cam), np.full(len(cam), 128.0), None, pose[:3, 3])
+        world = true_points(seq, k, reach_m)[3]
+        vmap.integrate(world, np.full(len(world), 128.0), None, seq.truth_poses[k][:3, 3])
     xyz, _, seen = vmap.points(min_frames)
     return xyz, seen
 
 
 def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
     """|stereo depth - true depth| on trunk pixels and on the other pixels nearer than 3 m (default pipeline)."""
-    from hawkstereo.geometry import backproject
+    from hawkstereo.mapping.evaluate import true_points
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
-    from hawkstereo.transforms import transform_points
 
     kwargs = PipelineSettings().pipeline_kwargs(check_rectification=False)
     on, off = [], []
     for k in range(0, len(seq), every):
         left, right = seq.read(k)
         depth = run_pipeline(left, right, seq.calib, **kwargs).depth_m
-        z = seq.true_depth(k)
-        rows, cols = np.nonzero(np.isfinite(z) & (z < 6.0))
-        world = transform_points(seq.truth_poses[k], backproject(rows, cols, z[rows, cols], seq.calib))
+        rows, cols, true_z, world = true_points(seq, k, 6.0)
         gap = np.hypot(world[:, None, 0] - table[None, :, 0], world[:, None, 1] - table[None, :, 1]) - table[None, :, 3]
         trunk = (np.abs(gap).min(axis=1) < 0.02) & (world[:, 2] > 0.2) & (world[:, 2] < 1.5)
-        error = np.abs(depth[rows, cols] - z[rows, cols])
+        error = np.abs(depth[rows, cols] - true_z)
         ok = np.isfinite(error)
         on.append(error[trunk & ok])
-        off.append(error[~trunk & ok & (z[rows, cols] < 3.0)])
+        off.append(error[~trunk & ok & (true_z < 3.0)])
     on, off = np.concatenate(on), np.concatenate(off)
     return {
         "trunk_pixels": int(len(on)),

@@ -35,25 +35,36 @@ def pose_errors(times_ns: np.ndarray, truth: np.ndarray, estimate: np.ndarray, a
     return out
 
 
+def true_points(seq: StereoSequence, k: int, max_depth_m: float, step: int = 1):
+    """Frame k's true depth within ``max_depth_m`` (every ``step``-th pixel), back-projected and put in the world
+    by its true pose: (rows, cols, depth, world Nx3 float32), or None where the frame has no depth or pose."""
+    from hawkstereo.geometry import backproject
+    from hawkstereo.transforms import transform_points
+
+    if not seq.depth_paths or seq.truth_poses is None or not np.isfinite(seq.truth_poses[k]).all():
+        return None
+    z = seq.true_depth(k)
+    if z is None:
+        return None
+    z = z[::step, ::step]
+    rows, cols = np.nonzero(np.isfinite(z) & (z <= max_depth_m))
+    depth = z[rows, cols]
+    rows, cols = rows * step, cols * step
+    return rows, cols, depth, transform_points(seq.truth_poses[k], backproject(rows, cols, depth, seq.calib))
+
+
 def truth_cloud(seq: StereoSequence, max_depth_m: float, step: int = 2, voxel_m: float = 0.02) -> np.ndarray | None:
     """The true surface seen by the frames: every true depth map, back-projected with the true poses."""
     import open3d as o3d
 
-    from hawkstereo.geometry import backproject
-    from hawkstereo.transforms import transform_points
-
     if not seq.depth_paths or seq.truth_poses is None:
         return None
-    c = seq.calib
     acc = o3d.geometry.PointCloud()
     for k in range(len(seq)):
-        z = seq.true_depth(k)
-        if z is None or not np.isfinite(seq.truth_poses[k]).all():
+        frame = true_points(seq, k, max_depth_m, step)
+        if frame is None:
             continue
-        z = z[::step, ::step]
-        rows, cols = np.nonzero(np.isfinite(z) & (z <= max_depth_m))
-        cam = backproject(rows * step, cols * step, z[rows, cols], c)
-        acc += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(transform_points(seq.truth_poses[k], cam)))
+        acc += o3d.geometry.PointCloud(o3d.utility.Vector3dVector(frame[3]))
         acc = acc.voxel_down_sample(voxel_m)
     return np.asarray(acc.points) if len(acc.points) else None
 

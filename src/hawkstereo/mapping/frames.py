@@ -114,18 +114,21 @@ class Fused:
     first_cloud: np.ndarray | None
     tiles: list[dict] | None = None  # a tiled run's tiles (tiles.py)
 
+    @classmethod
+    def empty(cls, seq: StereoSequence, config, tiles: list[dict] | None = None) -> Fused:
+        """New engines for ``config``'s voxel and cell sizes; no frame fused yet."""
+        tsdf = TsdfMesh(config.voxel_m) if config.mesh else None
+        used = np.full((len(seq), 4, 4), np.nan)
+        return cls(VoxelMap(config.voxel_m), FreeRays(config.occupancy_cell_m), tsdf, used, [], [], None, tiles)
+
 
 def fuse_frames(seq: StereoSequence, indices, matched, config, source: str, prior, progress=None) -> Fused:
     """Fuse the frames ``indices`` (their (cloud, info) futures from ``matched``, in order) into new engines,
     each frame at its ``prior`` pose, refined against the map so far when ``source`` ends in icp."""
     use_icp = source.endswith("icp")
-    vmap = VoxelMap(config.voxel_m)
-    rays = FreeRays(config.occupancy_cell_m)
-    tsdf = TsdfMesh(config.voxel_m) if config.mesh else None
-    used = np.full((len(seq), 4, 4), np.nan)
-    frames, skipped = [], []
+    fused = Fused.empty(seq, config)
+    vmap, used, frames, skipped = fused.vmap, fused.used, fused.frames, fused.skipped
     last = before = None
-    first_cloud = None
     for k, outcome in zip(indices, matched):
         try:
             cloud, info = outcome.result()
@@ -161,17 +164,17 @@ def fuse_frames(seq: StereoSequence, indices, matched, config, source: str, prio
         reach = cloud.max_range_m if config.carve_range_m is None else config.carve_range_m
         if reach > 0:
             row["carved"] = carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, reach, images=ray_images)
-        rays.add(pose[:3, 3], world)
-        if tsdf is not None:
-            tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib, images=point_images)
-        if first_cloud is None:
-            first_cloud = world
+        fused.rays.add(pose[:3, 3], world)
+        if fused.tsdf is not None:
+            fused.tsdf.integrate(cloud.xyz, cloud.intensity, pose, calib, images=point_images)
+        if fused.first_cloud is None:
+            fused.first_cloud = world
         used[k] = pose
         before, last = last, k
         row["fuse_s"] = time.perf_counter() - start
         frames.append(row)
         tick(progress)
-    return Fused(vmap, rays, tsdf, used, frames, skipped, first_cloud)
+    return fused
 
 
 class matched_frames:

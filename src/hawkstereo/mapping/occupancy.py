@@ -392,20 +392,16 @@ def score_occupancy(grid: OccupancyGrid, truth: OccupancyGrid, trunks: np.ndarra
 
 def truth_occupancy(seq, cell_m: float, max_depth_m: float, step: int = 2, **kwargs) -> OccupancyGrid | None:
     """The same grid from a synthetic sequence's exact depth and poses: the truth the map's grid is scored against."""
-    from hawkstereo.geometry import backproject
-    from hawkstereo.transforms import transform_points
+    from hawkstereo.mapping.evaluate import true_points
 
     if not seq.depth_paths or seq.truth_poses is None:
         return None
     rays, clouds, cams = FreeRays(cell_m), [], []
     for k in range(len(seq)):
-        z = seq.true_depth(k)
-        pose = seq.truth_poses[k]
-        if z is None or not np.isfinite(pose).all():
+        frame = true_points(seq, k, max_depth_m, step)
+        if frame is None:
             continue
-        z = z[::step, ::step]
-        rows, cols = np.nonzero(np.isfinite(z) & (z <= max_depth_m))
-        world = transform_points(pose, backproject(rows * step, cols * step, z[rows, cols], seq.calib))
+        world, pose = frame[3], seq.truth_poses[k]
         rays.add(pose[:3, 3], world)
         clouds.append(world)
         cams.append(pose[:3, 3])

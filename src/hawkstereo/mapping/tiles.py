@@ -18,8 +18,6 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-import numpy as np
-
 from hawkstereo.errors import HawkStereoError
 
 
@@ -54,9 +52,6 @@ def fuse_tiles(seq, indices: list[int], config, gate, source: str, prior, progre
     """`frames.fuse_frames` over tiles of ``config.tile_frames`` frames, merged: (Fused, where it ran)."""
     from hawkstereo.cluster import close_client, open_client, worker_threads
     from hawkstereo.mapping.frames import Fused, tick
-    from hawkstereo.mapping.fusion import VoxelMap
-    from hawkstereo.mapping.mesh import TsdfMesh
-    from hawkstereo.mapping.occupancy import FreeRays
 
     if source.endswith("icp") or config.consistency:
         what = f"--poses {source}" if source.endswith("icp") else "--consistency"
@@ -65,16 +60,7 @@ def fuse_tiles(seq, indices: list[int], config, gate, source: str, prior, progre
             "use poses that do not depend on the map (gt, vo, vio, imu) or map without tiles"
         )
     runs = tile_runs(indices, config.tile_frames)
-    merged = Fused(
-        VoxelMap(config.voxel_m),
-        FreeRays(config.occupancy_cell_m),
-        TsdfMesh(config.voxel_m) if config.mesh else None,
-        np.full((len(seq), 4, 4), np.nan),
-        [],
-        [],
-        None,
-        tiles=[],
-    )
+    merged = Fused.empty(seq, config, tiles=[])
     client, how = open_client(config.scheduler, config.workers)
     try:
         if client is None:
