@@ -658,3 +658,21 @@ def test_map_dask_docs_are_the_report_of_the_committed_rows():
     carved = tiled[0]["voxels_carved"] / depth_only[0]["voxels_carved"]
     assert f"{100 * (points - 1):.1f} % more points" in text
     assert f"{100 * (1 - carved):.0f} % fewer carved voxels" in text
+
+
+def test_bench_map_replaces_the_map_folder_a_stopped_run_left(tmp_path, monkeypatch):
+    """A stopped `bench map` leaves its shown maps' folders (their rosbag2 folder among them); the rerun
+    replaces each folder whole instead of stopping on rosbags' "exists already, not overwriting"."""
+    from test_map import plane_sequence
+
+    plane_sequence(tmp_path / "seq")
+    monkeypatch.setattr(bench_map, "ensure_sequence", lambda case, cache: tmp_path / "seq")
+    monkeypatch.setattr(bench_map, "POSES", ("gt",))  # the truth-pose rows only: the plane has no IMU
+    case = bench_map.SequenceCase("orderly", "noon", 1.0)
+    raw = bench_map.METHODS[:1]
+    folder = tmp_path / "out" / "maps" / f"{case.name}_Raw"
+    for _ in range(2):
+        payload = {"methods": [], "poses": [], "tables_6_7": {}}
+        bench_map._synthetic_runs(payload, case, tmp_path, raw, [case, case], tmp_path / "out", log=lambda m: None)
+        assert (folder / "map_ros2").is_dir() and json.loads((folder / "manifest.json").read_text())["complete"]
+    assert payload["methods"][0]["method"] == "Raw" and payload["methods"][0]["points"] > 500

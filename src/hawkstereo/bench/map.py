@@ -371,6 +371,7 @@ def _synthetic_runs(payload: dict, case: SequenceCase, cache: Path, methods, sho
     """Every method with truth poses, then the other pose sources with the first method, on one sequence."""
     from hawkstereo.mapping.evaluate import truth_cloud
     from hawkstereo.mapping.report import write_map_outputs
+    from hawkstereo.outputs import output_set
     from hawkstereo.sequences import open_sequence
 
     seq = open_sequence(ensure_sequence(case, cache))
@@ -384,7 +385,9 @@ def _synthetic_runs(payload: dict, case: SequenceCase, cache: Path, methods, sho
             payload["tables_6_7"][f"{case.name}, {method[0]}"] = score
         if method[0] in ("Raw", METHODS[-1][0]) and case in shown:
             slug = re.sub(r"[^A-Za-z0-9+]+", "_", method[0]).strip("_")
-            write_map_outputs(out / "maps" / f"{case.name}_{slug}", seq, result, summary, found)
+            # published whole, as `hawkstereo map` does: a stopped run's folder is replaced, not refused by rosbags
+            with output_set(out / "maps" / f"{case.name}_{slug}") as staging:
+                write_map_outputs(staging, seq, result, summary, found)
     for poses in POSES[1:]:
         _, summary, _ = run_map(seq, methods[0], poses, trunks=True, truth_xyz=truth)
         payload["poses"].append(synthetic_row(case, methods[0][0], poses, summary))
