@@ -676,3 +676,20 @@ def test_bench_map_replaces_the_map_folder_a_stopped_run_left(tmp_path, monkeypa
         bench_map._synthetic_runs(payload, case, tmp_path, raw, [case, case], tmp_path / "out", log=lambda m: None)
         assert (folder / "map_ros2").is_dir() and json.loads((folder / "manifest.json").read_text())["complete"]
     assert payload["methods"][0]["method"] == "Raw" and payload["methods"][0]["points"] > 500
+
+
+def test_verify_docs_are_the_report_of_the_committed_rows():
+    """docs/verify.md's tables are `bench verify`'s report of docs/bench_verify.json, and its rows back the
+    ranges that docs/reliability.md and checks.py quote."""
+    from hawkstereo.bench import verify
+
+    payload = json.loads((DOCS / "bench_verify.json").read_text())
+    md = verify.verify_markdown(payload, "hawkstereo bench verify --learned --data ../shared/data")
+    assert (DOCS / "verify.md").read_text().startswith(md)
+    got = {e["check"]: e for e in verify.summarise(payload["rows"])}
+    assert got["swap fraction, copy 160 px wide"]["real"] == "0.000-0.108"
+    assert got["swap fraction, copy 160 px wide"]["real, views swapped"] == "0.944-1.000"
+    assert got["agreement, half resolution, fast"]["real"] == "0.662-0.968"
+    assert got["agreement, half resolution, best"]["real"] == "0.481-0.934"
+    reliability = (DOCS / "reliability.md").read_text()
+    assert "0.944-1.00 on the same pairs swapped" in reliability and "HITNet 0.48-0.93, SGBM 0.66-0.97" in reliability

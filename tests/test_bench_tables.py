@@ -376,3 +376,46 @@ def test_presets_reading_quotes_the_committed_run():
     assert s[gated]["ratio"] <= presets.RULES.best_max_ratio
     assert s[gated]["bad3"] - s[tiles]["bad3"] <= presets.RULES.best_bad3_margin
     assert s[auto]["ratio"] <= presets.RULES.hawk_max_ratio
+
+
+# verify
+
+
+def test_verify_summary_ranges_each_kind_and_counts_undecided():
+    from hawkstereo.bench import verify
+
+    def row(kind, full, half, s320, s160, preset="fast"):
+        r = {"kind": kind, "preset": preset, "agreement_full": full, "agreement_half": half}
+        r |= {"agreement_full_ms": 30.0, "agreement_half_ms": 10.0}
+        if preset == "fast":
+            r |= {"swap_320": s320, "swap_160": s160, "swap_320_ms": 40.0, "swap_160_ms": 8.0}
+        return r
+
+    rows = [
+        row("real", 0.9, 0.92, 0.0, 0.01),
+        row("real", 0.6, 0.7, 0.1, None),
+        row("real, views swapped", 0.3, 0.35, 0.95, 1.0),
+        row("noise", 0.0, 0.05, None, None),
+        row("real", 0.5, 0.55, None, None, preset="best"),
+    ]
+    got = {e["check"]: e for e in verify.summarise(rows)}
+    assert list(got) == [
+        "agreement, full resolution, fast",
+        "agreement, half resolution, fast",
+        "agreement, full resolution, best",
+        "agreement, half resolution, best",
+        "swap fraction, copy 320 px wide",
+        "swap fraction, copy 160 px wide",
+    ]
+    half = got["agreement, half resolution, fast"]
+    assert (half["real"], half["real, views swapped"], half["noise"], half["median_ms"]) == (
+        "0.700-0.920",
+        "0.350-0.350",
+        "0.050-0.050",
+        10.0,
+    )
+    assert got["agreement, full resolution, best"]["real"] == "0.500-0.500"
+    s160 = got["swap fraction, copy 160 px wide"]
+    got_160 = (s160["real"], s160["real undecided"], s160["noise"], s160["noise undecided"])
+    assert got_160 == ("0.010-0.010", 1, "none", 1)
+    assert s160["threshold"] == 0.75 and s160["median_ms"] == 8.0

@@ -233,6 +233,22 @@ def test_swapped_and_identical_views_warn_and_strict_refuses(pair_dir, capsys):
     assert code == 0 and err == ""
 
 
+def test_the_cheaper_checks_keep_real_noise_and_swapped_pairs_apart(motorcycle):
+    """The agreement at half resolution and the swap check on a 160 px copy (a quarter of the work each,
+    docs/verify.md) say what the full forms say: a real pair agrees and is not swapped, its swap is, and a
+    dense map on unrelated noise does not agree."""
+    left, right, calib = motorcycle.left, motorcycle.right, motorcycle.calib
+    d = run_pipeline(left, right, calib, preset="fast").disparity.values
+    full, half = checks.agreement(left, right, d, half=False), checks.agreement(left, right, d)
+    assert full > 0.9 and half > 0.9 and abs(full - half) < 0.05
+    assert checks.swap_fraction(left, right, calib) < 0.05 and checks.swap_fraction(right, left, calib) > 0.9
+    rng = np.random.default_rng(1)
+    noise_l, noise_r = (rng.integers(0, 256, (240, 320), dtype=np.uint8) for _ in range(2))
+    dense = np.full((240, 320), 8.0, np.float32)  # what a network answers on anything
+    assert checks.agreement(noise_l, noise_r, dense) < checks.AGREEMENT_MIN_FRACTION / 2
+    assert checks.agreement(noise_l, noise_r, dense, half=False) < checks.AGREEMENT_MIN_FRACTION / 2
+
+
 def test_checks_do_not_move_the_measured_numbers(motorcycle):
     from hawkstereo.metrics import disparity_metrics
 

@@ -22,6 +22,7 @@ import numpy as np
 
 from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.types import Disparity
 
 MIN_SIDE = 16  # px; below this even feature detection (ORB's pyramid) fails inside OpenCV
 DEFAULT_MAX_MEGAPIXELS = 40.0  # pixels matched per view (after upscaling)
@@ -39,7 +40,7 @@ AGREEMENT_WINDOW = 11  # px, zero-mean normalised cross-correlation window
 AGREEMENT_MIN_ZNCC = 0.5
 AGREEMENT_MIN_FRACTION = 0.15  # of valid pixels; 33 real pairs: HITNet 0.32-0.87, SGBM 0.54-0.97; noise 0.00-0.04
 IDENTICAL_MAX_MEAN_DIFF = 1.0  # grey levels; real pairs measured 12.8-54.9
-SWAP_CHECK_WIDTH = 320  # px; the swap check matches a downscaled copy
+SWAP_CHECK_WIDTH = 160  # px; the swap check matches a downscaled copy (320 before: docs/verify.md)
 SWAP_MIN_FRACTION = 0.75  # negative share; real pairs measured 0.00-0.05, swapped 0.90-1.00
 
 
@@ -190,9 +191,19 @@ def agreement(
     disparity: np.ndarray,
     window: int = AGREEMENT_WINDOW,
     min_zncc: float = AGREEMENT_MIN_ZNCC,
+    half: bool = True,
 ) -> float:
     """Fraction of valid pixels whose window in the left view correlates (ZNCC > ``min_zncc``) with the
-    right view shifted by the disparity; NaN when no pixel is valid. Gain and offset do not matter."""
+    right view shifted by the disparity; NaN when no pixel is valid. Gain and offset do not matter.
+
+    ``half``: on copies at half the resolution (views averaged 2x2, the disparity as the deep fovea maps its
+    fine grid to the native one, the window halved), a quarter of the work; `hawkstereo bench verify`
+    (docs/verify.md) measures both on every real pair, as given and swapped, and on noise."""
+    if half and min(disparity.shape) >= 4 * window:
+        h2, w2 = disparity.shape[0] // 2, disparity.shape[1] // 2
+        left, right = (cv2.resize(v[: 2 * h2, : 2 * w2], (w2, h2), interpolation=cv2.INTER_AREA) for v in (left, right))
+        disparity = Disparity(np.asarray(disparity[: 2 * h2, : 2 * w2], np.float32), 2.0).to_native().values
+        window = window // 2 | 1
     valid = np.isfinite(disparity)
     if not valid.any():
         return float("nan")
@@ -235,7 +246,9 @@ def view_warnings(left: np.ndarray, right: np.ndarray, calib: StereoCalibration)
     return []
 
 
-def swap_fraction(left: np.ndarray, right: np.ndarray, calib: StereoCalibration) -> float | None:
+def swap_fraction(
+    left: np.ndarray, right: np.ndarray, calib: StereoCalibration, width: int = SWAP_CHECK_WIDTH
+) -> float | None:
     """Share of clearly negative disparities (right-of-left matches) among clearly non-zero ones,
     from SGBM over [-R, R) on a copy at most ``SWAP_CHECK_WIDTH`` wide; None when it cannot tell.
 
@@ -243,7 +256,7 @@ def swap_fraction(left: np.ndarray, right: np.ndarray, calib: StereoCalibration)
     the same pairs swapped.
     """
     h, w = left.shape
-    scale = min(1.0, SWAP_CHECK_WIDTH / w)
+    scale = min(1.0, width / w)
     if scale < 1.0:
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)

@@ -359,6 +359,7 @@ cli.add_command(
             "postprocess": "hawkstereo.bench.postprocess:bench_postprocess_command",
             "presets": "hawkstereo.bench.presets:bench_presets_command",
             "odometry": "hawkstereo.bench.odometry:bench_odometry_command",
+            "verify": "hawkstereo.bench.verify:bench_verify_command",
         },
     )
 )

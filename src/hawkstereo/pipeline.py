@@ -243,7 +243,7 @@ def _run(left, right, calib: StereoCalibration, settings: PipelineSettings, enha
     timings["verify"] = time.perf_counter() - start
     depth = calib.depth_from_disparity(native.values)
     start = time.perf_counter()
-    sigma_d, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib)
+    sigma_d, sigma_m, confidence, used = uncertainty.estimate(native.values, source, source_names, calib, depth=depth)
     timings["uncertainty"] = time.perf_counter() - start
     timings["total"] = sum(timings.values())
     config = {
@@ -426,7 +426,7 @@ def _foveated_match(
     runs = _tile_runs(tiles, merge_gap=max(1, margin // tile))
     eta = None
     fine_values = None
-    area = 0
+    placed = []  # native (y0, y1, x0, x1) of every tile run given deep values
     for block in _blocks(runs, tile, h, w, margin):
         cy0, cy1, cx0, cx1 = _crop(block, tile, h, w, margin)
         u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
@@ -445,13 +445,21 @@ def _foveated_match(
             y0, y1, x0, x1 = r * tile, min(h, (r + 1) * tile), c0 * tile, min(w, c1 * tile)
             fy0, fx0 = (y0 - cy0) * k, (x0 - cx0) * k
             fine_values[y0 * k : y1 * k, x0 * k : x1 * k] = deep[fy0 : fy0 + (y1 - y0) * k, fx0 : fx0 + (x1 - x0) * k]
-            area += (y1 - y0) * (x1 - x0)
+            placed.append((y0, y1, x0, x1))
+    area = sum((y1 - y0) * (x1 - x0) for y0, y1, x0, x1 in placed)
     extra = {"fovea_area_fraction": area / float(h * w), "fovea_tiles": int(tiles.sum())}
     if fine_values is None:  # no far field at all
         eta = 2.0
         fine_values = np.full((2 * h, 2 * w), np.nan, np.float32)
     fine = Disparity(fine_values, eta)
-    deep_native = fine.to_native((h, w)).values
+    if abs(eta - round(eta)) < 1e-9:  # only the deep runs hold values: map them alone (the same block means)
+        k = int(round(eta))
+        deep_native = np.full((h, w), np.nan, np.float32)
+        for y0, y1, x0, x1 in placed:
+            run = Disparity(fine_values[y0 * k : y1 * k, x0 * k : x1 * k], eta)
+            deep_native[y0:y1, x0:x1] = run.to_native((y1 - y0, x1 - x0)).values
+    else:
+        deep_native = fine.to_native((h, w)).values
     with np.errstate(invalid="ignore"):
         weight = np.clip((fovea_px + FOVEA_RAMP - coarse) / (2 * FOVEA_RAMP), 0.0, 1.0)
         use = (

@@ -150,8 +150,10 @@ def estimate(
     source_names: list[str],
     calib: StereoCalibration,
     table: dict | None = None,
+    depth: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
-    """(sigma_d px, depth sigma m, confidence, which table row each source used); native grid, NaN/0 invalid."""
+    """(sigma_d px, depth sigma m, confidence, which table row each source used); native grid, NaN/0 invalid.
+    ``depth``: the disparity's depth when the caller has it (`calib.depth_from_disparity`), else computed."""
     table = shipped_table() if table is None else table
     d = np.asarray(disparity, np.float32)
     valid = np.isfinite(d)
@@ -166,7 +168,7 @@ def estimate(
         entry, used[name] = _entry(table, name)
         sigma_d[m] = np.asarray(entry["sigma_d_px"], np.float32)[bins[m]]
         conf[m] = np.asarray(entry["p_within_1px"], np.float32)[bins[m]]
-    depth = calib.depth_from_disparity(d)
+    depth = calib.depth_from_disparity(d) if depth is None else depth
     with np.errstate(invalid="ignore"):
         sigma_z = (depth * depth * sigma_d / (calib.fx * calib.baseline_m)).astype(np.float32)
     sigma_z[~np.isfinite(depth)] = np.nan
