@@ -75,3 +75,19 @@ def test_disparity_to_native_block_mean_and_nan():
     assert native.values[0, 2] == 4.0
     with pytest.raises(HawkStereoError):
         Disparity(np.zeros((2, 2), np.float64))
+
+
+def test_roughness_bins_are_searchsorted_s_answer():
+    """`uncertainty.bin_index` counts edges by comparison: the bins of a search over the edges, NaN in bin 0,
+    values on an edge in the bin above it, infinity in the last."""
+    from hawkstereo import uncertainty
+
+    rng = np.random.default_rng(0)
+    rough = rng.gamma(0.5, 1.0, (200, 300)).astype(np.float32)
+    rough[rng.random(rough.shape) < 0.1] = np.nan
+    rough[0, :12] = np.array([*uncertainty.ROUGHNESS_EDGES[:-1], np.inf], np.float32)
+    edges = np.asarray(uncertainty.ROUGHNESS_EDGES[1:-1], np.float32)
+    expected = np.searchsorted(edges, np.nan_to_num(rough, nan=0.0), side="right")
+    got = uncertainty.bin_index(rough)
+    assert got.dtype == np.int16 and np.array_equal(got, expected)
+    assert got[0, :12].tolist() == [0, *range(1, 11), 10]

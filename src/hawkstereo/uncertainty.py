@@ -58,8 +58,14 @@ def roughness(disparity: np.ndarray, window: int = ROUGHNESS_WINDOW) -> np.ndarr
 
 
 def bin_index(rough: np.ndarray) -> np.ndarray:
-    edges = np.asarray(ROUGHNESS_EDGES[1:-1], np.float32)
-    return np.searchsorted(edges, np.nan_to_num(rough, nan=0.0), side="right").astype(np.int16)
+    """The roughness bin of each pixel: how many inner edges are at most its value (NaN: bin 0). One
+    comparison per edge, a third of a searchsorted over the image (the same answer: float32 comparisons)."""
+    rough = np.asarray(rough, np.float32)
+    bins = np.zeros(rough.shape, np.int16)
+    with np.errstate(invalid="ignore"):
+        for edge in np.asarray(ROUGHNESS_EDGES[1:-1], np.float32):
+            bins += rough >= edge
+    return bins
 
 
 def depth_error_px(disparity: np.ndarray, gt: np.ndarray, doffs: float = 0.0) -> np.ndarray:
