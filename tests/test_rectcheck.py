@@ -95,3 +95,29 @@ def test_mutual_ratio_matches_are_those_of_the_plain_distance_matrix():
     i, j = _mutual_ratio_matches(des1, des2)
     assert list(zip(i.tolist(), j.tolist())) == want
     assert len(want) == 60  # every perturbed copy finds its original
+
+
+def test_the_tracked_quick_look_measures_shifts_and_rolls(motorcycle):
+    """The first quick look (KLT tracks, `tracked_matches`) is a clear pass on the bundled pair and measures a
+    2 px shift and a 1 degree roll of its right view (never a clear pass there), so only rectified pairs stop
+    at it; where the tracks fall short (a clipped exposure) the SIFT look behind it still passes the pair."""
+    from hawkstereo.bench.relight import apply_change
+    from hawkstereo.rectcheck import TRACK_FEATURES, TRACK_WIDTH, clear_pass, quick_look, row_check_at, tracked_matches
+
+    left, right = motorcycle.left, motorcycle.right
+
+    def tracked(r):
+        return row_check_at(left, r, TRACK_WIDTH, TRACK_FEATURES, tracked_matches)
+
+    good = tracked(right)
+    assert clear_pass(good) and good.inliers >= 50 and good.offset_px < 0.3
+    assert quick_look(left, right) == (good, True)
+    for dy in (2, -2):
+        check = tracked(shifted(right, dy))
+        assert check.judged and not clear_pass(check) and abs(abs(check.shift_px) - 2) < 0.3, (dy, check)
+    for deg in (1.0, -1.0):
+        check = tracked(rolled(right, deg))
+        assert check.judged and not clear_pass(check) and abs(abs(check.rotation_deg) - 1) < 0.15, (deg, check)
+    bright = apply_change(right, "exposure2.5", pair=motorcycle.name)
+    check, stands = quick_look(left, bright)
+    assert stands and not clear_pass(tracked(bright))  # the SIFT look stood where the tracks fell short

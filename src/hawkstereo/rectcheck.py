@@ -3,7 +3,8 @@
 A rectified pair puts corresponding points on the same row. The test:
 
 1. SIFT features on CLAHE-equalised views (an exposure change, a shadow or dusk changes the grey
-   levels, not where corners are), Lowe's ratio test (0.75) and a mutual best match;
+   levels, not where corners are), Lowe's ratio test (0.75) and a mutual best match; or, for the first
+   quick look (`quick_look`), corners tracked by KLT on the same equalised views;
 2. RANSAC (deterministic seed) of the row offset model ``dy = y_left - y_right = a + b x_r + c y_r``
    (a vertical shift is ``a``, a roll of the right view by theta gives ``b = -theta``, a vertical scale
    ``c``) with a 1 px inlier threshold, so the wrong matches of repeated texture or of a shadow edge
@@ -38,8 +39,16 @@ MIN_SPREAD = 0.15
 RANSAC_ITERATIONS = 400
 MAX_FEATURES = 1000
 MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled back to full resolution)
-# The quick first look (`row_check`): SIFT's cost grows with the pixels, and a clear pass at this width
-# stands; `hawkstereo bench cost` measures how many views it settles and that no verdict changes.
+# The quick looks (`row_check`), cheapest first; a clear pass at either stands, else the full check runs.
+# `hawkstereo bench cost` (docs/cost.md) measures how many views each settles and that no verdict changes.
+# First corners tracked by KLT on views `TRACK_WIDTH` wide: sub-pixel in both axes and about a third of the SIFT
+# look's time, but KLT loses its tracks where an exposure change clips or crushes one view.
+TRACK_WIDTH = 320
+TRACK_FEATURES = 300
+TRACK_WINDOW = 11  # px at the quick look's scale; 3 pyramid levels reach disparities of about 80 px there
+TRACK_LEVELS = 3
+TRACK_FB_PX = 0.25  # forward-backward agreement, px at the quick look's scale
+# Then SIFT on CLAHE-equalised views `QUICK_WIDTH` wide, which lighting does not fool (its cost grows with the pixels).
 QUICK_WIDTH = 200
 QUICK_FEATURES = 500
 QUICK_PASS_PX = 0.5  # half the smallest tolerance (`default_tolerance`: at least 1 px)
@@ -71,9 +80,34 @@ class RowCheck:
         )
 
 
+def _equalised(view: np.ndarray) -> np.ndarray:
+    return cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(view)
+
+
 def _features(view: np.ndarray, sift):
-    clahe = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8))
-    return sift.detectAndCompute(clahe.apply(view), None)
+    return sift.detectAndCompute(_equalised(view), None)
+
+
+def tracked_matches(left: np.ndarray, right: np.ndarray, max_features: int = TRACK_FEATURES):
+    """Corners of the left view (GFTT) tracked into the right one by pyramidal KLT, both views CLAHE-equalised,
+    kept where tracking back lands within `TRACK_FB_PX`: (left points Nx2, right points Nx2)."""
+    a, b = _equalised(left), _equalised(right)
+    h, w = a.shape
+    empty = np.zeros((0, 2), np.float32)
+    corners = cv2.goodFeaturesToTrack(a, max_features, 0.01, max(3, w // 64), blockSize=7)
+    if corners is None:
+        return empty, empty
+    klt = {
+        "winSize": (TRACK_WINDOW, TRACK_WINDOW),
+        "maxLevel": TRACK_LEVELS,
+        "criteria": (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 20, 0.01),
+    }
+    ahead, st, _ = cv2.calcOpticalFlowPyrLK(a, b, corners, None, **klt)
+    back, st_back, _ = cv2.calcOpticalFlowPyrLK(b, a, ahead, corners.copy(), flags=cv2.OPTFLOW_USE_INITIAL_FLOW, **klt)
+    p1, p2, back = corners.reshape(-1, 2), ahead.reshape(-1, 2), back.reshape(-1, 2)
+    ok = (st.ravel() == 1) & (st_back.ravel() == 1) & (np.linalg.norm(back - p1, axis=1) < TRACK_FB_PX)
+    ok &= (p2[:, 0] >= 0) & (p2[:, 0] <= w - 1) & (p2[:, 1] >= 0) & (p2[:, 1] <= h - 1)
+    return p1[ok], p2[ok]
 
 
 def matches(left: np.ndarray, right: np.ndarray, max_features: int = MAX_FEATURES):
@@ -139,16 +173,29 @@ def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
 
 
 def row_check(left: np.ndarray, right: np.ndarray, quick: bool = True) -> RowCheck:
-    """The check: first on views `QUICK_WIDTH` px wide with `QUICK_FEATURES` features, whose verdict stands
-    only when it is a clear pass (judged, offset and roll at most half of the smallest limits); otherwise
-    (a close or unjudged pass, any refusal) again at `MAX_WIDTH` with `MAX_FEATURES`, the check of before.
-    `hawkstereo bench cost` (docs/cost.md) counts the views of the shared data the quick look settles and
+    """The check: first the quick looks (`quick_look`), whose verdict stands only when it is a clear pass
+    (judged, offset and roll at most half of the smallest limits); otherwise (a close or unjudged pass, any
+    refusal) again at `MAX_WIDTH` with `MAX_FEATURES` SIFT features, the check of before.
+    `hawkstereo bench cost` (docs/cost.md) counts the views of the shared data the quick looks settle and
     checks the full check says the same on each of them."""
     if quick:
-        first = row_check_at(left, right, QUICK_WIDTH, QUICK_FEATURES)
-        if clear_pass(first):
+        first, stands = quick_look(left, right)
+        if stands:
             return first
     return row_check_at(left, right, MAX_WIDTH, MAX_FEATURES)
+
+
+def quick_look(left: np.ndarray, right: np.ndarray) -> tuple[RowCheck, bool]:
+    """(the first clear pass of the quick looks, True), or (the last quick look's check, False): KLT tracks on
+    views `TRACK_WIDTH` wide, then SIFT on views `QUICK_WIDTH` wide."""
+    for width, features, find in (
+        (TRACK_WIDTH, TRACK_FEATURES, tracked_matches),
+        (QUICK_WIDTH, QUICK_FEATURES, matches),
+    ):
+        check = row_check_at(left, right, width, features, find)
+        if clear_pass(check):
+            return check, True
+    return check, False
 
 
 def clear_pass(check: RowCheck) -> bool:
@@ -156,20 +203,22 @@ def clear_pass(check: RowCheck) -> bool:
     return check.judged and check.offset_px <= QUICK_PASS_PX and abs(check.rotation_deg) <= MAX_ROTATION_DEG / 2
 
 
-def row_check_at(left: np.ndarray, right: np.ndarray, max_width: int, max_features: int) -> RowCheck:
-    """The check on views at most ``max_width`` px wide (offsets scaled back to full resolution)."""
+def row_check_at(left: np.ndarray, right: np.ndarray, max_width: int, max_features: int, find=None) -> RowCheck:
+    """The check on views at most ``max_width`` px wide (offsets scaled back to full resolution), with the
+    matches of ``find`` (`matches`, SIFT, by default; `tracked_matches`)."""
+    find = find or matches
     h, w = left.shape[:2]
     scale = min(1.0, max_width / w)
     if scale < 1.0:
         size = (int(round(w * scale)), int(round(h * scale)))
-        q1, q2 = matches(
+        q1, q2 = find(
             cv2.resize(left, size, interpolation=cv2.INTER_AREA),
             cv2.resize(right, size, interpolation=cv2.INTER_AREA),
             max_features,
         )
         p1, p2 = (q1 + 0.5) / scale - 0.5, (q2 + 0.5) / scale - 0.5  # pixel-centre convention
     else:
-        p1, p2 = matches(left, right, max_features)
+        p1, p2 = find(left, right, max_features)
     if len(p1) < MIN_INLIERS:
         return RowCheck(float("nan"), float("nan"), float("nan"), 0, len(p1), False)
     coef, inl = fit_rows(p1, p2)

@@ -7,7 +7,7 @@
    SGBM 3-way, write a disparity PNG); ``--repeats`` interleaved runs each, medians;
 2. **in one process**: the pipeline of `fast` and `hawk` (with and without the rectification check) and the
    rectification check alone, against OpenCV's SGBM 3-way ``compute`` on the same pair, interleaved;
-3. **the rectification check's verdicts**: the quick look (`rectcheck.row_check`) against the full
+3. **the rectification check's verdicts**: the quick looks (`rectcheck.quick_look`) against the full
    640 px check (``quick=False``, the check of before) on every rectified view of the shared data (the GT
    pairs under the lighting benchmark's 8 changes, MiddEval3 Q and H, OAK-D), each with its right view
    shifted +-2 px and rolled +-1 deg (bad variants of the unchanged and the shadowed views), and the
@@ -204,14 +204,14 @@ def check_verdicts(data: Path) -> list[dict]:
     """Per view: the quick look's verdict and whether it stands (a clear pass); the full check's verdict where
     the quick look stands (where it does not, `row_check` runs the full check: the same verdict by
     construction) and on every rectified and raw view; and the time of each."""
-    from hawkstereo.rectcheck import MAX_FEATURES, MAX_WIDTH, QUICK_FEATURES, QUICK_WIDTH, clear_pass, row_check_at
+    from hawkstereo.rectcheck import MAX_FEATURES, MAX_WIDTH, quick_look, row_check_at
 
     rows = []
     for name, kind, left, right in rectcheck_views(data):
         start = time.perf_counter()
-        quick = row_check_at(left, right, QUICK_WIDTH, QUICK_FEATURES)
+        quick, stands = quick_look(left, right)
         quick_s = time.perf_counter() - start
-        row = {"view": name, "kind": kind, "quick": _verdict(quick, left.shape[0]), "quick_stands": clear_pass(quick)}
+        row = {"view": name, "kind": kind, "quick": _verdict(quick, left.shape[0]), "quick_stands": stands}
         row["quick_s"] = quick_s
         if row["quick_stands"] or kind in ("rectified", "raw"):
             start = time.perf_counter()
@@ -351,6 +351,8 @@ def table(rows, columns: dict) -> str:
 
 
 def markdown(payload: dict) -> str:
+    from hawkstereo.rectcheck import QUICK_WIDTH, TRACK_WIDTH
+
     h, v, env, load = payload["headline"], payload["verdicts"], payload["environment"], payload["load_average"]
     lines = [
         "# The per-call cost (issue 19 item 4)",
@@ -386,7 +388,8 @@ def markdown(payload: dict) -> str:
         "## The rectification check's verdicts",
         "",
         f"{v['views']} views ({', '.join(f'{n} {k}' for k, n in v['by_kind'].items())}). The quick look "
-        f"(200 px wide) stands on {v['quick_stands']} of them ({v['quick_stands_rectified']} of the "
+        f"(KLT tracks on views {TRACK_WIDTH} px wide, then SIFT on views {QUICK_WIDTH} px wide) stands on "
+        f"{v['quick_stands']} of them ({v['quick_stands_rectified']} of the "
         f"{v['by_kind'].get('rectified', 0)} rectified views, {v['quick_stands_on_bad_variants']} of the shifted "
         f"or rolled ones); where it stands the full check says the same on "
         f"{v['quick_stands'] - len(v['disagreements'])} of {v['quick_stands']}; everywhere else `row_check` runs "
