@@ -204,9 +204,9 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     # the floaters table fuses the recordings' frames as build_map does: its default rules give the real rows
     for real in nav["real"]:
         rules = [row for row in nav["floaters"] if row["sequence"] == real["sequence"]]
-        assert rules[-1]["rules"].endswith("(the default)")
-        assert (rules[-1]["points"], rules[-1]["points_beyond_10m"]) == (real["points"], real["points_beyond_10m"])
-        assert rules[-1]["points_lost"] == rules[0]["points"] - real["points"]
+        default = next(row for row in rules if row["rules"].endswith("(the default)"))
+        assert (default["points"], default["points_beyond_10m"]) == (real["points"], real["points_beyond_10m"])
+        assert default["points_lost"] == rules[0]["points"] - real["points"]
 
 
 def test_a_map_that_grows_holds_what_a_large_one_holds():
@@ -288,3 +288,33 @@ def test_rays_too_imprecise_for_a_surface_carve_a_floater_in_front_of_them():
     (seen, carved, kept), (seen_points, carved_points, kept_points) = results
     assert seen > 0 and carved == seen and kept == 0  # 3 frames saw through each voxel, 2 saw it
     assert seen_points == seen and carved_points == 0 and kept_points == seen
+
+
+def test_what_every_view_sees_behind_a_wall_is_occluded_and_a_window_keeps_it():
+    """The patch matched at 9 m behind a 3 m wall, now from a camera that moved 1 m (parallax: the carve cannot
+    judge it): from every camera that has it in view a confirmed wall stands in front of it, so `occluded` drops
+    it and nothing of the wall. Cut a window into the wall where the patch is and it is kept: seen through it."""
+    from hawkstereo.mapping.freespace import occluded
+
+    calib = camera(160, 100, 110.0)
+
+    def fused(window: bool):
+        vmap, poses = VoxelMap(0.05), []
+        for k in range(5):
+            p = looking((0.0 if k < 2 else 1.0, 0.0, 1.0), 90.0)
+            cam = _wall_frame(calib, p, 3.0, floater=(9.0, 6) if k < 2 else None)
+            world = transform_points(p, cam)
+            if window:  # no wall within 0.5 m of the patch's line of sight, from any camera
+                world = world[~((np.abs(world[:, 0]) < 0.5) & (np.abs(world[:, 2] - 1.0) < 0.5) & (world[:, 1] < 5))]
+            vmap.integrate(world, np.zeros(len(world)), np.full(len(world), 0.01), p[:3, 3])
+            poses.append(p)
+        xyz, _, seen = vmap.points(2)
+        return xyz, seen, np.array(poses)
+
+    xyz, seen, poses = fused(window=False)
+    behind = transform_points(invert(poses[0]), xyz)[:, 2] > 5
+    hidden = occluded(xyz, seen, poses, calib, 0.05)
+    assert behind.sum() > 0 and np.array_equal(hidden, behind)
+    xyz, seen, poses = fused(window=True)
+    behind = transform_points(invert(poses[0]), xyz)[:, 2] > 5
+    assert behind.sum() > 0 and not occluded(xyz, seen, poses, calib, 0.05).any()

@@ -108,12 +108,14 @@ REAL_KEYS = (
 )
 
 
-# (name, MapConfig.carve_range_m (None: the frame's reach), CloudGate.imprecise_rays, CloudGate.drop_unbounded)
+# (name, MapConfig.carve_range_m (None: the frame's reach), CloudGate.imprecise_rays, CloudGate.drop_unbounded,
+#  MapConfig.drop_occluded)
 FLOATER_RULES = (
-    ("before: rays of the points, carved to 8 m", 8.0, False, False),
-    ("rays of the points, carved to each frame's reach", None, False, False),
-    ("rays of every valid textured depth, to the reach", None, True, False),
-    ("+ no surface where sigma_Z >= Z (the default)", None, True, True),
+    ("before: rays of the points, carved to 8 m", 8.0, False, False, False),
+    ("rays of the points, carved to each frame's reach", None, False, False, False),
+    ("rays of every valid textured depth, to the reach", None, True, False, False),
+    ("+ no surface where sigma_Z >= Z (the default)", None, True, True, False),
+    ("+ nothing every view sees behind a confirmed surface (--drop-occluded)", None, True, True, True),
 )
 FLOATER_KEYS = ("sequence", "rules", "points", "points_beyond_10m", "to_path_max_m", "voxels_carved", "points_lost")
 
@@ -128,7 +130,7 @@ def floaters(title: str, path: Path, log=print) -> list[dict]:
 
     from hawkstereo.mapping.build import MapConfig
     from hawkstereo.mapping.clouds import frame_cloud
-    from hawkstereo.mapping.freespace import carve, cloud_images
+    from hawkstereo.mapping.freespace import carve, cloud_images, occluded
     from hawkstereo.mapping.fusion import VoxelMap, remove_outliers
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.sequences import open_sequence
@@ -145,7 +147,7 @@ def floaters(title: str, path: Path, log=print) -> list[dict]:
         frames.append((seq.truth_poses[k], left, r, calib))
     path_xyz = np.array([f[0][:3, 3] for f in frames])
     rows = []
-    for name, carve_range, imprecise, unbounded in FLOATER_RULES:
+    for name, carve_range, imprecise, unbounded, drop_occluded in FLOATER_RULES:
         gate = replace(config.cloud_gate(), imprecise_rays=imprecise, drop_unbounded=unbounded)
         vmap = VoxelMap(config.voxel_m)
         for pose, left, r, calib in frames:
@@ -153,7 +155,9 @@ def floaters(title: str, path: Path, log=print) -> list[dict]:
             vmap.integrate(transform_points(pose, cloud.xyz), cloud.intensity, cloud.sigma_m, pose[:3, 3])
             reach = cloud.max_range_m if carve_range is None else carve_range
             carve(vmap, pose, cloud.xyz, cloud.sigma_m, calib, reach, images=cloud_images(cloud, calib)[0])
-        xyz = vmap.points(min(config.min_frames, len(frames)))[0]
+        xyz, _, seen = vmap.points(min(config.min_frames, len(frames)))
+        if drop_occluded:
+            xyz = xyz[~occluded(xyz, seen, np.array([f[0] for f in frames]), frames[0][3], config.voxel_m)]
         xyz = xyz[remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)]
         reach_m, _ = cKDTree(path_xyz).query(xyz)
         rows.append(

@@ -45,6 +45,9 @@ class MapConfig:
     # tiles: runs of this many frames, each fused on its own (on a worker where there is a cluster) and merged by
     # summing the engines' accumulators (tiles.py); None = one run, fused in frame order here
     tile_frames: int | None = None
+    # drop the points that every camera with them in view sees behind a confirmed surface (`freespace.occluded`);
+    # off by default until `hawkstereo bench map` has measured it on every sequence (docs/map_nav.md: EuRoC)
+    drop_occluded: bool = False
 
     def cloud_gate(self) -> CloudGate:
         """The gate with the pipeline settings' depth limits (--min-depth, --max-depth, --max-sigma) on it."""
@@ -190,11 +193,21 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         raise HawkStereoError(f"{seq.root}: no frame could be used ({skipped[0]['reason'] if skipped else 'none'})")
     min_frames = min(config.min_frames, len(frames))
     xyz, intensity, seen = vmap.points(min_frames)
+    hidden = np.zeros(len(xyz), bool)
+    if config.drop_occluded:
+        from hawkstereo.mapping.freespace import occluded
+
+        calib = (
+            seq.calib if seq.calib.size else seq.calib.with_image_size(*seq.read(frames[0]["frame"])[0].shape[1::-1])
+        )
+        hidden = occluded(xyz, seen, fused.used[[f["frame"] for f in frames]], calib, config.voxel_m)
+        xyz, intensity, seen = xyz[~hidden], intensity[~hidden], seen[~hidden]
     keep = remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)
     stats = {
         "voxels_total": len(vmap),
         "voxels_consistent": int(len(xyz)),
         "voxels_carved": vmap.carved(),
+        "voxels_occluded": int(hidden.sum()),
         "points": int(keep.sum()),
         "min_frames": min_frames,
         "map_bytes": vmap.nbytes,

@@ -151,3 +151,58 @@ def carve(
         hidden = (z > measured + gap) & same_view
     vmap.add_free(slots[passed | hidden])
     return int((passed | hidden).sum())
+
+
+def occluded(
+    xyz: np.ndarray,
+    n_frames: np.ndarray,
+    poses: np.ndarray,
+    calib: StereoCalibration,
+    cell_m: float,
+    min_support: int = 3,
+    margin: float = 0.25,
+    margin_min_m: float = 0.3,
+    block_px: int = 4,
+) -> np.ndarray:
+    """Map points no camera could have seen: True where every camera that has the point in its view sees a
+    confirmed surface (a cell of points seen by at least ``min_support`` frames, one more than the map's rule)
+    in front of it by more than ``margin`` of its depth (at least ``margin_min_m``). A wrong match behind a wall
+    is seen through no ray, so carving cannot judge it; this is the other half of visibility. Points in no
+    camera's view are kept.
+
+    Per camera a z-buffer of the confirmed cells at ``block_px`` x ``block_px`` pixel blocks, each cell drawn
+    over its footprint (cell size x focal / depth): the cost is the points' and cells', not the rays'. Where far
+    cells leave gaps between them, the points behind are kept (the side that loses no surface)."""
+    if not len(xyz) or not calib.width or not calib.height:
+        return np.zeros(len(xyz), bool)
+    cells = (np.unique(np.floor(xyz[n_frames >= min_support] / cell_m).astype(np.int64), axis=0) + 0.5) * cell_m
+    cols, rows = -(-calib.width // block_px), -(-calib.height // block_px)
+    in_view = np.zeros(len(xyz), bool)
+    clear = np.zeros(len(xyz), bool)
+
+    def project(points, pose):
+        cam = world_to_camera(pose, points)
+        z = cam[:, 2]
+        ok = z > 1e-3
+        u = np.where(ok, calib.fx * cam[:, 0] / np.where(ok, z, 1.0) + calib.cx, -1.0)
+        v = np.where(ok, calib.fy * cam[:, 1] / np.where(ok, z, 1.0) + calib.cy, -1.0)
+        ok &= (u >= 0) & (u < calib.width) & (v >= 0) & (v < calib.height)
+        return ok, (u // block_px).astype(np.int64), (v // block_px).astype(np.int64), z
+
+    for pose in poses:
+        ok, bu, bv, z = project(cells, pose)
+        zbuf = np.full(rows * cols, np.inf)
+        half = np.clip(np.ceil(0.5 * calib.fx * cell_m / np.where(ok, z, 1.0) / block_px) - 1, 0, 8).astype(int)
+        for r in np.unique(half[ok]):
+            sel = ok & (half == r)
+            for dy in range(-r, r + 1):
+                for dx in range(-r, r + 1):
+                    uu, vv = bu[sel] + dx, bv[sel] + dy
+                    inside = (uu >= 0) & (uu < cols) & (vv >= 0) & (vv < rows)
+                    np.minimum.at(zbuf, vv[inside] * cols + uu[inside], z[sel][inside])
+        ok, bu, bv, z = project(xyz, pose)
+        in_view |= ok
+        idx = np.flatnonzero(ok & ~clear)
+        front = zbuf[bv[idx] * cols + bu[idx]]
+        clear[idx[z[idx] - np.maximum(margin_min_m, margin * z[idx]) <= front]] = True
+    return in_view & ~clear
