@@ -13,6 +13,8 @@ A wrong match *behind* a surface (beyond a wall, from a hovering camera) is pass
 contradicted instead when a frame taken from where the voxel was seen (its mean viewpoint within
 ``same_view_m``, 2 voxels) measures a surface in front of it at its own pixel: no camera there could have
 seen it. Under parallax (the camera moved) such a voxel is not judged: the others may see past the edge.
+`occluded` judges it on the finished map instead (``map --drop-occluded``): kept only if some camera that has it
+in view has no confirmed surface in front of it.
 """
 
 from __future__ import annotations
