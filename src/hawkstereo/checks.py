@@ -38,10 +38,11 @@ TEXTURE_WINDOW = 7  # px, native grid
 TEXTURE_MIN_STD = 0.25  # grey levels: a 7x7 window where nearly every pixel has the same value
 AGREEMENT_WINDOW = 11  # px, zero-mean normalised cross-correlation window
 AGREEMENT_MIN_ZNCC = 0.5
-AGREEMENT_MIN_FRACTION = 0.15  # of valid pixels; 33 real pairs: HITNet 0.32-0.87, SGBM 0.54-0.97; noise 0.00-0.04
+AGREEMENT_MIN_FRACTION = 0.15  # of valid pixels; 36 real pairs (half resolution): HITNet 0.48-0.93, SGBM 0.66-0.97;
+# sharp noise 0.01-0.06 (docs/verify.md)
 IDENTICAL_MAX_MEAN_DIFF = 1.0  # grey levels; real pairs measured 12.8-54.9
 SWAP_CHECK_WIDTH = 160  # px; the swap check matches a downscaled copy (320 before: docs/verify.md)
-SWAP_MIN_FRACTION = 0.75  # negative share; real pairs measured 0.00-0.05, swapped 0.90-1.00
+SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.00-0.11, swapped 0.94-1.00
 
 
 def warning(check: str, message: str) -> dict:
@@ -250,10 +251,10 @@ def swap_fraction(
     left: np.ndarray, right: np.ndarray, calib: StereoCalibration, width: int = SWAP_CHECK_WIDTH
 ) -> float | None:
     """Share of clearly negative disparities (right-of-left matches) among clearly non-zero ones,
-    from SGBM over [-R, R) on a copy at most ``SWAP_CHECK_WIDTH`` wide; None when it cannot tell.
+    from SGBM over [-R, R) on a copy at most ``width`` px wide; None when it cannot tell.
 
-    Measured: 0.00-0.05 on 33 real pairs in ../shared/data (MiddEval3 Q, OAK-D, Karlsruhe, ETH3D), 0.90-1.00 on
-    the same pairs swapped.
+    Measured (docs/verify.md, 36 real pairs of ../shared/data): 0.000-0.108 as given, 0.944-1.000 swapped at the
+    160 px default (320 px: 0.000-0.118, 0.905-1.000).
     """
     h, w = left.shape
     scale = min(1.0, width / w)
