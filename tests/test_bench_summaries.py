@@ -534,6 +534,15 @@ def test_map_docs_tables_are_the_report_of_the_committed_rows():
     text = " ".join((DOCS / "map.md").read_text().split())
     assert "a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.121 m)" in text
     assert payload["source_hash"] and all(r["sequence"].endswith("_spp32") for r in payload["methods"])
+    # the README's sentence: the default's mean, and the cameras' own poses against the truth's map
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    truth = {r["sequence"]: r["surface_median_m"] for r in payload["poses"] if r["poses"] == "gt"}
+    own = [r for r in payload["poses"] if r["poses"] in ("vo", "vio")]
+    ratios = [r["surface_median_m"] / truth[r["sequence"]] for r in own]
+    ate_mm = [1000 * r["ate_m"] for r in own]
+    assert f"a mean median {cm['hawk preset (default)']} cm from the true surface" in readme
+    assert f"(Raw {cm['Raw']} cm); with the cameras' own poses" in readme
+    assert f"ATE {min(ate_mm):.0f}-{max(ate_mm):.0f} mm) the maps are {min(ratios):.2f}-{max(ratios):.2f}x" in readme
 
 
 # ---------------------------------------------------------------- benchmark reruns on the shared data
