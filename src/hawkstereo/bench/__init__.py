@@ -36,6 +36,15 @@ def docs_option(default: str, help: str = "also write the markdown here"):
     return click.option("--docs", type=path_type, default=Path(default), show_default=True, help=help)
 
 
+def write_page(out_dir: Path, stem: str, payload: dict, markdown: str) -> None:
+    """A benchmark's ``stem.json`` and ``stem.md`` under ``out_dir`` (`report.write_results`), and one line saying
+    where."""
+    from hawkstereo.report import write_results
+
+    write_results(out_dir, stem, payload, markdown)
+    click.echo(f"wrote {out_dir}/{stem}.json and .md")
+
+
 def table_page(title: str, intro: str, rows: list[dict], columns: dict[str, str]) -> str:
     """A benchmark's page: its title, a paragraph, and one table of its rows (``columns``: key -> header)."""
     from hawkstereo.report import markdown_table

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import out_option, table_page
+from hawkstereo.bench import out_option, table_page, write_page
 from hawkstereo.options import cache_option
 
 
@@ -111,8 +111,5 @@ def ground_markdown(payload: dict, command: str) -> str:
 def bench_ground_command(out_dir, cache_dir):
     """The local ground under stereo noise on the rendered row passes (docs/map_ground.md)."""
     payload = run_ground(cache_dir, log=lambda m: click.echo(m, err=True))
-    from hawkstereo.report import write_results
-
     command = f"hawkstereo bench ground --cache {cache_dir} --out {out_dir}"
-    write_results(out_dir, "map_ground", payload, ground_markdown(payload, command))
-    click.echo(f"wrote {out_dir}/map_ground.json and .md")
+    write_page(out_dir, "map_ground", payload, ground_markdown(payload, command))

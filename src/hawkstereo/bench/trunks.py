@@ -17,7 +17,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import out_option, table_page
+from hawkstereo.bench import out_option, table_page, write_page
 from hawkstereo.options import cache_option
 
 MAP_CASES = ("orderly_noon_h1", "orderly_mixed_h1")  # bench.map's 1 m passes (names without frames and spp)
@@ -139,8 +139,5 @@ def trunks_markdown(payload: dict, command: str) -> str:
 def bench_trunks_command(out_dir, cache_dir):
     """The trunk detector on the true depth's map and on the stereo map (docs/map_trunks.md)."""
     payload = run_trunks(cache_dir, log=lambda m: click.echo(m, err=True))
-    from hawkstereo.report import write_results
-
     command = f"hawkstereo bench trunks --cache {cache_dir} --out {out_dir}"
-    write_results(out_dir, "map_trunks", payload, trunks_markdown(payload, command))
-    click.echo(f"wrote {out_dir}/map_trunks.json and .md")
+    write_page(out_dir, "map_trunks", payload, trunks_markdown(payload, command))

@@ -16,7 +16,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, out_option, table_page
+from hawkstereo.bench import data_option, out_option, table_page, write_page
 
 SWAP_WIDTHS = (320, 160)
 
@@ -177,9 +177,6 @@ def verify_markdown(payload: dict, command: str) -> str:
 @click.option("--learned", is_flag=True, help="also the best preset (needs the HITNet model; about 10 s a pair)")
 def bench_verify_command(out_dir, data, learned):
     """The verify step's agreement and swap checks on every real pair, swapped and noise (docs/verify.md)."""
-    from hawkstereo.report import write_results
-
     payload = run_verify(data, learned, log=lambda m: click.echo(m, err=True))
     command = f"hawkstereo bench verify --data {data} --out {out_dir}" + (" --learned" if learned else "")
-    write_results(out_dir, "verify", payload, verify_markdown(payload, command))
-    click.echo(f"wrote {out_dir}/verify.json and .md")
+    write_page(out_dir, "verify", payload, verify_markdown(payload, command))

@@ -197,10 +197,7 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     if config.drop_occluded:
         from hawkstereo.mapping.freespace import occluded
 
-        calib = (
-            seq.calib if seq.calib.size else seq.calib.with_image_size(*seq.read(frames[0]["frame"])[0].shape[1::-1])
-        )
-        hidden = occluded(xyz, seen, fused.used[[f["frame"] for f in frames]], calib, config.voxel_m)
+        hidden = occluded(xyz, seen, fused.used[[f["frame"] for f in frames]], fused.calib, config.voxel_m)
         xyz, intensity, seen = xyz[~hidden], intensity[~hidden], seen[~hidden]
     keep = remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)
     stats = {

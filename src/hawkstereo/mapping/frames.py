@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hawkstereo.calib import StereoCalibration
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.mapping.clouds import CloudGate, frame_cloud
 from hawkstereo.mapping.freespace import carve, cloud_images
@@ -113,6 +114,7 @@ class Fused:
     skipped: list[dict]
     first_cloud: np.ndarray | None
     tiles: list[dict] | None = None  # a tiled run's tiles (tiles.py)
+    calib: StereoCalibration | None = None  # the recording's, with the frames' image size (from the first fused)
 
     @classmethod
     def empty(cls, seq: StereoSequence, config, tiles: list[dict] | None = None) -> Fused:
@@ -140,6 +142,8 @@ def fuse_frames(seq: StereoSequence, indices, matched, config, source: str, prio
         start = time.perf_counter()
         shape = info.pop("shape")  # free space and the mesh draw the frame's image: it needs a size (Karlsruhe)
         calib = seq.calib if seq.calib.size else seq.calib.with_image_size(shape[1], shape[0])
+        if fused.calib is None:
+            fused.calib = calib
         pose = _chain_prior(k, used, prior, last, before) if use_icp else prior[k]
         if not np.isfinite(pose).all():
             skipped.append({"frame": k, "file": str(seq.left_paths[k]), "reason": f"no {source} pose at this time"})

@@ -44,6 +44,7 @@ def fuse_tile(seq, indices: list[int], config, gate, source: str, prior, progres
         "frames": fused.frames,
         "skipped": fused.skipped,
         "first_cloud": fused.first_cloud,
+        "calib": fused.calib,
         "time_s": time.perf_counter() - start,
     }
 
@@ -109,4 +110,6 @@ def _absorb(merged, seq, run: list[int], tile: dict | str) -> None:
     merged.skipped += tile["skipped"]
     if merged.first_cloud is None:
         merged.first_cloud = tile["first_cloud"]
+    if merged.calib is None:
+        merged.calib = tile["calib"]
     merged.tiles.append({**entry, "frames_used": len(tile["frames"]), "time_s": tile["time_s"]})
