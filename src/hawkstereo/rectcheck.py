@@ -41,8 +41,8 @@ MAX_FEATURES = 1000
 MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled back to full resolution)
 # The quick looks (`row_check`), cheapest first; a clear pass at either stands, else the full check runs.
 # `hawkstereo bench cost` (docs/cost.md) measures how many views each settles and that no verdict changes.
-# First corners tracked by KLT on views `TRACK_WIDTH` wide: sub-pixel in both axes and about a third of the SIFT
-# look's time, but KLT loses its tracks where an exposure change clips or crushes one view.
+# First corners tracked by KLT on views `TRACK_WIDTH` wide: sub-pixel in both axes and a third to a half of the SIFT
+# look's time (two scratch runs), but KLT loses its tracks where an exposure change clips or crushes one view.
 TRACK_WIDTH = 320
 TRACK_FEATURES = 300
 TRACK_WINDOW = 11  # px at the quick look's scale; 3 pyramid levels reach disparities of about 80 px there
