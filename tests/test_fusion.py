@@ -205,10 +205,10 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
     for real in nav["real"]:
         rules = [row for row in nav["floaters"] if row["sequence"] == real["sequence"]]
         default = next(row for row in rules if row["rules"].endswith("(the default)"))
-        hidden = next(row for row in rules if row["rules"].endswith("(--drop-occluded)"))
-        assert hidden["points"] <= default["points"]
-        if real["sequence"].startswith("EuRoC"):  # README, docs/map.md: none left beyond 10 m with the option
-            assert hidden["points_beyond_10m"] == 0 < default["points_beyond_10m"]
+        kept = next(row for row in rules if row["rules"].endswith("(--keep-occluded)"))
+        assert default["points"] <= kept["points"]
+        if real["sequence"].startswith("EuRoC"):  # README, docs/map.md: none left beyond 10 m by default
+            assert default["points_beyond_10m"] == 0 < kept["points_beyond_10m"]
         assert (default["points"], default["points_beyond_10m"]) == (real["points"], real["points_beyond_10m"])
         assert default["points_lost"] == rules[0]["points"] - real["points"]
 

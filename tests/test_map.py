@@ -424,16 +424,16 @@ def test_map_on_two_dask_workers_is_the_in_process_map(tmp_path):
 
 
 def test_drop_occluded_keeps_a_plane_whole_and_says_so(tmp_path):
-    """`map --drop-occluded` on the plane: nothing stands in front of it from any camera, so no point goes;
-    map.json records the option and the count."""
+    """`map` (--drop-occluded by default) on the plane: nothing stands in front of it from any camera, so no
+    point goes; map.json records the option and the count, and --keep-occluded turns it off."""
     from hawkstereo.cli import main
 
     plane_sequence(tmp_path / "seq")
     got = {}
-    for flag in ([], ["--drop-occluded"]):
+    for drop, flag in ((True, []), (False, ["--keep-occluded"])):
         out = tmp_path / f"map{len(flag)}"
         assert main(["map", str(tmp_path / "seq"), "--out", str(out), "--no-progress", "--no-mesh", *flag]) == 0
-        got[bool(flag)] = json.loads((out / "map.json").read_text())
+        got[drop] = json.loads((out / "map.json").read_text())
     assert got[True]["config"]["map"]["drop_occluded"] and not got[False]["config"]["map"]["drop_occluded"]
     assert got[True]["voxels_occluded"] == got[False]["voxels_occluded"] == 0
     assert got[True]["points_in_map"] == got[False]["points_in_map"] > 500

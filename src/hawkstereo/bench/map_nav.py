@@ -114,8 +114,8 @@ FLOATER_RULES = (
     ("before: rays of the points, carved to 8 m", 8.0, False, False, False),
     ("rays of the points, carved to each frame's reach", None, False, False, False),
     ("rays of every valid textured depth, to the reach", None, True, False, False),
-    ("+ no surface where sigma_Z >= Z (the default)", None, True, True, False),
-    ("+ nothing every view sees behind a confirmed surface (--drop-occluded)", None, True, True, True),
+    ("+ no surface where sigma_Z >= Z (--keep-occluded)", None, True, True, False),
+    ("+ nothing every view sees behind a confirmed surface (the default)", None, True, True, True),
 )
 FLOATER_KEYS = ("sequence", "rules", "points", "points_beyond_10m", "to_path_max_m", "voxels_carved", "points_lost")
 

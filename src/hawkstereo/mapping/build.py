@@ -45,9 +45,10 @@ class MapConfig:
     # tiles: runs of this many frames, each fused on its own (on a worker where there is a cluster) and merged by
     # summing the engines' accumulators (tiles.py); None = one run, fused in frame order here
     tile_frames: int | None = None
-    # drop the points that every camera with them in view sees behind a confirmed surface (`freespace.occluded`);
-    # off by default until `hawkstereo bench map` has measured it on every sequence (docs/map_nav.md: EuRoC)
-    drop_occluded: bool = False
+    # drop the points that every camera with them in view sees behind a confirmed surface (`freespace.occluded`):
+    # wrong matches beyond a wall that no ray passes through (EuRoC's floaters, docs/map_nav.md); on the orchard
+    # passes it removed 0.03-0.12 % of the points, as many on the surface as off it (docs/map.md)
+    drop_occluded: bool = True
 
     def cloud_gate(self) -> CloudGate:
         """The gate with the pipeline settings' depth limits (--min-depth, --max-depth, --max-sigma) on it."""

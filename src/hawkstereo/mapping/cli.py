@@ -57,8 +57,9 @@ from hawkstereo.options import (
     "default: the frame's own reach (its precision limit); 0 = off",
 )
 @click.option(
-    "--drop-occluded",
-    is_flag=True,
+    "--drop-occluded/--keep-occluded",
+    default=True,
+    show_default=True,
     help="drop the points that every camera with them in view sees behind a confirmed surface (wrong matches "
     "beyond a wall, which no ray passes through); measured on EuRoC and Karlsruhe in docs/map_nav.md",
 )
