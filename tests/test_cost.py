@@ -121,6 +121,31 @@ def test_ply_without_open3d_reads_back_as_open3d_writes_it(tmp_path):
     )
 
 
+def test_the_outputs_quick_paths_write_the_same_bytes():
+    """batch's writer builds the PLY straight from the pixels and the colour previews from OpenCV's BGR: the same
+    bytes as the PointCloud route and `colourise` + `write_image`, on the bundled Motorcycle pair (grey and
+    colour image, far pixels and holes), a float image (the general route) and an all-invalid map."""
+    import cv2
+
+    from hawkstereo.datasets import motorcycle_skimage
+    from hawkstereo.geometry import cloud_ply_bytes, ply_bytes, point_cloud
+    from hawkstereo.outputs import _colour_bgr, colourise
+    from hawkstereo.pipeline import run_pipeline
+
+    pair = motorcycle_skimage()
+    result = run_pipeline(pair.left, pair.right, pair.calib, preset="fast")
+    disparity = result.disparity
+    assert 0.3 < disparity.density < 1  # holes and valid pixels both
+    for image in (pair.left, pair.left_rgb, pair.left.astype(np.float32) / 255, None):
+        data, n = cloud_ply_bytes(disparity, pair.calib, image)
+        cloud = point_cloud(disparity, pair.calib, image)
+        assert bytes(data) == ply_bytes(cloud) and n == len(cloud) > 1000
+    empty = type(disparity)(np.full(disparity.shape, np.nan, np.float32), disparity.eta)
+    assert cloud_ply_bytes(empty, pair.calib, pair.left) == (ply_bytes(point_cloud(empty, pair.calib)), 0)
+    for values in (disparity.values, result.depth_sigma_m, empty.values):
+        assert np.array_equal(cv2.cvtColor(_colour_bgr(values), cv2.COLOR_BGR2RGB), colourise(values))
+
+
 HEAVY = ("open3d", "matplotlib", "onnxruntime")
 
 

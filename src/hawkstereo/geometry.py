@@ -165,6 +165,33 @@ def ply_bytes(cloud: PointCloud) -> bytes:
     return _PLY_HEADER.format(note="", n=len(cloud)).encode() + vertices.tobytes()
 
 
+def cloud_ply_bytes(disparity: Disparity, calib: StereoCalibration, image: np.ndarray | None) -> tuple[bytes, int]:
+    """(``ply_bytes(point_cloud(disparity, calib, image))`` to the byte, its points) for less: the vertices are
+    filled straight from the pixels (a uint8 image's values are the PLY's colours as they are: v / 255 in
+    float32, times 255 and rounded, gives v back for all 256 values), with no PointCloud in between."""
+    if image is None or image.dtype != np.uint8 or not (image.ndim == 2 or image.ndim == 3 and image.shape[2] >= 3):
+        cloud = point_cloud(disparity, calib, image)
+        return ply_bytes(cloud), len(cloud)
+    if image.shape[:2] != disparity.shape:
+        raise HawkStereoError(f"colour image {image.shape[:2]} does not match disparity grid {disparity.shape}")
+    grid_calib = calib.scaled(disparity.eta)
+    z = grid_calib.depth_from_disparity(disparity.values)
+    rows, cols = np.nonzero(np.isfinite(z))
+    if not len(rows):
+        return _EMPTY_PLY, 0
+    xyz = backproject(rows, cols, z[rows, cols], grid_calib).astype(np.float32)
+    values = image[rows, cols]
+    head = _PLY_HEADER.format(note="", n=len(rows)).encode()
+    out = bytearray(len(head) + len(rows) * _PLY_VERTEX.itemsize)
+    out[: len(head)] = head
+    vertices = np.frombuffer(out, _PLY_VERTEX, offset=len(head))
+    for k, name in enumerate(("x", "y", "z")):
+        vertices[name] = xyz[:, k]
+    for k, name in enumerate(("red", "green", "blue")):
+        vertices[name] = values if values.ndim == 1 else values[:, k]
+    return out, len(rows)
+
+
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
     """Binary PLY in Open3D's layout, written atomically; an empty cloud is a result too (0 vertices)."""
     from hawkstereo.imageio import atomic_write_bytes

@@ -18,8 +18,8 @@ import cv2
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
-from hawkstereo.geometry import point_cloud, write_ply
-from hawkstereo.imageio import atomic_write_text, write_image, write_npy, write_pfm
+from hawkstereo.geometry import cloud_ply_bytes
+from hawkstereo.imageio import atomic_write_bytes, atomic_write_text, write_image, write_npy, write_pfm
 
 try:  # POSIX; without it (Windows) concurrent runs are not serialised and stale folders stay
     import fcntl
@@ -43,13 +43,25 @@ DEPTH_FILES = (
 
 def colourise(values: np.ndarray, vmax: float | None = None, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
     """RGB preview of a float map; NaN is black. ``vmax`` defaults to the 99th percentile."""
+    return cv2.cvtColor(_colour_bgr(values, vmax, colormap), cv2.COLOR_BGR2RGB)
+
+
+def _colour_bgr(values: np.ndarray, vmax: float | None = None, colormap: int = cv2.COLORMAP_TURBO) -> np.ndarray:
     finite = np.isfinite(values)
     if vmax is None:
         vmax = float(np.percentile(values[finite], 99)) if finite.any() else 1.0
     scaled = np.clip(np.nan_to_num(values, nan=0.0) / max(vmax, 1e-6), 0, 1)
     bgr = cv2.applyColorMap((scaled * 255).astype(np.uint8), colormap)
-    bgr[~finite] = 0
-    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    # NaN black by a multiply: a boolean-mask assignment over the three channels cost 10 ms a 640x480 frame
+    return np.multiply(bgr, finite[..., None], out=bgr, casting="unsafe")
+
+
+def write_colour_preview(path: Path, values: np.ndarray) -> None:
+    """`colourise`'s PNG, encoded from OpenCV's BGR as it comes (no round trip through RGB)."""
+    ok, buffer = cv2.imencode(".png", _colour_bgr(values))
+    if not ok:
+        raise HawkStereoError(f"cannot encode image for {path}")
+    atomic_write_bytes(Path(path), buffer.tobytes())
 
 
 def error_map(pred: np.ndarray, gt: np.ndarray, max_error_px: float = 4.0) -> np.ndarray:
@@ -127,7 +139,7 @@ def write_depth_outputs(
     if "disparity" in kinds:
         written("disparity.pfm", write_pfm, np.where(np.isfinite(disp), disp, np.inf).astype(np.float32))
     if "png" in kinds:
-        written("disparity.png", write_image, colourise(disp))
+        written("disparity.png", write_colour_preview, disp)
     if "depth" in kinds:
         written("depth_mm.png", write_image, depth_mm_uint16(depth_m))
         written("depth.npy", write_npy, depth_m)
@@ -135,9 +147,8 @@ def write_depth_outputs(
     warnings = list(getattr(result, "warnings", []))
     points = None
     if "cloud" in kinds:
-        cloud = point_cloud(cloud_disp, result.calib, image, None)
-        written("cloud.ply", write_ply, cloud)
-        points = len(cloud)
+        ply, points = cloud_ply_bytes(cloud_disp, result.calib, image)
+        written("cloud.ply", atomic_write_bytes, ply)
         reason = "" if points else _empty_cloud_reason(result, depth_m, warnings, max_depth_m, min_depth_m, max_sigma)
         if reason:
             warnings.append({"check": "empty-cloud", "message": f"the point cloud is empty (0 points): {reason}"})
@@ -162,14 +173,14 @@ def _write_uncertainty(written, kinds, result, disparity, depth_m, sigma, max_si
             sigma_px = np.where(np.isfinite(disp), sigma_px, np.nan).astype(np.float32)
             written("uncertainty_px.npy", write_npy, sigma_px)
             if "png" in kinds:
-                written("uncertainty_px.png", write_image, colourise(sigma_px))
+                written("uncertainty_px.png", write_colour_preview, sigma_px)
         return {}, disparity
     if sigma is None:
         return {}, disparity
     if "uncertainty" in kinds:
         written("uncertainty_m.npy", write_npy, sigma.astype(np.float32))
         if "png" in kinds:
-            written("uncertainty.png", write_image, colourise(sigma))
+            written("uncertainty.png", write_colour_preview, sigma)
     finite = np.isfinite(sigma)
     extra = {"median_sigma_m": float(np.median(sigma[finite])) if finite.any() else None}
     if max_sigma is None:
