@@ -42,7 +42,10 @@ AGREEMENT_MIN_FRACTION = 0.15  # of valid pixels; 36 real pairs (half resolution
 # sharp noise 0.01-0.06 (docs/verify.md)
 IDENTICAL_MAX_MEAN_DIFF = 1.0  # grey levels; real pairs measured 12.8-54.9
 SWAP_CHECK_WIDTH = 160  # px; the swap check matches a downscaled copy (320 before: docs/verify.md)
-SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.00-0.11, swapped 0.94-1.00
+SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.00-0.05, swapped 0.97-1.00
+# a quarter of the clear disparities the wrong way: views of different scenes or times (docs/verify.md: real
+# pairs as given at most 0.05, either view x0.4 0.06; mismatched files mostly above, noise 0.4-0.8)
+MISMATCH_MIN_FRACTION = 0.25
 
 
 def warning(check: str, message: str) -> dict:
@@ -244,6 +247,16 @@ def view_warnings(left: np.ndarray, right: np.ndarray, calib: StereoCalibration)
                 "matched on a downscaled copy are negative; pass the left view first",
             )
         ]
+    if swapped is not None and swapped > MISMATCH_MIN_FRACTION:
+        # one scene seen at one time gives disparities of one sign; these point both ways
+        return [
+            warning(
+                "mismatched-views",
+                f"the views may not show one scene at one time: {100 * swapped:.0f} % of the disparities matched "
+                "on a downscaled copy point the wrong way (real pairs: under 6 %); check that the files belong "
+                "together and the cameras are synchronised, or that neither view is badly over-exposed",
+            )
+        ]
     return []
 
 
@@ -253,8 +266,8 @@ def swap_fraction(
     """Share of clearly negative disparities (right-of-left matches) among clearly non-zero ones,
     from SGBM over [-R, R) on a copy at most ``width`` px wide; None when it cannot tell.
 
-    Measured (docs/verify.md, 36 real pairs of ../shared/data): 0.000-0.108 as given, 0.944-1.000 swapped at the
-    160 px default (320 px: 0.000-0.118, 0.905-1.000).
+    Both copies are histogram-equalised first: a view exposed 2.5x brighter (clipped) otherwise gave up to 0.76
+    and a false "swapped" (docs/verify.md has the ranges of every kind of pair).
     """
     h, w = left.shape
     scale = min(1.0, width / w)
@@ -262,6 +275,7 @@ def swap_fraction(
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
         left = cv2.resize(left, size, interpolation=cv2.INTER_AREA)
         right = cv2.resize(right, size, interpolation=cv2.INTER_AREA)
+    left, right = cv2.equalizeHist(left), cv2.equalizeHist(right)
     max_d = (calib.max_disparity or w / 8.0) * scale
     r = 16 * math.ceil(max(16.0, max_d) / 16.0)
     if left.shape[1] < 2 * r + 16 or left.shape[0] < 16:

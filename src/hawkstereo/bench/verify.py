@@ -19,6 +19,15 @@ import numpy as np
 from hawkstereo.bench import data_option, out_option, table_page, write_page
 
 SWAP_WIDTHS = (320, 160)
+KINDS = (
+    "real",
+    "real, views swapped",
+    "real, right view x0.4",
+    "real, right view x2.5",
+    "mismatched files",
+    "out of sync",
+    "noise",
+)
 
 
 def real_pairs(data: Path) -> list[tuple[str, np.ndarray, np.ndarray, object]]:
@@ -95,14 +104,53 @@ def score_pair(name: str, kind: str, left, right, calib, preset: str = "fast") -
     return row
 
 
+def exposed(view: np.ndarray, gain: float) -> np.ndarray:
+    """The view as a camera exposed ``gain`` times as long would record it (clipped at white)."""
+    return np.clip(view.astype(np.float32) * gain, 0, 255).astype(np.uint8)
+
+
+def mismatched_pairs(pairs: list, data: Path) -> list[tuple[str, str, np.ndarray, np.ndarray, object]]:
+    """(name, kind, left, right, calibration) of views that do not belong together: the left view of one OAK-D
+    or MiddEval3 pair with the right view of another of the same size (files paired wrongly), and Karlsruhe
+    left views with the right view 1-7 frames later (cameras out of sync while the car drives)."""
+    from hawkstereo.sequences import open_sequence
+
+    out = []
+    for prefix, steps in (("OAK-D", (1, 5)), ("MiddEval3-Q", (3,))):
+        group = [p for p in pairs if p[0].startswith(prefix)]
+        for i, (name, left, _, calib) in enumerate(group):
+            for step in steps:
+                other, _, right, _ = group[(i + step) % len(group)]
+                if right.shape == left.shape and other != name:
+                    out.append(
+                        (f"{name} left + {other.split(' ', 1)[1]} right", "mismatched files", left, right, calib)
+                    )
+    karlsruhe = Path(data) / "karlsruhe_2010_03_09_drive_0023"
+    if karlsruhe.is_dir():
+        seq = open_sequence(karlsruhe)
+        for k, later in ((0, 1), (10, 1), (0, 3), (7, 3), (0, 7), (7, 7)):
+            if k + later < len(seq):
+                left, right = seq.read(k)[0], seq.read(k + later)[1]
+                out.append((f"Karlsruhe left {k} + right {k + later}", "out of sync", left, right, seq.calib))
+    return out
+
+
 def run_verify(data: Path, learned: bool = False, log=print) -> dict:
     """``learned``: also `best` (HITNet, whose maps are dense on anything) on the real pairs as given and on noise."""
     rows = []
     pairs = real_pairs(data)
     for name, left, right, calib in pairs:
-        for kind, (a, b) in (("real", (left, right)), ("real, views swapped", (right, left))):
+        for kind, (a, b) in (
+            ("real", (left, right)),
+            ("real, views swapped", (right, left)),
+            ("real, right view x0.4", (left, exposed(right, 0.4))),
+            ("real, right view x2.5", (left, exposed(right, 2.5))),
+        ):
             rows.append(score_pair(name, kind, a, b, calib))
             log(f"{name} {kind}: {rows[-1]}")
+    for name, kind, left, right, calib in mismatched_pairs(pairs, data):
+        rows.append(score_pair(name, kind, left, right, calib))
+        log(f"{name}: {rows[-1]}")
     for name, left, right, calib in noise_pairs():
         rows.append(score_pair(name, "noise", left, right, calib))
         log(f"{name}: {rows[-1]}")
@@ -128,7 +176,7 @@ def summarise(rows: list[dict]) -> list[dict]:
         for lbl in ("full", "half")
     ]
     forms += [(f"swap fraction, copy {w} px wide", f"swap_{w}", checks.SWAP_MIN_FRACTION, "fast") for w in SWAP_WIDTHS]
-    kinds = ("real", "real, views swapped", "noise")
+    kinds = KINDS
     out = []
     for label, key, threshold, preset in forms:
         mine = [r for r in rows if r["preset"] == preset]
@@ -143,18 +191,24 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def verify_markdown(payload: dict, command: str) -> str:
+    from hawkstereo import checks
     from hawkstereo.report import markdown_table
 
     n_real = sum(r["kind"] == "real" and r["preset"] == "fast" for r in payload["rows"])
     learned = any(r["preset"] == "best" for r in payload["rows"])
     intro = (
-        f"`{command}`: the `fast` preset without the verify step on {n_real} real pairs of ../shared/data, as given "
-        "and with the views swapped, and on two noise pairs (sharp, and blurred with a 3 px Gaussian)"
+        f"`{command}`: the `fast` preset without the verify step on {n_real} real pairs of ../shared/data, as given, "
+        "with the views swapped, and with the right view exposed 0.4x and 2.5x (clipped); on views that do not "
+        "belong together (the left view of one OAK-D or MiddEval3 pair with the right view of another: mismatched "
+        "files; Karlsruhe left views with the right view 1-7 frames later: out of sync); and on two noise pairs "
+        "(sharp, and blurred with a 3 px Gaussian)"
         + ("; `best` (HITNet) on the pairs as given and the noise" if learned else "")
         + "; each check's statistic in each form (ranges over the "
         "pairs; undecided: the swap check could not tell, too few clearly non-zero disparities) and its median time. "
-        "The agreement drops a map below its threshold (the views do not match); the swap check warns above its "
-        "threshold. Times are on the shared 2-core machine, comparable only within this run."
+        "The agreement drops a map below its threshold (the views do not match); the swap check warns that the views "
+        "look swapped above its threshold, and that they may not belong together above "
+        f"{checks.MISMATCH_MIN_FRACTION:g}. "
+        "Times are on the shared 2-core machine, comparable only within this run."
     )
     columns = {
         "check": "check",
@@ -162,6 +216,10 @@ def verify_markdown(payload: dict, command: str) -> str:
         "real": "real pairs",
         "real, views swapped": "swapped",
         "real, views swapped undecided": "swapped undecided",
+        "real, right view x0.4": "right x0.4",
+        "real, right view x2.5": "right x2.5",
+        "mismatched files": "mismatched files",
+        "out of sync": "out of sync",
         "noise": "noise",
         "median_ms": "median ms",
     }
