@@ -233,6 +233,28 @@ def test_swapped_and_identical_views_warn_and_strict_refuses(pair_dir, capsys):
     assert code == 0 and err == ""
 
 
+def test_views_that_do_not_belong_together_are_flagged_and_a_brighter_view_is_not(motorcycle):
+    """The swap check's equalised copy: Motorcycle as given, or with its right view exposed 0.4x or 2.5x, has
+    disparities of one sign (no warning); with its right view turned upside down, mirrored or moved 40 rows
+    (views of another scene, or of this one at another moment) half of them point the wrong way, and the
+    pipeline says so; the swapped pair is still called swapped."""
+    from hawkstereo.bench.verify import exposed
+
+    left, right, calib = motorcycle.left, motorcycle.right, motorcycle.calib
+
+    def found(b):
+        return [w["check"] for w in checks.view_warnings(left, b, calib)]
+
+    for b in (right, exposed(right, 0.4), exposed(right, 2.5)):
+        assert checks.swap_fraction(left, b, calib) < 0.05 and found(b) == []
+    for b in (right[::-1].copy(), right[:, ::-1].copy(), np.roll(right, 40, 0)):
+        assert checks.MISMATCH_MIN_FRACTION < checks.swap_fraction(left, b, calib) < checks.SWAP_MIN_FRACTION
+        assert found(b) == ["mismatched-views"]
+    assert [w["check"] for w in checks.view_warnings(right, left, calib)] == ["swapped-views"]
+    result = run_pipeline(left, right[::-1].copy(), calib, preset="fast")
+    assert "mismatched-views" in [w["check"] for w in result.warnings]
+
+
 def test_the_cheaper_checks_keep_real_noise_and_swapped_pairs_apart(motorcycle):
     """The agreement at half resolution and the swap check on a 160 px copy (a quarter of the work each,
     docs/verify.md) say what the full forms say: a real pair agrees and is not swapped, its swap is, and a
