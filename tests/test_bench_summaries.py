@@ -702,15 +702,25 @@ def test_bench_map_replaces_the_map_folder_a_stopped_run_left(tmp_path, monkeypa
 def test_verify_docs_are_the_report_of_the_committed_rows():
     """docs/verify.md's tables are `bench verify`'s report of docs/bench_verify.json, and its rows back the
     ranges that docs/reliability.md and checks.py quote."""
+    from hawkstereo import checks
     from hawkstereo.bench import verify
 
     payload = json.loads((DOCS / "bench_verify.json").read_text())
     md = verify.verify_markdown(payload, "hawkstereo bench verify --learned --data ../shared/data")
     assert (DOCS / "verify.md").read_text().startswith(md)
     got = {e["check"]: e for e in verify.summarise(payload["rows"])}
-    assert got["swap fraction, copy 160 px wide"]["real"] == "0.000-0.108"
-    assert got["swap fraction, copy 160 px wide"]["real, views swapped"] == "0.944-1.000"
+    assert got["swap fraction, copy 160 px wide"]["real"] == "0.000-0.049"
+    assert got["swap fraction, copy 160 px wide"]["real, views swapped"] == "0.965-1.000"
+    # the mismatch rule (checks.MISMATCH_MIN_FRACTION) flags no real pair as given and most wrongly paired files
+    fast = [r for r in payload["rows"] if r["preset"] == "fast"]
+    swap = {kind: [r["swap_160"] for r in fast if r["kind"] == kind] for kind in verify.KINDS}
+    assert max(swap["real"] + swap["real, right view x0.4"]) < checks.MISMATCH_MIN_FRACTION / 4
+    assert (
+        sum(s > checks.MISMATCH_MIN_FRACTION for s in swap["mismatched files"])
+        == 21
+        == len(swap["mismatched files"]) - 3
+    )
     assert got["agreement, half resolution, fast"]["real"] == "0.662-0.968"
     assert got["agreement, half resolution, best"]["real"] == "0.481-0.934"
     reliability = (DOCS / "reliability.md").read_text()
-    assert "0.944-1.00 on the same pairs swapped" in reliability and "HITNet 0.48-0.93, SGBM 0.66-0.97" in reliability
+    assert "0.965-1.00 on the same pairs swapped" in reliability and "HITNet 0.48-0.93, SGBM 0.66-0.97" in reliability

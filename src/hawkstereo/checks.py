@@ -42,9 +42,9 @@ AGREEMENT_MIN_FRACTION = 0.15  # of valid pixels; 36 real pairs (half resolution
 # sharp noise 0.01-0.06 (docs/verify.md)
 IDENTICAL_MAX_MEAN_DIFF = 1.0  # grey levels; real pairs measured 12.8-54.9
 SWAP_CHECK_WIDTH = 160  # px; the swap check matches a downscaled copy (320 before: docs/verify.md)
-SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.00-0.05, swapped 0.97-1.00
+SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.000-0.049, swapped 0.965-1.000
 # a quarter of the clear disparities the wrong way: views of different scenes or times (docs/verify.md: real
-# pairs as given at most 0.05, either view x0.4 0.06; mismatched files mostly above, noise 0.4-0.8)
+# pairs as given at most 0.049, a view x0.4 0.055; 21 of 24 wrongly paired files above, noise 0.49-0.83)
 MISMATCH_MIN_FRACTION = 0.25
 
 
