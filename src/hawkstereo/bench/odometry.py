@@ -644,6 +644,23 @@ as `hawkstereo bench map` counts them):
 These are the systems' published figures over the full EuRoC sequences (minutes of flight); the micro cut
 here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 {_missing(payload)}
+## What the odometry's time is made of (cProfile, 2026-12-18, scratch; not this page's run)
+
+On the renders nearly every frame is a keyframe: the paths are rendered at 2-10 frames a second, so the image
+moves more than `keyframe_parallax_px` (25 px) between frames (the 36-frame 640x400 pass of `bench map`: 29
+keyframes; the 120-frame loop: 120). A keyframe costs its windowed BA (GTSAM's optimize 40-51 ms for 6
+keyframes and about 400 landmarks, 1300 stereo factors, plus 21 ms of building the graph), new corners (12 ms),
+a stereo search (14 ms) and its loop-closure description (15 ms, 6 of them a PNG encode, now gone); every
+frame its KLT searches (31 ms a frame with the stereo search's) and PnP-RANSAC. On the quiet machine: 114-129 ms a frame on the 640x400 pass (7.8-8.8 frames/s, 147-163 CPU ms),
+98-124 ms on the 320x200 paths; on EuRoC's 20 Hz frames (1 keyframe in 30) 22 CPU ms a frame, 45 frames per
+CPU-second. So the 10 frames/s target is met at a camera's frame rate, not on these sparse renders.
+- GTSAM's optimize is single-threaded and holds the GIL (two BAs on two threads take as long as in turn), so the
+  BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
+  181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for 7 ms
+  a frame: not taken.
+- Keyframe images are kept as arrays for guided loop matching (PNG saved a third of their memory for 9 ms a
+  keyframe to encode and 4 to decode); poses and reports identical (scratch A/B, 3 sequences x vo/vio).
+
 ## Not built yet
 
 - `vio` starts from a gravity-levelled first pose and the keyframe velocities of its first steps; there is
