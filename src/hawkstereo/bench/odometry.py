@@ -651,9 +651,11 @@ moves more than `keyframe_parallax_px` (25 px) between frames (the 36-frame 640x
 keyframes; the 120-frame loop: 120). A keyframe costs its windowed BA (GTSAM's optimize 40-51 ms for 6
 keyframes and about 400 landmarks, 1300 stereo factors, plus 21 ms of building the graph), new corners (12 ms),
 a stereo search (14 ms) and its loop-closure description (15 ms, 6 of them a PNG encode, now gone); every
-frame its KLT searches (31 ms a frame with the stereo search's) and PnP-RANSAC. On the quiet machine: 114-129 ms a frame on the 640x400 pass (7.8-8.8 frames/s, 147-163 CPU ms),
+frame its KLT searches (31 ms a frame with the stereo search's) and PnP-RANSAC. On the quiet machine:
+114-129 ms a frame on the 640x400 pass (7.8-8.8 frames/s, 147-163 CPU ms),
 98-124 ms on the 320x200 paths; on EuRoC's 20 Hz frames (1 keyframe in 30) 22 CPU ms a frame, 45 frames per
-CPU-second. So the 10 frames/s target is met at a camera's frame rate, not on these sparse renders.
+CPU-second (a MAV that barely moves). So the 10 frames/s target holds where few frames are keyframes, not on
+these sparse renders: not met as the issue measures it.
 - GTSAM's optimize is single-threaded and holds the GIL (two BAs on two threads take as long as in turn), so the
   BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
   181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for 7 ms
