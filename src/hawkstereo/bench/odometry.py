@@ -650,7 +650,7 @@ On the renders nearly every frame is a keyframe: the paths are rendered at 2-10 
 moves more than `keyframe_parallax_px` (25 px) between frames (the 36-frame 640x400 pass of `bench map`: 29
 keyframes; the 120-frame loop: 120). A keyframe costs its windowed BA (GTSAM's optimize 40-51 ms for 6
 keyframes and about 400 landmarks, 1300 stereo factors, plus 21 ms of building the graph), new corners (12 ms),
-a stereo search (14 ms) and its loop-closure description (15 ms, 6 of them a PNG encode, now gone); every
+a stereo search (14 ms) and its loop-closure description (15 ms, 6 of them its PNG encode); every
 frame its KLT searches (31 ms a frame with the stereo search's) and PnP-RANSAC. On the quiet machine:
 114-129 ms a frame on the 640x400 pass (7.8-8.8 frames/s, 147-163 CPU ms),
 98-124 ms on the 320x200 paths; on EuRoC's 20 Hz frames (1 keyframe in 30) 22 CPU ms a frame, 45 frames per
@@ -660,8 +660,10 @@ these sparse renders: not met as the issue measures it.
   BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
   181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for 7 ms
   a frame: not taken.
-- Keyframe images are kept as arrays for guided loop matching (PNG saved a third of their memory for 9 ms a
-  keyframe to encode and 4 to decode); poses and reports identical (scratch A/B, 3 sequences x vo/vio).
+- Keyframe images stay PNG in memory for guided loop matching: as arrays they saved 9 ms a keyframe to encode
+  and 4 to decode, but a long recording keeps every keyframe's image and PNG holds them in a third less memory
+  (rendered views; more on real ones). The reach gate of the loop search now takes each keyframe's median
+  depth computed once and one batched eigvalsh: poses and reports identical (scratch A/B, 3 sequences x vo/vio).
 
 ## Not built yet
 

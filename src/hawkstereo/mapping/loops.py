@@ -1,7 +1,7 @@
 """Loop closure for the visual odometry: place recognition over keyframes, guided verification, a pose graph.
 
 Each keyframe keeps its stereo corners (pixels and camera-frame points, the odometry's own), upright ORB
-descriptors at them, its left image (in memory) and a coarse global descriptor: the image shrunk to
+descriptors at them, its left image (PNG in memory) and a coarse global descriptor: the image shrunk to
 40x24 (a "tiny image"); the best normalised correlation over horizontal shifts of up to a fifth of the view
 ranks candidates, which suits a rig that revisits a place along the same path, turned a little.
 
@@ -66,7 +66,7 @@ class _Keyframe:
     points: np.ndarray  # Nx3 camera frame
     described: np.ndarray  # indices into pixels of the corners ORB could describe
     descriptors: np.ndarray  # len(described) x 32 uint8
-    image: np.ndarray | None = None  # the left image (guided matching tracks from it)
+    image: bytes = b""  # the left image, PNG (guided matching tracks from it)
     median_depth: float = float("nan")  # of ``points``, m: how far the odometry may reach to this place
 
 
@@ -195,8 +195,9 @@ class LoopDetector:
         kept = np.array([kp.class_id for kp in keypoints], int)  # ORB drops corners near the border
         if descriptors is None or not len(kept):
             kept, descriptors = np.zeros(0, int), np.zeros((0, 32), np.uint8)
-        # kept as it is: PNG saved a third of the memory on rendered views for 9 ms a 640x400 keyframe, 4 to decode
-        image = left.copy() if kf >= 0 else None
+        # PNG: 9 ms a 640x400 keyframe and 4 to decode, for a third less memory on rendered views (more on real
+        # ones): a long recording keeps every keyframe's image
+        image = cv2.imencode(".png", left)[1].tobytes() if kf >= 0 else b""
         depth = float(np.median(points[:, 2])) if len(points) else float("nan")
         return _Keyframe(kf, frame, tiny_image(left), pixels, points, kept, descriptors, image, depth)
 
@@ -293,7 +294,7 @@ class LoopDetector:
         if not starts:
             why = f"{len(orb_inliers)} ORB PnP inliers of {matches} matches (need {cfg.min_start_inliers} to start)"
             return None, None, len(orb_inliers), why
-        left = left if left is not None else cur.image
+        left = left if left is not None else _decode(cur.image)
         best = max((self._guided(cand, left, T) for T in starts), key=lambda g: len(g[1]))
         T, found = best
         if T is None or len(found) < need:
@@ -314,7 +315,7 @@ class LoopDetector:
         if seen.sum() < 6:
             return None, []
         idx = np.flatnonzero(seen)
-        p1, ok = track(cand.image, left, cand.pixels[idx], self.odo, guess=uv[idx].astype(np.float32))
+        p1, ok = track(_decode(cand.image), left, cand.pixels[idx], self.odo, guess=uv[idx].astype(np.float32))
         idx, p1 = idx[ok], p1[ok]
         T, mask = solve_pnp(cand.points[idx], p1, self.K, start, self.config.ransac_px)
         if T is None:
@@ -465,3 +466,9 @@ def _solve(kf_pose, loops, config: LoopConfig):
     result = gtsam.LevenbergMarquardtOptimizer(graph, values, params).optimize()
     loop_errors = [2 * graph.at(first_loop + i).error(result) for i in range(len(loops))]  # = whitened squared norm
     return result, graph, values, loop_errors
+
+
+def _decode(png: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
