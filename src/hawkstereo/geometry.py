@@ -44,21 +44,26 @@ def point_cloud(
     max_depth_m: float | None = None,
 ) -> PointCloud:
     """Back-project every valid pixel: X = (u - cx) Z / fx, Y = (v - cy) Z / fy."""
+    rows, cols, xyz = _valid_points(disparity, calib, image, max_depth_m)
+    if image is None:
+        colors = np.full((len(xyz), 3), 0.5, np.float32)
+    else:
+        values = image[rows, cols].astype(np.float32) / 255.0
+        colors = np.repeat(values[:, None], 3, axis=1) if values.ndim == 1 else values[:, :3]
+    return PointCloud(xyz, colors.astype(np.float32), np.stack([rows, cols], axis=1).astype(np.int32))
+
+
+def _valid_points(disparity: Disparity, calib: StereoCalibration, image, max_depth_m: float | None = None):
+    """(rows, cols, Nx3 float32 camera-frame points) of the pixels with a valid depth (up to ``max_depth_m``)."""
+    if image is not None and image.shape[:2] != disparity.shape:
+        raise HawkStereoError(f"colour image {image.shape[:2]} does not match disparity grid {disparity.shape}")
     grid_calib = calib.scaled(disparity.eta)
     z = grid_calib.depth_from_disparity(disparity.values)
     valid = np.isfinite(z)
     if max_depth_m is not None:
         valid &= z <= max_depth_m
     rows, cols = np.nonzero(valid)
-    xyz = backproject(rows, cols, z[rows, cols], grid_calib).astype(np.float32)
-    if image is None:
-        colors = np.full((len(xyz), 3), 0.5, np.float32)
-    else:
-        if image.shape[:2] != disparity.shape:
-            raise HawkStereoError(f"colour image {image.shape[:2]} does not match disparity grid {disparity.shape}")
-        values = image[rows, cols].astype(np.float32) / 255.0
-        colors = np.repeat(values[:, None], 3, axis=1) if values.ndim == 1 else values[:, :3]
-    return PointCloud(xyz, colors.astype(np.float32), np.stack([rows, cols], axis=1).astype(np.int32))
+    return rows, cols, backproject(rows, cols, z[rows, cols], grid_calib).astype(np.float32)
 
 
 def _open3d_cloud(xyz: np.ndarray, colors: np.ndarray):
@@ -172,17 +177,12 @@ def cloud_ply_bytes(disparity: Disparity, calib: StereoCalibration, image: np.nd
     if image is None or image.dtype != np.uint8 or not (image.ndim == 2 or image.ndim == 3 and image.shape[2] >= 3):
         cloud = point_cloud(disparity, calib, image)
         return ply_bytes(cloud), len(cloud)
-    if image.shape[:2] != disparity.shape:
-        raise HawkStereoError(f"colour image {image.shape[:2]} does not match disparity grid {disparity.shape}")
-    grid_calib = calib.scaled(disparity.eta)
-    z = grid_calib.depth_from_disparity(disparity.values)
-    rows, cols = np.nonzero(np.isfinite(z))
+    rows, cols, xyz = _valid_points(disparity, calib, image)
     if not len(rows):
         return _EMPTY_PLY, 0
-    xyz = backproject(rows, cols, z[rows, cols], grid_calib).astype(np.float32)
     values = image[rows, cols]
     head = _PLY_HEADER.format(note="", n=len(rows)).encode()
-    out = bytearray(len(head) + len(rows) * _PLY_VERTEX.itemsize)
+    out = bytearray(len(head) + len(rows) * _PLY_VERTEX.itemsize)  # bytes-like: written as it is, no copy
     out[: len(head)] = head
     vertices = np.frombuffer(out, _PLY_VERTEX, offset=len(head))
     for k, name in enumerate(("x", "y", "z")):
