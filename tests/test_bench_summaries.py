@@ -519,7 +519,7 @@ def test_map_docs_tables_are_the_report_of_the_committed_rows():
     for line in wanted:  # every table but the per-method trunk lists (in map.json only) is in docs/map.md
         assert line in doc, line
     means = {m["method"]: m for m in bench_map.method_means(payload["methods"])}
-    # docs/map.md: "on the common range a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.121 m);
+    # docs/map.md: "on the common range a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.120 m);
     # full-frame HEHDR+HESR and SR+HE 3.1 cm, the HEHDR+HESR fovea 3.3 cm"
     cm = {k: round(100 * m["common_median_m"], 1) for k, m in means.items()}
     assert (cm["hawk preset (default)"], cm["Raw"], cm["HEHDR+HESR"], cm["SR+HE"], cm["HEHDR+HESR fovea"]) == (
@@ -530,9 +530,9 @@ def test_map_docs_tables_are_the_report_of_the_committed_rows():
         3.3,
     )
     assert round(means["hawk preset (default)"]["common_p90_m"], 3) == 0.108
-    assert round(means["Raw"]["common_p90_m"], 3) == 0.121
+    assert round(means["Raw"]["common_p90_m"], 3) == 0.120
     text = " ".join((DOCS / "map.md").read_text().split())
-    assert "a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.121 m)" in text
+    assert "a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.120 m)" in text
     assert payload["source_hash"] and all(r["sequence"].endswith("_spp32") for r in payload["methods"])
     # the README's sentence: the default's mean, and the cameras' own poses against the truth's map
     readme = " ".join((ROOT / "README.md").read_text().split())
