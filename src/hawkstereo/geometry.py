@@ -160,14 +160,22 @@ def ply_bytes(cloud: PointCloud) -> bytes:
     """A binary PLY of the cloud, as Open3D writes it (colours rounded as its std::round does)."""
     if len(cloud) == 0:
         return _EMPTY_PLY
-    vertices = np.empty(len(cloud), _PLY_VERTEX)
-    xyz = np.asarray(cloud.xyz, np.float64)
     rgb = np.floor(np.clip(np.asarray(cloud.colors, np.float64), 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+    return _ply(cloud.xyz, rgb)
+
+
+def _ply(xyz: np.ndarray, rgb: np.ndarray) -> bytearray:
+    """The binary PLY of Nx3 points and their uint8 colours (N or Nx3: grey is the three channels alike), filled
+    in place after its header (bytes-like: written as it is, no copy)."""
+    head = _PLY_HEADER.format(note="", n=len(xyz)).encode()
+    out = bytearray(len(head) + len(xyz) * _PLY_VERTEX.itemsize)
+    out[: len(head)] = head
+    vertices = np.frombuffer(out, _PLY_VERTEX, offset=len(head))
     for k, name in enumerate(("x", "y", "z")):
         vertices[name] = xyz[:, k]
     for k, name in enumerate(("red", "green", "blue")):
-        vertices[name] = rgb[:, k]
-    return _PLY_HEADER.format(note="", n=len(cloud)).encode() + vertices.tobytes()
+        vertices[name] = rgb if rgb.ndim == 1 else rgb[:, k]
+    return out
 
 
 def cloud_ply_bytes(disparity: Disparity, calib: StereoCalibration, image: np.ndarray | None) -> tuple[bytes, int]:
@@ -180,16 +188,7 @@ def cloud_ply_bytes(disparity: Disparity, calib: StereoCalibration, image: np.nd
     rows, cols, xyz = _valid_points(disparity, calib, image)
     if not len(rows):
         return _EMPTY_PLY, 0
-    values = image[rows, cols]
-    head = _PLY_HEADER.format(note="", n=len(rows)).encode()
-    out = bytearray(len(head) + len(rows) * _PLY_VERTEX.itemsize)  # bytes-like: written as it is, no copy
-    out[: len(head)] = head
-    vertices = np.frombuffer(out, _PLY_VERTEX, offset=len(head))
-    for k, name in enumerate(("x", "y", "z")):
-        vertices[name] = xyz[:, k]
-    for k, name in enumerate(("red", "green", "blue")):
-        vertices[name] = values if values.ndim == 1 else values[:, k]
-    return out, len(rows)
+    return _ply(xyz, image[rows, cols]), len(rows)
 
 
 def write_ply(path: str | Path, cloud: PointCloud) -> None:
