@@ -238,14 +238,14 @@ def test_views_that_do_not_belong_together_are_flagged_and_a_brighter_view_is_no
     disparities of one sign (no warning); with its right view turned upside down, mirrored or moved 40 rows
     (views of another scene, or of this one at another moment) half of them point the wrong way, and the
     pipeline says so; the swapped pair is still called swapped."""
-    from hawkstereo.bench.verify import exposed
+    from hawkstereo.bench.relight import exposure
 
     left, right, calib = motorcycle.left, motorcycle.right, motorcycle.calib
 
     def found(b):
         return [w["check"] for w in checks.view_warnings(left, b, calib)]
 
-    for b in (right, exposed(right, 0.4), exposed(right, 2.5)):
+    for b in (right, exposure(right, 0.4), exposure(right, 2.5)):
         assert checks.swap_fraction(left, b, calib) < 0.05 and found(b) == []
     for b in (right[::-1].copy(), right[:, ::-1].copy(), np.roll(right, 40, 0)):
         assert checks.MISMATCH_MIN_FRACTION < checks.swap_fraction(left, b, calib) < checks.SWAP_MIN_FRACTION

@@ -104,11 +104,6 @@ def score_pair(name: str, kind: str, left, right, calib, preset: str = "fast") -
     return row
 
 
-def exposed(view: np.ndarray, gain: float) -> np.ndarray:
-    """The view as a camera exposed ``gain`` times as long would record it (clipped at white)."""
-    return np.clip(view.astype(np.float32) * gain, 0, 255).astype(np.uint8)
-
-
 def mismatched_pairs(pairs: list, data: Path) -> list[tuple[str, str, np.ndarray, np.ndarray, object]]:
     """(name, kind, left, right, calibration) of views that do not belong together: the left view of one OAK-D
     or MiddEval3 pair with the right view of another of the same size (files paired wrongly), and Karlsruhe
@@ -137,14 +132,16 @@ def mismatched_pairs(pairs: list, data: Path) -> list[tuple[str, str, np.ndarray
 
 def run_verify(data: Path, learned: bool = False, log=print) -> dict:
     """``learned``: also `best` (HITNet, whose maps are dense on anything) on the real pairs as given and on noise."""
+    from hawkstereo.bench.relight import exposure
+
     rows = []
     pairs = real_pairs(data)
     for name, left, right, calib in pairs:
         for kind, (a, b) in (
             ("real", (left, right)),
             ("real, views swapped", (right, left)),
-            ("real, right view x0.4", (left, exposed(right, 0.4))),
-            ("real, right view x2.5", (left, exposed(right, 2.5))),
+            ("real, right view x0.4", (left, exposure(right, 0.4))),
+            ("real, right view x2.5", (left, exposure(right, 2.5))),
         ):
             rows.append(score_pair(name, kind, a, b, calib))
             log(f"{name} {kind}: {rows[-1]}")
