@@ -658,12 +658,13 @@ CPU-second (a MAV that barely moves). So the 10 frames/s target holds where few 
 these sparse renders: not met as the issue measures it.
 - GTSAM's optimize is single-threaded and holds the GIL (two BAs on two threads take as long as in turn), so the
   BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
-  181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for 7 ms
-  a frame: not taken.
+  181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for -4 to
+  +7 ms a frame (within the machine's noise): not taken.
 - Keyframe images stay PNG in memory for guided loop matching: as arrays they saved 9 ms a keyframe to encode
-  and 4 to decode, but a long recording keeps every keyframe's image and PNG holds them in a third less memory
-  (rendered views; more on real ones). The reach gate of the loop search now takes each keyframe's median
-  depth computed once and one batched eigvalsh: poses and reports identical (scratch A/B, 3 sequences x vo/vio).
+  and 4 to decode, but a long recording keeps every keyframe's image and PNG holds them in 0.44-0.57 of the raw
+  bytes on real views (Karlsruhe, EuRoC, OAK-D; 0.70 on the renders). The reach gate of the loop search now
+  takes each keyframe's median depth computed once and one batched eigvalsh: poses and reports identical
+  (scratch A/B, 3 sequences x vo/vio).
 
 ## Not built yet
 

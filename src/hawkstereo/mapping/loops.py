@@ -195,8 +195,8 @@ class LoopDetector:
         kept = np.array([kp.class_id for kp in keypoints], int)  # ORB drops corners near the border
         if descriptors is None or not len(kept):
             kept, descriptors = np.zeros(0, int), np.zeros((0, 32), np.uint8)
-        # PNG: 9 ms a 640x400 keyframe and 4 to decode, for a third less memory on rendered views (more on real
-        # ones): a long recording keeps every keyframe's image
+        # PNG: 9 ms a 640x400 keyframe and 4 to decode, for 0.44-0.57 of the raw bytes on real views (Karlsruhe,
+        # EuRoC, OAK-D; 0.70 rendered): a long recording keeps every keyframe's image
         image = cv2.imencode(".png", left)[1].tobytes() if kf >= 0 else b""
         depth = float(np.median(points[:, 2])) if len(points) else float("nan")
         return _Keyframe(kf, frame, tiny_image(left), pixels, points, kept, descriptors, image, depth)
