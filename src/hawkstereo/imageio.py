@@ -89,9 +89,12 @@ def write_json(path: Path, value, indent: int = 2) -> None:
 
 def write_image(path: Path, image: np.ndarray) -> None:
     """PNG (or any OpenCV format by suffix); RGB colour is converted to OpenCV's BGR."""
+    write_bgr(path, cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image)
+
+
+def write_bgr(path: Path, image: np.ndarray) -> None:
+    """`write_image` of an image already in OpenCV's channel order (BGR colour, or grey)."""
     path = Path(path)
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
     ok, buffer = cv2.imencode(path.suffix or ".png", image)
     if not ok:
         raise HawkStereoError(f"cannot encode image for {path}")

@@ -19,7 +19,7 @@ import numpy as np
 
 from hawkstereo.errors import HawkStereoError
 from hawkstereo.geometry import cloud_ply_bytes
-from hawkstereo.imageio import atomic_write_bytes, atomic_write_text, write_image, write_npy, write_pfm
+from hawkstereo.imageio import atomic_write_bytes, atomic_write_text, write_bgr, write_image, write_npy, write_pfm
 
 try:  # POSIX; without it (Windows) concurrent runs are not serialised and stale folders stay
     import fcntl
@@ -58,10 +58,7 @@ def _colour_bgr(values: np.ndarray, vmax: float | None = None, colormap: int = c
 
 def write_colour_preview(path: Path, values: np.ndarray) -> None:
     """`colourise`'s PNG, encoded from OpenCV's BGR as it comes (no round trip through RGB)."""
-    ok, buffer = cv2.imencode(".png", _colour_bgr(values))
-    if not ok:
-        raise HawkStereoError(f"cannot encode image for {path}")
-    atomic_write_bytes(Path(path), buffer.tobytes())
+    write_bgr(path, _colour_bgr(values))
 
 
 def error_map(pred: np.ndarray, gt: np.ndarray, max_error_px: float = 4.0) -> np.ndarray:
