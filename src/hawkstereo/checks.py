@@ -44,7 +44,7 @@ IDENTICAL_MAX_MEAN_DIFF = 1.0  # grey levels; real pairs measured 12.8-54.9
 SWAP_CHECK_WIDTH = 160  # px; the swap check matches a downscaled copy (320 before: docs/verify.md)
 SWAP_MIN_FRACTION = 0.75  # negative share; 36 real pairs (160 px copy) 0.000-0.049, swapped 0.965-1.000
 # a quarter of the clear disparities the wrong way: views of different scenes or times (docs/verify.md: real
-# pairs as given at most 0.049, a view x0.4 0.055; 21 of 24 wrongly paired files above, noise 0.49-0.83)
+# pairs as given at most 0.049, a view x0.4 0.039; 21 of 24 wrongly paired files above, noise 0.49-0.83)
 MISMATCH_MIN_FRACTION = 0.25
 
 
