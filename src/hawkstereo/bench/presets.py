@@ -173,6 +173,23 @@ def candidates() -> dict[str, dict]:
         "fovea_matcher": "sgbm-3way",
         "matcher_params": {"gate": 0.2},
     }
+    # the deep fovea by block matching (BM's 15 px window, 31 px on the x2 grid): a scratch run on the GT pairs
+    # with a far field and the orchards (2026-12-18) gave a lower far-field error than SGBM 3-way's at 0.77x the time
+    c["auto/sgbm-3way+bm/bicubic-fovea10"] = {
+        "enhance": "auto",
+        "matcher": "sgbm-3way",
+        "upscale": "bicubic",
+        "fovea_px": 10.0,
+        "fovea_matcher": "bm",
+    }
+    c["none/hitnet-tiled-gate0.2+bm/bicubic-fovea10"] = {
+        "enhance": "none",
+        "matcher": "hitnet-tiled",
+        "upscale": "bicubic",
+        "fovea_px": 10.0,
+        "fovea_matcher": "bm",
+        "matcher_params": {"gate": 0.2},
+    }
     c["none/hitnet-tiled-lr1"] = {
         "enhance": "none",
         "matcher": "hitnet-tiled",
