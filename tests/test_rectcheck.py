@@ -101,7 +101,7 @@ def test_the_tracked_quick_look_measures_shifts_and_rolls(motorcycle):
     """The first quick look (KLT tracks, `tracked_matches`) is a clear pass on the bundled pair and measures a
     2 px shift and a 1 degree roll of its right view (never a clear pass there), so only rectified pairs stop
     at it; where the tracks fall short (a clipped exposure) the SIFT look behind it still passes the pair."""
-    from hawkstereo.bench.relight import apply_change
+    from hawkstereo.bench.relight import exposure
     from hawkstereo.rectcheck import TRACK_FEATURES, TRACK_WIDTH, clear_pass, quick_look, row_check_at, tracked_matches
 
     left, right = motorcycle.left, motorcycle.right
@@ -118,6 +118,6 @@ def test_the_tracked_quick_look_measures_shifts_and_rolls(motorcycle):
     for deg in (1.0, -1.0):
         check = tracked(rolled(right, deg))
         assert check.judged and not clear_pass(check) and abs(abs(check.rotation_deg) - 1) < 0.15, (deg, check)
-    bright = apply_change(right, "exposure2.5", pair=motorcycle.name)
+    bright = exposure(right, 3.0)  # clips most of the view: 11 tracks (x2.5 keeps 42, and passes on them)
     check, stands = quick_look(left, bright)
     assert stands and not clear_pass(tracked(bright))  # the SIFT look stood where the tracks fell short

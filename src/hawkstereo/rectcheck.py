@@ -156,7 +156,9 @@ def fit_rows(p1: np.ndarray, p2: np.ndarray, seed: int = 0):
     if n < 3:
         return np.zeros(3), np.zeros(n, bool)
     rng = np.random.default_rng(seed)
-    idx = rng.random((RANSAC_ITERATIONS, n)).argpartition(3, axis=1)[:, :3]  # 3 distinct per hypothesis
+    # 3 matches per hypothesis; one drawn twice makes M singular, and the determinant test drops it (drawing
+    # 3 distinct by an argpartition of n random keys per hypothesis cost 2-3 ms of a 13 ms check)
+    idx = rng.integers(0, n, (RANSAC_ITERATIONS, 3))
     M, y = A[idx], dy[idx]
     solvable = np.abs(np.linalg.det(M)) > 1e-9
     if not solvable.any():
