@@ -258,8 +258,8 @@ def test_presets_two_sigma_coverage_and_shipped_names():
     assert presets.coverage(table, {"sgbm": (np.array([0, 0, 1, 1]), e, e)}) == (50.0, 4)
     assert presets.shipped_presets(presets.candidates()) == {
         "fast": "none/sgbm-3way",
-        "hawk": "auto/sgbm-3way/bicubic-fovea10",
-        "best": "none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10",
+        "hawk": "auto/sgbm-3way+bm/bicubic-fovea10",
+        "best": "none/hitnet-tiled-gate0.2+bm/bicubic-fovea10",
     }
 
 
@@ -351,21 +351,32 @@ def test_presets_reading_quotes_the_committed_run():
     p = json.loads((docs / "bench_presets.json").read_text())
     reading = " ".join((docs / "presets.md").read_text().split("## Reading", 1)[1].split())
     s, sets = p["summary"], {r["candidate"]: r for r in p["set_summary"]}
+    hawk, sgbm_fovea = "auto/sgbm-3way+bm/bicubic-fovea10", "auto/sgbm-3way/bicubic-fovea10"
+    best = "none/hitnet-tiled-gate0.2+bm/bicubic-fovea10"
     gated, tiles = "none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10", "none/hitnet-tiled+sgbm-3way/bicubic-fovea10"
-    auto, hehdr, none = (f"{e}/sgbm-3way/bicubic-fovea10" for e in ("auto", "hehdr", "none"))
     n = len(p["folds"])
+
+    def pair(field, a, b, fmt=".2f", table=s):
+        return f"{table[a][field]:{fmt}} against {table[b][field]:{fmt}}"
+
     expected = [
         ", ".join(f"{k} = `{v}`" for k, v in p["chosen"].items()),
         ", ".join(f"{k} {v}/{n}" for k, v in p["fold_agreement"].items()),
-        f"bad-3 {s[auto]['bad3']:.2f} against {s[hehdr]['bad3']:.2f} with HEHDR always and {s[none]['bad3']:.2f}",
-        f"orchards {sets[auto]['synthetic_bad3']:.2f} / {sets[hehdr]['synthetic_bad3']:.2f}",
-        f"{s[auto]['ratio']:.2f}x native SGBM 3-way per 640x400 frame ({s[auto]['time_ms']:.1f} against "
-        f"{p['base_sgbm3way_ms']:.1f} ms",
-        f"bad-3 {s[gated]['bad3']:.2f} against {s[tiles]['bad3']:.2f} with every tile (real "
-        f"{sets[gated]['real_bad3']:.2f} against {sets[tiles]['real_bad3']:.2f}",
-        f"at {s[gated]['ratio']:.1f}x against {s[tiles]['ratio']:.1f}x",
-        f"+{s[gated]['bad3'] - s[tiles]['bad3']:.2f} points at {s[gated]['ratio']:.1f}x",
-        f"({s['none/sgbm']['time_ms']:.0f} against {s['none/sgbm-3way']['time_ms']:.0f} ms for `none/sgbm-3way`",
+        f"bad-3 {pair('bad3', hawk, sgbm_fovea)} (real {sets[hawk]['real_bad3']:.2f} / "
+        f"{sets[sgbm_fovea]['real_bad3']:.2f}, orchards {sets[hawk]['synthetic_bad3']:.2f} / "
+        f"{sets[sgbm_fovea]['synthetic_bad3']:.2f}), far field {pair('far_common', hawk, sgbm_fovea)} % (real "
+        f"{sets[hawk]['real_far_common']:.2f} / {sets[sgbm_fovea]['real_far_common']:.2f}, orchards "
+        f"{sets[hawk]['synthetic_far_common']:.2f} / {sets[sgbm_fovea]['synthetic_far_common']:.2f}), "
+        f"{s[hawk]['ratio']:.2f}x against {s[sgbm_fovea]['ratio']:.2f}x native SGBM 3-way on this frame "
+        f"({s[hawk]['time_ms']:.1f} / {s[sgbm_fovea]['time_ms']:.1f} ms",
+        f"bad-3 {pair('bad3', best, gated)} with the SGBM 3-way fovea and {s[tiles]['bad3']:.2f} with HITNet on "
+        f"every tile, far field {pair('far_common', best, gated)} and {s[tiles]['far_common']:.2f} %, "
+        f"{s[best]['ratio']:.1f}x native SGBM 3-way per 640x400 frame ({s[best]['time_ms']:.0f} against "
+        f"{s[gated]['time_ms']:.0f} ms with the SGBM 3-way fovea, {s[tiles]['time_ms']:.0f} with every tile)",
+        f"+{s[best]['bad3'] - s[tiles]['bad3']:.2f} points at {s[best]['ratio']:.1f}x",
+        f"({pair('time_ms', 'hehdr/sgbm-3way', 'none/sgbm-3way', '.1f')} ms for `none/sgbm-3way`, bad-3 "
+        f"{pair('bad3', 'hehdr/sgbm-3way', 'none/sgbm-3way')})",
+        f"native SGBM 3-way's pipeline {p['base_sgbm3way_ms']:.1f} ms",
     ]
     for preset in p["chosen"]:
         loo = [c["coverage_loo"] for c in p["coverage"] if c["preset"] == preset]
@@ -373,9 +384,9 @@ def test_presets_reading_quotes_the_committed_run():
     for line in expected:
         assert line in reading, line
     # best meets issue 19's target in this run; hawk is within its 3x on the presets' frame
-    assert s[gated]["ratio"] <= presets.RULES.best_max_ratio
-    assert s[gated]["bad3"] - s[tiles]["bad3"] <= presets.RULES.best_bad3_margin
-    assert s[auto]["ratio"] <= presets.RULES.hawk_max_ratio
+    assert s[best]["ratio"] <= presets.RULES.best_max_ratio
+    assert s[best]["bad3"] - s[tiles]["bad3"] <= presets.RULES.best_bad3_margin
+    assert s[hawk]["ratio"] <= presets.RULES.hawk_max_ratio
 
 
 # verify
