@@ -68,6 +68,29 @@ def test_a_known_path_is_recovered():
     json.dumps(report)  # JSON-safe: it goes into map.json
 
 
+def test_a_bundle_adjustment_every_second_keyframe_recovers_the_path_too():
+    """``ba_every=2`` (the keyframes between keep their PnP pose until the next window): the path of the test
+    above within the same tolerance, with about half the adjustments and the last keyframe adjusted."""
+    import dataclasses
+
+    from hawkstereo.mapping.odometry import estimate_trajectory
+    from hawkstereo.mapping.tracking import DEFAULT_CONFIG
+
+    n = 16
+    truth = [rig_pose(-2 + 2 * k / (n - 1), 0.4 * np.sin(k / 5), 20 * k / (n - 1)) for k in range(n)]
+    seq = rendered_sequence(truth)
+    every = estimate_trajectory(seq, loops=False, anchor=(0, seq.truth_poses[0]))
+    second = estimate_trajectory(
+        seq, loops=False, anchor=(0, seq.truth_poses[0]), config=dataclasses.replace(DEFAULT_CONFIG, ba_every=2)
+    )
+    pos, rot = errors(second.poses, seq.truth_poses)
+    assert pos < 0.025 and rot < 0.3
+    keyframes = len(second.report["keyframes"])
+    assert keyframes == len(every.report["keyframes"]) and every.report["bundle_adjustments"] == keyframes - 1
+    assert second.report["bundle_adjustments"] == (keyframes + 1) // 2  # every second one, and the last one left
+    assert second.report["config"]["ba_every"] == 2
+
+
 def test_without_anchor_the_world_is_the_first_body_frame():
     from hawkstereo.mapping.odometry import estimate_trajectory
 

@@ -660,6 +660,15 @@ these sparse renders: not met as the issue measures it.
   BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
   181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for -4 to
   +7 ms a frame (within the machine's noise): not taken.
+- A bundle adjustment every second keyframe (`OdometryConfig.ba_every=2`, API only; the keyframes between keep
+  their PnP pose until the next window, the last one is adjusted at the end), 2026-12-18, scratch: on the
+  640x400 pass 128 against 148 ms a frame (0.86x, medians of 3 interleaved runs on a machine other sessions
+  loaded), ATE 1.7 against 1.6 mm; on the five 320x200 paths above, vo / vio ATE in mm noon turn 17.4 / 13.6
+  against 10.2 / 10.6, noon row 45.1 / 42.1 against 41.2 / 49.0, dusk row 12.3 / 11.8 against 10.0 / 17.9,
+  noon loop 61.3 / 60.5 against 71.3 / 53.1, dusk turn 18.9 / 5.7 against 14.4 / 7.9: worse on 6 of 10, all
+  within the targets. It does not reach 10 frames/s on the renders either; the default stays 1 (every keyframe),
+  `ba_every=2` is there for a slow onboard computer that needs the frames more than the millimetres. A window of
+  4 keyframes instead of 6 lost more (noon turn vo 10.2 -> 48.7 mm).
 - Keyframe images stay PNG in memory for guided loop matching: as arrays they saved 9 ms a keyframe to encode
   and 4 to decode, but a long recording keeps every keyframe's image and PNG holds them in 0.44-0.57 of the raw
   bytes on real views (Karlsruhe, EuRoC, OAK-D; 0.70 on the renders). The reach gate of the loop search now

@@ -95,6 +95,7 @@ class _Tracker:
         self.ba = []
         self.factors: dict = {}  # (keyframe, landmark) -> its GTSAM stereo factor, made once (bundle_adjust)
         self.segment_start = 0  # the keyframe tracking last (re)started at
+        self.unadjusted = 0  # keyframes made since the last bundle adjustment
         self.inertial = None  # visual-inertial: {"imu", "params", "times"}, and per keyframe velocity and bias
         self.kf_vel: dict[int, np.ndarray] = {}
         self.kf_bias: dict = {}
@@ -128,12 +129,19 @@ class _Tracker:
         self.obs[kf] = [(int(i), float(p[0]), float(r), float(p[1])) for i, p, r, o in zip(ids, pts, u_r, ok) if o]
         self.pts, self.ids = pts[keep], ids[keep]
         self.kf_pts = {int(i): p.copy() for i, p in zip(self.ids, self.pts)}
-        if kf > 0:
+        self.unadjusted += 1
+        if kf > 0 and self.unadjusted >= cfg.ba_every:
             self._window_ba()
         return int(ok.sum())
 
+    def finish(self):
+        """The window's last bundle adjustment, when keyframes were made since the one before (``ba_every``)."""
+        if len(self.kf_frame) > 1 and self.unadjusted:
+            self._window_ba()
+
     def _window_ba(self):
         cfg = self.config
+        self.unadjusted = 0
         # a restart shares no landmark with the keyframes before it: the window starts there
         kfs = list(range(max(self.segment_start, len(self.kf_frame) - cfg.window), len(self.kf_frame)))
         counts: dict[int, int] = {}
@@ -234,6 +242,7 @@ def estimate_trajectory(
                 run.step(k, left, right)
             _tick(progress)
     tr, cfg = run.tr, config
+    tr.finish()
     if not tr.kf_frame:
         detail = f"at most {run.max_stereo} corners with a stereo match in any frame (need {cfg.min_stereo_features})"
         raise NoTexture(

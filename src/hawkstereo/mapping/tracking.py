@@ -34,6 +34,7 @@ class OdometryConfig:
     keyframe_track_ratio: float = 0.6  # or: fewer than this share of its landmarks still tracked
     window: int = 6  # keyframes in the bundle adjustment
     ba_iterations: int = 5
+    ba_every: int = 1  # keyframes per windowed bundle adjustment (the keyframes between keep their PnP pose until it)
     pixel_sigma: float = 1.0
     still_px: float = 0.2  # median image motion below this: the camera is at rest
 
