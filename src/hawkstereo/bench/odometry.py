@@ -668,7 +668,8 @@ these sparse renders: not met as the issue measures it.
   noon loop 61.3 / 60.5 against 71.3 / 53.1, dusk turn 18.9 / 5.7 against 14.4 / 7.9: worse on 6 of 10, all
   within the targets. It does not reach 10 frames/s on the renders either; the default stays 1 (every keyframe),
   `ba_every=2` is there for a slow onboard computer that needs the frames more than the millimetres. A window of
-  4 keyframes instead of 6 lost more (noon turn vo 10.2 -> 48.7 mm).
+  4 keyframes instead of 6 lost more (noon turn vo 10.2 -> 48.7 mm), and so did a BA over only the 200 landmarks
+  seen most often in the window (about half; noon turn vo 918 mm, dusk turn vio 55.6 mm).
 - Keyframe images stay PNG in memory for guided loop matching: as arrays they saved 9 ms a keyframe to encode
   and 4 to decode, but a long recording keeps every keyframe's image and PNG holds them in 0.44-0.57 of the raw
   bytes on real views (Karlsruhe, EuRoC, OAK-D; 0.70 on the renders). The reach gate of the loop search now
