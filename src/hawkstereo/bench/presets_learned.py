@@ -452,9 +452,13 @@ def int8_summary(int8: list[Int8Row], tiles: list[TileRow]) -> dict:
 # report
 
 
+FOVEA_NAMES = {"sgbm-3way": "SGBM 3-way", "bm": "BM"}
+
+
 def markdown(p: dict) -> str:
     from hawkstereo.report import markdown_table
 
+    fovea = p.get("best_fovea_matcher", "sgbm-3way")  # runs before 2026-12-18 did not record it
     plan_cols = ["pair", "width", "height", "max_disparity", "candidate", "tiles", "bad3", "density"]
     q = p["int8_summary"]
     lines = [
@@ -470,7 +474,8 @@ def markdown(p: dict) -> str:
         "HITNet's 240x320 tiles at the pair's own resolution (`x1`), on a grid halved or quartered with the "
         "disparity scaled back up (`x1/2`, `x1/4`), the whole frame squeezed into one tile, and `best` (its "
         f"automatic plan: the finest grid where each further tile gives at least {p['min_step_px']} px of new "
-        "output, with the SGBM 3-way deep fovea on far tiles). real: the GT pairs of ../shared/data with their "
+        f"output, with the {FOVEA_NAMES.get(fovea, fovea)} deep fovea on far tiles). real: the GT "
+        "pairs of ../shared/data with their "
         "calibrated ranges; wide: GT pairs resized x2 or x4 with their GT x2 or x4 (exact), the range 2-4x "
         "(x4 is the geometry of a full-size Middlebury 2014 pair, ndisp 280). bad-3 on each pair's own grid, "
         "invalid counted as bad; tiles = network runs (the cost; the time of one is measured below); "
@@ -567,6 +572,8 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
     pairs = all_pairs(data)
     if smoke:
         pairs = [x for x in pairs if x[1].name == "Teddy-2003"]
+    from hawkstereo import presets
+
     real = [(p, c) for k, p, c in pairs if k == "real"]
     plan = []
     q = int8_model(out)
@@ -586,6 +593,7 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
         "load_average": [load[0], os.getloadavg()[0]],
         "repeats": repeats,
         "min_step_px": MIN_STEP,
+        "best_fovea_matcher": presets.PRESETS["best"]["fovea_matcher"],
         "unsure_confidence": GATE_CONFIDENCE,
         "plan_rows": [asdict(r) for r in plan],
         "plan_summary": plan_summary(plan),
