@@ -14,7 +14,10 @@ from test_map import plane_sequence
 def _sorted(result):
     from hawkstereo.mapping.fusion import voxel_keys
 
-    order = np.argsort(voxel_keys(result.xyz, 0.05))  # the hash map lists its voxels in no fixed order
+    # the hash map lists its voxels in no fixed order; a centroid rounded onto its voxel's upper face shares the
+    # next voxel's key, so the coordinates break ties
+    x, y, z = result.xyz.T
+    order = np.lexsort((z, y, x, voxel_keys(result.xyz, 0.05)))
     return result.xyz[order], result.n_frames[order], result.intensity[order]
 
 
