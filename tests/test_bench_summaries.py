@@ -375,7 +375,7 @@ def test_ranging_docs_tables_are_the_summary_of_the_committed_repeats():
         assert line in doc, line
     mixed, noon, dusk = (again["scenes"][s]["21"]["methods"] for s in ("mixed", "noon", "dusk"))
     # README: "at 21 m HEHDR+HESR reaches tau 2.6 % and STD 0.23 m in sun-and-shadow (raw 10.0 % / 0.67 m),
-    # 1.5 % / 0.45 m at noon and 2.6 % / 0.32 m at dusk (raw 10.4 % / 0.58 m)"; "best" and hawk 0.21-0.52x
+    # 1.5 % / 0.45 m at noon and 2.6 % / 0.32 m at dusk (raw 10.4 % / 0.58 m)"; "best" and hawk 0.13-0.43x
     got = [
         (m[n]["tau"], m[n]["std_m"])
         for m, n in ((mixed, "HEHDR+HESR"), (mixed, "Raw"), (noon, "HEHDR+HESR"), (dusk, "HEHDR+HESR"), (dusk, "Raw"))
@@ -388,8 +388,8 @@ def test_ranging_docs_tables_are_the_summary_of_the_committed_repeats():
         (10.4, 0.58),
     ]
     ratios = {name: [m[name]["std_m"] / m["Raw"]["std_m"] for m in (dusk, noon, mixed)] for name in ("best", "hawk")}
-    assert [round(min(v), 2) for v in ratios.values()] == [0.21, 0.21]
-    assert [round(max(v), 2) for v in ratios.values()] == [0.52, 0.52]
+    assert [round(min(v), 2) for v in ratios.values()] == [0.13, 0.13]
+    assert [round(max(v), 2) for v in ratios.values()] == [0.43, 0.43]
 
 
 # ---------------------------------------------------------------- SR

@@ -258,8 +258,8 @@ def test_presets_two_sigma_coverage_and_shipped_names():
     assert presets.coverage(table, {"sgbm": (np.array([0, 0, 1, 1]), e, e)}) == (50.0, 4)
     assert presets.shipped_presets(presets.candidates()) == {
         "fast": "none/sgbm-3way",
-        "hawk": "auto/sgbm-3way+bm/bicubic-fovea10",
-        "best": "none/hitnet-tiled-gate0.2+bm/bicubic-fovea10",
+        "hawk": "auto/sgbm-3way/bicubic-fovea10",
+        "best": "none/hitnet-tiled-gate0.2+sgbm-3way/bicubic-fovea10",
     }
 
 

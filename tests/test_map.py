@@ -182,8 +182,9 @@ def test_folder_sequence_maps_a_plane(tmp_path):
     plane_sequence(tmp_path / "seq")
     seq = open_sequence(tmp_path / "seq")
     assert seq.layout == "hawkstereo folder" and len(seq) == 4 and seq.truth_poses is not None
-    # 6 cm voxels: the plane at 4.0 m lies inside one layer of them; at 5 cm it lies on a voxel face, where the
-    # deep fovea's sub-pixel steps (BM: 1/32 px, 1.3 cm here) split it into two layers that fail the rule apart
+    # 6 cm voxels: the plane at 4.0 m lies inside one layer of them; at 5 cm it lies on a voxel face, where a deep
+    # fovea's sub-pixel steps (`--fovea-matcher bm`: 1/32 px, 1.3 cm here) split it into two layers that fail the
+    # two-frame rule apart
     result = build_map(seq, MapConfig(min_frames=2, voxel_m=0.06))
     assert result.pose_source == "gt" and not result.skipped
     z = result.xyz[:, 2]

@@ -15,27 +15,28 @@ PRESETS: dict[str, dict] = {
     # native SGBM 3-way: the quickest classic native candidate within 1 bad-3 point of the best of them
     # (hehdr/sgbm, 16.70); hehdr/sgbm-3way (16.96) is 4 ms slower per 640x400 frame
     "fast": {"enhance": "none", "upscale": "none", "matcher": "sgbm-3way", "fovea_px": None, "fovea_matcher": None},
-    # native SGBM 3-way + bicubic deep fovea on far tiles only, matched there by BM (far field 1.83 % against
-    # 2.18 % with SGBM 3-way, bad-3 +0.01; 0.77x the time on a pair with a quarter far field: docs/presets.md),
-    # with HEHDR where the views are lit differently (enhance "auto": chosen by leave-one-out, `hawkstereo bench
-    # adaptive`, docs/hehdr.md section 7; the presets benchmark chose hehdr always, which costs bad-3 on the
-    # pairs lit alike)
+    # native SGBM 3-way + bicubic deep fovea on far tiles only, with HEHDR where the views are lit differently
+    # (enhance "auto": chosen by leave-one-out, `hawkstereo bench adaptive`, docs/hehdr.md section 7; the
+    # presets benchmark chose hehdr always, which costs bad-3 on the pairs lit alike). The fovea stays SGBM
+    # 3-way's: BM there wins the presets' far-field error (1.83 against 2.18 %) but its window costs the map's
+    # trunks (precision 0.88-0.93 against 0.91-1.00, radius error 2.9-5.3 against 1.7-3.1 cm: docs/presets.md)
     "hawk": {
         "enhance": "auto",
         "upscale": "bicubic",
         "matcher": "sgbm-3way",
         "fovea_px": 10.0,
-        "fovea_matcher": "bm",
+        "fovea_matcher": None,
     },
     # HITNet on overlapping 240x320 tiles at the image's own resolution (needs the HITNet model), only on the
     # tiles where SGBM 3-way is unsure (gate: `bench.presets_learned.gate_choice`, leave-one-out, issue 19's
-    # +1 bad-3 margin), with the BM deep fovea on far tiles (docs/presets.md, docs/presets_learned.md)
+    # +1 bad-3 margin), with the SGBM 3-way deep fovea on far tiles (docs/presets.md, docs/presets_learned.md;
+    # BM's, which the presets rule chose, is not shipped for hawk's reason above)
     "best": {
         "enhance": "none",
         "upscale": "bicubic",
         "matcher": "hitnet-tiled",
         "fovea_px": 10.0,
-        "fovea_matcher": "bm",
+        "fovea_matcher": "sgbm-3way",
         "matcher_params": {"gate": 0.2},
     },
 }

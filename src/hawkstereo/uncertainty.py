@@ -6,7 +6,7 @@ Depth precision follows from disparity precision (method.md section 2): with ``D
 ``sigma_d`` per pixel comes from two things that can be measured on every frame:
 
 - **where the pixel's value came from** (its *source*): the native match of a classic matcher
-  (``sgbm-3way``), the deep fovea's x2 match (``bm@x2``, ``sgbm-3way@x2``), or a learned matcher (``hitnet``);
+  (``sgbm-3way``), the deep fovea's x2 match (``sgbm-3way@x2``, ``bm@x2``), or a learned matcher (``hitnet``);
 - **the local roughness** of the disparity map: the standard deviation of the valid disparities in
   the 5x5 window around the pixel (native px). Matches on smooth surfaces are precise; at
   depth edges, in occlusions and on wrong matches the map is rough.
