@@ -393,6 +393,19 @@ def _blocks(runs: list[tuple[int, int, int]], tile: int, h: int, w: int, margin:
     return blocks
 
 
+def _map_blocks(fn, items: list) -> list:
+    """``fn`` over the deep fovea's blocks, on as many threads as OpenCV may use: its matchers release the GIL,
+    and on crops this small their own threading gains little (40 against 28 ms for the 16 blocks of the OAK-D
+    `desk` pair on 2 cores); their output does not depend on the thread count."""
+    workers = min(cv2.getNumThreads(), len(items))
+    if workers <= 1:
+        return [fn(item) for item in items]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=workers, thread_name_prefix="hawkstereo-fovea") as pool:
+        return list(pool.map(fn, items))
+
+
 def _foveated_match(
     coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
 ):
@@ -427,19 +440,26 @@ def _foveated_match(
     eta = None
     fine_values = None
     placed = []  # native (y0, y1, x0, x1) of every tile run given deep values
+    crops = []  # (block, crop) of every block, its views super-resolved
     for block in _blocks(runs, tile, h, w, margin):
-        cy0, cy1, cx0, cx1 = _crop(block, tile, h, w, margin)
+        cy0, cy1, cx0, cx1 = crop = _crop(block, tile, h, w, margin)
         u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
         eta = eta_run if eta is None else eta
-        if fine_values is None:
-            fine_values = np.full((int(round(h * eta)), int(round(w * eta))), np.nan, np.float32)
-        crop_calib = calib.scaled(eta)
+        crops.append((block, crop, u_left, u_right))
+
+    def match_block(item):
+        u_left, u_right = item[2], item[3]
         try:
-            deep = np.asarray(
-                timed("match", deep_fn, u_left, u_right, calib=crop_calib, eta=eta, params=deep_params), np.float32
-            )
+            return np.asarray(deep_fn(u_left, u_right, calib=calib.scaled(eta), eta=eta, params=deep_params), np.float32)
         except HawkStereoError:
-            continue  # a run too small to match at the image border: the whole-frame values stay
+            return None  # a run too small to match at the image border: the whole-frame values stay
+
+    deep_maps = timed("match", _map_blocks, match_block, crops)
+    if crops:
+        fine_values = np.full((int(round(h * eta)), int(round(w * eta))), np.nan, np.float32)
+    for (block, (cy0, _, cx0, _), _, _), deep in zip(crops, deep_maps):
+        if deep is None:
+            continue
         k = int(round(eta))
         for r, c0, c1 in block:  # only the runs' own tiles take the deep values; the rest was context
             y0, y1, x0, x1 = r * tile, min(h, (r + 1) * tile), c0 * tile, min(w, c1 * tile)
