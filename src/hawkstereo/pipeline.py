@@ -440,17 +440,19 @@ def _foveated_match(
     eta = None
     fine_values = None
     placed = []  # native (y0, y1, x0, x1) of every tile run given deep values
-    crops = []  # (block, crop) of every block, its views super-resolved
+    crops = []  # (block, crop, left, right) of every block, its views super-resolved
     for block in _blocks(runs, tile, h, w, margin):
         cy0, cy1, cx0, cx1 = crop = _crop(block, tile, h, w, margin)
         u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
         eta = eta_run if eta is None else eta
         crops.append((block, crop, u_left, u_right))
 
+    crop_calib = calib.scaled(eta) if crops else calib
+
     def match_block(item):
         u_left, u_right = item[2], item[3]
         try:
-            return np.asarray(deep_fn(u_left, u_right, calib=calib.scaled(eta), eta=eta, params=deep_params), np.float32)
+            return np.asarray(deep_fn(u_left, u_right, calib=crop_calib, eta=eta, params=deep_params), np.float32)
         except HawkStereoError:
             return None  # a run too small to match at the image border: the whole-frame values stay
 
