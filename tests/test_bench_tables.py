@@ -430,3 +430,44 @@ def test_verify_summary_ranges_each_kind_and_counts_undecided():
     got_160 = (s160["real"], s160["real undecided"], s160["noise"], s160["noise undecided"])
     assert got_160 == ("0.010-0.010", 1, "none", 1)
     assert s160["threshold"] == 0.75 and s160["median_ms"] == 8.0
+
+
+# fovea-tiles
+
+
+def _tile_rows(far_by_case: dict, area_by_case: dict, bad3: float = 10.0):
+    from hawkstereo.bench.fovea_tiles import Row
+
+    pairs = ("Teddy-2003", "orchard_orderly_s0_000/noon", "orchard_orderly_s0_001/noon")
+    return [
+        Row(pair, case, bad3, far + (0.2 if "/" in pair else 0.0), area_by_case[case])
+        for pair in pairs
+        for case, far in far_by_case.items()
+    ]
+
+
+def test_fovea_tiles_rule_takes_the_least_deep_area_among_far_field_ties():
+    from hawkstereo.bench import fovea_tiles
+
+    far = {"0.02": 2.40, "0.1": 2.38, "0.5": 2.42, "1": 2.50, fovea_tiles.NO_FOVEA: 2.80}
+    area = {"0.02": 0.5, "0.1": 0.45, "0.5": 0.40, "1": 0.25, fovea_tiles.NO_FOVEA: 0.0}
+    rows = _tile_rows(far, area)
+    s = fovea_tiles.summary(rows)
+    assert s["0.1"]["far"]["real"] == pytest.approx(2.38) and s["0.1"]["far"]["synthetic"] == pytest.approx(2.58)
+    assert s["0.1"]["far"]["mean"] == pytest.approx(2.48)
+    # within 0.05 points of the lowest (0.1): 0.02 and 0.5; the least area of them; 1 is 0.12 behind
+    assert fovea_tiles.choose(rows) == "0.5"
+    assert set(fovea_tiles.folds(rows).values()) == {"0.5"}
+    # with 0.5 out of the tie, the least area of the rest (the no-fovea row is never a candidate)
+    assert fovea_tiles.choose(_tile_rows({**far, "0.5": 2.44}, area)) == "0.1"
+
+
+def test_fovea_tiles_rule_keeps_within_the_bad3_margin():
+    from hawkstereo.bench import fovea_tiles
+
+    rows = _tile_rows({"0.02": 2.40, "0.5": 2.41}, {"0.02": 0.5, "0.5": 0.4})
+    rows = [
+        r if r.case != "0.5" else fovea_tiles.Row(r.pair, r.case, 11.0, r.far_rel_err_common, r.fovea_area_fraction)
+        for r in rows
+    ]
+    assert fovea_tiles.choose(rows) == "0.02"  # 1 bad-3 point behind: out, however cheap

@@ -354,6 +354,7 @@ cli.add_command(
             "trunks": "hawkstereo.bench.trunks:bench_trunks_command",
             "batch": "hawkstereo.bench.batch:bench_batch_command",
             "cost": "hawkstereo.bench.cost:bench_cost_command",
+            "fovea-tiles": "hawkstereo.bench.fovea_tiles:bench_fovea_tiles_command",
             "depth-survey": "hawkstereo.bench.depth_survey:bench_depth_survey_command",
             "pipeline": "hawkstereo.bench.pipeline:bench_pipeline_command",
             "postprocess": "hawkstereo.bench.postprocess:bench_postprocess_command",

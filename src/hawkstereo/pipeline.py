@@ -331,9 +331,11 @@ FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the wh
 
 
 def far_tiles(
-    coarse: np.ndarray, fovea_px: float, tile: int = FOVEA_TILE, min_fraction: float = FOVEA_TILE_MIN_FRACTION
+    coarse: np.ndarray, fovea_px: float, tile: int = FOVEA_TILE, min_fraction: float | None = None
 ) -> np.ndarray:
-    """Boolean (rows, cols) of tiles where enough of the whole-frame disparities are in the far field."""
+    """Boolean (rows, cols) of tiles where enough of the whole-frame disparities are in the far field
+    (``min_fraction``, default `FOVEA_TILE_MIN_FRACTION`, read at the call: `bench fovea-tiles` varies it)."""
+    min_fraction = FOVEA_TILE_MIN_FRACTION if min_fraction is None else min_fraction
     h, w = coarse.shape
     far = (np.isfinite(coarse) & (coarse <= fovea_px + FOVEA_RAMP)).astype(np.float32)
     th, tw = -(-h // tile), -(-w // tile)
@@ -394,9 +396,10 @@ def _blocks(runs: list[tuple[int, int, int]], tile: int, h: int, w: int, margin:
 
 
 def _map_blocks(fn, items: list) -> list:
-    """``fn`` over the deep fovea's blocks, on as many threads as OpenCV may use: its matchers release the GIL,
-    and on crops this small their own threading gains little (40 against 28 ms for the 16 blocks of the OAK-D
-    `desk` pair on 2 cores); their output does not depend on the thread count."""
+    """``fn`` over the deep fovea's blocks, as many at a time as OpenCV has threads (its matchers release the GIL;
+    their output does not depend on the thread count). The 16 blocks of the OAK-D `desk` pair on 2 cores: 25-31
+    against 27 ms one at a time on idle cores, 28 against 40-50 ms with a render on one of them (OpenCV's own
+    threads wait on a busy core; two blocks in flight keep both cores working)."""
     workers = min(cv2.getNumThreads(), len(items))
     if workers <= 1:
         return [fn(item) for item in items]

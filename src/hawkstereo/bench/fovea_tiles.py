@@ -1,0 +1,256 @@
+"""Which tiles the deep fovea matches: `pipeline.FOVEA_TILE_MIN_FRACTION` by measurement (issue 19, hawk's cost).
+
+``hawkstereo bench fovea-tiles --synthetic DIR``: the shipped `hawk` with the tile rule's least share of far
+pixels (whole-frame disparity within the fovea) at each of `FRACTIONS`, and `hawk` without its deep fovea, on
+the pairs `bench presets` chooses on (every GT pair of ../shared/data and the rendered orchard pairs, the two
+sets weighed alike): bad-3 (invalid = bad), the far field's median relative depth error on the pixels every row
+of the pair gave a depth to (`metrics.far_field_common`, pairs with a real calibration), the deep fovea's share
+of the frame. Time: the OAK-D `desk` pair (640x480, a quarter of it far) and Motorcycle at 640x400 (the presets'
+timing frame), every fraction and SGBM 3-way's compute once per round, medians.
+
+The rule, fixed before the run: the presets' hawk rule (`bench.presets.RULES`: within the bad-3 margin of the
+best, then the lowest far-field error, ties within `hawk_far_tie` points going to the cheaper) with the cost
+taken as the mean deep area over the pairs (what the fovea's time is proportional to, and not the machine's
+noise: on Motorcycle the far tiles are 14 % of the frame and the timed gaps are within it). It is applied on
+all pairs and with each group held out (a real pair, or one rendered pose in all its lightings).
+"""
+
+from __future__ import annotations
+
+import statistics
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from hawkstereo.bench import data_option, docs_option, out_option
+
+FRACTIONS = (0.02, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+NO_FOVEA = "no deep fovea"
+
+
+@dataclass(frozen=True)
+class Row:
+    pair: str
+    case: str  # a fraction as text, or NO_FOVEA
+    bad3: float
+    far_rel_err_common: float
+    fovea_area_fraction: float
+
+
+def case_name(fraction: float) -> str:
+    return f"{fraction:g}"
+
+
+def _hawk(fraction: float | None):
+    """Run `hawk` (check off) with the tile rule at ``fraction``; None: without the deep fovea."""
+    from hawkstereo import pipeline
+    from hawkstereo.settings import PipelineSettings
+
+    no_fovea = {"upscale": "none"} if fraction is None else {}
+    settings = PipelineSettings(preset="hawk", check_rectification=False, **no_fovea)
+
+    def run(left, right, calib):
+        shipped = pipeline.FOVEA_TILE_MIN_FRACTION
+        pipeline.FOVEA_TILE_MIN_FRACTION = shipped if fraction is None else fraction
+        try:
+            return pipeline.run_pipeline(left, right, calib, settings)
+        finally:
+            pipeline.FOVEA_TILE_MIN_FRACTION = shipped
+
+    return run
+
+
+def cases() -> dict:
+    return {**{case_name(f): _hawk(f) for f in FRACTIONS}, NO_FOVEA: _hawk(None)}
+
+
+def run_pairs(pairs, log=print) -> list[Row]:
+    from hawkstereo.evaluation import matching_calibration
+    from hawkstereo.metrics import disparity_metrics, far_field_common
+
+    rows = []
+    runs = cases()
+    for pair in pairs:
+        calib, real = matching_calibration(pair)
+        results = {name: run(pair.left, pair.right, calib) for name, run in runs.items()}
+        disps = {name: r.disparity.values for name, r in results.items()}
+        fair = far_field_common(disps, pair.gt, calib, 10.0) if real else {}
+        for name, r in results.items():
+            far = fair.get(name, {}).get("far_rel_err_common", float("nan"))
+            area = r.config.get("fovea_area_fraction") or 0.0
+            rows.append(Row(pair.name, name, disparity_metrics(disps[name], pair.gt)["bad3"], far, float(area)))
+        log(f"{pair.name}: " + ", ".join(f"{r.case} {r.far_rel_err_common:.3f}" for r in rows[-len(runs) :]))
+    return rows
+
+
+def time_cases(frames: dict, repeats: int) -> dict:
+    """Median ms per frame of every case and of SGBM 3-way's compute, rounds interleaved."""
+    return {label: _time_frame(*frame, repeats) for label, frame in frames.items()}
+
+
+def _time_frame(left, right, calib, repeats: int) -> dict:
+    import time
+
+    import cv2
+
+    # the pipeline's own range: the calibration's, else width / 8, rounded up to 16
+    ndisp = 16 * int(np.ceil((calib.max_disparity or left.shape[1] / 8) / 16))
+    sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    timed = {"SGBM 3-way compute": lambda: sgbm.compute(left, right)}
+    timed.update({name: (lambda run=run: run(left, right, calib)) for name, run in cases().items()})
+    for fn in timed.values():
+        fn()  # warm-up
+    samples: dict[str, list[float]] = {name: [] for name in timed}
+    for _ in range(repeats):
+        for name, fn in timed.items():
+            start = time.perf_counter()
+            fn()
+            samples[name].append(1000.0 * (time.perf_counter() - start))
+    return {name: statistics.median(v) for name, v in samples.items()}
+
+
+# summary
+
+
+def _two_set_mean(rows: list[Row], case: str, field: str) -> dict:
+    from hawkstereo.bench.presets import set_of
+
+    sets: dict[str, list[float]] = {}
+    for r in rows:
+        value = getattr(r, field)
+        if r.case == case and np.isfinite(value):
+            sets.setdefault(set_of(r.pair), []).append(value)
+    means = {k: statistics.mean(v) for k, v in sorted(sets.items())}
+    return {"mean": statistics.mean(means.values()) if means else float("nan"), **means}
+
+
+def summary(rows: list[Row]) -> dict:
+    names = [case_name(f) for f in FRACTIONS] + [NO_FOVEA]
+    return {
+        name: {
+            "bad3": _two_set_mean(rows, name, "bad3"),
+            "far": _two_set_mean(rows, name, "far_rel_err_common"),
+            "area": statistics.mean(r.fovea_area_fraction for r in rows if r.case == name),
+        }
+        for name in names
+        if any(r.case == name for r in rows)
+    }
+
+
+def choose(rows: list[Row]) -> str:
+    """The rule (module docstring) over the fractions."""
+    from hawkstereo.bench.presets import RULES
+
+    s = {k: v for k, v in summary(rows).items() if k != NO_FOVEA}
+    best_bad3 = min(v["bad3"]["mean"] for v in s.values())
+    ok = [k for k, v in s.items() if v["bad3"]["mean"] <= best_bad3 + RULES.hawk_bad3_margin]
+    low = min(s[k]["far"]["mean"] for k in ok)
+    ties = [k for k in ok if s[k]["far"]["mean"] <= low + RULES.hawk_far_tie]
+    return min(ties, key=lambda k: s[k]["area"])
+
+
+def folds(rows: list[Row]) -> dict[str, str]:
+    from hawkstereo.bench.presets import group_of
+
+    groups = dict.fromkeys(group_of(r.pair) for r in rows)
+    return {g: choose([r for r in rows if group_of(r.pair) != g]) for g in groups}
+
+
+# report
+
+
+def markdown(payload: dict) -> str:
+    from hawkstereo.pipeline import FOVEA_TILE_MIN_FRACTION
+
+    s, times = payload["summary"], payload["times"]
+    lines = [
+        "# Which tiles the deep fovea matches",
+        "",
+        f"Generated by `hawkstereo bench fovea-tiles --synthetic DIR`; {payload['machine']}, {payload['measured']}."
+        " `hawk` with the least share of far pixels a 32 px tile needs to be super-resolved and matched at x2"
+        " (`pipeline.FOVEA_TILE_MIN_FRACTION`), on the pairs `bench presets` chooses on"
+        f" ({payload['pairs']} pairs; the real GT pairs and the rendered orchards weigh alike), and the times"
+        " of every case in the same rounds as SGBM 3-way's compute (median of"
+        f" {payload['repeats']}). The rule: src/hawkstereo/bench/fovea_tiles.py.",
+        "",
+        "| least far share | bad-3 % | far-field error % (real / orchards) | deep area of the frame | "
+        + " | ".join(f"{label} ms (x SGBM 3-way)" for label in times)
+        + " |",
+        "|---|---|---|---|" + "---|" * len(times),
+    ]
+    for name, v in s.items():
+        far = v["far"]
+        timing = " | ".join(f"{t[name]:.1f} ({t[name] / t['SGBM 3-way compute']:.2f}x)" for t in times.values())
+        lines.append(
+            f"| {name} | {v['bad3']['mean']:.3f} | {far['mean']:.3f} ({far.get('real', float('nan')):.3f} / "
+            f"{far.get('synthetic', float('nan')):.3f}) | {v['area']:.3f} | {timing} |"
+        )
+    held = payload["folds"]
+    same = sum(1 for c in held.values() if c == payload["chosen"])
+    lines += [
+        "",
+        f"Chosen on all pairs: **{payload['chosen']}**; folds that choose the same: {same}/{len(held)} "
+        f"({', '.join(f'{g}: {c}' for g, c in held.items() if c != payload['chosen']) or 'all alike'}). "
+        f"Shipped: {FOVEA_TILE_MIN_FRACTION:g}.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def run_benchmark(data: Path, synthetic: Path | None, repeats: int, log=print) -> dict:
+    from hawkstereo.bench.presets import load_pairs
+    from hawkstereo.calib_formats import load_calibration
+    from hawkstereo.datasets import motorcycle_640x400
+    from hawkstereo.imageio import read_grey
+    from hawkstereo.report import environment
+
+    pairs = load_pairs(data, synthetic, smoke=False)
+    rows = run_pairs(pairs, log)
+    oakd = Path(data) / "oakd_stereodemo"
+    frames = {
+        "OAK-D desk": (
+            read_grey(oakd / "desk_left.png"),
+            read_grey(oakd / "desk_right.png"),
+            load_calibration(oakd / "stereodemo_calibration.json"),
+        ),
+        "Motorcycle 640x400": motorcycle_640x400(),
+    }
+    env = environment()
+    return {
+        "rows": [asdict(r) for r in rows],
+        "summary": summary(rows),
+        "chosen": choose(rows),
+        "folds": folds(rows),
+        "times": time_cases(frames, repeats),
+        "pairs": len(pairs),
+        "repeats": repeats,
+        "machine": f"{env['machine']}, {env['cpu_count']} cores (shared)",
+        "measured": env["date_utc"],
+    }
+
+
+@click.command("fovea-tiles")
+@data_option("shared data folder (its GT pairs and the OAK-D pairs)")
+@click.option(
+    "--synthetic",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="folder of `hawkstereo synth orchard` renders (as bench presets --synthetic)",
+)
+@click.option("--repeats", type=int, default=7, show_default=True, help="timing rounds (median)")
+@out_option("bench_fovea_tiles")
+@docs_option("docs", help="also write fovea_tiles.md and bench_fovea_tiles.json here")
+def bench_fovea_tiles_command(data, synthetic, repeats, out, docs):
+    """The deep fovea's tile rule: accuracy and time against the least share of far pixels (docs/fovea_tiles.md)."""
+    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.report import write_results
+
+    payload = run_benchmark(data, synthetic, repeats, log=lambda m: click.echo(m, err=True))
+    page = markdown(payload)
+    json_path, _ = write_results(out, "bench_fovea_tiles", payload, page)
+    docs.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(docs / "bench_fovea_tiles.json", json_path.read_text())
+    atomic_write_text(docs / "fovea_tiles.md", page)
+    click.echo(page)
