@@ -17,6 +17,16 @@ def data_option(what: str, dest: str = "data"):
     )
 
 
+def synthetic_option():
+    """``--synthetic``: a folder of `hawkstereo synth orchard` renders, the second set of pairs (none by default)."""
+    return click.option(
+        "--synthetic",
+        type=click.Path(path_type=Path),
+        default=None,
+        help="folder of `hawkstereo synth orchard` renders (as bench presets --synthetic)",
+    )
+
+
 def out_option(name: str, help: str | None = None, dest: str = "out"):
     """``--out``: the benchmark's output folder, ``out/NAME`` by default (not committed)."""
     return click.option(
@@ -43,6 +53,18 @@ def write_page(out_dir: Path, stem: str, payload: dict, markdown: str) -> None:
 
     write_results(out_dir, stem, payload, markdown)
     click.echo(f"wrote {out_dir}/{stem}.json and .md")
+
+
+def publish(out_dir: Path, docs: Path, stem: str, page: str, payload: dict, markdown: str) -> None:
+    """``stem.json`` and ``stem.md`` under ``out_dir`` (`report.write_results`), and the committed copies:
+    ``docs/stem.json`` and ``docs/page``."""
+    from hawkstereo.imageio import atomic_write_text
+    from hawkstereo.report import write_results
+
+    json_path, _ = write_results(out_dir, stem, payload, markdown)
+    docs.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(docs / f"{stem}.json", json_path.read_text())
+    atomic_write_text(docs / page, markdown)
 
 
 def table_page(title: str, intro: str, rows: list[dict], columns: dict[str, str]) -> str:

@@ -21,7 +21,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, docs_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option, publish, synthetic_option
 
 CHANGES = ("none", "exposure0.4", "exposure2.5", "gamma0.5", "gamma2.0", "vignette", "gradient", "shadows")
 MATCHER = "sgbm-3way"
@@ -215,26 +215,16 @@ _SET_KEYS = (
 @click.command("adaptive")
 @out_option("bench_adaptive")
 @data_option("folder holding the GT pairs")
-@click.option(
-    "--synthetic",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="folder of `hawkstereo synth orchard` renders (as bench presets --synthetic)",
-)
+@synthetic_option()
 @docs_option("docs", "also write bench_adaptive.json and adaptive.md here")
 def bench_adaptive_command(out, data, synthetic, docs):
     """Choose and score the lit-alike threshold of `--enhance auto` by leave-one-out (docs/hehdr.md)."""
     from hawkstereo.enhance.adaptive import MISMATCH_THRESHOLD
-    from hawkstereo.imageio import atomic_write_text
-    from hawkstereo.report import write_results
 
     rows = run_cases(data, synthetic, log=lambda m: click.echo(m, err=True))
     payload = {"rows": [asdict(r) for r in rows], "summary": summarise(rows, MISMATCH_THRESHOLD)}
     payload["recordings"] = [{**r, "enhanced": r["mismatch"] > MISMATCH_THRESHOLD} for r in recording_mismatches(data)]
     payload["synthetic"] = str(synthetic) if synthetic else None
     markdown = report_markdown(payload)
-    json_path, md_path = write_results(out, "adaptive", payload, markdown)
-    docs.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(docs / "bench_adaptive.json", json_path.read_text())
-    atomic_write_text(docs / "adaptive.md", markdown)
+    publish(out, docs, "bench_adaptive", "adaptive.md", payload, markdown)
     click.echo(markdown)

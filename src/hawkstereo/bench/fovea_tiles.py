@@ -13,6 +13,12 @@ best, then the lowest far-field error, ties within `hawk_far_tie` points going t
 taken as the mean deep area over the pairs (what the fovea's time is proportional to, and not the machine's
 noise: on Motorcycle the far tiles are 14 % of the frame and the timed gaps are within it). It is applied on
 all pairs and with each group held out (a real pair, or one rendered pose in all its lightings).
+
+A pair's scores have no thin structures in them (the BM deep fovea won them and lost the map's trunks,
+docs/presets.md), so ``--maps CACHE`` also maps `bench map`'s 1 m passes found rendered under
+CACHE/map_sequences (truth poses, `build_map`'s defaults) at the shipped fraction and at every fraction the
+rule found tied on the pairs, and scores each map's trunks (issue 18's population and targets) and its
+distance to the true surface.
 """
 
 from __future__ import annotations
@@ -24,7 +30,8 @@ from pathlib import Path
 import click
 import numpy as np
 
-from hawkstereo.bench import data_option, docs_option, out_option
+from hawkstereo.bench import data_option, docs_option, out_option, publish, synthetic_option
+from hawkstereo.bench.trunks import TARGET_COLUMNS
 
 FRACTIONS = (0.02, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 NO_FOVEA = "no deep fovea"
@@ -111,6 +118,54 @@ def _time_frame(left, right, calib, repeats: int) -> dict:
     return {name: statistics.median(v) for name, v in samples.items()}
 
 
+def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
+    """`bench map`'s 1 m passes rendered under ``cache``, mapped at each fraction: trunks and surface."""
+    from hawkstereo import pipeline
+    from hawkstereo.bench.map import SYNTHETIC
+    from hawkstereo.mapping.build import MapConfig, build_map
+    from hawkstereo.mapping.evaluate import surface_distance, truth_cloud
+    from hawkstereo.mapping.occupancy import LocalGround
+    from hawkstereo.mapping.report import _truth_trunks
+    from hawkstereo.mapping.trunks import detect_trunks, score_trunks
+    from hawkstereo.sequences import open_sequence
+
+    rows = []
+    shipped = pipeline.FOVEA_TILE_MIN_FRACTION
+    for case in (c for c in SYNTHETIC if c.height_m == 1.0):
+        path = Path(cache) / "map_sequences" / case.name
+        if not (path / "sequence.json").is_file():
+            log(f"{case.name}: not rendered under {cache}, left out")
+            continue
+        seq = open_sequence(path)
+        truth = None
+        for fraction in fractions:
+            pipeline.FOVEA_TILE_MIN_FRACTION = fraction
+            try:
+                built = build_map(seq, MapConfig(poses="gt", mesh=False))
+            finally:
+                pipeline.FOVEA_TILE_MIN_FRACTION = shipped
+            if truth is None:
+                truth = truth_cloud(seq, max_depth_m=built.frames[0]["max_range_m"])
+                records, _, visible = _truth_trunks(seq, truth)
+            views = built.poses[[f["frame"] for f in built.frames], :3, 3]
+            ground = LocalGround(built.xyz)
+            found = detect_trunks(built.xyz, viewpoints=views, local_ground=ground, frames=built.n_frames)
+            origin = (float(views[0, 0]), float(views[0, 1]))
+            score = score_trunks(found, records, origin_xy=origin, visible=visible, path_xy=views[:, :2])
+            surface = surface_distance(built.xyz, truth)
+            row = {
+                "sequence": case.name,
+                "case": case_name(fraction),
+                **score["targets"],
+                "surface_median_m": surface["median_m"],
+                "surface_p90_m": surface["p90_m"],
+                "points": int(len(built.xyz)),
+            }
+            log(str(row))
+            rows.append(row)
+    return rows
+
+
 # summary
 
 
@@ -139,16 +194,21 @@ def summary(rows: list[Row]) -> dict:
     }
 
 
-def choose(rows: list[Row]) -> str:
-    """The rule (module docstring) over the fractions."""
+def ties(rows: list[Row]) -> list[str]:
+    """The fractions the rule cannot tell apart by accuracy (module docstring), in `FRACTIONS` order."""
     from hawkstereo.bench.presets import RULES
 
     s = {k: v for k, v in summary(rows).items() if k != NO_FOVEA}
     best_bad3 = min(v["bad3"]["mean"] for v in s.values())
     ok = [k for k, v in s.items() if v["bad3"]["mean"] <= best_bad3 + RULES.hawk_bad3_margin]
     low = min(s[k]["far"]["mean"] for k in ok)
-    ties = [k for k in ok if s[k]["far"]["mean"] <= low + RULES.hawk_far_tie]
-    return min(ties, key=lambda k: s[k]["area"])
+    return [k for k in ok if s[k]["far"]["mean"] <= low + RULES.hawk_far_tie]
+
+
+def choose(rows: list[Row]) -> str:
+    """The rule (module docstring): of the `ties`, the least deep area."""
+    s = summary(rows)
+    return min(ties(rows), key=lambda k: s[k]["area"])
 
 
 def folds(rows: list[Row]) -> dict[str, str]:
@@ -159,6 +219,15 @@ def folds(rows: list[Row]) -> dict[str, str]:
 
 
 # report
+
+MAP_COLUMNS = {
+    "sequence": "sequence",
+    "case": "least far share",
+    **TARGET_COLUMNS,
+    "surface_median_m": "to the true surface, median m",
+    "surface_p90_m": "p90 m",
+    "points": "points",
+}
 
 
 def markdown(payload: dict) -> str:
@@ -196,10 +265,19 @@ def markdown(payload: dict) -> str:
         f"Shipped: {FOVEA_TILE_MIN_FRACTION:g}.",
         "",
     ]
+    if payload.get("maps"):
+        from hawkstereo.report import markdown_table
+
+        lines += [
+            "## The maps' trunks and surfaces (`--maps`: bench map's 1 m passes, truth poses)",
+            "",
+            markdown_table(payload["maps"], list(MAP_COLUMNS), list(MAP_COLUMNS.values()), digits=3),
+        ]
     return "\n".join(lines)
 
 
-def run_benchmark(data: Path, synthetic: Path | None, repeats: int, log=print) -> dict:
+def run_benchmark(data: Path, synthetic: Path | None, repeats: int, maps: Path | None = None, log=print) -> dict:
+    from hawkstereo import pipeline
     from hawkstereo.bench.presets import load_pairs
     from hawkstereo.calib_formats import load_calibration
     from hawkstereo.datasets import motorcycle_640x400
@@ -218,39 +296,37 @@ def run_benchmark(data: Path, synthetic: Path | None, repeats: int, log=print) -
         "Motorcycle 640x400": motorcycle_640x400(),
     }
     env = environment()
+    chosen = choose(rows)
+    fractions = sorted({pipeline.FOVEA_TILE_MIN_FRACTION, *(float(k) for k in ties(rows))})
     return {
         "rows": [asdict(r) for r in rows],
         "summary": summary(rows),
-        "chosen": choose(rows),
+        "chosen": chosen,
         "folds": folds(rows),
         "times": time_cases(frames, repeats),
         "pairs": len(pairs),
         "repeats": repeats,
         "machine": f"{env['machine']}, {env['cpu_count']} cores (shared)",
         "measured": env["date_utc"],
+        "maps": run_maps(maps, fractions, log) if maps is not None else [],
     }
 
 
 @click.command("fovea-tiles")
 @data_option("shared data folder (its GT pairs and the OAK-D pairs)")
-@click.option(
-    "--synthetic",
-    type=click.Path(path_type=Path),
-    default=None,
-    help="folder of `hawkstereo synth orchard` renders (as bench presets --synthetic)",
-)
+@synthetic_option()
 @click.option("--repeats", type=int, default=7, show_default=True, help="timing rounds (median)")
+@click.option(
+    "--maps",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=None,
+    help="bench map's --cache: also map its rendered 1 m passes (the shipped fraction and the tied ones)",
+)
 @out_option("bench_fovea_tiles")
 @docs_option("docs", help="also write fovea_tiles.md and bench_fovea_tiles.json here")
-def bench_fovea_tiles_command(data, synthetic, repeats, out, docs):
+def bench_fovea_tiles_command(data, synthetic, repeats, maps, out, docs):
     """The deep fovea's tile rule: accuracy and time against the least share of far pixels (docs/fovea_tiles.md)."""
-    from hawkstereo.imageio import atomic_write_text
-    from hawkstereo.report import write_results
-
-    payload = run_benchmark(data, synthetic, repeats, log=lambda m: click.echo(m, err=True))
+    payload = run_benchmark(data, synthetic, repeats, maps, log=lambda m: click.echo(m, err=True))
     page = markdown(payload)
-    json_path, _ = write_results(out, "bench_fovea_tiles", payload, page)
-    docs.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(docs / "bench_fovea_tiles.json", json_path.read_text())
-    atomic_write_text(docs / "fovea_tiles.md", page)
+    publish(out, docs, "bench_fovea_tiles", "fovea_tiles.md", payload, page)
     click.echo(page)

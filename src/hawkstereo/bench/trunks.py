@@ -108,15 +108,19 @@ def run_trunks(cache: Path, log=print) -> dict:
     return {"rows": rows}
 
 
-COLUMNS = {
-    "sequence": "sequence",
-    "depth": "depth mapped",
+# `score_trunks`'s targets (issue 18's population), as every trunk table heads them
+TARGET_COLUMNS = {
     "visible": "trunks visible within 10 m",
     "matched": "matched",
     "recall": "recall (>= 0.6)",
     "precision": "precision (>= 0.9)",
     "position_error_median_m": "position error median m (<= 0.05)",
     "radius_error_median_m": "radius error median m (<= 0.02)",
+}
+COLUMNS = {
+    "sequence": "sequence",
+    "depth": "depth mapped",
+    **TARGET_COLUMNS,
     "trunk_error_median_m": "stereo depth error on trunk pixels, median m",
     "trunk_error_p90_m": "p90 m",
     "other_error_median_m": "on other pixels < 3 m, median m",
