@@ -471,3 +471,23 @@ def test_fovea_tiles_rule_keeps_within_the_bad3_margin():
         for r in rows
     ]
     assert fovea_tiles.choose(rows) == "0.02"  # 1 bad-3 point behind: out, however cheap
+
+
+def test_fovea_tiles_ships_the_cheapest_tie_whose_maps_keep_the_trunks():
+    from hawkstereo.bench import fovea_tiles
+
+    rows = _tile_rows({"0.02": 2.40, "0.2": 2.40, "0.5": 2.41}, {"0.02": 0.5, "0.2": 0.45, "0.5": 0.4})
+
+    def mapped(case, precision, radius, sequence="a"):
+        scores = {"recall": 0.75, "position_error_median_m": 0.07, "surface_median_m": 0.028}
+        return {"sequence": sequence, "case": case, "precision": precision, "radius_error_median_m": radius, **scores}
+
+    maps = [mapped("0.02", 0.95, 0.017), mapped("0.2", 0.955, 0.0175), mapped("0.5", 0.93, 0.021)]
+    assert fovea_tiles.choose(rows) == "0.5"  # the pairs alone
+    assert fovea_tiles.ship(rows, maps, "0.02") == "0.2"  # 0.5 loses 0.02 of precision and 4 mm of radius
+    assert fovea_tiles.ship(rows, [], "0.02") == "0.5"
+    maps.append(mapped("0.5", 0.97, 0.015, sequence="b"))  # a second pass evens it out: means 0.95, 18 mm
+    maps += [mapped("0.02", 0.95, 0.017, sequence="b"), mapped("0.2", 0.955, 0.0175, sequence="b")]
+    assert fovea_tiles.ship(rows, maps, "0.02") == "0.5"
+    no_trunks = [{**m, "radius_error_median_m": None} for m in maps if m["case"] == "0.5"]
+    assert fovea_tiles.ship(rows, [m for m in maps if m["case"] != "0.5"] + no_trunks, "0.02") == "0.2"

@@ -18,7 +18,9 @@ A pair's scores have no thin structures in them (the BM deep fovea won them and 
 docs/presets.md), so ``--maps CACHE`` also maps `bench map`'s 1 m passes found rendered under
 CACHE/map_sequences (truth poses, `build_map`'s defaults) at the shipped fraction and at every fraction the
 rule found tied on the pairs, and scores each map's trunks (issue 18's population and targets) and its
-distance to the true surface.
+distance to the true surface. The shipped fraction is then the least-area tie whose maps keep the shipped
+one's (means over the passes, `MAP_MARGINS`: precision and recall within 0.01, trunk position and radius and
+the median distance to the surface within 2, 2 and 1 mm): `ship`.
 """
 
 from __future__ import annotations
@@ -34,6 +36,14 @@ from hawkstereo.bench import data_option, docs_option, out_option, publish, synt
 from hawkstereo.bench.trunks import TARGET_COLUMNS
 
 FRACTIONS = (0.02, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
+# how far a map may fall behind the shipped fraction's, mean over the passes (sign: + = allowed worse by)
+MAP_MARGINS = {
+    "precision": -0.01,
+    "recall": -0.01,
+    "position_error_median_m": 0.002,
+    "radius_error_median_m": 0.002,
+    "surface_median_m": 0.001,
+}
 NO_FOVEA = "no deep fovea"
 
 
@@ -211,6 +221,31 @@ def choose(rows: list[Row]) -> str:
     return min(ties(rows), key=lambda k: s[k]["area"])
 
 
+def map_means(maps: list[dict]) -> dict[str, dict]:
+    """Per fraction, the mean of each `MAP_MARGINS` score over the passes mapped."""
+    def mean(case, key):
+        values = [m[key] for m in maps if m["case"] == case and m[key] is not None]
+        return statistics.mean(values) if values else float("nan")  # nan keeps nothing (`keeps_the_map`)
+
+    return {c: {k: mean(c, k) for k in MAP_MARGINS} for c in dict.fromkeys(m["case"] for m in maps)}
+
+
+def keeps_the_map(candidate: dict, shipped: dict) -> bool:
+    """No `MAP_MARGINS` score worse than the shipped fraction's by more than its margin."""
+    return all(
+        candidate[k] >= shipped[k] + m if m < 0 else candidate[k] <= shipped[k] + m for k, m in MAP_MARGINS.items()
+    )
+
+
+def ship(rows: list[Row], maps: list[dict], shipped: str) -> str:
+    """The least-area tie whose maps keep the shipped fraction's (the rule's choice when no pass was mapped)."""
+    if not maps:
+        return choose(rows)
+    s, means = summary(rows), map_means(maps)
+    kept = [k for k in ties(rows) if k in means and keeps_the_map(means[k], means[shipped])]
+    return min(kept or [shipped], key=lambda k: s[k]["area"])
+
+
 def folds(rows: list[Row]) -> dict[str, str]:
     from hawkstereo.bench.presets import group_of
 
@@ -266,6 +301,16 @@ def markdown(payload: dict) -> str:
         "",
     ]
     if payload.get("maps"):
+        means = map_means(payload["maps"])
+        lines += [
+            f"With the maps (`--maps`, the table below): the least-area tie whose maps keep those of the fraction "
+            f"shipped at the run ({payload['shipped_at_run']}), within `MAP_MARGINS`: **{payload['ship']}**. "
+            "Means over the passes: "
+            + "; ".join(f"{c}: " + ", ".join(f"{k} {v:.3f}" for k, v in m.items()) for c, m in means.items())
+            + ".",
+            "",
+        ]
+    if payload.get("maps"):
         from hawkstereo.report import markdown_table
 
         lines += [
@@ -296,19 +341,22 @@ def run_benchmark(data: Path, synthetic: Path | None, repeats: int, maps: Path |
         "Motorcycle 640x400": motorcycle_640x400(),
     }
     env = environment()
-    chosen = choose(rows)
+    shipped = case_name(pipeline.FOVEA_TILE_MIN_FRACTION)
     fractions = sorted({pipeline.FOVEA_TILE_MIN_FRACTION, *(float(k) for k in ties(rows))})
+    mapped = run_maps(maps, fractions, log) if maps is not None else []
     return {
         "rows": [asdict(r) for r in rows],
         "summary": summary(rows),
-        "chosen": chosen,
+        "chosen": choose(rows),
         "folds": folds(rows),
         "times": time_cases(frames, repeats),
         "pairs": len(pairs),
         "repeats": repeats,
         "machine": f"{env['machine']}, {env['cpu_count']} cores (shared)",
         "measured": env["date_utc"],
-        "maps": run_maps(maps, fractions, log) if maps is not None else [],
+        "maps": mapped,
+        "shipped_at_run": shipped,
+        "ship": ship(rows, mapped, shipped),
     }
 
 
