@@ -491,3 +491,19 @@ def test_fovea_tiles_ships_the_cheapest_tie_whose_maps_keep_the_trunks():
     assert fovea_tiles.ship(rows, maps, "0.02") == "0.5"
     no_trunks = [{**m, "radius_error_median_m": None} for m in maps if m["case"] == "0.5"]
     assert fovea_tiles.ship(rows, [m for m in maps if m["case"] != "0.5"] + no_trunks, "0.02") == "0.2"
+
+
+def test_fovea_tiles_docs_are_the_committed_run_and_ship_its_choice():
+    import json
+    from pathlib import Path
+
+    from hawkstereo.bench import fovea_tiles
+    from hawkstereo.pipeline import FOVEA_TILE_MIN_FRACTION
+
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    payload = json.loads((docs / "bench_fovea_tiles.json").read_text())
+    assert fovea_tiles.markdown(payload) in (docs / "fovea_tiles.md").read_text()
+    rows = [fovea_tiles.Row(**r) for r in payload["rows"]]
+    assert fovea_tiles.choose(rows) == payload["chosen"]
+    assert fovea_tiles.ship(rows, payload["maps"], payload["shipped_at_run"]) == payload["ship"]
+    assert fovea_tiles.case_name(FOVEA_TILE_MIN_FRACTION) == payload["ship"]

@@ -111,9 +111,10 @@ def test_deep_fovea_keeps_near_field_and_gains_far_field(motorcycle):
 
     native_bad3, native_far, native = score()
     fovea_bad3, fovea_far, fovea = score(upscale="bicubic", fovea_px=10.0)
-    # Measured: bad-3 20.17 -> 20.17, far-field median depth error 0.73 % -> 0.48 %.
+    # Measured: bad-3 20.17 -> 20.17, far-field median depth error 0.73 % -> 0.61 % (0.48 % when a tile needed
+    # 2 % of far pixels, not half: Motorcycle's background is a strip that most of its tiles only touch)
     assert abs(fovea_bad3 - native_bad3) < 0.3
-    assert fovea_far < native_far - 0.15
+    assert fovea_far < native_far - 0.08
     near = native.disparity.values > 12
     np.testing.assert_array_equal(fovea.disparity.values[near], native.disparity.values[near])
     assert fovea.disparity_fine.eta == 2.0 and fovea.config["fovea_px"] == 10.0

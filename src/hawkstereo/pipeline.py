@@ -324,7 +324,11 @@ def _split_params(params: dict | None, learned_coarse: bool, same_matcher: bool)
 
 
 FOVEA_TILE = 32  # native px: the deep fovea super-resolves and matches only tiles holding far-field pixels
-FOVEA_TILE_MIN_FRACTION = 0.02  # of a tile's pixels in the far field for the tile to be matched deep
+# of a tile's pixels in the far field for the tile to be matched deep: `hawkstereo bench fovea-tiles`
+# (docs/fovea_tiles.md) chose half over 2 %: the same bad-3 and far-field error within the presets' tie
+# (2.416 against 2.392 %), the 1 m passes' maps and trunks kept, and 0.78x the deep area (hawk on the OAK-D
+# desk pair 2.25x SGBM 3-way against 4.04x)
+FOVEA_TILE_MIN_FRACTION = 0.5
 FOVEA_CONTEXT = 12  # native px of context above, below and right of a tile run (SR receptive field, block)
 FOVEA_RAMP = 2.0  # native px: the deep value's weight falls from 1 to 0 over fovea +- this
 FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the whole-frame value

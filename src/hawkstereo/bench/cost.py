@@ -200,6 +200,32 @@ def time_stages(left, right, calib, ndisp: int, repeats: int) -> dict[str, float
     return {label: statistics.median(v) for label, v in times.items()}
 
 
+def time_hawk_pairs(pairs: dict, calib, repeats: int) -> list[dict]:
+    """Per OAK-D pair: `hawk` (check off) against SGBM 3-way's compute, medians of ``repeats`` interleaved rounds,
+    and the deep fovea's share of the frame (its cost follows the far area, which `desk` alone does not show)."""
+    from hawkstereo.imageio import read_grey
+
+    return [_hawk_pair(name, read_grey(a), read_grey(b), calib, repeats) for name, (a, b) in pairs.items()]
+
+
+def _hawk_pair(name: str, left, right, calib, repeats: int) -> dict:
+    import cv2
+
+    from hawkstereo.pipeline import run_pipeline
+    from hawkstereo.settings import PipelineSettings
+
+    settings = PipelineSettings(preset="hawk", check_rectification=False)
+    ndisp = 16 * -(-int(left.shape[1] / 8) // 16)
+    sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    area = run_pipeline(left, right, calib, settings).config["fovea_area_fraction"]  # and the warm-up
+    hawk, base = [], []
+    for _ in range(repeats):
+        base.append(_median_s(lambda: sgbm.compute(left, right), 1))
+        hawk.append(_median_s(lambda: run_pipeline(left, right, calib, settings), 1))
+    ms, base_ms = 1000 * statistics.median(hawk), 1000 * statistics.median(base)
+    return {"pair": name, "fovea_area_fraction": float(area), "hawk_ms": ms, "sgbm3way_ms": base_ms}
+
+
 def check_verdicts(data: Path) -> list[dict]:
     """Per view: the quick look's verdict and whether it stands (a clear pass); the full check's verdict where
     the quick look stands (where it does not, `row_check` runs the full check: the same verdict by
@@ -350,6 +376,32 @@ def table(rows, columns: dict) -> str:
     return markdown_table([asdict(r) for r in rows], list(columns), list(columns.values()))
 
 
+HAWK_PAIR_COLUMNS = {
+    "pair": "OAK-D pair",
+    "fovea_area_fraction": "deep fovea's share of the frame",
+    "hawk_ms": "hawk ms",
+    "sgbm3way_ms": "SGBM 3-way compute ms",
+    "ratio": "x SGBM 3-way",
+}
+
+
+def _hawk_pairs_section(rows: list[dict] | None) -> list[str]:
+    if not rows:
+        return []
+    from hawkstereo.report import markdown_table
+
+    rows = [{**r, "ratio": r["hawk_ms"] / r["sgbm3way_ms"]} for r in rows]
+    ratios = sorted(r["ratio"] for r in rows)
+    return [
+        f"## `hawk` on each of the {len(rows)} OAK-D pairs (median of interleaved rounds)",
+        "",
+        f"Its cost follows the deep fovea's area (the tiles at least half far, docs/fovea_tiles.md): "
+        f"{statistics.median(ratios):.2f}x SGBM 3-way at the median pair, {ratios[0]:.2f}-{ratios[-1]:.2f}x.",
+        "",
+        markdown_table(rows, list(HAWK_PAIR_COLUMNS), list(HAWK_PAIR_COLUMNS.values()), digits=2),
+    ]
+
+
 def markdown(payload: dict) -> str:
     from hawkstereo.rectcheck import QUICK_WIDTH, TRACK_WIDTH
 
@@ -385,6 +437,7 @@ def markdown(payload: dict) -> str:
         f"(median of {payload['batch_repeats']} interleaved rounds)",
         "",
         table([BatchRow(**r) for r in payload["batch"]], BATCH_COLUMNS),
+        *_hawk_pairs_section(payload.get("hawk_pairs")),
         "## The rectification check's verdicts",
         "",
         f"{v['views']} views ({', '.join(f'{n} {k}' for k, n in v['by_kind'].items())}). The quick look "
@@ -423,6 +476,7 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> st
         )
         stages = stage_rows(time_stages(left, right, calib, ndisp, repeats))
         batches = batch_rows(time_batch(make_sequence(work / "seq", data), work, batch_repeats))
+        hawk_pairs = time_hawk_pairs(pairs, calib, repeats)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     verdicts = check_verdicts(data)
@@ -437,6 +491,7 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> st
         "processes": [asdict(r) for r in processes],
         "stages": [asdict(r) for r in stages],
         "batch": [asdict(r) for r in batches],
+        "hawk_pairs": hawk_pairs,
         "verdicts": verdict_summary(verdicts),
         "verdict_rows": verdicts,
     }

@@ -223,6 +223,7 @@ def choose(rows: list[Row]) -> str:
 
 def map_means(maps: list[dict]) -> dict[str, dict]:
     """Per fraction, the mean of each `MAP_MARGINS` score over the passes mapped."""
+
     def mean(case, key):
         values = [m[key] for m in maps if m["case"] == case and m[key] is not None]
         return statistics.mean(values) if values else float("nan")  # nan keeps nothing (`keeps_the_map`)
@@ -266,8 +267,6 @@ MAP_COLUMNS = {
 
 
 def markdown(payload: dict) -> str:
-    from hawkstereo.pipeline import FOVEA_TILE_MIN_FRACTION
-
     s, times = payload["summary"], payload["times"]
     lines = [
         "# Which tiles the deep fovea matches",
@@ -295,26 +294,25 @@ def markdown(payload: dict) -> str:
     same = sum(1 for c in held.values() if c == payload["chosen"])
     lines += [
         "",
-        f"Chosen on all pairs: **{payload['chosen']}**; folds that choose the same: {same}/{len(held)} "
+        f"Chosen on the pairs: **{payload['chosen']}**; folds that choose the same: {same}/{len(held)} "
         f"({', '.join(f'{g}: {c}' for g, c in held.items() if c != payload['chosen']) or 'all alike'}). "
-        f"Shipped: {FOVEA_TILE_MIN_FRACTION:g}.",
+        f"Shipped when the run was made: {payload['shipped_at_run']}.",
         "",
     ]
     if payload.get("maps"):
-        means = map_means(payload["maps"])
-        lines += [
-            f"With the maps (`--maps`, the table below): the least-area tie whose maps keep those of the fraction "
-            f"shipped at the run ({payload['shipped_at_run']}), within `MAP_MARGINS`: **{payload['ship']}**. "
-            "Means over the passes: "
-            + "; ".join(f"{c}: " + ", ".join(f"{k} {v:.3f}" for k, v in m.items()) for c, m in means.items())
-            + ".",
-            "",
-        ]
-    if payload.get("maps"):
         from hawkstereo.report import markdown_table
 
+        means = [{"case": c, **m} for c, m in map_means(payload["maps"]).items()]
+        columns = {"case": "least far share", **{k: MAP_COLUMNS[k] for k in MAP_MARGINS}}
         lines += [
             "## The maps' trunks and surfaces (`--maps`: bench map's 1 m passes, truth poses)",
+            "",
+            f"The least-area tie whose maps keep those of the fraction shipped at the run "
+            f"({payload['shipped_at_run']}) within `MAP_MARGINS`: **{payload['ship']}**. Means over the "
+            f"{len({m['sequence'] for m in payload['maps']})} passes:",
+            "",
+            markdown_table(means, list(columns), list(columns.values()), digits=3),
+            "Per pass:",
             "",
             markdown_table(payload["maps"], list(MAP_COLUMNS), list(MAP_COLUMNS.values()), digits=3),
         ]
