@@ -12,7 +12,7 @@ Rules (fixed before the run, `RULES`, docs/presets.md):
 - fast: the quickest candidate among the native classic ones (no upscaling, no learned model) whose mean
   bad-3 is within 1 point of the best of them;
 - hawk: no model file needed (classic matchers, bicubic or the shipped HESR); among candidates within
-  0.5 bad-3 points of the best such mean bad-3 and at most 5x native SGBM 3-way's time, the lowest mean
+  0.5 bad-3 points of the best such mean bad-3 and at most 3x native SGBM 3-way's time, the lowest mean
   far-field error at common coverage (ties within 0.05 points: the quicker);
 - best: any candidate; among those within 1 bad-3 point of the lowest mean bad-3 and at most 20x native
   SGBM 3-way's time (issue 19 item 3's target; none that quick: any within the margin), the lowest mean
