@@ -294,7 +294,7 @@ def _checked(left, right, calib, fine: Disparity, native: Disparity, verify: boo
         native = Disparity(np.where(keep, native.values, np.nan).astype(np.float32), native.eta)
         if fine.eta == 1.0:
             fine = native
-        else:
+        elif np.isfinite(fine.values).any():  # a deep fovea that matched no tile has nothing to mask
             fine_keep = cv2.resize(
                 keep.astype(np.uint8), (fine.shape[1], fine.shape[0]), interpolation=cv2.INTER_NEAREST
             ).astype(bool)
@@ -481,6 +481,8 @@ def _foveated_match(
         eta = 2.0
         fine_values = np.full((2 * h, 2 * w), np.nan, np.float32)
     fine = Disparity(fine_values, eta)
+    if not placed:  # no deep value to fuse: the whole-frame match as it is
+        return fine, Disparity(coarse, 1.0), np.zeros((h, w), np.int8), extra
     if abs(eta - round(eta)) < 1e-9:  # only the deep runs hold values: map them alone (the same block means)
         k = int(round(eta))
         deep_native = np.full((h, w), np.nan, np.float32)
