@@ -44,7 +44,9 @@ MAX_WIDTH = 640  # px: wider views are checked at this width (offsets scaled bac
 # First corners tracked by KLT on views `TRACK_WIDTH` wide: sub-pixel in both axes and a third to a half of the SIFT
 # look's time (two scratch runs), but KLT loses its tracks where an exposure change clips or crushes one view.
 TRACK_WIDTH = 320
-TRACK_FEATURES = 300
+# 200 corners, not 300: the same verdicts on bench cost's 242 views; 4.9 against 5.9 ms a check over the 12 OAK-D
+# pairs (interleaved, scratch), 3.5 against 4.7 ms on `desk` (150: no quicker)
+TRACK_FEATURES = 200
 TRACK_WINDOW = 11  # px at the quick look's scale; 3 pyramid levels reach disparities of about 80 px there
 TRACK_LEVELS = 3
 TRACK_FB_PX = 0.25  # forward-backward agreement, px at the quick look's scale

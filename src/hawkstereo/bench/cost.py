@@ -14,7 +14,9 @@
    unrectified vineyard pairs. Where the quick look is a clear pass it must be the full check's verdict too;
    everywhere else `row_check` runs the full check itself, so its verdict is that check's by construction;
 4. **batch**: `run_batch` in-process with `fast` (every output, and ``--outputs disparity``) against the
-   pipeline alone (read + `run_pipeline`) on the same frames, frames/s, interleaved.
+   pipeline alone (read + `run_pipeline`) on the same frames, frames/s, interleaved;
+5. **hawk pair by pair**: `hawk` against SGBM 3-way's compute over the pipeline's own range on every OAK-D pair
+   and, with ``--synthetic DIR``, every rendered orchard pair (its cost follows the deep fovea's far area).
 
 Timings on a shared machine drift: each ratio divides medians measured in the same run, and the 1-min load
 average is recorded. Writes ``bench_cost.json`` and ``cost.md`` under ``--out`` (committed: docs/).
@@ -34,7 +36,7 @@ from pathlib import Path
 
 import click
 
-from hawkstereo.bench import data_option, out_option
+from hawkstereo.bench import data_option, out_option, synthetic_option
 
 PAIR = "desk"  # the OAK-D pair of the whole-process and in-process rows
 PLAIN_SCRIPT = Path(__file__).resolve().parents[3] / "benchmarks" / "plain_sgbm.py"
@@ -200,22 +202,21 @@ def time_stages(left, right, calib, ndisp: int, repeats: int) -> dict[str, float
     return {label: statistics.median(v) for label, v in times.items()}
 
 
-def time_hawk_pairs(pairs: dict, calib, repeats: int) -> list[dict]:
-    """Per OAK-D pair: `hawk` (check off) against SGBM 3-way's compute, medians of ``repeats`` interleaved rounds,
-    and the deep fovea's share of the frame (its cost follows the far area, which `desk` alone does not show)."""
-    from hawkstereo.imageio import read_grey
+def time_hawk_pairs(frames: list[tuple], repeats: int) -> list[dict]:
+    """Per frame (set, name, left, right, calibration): `hawk` (check off) against SGBM 3-way's compute over the
+    pipeline's own range, medians of ``repeats`` interleaved rounds, and the deep fovea's share of the frame (its
+    cost follows the far area, which `desk` alone does not show)."""
+    return [_hawk_pair(*frame, repeats) for frame in frames]
 
-    return [_hawk_pair(name, read_grey(a), read_grey(b), calib, repeats) for name, (a, b) in pairs.items()]
 
-
-def _hawk_pair(name: str, left, right, calib, repeats: int) -> dict:
+def _hawk_pair(group: str, name: str, left, right, calib, repeats: int) -> dict:
     import cv2
 
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
 
     settings = PipelineSettings(preset="hawk", check_rectification=False)
-    ndisp = 16 * -(-int(left.shape[1] / 8) // 16)
+    ndisp = 16 * -(-int(calib.max_disparity or left.shape[1] / 8) // 16)  # the pipeline's range
     sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     area = run_pipeline(left, right, calib, settings).config["fovea_area_fraction"]  # and the warm-up
     hawk, base = [], []
@@ -223,7 +224,21 @@ def _hawk_pair(name: str, left, right, calib, repeats: int) -> dict:
         base.append(_median_s(lambda: sgbm.compute(left, right), 1))
         hawk.append(_median_s(lambda: run_pipeline(left, right, calib, settings), 1))
     ms, base_ms = 1000 * statistics.median(hawk), 1000 * statistics.median(base)
-    return {"pair": name, "fovea_area_fraction": float(area), "hawk_ms": ms, "sgbm3way_ms": base_ms}
+    return {"set": group, "pair": name, "fovea_area_fraction": float(area), "hawk_ms": ms, "sgbm3way_ms": base_ms}
+
+
+def hawk_frames(data: Path, synthetic: Path | None, calib) -> list[tuple]:
+    """The OAK-D pairs (their calibration) and, with ``synthetic``, the rendered orchard pairs at 400p."""
+    from hawkstereo.imageio import read_grey
+
+    frames = [("OAK-D", name, read_grey(a), read_grey(b), calib) for name, a, b in oakd_pairs(data)]
+    if synthetic is not None and Path(synthetic).is_dir():
+        from hawkstereo.datasets import synthetic_orchard_pairs
+        from hawkstereo.evaluation import matching_calibration
+
+        for pair in synthetic_orchard_pairs(synthetic):
+            frames.append(("orchard", pair.name, pair.left, pair.right, matching_calibration(pair)[0]))
+    return frames
 
 
 def check_verdicts(data: Path) -> list[dict]:
@@ -377,7 +392,8 @@ def table(rows, columns: dict) -> str:
 
 
 HAWK_PAIR_COLUMNS = {
-    "pair": "OAK-D pair",
+    "set": "set",
+    "pair": "pair",
     "fovea_area_fraction": "deep fovea's share of the frame",
     "hawk_ms": "hawk ms",
     "sgbm3way_ms": "SGBM 3-way compute ms",
@@ -390,13 +406,19 @@ def _hawk_pairs_section(rows: list[dict] | None) -> list[str]:
         return []
     from hawkstereo.report import markdown_table
 
-    rows = [{**r, "ratio": r["hawk_ms"] / r["sgbm3way_ms"]} for r in rows]
-    ratios = sorted(r["ratio"] for r in rows)
+    rows = [{"set": "OAK-D", **r, "ratio": r["hawk_ms"] / r["sgbm3way_ms"]} for r in rows]
+    sets = {}
+    for r in rows:
+        sets.setdefault(r["set"], []).append(r["ratio"])
+    spread = "; ".join(
+        f"{k} ({len(v)} pairs): {statistics.median(v):.2f}x at the median, {min(v):.2f}-{max(v):.2f}x"
+        for k, v in sets.items()
+    )
     return [
-        f"## `hawk` on each of the {len(rows)} OAK-D pairs (median of interleaved rounds)",
+        "## `hawk` pair by pair (median of interleaved rounds)",
         "",
-        f"Its cost follows the deep fovea's area (the tiles at least half far, docs/fovea_tiles.md): "
-        f"{statistics.median(ratios):.2f}x SGBM 3-way at the median pair, {ratios[0]:.2f}-{ratios[-1]:.2f}x.",
+        "Its cost follows the deep fovea's area (the tiles at least half far, docs/fovea_tiles.md), against SGBM "
+        f"3-way over the pipeline's own range (the calibration's, else width / 8): {spread}.",
         "",
         markdown_table(rows, list(HAWK_PAIR_COLUMNS), list(HAWK_PAIR_COLUMNS.values()), digits=2),
     ]
@@ -456,7 +478,7 @@ def markdown(payload: dict) -> str:
     return "\n".join(lines)
 
 
-def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> str:
+def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path, synthetic: Path | None = None) -> str:
     from hawkstereo.calib_formats import load_calibration
     from hawkstereo.imageio import read_grey
     from hawkstereo.report import environment, write_results
@@ -476,7 +498,7 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> st
         )
         stages = stage_rows(time_stages(left, right, calib, ndisp, repeats))
         batches = batch_rows(time_batch(make_sequence(work / "seq", data), work, batch_repeats))
-        hawk_pairs = time_hawk_pairs(pairs, calib, repeats)
+        hawk_pairs = time_hawk_pairs(hawk_frames(data, synthetic, calib), repeats)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     verdicts = check_verdicts(data)
@@ -506,7 +528,8 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path) -> st
 @click.option("--repeats", type=int, default=5, show_default=True, help="interleaved runs per case (median)")
 @click.option("--batch-repeats", type=int, default=3, show_default=True, help="interleaved batch rounds")
 @out_option("bench_cost")
-def bench_cost_command(data, repeats, batch_repeats, out):
+@synthetic_option()
+def bench_cost_command(data, repeats, batch_repeats, out, synthetic):
     """The per-call cost: whole process against a plain OpenCV script, pipeline and check against SGBM 3-way,
     batch against the pipeline alone, and the rectification check's verdicts."""
-    click.echo(run_benchmark(data, repeats, batch_repeats, out))
+    click.echo(run_benchmark(data, repeats, batch_repeats, out, synthetic))
