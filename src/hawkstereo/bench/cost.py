@@ -24,6 +24,7 @@ average is recorded. Writes ``bench_cost.json`` and ``cost.md`` under ``--out`` 
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import statistics
@@ -216,7 +217,7 @@ def _hawk_pair(group: str, name: str, left, right, calib, repeats: int) -> dict:
     from hawkstereo.settings import PipelineSettings
 
     settings = PipelineSettings(preset="hawk", check_rectification=False)
-    ndisp = 16 * -(-int(calib.max_disparity or left.shape[1] / 8) // 16)  # the pipeline's range
+    ndisp = 16 * math.ceil((calib.max_disparity or left.shape[1] / 8) / 16)  # the pipeline's range
     sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
     area = run_pipeline(left, right, calib, settings).config["fovea_area_fraction"]  # and the warm-up
     hawk, base = [], []
