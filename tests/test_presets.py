@@ -301,3 +301,19 @@ def test_eval_reports_fair_far_field_and_presets(tmp_path, capsys):
     assert all(np.isfinite(r["far_rel_err_common"]) and r["far_rel_err_all"] >= r["far_rel_err_common"] for r in rows)
     assert rows[0]["far_common_coverage"] == rows[1]["far_common_coverage"]
     assert data.is_dir()
+
+
+def test_the_tile_rule_a_benchmark_varies_is_restored_and_orders_the_deep_area(motorcycle):
+    from hawkstereo import pipeline
+    from hawkstereo.bench.fovea_tiles import cases
+
+    runs = cases()
+    shipped = pipeline.FOVEA_TILE_MIN_FRACTION
+    area = {k: runs[k](motorcycle.left, motorcycle.right, motorcycle.calib).config["fovea_area_fraction"]
+            for k in ("0.02", "0.5", "1")}  # fmt: skip
+    assert pipeline.FOVEA_TILE_MIN_FRACTION == shipped
+    # a tile needing more of its pixels far is matched less often: the deep area only shrinks
+    assert area["0.02"] > area["0.5"] >= area["1"] > 0
+    assert (
+        "fovea_area_fraction" not in runs["no deep fovea"](motorcycle.left, motorcycle.right, motorcycle.calib).config
+    )

@@ -26,6 +26,7 @@ the median distance to the surface within 2, 2 and 1 mm): `ship`.
 from __future__ import annotations
 
 import statistics
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -60,21 +61,30 @@ def case_name(fraction: float) -> str:
     return f"{fraction:g}"
 
 
+@contextmanager
+def tile_fraction(fraction: float | None):
+    """`pipeline.FOVEA_TILE_MIN_FRACTION` set to ``fraction`` (None: left as shipped) while the block runs."""
+    from hawkstereo import pipeline
+
+    shipped = pipeline.FOVEA_TILE_MIN_FRACTION
+    pipeline.FOVEA_TILE_MIN_FRACTION = shipped if fraction is None else fraction
+    try:
+        yield
+    finally:
+        pipeline.FOVEA_TILE_MIN_FRACTION = shipped
+
+
 def _hawk(fraction: float | None):
     """Run `hawk` (check off) with the tile rule at ``fraction``; None: without the deep fovea."""
-    from hawkstereo import pipeline
+    from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
 
     no_fovea = {"upscale": "none"} if fraction is None else {}
     settings = PipelineSettings(preset="hawk", check_rectification=False, **no_fovea)
 
     def run(left, right, calib):
-        shipped = pipeline.FOVEA_TILE_MIN_FRACTION
-        pipeline.FOVEA_TILE_MIN_FRACTION = shipped if fraction is None else fraction
-        try:
-            return pipeline.run_pipeline(left, right, calib, settings)
-        finally:
-            pipeline.FOVEA_TILE_MIN_FRACTION = shipped
+        with tile_fraction(fraction):
+            return run_pipeline(left, right, calib, settings)
 
     return run
 
@@ -130,7 +140,6 @@ def _time_frame(left, right, calib, repeats: int) -> dict:
 
 def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
     """`bench map`'s 1 m passes rendered under ``cache``, mapped at each fraction: trunks and surface."""
-    from hawkstereo import pipeline
     from hawkstereo.bench.map import SYNTHETIC
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.evaluate import surface_distance, truth_cloud
@@ -140,7 +149,6 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
     from hawkstereo.sequences import open_sequence
 
     rows = []
-    shipped = pipeline.FOVEA_TILE_MIN_FRACTION
     for case in (c for c in SYNTHETIC if c.height_m == 1.0):
         path = Path(cache) / "map_sequences" / case.name
         if not (path / "sequence.json").is_file():
@@ -149,11 +157,8 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
         seq = open_sequence(path)
         truth = None
         for fraction in fractions:
-            pipeline.FOVEA_TILE_MIN_FRACTION = fraction
-            try:
+            with tile_fraction(fraction):
                 built = build_map(seq, MapConfig(poses="gt", mesh=False))
-            finally:
-                pipeline.FOVEA_TILE_MIN_FRACTION = shipped
             if truth is None:
                 truth = truth_cloud(seq, max_depth_m=built.frames[0]["max_range_m"])
                 records, _, visible = _truth_trunks(seq, truth)
