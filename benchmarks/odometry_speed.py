@@ -15,8 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-import cv2
-
+from hawkstereo.bench.cost import baseline_sgbm
 from hawkstereo.mapping.odometry import estimate_trajectory
 from hawkstereo.report import environment, markdown_table
 from hawkstereo.sequences import open_sequence
@@ -36,7 +35,7 @@ def main(sequence: Path, out: Path, rounds: int) -> None:
     for i in range(n):
         seq.read(i)
     left, right = seq.read(0)
-    sgbm = cv2.StereoSGBM_create(0, 80, 5, 200, 800, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = baseline_sgbm(left, seq.calib)  # the pipeline's defaults over its own range
     samples = {"vo": [], "vio": [], "sgbm": []}
     keyframes = None
     for _ in range(rounds):

@@ -24,7 +24,6 @@ average is recorded. Writes ``bench_cost.json`` and ``cost.md`` under ``--out`` 
 
 from __future__ import annotations
 
-import math
 import os
 import shutil
 import statistics
@@ -172,15 +171,21 @@ def time_processes(commands: dict[str, list[str]], repeats: int, pycache: Path) 
     return {label: statistics.median(v) for label, v in times.items()}
 
 
-def time_stages(left, right, calib, ndisp: int, repeats: int) -> dict[str, float]:
-    """Median seconds of each in-process case over ``repeats`` interleaved rounds."""
-    import cv2
+def baseline_sgbm(left, calib):
+    """OpenCV's SGBM 3-way object with the project's defaults over the pipeline's own range (the calibration's,
+    else width / 8): what every ratio here divides by (`stereo.classic.create_matcher`)."""
+    from hawkstereo.stereo.classic import create_matcher
 
+    return create_matcher("sgbm-3way", left, calib)[0]
+
+
+def time_stages(left, right, calib, repeats: int) -> dict[str, float]:
+    """Median seconds of each in-process case over ``repeats`` interleaved rounds."""
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.rectcheck import row_check
     from hawkstereo.settings import PipelineSettings
 
-    sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = baseline_sgbm(left, calib)
 
     def pipeline(preset, check):
         settings = PipelineSettings(preset=preset, check_rectification=check)
@@ -211,14 +216,11 @@ def time_hawk_pairs(frames: list[tuple], repeats: int) -> list[dict]:
 
 
 def _hawk_pair(group: str, name: str, left, right, calib, repeats: int) -> dict:
-    import cv2
-
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
 
     settings = PipelineSettings(preset="hawk", check_rectification=False)
-    ndisp = 16 * math.ceil((calib.max_disparity or left.shape[1] / 8) / 16)  # the pipeline's range
-    sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = baseline_sgbm(left, calib)
     area = run_pipeline(left, right, calib, settings).config["fovea_area_fraction"]  # and the warm-up
     hawk, base = [], []
     for _ in range(repeats):
@@ -491,13 +493,13 @@ def run_benchmark(data: Path, repeats: int, batch_repeats: int, out: Path, synth
     left_path, right_path = pairs[PAIR]
     left, right = read_grey(left_path), read_grey(right_path)
     calib = load_calibration(calib_path)
-    ndisp = 16 * -(-int(left.shape[1] / 8) // 16)  # the pipeline's default range without vmax: width / 8
+    ndisp = baseline_sgbm(left, calib).getNumDisparities()  # the plain script searches the same range
     work = Path(tempfile.mkdtemp(prefix="bench_cost_"))
     try:
         processes = process_rows(
             time_processes(process_commands(left_path, right_path, calib_path, work, ndisp), repeats, work / "pycache")
         )
-        stages = stage_rows(time_stages(left, right, calib, ndisp, repeats))
+        stages = stage_rows(time_stages(left, right, calib, repeats))
         batches = batch_rows(time_batch(make_sequence(work / "seq", data), work, batch_repeats))
         hawk_pairs = time_hawk_pairs(hawk_frames(data, synthetic, calib), repeats)
     finally:

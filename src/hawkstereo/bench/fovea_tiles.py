@@ -34,7 +34,7 @@ import click
 import numpy as np
 
 from hawkstereo.bench import data_option, docs_option, out_option, publish, synthetic_option
-from hawkstereo.bench.trunks import TARGET_COLUMNS
+from hawkstereo.bench.trunks import TARGET_COLUMNS, trunk_targets
 
 FRACTIONS = (0.02, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0)
 # how far a map may fall behind the shipped fraction's, mean over the passes (sign: + = allowed worse by)
@@ -120,11 +120,9 @@ def time_cases(frames: dict, repeats: int) -> dict:
 def _time_frame(left, right, calib, repeats: int) -> dict:
     import time
 
-    import cv2
+    from hawkstereo.bench.cost import baseline_sgbm
 
-    # the pipeline's own range: the calibration's, else width / 8, rounded up to 16
-    ndisp = 16 * int(np.ceil((calib.max_disparity or left.shape[1] / 8) / 16))
-    sgbm = cv2.StereoSGBM_create(0, ndisp, 5, 8 * 25, 32 * 25, 1, 63, 10, 100, 2, cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    sgbm = baseline_sgbm(left, calib)
     timed = {"SGBM 3-way compute": lambda: sgbm.compute(left, right)}
     timed.update({name: (lambda run=run: run(left, right, calib)) for name, run in cases().items()})
     for fn in timed.values():
@@ -143,9 +141,7 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
     from hawkstereo.bench.map import SYNTHETIC
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.evaluate import surface_distance, truth_cloud
-    from hawkstereo.mapping.occupancy import LocalGround
     from hawkstereo.mapping.report import _truth_trunks
-    from hawkstereo.mapping.trunks import detect_trunks, score_trunks
     from hawkstereo.sequences import open_sequence
 
     rows = []
@@ -163,15 +159,11 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
                 truth = truth_cloud(seq, max_depth_m=built.frames[0]["max_range_m"])
                 records, _, visible = _truth_trunks(seq, truth)
             views = built.poses[[f["frame"] for f in built.frames], :3, 3]
-            ground = LocalGround(built.xyz)
-            found = detect_trunks(built.xyz, viewpoints=views, local_ground=ground, frames=built.n_frames)
-            origin = (float(views[0, 0]), float(views[0, 1]))
-            score = score_trunks(found, records, origin_xy=origin, visible=visible, path_xy=views[:, :2])
             surface = surface_distance(built.xyz, truth)
             row = {
                 "sequence": case.name,
                 "case": case_name(fraction),
-                **score["targets"],
+                **trunk_targets(built.xyz, built.n_frames, views, records, visible),
                 "surface_median_m": surface["median_m"],
                 "surface_p90_m": surface["p90_m"],
                 "points": int(len(built.xyz)),

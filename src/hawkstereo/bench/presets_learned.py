@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from hawkstereo.errors import HawkStereoError
+from hawkstereo.presets import PRESETS
 
 SCALES = {"x1": 1.0, "x1/2": 0.5, "x1/4": 0.25}
 WIDE = (("Motorcycle-skimage", 2, None), ("Motorcycle-skimage", 4, (500, 1500)))  # (pair, factor, rows kept)
@@ -572,8 +573,6 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
     pairs = all_pairs(data)
     if smoke:
         pairs = [x for x in pairs if x[1].name == "Teddy-2003"]
-    from hawkstereo import presets
-
     real = [(p, c) for k, p, c in pairs if k == "real"]
     plan = []
     q = int8_model(out)
@@ -593,7 +592,7 @@ def run(data: Path, out: Path, docs: Path | None, repeats: int = 3, progress=Non
         "load_average": [load[0], os.getloadavg()[0]],
         "repeats": repeats,
         "min_step_px": MIN_STEP,
-        "best_fovea_matcher": presets.PRESETS["best"]["fovea_matcher"],
+        "best_fovea_matcher": PRESETS["best"]["fovea_matcher"],
         "unsure_confidence": GATE_CONFIDENCE,
         "plan_rows": [asdict(r) for r in plan],
         "plan_summary": plan_summary(plan),

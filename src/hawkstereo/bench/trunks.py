@@ -73,12 +73,21 @@ def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
     }
 
 
+def trunk_targets(xyz: np.ndarray, seen: np.ndarray, views: np.ndarray, records, visible) -> dict:
+    """The trunks detected in a map (points ``xyz``, frames that saw each, camera positions ``views``) scored on
+    issue 18's population: `score_trunks`'s targets."""
+    from hawkstereo.mapping.occupancy import LocalGround
+    from hawkstereo.mapping.trunks import detect_trunks, score_trunks
+
+    found = detect_trunks(xyz, viewpoints=views, local_ground=LocalGround(xyz), frames=seen)
+    origin = (float(views[0, 0]), float(views[0, 1]))
+    return score_trunks(found, records, origin_xy=origin, visible=visible, path_xy=views[:, :2])["targets"]
+
+
 def run_trunks(cache: Path, log=print) -> dict:
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.evaluate import truth_cloud
-    from hawkstereo.mapping.occupancy import LocalGround
     from hawkstereo.mapping.report import _truth_trunks
-    from hawkstereo.mapping.trunks import detect_trunks, score_trunks
     from hawkstereo.sequences import open_sequence
 
     rows = []
@@ -97,10 +106,7 @@ def run_trunks(cache: Path, log=print) -> dict:
             "stereo (default preset)": (stereo.xyz, stereo.n_frames),
         }
         for depth, (xyz, seen) in maps.items():
-            found = detect_trunks(xyz, viewpoints=views, local_ground=LocalGround(xyz), frames=seen)
-            origin = (float(views[0, 0]), float(views[0, 1]))
-            score = score_trunks(found, records, origin_xy=origin, visible=visible, path_xy=views[:, :2])
-            row = {"sequence": seq.name, "depth": depth, **{k: v for k, v in score["targets"].items()}}
+            row = {"sequence": seq.name, "depth": depth, **trunk_targets(xyz, seen, views, records, visible)}
             if depth.startswith("stereo"):
                 row.update(pixels)
             log(str(row))
