@@ -658,8 +658,8 @@ CPU-second (a MAV that barely moves). So the 10 frames/s target held where few f
 these sparse renders, on those cores (SGBM 3-way took 43 ms on the 640x480 OAK-D `desk` pair then, docs/cost.md of
 05:49). On 2026-12-18 the same code on this machine's cores, quicker that morning (SGBM 3-way 21 ms on `desk`),
 took 45-60 ms a frame on the 640x400 pass with 29 keyframes in 36 frames (17-22 frames/s, 58-76 CPU ms; `vio`
-51-63 ms, 16-20 frames/s; three scratch runs at 06:55 and two of `benchmarks/odometry_speed.py` at 08:09, 2.1-3.2x
-SGBM 3-way's time on the pass's first frame): the target is met on those cores.
+51-63 ms, 16-20 frames/s; three scratch runs at 06:55 and three of `benchmarks/odometry_speed.py` at 08:09-08:19,
+2.1-3.6x SGBM 3-way's time on the pass's first frame): the target is met on those cores.
 - GTSAM's optimize is single-threaded and holds the GIL (two BAs on two threads take as long as in turn), so the
   BA cannot overlap the next frame's tracking; 3 LM iterations instead of 5 converge the error as far (median
   181.3 against 181.2) but moved ATE by up to 2x on 3 of 5 vo paths (10 -> 18 mm on the noon turn) for -4 to
