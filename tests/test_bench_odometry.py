@@ -112,3 +112,34 @@ def test_true_loops_compare_each_measured_pose_with_the_truth():
     loops = [{"frame": 19, "match_frame": 0, "match_from_current": T.tolist()} for T in (exact, alias, near)]
     assert bench.true_loops(seq, loops) == 2
     assert bench.true_loops(SimpleNamespace(truth_poses=None), loops) is None
+
+
+def test_map_verdicts_hold_the_odometry_maps_to_the_truth_pose_map():
+    def m(seq, poses, median, trunks):
+        return {"sequence": seq, "poses": poses, "surface_median_m": median, "trunks_matched": trunks}
+
+    maps = [
+        m("a", "gt", 0.04, 10),
+        m("a", "vio", 0.06, 8),  # 1.5x, 80 %: on both edges
+        m("a", "vo", 0.061, 10),  # over 1.5x
+        m("a", "imu", 0.5, 0),  # not an odometry source: no verdict
+        m("b", "gt", 0.03, 0),  # no trunks matched with the truth: the trunks cannot fail
+        m("b", "vio", 0.03, 0),
+        m("c", "vio", 0.03, 5),  # no truth-pose map: no verdict
+    ]
+    lines = bench.map_verdicts({"maps": maps}).splitlines()
+    assert [line.split(": ", 1)[1] for line in lines] == [
+        "surface median 1.50x the truth-pose map's, trunks 8 of its 10: meets the target (1.5x, 80% of the trunks)",
+        "surface median 1.52x the truth-pose map's, trunks 10 of its 10: misses the target (1.5x, 80% of the trunks)",
+        "surface median 1.00x the truth-pose map's, trunks 0 of its 0: meets the target (1.5x, 80% of the trunks)",
+    ]
+    m7 = bench.map_verdicts({"maps": [m("a", "gt", 0.04, 10), m("a", "vio", 0.05, 7)]})
+    assert "misses" in m7  # 7 of 10 trunks
+
+
+def test_path_cases_are_named_for_their_size_and_the_ground_benches_keep_the_half_size_rows():
+    names = [c.name for c in bench.PATH_CASES]
+    assert len(set(names)) == len(names)
+    full = [c for c in bench.PATH_CASES if c.size_scale == 1.0]
+    assert full and all(c.name.endswith("_full") and c.path == "row" for c in full)
+    assert [c.name for c in bench.HALF_SIZE_ROWS] == [n.replace("_full", "_half") for n in (c.name for c in full)]

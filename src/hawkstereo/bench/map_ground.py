@@ -2,7 +2,7 @@
 height percentile (the estimator before it, kept here as the baseline), on the rendered row passes.
 
 ``hawkstereo bench ground`` (a command of its own: it takes the row passes from `bench.odometry`, which imports
-`bench.map`) maps each row pass of the odometry benchmark (`bench.odometry.PATH_CASES`,
+`bench.map`) maps each row pass of the odometry benchmark (`bench.odometry.HALF_SIZE_ROWS`,
 rendered once into CACHE/odometry_sequences, 320x200, 8 spp, 1 m above a flat ground at z = 0) with its truth
 poses and the default settings, then scores each ground estimator: its error under the true ground, the share
 of the map's ground points (within 5 cm of z = 0) that it puts in the obstacle band (0.2 m or more above it),
@@ -60,14 +60,14 @@ def score_estimator(name: str, fn, seq, result, truth_xyz, truth_grid, band_m: f
 
 
 def run_ground(cache: Path, log=print) -> dict:
-    from hawkstereo.bench.odometry import PATH_CASES, ensure_path_sequence
+    from hawkstereo.bench.odometry import HALF_SIZE_ROWS, ensure_path_sequence
     from hawkstereo.mapping import occupancy
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.evaluate import truth_cloud
     from hawkstereo.sequences import open_sequence
 
     rows = []
-    for case in (c for c in PATH_CASES if c.path == "row"):
+    for case in HALF_SIZE_ROWS:
         seq = open_sequence(ensure_path_sequence(case, cache))
         result = build_map(seq, MapConfig(poses="gt", mesh=False))
         reach = result.frames[0]["max_range_m"]

@@ -41,7 +41,10 @@ class PathCase:
     (`size_scale` 0.5 of 400p) at 8 spp, about 5 s a frame on its 2 shared cores (32 spp costs ~25 s at 640x400);
     the row a frame every 25 cm at 1 m/s, the 47.6 m loop every 40 cm at 4 spp (120 frames: 190 at 25 cm and 8 spp
     would take over half an hour a lighting; the gyro's prediction carries KLT through the U-turns' 15 deg a frame;
-    the map rows, which need depth, are not run on it)."""
+    the map rows, which need depth, are not run on it). The rows are rendered a second time at the camera's
+    own 640x400 (``size_scale`` 1.0, under 3 minutes a row): the map targets are the OAK-D's, and at 320x200 the
+    odometry's scale drifts 1.3 % on the noon row (0.15 m ahead after 11.6 m), which alone puts that map past
+    1.5x the truth-pose map's error."""
 
     path: str  # turn | row | loop
     lighting: str
@@ -53,10 +56,12 @@ class PathCase:
     move_m: float = 0.0  # turn only
     length_m: float | None = None  # row: metres driven; loop: each aisle
     depth: bool = True  # true depth (the map rows); the loop has none
+    size_scale: float = 0.5  # of 400p: 320x200; 1.0 is the OAK-D's 640x400
 
     @property
     def name(self) -> str:
-        return f"{self.path}_{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}_spp{self.spp}_half"
+        size = {0.5: "half", 1.0: "full"}.get(self.size_scale, f"x{self.size_scale:g}")
+        return f"{self.path}_{self.planting}_{self.lighting}_h{self.height_m:g}_f{self.frames}_spp{self.spp}_{size}"
 
 
 PATH_CASES = tuple(
@@ -65,17 +70,21 @@ PATH_CASES = tuple(
     for case in (
         PathCase("turn", light, 24, height_m=1.2, move_m=4.0),
         PathCase("row", light, 48, length_m=12.0),
+        # the row again at the camera's own 640x400: the map targets (vio within 1.5x the truth-pose map) are
+        # the OAK-D's, and at 320x200 the stereo's depth precision, halved, drifts the scale (docs/odometry.md)
+        PathCase("row", light, 48, length_m=12.0, size_scale=1.0),
         PathCase("loop", light, 120, spp=4, length_m=12.0, depth=False),  # 4 spp: tracking did not need 8 (spp_line)
     )
 )
 SPP_CASE = PathCase("turn", "noon", 24, spp=4, height_m=1.2, move_m=4.0)  # does tracking need 8 spp?
+HALF_SIZE_ROWS = tuple(c for c in PATH_CASES if c.path == "row" and c.size_scale == 0.5)  # bench trunks, map-ground
 
 
 def ensure_path_sequence(case: PathCase, cache: Path) -> Path:
     """The case rendered once into CACHE/odometry_sequences/NAME (resumable: frames on disk are kept)."""
     from hawkstereo.synth.sequence import rendered_once
 
-    return rendered_once(Path(cache) / "odometry_sequences" / case.name, case, cache, size_scale=0.5)
+    return rendered_once(Path(cache) / "odometry_sequences" / case.name, case, cache)
 
 
 @dataclass(frozen=True)
@@ -430,6 +439,7 @@ COLUMNS = [
 PATH_SOURCES = ("imu", "imu+icp", "vo (no loops)", "vo", "vio (no loops)", "vio")
 TARGET_PCT = {"loops": 0.5, "no loops": 1.0}  # the issue's targets on the synthetic paths, % of the distance
 TARGET_TURN_M = 0.04  # on the hover-turn-and-move sequences
+TARGET_MAP_RATIO, TARGET_MAP_TRUNKS = 1.5, 0.8  # the map with vio poses: median surface distance, trunks matched
 
 
 def path_table(payload: dict) -> list[dict]:
@@ -498,6 +508,30 @@ def path_verdicts(payload: dict) -> str:
                 f"- {name}, {source}: ATE {r['ate_m']:.3f} m{pct} of {r['path_m']:.1f} m: "
                 f"{'meets' if ok else 'misses'} the target ({target}{loops if 'no loops' not in source else ''})"
             )
+    return "\n".join(lines)
+
+
+def map_verdicts(payload: dict) -> str:
+    """Each map with the odometry's poses against the issue's target: its median distance to the true surface at
+    most 1.5x the truth-pose map's, and at least 80 % of the truth-pose map's matched trunks (asked of vio; vo
+    is held to the same)."""
+    maps = payload.get("maps", [])
+    truth = {m["sequence"]: m for m in maps if m["poses"] == "gt" and m.get("surface_median_m")}
+    lines = []
+    for m in maps:
+        gt = truth.get(m["sequence"])
+        if gt is None or m["poses"] not in ("vo", "vio") or m.get("surface_median_m") is None:
+            continue
+        ratio = m["surface_median_m"] / gt["surface_median_m"]
+        trunks_ok = (
+            not gt.get("trunks_matched") or (m.get("trunks_matched") or 0) >= TARGET_MAP_TRUNKS * gt["trunks_matched"]
+        )
+        ok = ratio <= TARGET_MAP_RATIO and trunks_ok
+        lines.append(
+            f"- {m['sequence']}, {m['poses']}: surface median {ratio:.2f}x the truth-pose map's, trunks "
+            f"{m.get('trunks_matched')} of its {gt.get('trunks_matched')}: {'meets' if ok else 'misses'} the target "
+            f"({TARGET_MAP_RATIO:g}x, {TARGET_MAP_TRUNKS:.0%} of the trunks)"
+        )
     return "\n".join(lines)
 
 
@@ -617,8 +651,15 @@ odometry over {BASELINE_QUOTED["path_m"]:g} m of Karlsruhe.
 Rendered sequences (`hawkstereo synth sequence`, Mitsuba): the benchmark's synthetic paths (`PATH_CASES`,
 rendered once into `CACHE/odometry_sequences/` by `ensure_path_sequence`, resumable) at 320x200 (`--scale 0.5`
 of 400p) and 8 spp (a quarter of the pixels and of the samples docs/synth.md asks for depth), the loops at 4 spp
-and without depth (they have no map rows), so that all six render within the hour of this shared 2-core machine
-that the issue allows. Does tracking need 8 spp? {spp_line(payload)}. Rows measured before the paths existed
+and without depth (they have no map rows), and the two rows again at the OAK-D's own 640x400 (`_full`), so that
+all eight render within the hour of this shared 2-core machine that the issue allows (the 640x400 rows took under
+3 minutes each on 2026-12-18's cores, a 320x200 one 42 s). Why the rows at 640x400: the map targets are the
+camera's, and at 320x200 the odometry's scale drifts with the halved stereo precision: on the noon row 1.3 % (the
+start-anchored position 0.15 m ahead after 11.6 m, along the travel; with the true disparity put in for the stereo
+matches the same, without the bundle adjustment 0.07 m ahead; on the dusk row 0.06 m ahead with it and 0.12 m
+behind without: a random walk of the scale, not a bias of one step; 2026-12-18, scratch), which alone takes that
+map past 1.5x.
+Does tracking need 8 spp? {spp_line(payload)}. Rows measured before the paths existed
 name their sequence as given:
 {renders or "- none found"}
 
@@ -637,6 +678,15 @@ map's own, start-anchored, as `map.json` reports it; "visible": true trunks with
 as `hawkstereo bench map` counts them):
 
 {maps}
+{map_verdicts(payload) or "- no map measured"}
+
+Across sizes compare the ratios, not the medians: the truth-pose map of the noon row at 640x400 holds 185k
+points at a median 0.066 m from the true surface (0.061 m within 2 m of the path, 0.073 m at 2-4 m), at
+320x200 47k points at 0.035 m (91 % of them within 2 m of the path; 2026-12-18, scratch): the larger frames
+reach farther and keep more of the 8-spp render's noisy foliage (docs/synth.md asks 32 spp for depth; why the
+near points are worse too is not established). What the odometry adds is the difference: +0.002 m at 640x400
+(vo and vio), +0.023 / +0.026 m at 320x200, with start-anchored ATE 0.024 / 0.034 m against 0.100 / 0.114 m.
+
 {verdict}
 ## Anchors (quoted, not measured)
 

@@ -25,9 +25,9 @@ MAP_CASES = ("orderly_noon_h1", "orderly_mixed_h1")  # bench.map's 1 m passes (n
 
 def sequences(cache: Path) -> list[Path]:
     from hawkstereo.bench.map import SYNTHETIC, ensure_sequence
-    from hawkstereo.bench.odometry import PATH_CASES, ensure_path_sequence
+    from hawkstereo.bench.odometry import HALF_SIZE_ROWS, ensure_path_sequence
 
-    rows = [ensure_path_sequence(c, cache) for c in PATH_CASES if c.path == "row"]
+    rows = [ensure_path_sequence(c, cache) for c in HALF_SIZE_ROWS]
     return rows + [ensure_sequence(c, cache) for c in SYNTHETIC if c.name.rsplit("_f", 1)[0] in MAP_CASES]
 
 
