@@ -194,6 +194,25 @@ def test_ray_fit_handles_depth_smear_along_the_viewing_ray():
     assert abs(cr - radius) > 0.05  # what the circle fit makes of the smear
 
 
+def test_ray_fit_weighs_each_point_by_the_frames_that_saw_it():
+    """The stereo smear around a trunk is voxels seen by two frames, behind and beside the surface; the
+    surface's voxels are seen by many. Weighted by those counts the fit comes back to the trunk."""
+    from hawkstereo.mapping.trunks import _ray_fit
+
+    rng = np.random.default_rng(3)
+    centre, radius, view = np.array([6.0, 0.0]), 0.10, np.array([0.0, 0.0])
+    phi = np.pi + np.arcsin(rng.uniform(-1, 1, 400))  # the half facing the camera
+    surface = centre + radius * np.c_[np.cos(phi), np.sin(phi)] + rng.normal(0, 0.005, (400, 2))
+    smear = centre + np.c_[rng.uniform(-0.05, 0.25, 400), rng.uniform(-0.18, 0.18, 400)]  # behind and wider
+    xy = np.vstack([surface, smear])
+    seen = np.r_[np.full(400, 8.0), np.full(400, 2.0)]
+    plain, weighted = _ray_fit(xy, view[None], 0.35), _ray_fit(xy, view[None], 0.35, seen)
+    error = lambda fit: (np.hypot(fit[0] - centre[0], fit[1] - centre[1]), abs(fit[2] - radius))  # noqa: E731
+    (p_pos, p_rad), (w_pos, w_rad) = error(plain), error(weighted)
+    assert w_pos < 0.6 * p_pos and w_rad < 0.6 * p_rad
+    assert _ray_fit(xy, view[None], 0.35, np.ones(len(xy))) == plain  # equal weights: the plain fit
+
+
 def test_empty_csv_is_the_header_alone(tmp_path):
     write_trunks_csv(tmp_path / "none.csv", [])
     assert (tmp_path / "none.csv").read_text() == "x,y,z_base,radius,lean_deg,n_points,n_frames,confidence\n"

@@ -45,13 +45,14 @@ def true_depth_map(seq, frames: list[int], reach_m: float, voxel_m: float, min_f
 
 
 def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
-    """|stereo depth - true depth| on trunk pixels and on the other pixels nearer than 3 m (default pipeline)."""
+    """|stereo depth - true depth| on trunk pixels and on the other pixels nearer than 3 m (default pipeline), and
+    the signed median disparity error (stereo - truth, px) on trunk pixels and on the others, within 6 m."""
     from hawkstereo.mapping.evaluate import true_points
     from hawkstereo.pipeline import run_pipeline
     from hawkstereo.settings import PipelineSettings
 
     kwargs = PipelineSettings().pipeline_kwargs(check_rectification=False)
-    on, off = [], []
+    on, off, on_px, off_px = [], [], [], []
     for k in range(0, len(seq), every):
         left, right = seq.read(k)
         depth = run_pipeline(left, right, seq.calib, **kwargs).depth_m
@@ -62,8 +63,16 @@ def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
         ok = np.isfinite(error)
         on.append(error[trunk & ok])
         off.append(error[~trunk & ok & (true_z < 3.0)])
+        # signed, in disparity: a bias of the matcher on trunks (toward the background behind them) shows here
+        fb = seq.calib.fx * seq.calib.baseline_m
+        signed = fb / depth[rows, cols] - fb / true_z
+        on_px.append(signed[trunk & ok])
+        off_px.append(signed[~trunk & ok])
     on, off = np.concatenate(on), np.concatenate(off)
+    on_px, off_px = np.concatenate(on_px), np.concatenate(off_px)
     return {
+        "trunk_disparity_bias_px": float(np.median(on_px)),
+        "other_disparity_bias_px": float(np.median(off_px)),
         "trunk_pixels": int(len(on)),
         "trunk_error_median_m": float(np.median(on)),
         "trunk_error_p90_m": float(np.percentile(on, 90)),
@@ -131,6 +140,8 @@ COLUMNS = {
     "trunk_error_p90_m": "p90 m",
     "other_error_median_m": "on other pixels < 3 m, median m",
     "other_error_p90_m": "p90 m ",
+    "trunk_disparity_bias_px": "disparity error on trunk pixels, signed median px",
+    "other_disparity_bias_px": "on other pixels < 6 m, signed median px",
 }
 
 

@@ -105,23 +105,28 @@ def _circle(xy: np.ndarray, max_radius: float) -> tuple[float, float, float]:
     return float(centroid[0]), float(centroid[1]), float(np.clip(r, 0.03, max_radius))
 
 
-def _ray_fit(xy: np.ndarray, viewpoints: np.ndarray, max_radius: float) -> tuple[float, float, float]:
+def _ray_fit(
+    xy: np.ndarray, viewpoints: np.ndarray, max_radius: float, weights: np.ndarray | None = None
+) -> tuple[float, float, float]:
     """Centre and radius of a trunk seen by a stereo camera from ``viewpoints`` (x-y of the trajectory).
 
     Stereo depth noise lies along the viewing ray (tens of cm at 5 m) while the lateral position is
     good to a pixel (1 cm), so a circle fit to a smeared arc fails. Across the ray, the visible half
     spans the diameter: r = (95th - 5th percentile of the lateral offsets) / 1.8 (a half-circle seen
     front-on puts points uniformly across it). Along the ray the noise is symmetric about the front
-    surface, whose mean lies pi/4 r in front of the centre.
+    surface, whose mean lies pi/4 r in front of the centre. ``weights``: per point (the frames that saw its
+    voxel), for the centroid, the percentiles and the median.
     """
-    centroid = xy.mean(axis=0)
+    w = np.ones(len(xy)) if weights is None else np.asarray(weights, np.float64)
+    centroid = np.average(xy, axis=0, weights=w)
     view = viewpoints[np.argmin(np.hypot(*(viewpoints - centroid).T))]
     along = (centroid - view) / max(np.hypot(*(centroid - view)), 1e-6)
     across = np.array([-along[1], along[0]])
     lateral, depth = (xy - centroid) @ across, (xy - centroid) @ along
-    lo, hi = np.percentile(lateral, [5, 95])
+    lo, hi = np.percentile(lateral, [5, 95], weights=w, method="inverted_cdf")
     r = float(np.clip((hi - lo) / 1.8, 0.02, max_radius))
-    centre = centroid + across * (lo + hi) / 2 + along * (np.median(depth) + np.pi / 4 * r)
+    mid = np.percentile(depth, 50, weights=w, method="inverted_cdf")
+    centre = centroid + across * (lo + hi) / 2 + along * (mid + np.pi / 4 * r)
     return float(centre[0]), float(centre[1]), r
 
 
@@ -189,7 +194,10 @@ def detect_trunks(
         ext = np.ptp(np.percentile((xy - xy.mean(axis=0)) @ axes, [5, 95], axis=0), axis=0)  # minor, major
         if ext[0] > 2 * max_radius_m or ext[1] > 4 * max_radius_m:
             continue
-        x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m)
+        # a voxel seen by n frames holds the mean of n measurements: weight n (its inverse variance); the smear
+        # around a stereo trunk is mostly voxels seen twice (docs/map_trunks.md)
+        weights = None if seen is None else np.asarray(seen[idx], np.float64)
+        x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m, weights)
         z_base = float(base(np.array([[x, y]]))[0])
         lean, cover = _lean_and_cover(xy, hk, band_m)
         trunks.append(Trunk(x, y, z_base, r, int(idx.sum()), lean, 0, cover))
