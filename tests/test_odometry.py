@@ -518,22 +518,48 @@ def analytic_imu(t_end: float, rate_hz: float = 200.0):
 
 
 def test_imu_preintegration_against_the_analytic_motion():
-    """GTSAM preintegration of the analytic IMU over 1 s predicts the true pose and velocity (to 5 mm, 0.1 deg,
-    1 cm/s). The samples are held between 200 Hz instants: that alone lags the yaw by alpha T dt / 2 = 0.075 deg."""
+    """GTSAM preintegration of the analytic IMU over 1 s, in the body (the IMU's navigation frame), predicts the
+    true pose and velocity (to 5 mm, 0.1 deg, 1 cm/s), and the camera's pose through T_body_camera. The samples
+    are held between 200 Hz instants: that alone lags the yaw by alpha T dt / 2 = 0.075 deg."""
     import gtsam
 
     from hawkstereo.mapping.inertial import imu_params, preintegrate
 
     imu = analytic_imu(1.2)
     T_bc = body_from_camera()
-    pim = preintegrate(imu, 0, 1_000_000_000, imu_params(T_bc))
-    start = gtsam.NavState(gtsam.Pose3(analytic_body(0.0) @ T_bc), np.zeros(3))  # the camera's state
-    end = pim.predict(start, gtsam.imuBias.ConstantBias())
-    truth = analytic_body(1.0) @ T_bc
+    pim = preintegrate(imu, 0, 1_000_000_000, imu_params())
+    end = pim.predict(gtsam.NavState(gtsam.Pose3(analytic_body(0.0)), np.zeros(3)), gtsam.imuBias.ConstantBias())
+    truth = analytic_body(1.0)
     assert np.linalg.norm(end.pose().translation() - truth[:3, 3]) < 0.005
     turn = Rotation.from_matrix(end.pose().rotation().matrix().T @ truth[:3, :3]).magnitude()
     assert np.degrees(turn) == pytest.approx(np.degrees(ALPHA * 1.0 * 0.005 / 2), abs=0.01)
     assert np.linalg.norm(end.velocity() - ACC * 1.0) < 0.01
+    camera = end.pose().matrix() @ T_bc
+    assert np.linalg.norm(camera[:3, 3] - (truth @ T_bc)[:3, 3]) < 0.005
+
+
+def test_the_body_is_the_navigation_frame_because_a_lever_arm_breaks_gtsams_camera_frame():
+    """The rig spinning up (30 deg/s^2, from rest) with the camera 0.3 m from the IMU: preintegrated in the body,
+    the camera lands within 2 mm after 1 s (0.5 mm measured); with the camera as GTSAM's navigation frame and the
+    IMU in it (body_P_sensor), the lever arm's velocity (omega x r, 0.16 m/s at the end) is not carried and the
+    camera lands 7.9 cm off. Why `inertial.imu_params` has no body_P_sensor."""
+    import gtsam
+
+    from hawkstereo.mapping.inertial import imu_params, preintegrate
+    from hawkstereo.transforms import invert, make_pose
+
+    imu = analytic_imu(1.2)
+    T_bc = make_pose(body_from_camera()[:3, :3], np.array([0.3, 0.0, 0.0]))
+    truth = analytic_body(1.0) @ T_bc
+    body = preintegrate(imu, 0, 1_000_000_000, imu_params())
+    end = body.predict(gtsam.NavState(gtsam.Pose3(analytic_body(0.0)), np.zeros(3)), gtsam.imuBias.ConstantBias())
+    assert np.linalg.norm((end.pose().matrix() @ T_bc)[:3, 3] - truth[:3, 3]) < 0.002
+    params = imu_params()
+    params.setBodyPSensor(gtsam.Pose3(invert(T_bc)))  # the IMU in the camera frame: the formulation before
+    camera = preintegrate(imu, 0, 1_000_000_000, params)
+    start = gtsam.NavState(gtsam.Pose3(analytic_body(0.0) @ T_bc), np.zeros(3))  # at rest: the camera too
+    off = camera.predict(start, gtsam.imuBias.ConstantBias()).pose().translation() - truth[:3, 3]
+    assert np.linalg.norm(off) > 0.01
 
 
 def test_vio_follows_the_analytic_motion_through_a_blackout():

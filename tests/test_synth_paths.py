@@ -79,7 +79,7 @@ def test_imu_truth_preintegrates_to_the_path():
     imu = imu_samples(p, 200.0, None)
     samples = ImuSamples(np.round(imu["t"] * 1e9).astype(np.int64), imu["gyro"], imu["accel"])
     t0, t1 = 12.0, 18.0
-    pim = preintegrate(samples, int(t0 * 1e9), int(t1 * 1e9), imu_params(np.eye(4)))  # navigation frame = body
+    pim = preintegrate(samples, int(t0 * 1e9), int(t1 * 1e9), imu_params())  # navigation frame = body
     start = gtsam.NavState(gtsam.Pose3(make_pose(p.rotation(t0), p.position(t0))), p.velocity(t0))
     end = pim.predict(start, gtsam.imuBias.ConstantBias())
     assert np.linalg.norm(end.pose().translation() - p.position(t1)) < 0.02

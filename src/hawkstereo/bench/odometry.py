@@ -612,14 +612,14 @@ odometry's prediction (under both covariances) or that the graph's solution cann
 where there is an IMU; else the first body frame. Here the ATE is after an SE(3) Umeyama alignment (evo), so
 the start does not count.
 With an IMU (`--poses vio`, what `auto` picks without truth when the IMU covers the frames at 50-5000 Hz) the
-window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`:
-preintegration, the camera as the navigation frame through `T_body_camera`, velocities and biases estimated,
-priors on the held keyframe), the IMU predicts every frame's pose, and its factors span a tracking loss (the
-window is not cut there). Each time the heading has turned a quarter turn, gravity and the accelerometer bias
-are re-estimated by a linear alignment of the last 60 keyframes' poses with the IMU between them
-(`inertial.gravity_alignment`, as VINS-Mono initialises, the scale known from stereo) and the whole state is
-turned level: the start is levelled by the accelerometer's mean, bias included, and a bias only separates from
-a tilt once the rig turns (`odometry.gravity_alignments` in `map.json`). `vo` with an IMU uses it only to
+window also holds GTSAM `CombinedImuFactor`s between consecutive keyframes (`mapping/inertial.py`: preintegration
+with the IMU's body as the navigation frame, the stereo factors seeing the camera through `T_body_camera`,
+velocities and biases estimated, priors on the held keyframe), the IMU predicts every frame's pose, and its
+factors span a tracking loss (the window is not cut there). Each time the heading has turned a quarter turn,
+gravity and the accelerometer bias are re-estimated by a linear alignment of the last 60 keyframes' poses with the
+IMU between them (`inertial.gravity_alignment`, as VINS-Mono initialises, the scale known from stereo) and the
+whole state is turned level: the start is levelled by the accelerometer's mean, bias included, and a bias only
+separates from a tilt once the rig turns (`odometry.gravity_alignments` in `map.json`). `vo` with an IMU uses it only to
 level the start and to predict the gyroscope's turn.
 A camera-IMU time offset the recording declares (`timeshift_cam_imu`, Kalibr's sign: IMU time = camera time +
 offset, in `sequence.json` or a Kalibr `*camchain*.yaml`; EuRoC folders too) shifts every IMU look-up.
@@ -684,8 +684,10 @@ Across sizes compare the ratios, not the medians: the truth-pose map of the noon
 points at a median 0.066 m from the true surface (0.061 m within 2 m of the path, 0.073 m at 2-4 m), at
 320x200 47k points at 0.035 m (91 % of them within 2 m of the path; 2026-12-18, scratch): the larger frames
 reach farther and keep more of the 8-spp render's noisy foliage (docs/synth.md asks 32 spp for depth; why the
-near points are worse too is not established). What the odometry adds is the difference: +0.002 m at 640x400
-(vo and vio), +0.023 / +0.026 m at 320x200, with start-anchored ATE 0.024 / 0.034 m against 0.100 / 0.114 m.
+near points are worse too is not established). What the odometry adds is the difference (noon row, this run):
++0.002 m at 640x400 (vo and vio), +0.024 / +0.026 m at 320x200, with start-anchored ATE 0.024 / 0.039 m against
+0.108 / 0.119 m. The trunk counts on the rows are a few trees (1-3 at 320x200): one tree is the dusk row's vio
+miss.
 
 {verdict}
 ## Anchors (quoted, not measured)
@@ -694,6 +696,30 @@ near points are worse too is not established). What the odometry adds is the dif
 These are the systems' published figures over the full EuRoC sequences (minutes of flight); the micro cut
 here is 1.5 s of a MAV that barely moves, so its row is no comparison with them.
 {_missing(payload)}
+## The IMU's body as the navigation frame (2026-12-18, scratch; not this page's run)
+
+Until 2026-12-18 `vio`'s navigation frame was the camera, the IMU in it through GTSAM's `body_P_sensor`. From
+the true state, a preintegrated 0.33 s step of the noise-free IMU of the disorderly mixed 1 m pass (a 0.1 m
+lever arm) landed 1.1 mm and 6.5 mm/s off the truth; with the body as the navigation frame 0.01 mm and 0.08
+mm/s: GTSAM's `body_P_sensor` carries the lever arm's centripetal acceleration, not its velocity (omega x r).
+Against IMU factors weighted to under a millimetre a step, that pulled `vio` off `vo`'s track: with the
+noise-free IMU its start-anchored RMSE there was 14.3 mm against `vo`'s 4.1 mm (9.9 mm with the body). Since
+then the pose variables of an inertial window are the body's and its stereo factors see the camera through
+`T_body_camera` (`tracking.bundle_adjust`; tests/test_odometry.py has the analytic case: 7.9 cm off in 1 s
+with a 0.3 m arm the old way, 0.5 mm now). Measured on the 13 rendered paths and passes, each with three fresh
+draws of its own IMU noise model on its `imu_truth.csv` (`vio` with loops, SE(3) ATE): better in 27 of 39
+runs, median ratio 0.86; the four 1 m passes 12 of 12 (disorderly mixed 6.6 / 8.6 / 6.2 -> 4.5 / 6.3 / 4.3
+mm); the loops worse in 5 of 6 (noon 47-56 -> 59-69 mm, within the 0.5 % target). This page's `vio` rows are
+the new form's.
+- Tried and not kept: the held keyframe's bias prior at the sensor's zero offsets (20 mg, 0.5 deg/s) until a
+  window has estimated it and 1 mg, 0.06 deg/s after: better in 27 of 39 at a median 0.79, but the early
+  estimate stays (two tests fail: the blackout and the re-levelling of a tilted start); 0.4 mg and 0.024 deg/s
+  after lost the loops (0.26-0.48 m); the accelerometer's alone, 24 of 39; each window's prior from the last
+  window's GTSAM marginals: better on the rows and turns, worse on the 1 m passes and the loops (one draw).
+  The gap left: with the noise-free IMU `vio` is still 2.4x `vo`'s start-anchored error on that pass. The held
+  keyframe's prior is re-centred each window without marginalisation; a fixed-lag smoother that marginalises
+  (GTSAM's `IncrementalFixedLagSmoother`) is the field's answer and the next thing to build.
+
 ## What the odometry's time is made of (cProfile, 2026-12-18, scratch; not this page's run)
 
 On the renders nearly every frame is a keyframe: the paths are rendered at 2-10 frames a second, so the image

@@ -1,7 +1,11 @@
 """IMU preintegration between keyframes for the visual-inertial odometry (GTSAM, ``--poses vio``).
 
-The navigation state is the (rectified left) camera: GTSAM's ``body_P_sensor`` is the IMU's pose in the
-camera frame, ``inv(T_body_camera)``. World z is up, so gravity is ``MakeSharedU``'s -z. Noise densities
+The navigation state is the IMU's body, where GTSAM's preintegration is exact; the odometry's camera poses go
+through ``T_body_camera`` on the way in and out (`tracking.bundle_adjust`, `odometry._Tracker`). With the
+camera as the navigation frame and the IMU in it through GTSAM's ``body_P_sensor`` (as before 2026-12-18) the
+lever arm's velocity is not carried: on a rendered 1 m pass (noise-free IMU, 0.1 m lever arm) a 0.33 s step
+was off by 1.1 mm and 6.5 mm/s against 0.01 mm and 0.08 mm/s with the body, and the IMU factors pulled `vio`
+off `vo`'s track. World z is up, so gravity is ``MakeSharedU``'s -z. Noise densities
 default to a MEMS IMU of the BMI270 class as the synthetic sequences model it (per-sample std at 200 Hz
 times sqrt(1/200 s)); the biases are estimated by the CombinedImuFactor's random walk. `gravity_alignment`
 re-estimates the world's gravity and the accelerometer bias from vision's keyframe poses once the rig has
@@ -29,7 +33,8 @@ class ImuNoise:
     accel_offset: float = 0.2  # m/s^2, the accelerometer's zero-g offset (BMI270: 20 mg typ.), std
 
 
-def imu_params(T_body_camera: np.ndarray, noise: ImuNoise = ImuNoise()):
+def imu_params(noise: ImuNoise = ImuNoise()):
+    """GTSAM preintegration parameters with the IMU's body as the navigation frame."""
     import gtsam
 
     p = gtsam.PreintegrationCombinedParams.MakeSharedU(GRAVITY)
@@ -39,7 +44,6 @@ def imu_params(T_body_camera: np.ndarray, noise: ImuNoise = ImuNoise()):
     p.setIntegrationCovariance(noise.integration**2 * eye)
     p.setBiasOmegaCovariance(noise.gyro_walk**2 * eye)
     p.setBiasAccCovariance(noise.accel_walk**2 * eye)
-    p.setBodyPSensor(gtsam.Pose3(invert(T_body_camera)))  # the IMU in the camera (navigation) frame
     return p
 
 

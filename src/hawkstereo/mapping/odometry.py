@@ -179,10 +179,12 @@ class _Tracker:
         from hawkstereo.mapping.inertial import preintegrate
 
         imu, params, times = self.inertial["imu"], self.inertial["params"], self.inertial["times"]
+        camera_body = invert(self.inertial["T_body_camera"])
         for a, b in zip(kfs[:-1], kfs[1:]):
-            if b not in self.kf_vel:
+            if b not in self.kf_vel:  # the body's velocity (the IMU's navigation frame)
                 dt = max((times[self.kf_frame[b]] - times[self.kf_frame[a]]) * 1e-9, 1e-3)
-                self.kf_vel[b] = (self.kf_pose[b][:3, 3] - self.kf_pose[a][:3, 3]) / dt
+                step = (self.kf_pose[b] @ camera_body)[:3, 3] - (self.kf_pose[a] @ camera_body)[:3, 3]
+                self.kf_vel[b] = step / dt
                 self.kf_vel.setdefault(a, self.kf_vel[b].copy())
                 self.kf_bias[b] = self.kf_bias.get(a, gtsam.imuBias.ConstantBias())
                 self.kf_bias.setdefault(a, self.kf_bias[b])
@@ -198,6 +200,7 @@ class _Tracker:
             "factors": factors,
             "velocity": {k: self.kf_vel[k] for k in kfs},
             "bias": {k: self.kf_bias[k] for k in kfs},
+            "T_body_camera": self.inertial["T_body_camera"],
         }
 
 
@@ -312,7 +315,7 @@ def _inertial_setup(seq: StereoSequence, idx: list[int]) -> dict:
     # preintegration looks the frames up on the IMU's clock: the recording's declared time offset applied
     return {
         "imu": seq.imu,
-        "params": imu_params(seq.T_body_camera),
+        "params": imu_params(),
         "times": seq.imu_frame_times(),
         "T_body_camera": seq.T_body_camera,
     }
@@ -542,8 +545,9 @@ class _Run:
         kf = len(tr.kf_frame) - 1
         times = tr.inertial["times"]
         pim = preintegrate(tr.inertial["imu"], int(times[tr.kf_frame[kf]]), int(times[k]), tr.inertial["params"])
-        state = gtsam.NavState(gtsam.Pose3(tr.kf_pose[kf]), np.asarray(tr.kf_vel[kf], float))
-        return pim.predict(state, tr.kf_bias[kf]).pose().matrix()
+        T_bc = tr.inertial["T_body_camera"]
+        state = gtsam.NavState(gtsam.Pose3(tr.kf_pose[kf] @ invert(T_bc)), np.asarray(tr.kf_vel[kf], float))
+        return pim.predict(state, tr.kf_bias[kf]).pose().matrix() @ T_bc
 
     def _predict(self, world: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Pixels of the landmarks under a pose, and which of them fall inside the image in front of the camera

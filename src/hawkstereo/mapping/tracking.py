@@ -214,8 +214,9 @@ def bundle_adjust(
     ``observations``: (keyframe, landmark, u_left, u_right, v); keyframe ``fixed`` is held (the gauge).
     Returns the refined poses, landmarks and {initial_error, final_error, factors}, with ``covariance``
     (6x6, the marginal of keyframe ``covariance_of``) when asked. ``inertial`` (visual-inertial):
-    {"factors": [(kf_a, kf_b, PreintegratedCombinedMeasurements)], "velocity": {kf: 3}, "bias": {kf: ConstantBias}}
-    adds GTSAM CombinedImuFactors between those keyframes, priors on the held keyframe's velocity and bias,
+    {"factors": [(kf_a, kf_b, PreintegratedCombinedMeasurements)], "velocity": {kf: 3}, "bias": {kf: ConstantBias},
+    "T_body_camera": 4x4} adds GTSAM CombinedImuFactors between those keyframes (velocities the body's, the pose
+    variables the body's through ``T_body_camera``), priors on the held keyframe's velocity and bias,
     and returns the refined velocities and biases in info["velocity"], info["bias"]. ``factors``: a dict kept
     by the caller over the windows of one run (one calibration and config), (keyframe, landmark) -> its stereo
     factor: an observation's factor is made once, not again in every window that holds it (building a factor
@@ -228,9 +229,16 @@ def bundle_adjust(
     noise = gtsam.noiseModel.Robust.Create(huber, gtsam.noiseModel.Isotropic.Sigma(3, config.pixel_sigma))
     graph = gtsam.NonlinearFactorGraph()
     values = gtsam.Values()
+    # with the IMU the pose variables are the body's (the IMU factors' navigation frame, `inertial.imu_params`)
+    # and the stereo factors see the camera through body_P_sensor; the poses in and out stay the camera's
+    T_bc = None if inertial is None else inertial["T_body_camera"]
+    body = (lambda T: T) if T_bc is None else (lambda T: T @ invert(T_bc))  # noqa: E731 - a camera pose's body
+    camera = (lambda T: T) if T_bc is None else (lambda T: T @ T_bc)  # noqa: E731
+    sensor = () if T_bc is None else (gtsam.Pose3(T_bc),)
     for kf, T in kf_poses.items():
-        values.insert(X(kf), gtsam.Pose3(T))
-    graph.add(gtsam.PriorFactorPose3(X(fixed), gtsam.Pose3(kf_poses[fixed]), gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
+        values.insert(X(kf), gtsam.Pose3(body(T)))
+    prior = gtsam.Pose3(body(kf_poses[fixed]))
+    graph.add(gtsam.PriorFactorPose3(X(fixed), prior, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6)))
     # a symbol is its character in the top byte and its index below (gtsam.Symbol): the keys by arithmetic, as
     # the thousands of per-factor calls into GTSAM cost more than the optimisation of a small window
     xk, l0 = {kf: X(kf) for kf in kf_poses}, L(0)
@@ -239,7 +247,7 @@ def bundle_adjust(
     for kf, lid, ul, ur, v in observations:
         f = made.get((kf, lid))
         if f is None:  # GTSAM's stereo model shares cx between the views: the right x is taken back by doffs
-            f = made[kf, lid] = factor(point(ul, ur - doffs, v), noise, xk[kf], l0 | lid, K)
+            f = made[kf, lid] = factor(point(ul, ur - doffs, v), noise, xk[kf], l0 | lid, K, *sensor)
         add(f)
     used = {lid for _, lid, *_ in observations}
     for lid in used:
@@ -251,7 +259,7 @@ def bundle_adjust(
     optimiser = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     initial = graph.error(values)
     result = optimiser.optimize()
-    poses = {kf: result.atPose3(X(kf)).matrix() for kf in kf_poses}
+    poses = {kf: camera(result.atPose3(X(kf)).matrix()) for kf in kf_poses}
     at = result.atPoint3
     points = {lid: np.asarray(at(l0 | lid)) for lid in used}
     info = {"initial_error": float(initial), "final_error": float(graph.error(result)), "factors": len(observations)}
