@@ -5,11 +5,11 @@
 Why: the odometry's result on a path moves with small changes (a 0.3 % change of one prior's sigma moved the
 dusk loop's ATE 59 -> 86 mm), so one run per sequence cannot tell two versions of `vio` apart. Every sequence
 under CACHE/map_sequences and CACHE/odometry_sequences that has its noise-free IMU (`imu_truth.csv`) and its
-noise model (`sequence.json` "imu_noise") gets DRAWS (default 3) new `imu.csv`s drawn from that model (constant
-bias, bias random walk, white noise; seeds 101, 102, ...), in a temporary folder beside links to its frames;
-`vio` with loop closure runs on each (the bench's settings). Writes OUT_DIR/vio_draws.json and .md: SE(3) ATE
-and start-anchored ATE per sequence and draw. With --compare (a vio_draws.json of another version of the code,
-run on the same cache), the .md also says in how many runs this one is better and the median ratio.
+noise model (`sequence.json` "imu_noise") gets DRAWS (default 3) new `imu.csv`s drawn from that model as
+`synth.sequence.measured_imu` draws them (seeds 101, 102, ...), in a temporary folder beside links to its
+frames; `vio` with loop closure runs on each (the bench's settings). Writes OUT_DIR/vio_draws.json and .md:
+SE(3) ATE and start-anchored ATE per sequence and draw. With --compare (a vio_draws.json of another version of
+the code, run on the same cache), the .md also says in how many runs this one is better and the median ratio.
 """
 
 import json
@@ -24,6 +24,8 @@ from hawkstereo.bench.odometry import _errors
 from hawkstereo.mapping.odometry import estimate_trajectory
 from hawkstereo.report import environment, markdown_table
 from hawkstereo.sequences import open_sequence
+from hawkstereo.synth.paths import ImuNoise
+from hawkstereo.synth.sequence import imu_csv_text, measured_imu
 
 
 def sequences(cache: Path) -> list[Path]:
@@ -34,27 +36,16 @@ def sequences(cache: Path) -> list[Path]:
 
 
 def draw_imu(source: Path, target: Path, seed: int) -> None:
-    """``target``: links to ``source``'s files, with an imu.csv drawn anew from its noise model."""
-    noise = json.loads((source / "sequence.json").read_text())["imu_noise"]
+    """``target``: links to ``source``'s files, with an imu.csv drawn anew from its noise model (the generator's
+    own `measured_imu`)."""
+    noise = ImuNoise(**json.loads((source / "sequence.json").read_text())["imu_noise"])
     truth = np.loadtxt(source / "imu_truth.csv", delimiter=",", skiprows=1)
     target.mkdir(parents=True)
     for f in source.iterdir():
         if f.name != "imu.csv":
             (target / f.name).symlink_to(f.resolve())
-    rng = np.random.default_rng(seed)
-    n = len(truth)
-
-    def measured(values, bias_std, walk, white):
-        bias = rng.normal(0, bias_std, 3) + np.cumsum(rng.normal(0, walk, (n, 3)), axis=0)
-        return values + bias + rng.normal(0, white, (n, 3))
-
-    gyro = measured(truth[:, 1:4], noise["gyro_bias_std"], noise["gyro_walk"], noise["gyro_noise"])
-    accel = measured(truth[:, 4:7], noise["accel_bias_std"], noise["accel_walk"], noise["accel_noise"])
-    rows = [
-        f"{int(t)},{g[0]:.7f},{g[1]:.7f},{g[2]:.7f},{a[0]:.6f},{a[1]:.6f},{a[2]:.6f}"
-        for t, g, a in zip(truth[:, 0], gyro, accel)
-    ]
-    (target / "imu.csv").write_text("t_ns,gx,gy,gz,ax,ay,az\n" + "\n".join(rows) + "\n")
+    imu = measured_imu(truth[:, 1:4], truth[:, 4:7], noise, np.random.default_rng(seed))
+    (target / "imu.csv").write_text(imu_csv_text(truth[:, 0], imu["gyro"], imu["accel"]))
 
 
 def run(cache: Path, draws: int) -> list[dict]:

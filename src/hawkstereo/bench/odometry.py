@@ -706,17 +706,19 @@ Against IMU factors weighted to under a millimetre a step, that pulled `vio` off
 noise-free IMU its start-anchored RMSE there was 14.3 mm against `vo`'s 4.1 mm (9.9 mm with the body). Since
 then the pose variables of an inertial window are the body's and its stereo factors see the camera through
 `T_body_camera` (`tracking.bundle_adjust`; tests/test_odometry.py has the analytic case: 7.9 cm off in 1 s
-with a 0.3 m arm the old way, 0.5 mm now). Measured on the 13 rendered paths and passes, each with fresh draws
-of its own IMU noise model on its `imu_truth.csv` (`vio` with loops, SE(3) ATE), two sets of three draws: a
-scratch set, better in 27 of 39 runs at a median ratio 0.86, and `benchmarks/vio_draws.py`'s (docs/vio_draws.md),
-23 of 39 at 0.94: 50 of 78 in all. The four 1 m passes 23 of 24 (disorderly mixed 6.6 / 8.6 / 6.2 -> 4.5 / 6.3
-/ 4.3 mm in the first set); elsewhere about even: the turns 11 of 18, the rows 12 of 24, the loops 4 of 12 (all
-within their targets). This page's `vio` rows are the new form's.
+with a 0.3 m arm the old way, 0.5 mm now). Measured with `benchmarks/vio_draws.py` (docs/vio_draws.md): every
+rendered sequence of the cache with three fresh draws of its own IMU noise model on its `imu_truth.csv` (`vio`
+with loops, SE(3) ATE): better in 28 of 45 runs, median ratio 0.87; the four 1 m passes 12 of 12 (disorderly
+mixed 6.6 / 8.6 / 6.2 -> 4.5 / 6.3 / 4.3 mm), the two 3 m passes 1 of 6 (within 1 mm either way), the turns 6
+of 9, the rows 8 of 12, the loops 1 of 6 (noon 47-56 -> 59-69 mm; all within their targets). An earlier form of
+the script, drawing the noise in another order, gave 23 of the 39 runs without the 3 m passes (median 0.94).
+This page's `vio` rows are the new form's.
 - Tried and not kept: the held keyframe's bias prior at the sensor's zero offsets (20 mg, 0.5 deg/s) until a
   window has estimated it and 1 mg, 0.06 deg/s after: better in 27 of 39 at a median 0.79, but the early
   estimate stays (two tests fail: the blackout and the re-levelling of a tilted start); 0.4 mg and 0.024 deg/s
   after lost the loops (0.26-0.48 m); the accelerometer's alone, 24 of 39; each window's prior from the last
-  window's GTSAM marginals: better on the rows and turns, worse on the 1 m passes and the loops (one draw).
+  window's GTSAM marginals: better on the rows and turns, worse on the 1 m passes and the loops (one draw,
+  start-anchored, no loop closure).
   The gap left: with the noise-free IMU `vio` is still 2.4x `vo`'s start-anchored error on that pass. The held
   keyframe's prior is re-centred each window without marginalisation; a fixed-lag smoother that marginalises
   (GTSAM's `IncrementalFixedLagSmoother`) is the field's answer and the next thing to build.

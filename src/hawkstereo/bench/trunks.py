@@ -52,6 +52,7 @@ def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
     from hawkstereo.settings import PipelineSettings
 
     kwargs = PipelineSettings().pipeline_kwargs(check_rectification=False)
+    fb = seq.calib.fx * seq.calib.baseline_m  # depth -> disparity
     on, off, on_px, off_px = [], [], [], []
     for k in range(0, len(seq), every):
         left, right = seq.read(k)
@@ -64,7 +65,6 @@ def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
         on.append(error[trunk & ok])
         off.append(error[~trunk & ok & (true_z < 3.0)])
         # signed, in disparity: a bias of the matcher on trunks (toward the background behind them) shows here
-        fb = seq.calib.fx * seq.calib.baseline_m
         signed = fb / depth[rows, cols] - fb / true_z
         on_px.append(signed[trunk & ok])
         off_px.append(signed[~trunk & ok])

@@ -120,15 +120,33 @@ def imu_samples(
     accel = np.einsum("nji,nj->ni", R, f_world)  # R^T f
     out = {"t": t, "gyro_true": gyro, "accel_true": accel}
     if noise is not None:
-        rng = rng or np.random.default_rng(0)
-        bg = rng.normal(0, noise.gyro_bias_std, 3) + np.cumsum(rng.normal(0, noise.gyro_walk, (n, 3)), axis=0)
-        ba = rng.normal(0, noise.accel_bias_std, 3) + np.cumsum(rng.normal(0, noise.accel_walk, (n, 3)), axis=0)
-        out["gyro"] = gyro + bg + rng.normal(0, noise.gyro_noise, (n, 3))
-        out["accel"] = accel + ba + rng.normal(0, noise.accel_noise, (n, 3))
-        out["gyro_bias"], out["accel_bias"] = bg, ba
+        out.update(measured_imu(gyro, accel, noise, rng or np.random.default_rng(0)))
     else:
         out["gyro"], out["accel"] = gyro, accel
     return out
+
+
+def measured_imu(gyro: np.ndarray, accel: np.ndarray, noise: ImuNoise, rng: np.random.Generator) -> dict:
+    """What an IMU with ``noise`` reads of the true rates and specific forces (N x 3 each, one row a sample): a
+    constant bias drawn once plus its random walk, and white noise. {gyro, accel, gyro_bias, accel_bias}."""
+    n = len(gyro)
+    bg = rng.normal(0, noise.gyro_bias_std, 3) + np.cumsum(rng.normal(0, noise.gyro_walk, (n, 3)), axis=0)
+    ba = rng.normal(0, noise.accel_bias_std, 3) + np.cumsum(rng.normal(0, noise.accel_walk, (n, 3)), axis=0)
+    return {
+        "gyro": gyro + bg + rng.normal(0, noise.gyro_noise, (n, 3)),
+        "accel": accel + ba + rng.normal(0, noise.accel_noise, (n, 3)),
+        "gyro_bias": bg,
+        "accel_bias": ba,
+    }
+
+
+def imu_csv_text(times_ns, gyro: np.ndarray, accel: np.ndarray) -> str:
+    """An imu.csv (t_ns, gx, gy, gz, ax, ay, az) of the samples."""
+    rows = ["t_ns,gx,gy,gz,ax,ay,az"] + [
+        f"{int(t)},{g[0]:.7f},{g[1]:.7f},{g[2]:.7f},{a[0]:.6f},{a[1]:.6f},{a[2]:.6f}"
+        for t, g, a in zip(times_ns, gyro, accel)
+    ]
+    return "\n".join(rows) + "\n"
 
 
 def camera_poses(traj: Trajectory, times: np.ndarray, T_body_cam: np.ndarray) -> np.ndarray:
@@ -261,12 +279,9 @@ def generate_sequence(
         lines.append(f"{t_ns(t)},{T[0, 3]:.6f},{T[1, 3]:.6f},{T[2, 3]:.6f},{q[0]:.8f},{q[1]:.8f},{q[2]:.8f},{q[3]:.8f}")
     atomic_write_text(out_dir / "poses.csv", "\n".join(lines) + "\n")
     imu = imu_samples(traj, imu_rate_hz, noise, np.random.default_rng([seed, 6]))
+    stamps = [t_ns(t) for t in imu["t"]]
     for name, g, a in (("imu.csv", imu["gyro"], imu["accel"]), ("imu_truth.csv", imu["gyro_true"], imu["accel_true"])):
-        rows = ["t_ns,gx,gy,gz,ax,ay,az"] + [
-            f"{t_ns(t)},{gi[0]:.7f},{gi[1]:.7f},{gi[2]:.7f},{ai[0]:.6f},{ai[1]:.6f},{ai[2]:.6f}"
-            for t, gi, ai in zip(imu["t"], g, a)
-        ]
-        atomic_write_text(out_dir / name, "\n".join(rows) + "\n")
+        atomic_write_text(out_dir / name, imu_csv_text(stamps, g, a))
     trunk_rows = ["id,x,y,z_base,radius,height"] + [
         f"{k},{tr.x:.4f},{tr.y:.4f},0.0,{tr.trunk_radius:.4f},{tr.trunk_height:.4f}"
         for k, tr in enumerate(layout.trees)
