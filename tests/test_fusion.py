@@ -44,6 +44,8 @@ def test_map_matches_a_plain_groupby_across_blocks_and_negative_coordinates():
     np.testing.assert_allclose(g[order], ref_grey[ref_order], rtol=1e-4)
     np.testing.assert_array_equal(n[order], ref_frames[ref_order])
     assert len(vmap.points(3)[0]) == int((ref_frames >= 3).sum())
+    weight = vmap.points(1, weights=True)[3]  # each voxel's inverse variance: its points' 1 / sigma^2 summed
+    np.testing.assert_allclose(weight[order], np.bincount(inverse, w)[ref_order], rtol=1e-5)
 
 
 def test_blocks_near_is_the_neighbourhood_only():
@@ -262,6 +264,24 @@ def test_a_pixel_whose_own_sigma_reaches_its_depth_places_no_surface():
     np.testing.assert_array_equal(cloud.ray_depth_m, depth)  # every valid pixel is a ray
     kept = frame_cloud(depth, calib, left, CloudGate(min_texture=0, drop_unbounded=False), sigma_m=sigma)
     assert len(kept) == 5
+
+
+def test_the_near_side_of_a_depth_edge_places_no_surface():
+    """A bar at 1 m (8.25 px of disparity) before a wall at 4 m (2.06 px), and a hole (no depth) in the wall:
+    within 2 px of the wall or of the hole a pixel's matching window straddled the edge (foreground fattening),
+    so it places no surface; the wall beside the bar does (its neighbours are nearer, not farther), and so does
+    every pixel with the gate off."""
+    from hawkstereo.mapping.clouds import CloudGate, frame_cloud
+
+    calib = camera(40, 5, 110.0)
+    depth = np.full((5, 40), 4.0, np.float32)
+    depth[:, 10:20] = 1.0  # the bar: columns 10-19
+    depth[:, 30] = np.nan  # the hole
+    left = np.zeros((5, 40), np.uint8)
+    gate = CloudGate(min_texture=0, max_relative_sigma=1.0)  # reach beyond the wall
+    cols = set(frame_cloud(depth, calib, left, gate).pixels[1].tolist())
+    assert cols == set(range(40)) - {10, 11, 18, 19} - {28, 29, 30, 31, 32}
+    assert len(frame_cloud(depth, calib, left, CloudGate(min_texture=0, max_relative_sigma=1.0, edge_px=0))) == 195
 
 
 def test_rays_too_imprecise_for_a_surface_carve_a_floater_in_front_of_them():

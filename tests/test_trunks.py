@@ -252,3 +252,30 @@ def test_lean_of_a_leaning_trunk():
     xy = np.c_[0.1 * np.cos(a) + np.tan(np.radians(10)) * h, 0.1 * np.sin(a)]
     lean, cover = _lean_and_cover(xy, h, (0.25, 0.85))
     assert lean == pytest.approx(10.0, abs=0.5) and cover == 1.0
+
+
+def test_the_fit_weighs_each_point_by_its_inverse_variance():
+    """A trunk seen from 2 m (1 cm of depth noise) and, with 3x the points, from 10 m (25 cm of noise, and off as a
+    whole by 20 cm along its rays: a far frame's error on a thin trunk is mostly one offset, docs/map.md). Weighed
+    by each point's inverse variance (`MapResult.weight`) the fit stays on the near view's trunk; weighed alike,
+    the far view pulls it off. `detect_trunks` takes ``weights`` over ``frames``."""
+    from hawkstereo.mapping.trunks import _ray_fit
+
+    rng = np.random.default_rng(5)
+    centre, radius = np.array([6.0, 0.0]), 0.10
+    views = np.array([[4.0, 0.0], [-4.0, 0.0]])  # 2 m and 10 m away, on one line
+
+    def seen_from(view, sigma, offset, n):
+        phi = np.pi + np.arcsin(rng.uniform(-1, 1, n))  # the half facing the views, uniform across the image
+        surface = centre + radius * np.c_[np.cos(phi), np.sin(phi)]
+        ray = (surface - view) / np.linalg.norm(surface - view, axis=1, keepdims=True)
+        return surface + ray * (offset + rng.normal(0, sigma, (n, 1)))
+
+    xy = np.vstack([seen_from(views[0], 0.01, 0.0, 1000), seen_from(views[1], 0.25, 0.2, 3000)])
+    inverse_variance = np.r_[np.full(1000, 1 / 0.01**2), np.full(3000, 1 / 0.25**2)]
+    error = lambda fit: np.hypot(fit[0] - centre[0], fit[1] - centre[1])  # noqa: E731
+    assert error(_ray_fit(xy, views, 0.35, inverse_variance)) < 0.015
+    assert error(_ray_fit(xy, views, 0.35)) > 0.05
+    points, _ = orchard(0.02)
+    frames = np.random.default_rng(0).integers(2, 9, len(points))
+    assert detect_trunks(points, frames=frames, weights=frames.astype(float)) == detect_trunks(points, frames=frames)

@@ -163,7 +163,7 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
             row = {
                 "sequence": case.name,
                 "case": case_name(fraction),
-                **trunk_targets(built.xyz, built.n_frames, views, records, visible),
+                **trunk_targets(built.xyz, built.n_frames, views, records, visible, built.weight),
                 "surface_median_m": surface["median_m"],
                 "surface_p90_m": surface["p90_m"],
                 "points": int(len(built.xyz)),

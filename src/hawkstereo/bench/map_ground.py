@@ -44,7 +44,7 @@ def score_estimator(name: str, fn, seq, result, truth_xyz, truth_grid, band_m: f
     grid = occupancy.occupancy_grid(xyz, result.free_rays, cams, band_m=band_m, ground_tiles=fn)
     truth, table, visible = _truth_trunks(seq, truth_xyz)
     grid_score = occupancy.score_occupancy(grid, truth_grid, table)
-    found = detect_trunks(xyz, viewpoints=cams, local_ground=ground, frames=result.n_frames)
+    found = detect_trunks(xyz, viewpoints=cams, local_ground=ground, frames=result.n_frames, weights=result.weight)
     trunks = score_trunks(found, truth, origin_xy=(float(cams[0, 0]), float(cams[0, 1])), visible=visible)
     return {
         "estimator": name,

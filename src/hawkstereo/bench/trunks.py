@@ -82,13 +82,14 @@ def trunk_pixel_errors(seq, table: np.ndarray, every: int = 6) -> dict:
     }
 
 
-def trunk_targets(xyz: np.ndarray, seen: np.ndarray, views: np.ndarray, records, visible) -> dict:
-    """The trunks detected in a map (points ``xyz``, frames that saw each, camera positions ``views``) scored on
-    issue 18's population: `score_trunks`'s targets."""
+def trunk_targets(xyz: np.ndarray, seen: np.ndarray, views: np.ndarray, records, visible, weights=None) -> dict:
+    """The trunks detected in a map (points ``xyz``, frames that saw each, camera positions ``views``; ``weights``:
+    each point's inverse variance, where the map has one) scored on issue 18's population: `score_trunks`'s
+    targets."""
     from hawkstereo.mapping.occupancy import LocalGround
     from hawkstereo.mapping.trunks import detect_trunks, score_trunks
 
-    found = detect_trunks(xyz, viewpoints=views, local_ground=LocalGround(xyz), frames=seen)
+    found = detect_trunks(xyz, viewpoints=views, local_ground=LocalGround(xyz), frames=seen, weights=weights)
     origin = (float(views[0, 0]), float(views[0, 1]))
     return score_trunks(found, records, origin_xy=origin, visible=visible, path_xy=views[:, :2])["targets"]
 
@@ -110,12 +111,12 @@ def run_trunks(cache: Path, log=print) -> dict:
         records, table, visible = _truth_trunks(seq, truth)
         views = stereo.poses[used, :3, 3]
         pixels = trunk_pixel_errors(seq, table)
-        maps = {
-            "true depth": true_depth_map(seq, used, reach, config.voxel_m, config.min_frames),
-            "stereo (default preset)": (stereo.xyz, stereo.n_frames),
+        maps = {  # the true depth has no noise to weigh: its fit weighs by the frames
+            "true depth": (*true_depth_map(seq, used, reach, config.voxel_m, config.min_frames), None),
+            "stereo (default preset)": (stereo.xyz, stereo.n_frames, stereo.weight),
         }
-        for depth, (xyz, seen) in maps.items():
-            row = {"sequence": seq.name, "depth": depth, **trunk_targets(xyz, seen, views, records, visible)}
+        for depth, (xyz, seen, weights) in maps.items():
+            row = {"sequence": seq.name, "depth": depth, **trunk_targets(xyz, seen, views, records, visible, weights)}
             if depth.startswith("stereo"):
                 row.update(pixels)
             log(str(row))

@@ -84,6 +84,7 @@ class MapResult:
     free_rays: object = None  # occupancy.FreeRays: the 2D cells the frames' rays crossed
     tsdf: object = None  # mesh.TsdfMesh, when config.mesh
     rows: tuple | None = None  # rows.analyse of the trunks found (layout, trees), once, by report.map_summary
+    weight: np.ndarray | None = None  # M, each voxel's inverse variance (1/m^2: `VoxelMap.points`)
 
 
 def resolve_pose_source(seq: StereoSequence, requested: str) -> str:
@@ -193,13 +194,13 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
     if not frames:
         raise HawkStereoError(f"{seq.root}: no frame could be used ({skipped[0]['reason'] if skipped else 'none'})")
     min_frames = min(config.min_frames, len(frames))
-    xyz, intensity, seen = vmap.points(min_frames)
+    xyz, intensity, seen, weight = vmap.points(min_frames, weights=True)
     hidden = np.zeros(len(xyz), bool)
     if config.drop_occluded:
         from hawkstereo.mapping.freespace import occluded
 
         hidden = occluded(xyz, seen, fused.used[[f["frame"] for f in frames]], fused.calib, config.voxel_m)
-        xyz, intensity, seen = xyz[~hidden], intensity[~hidden], seen[~hidden]
+        xyz, intensity, seen, weight = xyz[~hidden], intensity[~hidden], seen[~hidden], weight[~hidden]
     keep = remove_outliers(xyz, config.outlier_neighbours, config.outlier_std_ratio)
     stats = {
         "voxels_total": len(vmap),
@@ -232,4 +233,5 @@ def build_map(seq: StereoSequence, config: MapConfig = MapConfig(), progress=Non
         fused.first_cloud,
         fused.rays,
         fused.tsdf,
+        weight=weight[keep],
     )

@@ -42,6 +42,11 @@ class CloudGate:
     drop_unbounded: bool = True
     # free space from every valid textured depth (`FrameCloud.ray_depth_m`); off: from the points' rays only
     imprecise_rays: bool = True
+    # no surface within this many px of a depth edge on its near side: a matching window that straddles the edge
+    # gives the background pixels beside a foreground the foreground's disparity (foreground fattening: 2-3 px a
+    # side on the rendered trunks for SGBM's 5 px window, docs/map.md), which widens thin things and drags their
+    # fitted centres; an invalid pixel counts as far (beside a foreground it is mostly the occluded background)
+    edge_px: int = 2
 
 
 @dataclass(frozen=True)
@@ -66,6 +71,19 @@ def max_range_m(calib: StereoCalibration, gate: CloudGate, eta: float = 1.0) -> 
     return min(limit, gate.max_depth_m) if gate.max_depth_m else limit
 
 
+def near_side_of_edge(depth_m: np.ndarray, calib: StereoCalibration, edge_px: int) -> np.ndarray:
+    """Pixels within ``edge_px`` of a pixel at least 1 px of disparity (and 10 %) farther, or invalid."""
+    if edge_px <= 0:
+        return np.zeros(depth_m.shape, bool)
+    import cv2
+
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disparity = calib.fx * calib.baseline_m / depth_m
+    disparity = np.where(np.isfinite(disparity), disparity, 0.0).astype(np.float32)
+    farthest = cv2.erode(disparity, np.ones((2 * edge_px + 1,) * 2, np.uint8))  # the least disparity around
+    return disparity - farthest > np.maximum(1.0, 0.1 * disparity)
+
+
 def frame_cloud(
     depth_m: np.ndarray,
     calib: StereoCalibration,
@@ -81,7 +99,7 @@ def frame_cloud(
     valid = np.isfinite(z) & (z >= gate.min_depth_m)
     if gate.min_texture > 0:
         valid &= local_std(left, 7) >= gate.min_texture
-    keep = valid & (z <= limit)
+    keep = valid & (z <= limit) & ~near_side_of_edge(z, calib, gate.edge_px)
     if sigma_m is not None and gate.use_pixel_sigma:
         keep &= sigma_gate(z, sigma_m, gate.max_relative_sigma, relative=True)
     if sigma_m is not None and gate.max_sigma is not None:

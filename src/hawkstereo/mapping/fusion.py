@@ -254,14 +254,16 @@ class VoxelMap:
         corner = (blocks[b] * BLOCK + _LOCAL[within]) * self.voxel_m
         a = acc[buf[b], within].astype(np.float64)
         w = a[:, 3]
-        return corner + a[:, :3] / w[:, None], a[:, 4] / w, c[b, within, 0]
+        return corner + a[:, :3] / w[:, None], a[:, 4] / w, c[b, within, 0], w
 
-    def points(self, min_frames: int = 1, carve: bool = True) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def points(self, min_frames: int = 1, carve: bool = True, weights: bool = False) -> tuple[np.ndarray, ...]:
         """Voxel centroids (weighted), mean intensity (0-255) and frame counts of voxels seen by ``min_frames``
-        frames and (``carve``) seen by more frames than saw through them."""
+        frames and (``carve``) seen by more frames than saw through them; with ``weights``, also each voxel's
+        summed weight (1 / sigma^2 of its points, 1/m^2: the inverse variance of its centroid)."""
         buf = self._hash.active_buf_indices().numpy().astype(np.int64)
         blocks = self._hash.key_tensor().numpy()[buf].astype(np.int64)
-        return self._voxels_of(buf, blocks, min_frames, carve)
+        xyz, intensity, frames, weight = self._voxels_of(buf, blocks, min_frames, carve)
+        return (xyz, intensity, frames, weight) if weights else (xyz, intensity, frames)
 
     def block_coords(self) -> np.ndarray:
         """The coordinates (int64 Nx3) of the blocks the map holds."""
@@ -307,7 +309,7 @@ class VoxelMap:
         mine = _unpack(np.unique(keys[np.r_[True, keys[1:] != keys[:-1]]]))  # runs of a block first (pixel order)
         near = _dilate(mine, steps) if steps else mine
         buf, found = self._lookup(near, create=False)
-        return self._voxels_of(buf[found], near[found], min_frames, carve=False)
+        return self._voxels_of(buf[found], near[found], min_frames, carve=False)[:3]
 
 
 def remove_outliers(xyz: np.ndarray, neighbours: int = 20, std_ratio: float = 2.0) -> np.ndarray:

@@ -135,7 +135,11 @@ def find_and_score_trunks(seq, result: MapResult, centre, truth_xyz):
     try:
         ground = LocalGround(result.xyz)
         found = detect_trunks(
-            result.xyz, viewpoints=result.poses[used, :3, 3], local_ground=ground, frames=result.n_frames
+            result.xyz,
+            viewpoints=result.poses[used, :3, 3],
+            local_ground=ground,
+            frames=result.n_frames,
+            weights=result.weight,
         )
     except HawkStereoError as exc:
         return [], {"found": 0, "error": f"trunk detection failed, the map is written without trunks: {exc}"}

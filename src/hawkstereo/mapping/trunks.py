@@ -114,8 +114,8 @@ def _ray_fit(
     good to a pixel (1 cm), so a circle fit to a smeared arc fails. Across the ray, the visible half
     spans the diameter: r = (95th - 5th percentile of the lateral offsets) / 1.8 (a half-circle seen
     front-on puts points uniformly across it). Along the ray the noise is symmetric about the front
-    surface, whose mean lies pi/4 r in front of the centre. ``weights``: per point (the frames that saw its
-    voxel), for the centroid, the percentiles and the median.
+    surface, whose mean lies pi/4 r in front of the centre. ``weights``: per point (its inverse variance, or
+    the frames that saw its voxel), for the centroid, the percentiles and the median.
     """
     w = np.ones(len(xy)) if weights is None else np.asarray(weights, np.float64)
     centroid = np.average(xy, axis=0, weights=w)
@@ -141,6 +141,7 @@ def detect_trunks(
     viewpoints: np.ndarray | None = None,
     local_ground=None,
     frames: np.ndarray | None = None,
+    weights: np.ndarray | None = None,
 ) -> list[Trunk]:
     """Trunks from points in the height band ``band_m`` above the ground, sorted by (x, y).
 
@@ -149,14 +150,16 @@ def detect_trunks(
     noise needs; without them (a cloud of unknown origin), by a robust circle fit.
 
     ``local_ground`` (an `occupancy.LocalGround`): heights are taken above the ground of each
-    neighbourhood instead of one plane (slopes, uneven rows); ``frames``: per point, the frames that saw it."""
+    neighbourhood instead of one plane (slopes, uneven rows); ``frames``: per point, the frames that saw it;
+    ``weights``: per point, its inverse variance (`MapResult.weight`), which the fit weighs it by (else by
+    ``frames``: the mean of n measurements)."""
     import open3d as o3d
 
     raw = np.asarray(points, dtype=np.float64)
     p = _points(points)
-    seen = None
-    if frames is not None and raw.ndim == 2 and len(frames) == len(raw):
-        seen = np.asarray(frames)[np.isfinite(raw).all(axis=1)]
+    finite = np.isfinite(raw).all(axis=1) if raw.ndim == 2 else None
+    seen = None if frames is None or finite is None or len(frames) != len(raw) else np.asarray(frames)[finite]
+    weight = seen if weights is None or finite is None or len(weights) != len(raw) else np.asarray(weights)[finite]
     if local_ground is not None:
         base = local_ground.at
     else:
@@ -169,6 +172,7 @@ def detect_trunks(
     keep = (h >= band_m[0]) & (h <= band_m[1])
     p, h = p[keep], h[keep]
     seen = seen[keep] if seen is not None else None
+    weight = weight[keep] if weight is not None else None
     if len(p) < min_points:
         return []
     # DBSCAN on raw map points is quadratic in their density (minutes for 1e5 band points), so
@@ -194,10 +198,10 @@ def detect_trunks(
         ext = np.ptp(np.percentile((xy - xy.mean(axis=0)) @ axes, [5, 95], axis=0), axis=0)  # minor, major
         if ext[0] > 2 * max_radius_m or ext[1] > 4 * max_radius_m:
             continue
-        # a voxel seen by n frames holds the mean of n measurements: weight n (its inverse variance); the smear
-        # around a stereo trunk is mostly voxels seen twice (docs/map_trunks.md)
-        weights = None if seen is None else np.asarray(seen[idx], np.float64)
-        x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m, weights)
+        # the smear around a stereo trunk is mostly voxels seen twice, from far (docs/map.md, Trunks): weigh each
+        # by its inverse variance, which the nearest, most often seen voxels dominate
+        w = None if weight is None else np.asarray(weight[idx], np.float64)
+        x, y, r = _circle(xy, max_radius_m) if viewpoints is None else _ray_fit(xy, views, max_radius_m, w)
         z_base = float(base(np.array([[x, y]]))[0])
         lean, cover = _lean_and_cover(xy, hk, band_m)
         trunks.append(Trunk(x, y, z_base, r, int(idx.sum()), lean, 0, cover))
