@@ -332,6 +332,10 @@ FOVEA_TILE_MIN_FRACTION = 0.5
 FOVEA_CONTEXT = 12  # native px of context above, below and right of a tile run (SR receptive field, block)
 FOVEA_RAMP = 2.0  # native px: the deep value's weight falls from 1 to 0 over fovea +- this
 FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the whole-frame value
+# "across": the deep fovea's views x2 across only (bicubic), x1 down, half the pixels (the disparity's precision is
+# horizontal); read at the call. Measured by benchmarks/fovea_across.py (docs/fovea_across.md): 0.7-0.8x hawk's
+# time on the orchards and their far field nearer, but the 1 m passes' trunks 7 mm worse: not shipped
+FOVEA_GRID = "both"
 
 
 def far_tiles(
@@ -413,6 +417,11 @@ def _map_blocks(fn, items: list) -> list:
         return list(pool.map(fn, items))
 
 
+def _across(left: np.ndarray, right: np.ndarray):
+    """Both views bicubic x2 across, x1 down (`FOVEA_GRID` "across")."""
+    return *(cv2.resize(v, None, fx=2, fy=1, interpolation=cv2.INTER_CUBIC) for v in (left, right)), 2.0
+
+
 def _foveated_match(
     coarse_fn, deep_fn, e_left, e_right, upscale_fn, calib, coarse_params, deep_params, fovea_px, timed
 ):
@@ -450,7 +459,8 @@ def _foveated_match(
     crops = []  # (block, crop, left, right) of every block, its views super-resolved
     for block in _blocks(runs, tile, h, w, margin):
         cy0, cy1, cx0, cx1 = crop = _crop(block, tile, h, w, margin)
-        u_left, u_right, eta_run = timed("upscale", upscale_fn, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
+        grow = _across if FOVEA_GRID == "across" else upscale_fn
+        u_left, u_right, eta_run = timed("upscale", grow, e_left[cy0:cy1, cx0:cx1], e_right[cy0:cy1, cx0:cx1])
         eta = eta_run if eta is None else eta
         crops.append((block, crop, u_left, u_right))
 
@@ -459,7 +469,9 @@ def _foveated_match(
     def match_block(item):
         u_left, u_right = item[2], item[3]
         try:
-            return np.asarray(deep_fn(u_left, u_right, calib=crop_calib, eta=eta, params=deep_params), np.float32)
+            deep = np.asarray(deep_fn(u_left, u_right, calib=crop_calib, eta=eta, params=deep_params), np.float32)
+            # the across grid's rows doubled: the fine grid's 2x2 block means back are its column pairs' means
+            return np.repeat(deep, 2, axis=0) if FOVEA_GRID == "across" else deep
         except HawkStereoError:
             return None  # a run too small to match at the image border: the whole-frame values stay
 
