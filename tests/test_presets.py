@@ -161,6 +161,25 @@ def test_fovea_tiles_follow_the_far_area(motorcycle):
     np.testing.assert_array_equal(near.disparity.values, native.disparity.values)
 
 
+def test_the_deep_fovea_across_only_matches_half_the_fine_pixels(monkeypatch):
+    """`FOVEA_GRID` "across" (benchmarks/fovea_across.py): on a pair with an exact far disparity of 4 px every tile
+    is deep; the fine grid's row pairs are alike (x1 down), and the deep values are the disparity, as with x2."""
+    from hawkstereo import pipeline
+
+    left, right = shifted_pair(4)
+    kwargs = dict(matcher="sgbm-3way", upscale="bicubic", fovea_px=10.0)
+    both = run_pipeline(left, right, CALIB, **kwargs)
+    monkeypatch.setattr(pipeline, "FOVEA_GRID", "across")
+    across = run_pipeline(left, right, CALIB, **kwargs)
+    fine = across.disparity_fine.values
+    assert across.disparity_fine.eta == 2.0 and fine.shape == both.disparity_fine.shape
+    np.testing.assert_array_equal(fine[0::2], fine[1::2])
+    for r in (both, across):
+        assert r.config["fovea_area_fraction"] > 0.5
+        inner = r.disparity.values[10:-10, 30:-10]
+        assert np.isfinite(inner).mean() > 0.95 and np.nanmedian(np.abs(inner - 4.0)) < 0.05
+
+
 class _Constant:
     """A fixed-size 'network' returning a constant: stitching must not leave seams or holes."""
 
