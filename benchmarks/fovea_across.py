@@ -20,14 +20,14 @@ import statistics
 import sys
 import time
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from hawkstereo import pipeline
-from hawkstereo.bench.fovea_tiles import MAP_MARGINS, keeps_the_map
+from hawkstereo.bench.fovea_tiles import MAP_MARGINS, keeps_the_map, map_cases
 from hawkstereo.bench.presets import RULES, group_of, load_pairs, set_of
-from hawkstereo.bench.trunks import trunk_targets
 from hawkstereo.report import environment, markdown_table
 
 GRIDS = ("both", "across")  # fine pixels per deep native pixel: 4 and 2
@@ -132,41 +132,8 @@ def times(frames: dict, repeats: int, log) -> list[dict]:
 
 
 def maps(cache: Path, log) -> list[dict]:
-    from hawkstereo.bench.map import SYNTHETIC
-    from hawkstereo.mapping.build import MapConfig, build_map
-    from hawkstereo.mapping.evaluate import surface_distance, truth_cloud
-    from hawkstereo.mapping.report import _truth_trunks
-    from hawkstereo.sequences import open_sequence
-
-    rows = []
-    for case in SYNTHETIC:
-        path = Path(cache) / "map_sequences" / case.name
-        if not (path / "sequence.json").is_file():
-            log(f"{case.name}: not rendered under {cache}, left out")
-            continue
-        seq = open_sequence(path)
-        truth = None
-        for name in GRIDS:
-            with grid(name):
-                built = build_map(seq, MapConfig(poses="gt", mesh=False))
-            if truth is None:
-                truth = truth_cloud(seq, max_depth_m=built.frames[0]["max_range_m"])
-                records, _, visible = _truth_trunks(seq, truth)
-            views = built.poses[[f["frame"] for f in built.frames], :3, 3]
-            surface = surface_distance(built.xyz, truth)
-            rows.append(
-                {
-                    "sequence": case.name,
-                    "height_m": case.height_m,
-                    "case": name,
-                    **trunk_targets(built.xyz, built.n_frames, views, records, visible, built.weight),
-                    "surface_median_m": surface["median_m"],
-                    "surface_p90_m": surface["p90_m"],
-                    "points": int(len(built.xyz)),
-                }
-            )
-            log(str(rows[-1]))
-    return rows
+    """bench map's 1 m and 3 m passes, mapped with each grid (`fovea_tiles.map_cases`)."""
+    return map_cases(cache, {name: partial(grid, name) for name in GRIDS}, (1.0, 3.0), log)
 
 
 def map_means(rows: list[dict], height_m: float) -> dict:

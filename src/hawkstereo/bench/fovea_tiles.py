@@ -28,6 +28,7 @@ from __future__ import annotations
 import statistics
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 
 import click
@@ -138,6 +139,12 @@ def _time_frame(left, right, calib, repeats: int) -> dict:
 
 def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
     """`bench map`'s 1 m passes rendered under ``cache``, mapped at each fraction: trunks and surface."""
+    return map_cases(cache, {case_name(f): partial(tile_fraction, f) for f in fractions}, (1.0,), log)
+
+
+def map_cases(cache: Path, cases: dict, heights: tuple[float, ...], log=print) -> list[dict]:
+    """`bench map`'s passes at ``heights`` rendered under ``cache``, mapped (truth poses) once per case (name ->
+    a context manager factory that sets it up) and scored: trunks (issue 18's targets) and the true surface."""
     from hawkstereo.bench.map import SYNTHETIC
     from hawkstereo.mapping.build import MapConfig, build_map
     from hawkstereo.mapping.evaluate import surface_distance, truth_cloud
@@ -145,15 +152,15 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
     from hawkstereo.sequences import open_sequence
 
     rows = []
-    for case in (c for c in SYNTHETIC if c.height_m == 1.0):
+    for case in (c for c in SYNTHETIC if c.height_m in heights):
         path = Path(cache) / "map_sequences" / case.name
         if not (path / "sequence.json").is_file():
             log(f"{case.name}: not rendered under {cache}, left out")
             continue
         seq = open_sequence(path)
         truth = None
-        for fraction in fractions:
-            with tile_fraction(fraction):
+        for name, setting in cases.items():
+            with setting():
                 built = build_map(seq, MapConfig(poses="gt", mesh=False))
             if truth is None:
                 truth = truth_cloud(seq, max_depth_m=built.frames[0]["max_range_m"])
@@ -162,7 +169,8 @@ def run_maps(cache: Path, fractions: list[float], log=print) -> list[dict]:
             surface = surface_distance(built.xyz, truth)
             row = {
                 "sequence": case.name,
-                "case": case_name(fraction),
+                "height_m": case.height_m,
+                "case": name,
                 **trunk_targets(built.xyz, built.n_frames, views, records, visible, built.weight),
                 "surface_median_m": surface["median_m"],
                 "surface_p90_m": surface["p90_m"],
