@@ -519,20 +519,20 @@ def test_map_docs_tables_are_the_report_of_the_committed_rows():
     for line in wanted:  # every table but the per-method trunk lists (in map.json only) is in docs/map.md
         assert line in doc, line
     means = {m["method"]: m for m in bench_map.method_means(payload["methods"])}
-    # docs/map.md: "on the common range a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.120 m);
-    # full-frame HEHDR+HESR and SR+HE 3.1 cm, the HEHDR+HESR fovea 3.3 cm"
+    # docs/map.md: "on the common range a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.104 against 0.114 m);
+    # full-frame HEHDR+HESR and SR+HE 2.9 cm, the HEHDR+HESR fovea 3.1 cm"
     cm = {k: round(100 * m["common_median_m"], 1) for k, m in means.items()}
     assert (cm["hawk preset (default)"], cm["Raw"], cm["HEHDR+HESR"], cm["SR+HE"], cm["HEHDR+HESR fovea"]) == (
         2.7,
         3.2,
+        2.9,
+        2.9,
         3.1,
-        3.1,
-        3.3,
     )
-    assert round(means["hawk preset (default)"]["common_p90_m"], 3) == 0.108
-    assert round(means["Raw"]["common_p90_m"], 3) == 0.120
+    assert round(means["hawk preset (default)"]["common_p90_m"], 3) == 0.104
+    assert round(means["Raw"]["common_p90_m"], 3) == 0.114
     text = " ".join((DOCS / "map.md").read_text().split())
-    assert "a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.108 against 0.120 m)" in text
+    assert "a mean median of 2.7 cm against Raw's 3.2 cm (p90 0.104 against 0.114 m)" in text
     assert payload["source_hash"] and all(r["sequence"].endswith("_spp32") for r in payload["methods"])
     # the README's sentence: the default's mean, and the cameras' own poses against the truth's map
     readme = " ".join((ROOT / "README.md").read_text().split())
@@ -616,7 +616,7 @@ def test_map_ground_docs_are_the_report_of_the_committed_rows():
     matched = lambda rs: " and ".join(str(r["trunks_matched"]) for r in rs)  # noqa: E731
     assert f"trunks matched {matched(old)} -> {matched(new)} of 15" in text
     p90 = lambda rs: [round(100 * r["ground_error_p90_abs_m"]) for r in rs]  # noqa: E731
-    assert p90(new) == [24, 24] and p90(old) == [14, 17]  # "24 cm on both passes against 14 and 17 cm"
+    assert p90(new) == [28, 36] and p90(old) == [13, 22]  # "28 and 36 cm against 13 and 22 cm"
 
 
 def test_map_trunks_docs_are_the_report_of_the_committed_rows():

@@ -209,8 +209,9 @@ def test_committed_fuse_cost_and_nav_reports_are_their_json():
         default = next(row for row in rules if row["rules"].endswith("(the default)"))
         kept = next(row for row in rules if row["rules"].endswith("(--keep-occluded)"))
         assert default["points"] <= kept["points"]
-        if real["sequence"].startswith("EuRoC"):  # README, docs/map.md: none left beyond 10 m by default
-            assert default["points_beyond_10m"] == 0 < kept["points_beyond_10m"]
+        if real["sequence"].startswith("EuRoC"):  # README, docs/map.md: none left beyond 10 m, with or without
+            assert default["points_beyond_10m"] == kept["points_beyond_10m"] == 0  # the occlusion rule (edge gate)
+            assert rules[0]["points_beyond_10m"] == 1  # "152 -> 1 point" under the oldest free-space rule
         assert (default["points"], default["points_beyond_10m"]) == (real["points"], real["points_beyond_10m"])
         assert default["points_lost"] == rules[0]["points"] - real["points"]
 
