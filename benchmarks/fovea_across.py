@@ -18,15 +18,12 @@ the shipped grid (means over the 1 m passes). Writes OUT_DIR/fovea_across.json a
 import json
 import statistics
 import sys
-import time
-from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from hawkstereo import pipeline
-from hawkstereo.bench.fovea_tiles import MAP_MARGINS, keeps_the_map, map_cases
+from hawkstereo.bench.fovea_tiles import MAP_MARGINS, keeps_the_map, map_cases, pipeline_setting, time_runs
 from hawkstereo.bench.presets import RULES, group_of, load_pairs, set_of
 from hawkstereo.report import environment, markdown_table
 
@@ -34,14 +31,8 @@ GRIDS = ("both", "across")  # fine pixels per deep native pixel: 4 and 2
 NO_FOVEA = "no deep fovea"
 
 
-@contextmanager
 def grid(name: str):
-    shipped = pipeline.FOVEA_GRID
-    pipeline.FOVEA_GRID = name
-    try:
-        yield
-    finally:
-        pipeline.FOVEA_GRID = shipped
+    return pipeline_setting("FOVEA_GRID", name)
 
 
 def hawk(case: str):
@@ -99,32 +90,11 @@ def choose(rows: list[dict]) -> str:
     return [k for k in ok if m[k]["far"]["mean"] <= low + RULES.hawk_far_tie][-1]  # GRIDS: dearest first
 
 
-def time_frame(left, right, calib, repeats: int) -> dict:
-    """Median ms of SGBM 3-way's compute and of `hawk` with each grid, in interleaved rounds after a warm-up."""
-    from hawkstereo.bench.cost import baseline_sgbm
-
-    sgbm = baseline_sgbm(left, calib)
-    runs = {case: hawk(case) for case in GRIDS}
-    fns = {
-        "sgbm": lambda: sgbm.compute(left, right),
-        **{c: (lambda r=r: r(left, right, calib)) for c, r in runs.items()},
-    }
-    for fn in fns.values():
-        fn()
-    samples: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(repeats):
-        for k, fn in fns.items():
-            start = time.perf_counter()
-            fn()
-            samples[k].append(1000 * (time.perf_counter() - start))
-    return {k: statistics.median(v) for k, v in samples.items()}
-
-
 def times(frames: dict, repeats: int, log) -> list[dict]:
     rows = []
     for label, frame in frames.items():
-        ms = time_frame(*frame, repeats)
-        base = ms["sgbm"]
+        ms = time_runs(*frame, repeats, {case: hawk(case) for case in GRIDS})
+        base = ms["SGBM 3-way compute"]
         rows.append({"frame": label, "sgbm_ms": base, **{f"{c}_ms": ms[c] for c in GRIDS}})
         rows[-1].update({f"{c}_x_sgbm": ms[c] / base for c in GRIDS})
         log(str(rows[-1]))

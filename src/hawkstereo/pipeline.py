@@ -333,7 +333,7 @@ FOVEA_CONTEXT = 12  # native px of context above, below and right of a tile run 
 FOVEA_RAMP = 2.0  # native px: the deep value's weight falls from 1 to 0 over fovea +- this
 FOVEA_GATE = 2.0  # native px: the deep value is used only within this of the whole-frame value
 # "across": the deep fovea's views x2 across only (bicubic), x1 down, half the pixels (the disparity's precision is
-# horizontal); read at the call. Measured by benchmarks/fovea_across.py (docs/fovea_across.md): 0.76-0.83x hawk's
+# horizontal); read at the call. Measured by benchmarks/fovea_across.py (docs/fovea_across.md): 0.77-0.85x hawk's
 # time on the orchards and their far field nearer, but the 1 m passes' trunks 7 mm worse: not shipped
 FOVEA_GRID = "both"
 

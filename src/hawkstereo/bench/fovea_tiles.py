@@ -63,16 +63,22 @@ def case_name(fraction: float) -> str:
 
 
 @contextmanager
-def tile_fraction(fraction: float | None):
-    """`pipeline.FOVEA_TILE_MIN_FRACTION` set to ``fraction`` (None: left as shipped) while the block runs."""
+def pipeline_setting(name: str, value):
+    """The `pipeline` constant ``name`` (one the pipeline reads at the call) set to ``value`` (None: left as
+    shipped) while the block runs."""
     from hawkstereo import pipeline
 
-    shipped = pipeline.FOVEA_TILE_MIN_FRACTION
-    pipeline.FOVEA_TILE_MIN_FRACTION = shipped if fraction is None else fraction
+    shipped = getattr(pipeline, name)
+    setattr(pipeline, name, shipped if value is None else value)
     try:
         yield
     finally:
-        pipeline.FOVEA_TILE_MIN_FRACTION = shipped
+        setattr(pipeline, name, shipped)
+
+
+def tile_fraction(fraction: float | None):
+    """`pipeline.FOVEA_TILE_MIN_FRACTION` set to ``fraction`` (None: left as shipped) while the block runs."""
+    return pipeline_setting("FOVEA_TILE_MIN_FRACTION", fraction)
 
 
 def _hawk(fraction: float | None):
@@ -115,17 +121,19 @@ def run_pairs(pairs, log=print) -> list[Row]:
 
 def time_cases(frames: dict, repeats: int) -> dict:
     """Median ms per frame of every case and of SGBM 3-way's compute, rounds interleaved."""
-    return {label: _time_frame(*frame, repeats) for label, frame in frames.items()}
+    return {label: time_runs(*frame, repeats, cases()) for label, frame in frames.items()}
 
 
-def _time_frame(left, right, calib, repeats: int) -> dict:
+def time_runs(left, right, calib, repeats: int, runs: dict) -> dict:
+    """Median ms of SGBM 3-way's compute ("SGBM 3-way compute") and of each ``runs`` (name -> run(left, right,
+    calib)) on one frame, in interleaved rounds after a warm-up."""
     import time
 
     from hawkstereo.bench.cost import baseline_sgbm
 
     sgbm = baseline_sgbm(left, calib)
     timed = {"SGBM 3-way compute": lambda: sgbm.compute(left, right)}
-    timed.update({name: (lambda run=run: run(left, right, calib)) for name, run in cases().items()})
+    timed.update({name: (lambda run=run: run(left, right, calib)) for name, run in runs.items()})
     for fn in timed.values():
         fn()  # warm-up
     samples: dict[str, list[float]] = {name: [] for name in timed}
